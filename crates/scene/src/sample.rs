@@ -1,0 +1,155 @@
+use glam::DVec2;
+use serde::{Deserialize, Serialize};
+
+use crate::error::SceneError;
+use crate::frame::ActorFrame;
+use crate::scene::Scene;
+use crate::track::{ActorClass, ActorId, TrackedState};
+
+/// How training / evaluation windows are cut from a scene.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct SampleConfig {
+    /// History length K: states at t_{j−K+1} … t_j must all be present (§3.1.1: K = 1 or 5).
+    pub history: usize,
+    /// Horizon H: positions at t_{j+1} … t_{j+H} must all be present (§4: H = 30, 3 s at 10 Hz).
+    pub horizon: usize,
+    /// Static-actor threshold, metres. An actor is *static* at t_j when no state in its window
+    /// (t_{j−K+1} … t_{j+H}) lies farther than this from its position at t_j. The paper trains on
+    /// "7.8 million examples after removing static actors" (§4) without defining the cut; 1.0 m over
+    /// 3.5 s (≈ 0.3 m/s on average) separates parked and queued vehicles from slow movers.
+    pub static_max_displacement: f64,
+    /// Keep static actors (for analysis) instead of dropping them.
+    pub keep_static: bool,
+    /// Classes to keep (the paper predicts vehicles).
+    pub classes: Vec<ActorClass>,
+    /// Use every `stride`-th grid step as a t_j (1 = every step, as in the paper).
+    pub stride: usize,
+}
+
+impl Default for SampleConfig {
+    fn default() -> Self {
+        Self { history: 5, horizon: 30, static_max_displacement: 1.0, keep_static: false, classes: vec![ActorClass::Vehicle], stride: 1 }
+    }
+}
+
+impl SampleConfig {
+    /// Checks the numbers make sense.
+    pub fn validate(&self) -> Result<(), SceneError> {
+        let bad = |field, reason: &str| Err(SceneError::Invalid { record: "sample config".into(), field, reason: reason.into() });
+        if self.history == 0 {
+            return bad("history", "must be at least 1 (the current state)");
+        }
+        if self.horizon == 0 {
+            return bad("horizon", "must be at least 1");
+        }
+        if self.stride == 0 {
+            return bad("stride", "must be at least 1");
+        }
+        if !(self.static_max_displacement.is_finite() && self.static_max_displacement >= 0.0) {
+            return bad("static_max_displacement", "must be a finite non-negative distance");
+        }
+        Ok(())
+    }
+}
+
+/// One (actor i, time t_j) window: what a predictor sees and what it must predict.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Sample {
+    /// Index of the actor's track in [`Scene::tracks`].
+    pub track_index: usize,
+    /// The actor's id.
+    pub actor: ActorId,
+    /// Grid step j.
+    pub step: usize,
+    /// Time t_j, seconds.
+    pub t: f64,
+    /// The actor's tracked state at t_j.
+    pub current: TrackedState,
+    /// The actor-centric frame at t_j.
+    pub frame: ActorFrame,
+    /// States at t_{j−K+1} … t_j, oldest first (the last is `current`).
+    pub history: Vec<TrackedState>,
+    /// Ground-truth positions at t_{j+1} … t_{j+H}, actor frame, metres (training labels are the
+    /// tracked positions, as in the paper).
+    pub future: Vec<DVec2>,
+    /// Ground-truth headings at t_{j+1} … t_{j+H}, actor frame, radians.
+    pub future_headings: Vec<f64>,
+    /// Whether the static-actor rule marks this sample static (only kept with `keep_static`).
+    pub is_static: bool,
+}
+
+impl Sample {
+    /// The paper's 3-D state input (§3.3): velocity, acceleration, heading change rate.
+    pub fn state_vector(&self) -> [f64; 3] {
+        self.current.state_vector()
+    }
+}
+
+/// Why candidate windows were dropped, for reports.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SampleStats {
+    /// Windows kept.
+    pub kept: usize,
+    /// Candidate (track, step) pairs of a wrong class.
+    pub wrong_class: usize,
+    /// Candidates missing part of the history or future.
+    pub incomplete: usize,
+    /// Candidates removed as static.
+    pub static_removed: usize,
+}
+
+/// All valid windows of `scene`, ordered by step, then by track order (so samples of one time are
+/// contiguous, ready for one raster batch). See [`SampleConfig`] for the rules.
+pub fn extract_samples(scene: &Scene, cfg: &SampleConfig) -> Result<Vec<Sample>, SceneError> {
+    extract_samples_with_stats(scene, cfg).map(|(s, _)| s)
+}
+
+/// [`extract_samples`] plus counts of what was dropped and why.
+pub fn extract_samples_with_stats(scene: &Scene, cfg: &SampleConfig) -> Result<(Vec<Sample>, SampleStats), SceneError> {
+    cfg.validate()?;
+    let (k, h) = (cfg.history, cfg.horizon);
+    let mut out = Vec::new();
+    let mut stats = SampleStats::default();
+    if scene.grid.len < k + h {
+        return Ok((out, stats));
+    }
+    let r2 = cfg.static_max_displacement * cfg.static_max_displacement;
+    for step in (k - 1..scene.grid.len - h).step_by(cfg.stride) {
+        for (ti, track) in scene.tracks.iter().enumerate() {
+            if step < track.first_step || step >= track.end_step() {
+                continue;
+            }
+            if !cfg.classes.contains(&track.class) {
+                stats.wrong_class += 1;
+                continue;
+            }
+            let window: Option<Vec<&TrackedState>> = (step + 1 - k..=step + h).map(|s| track.state_at(s)).collect();
+            let Some(window) = window else {
+                stats.incomplete += 1;
+                continue;
+            };
+            let current = *window[k - 1];
+            let is_static = window.iter().all(|s| s.position.distance_squared(current.position) <= r2);
+            if is_static && !cfg.keep_static {
+                stats.static_removed += 1;
+                continue;
+            }
+            let frame = ActorFrame::of(&current);
+            out.push(Sample {
+                track_index: ti,
+                actor: track.id,
+                step,
+                t: scene.grid.time(step),
+                current,
+                frame,
+                history: window[..k].iter().map(|s| **s).collect(),
+                future: window[k..].iter().map(|s| frame.to_actor(s.position)).collect(),
+                future_headings: window[k..].iter().map(|s| frame.heading_to_actor(s.heading)).collect(),
+                is_static,
+            });
+            stats.kept += 1;
+        }
+    }
+    Ok((out, stats))
+}
