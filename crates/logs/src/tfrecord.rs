@@ -39,10 +39,10 @@ pub enum RecordError {
     Skip(LogError),
 }
 
-/// Streams the records of one TFRecord file.
-pub struct TfRecordReader {
+/// Streams the records of one TFRecord file (or any reader of known length).
+pub struct TfRecordReader<R = BufReader<File>> {
     path: PathBuf,
-    reader: BufReader<File>,
+    reader: R,
     remaining: u64,
     index: usize,
     done: bool,
@@ -53,7 +53,14 @@ impl TfRecordReader {
     pub fn open(path: &Path) -> Result<Self, LogError> {
         let file = File::open(path).map_err(|e| LogError::io(path, e))?;
         let remaining = file.metadata().map_err(|e| LogError::io(path, e))?.len();
-        Ok(Self { path: path.to_path_buf(), reader: BufReader::new(file), remaining, index: 0, done: false })
+        Ok(Self::from_reader(path, BufReader::new(file), remaining))
+    }
+}
+
+impl<R: Read> TfRecordReader<R> {
+    /// Reads records from `reader`, which holds `len` bytes; `path` names the source in errors.
+    pub fn from_reader(path: &Path, reader: R, len: u64) -> Self {
+        Self { path: path.to_path_buf(), reader, remaining: len, index: 0, done: false }
     }
 
     fn read_exact(&mut self, buf: &mut [u8], field: &str) -> Result<(), LogError> {
@@ -114,7 +121,7 @@ impl TfRecordReader {
     }
 }
 
-impl Iterator for TfRecordReader {
+impl<R: Read> Iterator for TfRecordReader<R> {
     /// `(record index, payload or error)`.
     type Item = (usize, Result<Vec<u8>, RecordError>);
 

@@ -129,12 +129,21 @@ pub fn read_tfrecord_lenient(path: &Path) -> (Vec<Scene>, Vec<LogError>) {
 
 /// Like [`read_tfrecord_lenient`], keeping each scenario's [`ImportReport`].
 pub fn read_tfrecord_lenient_detailed(path: &Path) -> (Vec<Imported>, Vec<LogError>) {
+    match TfRecordReader::open(path) {
+        Ok(r) => lenient(path, r),
+        Err(e) => (Vec::new(), vec![e]),
+    }
+}
+
+/// [`read_tfrecord_lenient_detailed`] over the bytes of a TFRecord file held in memory; `path` only
+/// names the source in errors.
+pub fn read_tfrecord_bytes_lenient(path: &Path, bytes: &[u8]) -> (Vec<Imported>, Vec<LogError>) {
+    lenient(path, TfRecordReader::from_reader(path, bytes, bytes.len() as u64))
+}
+
+fn lenient<R: std::io::Read>(path: &Path, reader: TfRecordReader<R>) -> (Vec<Imported>, Vec<LogError>) {
     let mut ok = Vec::new();
     let mut errs = Vec::new();
-    let reader = match TfRecordReader::open(path) {
-        Ok(r) => r,
-        Err(e) => return (ok, vec![e]),
-    };
     for (index, rec) in reader {
         match rec {
             Ok(payload) => match decode_scenario(&payload, path, index) {
