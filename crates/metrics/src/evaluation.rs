@@ -1,0 +1,387 @@
+use std::path::Path;
+
+use actorcast_scene::{Prediction, Sample};
+use serde::{Deserialize, Serialize};
+
+use crate::bootstrap::{BootstrapConfig, Interval, bootstrap_means, normal_interval};
+use crate::error::MetricsError;
+use crate::errors::step_errors;
+use crate::io::write_atomic;
+use crate::reliability::{ReliabilityCounts, ReliabilityDiagram, default_levels};
+
+/// How an evaluation aggregates.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct EvalConfig {
+    /// Horizon step length, seconds (default 0.1: 10 Hz, §4 Data).
+    pub dt: f64,
+    /// Bootstrap for the horizon-averaged (Table 1) numbers and paired differences (default
+    /// 1,000 resamples, 95 %, seeded).
+    pub bootstrap: BootstrapConfig,
+    /// Confidence levels of the reliability diagrams (default 0.05, 0.10, …, 0.95).
+    pub reliability_levels: Vec<f64>,
+    /// Horizon steps whose full diagrams go into the report (default 10 and 30: 1 s and 3 s, Fig. 4).
+    /// Calibration errors are reported for every step.
+    pub reliability_horizons: Vec<usize>,
+}
+
+impl Default for EvalConfig {
+    fn default() -> Self {
+        Self { dt: 0.1, bootstrap: BootstrapConfig::default(), reliability_levels: default_levels(), reliability_horizons: vec![10, 30] }
+    }
+}
+
+impl EvalConfig {
+    /// Checks the numbers make sense.
+    pub fn validate(&self) -> Result<(), MetricsError> {
+        if !(self.dt.is_finite() && self.dt > 0.0) {
+            return Err(MetricsError::Config { field: "dt", reason: format!("{} s is not a positive step", self.dt) });
+        }
+        self.bootstrap.validate()?;
+        if self.reliability_levels.is_empty() || self.reliability_levels.iter().any(|p| !(*p > 0.0 && *p < 1.0)) {
+            return Err(MetricsError::Config {
+                field: "reliability_levels",
+                reason: "need at least one level, each strictly between 0 and 1".into(),
+            });
+        }
+        Ok(())
+    }
+}
+
+/// One method's running totals.
+#[derive(Debug, Clone)]
+struct MethodAccum {
+    name: String,
+    horizon: usize,
+    /// (actor, step) of every sample, in order, to check pairing.
+    keys: Vec<(u64, usize)>,
+    /// Per sample: horizon-averaged displacement, along-track, cross-track.
+    means: Vec<[f64; 3]>,
+    /// Per horizon step: sums and sums of squares of the three measures.
+    sum: Vec<[f64; 3]>,
+    sum_sq: Vec<[f64; 3]>,
+    /// Per horizon step, when the method predicts σ̂.
+    reliability: Option<Vec<ReliabilityCounts>>,
+}
+
+/// Accumulates per-method, per-sample errors (Table 1, Fig. 4, Fig. 6) over any number of scenes.
+///
+/// Memory: three `f64` plus one key per sample and method (≈ 40 B), plus O(H) totals; per-horizon
+/// values are kept as running sums, and reliability as streaming counts.
+#[derive(Debug, Clone)]
+pub struct Evaluation {
+    cfg: EvalConfig,
+    methods: Vec<MethodAccum>,
+}
+
+impl Evaluation {
+    /// An empty evaluation (validates the config).
+    pub fn new(cfg: EvalConfig) -> Result<Self, MetricsError> {
+        cfg.validate()?;
+        Ok(Self { cfg, methods: Vec::new() })
+    }
+
+    /// The config.
+    pub fn config(&self) -> &EvalConfig {
+        &self.cfg
+    }
+
+    /// Method names, in the order first evaluated.
+    pub fn methods(&self) -> Vec<&str> {
+        self.methods.iter().map(|m| m.name.as_str()).collect()
+    }
+
+    /// Number of samples recorded for `method`.
+    pub fn sample_count(&self, method: &str) -> usize {
+        self.find(method).map_or(0, |m| m.means.len())
+    }
+
+    fn find(&self, method: &str) -> Option<&MethodAccum> {
+        self.methods.iter().find(|m| m.name == method)
+    }
+
+    /// Adds `predictions[i]` for `samples[i]` under `method`. Every prediction is validated first
+    /// ([`Prediction::validate`]: H points, all finite, σ̂ positive and finite), so a rejected call
+    /// records nothing; the error names the method, the sample index and the horizon step. A method
+    /// must keep one horizon and either always or never predict σ̂.
+    pub fn evaluate(&mut self, method: &str, samples: &[Sample], predictions: &[Prediction]) -> Result<(), MetricsError> {
+        if samples.len() != predictions.len() {
+            return Err(MetricsError::Mismatch(format!(
+                "method `{method}`: {} samples but {} predictions",
+                samples.len(),
+                predictions.len()
+            )));
+        }
+        let Some(first) = samples.first() else { return Ok(()) };
+        let existing = self.methods.iter().position(|m| m.name == method);
+        let horizon = existing.map_or(first.future.len(), |i| self.methods[i].horizon);
+        let has_sigma = match existing {
+            Some(i) => self.methods[i].reliability.is_some(),
+            None => predictions[0].sigma.is_some(),
+        };
+        if horizon == 0 {
+            return Err(MetricsError::Mismatch(format!("method `{method}`: sample 0 has an empty ground-truth future")));
+        }
+        for (i, (s, p)) in samples.iter().zip(predictions).enumerate() {
+            let invalid =
+                |reason: String| MetricsError::InvalidPrediction { method: method.into(), sample: i, actor: s.actor, step: s.step, reason };
+            if s.future.len() != horizon || s.future_headings.len() != horizon {
+                return Err(invalid(format!(
+                    "sample has {} future points and {} headings, but this method is evaluated at horizon H = {horizon}",
+                    s.future.len(),
+                    s.future_headings.len()
+                )));
+            }
+            p.validate(horizon).map_err(|e| invalid(format!("{e} (horizon steps are numbered from 0 = t+{:.1} s)", self.cfg.dt)))?;
+            if p.sigma.is_some() != has_sigma {
+                return Err(invalid(if has_sigma {
+                    "prediction has no sigma but this method's other predictions do".into()
+                } else {
+                    "prediction has sigma but this method's other predictions do not".into()
+                }));
+            }
+        }
+        let idx = match existing {
+            Some(i) => i,
+            None => {
+                self.methods.push(MethodAccum {
+                    name: method.to_string(),
+                    horizon,
+                    keys: Vec::new(),
+                    means: Vec::new(),
+                    sum: vec![[0.0; 3]; horizon],
+                    sum_sq: vec![[0.0; 3]; horizon],
+                    reliability: has_sigma.then(|| vec![ReliabilityCounts::new(&self.cfg.reliability_levels); horizon]),
+                });
+                self.methods.len() - 1
+            }
+        };
+        let m = &mut self.methods[idx];
+        m.keys.reserve(samples.len());
+        m.means.reserve(samples.len());
+        let inv_h = 1.0 / horizon as f64;
+        for (s, p) in samples.iter().zip(predictions) {
+            let mut acc = [0.0; 3];
+            for h in 0..horizon {
+                let e = step_errors(p.points[h], s.future[h], s.future_headings[h]);
+                let v = [e.displacement, e.along_track, e.cross_track];
+                for k in 0..3 {
+                    acc[k] += v[k];
+                    m.sum[h][k] += v[k];
+                    m.sum_sq[h][k] += v[k] * v[k];
+                }
+                if let (Some(rel), Some(sig)) = (m.reliability.as_mut(), p.sigma.as_ref()) {
+                    rel[h].add(e.displacement, sig[h]);
+                }
+            }
+            m.keys.push((s.actor, s.step));
+            m.means.push(acc.map(|a| a * inv_h));
+        }
+        Ok(())
+    }
+
+    /// The reliability diagram of `method` at horizon step `horizon_step` (1-based), when the method
+    /// predicts σ̂ and the step exists.
+    pub fn reliability(&self, method: &str, horizon_step: usize) -> Option<ReliabilityDiagram> {
+        let m = self.find(method)?;
+        let rel = m.reliability.as_ref()?;
+        (horizon_step >= 1).then(|| rel.get(horizon_step - 1)).flatten().map(|c| c.diagram(horizon_step, self.cfg.dt))
+    }
+
+    /// Paired bootstrap of the difference `a − b` of the horizon-averaged errors over the same samples
+    /// (both methods must have been evaluated on the same samples in the same order).
+    pub fn paired_difference(&self, a: &str, b: &str) -> Result<PairedDifference, MetricsError> {
+        let ma = self.find(a).ok_or_else(|| MetricsError::Mismatch(format!("unknown method `{a}`")))?;
+        let mb = self.find(b).ok_or_else(|| MetricsError::Mismatch(format!("unknown method `{b}`")))?;
+        if ma.keys != mb.keys {
+            return Err(MetricsError::Mismatch(format!(
+                "methods `{a}` ({} samples) and `{b}` ({} samples) were not evaluated on the same samples in the same order",
+                ma.keys.len(),
+                mb.keys.len()
+            )));
+        }
+        let n = ma.means.len();
+        let ci = bootstrap_means::<3>(n, |i| std::array::from_fn(|k| ma.means[i][k] - mb.means[i][k]), &self.cfg.bootstrap)
+            .ok_or_else(|| MetricsError::Mismatch(format!("methods `{a}` and `{b}` have no samples")))?;
+        Ok(PairedDifference { a: a.into(), b: b.into(), samples: n, displacement: ci[0], along_track: ci[1], cross_track: ci[2] })
+    }
+
+    /// The per-method summary (Table 1 numbers with bootstrap intervals, per-horizon curves with
+    /// normal intervals, reliability) and paired differences for every pair of methods evaluated on
+    /// the same samples.
+    pub fn report(&self) -> Result<MetricsReport, MetricsError> {
+        let conf = self.cfg.bootstrap.confidence;
+        let mut methods = Vec::with_capacity(self.methods.len());
+        for m in &self.methods {
+            let n = m.means.len();
+            let ci = bootstrap_means::<3>(n, |i| m.means[i], &self.cfg.bootstrap)
+                .ok_or_else(|| MetricsError::Mismatch(format!("method `{}` has no samples", m.name)))?;
+            let per_horizon = (0..m.horizon)
+                .map(|h| {
+                    let iv = |k: usize| {
+                        normal_interval(m.sum[h][k], m.sum_sq[h][k], n, conf).unwrap_or(Interval { mean: 0.0, lo: 0.0, hi: 0.0 })
+                    };
+                    HorizonMetrics {
+                        step: h + 1,
+                        horizon_s: (h + 1) as f64 * self.cfg.dt,
+                        displacement: iv(0),
+                        along_track: iv(1),
+                        cross_track: iv(2),
+                    }
+                })
+                .collect();
+            let (reliability, calibration_error_per_step) = match &m.reliability {
+                Some(rel) => {
+                    let diagrams: Vec<ReliabilityDiagram> = rel.iter().enumerate().map(|(h, c)| c.diagram(h + 1, self.cfg.dt)).collect();
+                    let per_step: Vec<f64> = diagrams.iter().map(ReliabilityDiagram::calibration_error).collect();
+                    let chosen = diagrams.into_iter().filter(|d| self.cfg.reliability_horizons.contains(&d.horizon_step)).collect();
+                    (chosen, per_step)
+                }
+                None => (Vec::new(), Vec::new()),
+            };
+            let calibration_error = (!calibration_error_per_step.is_empty())
+                .then(|| calibration_error_per_step.iter().sum::<f64>() / calibration_error_per_step.len() as f64);
+            methods.push(MethodMetrics {
+                name: m.name.clone(),
+                samples: n,
+                horizon: m.horizon,
+                displacement: ci[0],
+                along_track: ci[1],
+                cross_track: ci[2],
+                per_horizon,
+                reliability,
+                calibration_error,
+                calibration_error_per_step,
+            });
+        }
+        let mut paired = Vec::new();
+        for (i, a) in self.methods.iter().enumerate() {
+            for b in &self.methods[i + 1..] {
+                if a.keys == b.keys {
+                    paired.push(self.paired_difference(&a.name, &b.name)?);
+                }
+            }
+        }
+        Ok(MetricsReport { config: self.cfg.clone(), methods, paired })
+    }
+}
+
+/// Errors at one horizon step, mean over samples with a normal-approximation interval (Fig. 6).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct HorizonMetrics {
+    /// Horizon step h (1-based).
+    pub step: usize,
+    /// h·dt, seconds.
+    pub horizon_s: f64,
+    /// Displacement error, metres.
+    pub displacement: Interval,
+    /// |Along-track error|, metres.
+    pub along_track: Interval,
+    /// |Cross-track error|, metres.
+    pub cross_track: Interval,
+}
+
+/// One method's results.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MethodMetrics {
+    /// Display name.
+    pub name: String,
+    /// Number of samples.
+    pub samples: usize,
+    /// Horizon H.
+    pub horizon: usize,
+    /// Table 1 "Displacement": mean over samples of the horizon-averaged d, metres, bootstrap interval.
+    pub displacement: Interval,
+    /// Table 1 "Along-track", metres.
+    pub along_track: Interval,
+    /// Table 1 "Cross-track", metres.
+    pub cross_track: Interval,
+    /// Per horizon step (Fig. 6).
+    pub per_horizon: Vec<HorizonMetrics>,
+    /// Reliability diagrams at [`EvalConfig::reliability_horizons`] (empty without σ̂).
+    pub reliability: Vec<ReliabilityDiagram>,
+    /// Calibration error averaged over every horizon step (None without σ̂).
+    pub calibration_error: Option<f64>,
+    /// Calibration error per horizon step (empty without σ̂).
+    pub calibration_error_per_step: Vec<f64>,
+}
+
+impl MethodMetrics {
+    /// The Table 1 number for one measure.
+    pub fn table_value(&self, kind: crate::ErrorKind) -> Interval {
+        match kind {
+            crate::ErrorKind::Displacement => self.displacement,
+            crate::ErrorKind::AlongTrack => self.along_track,
+            crate::ErrorKind::CrossTrack => self.cross_track,
+        }
+    }
+}
+
+/// Paired-bootstrap difference `a − b` of the horizon-averaged errors, metres (negative: `a` is better).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PairedDifference {
+    /// First method.
+    pub a: String,
+    /// Second method.
+    pub b: String,
+    /// Number of shared samples.
+    pub samples: usize,
+    /// Displacement difference.
+    pub displacement: Interval,
+    /// Along-track difference.
+    pub along_track: Interval,
+    /// Cross-track difference.
+    pub cross_track: Interval,
+}
+
+/// Everything `metrics.json` holds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MetricsReport {
+    /// The settings used.
+    pub config: EvalConfig,
+    /// Per method, in evaluation order.
+    pub methods: Vec<MethodMetrics>,
+    /// Paired differences for every pair of methods evaluated on the same samples.
+    pub paired: Vec<PairedDifference>,
+}
+
+impl MetricsReport {
+    /// The method named `name`.
+    pub fn method(&self, name: &str) -> Option<&MethodMetrics> {
+        self.methods.iter().find(|m| m.name == name)
+    }
+
+    /// Writes pretty JSON atomically (temp file + rename); errors name the file.
+    pub fn write_json(&self, path: &Path) -> Result<(), MetricsError> {
+        let json = serde_json::to_vec_pretty(self).map_err(|source| MetricsError::Json { path: path.to_path_buf(), source })?;
+        write_atomic(path, &json)
+    }
+
+    /// Reads a report written by [`MetricsReport::write_json`]; errors name the file.
+    pub fn read_json(path: &Path) -> Result<Self, MetricsError> {
+        let bytes = std::fs::read(path).map_err(|source| MetricsError::Io { path: path.to_path_buf(), source })?;
+        serde_json::from_slice(&bytes).map_err(|source| MetricsError::Json { path: path.to_path_buf(), source })
+    }
+
+    /// Table 1 as a markdown table: per method, the three horizon-averaged errors with intervals.
+    pub fn table_markdown(&self) -> String {
+        let pct = (self.config.bootstrap.confidence * 100.0).round();
+        let mut s = format!(
+            "Mean over samples of the horizon-averaged error, with {pct}% bootstrap intervals ({} resamples).\n\n\
+             | Method | Samples | Displacement [m] | Along-track [m] | Cross-track [m] |\n|---|---:|---:|---:|---:|\n",
+            self.config.bootstrap.resamples
+        );
+        let f = |i: &Interval| format!("{:.3} [{:.3}, {:.3}]", i.mean, i.lo, i.hi);
+        for m in &self.methods {
+            s.push_str(&format!(
+                "| {} | {} | {} | {} | {} |\n",
+                m.name,
+                m.samples,
+                f(&m.displacement),
+                f(&m.along_track),
+                f(&m.cross_track)
+            ));
+        }
+        s
+    }
+}
