@@ -57,9 +57,5 @@ pub enum SceneError {
 
 /// Checks that `value` is finite, naming `record` and `field` otherwise.
 pub(crate) fn finite(record: impl FnOnce() -> String, field: &'static str, value: f64) -> Result<(), SceneError> {
-    if value.is_finite() {
-        Ok(())
-    } else {
-        Err(SceneError::NonFinite { record: record(), field, value })
-    }
+    if value.is_finite() { Ok(()) } else { Err(SceneError::NonFinite { record: record(), field, value }) }
 }

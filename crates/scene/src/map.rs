@@ -208,9 +208,7 @@ impl Map {
 
     /// Elements whose bounds intersect the axis-aligned box `lo`–`hi` (coarse: bounds only).
     pub fn query_aabb(&self, lo: DVec2, hi: DVec2) -> impl Iterator<Item = MapElement> + '_ {
-        self.index
-            .locate_in_envelope_intersecting(&AABB::from_corners([lo.x, lo.y], [hi.x, hi.y]))
-            .map(|e| e.data)
+        self.index.locate_in_envelope_intersecting(&AABB::from_corners([lo.x, lo.y], [hi.x, hi.y])).map(|e| e.data)
     }
 
     /// Elements whose bounds intersect the oriented rectangle's bounds, sorted by element for a
@@ -251,9 +249,7 @@ impl Map {
                 MapElement::Crosswalk(i) => polygon_near(&self.crosswalks[i], p, r),
                 MapElement::Lane(i) => {
                     let l = &self.lanes[i];
-                    [&l.centerline, &l.left_boundary, &l.right_boundary]
-                        .iter()
-                        .any(|pl| !pl.is_empty() && polyline_distance(p, pl) <= r)
+                    [&l.centerline, &l.left_boundary, &l.right_boundary].iter().any(|pl| !pl.is_empty() && polyline_distance(p, pl) <= r)
                 }
                 MapElement::Line(i) => polyline_distance(p, &self.lines[i].points) <= r,
             })
@@ -328,6 +324,7 @@ fn polygon_near(poly: &Polygon, p: DVec2, r: f64) -> bool {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 
@@ -360,7 +357,8 @@ mod tests {
         assert_eq!(near.len(), 1);
         assert_eq!(near[0].0, 0);
         assert!((near[0].1 - 3.0).abs() < 1e-12);
-        let rect = OrientedRect { center: DVec2::new(50.0, 45.0), heading: 0.3, half_length: 10.0, half_width: 2.0 };
+        // Bounds reach y = 45 + 10 sin 0.3 + 4 cos 0.3 ≈ 51.8 (past lane 2 at y = 50), down to ≈ 38.2.
+        let rect = OrientedRect { center: DVec2::new(50.0, 45.0), heading: 0.3, half_length: 10.0, half_width: 4.0 };
         assert_eq!(map.query_rect(&rect), vec![MapElement::Lane(1)]);
         assert!(map.query_radius(DVec2::new(50.0, 25.0), 5.0).is_empty());
     }

@@ -111,7 +111,8 @@ pub fn extract_samples_with_stats(scene: &Scene, cfg: &SampleConfig) -> Result<(
     let (k, h) = (cfg.history, cfg.horizon);
     let mut out = Vec::new();
     let mut stats = SampleStats::default();
-    if scene.grid.len < k + h {
+    // A window spans K + H steps; none fit when that exceeds the grid (or overflows `usize`).
+    if k.checked_add(h).is_none_or(|n| scene.grid.len < n) {
         return Ok((out, stats));
     }
     let r2 = cfg.static_max_displacement * cfg.static_max_displacement;

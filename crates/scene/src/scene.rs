@@ -84,7 +84,11 @@ impl Scene {
             return Err(SceneError::NonFinite { record: format!("scene {}", self.id), field: "grid.t0", value: g.t0 });
         }
         if !(g.dt.is_finite() && g.dt > 0.0) {
-            return Err(SceneError::Invalid { record: format!("scene {}", self.id), field: "grid.dt", reason: format!("{} s is not a positive step", g.dt) });
+            return Err(SceneError::Invalid {
+                record: format!("scene {}", self.id),
+                field: "grid.dt",
+                reason: format!("{} s is not a positive step", g.dt),
+            });
         }
         let mut ids = HashSet::with_capacity(self.tracks.len());
         for tr in &self.tracks {

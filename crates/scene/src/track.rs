@@ -131,13 +131,15 @@ impl Track {
     }
 
     /// One past the last grid step this track covers.
+    /// (Saturating: a `first_step` so large that the sum overflows reports `usize::MAX`, which no grid
+    /// holds, so [`crate::Scene::validate`] rejects the track instead of wrapping around.)
     pub fn end_step(&self) -> usize {
-        self.first_step + self.states.len()
+        self.first_step.saturating_add(self.states.len())
     }
 
     /// Iterates `(step, state)` over the present states in time order.
     pub fn iter(&self) -> impl Iterator<Item = (usize, &TrackedState)> + '_ {
-        self.states.iter().enumerate().filter_map(move |(k, s)| s.as_ref().map(|s| (self.first_step + k, s)))
+        self.states.iter().enumerate().filter_map(move |(k, s)| s.as_ref().map(|s| (self.first_step.saturating_add(k), s)))
     }
 
     /// Number of present (non-gap) states.
