@@ -103,7 +103,7 @@ fn city_queries_equal_brute_force() {
     let mut hits = [0usize; 3];
     for q in 0..300 {
         let p = DVec2::new(rng.next() * 5200.0 - 100.0, rng.next() * 5200.0 - 100.0);
-        // Raster-window-sized boxes (the paper's 40 m × 30 m field of view) and some larger ones.
+        // Raster-window-sized boxes (the paper's 30 m × 30 m field of view is 15 m half-extents) and some larger ones.
         let scale = if q % 10 == 0 { 8.0 } else { 1.0 };
         let rect = OrientedRect {
             center: p,
