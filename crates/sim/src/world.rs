@@ -1,0 +1,261 @@
+//! Scene generation: map → traffic → detector → UKF tracker → [`Scene`].
+
+use std::sync::Arc;
+
+use actorcast_scene::{ActorClass, Map, Scene, SceneMeta, TimeGrid, Track, TrackedState};
+use actorcast_tracking::{Detection, UkfConfig, filter_detections};
+use glam::DVec2;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::config::{ObserverKind, SimConfig, SimError};
+use crate::network::{self, Network, Role};
+use crate::traffic::{Traffic, TrueRec};
+
+/// Offset added to a vehicle id for each re-acquisition of its track (a new tracker id).
+pub const TRACK_ID_STRIDE: u64 = 1_000_000;
+
+/// Per-scene traffic counters (over the recorded window).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct SceneStats {
+    /// Vehicles that moved in the window (not parked).
+    pub moving_vehicles: usize,
+    /// Parked vehicles.
+    pub parked_vehicles: usize,
+    /// Distance driven by all vehicles in the window, km.
+    pub vehicle_km: f64,
+    /// Lane changes started in the window.
+    pub lane_changes: usize,
+    /// Transitions from moving to stopped (< 0.3 m/s) in the window.
+    pub stops: usize,
+    /// Intersection manoeuvres started in the window: straight, left, right.
+    pub turns: [usize; 3],
+    /// Vehicles entering from driveways in the window (off-street entries).
+    pub driveway_entries: usize,
+    /// Temporary in-lane stops (double parking) started in the window.
+    pub temporary_stops: usize,
+    /// Sum and count of bumper gaps to the leader (when one is within 60 m), m, sampled at 10 Hz.
+    pub gap_sum: f64,
+    /// Number of gap samples.
+    pub gap_count: usize,
+    /// Street lane length of the map, km.
+    pub lane_km: f64,
+}
+
+/// One generated scene: what the models see (tracked states) and the truth behind it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SimScene {
+    /// The scene as a consumer sees it: every vehicle's track is the UKF output on noisy box
+    /// detections (§4 Data: "We ran a state-of-the-art detector and Unscented KF (UKF) tracker …
+    /// to produce a set of tracked vehicle detections"). As in the paper, training labels (the
+    /// future positions of [`actorcast_scene::Sample`]) are therefore *tracked* positions. The
+    /// observer's own track (`meta.sdc_track`) is its true state (ego localisation). A vehicle that
+    /// leaves the sensor range and returns gets a new track id `vehicle + k·TRACK_ID_STRIDE`.
+    pub scene: Scene,
+    /// True states of every vehicle on the map (ids = vehicle ids), on the same grid.
+    pub truth: Vec<Track>,
+    /// Traffic counters of the window.
+    pub stats: SceneStats,
+}
+
+/// The built-in traffic world: a configuration and a seed; scenes are generated on demand, each
+/// from its own ChaCha8 stream `(seed, scene index)`, so the output is identical for any thread count.
+#[derive(Debug, Clone)]
+pub struct World {
+    config: SimConfig,
+    seed: u64,
+}
+
+/// The true states of one simulated scene, before observation.
+pub(crate) struct TruthRun {
+    pub net: Network,
+    pub vehicles: Vec<(u64, bool, bool, usize, Vec<TrueRec>, f64, f64)>,
+    pub stats: SceneStats,
+    pub ego: Option<u64>,
+}
+
+impl World {
+    /// Validates the config.
+    pub fn new(config: SimConfig, seed: u64) -> Result<Self, SimError> {
+        config.validate()?;
+        Ok(Self { config, seed })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &SimConfig {
+        &self.config
+    }
+
+    /// Generates all `config.scenes` scenes in parallel (rayon), in scene order.
+    pub fn generate(config: &SimConfig, seed: u64) -> Result<Vec<SimScene>, SimError> {
+        let w = World::new(config.clone(), seed)?;
+        (0..config.scenes).into_par_iter().map(|i| w.scene(i)).collect()
+    }
+
+    /// The map of scene `index` (scenes `k·scenes_per_map …` share one).
+    pub fn map(&self, index: usize) -> Result<Arc<Map>, SimError> {
+        Ok(self.network(index / self.config.scenes_per_map)?.map)
+    }
+
+    fn network(&self, group: usize) -> Result<Network, SimError> {
+        let mut rng = ChaCha8Rng::seed_from_u64(self.seed);
+        rng.set_stream(((group as u64) << 1) | 1);
+        network::generate(&self.config.map, &mut rng).map_err(SimError::Map)
+    }
+
+    /// Simulates scene `index`'s traffic (no observation): the throughput-relevant part.
+    pub(crate) fn simulate(&self, index: usize) -> Result<TruthRun, SimError> {
+        let net = self.network(index / self.config.scenes_per_map)?;
+        let mut rng = ChaCha8Rng::seed_from_u64(self.seed);
+        rng.set_stream((index as u64) << 1);
+        let warm = (self.config.traffic.warmup_seconds * 10.0).round() as usize;
+        let steps = self.config.steps();
+        let (vehicles, stats, ego) = {
+            let mut tr = Traffic::new(&net, &self.config.traffic, &mut rng);
+            tr.record_from = warm;
+            for _ in 0..warm + steps {
+                tr.step_once(&mut rng);
+            }
+            let mut stats = tr.stats;
+            stats.lane_km = net.lane_km;
+            let ego = tr.vehs.iter().find(|v| v.ego).map(|v| v.id);
+            let vehicles: Vec<_> = tr
+                .vehs
+                .into_iter()
+                .filter_map(|v| {
+                    // trace[k] is the state after step first_step + k, i.e. at grid step first_step + k + 1.
+                    let first = v.first_step + 1;
+                    let end = first + v.trace.len();
+                    if end <= warm || first >= warm + steps {
+                        return None;
+                    }
+                    let lo = warm.max(first);
+                    let hi = (warm + steps).min(end);
+                    let tr: Vec<TrueRec> = v.trace[lo - first..hi - first].to_vec();
+                    Some((v.id, v.parked, v.ego, lo - warm, tr, v.len, v.wid))
+                })
+                .collect();
+            (vehicles, stats, ego)
+        };
+        Ok(TruthRun { net, vehicles, stats, ego })
+    }
+
+    /// Generates scene `index`.
+    pub fn scene(&self, index: usize) -> Result<SimScene, SimError> {
+        let run = self.simulate(index)?;
+        let cfg = &self.config;
+        let steps = cfg.steps();
+        let grid = TimeGrid::hz10(0.0, steps);
+        let mut rng = ChaCha8Rng::seed_from_u64(self.seed ^ 0x5EED_0B5E_2FED);
+        rng.set_stream(index as u64);
+        let truth: Vec<Track> = run
+            .vehicles
+            .iter()
+            .map(|(id, _, _, first, tr, len, wid)| Track {
+                id: *id,
+                class: ActorClass::Vehicle,
+                first_step: *first,
+                states: tr.iter().enumerate().map(|(k, r)| Some(true_state(r, grid.time(first + k), *len, *wid))).collect(),
+            })
+            .collect();
+        // Observer position per step.
+        let ego_track = run.ego.and_then(|e| truth.iter().find(|t| t.id == e));
+        let observer: Vec<DVec2> = (0..steps)
+            .map(|k| match (cfg.sensor.observer, ego_track) {
+                (ObserverKind::Vehicle, Some(t)) => t.state_at(k).map_or(run.net.center, |s| s.position),
+                _ => run.net.center,
+            })
+            .collect();
+        let s = &cfg.sensor;
+        let ukf = UkfConfig {
+            position_sigma: s.position_sigma.max(0.02),
+            heading_sigma: s.heading_sigma.max(0.005),
+            speed_sigma: s.speed_sigma.map(|v| v.max(0.05)),
+            ..UkfConfig::default()
+        };
+        let normal = |sd: f64| Normal::new(0.0, sd.max(1e-12)).map_err(|e| SimError::Map(e.to_string()));
+        let (np, nh, ns) = (normal(s.position_sigma)?, normal(s.heading_sigma)?, normal(s.size_sigma)?);
+        let nv = normal(s.speed_sigma.unwrap_or(0.0))?;
+        let mut tracks = Vec::new();
+        let is_ego = |id: u64| cfg.sensor.observer == ObserverKind::Vehicle && Some(id) == run.ego;
+        for tr in &truth {
+            if is_ego(tr.id) {
+                tracks.push(tr.clone());
+                continue;
+            }
+            // Visibility runs.
+            let mut k = tr.first_step;
+            let mut reacq = 0u64;
+            while k < tr.end_step() {
+                let in_range = |k: usize| tr.state_at(k).is_some_and(|st| st.position.distance(observer[k]) <= s.range);
+                if !in_range(k) {
+                    k += 1;
+                    continue;
+                }
+                let start = k;
+                while k < tr.end_step() && in_range(k) {
+                    k += 1;
+                }
+                let dets: Vec<Option<Detection>> = (start..k)
+                    .map(|j| {
+                        let st = tr.state_at(j)?;
+                        if rng.random::<f64>() < s.miss_rate {
+                            return None;
+                        }
+                        Some(Detection {
+                            t: grid.time(j),
+                            position: st.position + DVec2::new(np.sample(&mut rng), np.sample(&mut rng)),
+                            heading: st.heading + nh.sample(&mut rng),
+                            length: (st.length + ns.sample(&mut rng)).max(0.5),
+                            width: (st.width + ns.sample(&mut rng)).max(0.3),
+                            speed: s.speed_sigma.map(|_| st.speed() + nv.sample(&mut rng)),
+                        })
+                    })
+                    .collect();
+                let filtered = filter_detections(&dets, grid.time(start), grid.dt, &ukf)
+                    .map_err(|e| SimError::Tracking { scene: index, vehicle: tr.id, reason: e.to_string() })?;
+                let Some(lo) = filtered.iter().position(Option::is_some) else { continue };
+                let hi = filtered.iter().rposition(Option::is_some).map_or(lo, |x| x + 1);
+                tracks.push(Track { id: tr.id + reacq * TRACK_ID_STRIDE, class: ActorClass::Vehicle, first_step: start + lo, states: filtered[lo..hi].to_vec() });
+                reacq += 1;
+            }
+        }
+        let meta = SceneMeta {
+            source: "sim".into(),
+            sdc_track: if cfg.sensor.observer == ObserverKind::Vehicle { run.ego } else { None },
+            tracks_to_predict: Vec::new(),
+            current_step: None,
+        };
+        let scene = Scene::new(format!("sim-{:016x}-{index:05}", self.seed), run.net.map.clone(), tracks, grid, meta)
+            .map_err(|e| SimError::Scene { scene: index, source: e })?;
+        let mut stats = run.stats;
+        stats.parked_vehicles = run.vehicles.iter().filter(|v| v.1).count();
+        stats.moving_vehicles = run.vehicles.len() - stats.parked_vehicles;
+        Ok(SimScene { scene, truth, stats })
+    }
+}
+
+/// A true state in the scene model's terms (velocity / acceleration vectors of the box centre).
+fn true_state(r: &TrueRec, t: f64, length: f64, width: f64) -> TrackedState {
+    let f = DVec2::from_angle(r.heading);
+    TrackedState {
+        t,
+        position: r.pos,
+        velocity: f * r.v,
+        acceleration: f * r.a + f.perp() * (r.v * r.yaw_rate),
+        heading: actorcast_scene::normalize_angle(r.heading),
+        yaw_rate: r.yaw_rate,
+        length,
+        width,
+        covariance: None,
+    }
+}
+
+/// Whether lane `l` of a network is a driveway or a driveway link (for off-road checks).
+#[allow(dead_code)]
+pub(crate) fn is_offstreet(net: &Network, l: usize) -> bool {
+    matches!(net.lanes[l].role, Role::Driveway { .. } | Role::DrivewayLink { .. })
+}
