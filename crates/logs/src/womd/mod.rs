@@ -299,10 +299,10 @@ fn convert_tracks(sc: &proto::Scenario, grid: &TimeGrid, path: &Path, rec: &str)
 }
 
 /// A valid raw state: position, velocity, heading, length, width.
-type RawState = (DVec2, DVec2, f64, f64, f64);
+pub(crate) type RawState = (DVec2, DVec2, f64, f64, f64);
 
 /// Central (or one-sided) finite differences of velocity and unwrapped heading over valid neighbours.
-fn derivatives(raw: &[Option<RawState>], grid: &TimeGrid, k: usize) -> (DVec2, f64) {
+pub(crate) fn derivatives(raw: &[Option<RawState>], grid: &TimeGrid, k: usize) -> (DVec2, f64) {
     let prev = k.checked_sub(1).and_then(|j| raw[j].map(|s| (j, s)));
     let next = raw.get(k + 1).copied().flatten().map(|s| (k + 1, s));
     let cur = raw[k].map(|s| (k, s));
@@ -486,7 +486,7 @@ fn boundary(
     out
 }
 
-fn median_distance(centerline: &[DVec2], line: &[DVec2]) -> Option<f64> {
+pub(crate) fn median_distance(centerline: &[DVec2], line: &[DVec2]) -> Option<f64> {
     if line.is_empty() {
         return None;
     }
