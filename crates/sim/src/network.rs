@@ -56,6 +56,8 @@ pub(crate) struct SimLane {
     pub end: EndControl,
     /// Connectors at the same node whose paths come too close to share the intersection.
     pub conflicts: Vec<usize>,
+    /// Connectors too close to share the intersection with a truck or bus (wider swept path).
+    pub conflicts_wide: Vec<usize>,
     pub left_boundary: Vec<DVec2>,
     pub right_boundary: Vec<DVec2>,
 }
@@ -156,9 +158,10 @@ struct Edge {
     stub: bool,
 }
 
-const CURB_RADIUS: f64 = 3.0;
+const CURB_RADIUS: f64 = 5.0;
 const CROSSWALK: f64 = 3.5;
 const PARK_W: f64 = 2.5;
+const STOP_SETBACK: f64 = 3.0;
 
 fn lanes_choice(rng: &mut ChaCha8Rng, cfg: &MapConfig) -> usize {
     let (lo, hi) = (cfg.lanes_min as usize, cfg.lanes_max as usize);
@@ -226,7 +229,7 @@ pub(crate) fn generate(cfg: &MapConfig, rng: &mut ChaCha8Rng) -> Result<Network,
     let col_limit: Vec<f64> = (0..=bx).map(|_| limit_choice(rng, cfg)).collect();
     let row_limit: Vec<f64> = (0..=by).map(|_| limit_choice(rng, cfg)).collect();
     let mut edges: Vec<Edge> = Vec::new();
-    let mut park = |rng: &mut ChaCha8Rng| [rng.random::<f64>() < cfg.parking_share, rng.random::<f64>() < cfg.parking_share];
+    let park = |rng: &mut ChaCha8Rng| [rng.random::<f64>() < cfg.parking_share, rng.random::<f64>() < cfg.parking_share];
     for j in 0..=by {
         for i in 0..=bx {
             if i < bx {
@@ -387,11 +390,13 @@ pub(crate) fn generate(cfg: &MapConfig, rng: &mut ChaCha8Rng) -> Result<Network,
     for (k, e) in edges.iter().enumerate() {
         let r = &refs[k];
         let (s0, s1) = (trims[k][0], r.len - trims[k][1]);
-        if s1 - s0 < 10.0 {
+        if s1 - s0 < 20.0 {
             return Err(format!("street {k} is too short ({:.1} m between intersections)", s1 - s0));
         }
         // Cuts in ref stations per direction (0: a→b, 1: b→a).
-        let mut cuts: [Vec<f64>; 2] = [vec![s0, s1], vec![s0, s1]];
+        // Stop lines are set back from the intersection so turning vehicles clear waiting ones.
+        let sb = |v: usize| if is_stub(v) { 0.0 } else { STOP_SETBACK };
+        let mut cuts: [Vec<f64>; 2] = [vec![s0, s1 - sb(e.b)], vec![s0 + sb(e.a), s1]];
         for &(s, side) in &dw_plan[k] {
             // side 0: driveway right of a→b; near dir 0 joins at s + NEAR_T, far dir 1 at s − FAR_T.
             if side == 0 {
@@ -447,6 +452,7 @@ pub(crate) fn generate(cfg: &MapConfig, rng: &mut ChaCha8Rng) -> Result<Network,
                         limit: e.limit,
                         end: EndControl::Free,
                         conflicts: vec![],
+                        conflicts_wide: vec![],
                         left_boundary: lb,
                         right_boundary: rb,
                     });
@@ -501,7 +507,11 @@ pub(crate) fn generate(cfg: &MapConfig, rng: &mut ChaCha8Rng) -> Result<Network,
             let (c0, c1) = (s + toward * 0.7, s + toward * (0.7 + CROSSWALK - 0.8));
             crosswalks.push(Polygon::new(vec![offset(r, c0, -hr), offset(r, c1, -hr), offset(r, c1, hl), offset(r, c0, hl)]));
             // Stop line across the incoming direction (a→b ends at b: right half; b→a ends at a: left half).
-            let pts = if end == 1 { vec![offset(r, s, 0.0), offset(r, s, -(e.n as f64) * w)] } else { vec![offset(r, s, 0.0), offset(r, s, e.n as f64 * w)] };
+            let pts = if end == 1 {
+                vec![offset(r, s - STOP_SETBACK, 0.0), offset(r, s - STOP_SETBACK, -(e.n as f64) * w)]
+            } else {
+                vec![offset(r, s + STOP_SETBACK, 0.0), offset(r, s + STOP_SETBACK, e.n as f64 * w)]
+            };
             lines.push(MapLine { kind: LineKind::StopLine, points: pts });
         }
         // Curb parking spots.
@@ -510,9 +520,9 @@ pub(crate) fn generate(cfg: &MapConfig, rng: &mut ChaCha8Rng) -> Result<Network,
                 continue;
             }
             let o = if side == 0 { -(e.n as f64 * w + 0.5 * PARK_W) } else { e.n as f64 * w + 0.5 * PARK_W };
-            let mut s = s0 + 4.0;
-            while s + 4.0 < s1 {
-                let near_dw = dw_plan[k].iter().any(|&(t, sd)| sd == side && (t - s).abs() < 9.0);
+            let mut s = s0 + 10.0;
+            while s + 10.0 < s1 {
+                let near_dw = dw_plan[k].iter().any(|&(t, sd)| sd == side && (t - s).abs() < 12.0);
                 if !near_dw {
                     let h = r.tangent_at(s);
                     let heading = if side == 0 { h.y.atan2(h.x) } else { (-h.y).atan2(-h.x) };
@@ -552,6 +562,7 @@ pub(crate) fn generate(cfg: &MapConfig, rng: &mut ChaCha8Rng) -> Result<Network,
                 limit: 4.0,
                 end: EndControl::Driveway(driveways.len()),
                 conflicts: vec![],
+                conflicts_wide: vec![],
                 left_boundary: d_pts.iter().map(|p| *p + dw_dir.perp() * 1.8).collect(),
                 right_boundary: d_pts.iter().map(|p| *p - dw_dir.perp() * 1.8).collect(),
             });
@@ -560,7 +571,7 @@ pub(crate) fn generate(cfg: &MapConfig, rng: &mut ChaCha8Rng) -> Result<Network,
             for (dir, target_idx, cross_lanes) in [(near, dirs[near].n - 1, vec![]), (far, 0usize, (0..dirs[near].n).collect::<Vec<_>>())] {
                 // Target section: the first section whose start is at the join station.
                 let join = if dir == near { if side == 0 { s + NEAR_T } else { s - NEAR_T } } else if side == 0 { s - FAR_T } else { s + FAR_T };
-                let target_point = offset(r, join, if (dir == edge_dirs[k][0]) { -1.0 } else { 1.0 } * (target_idx as f64 + 0.5) * w);
+                let target_point = offset(r, join, if dir == edge_dirs[k][0] { -1.0 } else { 1.0 } * (target_idx as f64 + 0.5) * w);
                 let Some(target) = dirs[dir].sections.iter().map(|sec| sec[target_idx]).find(|&l| lanes[l].path.pts[0].distance(target_point) < 1.0)
                 else {
                     continue;
@@ -592,6 +603,7 @@ pub(crate) fn generate(cfg: &MapConfig, rng: &mut ChaCha8Rng) -> Result<Network,
                     limit: 6.0,
                     end: EndControl::Free,
                     conflicts: vec![],
+                conflicts_wide: vec![],
                     left_boundary: lb,
                     right_boundary: rb,
                 });
@@ -718,6 +730,7 @@ pub(crate) fn generate(cfg: &MapConfig, rng: &mut ChaCha8Rng) -> Result<Network,
                         limit: lanes[from].limit.min(lanes[to].limit),
                         end: EndControl::Free,
                         conflicts: vec![],
+                        conflicts_wide: vec![],
                         left_boundary: lb,
                         right_boundary: rb,
                     });
@@ -740,9 +753,14 @@ pub(crate) fn generate(cfg: &MapConfig, rng: &mut ChaCha8Rng) -> Result<Network,
     for conns in &connectors_at {
         for (x, &a) in conns.iter().enumerate() {
             for &b in &conns[x + 1..] {
-                if min_vertex_distance(&lanes[a].path.pts, &lanes[b].path.pts) < 3.4 {
+                let d = min_vertex_distance(&lanes[a].path.pts, &lanes[b].path.pts);
+                if d < 3.4 {
                     lanes[a].conflicts.push(b);
                     lanes[b].conflicts.push(a);
+                }
+                if d < 5.5 {
+                    lanes[a].conflicts_wide.push(b);
+                    lanes[b].conflicts_wide.push(a);
                 }
             }
         }

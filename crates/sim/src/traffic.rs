@@ -18,7 +18,7 @@ const A_MIN: f64 = -4.0;
 /// Jerk limits, m/s³.
 const JERK_UP: f64 = 5.0;
 const JERK_DOWN: f64 = 10.0;
-const MAX_STEER: f64 = 0.6;
+const MAX_STEER: f64 = 0.7;
 const STEER_RATE: f64 = 0.8;
 /// Comfortable deceleration used for curve and stop-line planning, m/s².
 const B_PLAN: f64 = 1.6;
@@ -61,6 +61,12 @@ struct Hazard {
     until: Option<f64>,
 }
 
+impl Veh {
+    fn is_heavy(&self) -> bool {
+        matches!(self.body, Body::Truck | Body::Bus)
+    }
+}
+
 pub(crate) struct Veh {
     pub id: u64,
     pub body: Body,
@@ -74,6 +80,8 @@ pub(crate) struct Veh {
     steer: f64,
     pub lane: usize,
     pub s: f64,
+    /// Lateral offset of the box centre from the current lane's centerline, m (left positive).
+    lat: f64,
     prev: Option<usize>,
     lc: Option<LaneChange>,
     // driver
@@ -125,6 +133,7 @@ pub(crate) struct Traffic<'n> {
     occ: Vec<Vec<(f64, u32)>>,
     touched: Vec<usize>,
     reserved: Vec<u16>,
+    reserved_heavy: Vec<u16>,
     entry_next: Vec<f64>,
     dw_next: Vec<f64>,
     pub t: f64,
@@ -160,6 +169,7 @@ impl<'n> Traffic<'n> {
             occ: vec![Vec::new(); n],
             touched: Vec::new(),
             reserved: vec![0; n],
+            reserved_heavy: vec![0; n],
             entry_next: Vec::new(),
             dw_next: Vec::new(),
             t: 0.0,
@@ -221,6 +231,7 @@ impl<'n> Traffic<'n> {
             steer: 0.0,
             lane,
             s,
+            lat: 0.0,
             prev: None,
             lc: None,
             v_fac: if heavy { v_fac.min(1.0) * 0.92 } else { v_fac },
@@ -343,11 +354,12 @@ impl<'n> Traffic<'n> {
         if exits.is_empty() {
             return None;
         }
+        let heavy = matches!(v.body, Body::Truck | Body::Bus);
         let weight = |t: Turn, out: usize| {
             let base = match t {
-                Turn::Straight => 0.46,
-                Turn::Left => 0.27,
-                Turn::Right => 0.27,
+                Turn::Straight => 0.4,
+                Turn::Left | Turn::Right if heavy => 0.05,
+                Turn::Left | Turn::Right => 0.3,
             };
             if v.ego && self.net.dirs[out].exit { base * 0.02 } else { base }
         };
@@ -425,9 +437,8 @@ impl<'n> Traffic<'n> {
             self.occ[l].clear();
         }
         self.touched.clear();
-        for r in self.reserved.iter_mut() {
-            *r = 0;
-        }
+        self.reserved.iter_mut().for_each(|r| *r = 0);
+        self.reserved_heavy.iter_mut().for_each(|r| *r = 0);
         for k in 0..self.vehs.len() {
             let v = &self.vehs[k];
             if v.parked || v.done {
@@ -448,11 +459,14 @@ impl<'n> Traffic<'n> {
                 let f = s * self.lane_len(lc.from) / self.lane_len(lane).max(1e-6);
                 self.occupy(lc.from, f, k);
             }
+            let heavy = u16::from(self.vehs[k].is_heavy());
             if let Some(g) = grant {
                 self.reserved[g] += 1;
+                self.reserved_heavy[g] += heavy;
             }
             if matches!(self.net.lanes[lane].role, Role::Connector { .. }) && grant != Some(lane) {
                 self.reserved[lane] += 1;
+                self.reserved_heavy[lane] += heavy;
             }
             if let Role::DrivewayLink { dw } = self.net.lanes[lane].role {
                 let pos = self.center(k);
@@ -602,6 +616,7 @@ impl<'n> Traffic<'n> {
                 self.vehs[k].grant = Some(next);
                 self.vehs[k].stop_since = None;
                 self.reserved[next] += 1;
+                self.reserved_heavy[next] += u16::from(self.vehs[k].is_heavy());
             }
         }
         // (c) longitudinal control and (d) lane changes
@@ -691,6 +706,11 @@ impl<'n> Traffic<'n> {
                 if net.lanes[next].conflicts.iter().any(|&c| self.reserved[c] > 0) {
                     return false;
                 }
+                // Trucks and buses sweep wider: keep clear of (and from) near-conflicting movements.
+                let wide = &net.lanes[next].conflicts_wide;
+                if wide.iter().any(|&c| self.reserved_heavy[c] > 0) || me.is_heavy() && wide.iter().any(|&c| self.reserved[c] > 0) {
+                    return false;
+                }
                 // Exit space.
                 if let Some(&to) = net.lanes[next].succ.first()
                     && let Some(&(sj, j)) = self.occ[to].first()
@@ -775,7 +795,7 @@ impl<'n> Traffic<'n> {
         };
         // From-lane leader during the first half of a lane change.
         if let Some(lc) = me.lc
-            && smoothstep((self.t - lc.t0) / lc.dur) < 0.5
+            && me.lat.abs() > 0.9
         {
             let f = me.s * self.lane_len(lc.from) / self.lane_len(me.lane).max(1e-6);
             if let Some((g, vl, _)) = self.leader_on(k, &[lc.from], f, 40.0) {
@@ -935,13 +955,13 @@ impl<'n> Traffic<'n> {
             v.lc = Some(LaneChange { from, from_idx: idx, t0: self.t, dur, e0: lat });
             v.lane = nb;
             v.s = ns;
+            v.lat = lat;
             v.prev = None;
             v.lane_changes += 1;
             if self.step >= self.record_from {
                 self.stats.lane_changes += 1;
             }
-            // Lane changed: if the new lane cannot take the planned exit, keep the plan; the route
-            // falls back to the lane's own connectors only at the end.
+            self.vehs[k].path = self.build_path(k);
         }
     }
 
@@ -964,7 +984,8 @@ impl<'n> Traffic<'n> {
         let center = self.center(k);
         let me = &self.vehs[k];
         // Pure pursuit from the rear axle towards a point on the (offset) path ahead.
-        let ld = (0.9 * me.v + 4.5).clamp(4.5, 16.0);
+        // Short lookahead: pure pursuit cuts the entry and exit of tight turns by roughly L²κ/8.
+        let ld = (0.5 * me.v + 3.0 + 0.5 * me.wb).clamp(3.5, 12.0);
         let ahead = ld - 0.5 * me.wb;
         let path: &[usize] = if me.path.is_empty() { std::slice::from_ref(&me.lane) } else { &me.path };
         let (mut tp, tan) = self.path_point(path, me.s, ahead);
@@ -999,9 +1020,10 @@ impl<'n> Traffic<'n> {
         loop {
             let me = &self.vehs[k];
             let p = &net.lanes[me.lane].path;
-            let (s, _) = p.project_near(c, me.s + v_mid * dt, 3.0);
+            let (s, lat) = p.project_near(c, me.s + v_mid * dt, 3.0);
             let me = &mut self.vehs[k];
             me.s = s;
+            me.lat = lat;
             if s <= p.len {
                 break;
             }
@@ -1056,6 +1078,7 @@ impl<'n> Traffic<'n> {
         }
         if let Some(lc) = me.lc
             && t - lc.t0 > lc.dur
+            && me.lat.abs() < 0.25
         {
             me.lc = None;
         }
@@ -1135,4 +1158,76 @@ impl<'n> Traffic<'n> {
 
 fn normalize(a: f64) -> f64 {
     actorcast_scene::normalize_angle(a)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::SimConfig;
+    use actorcast_scene::OrientedRect;
+    use rand::SeedableRng;
+
+    fn rect(t: &Traffic, k: usize) -> OrientedRect {
+        let v = &t.vehs[k];
+        OrientedRect { center: t.center(k), heading: v.heading, half_length: 0.5 * v.len - 0.025, half_width: 0.5 * v.wid - 0.025 }
+    }
+
+    fn overlap(a: &OrientedRect, b: &OrientedRect) -> bool {
+        let axes = [DVec2::from_angle(a.heading), DVec2::from_angle(a.heading).perp(), DVec2::from_angle(b.heading), DVec2::from_angle(b.heading).perp()];
+        let (ca, cb) = (a.corners(), b.corners());
+        axes.iter().all(|ax| {
+            let (amin, amax) = ca.iter().map(|c| c.dot(*ax)).fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), x| (l.min(x), h.max(x)));
+            let (bmin, bmax) = cb.iter().map(|c| c.dot(*ax)).fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), x| (l.min(x), h.max(x)));
+            amin <= bmax && bmin <= amax
+        })
+    }
+
+    fn describe(t: &Traffic, k: usize) -> String {
+        let v = &t.vehs[k];
+        format!(
+            "id {} {:?} lane {} {:?} s {:.1}/{:.1} v {:.1} a {:.1} grant {:?} lc {:?} prev {:?} parked {} path {:?}",
+            v.id,
+            v.body,
+            v.lane,
+            t.net.lanes[v.lane].role,
+            v.s,
+            t.net.lanes[v.lane].path.len,
+            v.v,
+            v.a,
+            v.grant,
+            v.lc.map(|l| l.from),
+            v.prev,
+            v.parked,
+            v.path
+        )
+    }
+
+    #[test]
+    #[ignore]
+    fn debug_overlaps() {
+        let cfg = SimConfig::default();
+        let mut first = 0;
+        for scene in 0..20u64 {
+            let mut rng = ChaCha8Rng::seed_from_u64(scene);
+            let net = crate::network::generate(&cfg.map, &mut rng).unwrap();
+            let mut tr = Traffic::new(&net, &cfg.traffic, &mut rng);
+            let mut seen = std::collections::HashSet::new();
+            for _ in 0..260 {
+                tr.step_once(&mut rng);
+                let live: Vec<usize> = (0..tr.vehs.len()).filter(|&k| !tr.vehs[k].done).collect();
+                for (x, &i) in live.iter().enumerate() {
+                    for &j in &live[x + 1..] {
+                        let (a, b) = (rect(&tr, i), rect(&tr, j));
+                        if a.center.distance(b.center) < 15.0 && overlap(&a, &b) && seen.insert((i, j)) {
+                            first += 1;
+                            if first < 25 {
+                                println!("scene {scene} t {:.1}\n  {}\n  {}", tr.t, describe(&tr, i), describe(&tr, j));
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        println!("{first} overlapping pairs");
+    }
 }

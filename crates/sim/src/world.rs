@@ -103,7 +103,15 @@ impl World {
     fn network(&self, group: usize) -> Result<Network, SimError> {
         let mut rng = ChaCha8Rng::seed_from_u64(self.seed);
         rng.set_stream(((group as u64) << 1) | 1);
-        network::generate(&self.config.map, &mut rng).map_err(SimError::Map)
+        // A jittered draw can squeeze a street below the minimum length; redraw (deterministically).
+        let mut last = String::new();
+        for _ in 0..16 {
+            match network::generate(&self.config.map, &mut rng) {
+                Ok(n) => return Ok(n),
+                Err(e) => last = e,
+            }
+        }
+        Err(SimError::Map(format!("no valid map in 16 draws: {last}")))
     }
 
     /// Simulates scene `index`'s traffic (no observation): the throughput-relevant part.
