@@ -203,7 +203,15 @@ impl Evaluation {
         let n = ma.means.len();
         let ci = bootstrap_means::<3>(n, |i| std::array::from_fn(|k| ma.means[i][k] - mb.means[i][k]), &self.cfg.bootstrap)
             .ok_or_else(|| MetricsError::Mismatch(format!("methods `{a}` and `{b}` have no samples")))?;
-        Ok(PairedDifference { a: a.into(), b: b.into(), samples: n, displacement: ci[0], along_track: ci[1], cross_track: ci[2] })
+        Ok(PairedDifference {
+            a: a.into(),
+            b: b.into(),
+            samples: n,
+            interval_method: self.cfg.bootstrap.method_for(n).to_string(),
+            displacement: ci[0],
+            along_track: ci[1],
+            cross_track: ci[2],
+        })
     }
 
     /// The per-method summary (Table 1 numbers with bootstrap intervals, per-horizon curves with
@@ -244,6 +252,7 @@ impl Evaluation {
             methods.push(MethodMetrics {
                 name: m.name.clone(),
                 samples: n,
+                interval_method: self.cfg.bootstrap.method_for(n).to_string(),
                 horizon: m.horizon,
                 displacement: ci[0],
                 along_track: ci[1],
@@ -288,6 +297,9 @@ pub struct MethodMetrics {
     pub name: String,
     /// Number of samples.
     pub samples: usize,
+    /// How the Table 1 intervals were computed: `"bootstrap"` (percentile, B resamples) or `"normal"`
+    /// (above [`BootstrapConfig::max_samples`]).
+    pub interval_method: String,
     /// Horizon H.
     pub horizon: usize,
     /// Table 1 "Displacement": mean over samples of the horizon-averaged d, metres, bootstrap interval.
@@ -326,6 +338,8 @@ pub struct PairedDifference {
     pub b: String,
     /// Number of shared samples.
     pub samples: usize,
+    /// `"bootstrap"` (paired percentile bootstrap) or `"normal"` (above the bootstrap size cap).
+    pub interval_method: String,
     /// Displacement difference.
     pub displacement: Interval,
     /// Along-track difference.
