@@ -3,6 +3,8 @@
 
 use clap::{Parser, Subcommand};
 
+mod import;
+mod inspect;
 mod test_cmd;
 
 /// actorcast: uncertainty-aware short-term motion prediction of traffic actors (Djuric et al. 2020).
@@ -17,11 +19,17 @@ struct Cli {
 enum Command {
     /// Format check, clippy (warnings are errors) and every test, as CI runs them.
     Test(test_cmd::Args),
+    /// Import WOMD TFRecords or AV2 scenario directories into actorcast MCAP logs (one per scenario).
+    Import(import::Args),
+    /// Show a log's topics, message counts, time span and map summary.
+    Inspect(inspect::Args),
 }
 
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     match cli.command {
         Command::Test(a) => test_cmd::run(a),
+        Command::Import(a) => import::run(a),
+        Command::Inspect(a) => inspect::run(a),
     }
 }
