@@ -17,7 +17,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let step = scene.meta.current_step.unwrap_or(0);
     let (lo, hi) = scene.map.bounds().ok_or("empty map")?;
     let (w_m, h_m) = (hi.x - lo.x, hi.y - lo.y);
-    let scale = (1600.0 / w_m.max(h_m)).min(8.0);
+    let scale = (1000.0 / w_m.max(h_m)).min(8.0);
     let (w, h) = ((w_m * scale).ceil() as u32 + 1, (h_m * scale).ceil() as u32 + 1);
     let mut pm = Pixmap::new(w, h).ok_or("pixmap")?;
     pm.fill(Color::from_rgba8(18, 18, 22, 255));
