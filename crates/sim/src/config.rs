@@ -149,11 +149,11 @@ pub struct TrafficConfig {
 impl Default for TrafficConfig {
     fn default() -> Self {
         Self {
-            density_per_lane_km: 22.0,
-            inflow_per_lane_hour: 420.0,
+            density_per_lane_km: 18.0,
+            inflow_per_lane_hour: 320.0,
             parked_per_km: 60.0,
             driveway_entries_per_min: 0.8,
-            stop_events_per_vehicle_min: 0.03,
+            stop_events_per_vehicle_min: 0.4,
             speed_factor_sd: 0.1,
             warmup_seconds: 6.0,
             substeps: 3,

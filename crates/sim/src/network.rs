@@ -383,7 +383,8 @@ pub(crate) fn generate(cfg: &MapConfig, rng: &mut ChaCha8Rng) -> Result<Network,
     let mut parking = Vec::new();
     let mut lane_len_total = 0.0;
     // Intersection-corner points per node.
-    let mut node_corners: Vec<Vec<DVec2>> = vec![Vec::new(); nodes.len()];
+    // Per node, per street end: (away direction, right corner, left corner) seen looking away from the node.
+    let mut node_corners: Vec<Vec<(DVec2, DVec2, DVec2)>> = vec![Vec::new(); nodes.len()];
     // Per edge per side: (driveway station, near dir's link target station, far dir's link target station).
     const NEAR_T: f64 = 9.0;
     const FAR_T: f64 = 11.0;
@@ -501,8 +502,11 @@ pub(crate) fn generate(cfg: &MapConfig, rng: &mut ChaCha8Rng) -> Result<Network,
             if is_stub(v) {
                 continue;
             }
-            node_corners[v].push(offset(r, s, -hr));
-            node_corners[v].push(offset(r, s, hl));
+            if end == 0 {
+                node_corners[v].push((r.tangent_at(s), offset(r, s, -hr), offset(r, s, hl)));
+            } else {
+                node_corners[v].push((-r.tangent_at(s), offset(r, s, hl), offset(r, s, -hr)));
+            }
             let toward = if end == 0 { -1.0 } else { 1.0 };
             let (c0, c1) = (s + toward * 0.7, s + toward * (0.7 + CROSSWALK - 0.8));
             crosswalks.push(Polygon::new(vec![offset(r, c0, -hr), offset(r, c1, -hr), offset(r, c1, hl), offset(r, c0, hl)]));
@@ -744,9 +748,19 @@ pub(crate) fn generate(cfg: &MapConfig, rng: &mut ChaCha8Rng) -> Result<Network,
             dirs[din].exits = exits;
         }
         // Intersection surface.
-        let hull = convex_hull(node_corners[v].clone());
-        if hull.len() >= 3 {
-            roads.push(Polygon::new(hull));
+        let ring = Polygon::new(intersection_ring(nodes[v].pos, &node_corners[v]));
+        // Where a connector leaves the square-cornered surface (acute corners), its lane strip is
+        // drivable surface too.
+        for &c in &connectors_at[v] {
+            let l = &lanes[c];
+            if l.path.pts.iter().any(|p| !ring.contains(*p)) {
+                let mut strip = l.left_boundary.clone();
+                strip.extend(l.right_boundary.iter().rev());
+                roads.push(Polygon::new(strip));
+            }
+        }
+        if ring.points.len() >= 3 {
+            roads.push(ring);
         }
     }
     // Conflicts between connectors of one node.
@@ -793,6 +807,38 @@ pub(crate) fn generate(cfg: &MapConfig, rng: &mut ChaCha8Rng) -> Result<Network,
         .collect();
     let map = Map::new(roads, crosswalks, map_lanes, lines).map_err(|e| e.to_string())?;
     Ok(Network { lanes, dirs, nodes, driveways, parking, entries, center, map: Arc::new(map), lane_km })
+}
+
+/// The intersection surface: street-end corners in counter-clockwise order, joined at the points
+/// where neighbouring curbs meet (square corners), falling back to the convex hull.
+fn intersection_ring(center: DVec2, ends: &[(DVec2, DVec2, DVec2)]) -> Vec<DVec2> {
+    let mut order: Vec<&(DVec2, DVec2, DVec2)> = ends.iter().collect();
+    order.sort_by(|a, b| a.0.y.atan2(a.0.x).total_cmp(&b.0.y.atan2(b.0.x)));
+    let mut ring = Vec::new();
+    for (i, a) in order.iter().enumerate() {
+        let b = order[(i + 1) % order.len()];
+        ring.push(a.1);
+        ring.push(a.2);
+        // Curb of `a`'s left side (towards b) and of `b`'s right side, both running away from the node.
+        let (p, d) = (a.2, a.0);
+        let (q, e) = (b.1, b.0);
+        let den = d.perp_dot(e);
+        if den.abs() > 0.3 {
+            // p − d·t = q − e·u  (walking back towards the node from the corners).
+            let t = (q - p).perp_dot(-e) / (-d).perp_dot(-e);
+            let u = (p - q).perp_dot(-d) / (-e).perp_dot(-d);
+            let x = p - d * t;
+            if t > 0.0 && u > 0.0 && x.distance(center) < 3.0 * p.distance(center) {
+                ring.push(x);
+            }
+        }
+    }
+    let poly = Polygon::new(ring.clone());
+    if poly.signed_area() > 0.0 && order.iter().all(|e| poly.contains(center + (e.1 + e.2 - 2.0 * center) * 0.25)) {
+        ring
+    } else {
+        convex_hull(order.iter().flat_map(|e| [e.1, e.2]).collect())
+    }
 }
 
 fn boundaries(p: &Path, w: f64) -> (Vec<DVec2>, Vec<DVec2>) {
@@ -851,5 +897,24 @@ impl Network {
             }
         }
         d
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn square_corners_for_a_plus_crossing() {
+        let (t, h) = (10.0, 4.0);
+        let ends = [
+            (DVec2::X, DVec2::new(t, -h), DVec2::new(t, h)),
+            (DVec2::Y, DVec2::new(h, t), DVec2::new(-h, t)),
+            (-DVec2::X, DVec2::new(-t, h), DVec2::new(-t, -h)),
+            (-DVec2::Y, DVec2::new(-h, -t), DVec2::new(h, -t)),
+        ];
+        let ring = intersection_ring(DVec2::ZERO, &ends);
+        assert_eq!(ring.len(), 12, "{ring:?}");
+        assert!(ring.iter().any(|p| p.distance(DVec2::new(h, h)) < 1e-9));
     }
 }

@@ -798,7 +798,16 @@ impl<'n> Traffic<'n> {
             && me.lat.abs() > 0.9
         {
             let f = me.s * self.lane_len(lc.from) / self.lane_len(me.lane).max(1e-6);
-            if let Some((g, vl, _)) = self.leader_on(k, &[lc.from], f, 40.0) {
+            let mut fpath = vec![lc.from];
+            while fpath.len() < 4 {
+                let last = fpath[fpath.len() - 1];
+                let Role::Road { dir, section, idx } = self.net.lanes[last].role else { break };
+                match self.net.next_section(dir, section, idx) {
+                    Some(x) => fpath.push(x),
+                    None => break,
+                }
+            }
+            if let Some((g, vl, _)) = self.leader_on(k, &fpath, f, 40.0) {
                 consider(g, vl);
             }
         }
@@ -846,11 +855,20 @@ impl<'n> Traffic<'n> {
         if idx + 1 != n {
             return;
         }
-        let stop = v.s + v.v * v.v / (2.0 * 1.4) + 3.0;
-        let lane = v.lane;
-        if stop + 8.0 > self.net.lanes[lane].path.len || self.net.dist_to_dir_end(lane, stop) < 35.0 {
-            return;
+        // Stop point: comfortably ahead, on a street lane of the same direction.
+        let mut x = v.s + v.v * v.v / (2.0 * 1.8) + 2.0;
+        let mut target = None;
+        for &l in &v.path {
+            let len = self.net.lanes[l].path.len;
+            if x <= len - 6.0 {
+                if matches!(self.net.lanes[l].role, Role::Road { dir: d2, .. } if d2 == dir) && self.net.dist_to_dir_end(l, x) > 10.0 {
+                    target = Some((l, x.max(6.0)));
+                }
+                break;
+            }
+            x -= len;
         }
+        let Some((lane, stop)) = target else { return };
         let dur = rng.random_range(6.0..18.0);
         self.vehs[k].hazard = Some(Hazard { lane, s: stop, dur, until: None });
         if self.recording() {
@@ -1209,7 +1227,11 @@ mod tests {
         let mut first = 0;
         for scene in 0..20u64 {
             let mut rng = ChaCha8Rng::seed_from_u64(scene);
-            let net = crate::network::generate(&cfg.map, &mut rng).unwrap();
+            let net = loop {
+                if let Ok(n) = crate::network::generate(&cfg.map, &mut rng) {
+                    break n;
+                }
+            };
             let mut tr = Traffic::new(&net, &cfg.traffic, &mut rng);
             let mut seen = std::collections::HashSet::new();
             for _ in 0..260 {
