@@ -187,7 +187,10 @@ fn convert(sc: &proto::Scenario, path: &Path, rec: &str) -> Result<Imported, Log
     let tracks_to_predict = sc
         .tracks_to_predict
         .iter()
-        .map(|t| track_id(t.track_index.unwrap_or(0), "tracks_to_predict.track_index"))
+        .map(|t| match t.track_index {
+            Some(i) => track_id(i, "tracks_to_predict.track_index"),
+            None => Err(LogError::invalid(path, rec, "tracks_to_predict.track_index", "missing")),
+        })
         .collect::<Result<Vec<_>, _>>()?;
     let current_step = match sc.current_time_index {
         None => None,
