@@ -5,6 +5,7 @@ use clap::{Parser, Subcommand};
 
 mod import;
 mod inspect;
+mod simulate;
 mod test_cmd;
 
 /// actorcast: uncertainty-aware short-term motion prediction of traffic actors (Djuric et al. 2020).
@@ -23,6 +24,8 @@ enum Command {
     Import(import::Args),
     /// Show a log's topics, message counts, time span and map summary.
     Inspect(inspect::Args),
+    /// Simulate the built-in urban traffic world into MCAP logs (`--png` top views, `--stats` realism figures).
+    Simulate(simulate::Args),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -31,5 +34,6 @@ fn main() -> anyhow::Result<()> {
         Command::Test(a) => test_cmd::run(a),
         Command::Import(a) => import::run(a),
         Command::Inspect(a) => inspect::run(a),
+        Command::Simulate(a) => simulate::run(a),
     }
 }

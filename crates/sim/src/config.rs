@@ -155,8 +155,8 @@ impl Default for TrafficConfig {
             driveway_entries_per_min: 0.8,
             stop_events_per_vehicle_min: 0.4,
             speed_factor_sd: 0.1,
-            warmup_seconds: 6.0,
-            substeps: 3,
+            warmup_seconds: 5.0,
+            substeps: 2,
         }
     }
 }
@@ -215,7 +215,14 @@ pub struct SimConfig {
 
 impl Default for SimConfig {
     fn default() -> Self {
-        Self { scenes: 16, seconds: 20.0, scenes_per_map: 1, map: MapConfig::default(), traffic: TrafficConfig::default(), sensor: SensorConfig::default() }
+        Self {
+            scenes: 16,
+            seconds: 20.0,
+            scenes_per_map: 4,
+            map: MapConfig::default(),
+            traffic: TrafficConfig::default(),
+            sensor: SensorConfig::default(),
+        }
     }
 }
 
@@ -317,12 +324,18 @@ impl SimConfig {
         if t.density_per_lane_km > 0.5 * JAM_DENSITY_PER_KM {
             return bad(
                 "traffic.density_per_lane_km",
-                format!("{} veh/lane-km is impossible for moving traffic (jam density is {:.0})", t.density_per_lane_km, JAM_DENSITY_PER_KM),
+                format!(
+                    "{} veh/lane-km is impossible for moving traffic (jam density is {:.0})",
+                    t.density_per_lane_km, JAM_DENSITY_PER_KM
+                ),
             );
         }
         non_negative("traffic.inflow_per_lane_hour", t.inflow_per_lane_hour)?;
         if t.inflow_per_lane_hour > 1800.0 {
-            return bad("traffic.inflow_per_lane_hour", format!("{} veh/h exceeds an urban lane's capacity (1800 veh/h)", t.inflow_per_lane_hour));
+            return bad(
+                "traffic.inflow_per_lane_hour",
+                format!("{} veh/h exceeds an urban lane's capacity (1800 veh/h)", t.inflow_per_lane_hour),
+            );
         }
         non_negative("traffic.parked_per_km", t.parked_per_km)?;
         if t.parked_per_km > 1000.0 / 6.0 {
@@ -366,6 +379,7 @@ impl SimConfig {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 
@@ -376,14 +390,12 @@ mod tests {
         c.map.lanes_min = -1;
         let e = c.validate().unwrap_err().to_string();
         assert!(e.contains("map.lanes_min"), "{e}");
-        let mut c = SimConfig::default();
-        c.seconds = 0.0;
+        let c = SimConfig { seconds: 0.0, ..SimConfig::default() };
         assert!(c.validate().unwrap_err().to_string().contains("`seconds`"));
         let mut c = SimConfig::default();
         c.traffic.density_per_lane_km = 500.0;
         assert!(c.validate().unwrap_err().to_string().contains("impossible"));
-        let mut c = SimConfig::default();
-        c.seconds = f64::NAN;
+        let c = SimConfig { seconds: f64::NAN, ..SimConfig::default() };
         assert!(c.validate().is_err());
         let mut c = SimConfig::default();
         c.sensor.miss_rate = 1.0;

@@ -65,11 +65,6 @@ impl Path {
         (self.pts[k + 1] - self.pts[k]).normalize_or(DVec2::X)
     }
 
-    /// Curvature at arc length `s` (nearest point).
-    pub fn kappa_at(&self, s: f64) -> f64 {
-        self.kappa[self.seg_of(s)]
-    }
-
     /// Projects `p` onto the path searching segments near `hint` (±`window` m); returns
     /// `(s, lateral)` with lateral positive to the left.
     pub fn project_near(&self, p: DVec2, hint: f64, window: f64) -> (f64, f64) {
@@ -92,7 +87,7 @@ impl Path {
             let last = k + 2 == self.pts.len();
             let mut t = if l2 > 0.0 { (p - a).dot(ab) / l2 } else { 0.0 };
             // Allow extrapolation past the ends.
-            if !(k == 0 && t < 0.0) && !(last && t > 1.0) {
+            if !(k == 0 && t < 0.0 || last && t > 1.0) {
                 t = t.clamp(0.0, 1.0);
             }
             let q = a + ab * t;
@@ -146,12 +141,28 @@ pub(crate) fn connector(p0: DVec2, h0: DVec2, p1: DVec2, h1: DVec2) -> Vec<DVec2
     cubic(p0, p0 + h0 * k, p1 - h1 * k, p1, 1.0)
 }
 
-/// Minimum distance between the vertices of two sampled paths (both sampled at ~1 m).
-pub(crate) fn min_vertex_distance(a: &[DVec2], b: &[DVec2]) -> f64 {
+/// Minimum vertex distance between two paths sampled at ≤ 1 m, exact below `far` and with an early
+/// exit once it is below `near` (the result is then some distance < `near`). Beyond `far` it may
+/// return any value ≥ `far`. A coarse pass over every 3rd vertex (each vertex lies within 1.5 m of
+/// a coarse one, on both paths) skips pairs that are clearly farther apart than `far`.
+pub(crate) fn conflict_distance(a: &[DVec2], b: &[DVec2], near: f64, far: f64) -> f64 {
+    let mut coarse = f64::INFINITY;
+    for p in a.iter().step_by(3).chain(a.last()) {
+        for q in b.iter().step_by(3).chain(b.last()) {
+            coarse = coarse.min(p.distance_squared(*q));
+        }
+    }
+    if coarse.sqrt() - 3.0 >= far {
+        return coarse.sqrt();
+    }
+    let near2 = near * near;
     let mut best = f64::INFINITY;
     for p in a {
         for q in b {
             best = best.min(p.distance_squared(*q));
+        }
+        if best < near2 {
+            break;
         }
     }
     best.sqrt()
@@ -192,6 +203,7 @@ pub(crate) fn smoothstep(x: f64) -> f64 {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 
@@ -212,7 +224,7 @@ mod tests {
         let p = Path::new(c);
         // A quarter circle of radius 10 m has length 15.7 m and curvature 0.1.
         assert!((p.len - 15.7).abs() < 0.3, "{}", p.len);
-        let mid = p.kappa_at(p.len / 2.0);
+        let mid = p.kappa[p.seg_of(p.len / 2.0)];
         assert!((mid - 0.1).abs() < 0.03, "{mid}");
     }
 

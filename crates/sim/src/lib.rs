@@ -13,7 +13,7 @@
 //!   (green/amber/all-red) and all-way stops with conflict-zone reservations, left turns yielding to
 //!   oncoming traffic; curve speeds from a lateral-acceleration limit; parked cars, temporary
 //!   in-lane stops; driveway entries that cut across lanes (the paper's first case study, §4.2).
-//!   Motion is a kinematic bicycle model steered by pure pursuit, integrated at 30 Hz.
+//!   Motion is a kinematic bicycle model steered by pure pursuit, integrated at 20 Hz (two substeps per 10 Hz control step).
 //! * **Observation** (§4 Data): box detections at 10 Hz with position / heading / size noise and
 //!   missed detections, within a sensor range around the ego vehicle (or a fixed sensor), filtered by
 //!   [`actorcast_tracking::filter_detections`] (CTRA UKF). The tracked states are what models see

@@ -9,7 +9,7 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::config::{MPH, MapConfig, MapKind};
-use crate::geom::{Path, connector, convex_hull, min_vertex_distance, resample};
+use crate::geom::{Path, conflict_distance, connector, convex_hull, resample};
 
 /// Manoeuvre through an intersection.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -62,6 +62,9 @@ pub(crate) struct SimLane {
     pub right_boundary: Vec<DVec2>,
 }
 
+/// A movement at a street end: turn, out direction, and (lane index, connector lane) pairs.
+pub(crate) type Movement = (Turn, usize, Vec<(usize, usize)>);
+
 /// One direction of one street.
 pub(crate) struct DirRoad {
     pub n: usize,
@@ -71,7 +74,7 @@ pub(crate) struct DirRoad {
     /// Leads off the map.
     pub exit: bool,
     /// Connector options at the end: (turn, out dir, [(lane idx, connector lane)]).
-    pub exits: Vec<(Turn, usize, Vec<(usize, usize)>)>,
+    pub exits: Vec<Movement>,
     /// Signal phase of this approach (0/1).
     pub phase: usize,
 }
@@ -234,11 +237,27 @@ pub(crate) fn generate(cfg: &MapConfig, rng: &mut ChaCha8Rng) -> Result<Network,
         for i in 0..=bx {
             if i < bx {
                 let pk = park(rng);
-                edges.push(Edge { a: gid(i, j), b: gid(i + 1, j), n: row_lanes[j], limit: row_limit[j], ctrl: None, park: pk, stub: false });
+                edges.push(Edge {
+                    a: gid(i, j),
+                    b: gid(i + 1, j),
+                    n: row_lanes[j],
+                    limit: row_limit[j],
+                    ctrl: None,
+                    park: pk,
+                    stub: false,
+                });
             }
             if j < by {
                 let pk = park(rng);
-                edges.push(Edge { a: gid(i, j), b: gid(i, j + 1), n: col_lanes[i], limit: col_limit[i], ctrl: None, park: pk, stub: false });
+                edges.push(Edge {
+                    a: gid(i, j),
+                    b: gid(i, j + 1),
+                    n: col_lanes[i],
+                    limit: col_limit[i],
+                    ctrl: None,
+                    park: pk,
+                    stub: false,
+                });
             }
         }
     }
@@ -469,9 +488,8 @@ pub(crate) fn generate(cfg: &MapConfig, rng: &mut ChaCha8Rng) -> Result<Network,
                 }
                 sections.push(sec_lanes);
             }
-            for sec in 1..sections.len() {
-                for li in 0..e.n {
-                    let (p, q) = (sections[sec - 1][li], sections[sec][li]);
+            for pair in sections.windows(2) {
+                for (&p, &q) in pair[0].iter().zip(&pair[1]) {
                     lanes[p].succ.push(q);
                     lanes[q].pred.push(p);
                 }
@@ -574,9 +592,16 @@ pub(crate) fn generate(cfg: &MapConfig, rng: &mut ChaCha8Rng) -> Result<Network,
             let mut links = Vec::new();
             for (dir, target_idx, cross_lanes) in [(near, dirs[near].n - 1, vec![]), (far, 0usize, (0..dirs[near].n).collect::<Vec<_>>())] {
                 // Target section: the first section whose start is at the join station.
-                let join = if dir == near { if side == 0 { s + NEAR_T } else { s - NEAR_T } } else if side == 0 { s - FAR_T } else { s + FAR_T };
+                let join = if dir == near {
+                    if side == 0 { s + NEAR_T } else { s - NEAR_T }
+                } else if side == 0 {
+                    s - FAR_T
+                } else {
+                    s + FAR_T
+                };
                 let target_point = offset(r, join, if dir == edge_dirs[k][0] { -1.0 } else { 1.0 } * (target_idx as f64 + 0.5) * w);
-                let Some(target) = dirs[dir].sections.iter().map(|sec| sec[target_idx]).find(|&l| lanes[l].path.pts[0].distance(target_point) < 1.0)
+                let Some(target) =
+                    dirs[dir].sections.iter().map(|sec| sec[target_idx]).find(|&l| lanes[l].path.pts[0].distance(target_point) < 1.0)
                 else {
                     continue;
                 };
@@ -607,7 +632,7 @@ pub(crate) fn generate(cfg: &MapConfig, rng: &mut ChaCha8Rng) -> Result<Network,
                     limit: 6.0,
                     end: EndControl::Free,
                     conflicts: vec![],
-                conflicts_wide: vec![],
+                    conflicts_wide: vec![],
                     left_boundary: lb,
                     right_boundary: rb,
                 });
@@ -686,7 +711,7 @@ pub(crate) fn generate(cfg: &MapConfig, rng: &mut ChaCha8Rng) -> Result<Network,
             let turn_lane = n_in >= 2 && has_straight && rng.random::<f64>() < cfg.turn_lane_share;
             let mut exits = Vec::new();
             let mut served = vec![false; n_in];
-            let mut plans: Vec<(Turn, usize, Vec<(usize, usize)>)> = Vec::new();
+            let mut plans: Vec<Movement> = Vec::new();
             for &(turn, dout) in &options {
                 let n_out = dirs[dout].n;
                 let pairs: Vec<(usize, usize)> = match turn {
@@ -767,7 +792,7 @@ pub(crate) fn generate(cfg: &MapConfig, rng: &mut ChaCha8Rng) -> Result<Network,
     for conns in &connectors_at {
         for (x, &a) in conns.iter().enumerate() {
             for &b in &conns[x + 1..] {
-                let d = min_vertex_distance(&lanes[a].path.pts, &lanes[b].path.pts);
+                let d = conflict_distance(&lanes[a].path.pts, &lanes[b].path.pts, 3.4, 5.5);
                 if d < 3.4 {
                     lanes[a].conflicts.push(b);
                     lanes[b].conflicts.push(a);
@@ -901,6 +926,7 @@ impl Network {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 

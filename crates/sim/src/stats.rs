@@ -113,8 +113,8 @@ pub fn sim_stats(scenes: &[SimScene]) -> SimStats {
         stops += s.stops;
         gap_sum += s.gap_sum;
         gap_n += s.gap_count;
-        for i in 0..3 {
-            turns[i] += s.turns[i];
+        for (t, x) in turns.iter_mut().zip(s.turns) {
+            *t += x;
         }
         st.tracks += sc.scene.tracks.len();
         let truth: HashMap<u64, &actorcast_scene::Track> = sc.truth.iter().map(|t| (t.id, t)).collect();
@@ -161,7 +161,11 @@ pub fn sim_stats(scenes: &[SimScene]) -> SimStats {
 
 impl fmt::Display for SimStats {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        writeln!(f, "scenes {}  moving vehicles {}  parked {}  tracks {}", self.scenes, self.moving_vehicles, self.parked_vehicles, self.tracks)?;
+        writeln!(
+            f,
+            "scenes {}  moving vehicles {}  parked {}  tracks {}",
+            self.scenes, self.moving_vehicles, self.parked_vehicles, self.tracks
+        )?;
         let total: usize = self.speed_histogram.iter().sum();
         writeln!(f, "speed (moving vehicles, 10 Hz samples), mean {:.2} m/s:", self.mean_speed)?;
         for (i, c) in self.speed_histogram.iter().enumerate() {
@@ -177,8 +181,16 @@ impl fmt::Display for SimStats {
             100.0 * self.turn_shares[1],
             100.0 * self.turn_shares[2]
         )?;
-        writeln!(f, "vehicle-km {:.1}  lane changes {:.2}/veh-km  stops {:.2}/veh-km", self.vehicle_km, self.lane_changes_per_km, self.stops_per_km)?;
-        writeln!(f, "driveway entries {}  temporary stops {}  mean gap to leader {:.1} m", self.driveway_entries, self.temporary_stops, self.mean_gap)?;
+        writeln!(
+            f,
+            "vehicle-km {:.1}  lane changes {:.2}/veh-km  stops {:.2}/veh-km",
+            self.vehicle_km, self.lane_changes_per_km, self.stops_per_km
+        )?;
+        writeln!(
+            f,
+            "driveway entries {}  temporary stops {}  mean gap to leader {:.1} m",
+            self.driveway_entries, self.temporary_stops, self.mean_gap
+        )?;
         write!(
             f,
             "tracker error (tracked vs true): position RMS {:.3} m  heading RMS {:.2}°  speed RMS {:.2} m/s",

@@ -112,7 +112,6 @@ pub(crate) struct Veh {
     path: Vec<usize>,
 }
 
-
 fn splitmix(mut x: u64) -> u64 {
     x = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
     let mut z = x;
@@ -308,14 +307,11 @@ impl<'n> Traffic<'n> {
             }
         }
         // Ego: the moving vehicle nearest the centre, not heavy.
-        if let Some(k) = (0..self.vehs.len())
-            .filter(|&k| matches!(self.vehs[k].body, Body::Car | Body::Suv))
-            .min_by(|&a, &b| {
-                let pa = self.net.lanes[self.vehs[a].lane].path.point_at(self.vehs[a].s);
-                let pb = self.net.lanes[self.vehs[b].lane].path.point_at(self.vehs[b].s);
-                pa.distance(net.center).total_cmp(&pb.distance(net.center))
-            })
-        {
+        if let Some(k) = (0..self.vehs.len()).filter(|&k| matches!(self.vehs[k].body, Body::Car | Body::Suv)).min_by(|&a, &b| {
+            let pa = self.net.lanes[self.vehs[a].lane].path.point_at(self.vehs[a].s);
+            let pb = self.net.lanes[self.vehs[b].lane].path.point_at(self.vehs[b].s);
+            pa.distance(net.center).total_cmp(&pb.distance(net.center))
+        }) {
             self.vehs[k].ego = true;
         }
         // Parked cars.
@@ -498,7 +494,9 @@ impl<'n> Traffic<'n> {
         for (i, &l) in path.iter().enumerate() {
             let list = &self.occ[l];
             let from = if i == 0 { list.partition_point(|x| x.0 <= s) } else { 0 };
-            if let Some(&(sj, j)) = list[from..].iter().find(|x| x.1 as usize != k && !(i > 0 && x.0 < -5.0 && self.vehs[x.1 as usize].lane != l)) {
+            if let Some(&(sj, j)) =
+                list[from..].iter().find(|x| x.1 as usize != k && !(i > 0 && x.0 < -5.0 && self.vehs[x.1 as usize].lane != l))
+            {
                 let o = &self.vehs[j as usize];
                 let gap = base + sj - 0.5 * (me.len + o.len);
                 return Some((gap, o.v.max(0.0), j as usize));
@@ -526,9 +524,13 @@ impl<'n> Traffic<'n> {
         }
     }
 
+    /// One 10 Hz control step: spawn, occupancy, right of way, car following and lane changes,
+    /// then the bicycle-model substeps and the true-state record.
+    #[allow(clippy::needless_range_loop)] // vehicles are addressed by index while `self` is borrowed mutably
     pub fn step_once(&mut self, rng: &mut ChaCha8Rng) {
-        self.spawn(rng);
         self.build_occupancy();
+        // Spawned vehicles enter the occupancy at the next step (each entry spawns at most one per step).
+        self.spawn(rng);
         let n = self.vehs.len();
         // (a) paths and heads
         let mut heads: Vec<Option<(usize, usize, f64)>> = vec![None; n]; // (stop lane, next lane, distance to line)
@@ -598,12 +600,10 @@ impl<'n> Traffic<'n> {
                         }
                     }
                 }
-                EndControl::Driveway(_) => {
-                    if stopped_at_line {
-                        let since = *self.vehs[k].stop_since.get_or_insert(self.t);
-                        if self.t - since >= 1.0 {
-                            reqs.push((since, k));
-                        }
+                EndControl::Driveway(_) if stopped_at_line => {
+                    let since = *self.vehs[k].stop_since.get_or_insert(self.t);
+                    if self.t - since >= 1.0 {
+                        reqs.push((since, k));
                     }
                 }
                 _ => {}
@@ -1106,7 +1106,6 @@ impl<'n> Traffic<'n> {
         let net = self.net;
         // Border entries.
         let rate = self.cfg.inflow_per_lane_hour / 3600.0;
-        self.build_occupancy();
         for i in 0..net.entries.len() {
             if self.entry_next[i] > self.t {
                 continue;
@@ -1179,6 +1178,7 @@ fn normalize(a: f64) -> f64 {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
     use crate::config::SimConfig;
@@ -1191,7 +1191,12 @@ mod tests {
     }
 
     fn overlap(a: &OrientedRect, b: &OrientedRect) -> bool {
-        let axes = [DVec2::from_angle(a.heading), DVec2::from_angle(a.heading).perp(), DVec2::from_angle(b.heading), DVec2::from_angle(b.heading).perp()];
+        let axes = [
+            DVec2::from_angle(a.heading),
+            DVec2::from_angle(a.heading).perp(),
+            DVec2::from_angle(b.heading),
+            DVec2::from_angle(b.heading).perp(),
+        ];
         let (ca, cb) = (a.corners(), b.corners());
         axes.iter().all(|ax| {
             let (amin, amax) = ca.iter().map(|c| c.dot(*ax)).fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), x| (l.min(x), h.max(x)));

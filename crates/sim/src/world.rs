@@ -70,9 +70,13 @@ pub struct World {
 }
 
 /// The true states of one simulated scene, before observation.
+/// One vehicle's recorded window: id, parked, ego, first grid step, true states, length, width.
+pub(crate) type VehicleTrace = (u64, bool, bool, usize, Vec<TrueRec>, f64, f64);
+
 pub(crate) struct TruthRun {
-    pub net: Network,
-    pub vehicles: Vec<(u64, bool, bool, usize, Vec<TrueRec>, f64, f64)>,
+    pub center: DVec2,
+    pub map: Arc<Map>,
+    pub vehicles: Vec<VehicleTrace>,
     pub stats: SceneStats,
     pub ego: Option<u64>,
 }
@@ -92,7 +96,15 @@ impl World {
     /// Generates all `config.scenes` scenes in parallel (rayon), in scene order.
     pub fn generate(config: &SimConfig, seed: u64) -> Result<Vec<SimScene>, SimError> {
         let w = World::new(config.clone(), seed)?;
-        (0..config.scenes).into_par_iter().map(|i| w.scene(i)).collect()
+        let spm = config.scenes_per_map;
+        let groups: Vec<Vec<SimScene>> = (0..config.scenes.div_ceil(spm))
+            .into_par_iter()
+            .map(|g| {
+                let net = w.network(g)?;
+                (g * spm..((g + 1) * spm).min(config.scenes)).into_par_iter().map(|i| w.scene_on(&net, i)).collect()
+            })
+            .collect::<Result<_, SimError>>()?;
+        Ok(groups.into_iter().flatten().collect())
     }
 
     /// The map of scene `index` (scenes `k·scenes_per_map …` share one).
@@ -115,14 +127,13 @@ impl World {
     }
 
     /// Simulates scene `index`'s traffic (no observation): the throughput-relevant part.
-    pub(crate) fn simulate(&self, index: usize) -> Result<TruthRun, SimError> {
-        let net = self.network(index / self.config.scenes_per_map)?;
+    pub(crate) fn simulate(&self, net: &Network, index: usize) -> Result<TruthRun, SimError> {
         let mut rng = ChaCha8Rng::seed_from_u64(self.seed);
         rng.set_stream((index as u64) << 1);
         let warm = (self.config.traffic.warmup_seconds * 10.0).round() as usize;
         let steps = self.config.steps();
         let (vehicles, stats, ego) = {
-            let mut tr = Traffic::new(&net, &self.config.traffic, &mut rng);
+            let mut tr = Traffic::new(net, &self.config.traffic, &mut rng);
             tr.record_from = warm;
             for _ in 0..warm + steps {
                 tr.step_once(&mut rng);
@@ -148,33 +159,38 @@ impl World {
                 .collect();
             (vehicles, stats, ego)
         };
-        Ok(TruthRun { net, vehicles, stats, ego })
+        Ok(TruthRun { center: net.center, map: net.map.clone(), vehicles, stats, ego })
     }
 
-    /// Generates scene `index`.
+    /// Simulates scene `index`'s traffic only (no detector, no tracker): the true tracks and the
+    /// traffic counters. [`World::scene`] gives the same truth plus the observation.
+    pub fn simulate_truth(&self, index: usize) -> Result<(Vec<Track>, SceneStats), SimError> {
+        let net = self.network(index / self.config.scenes_per_map)?;
+        let run = self.simulate(&net, index)?;
+        let grid = TimeGrid::hz10(0.0, self.config.steps());
+        Ok((truth_tracks(&run, &grid), run.stats))
+    }
+
+    /// Generates scene `index` (building its map; [`World::generate`] builds each shared map once).
     pub fn scene(&self, index: usize) -> Result<SimScene, SimError> {
-        let run = self.simulate(index)?;
+        let net = self.network(index / self.config.scenes_per_map)?;
+        self.scene_on(&net, index)
+    }
+
+    fn scene_on(&self, net: &Network, index: usize) -> Result<SimScene, SimError> {
+        let run = self.simulate(net, index)?;
         let cfg = &self.config;
         let steps = cfg.steps();
         let grid = TimeGrid::hz10(0.0, steps);
         let mut rng = ChaCha8Rng::seed_from_u64(self.seed ^ 0x5EED_0B5E_2FED);
         rng.set_stream(index as u64);
-        let truth: Vec<Track> = run
-            .vehicles
-            .iter()
-            .map(|(id, _, _, first, tr, len, wid)| Track {
-                id: *id,
-                class: ActorClass::Vehicle,
-                first_step: *first,
-                states: tr.iter().enumerate().map(|(k, r)| Some(true_state(r, grid.time(first + k), *len, *wid))).collect(),
-            })
-            .collect();
+        let truth = truth_tracks(&run, &grid);
         // Observer position per step.
         let ego_track = run.ego.and_then(|e| truth.iter().find(|t| t.id == e));
         let observer: Vec<DVec2> = (0..steps)
             .map(|k| match (cfg.sensor.observer, ego_track) {
-                (ObserverKind::Vehicle, Some(t)) => t.state_at(k).map_or(run.net.center, |s| s.position),
-                _ => run.net.center,
+                (ObserverKind::Vehicle, Some(t)) => t.state_at(k).map_or(run.center, |s| s.position),
+                _ => run.center,
             })
             .collect();
         let s = &cfg.sensor;
@@ -223,11 +239,19 @@ impl World {
                         })
                     })
                     .collect();
-                let filtered = filter_detections(&dets, grid.time(start), grid.dt, &ukf)
-                    .map_err(|e| SimError::Tracking { scene: index, vehicle: tr.id, reason: e.to_string() })?;
+                let filtered = filter_detections(&dets, grid.time(start), grid.dt, &ukf).map_err(|e| SimError::Tracking {
+                    scene: index,
+                    vehicle: tr.id,
+                    reason: e.to_string(),
+                })?;
                 let Some(lo) = filtered.iter().position(Option::is_some) else { continue };
                 let hi = filtered.iter().rposition(Option::is_some).map_or(lo, |x| x + 1);
-                tracks.push(Track { id: tr.id + reacq * TRACK_ID_STRIDE, class: ActorClass::Vehicle, first_step: start + lo, states: filtered[lo..hi].to_vec() });
+                tracks.push(Track {
+                    id: tr.id + reacq * TRACK_ID_STRIDE,
+                    class: ActorClass::Vehicle,
+                    first_step: start + lo,
+                    states: filtered[lo..hi].to_vec(),
+                });
                 reacq += 1;
             }
         }
@@ -237,13 +261,25 @@ impl World {
             tracks_to_predict: Vec::new(),
             current_step: None,
         };
-        let scene = Scene::new(format!("sim-{:016x}-{index:05}", self.seed), run.net.map.clone(), tracks, grid, meta)
+        let scene = Scene::new(format!("sim-{:016x}-{index:05}", self.seed), run.map.clone(), tracks, grid, meta)
             .map_err(|e| SimError::Scene { scene: index, source: e })?;
         let mut stats = run.stats;
         stats.parked_vehicles = run.vehicles.iter().filter(|v| v.1).count();
         stats.moving_vehicles = run.vehicles.len() - stats.parked_vehicles;
         Ok(SimScene { scene, truth, stats })
     }
+}
+
+fn truth_tracks(run: &TruthRun, grid: &TimeGrid) -> Vec<Track> {
+    run.vehicles
+        .iter()
+        .map(|(id, _, _, first, tr, len, wid)| Track {
+            id: *id,
+            class: ActorClass::Vehicle,
+            first_step: *first,
+            states: tr.iter().enumerate().map(|(k, r)| Some(true_state(r, grid.time(first + k), *len, *wid))).collect(),
+        })
+        .collect()
 }
 
 /// A true state in the scene model's terms (velocity / acceleration vectors of the box centre).
@@ -266,4 +302,32 @@ fn true_state(r: &TrueRec, t: f64, length: f64, width: f64) -> TrackedState {
 #[allow(dead_code)]
 pub(crate) fn is_offstreet(net: &Network, l: usize) -> bool {
     matches!(net.lanes[l].role, Role::Driveway { .. } | Role::DrivewayLink { .. })
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    #[test]
+    #[ignore]
+    fn timing_breakdown() {
+        let w = World::new(SimConfig::default(), 1).unwrap();
+        let t = std::time::Instant::now();
+        for g in 0..10 {
+            w.network(g).unwrap();
+        }
+        println!("network: {:.2} ms", t.elapsed().as_secs_f64() * 100.0);
+        let net = w.network(0).unwrap();
+        let t = std::time::Instant::now();
+        for i in 0..10 {
+            w.simulate(&net, i).unwrap();
+        }
+        println!("traffic: {:.2} ms", t.elapsed().as_secs_f64() * 100.0);
+        let t = std::time::Instant::now();
+        for i in 0..10 {
+            w.scene_on(&net, i).unwrap();
+        }
+        println!("traffic + observation: {:.2} ms", t.elapsed().as_secs_f64() * 100.0);
+    }
 }

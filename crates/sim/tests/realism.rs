@@ -1,6 +1,8 @@
 //! Realism targets of the built-in world (issue "Built-in traffic world"): physical plausibility over
 //! every TRUE trajectory, and difficulty like real urban data over the TRACKED states.
 
+#![allow(clippy::unwrap_used)]
+
 use actorcast_scene::{MapElement, OrientedRect, SampleConfig};
 use actorcast_sim::{SimConfig, SimScene, World, difficulty, sim_stats};
 
@@ -41,13 +43,15 @@ fn physics(scenes: &[SimScene]) -> Physics {
             let boxes: Vec<(u64, OrientedRect)> = sc
                 .truth
                 .iter()
-                .filter_map(|t| t.state_at(k).map(|s| {
-                    let mut r = s.rect();
-                    // 5 cm slack in total: 2.5 cm per box side.
-                    r.half_length -= 0.025;
-                    r.half_width -= 0.025;
-                    (t.id, r)
-                }))
+                .filter_map(|t| {
+                    t.state_at(k).map(|s| {
+                        let mut r = s.rect();
+                        // 5 cm slack in total: 2.5 cm per box side.
+                        r.half_length -= 0.025;
+                        r.half_width -= 0.025;
+                        (t.id, r)
+                    })
+                })
                 .collect();
             for i in 0..boxes.len() {
                 for j in i + 1..boxes.len() {

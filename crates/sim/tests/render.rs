@@ -1,5 +1,7 @@
 //! The top-view renderer produces a PNG of the right size with the map drawn.
 
+#![allow(clippy::unwrap_used)]
+
 use actorcast_sim::{RenderOptions, SimConfig, World, render_png};
 
 #[test]
