@@ -110,7 +110,10 @@ pub fn rgb_to_png(rgb: &[u8], width: usize, height: usize) -> Result<Vec<u8>, Ra
     if rgb.len() != 3 * width * height {
         return Err(RasterError::Buffer { what: "RGB image", expected: 3 * width * height, got: rgb.len() });
     }
-    let (w, h) = (u32::try_from(width).map_err(|e| RasterError::Png(e.to_string()))?, u32::try_from(height).map_err(|e| RasterError::Png(e.to_string()))?);
+    let (w, h) = (
+        u32::try_from(width).map_err(|e| RasterError::Png(e.to_string()))?,
+        u32::try_from(height).map_err(|e| RasterError::Png(e.to_string()))?,
+    );
     let mut out = Vec::new();
     {
         let mut enc = png::Encoder::new(&mut out, w, h);
@@ -130,7 +133,13 @@ pub fn planar_to_png(raster: &[u8], width: usize, height: usize) -> Result<Vec<u
 
 /// A grid of rasters (`cols` per row, `gap` background pixels between them) as one interleaved RGB image;
 /// returns `(rgb, width, height)`. For contact sheets.
-pub fn contact_sheet(rasters: &[&[u8]], size: usize, cols: usize, gap: usize, gap_color: [u8; 3]) -> Result<(Vec<u8>, usize, usize), RasterError> {
+pub fn contact_sheet(
+    rasters: &[&[u8]],
+    size: usize,
+    cols: usize,
+    gap: usize,
+    gap_color: [u8; 3],
+) -> Result<(Vec<u8>, usize, usize), RasterError> {
     let cols = cols.max(1).min(rasters.len().max(1));
     let rows = rasters.len().div_ceil(cols).max(1);
     let (w, h) = (cols * size + (cols + 1) * gap, rows * size + (rows + 1) * gap);

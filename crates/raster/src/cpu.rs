@@ -87,7 +87,13 @@ impl CpuRasterizer {
 
     /// Renders one raster per target (all of `scene`) into `out` (resized to `targets.len()`, reusing its
     /// allocation), in parallel with rayon. Fails on the first bad target (see [`RasterError::Target`]).
-    pub fn render(&self, scene: &Scene, map: &PreparedMap, targets: &[RasterTarget], out: &mut RasterBatch) -> Result<RasterStats, RasterError> {
+    pub fn render(
+        &self,
+        scene: &Scene,
+        map: &PreparedMap,
+        targets: &[RasterTarget],
+        out: &mut RasterBatch,
+    ) -> Result<RasterStats, RasterError> {
         self.check_map(map)?;
         let n = self.cfg.size;
         out.resize(n, targets.len());
@@ -116,7 +122,15 @@ impl CpuRasterizer {
         Ok(())
     }
 
-    fn draw(&self, scene: &Scene, map: &PreparedMap, index: usize, target: RasterTarget, out: &mut [u8], s: &mut Scratch) -> Result<RasterStats, RasterError> {
+    fn draw(
+        &self,
+        scene: &Scene,
+        map: &PreparedMap,
+        index: usize,
+        target: RasterTarget,
+        out: &mut [u8],
+        s: &mut Scratch,
+    ) -> Result<RasterStats, RasterError> {
         let cfg = &self.cfg;
         let n = cfg.size;
         let got = out.len();
@@ -143,7 +157,11 @@ impl CpuRasterizer {
                 Item::Quads { layer, start, end } => {
                     for q in &map.quads[start as usize..end as usize] {
                         let v = q.corners.map(|p| tf.apply(p));
-                        let c = if layer == MapLayer::Centerline { hue_to_rgb(relative_hue(q.angle, frame.heading)) } else { colors.lane_boundary };
+                        let c = if layer == MapLayer::Centerline {
+                            hue_to_rgb(relative_hue(q.angle, frame.heading))
+                        } else {
+                            colors.lane_boundary
+                        };
                         canvas.fill_convex(&v, c);
                     }
                 }

@@ -16,7 +16,13 @@ pub const TRAJECTORY_WIDTH_PX: f64 = 2.0;
 /// outside the raster are clipped; non-finite points are skipped.
 ///
 /// [`Sample`]: actorcast_scene::Sample
-pub fn draw_trajectory(raster: &mut [u8], cfg: &RasterConfig, points_actor_frame: &[DVec2], color: Rgb, dotted: bool) -> Result<(), RasterError> {
+pub fn draw_trajectory(
+    raster: &mut [u8],
+    cfg: &RasterConfig,
+    points_actor_frame: &[DVec2],
+    color: Rgb,
+    dotted: bool,
+) -> Result<(), RasterError> {
     let n = cfg.size;
     let got = raster.len();
     let mut canvas = Canvas::new(raster, n).ok_or(RasterError::Buffer { what: "raster slice", expected: 3 * n * n, got })?;

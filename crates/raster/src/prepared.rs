@@ -189,10 +189,10 @@ impl Builder {
     }
 
     fn flush_quads(&mut self, layer: MapLayer, start: usize) {
-        let (lo, hi) = self.quads[start..].iter().flat_map(|q| q.corners).fold(
-            (DVec2::splat(f64::INFINITY), DVec2::splat(f64::NEG_INFINITY)),
-            |(lo, hi), p| (lo.min(p), hi.max(p)),
-        );
+        let (lo, hi) = self.quads[start..]
+            .iter()
+            .flat_map(|q| q.corners)
+            .fold((DVec2::splat(f64::INFINITY), DVec2::splat(f64::NEG_INFINITY)), |(lo, hi), p| (lo.min(p), hi.max(p)));
         let (Ok(s), Ok(e)) = (u32::try_from(start), u32::try_from(self.quads.len())) else {
             self.skipped += self.quads.len() - start;
             self.quads.truncate(start);
@@ -273,7 +273,10 @@ fn segments_intersect(a: DVec2, b: DVec2, c: DVec2, d: DVec2) -> bool {
     if ((d1 > 0.0 && d2 < 0.0) || (d1 < 0.0 && d2 > 0.0)) && ((d3 > 0.0 && d4 < 0.0) || (d3 < 0.0 && d4 > 0.0)) {
         return true;
     }
-    (d1 == 0.0 && on_segment(c, d, a)) || (d2 == 0.0 && on_segment(c, d, b)) || (d3 == 0.0 && on_segment(a, b, c)) || (d4 == 0.0 && on_segment(a, b, d))
+    (d1 == 0.0 && on_segment(c, d, a))
+        || (d2 == 0.0 && on_segment(c, d, b))
+        || (d3 == 0.0 && on_segment(a, b, c))
+        || (d4 == 0.0 && on_segment(a, b, d))
 }
 
 #[cfg(test)]
