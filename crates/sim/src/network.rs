@@ -77,6 +77,8 @@ pub(crate) struct DirRoad {
     pub exits: Vec<Movement>,
     /// Signal phase of this approach (0/1).
     pub phase: usize,
+    /// Priority approach of a two-way-stop intersection (no stop; the minor approaches yield).
+    pub major: bool,
 }
 
 pub(crate) struct Signal {
@@ -121,6 +123,8 @@ impl Signal {
 pub(crate) struct Node {
     pub pos: DVec2,
     pub signal: Option<Signal>,
+    /// Two-way stop: approaches with `DirRoad::major` have priority.
+    pub two_way: bool,
 }
 
 pub(crate) struct Driveway {
@@ -164,7 +168,7 @@ struct Edge {
 const CURB_RADIUS: f64 = 5.0;
 const CROSSWALK: f64 = 3.5;
 const PARK_W: f64 = 2.5;
-const STOP_SETBACK: f64 = 3.0;
+const STOP_SETBACK: f64 = 5.0;
 
 fn lanes_choice(rng: &mut ChaCha8Rng, cfg: &MapConfig) -> usize {
     let (lo, hi) = (cfg.lanes_min as usize, cfg.lanes_max as usize);
@@ -223,7 +227,7 @@ pub(crate) fn generate(cfg: &MapConfig, rng: &mut ChaCha8Rng) -> Result<Network,
             if irregular {
                 p += DVec2::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)) * (cfg.jitter * bl);
             }
-            nodes.push(Node { pos: p, signal: None });
+            nodes.push(Node { pos: p, signal: None, two_way: false });
         }
     }
     let n_grid = nodes.len();
@@ -319,7 +323,7 @@ pub(crate) fn generate(cfg: &MapConfig, rng: &mut ChaCha8Rng) -> Result<Network,
             }
             for (d, n, limit) in outs {
                 let s = nodes.len();
-                nodes.push(Node { pos: nodes[v].pos + d * cfg.stub_length, signal: None });
+                nodes.push(Node { pos: nodes[v].pos + d * cfg.stub_length, signal: None, two_way: false });
                 stub_nodes.push(s);
                 let pk = park(rng);
                 // Stubs point inwards: a = border end, b = grid node.
@@ -357,9 +361,13 @@ pub(crate) fn generate(cfg: &MapConfig, rng: &mut ChaCha8Rng) -> Result<Network,
                     continue;
                 }
                 let df = away(m, f.a == v);
-                let sin = dk.perp_dot(df).abs().max(0.5);
+                // Only crossing streets bound the intersection; the collinear continuation does not.
+                let sin = dk.perp_dot(df).abs();
+                if sin < 0.35 {
+                    continue;
+                }
                 let hw = half_width(f, 0).max(half_width(f, 1));
-                t = t.max(hw / sin);
+                t = t.max(hw / sin.max(0.7));
             }
             trims[k][end] = t + CURB_RADIUS + CROSSWALK;
         }
@@ -501,7 +509,7 @@ pub(crate) fn generate(cfg: &MapConfig, rng: &mut ChaCha8Rng) -> Result<Network,
                 lanes[l].end = if exit { EndControl::Exit } else { EndControl::Node(end_v) };
             }
             let _ = start_v;
-            dirs.push(DirRoad { n: e.n, sections, end_node, exit, exits: vec![], phase: 0 });
+            dirs.push(DirRoad { n: e.n, sections, end_node, exit, exits: vec![], phase: 0, major: false });
         }
         // Road polygon (with parking strips).
         let (hr, hl) = (half_width(e, 0), half_width(e, 1));
@@ -771,6 +779,20 @@ pub(crate) fn generate(cfg: &MapConfig, rng: &mut ChaCha8Rng) -> Result<Network,
                 exits.push((turn, dout, conns));
             }
             dirs[din].exits = exits;
+        }
+        // Unsignalised: T junctions give the through street priority (two-way stop); 4-way ones
+        // are all-way stops or, half of them, two-way stops with the phase-0 street as priority.
+        if nodes[v].signal.is_none() {
+            let straight = |d: usize| dirs[d].exits.iter().any(|e| e.0 == Turn::Straight);
+            let two_way = if incoming.len() == 3 { incoming.iter().any(|&d| straight(d)) } else { rng.random::<f64>() < 0.5 };
+            if two_way {
+                nodes[v].two_way = true;
+                let majors: Vec<bool> =
+                    incoming.iter().map(|&d| if incoming.len() == 3 { straight(d) } else { dirs[d].phase == 0 }).collect();
+                for (&d, m) in incoming.iter().zip(majors) {
+                    dirs[d].major = m;
+                }
+            }
         }
         // Intersection surface.
         let ring = Polygon::new(intersection_ring(nodes[v].pos, &node_corners[v]));

@@ -133,6 +133,7 @@ pub(crate) struct Traffic<'n> {
     touched: Vec<usize>,
     reserved: Vec<u16>,
     reserved_heavy: Vec<u16>,
+    held: Vec<bool>,
     entry_next: Vec<f64>,
     dw_next: Vec<f64>,
     pub t: f64,
@@ -169,6 +170,7 @@ impl<'n> Traffic<'n> {
             touched: Vec::new(),
             reserved: vec![0; n],
             reserved_heavy: vec![0; n],
+            held: vec![false; n],
             entry_next: Vec::new(),
             dw_next: Vec::new(),
             t: 0.0,
@@ -353,11 +355,11 @@ impl<'n> Traffic<'n> {
         let heavy = matches!(v.body, Body::Truck | Body::Bus);
         let weight = |t: Turn, out: usize| {
             let base = match t {
-                Turn::Straight => 0.4,
-                Turn::Left | Turn::Right if heavy => 0.05,
-                Turn::Left | Turn::Right => 0.3,
+                Turn::Straight => 0.36,
+                Turn::Left | Turn::Right if heavy => 0.0,
+                Turn::Left | Turn::Right => 0.32,
             };
-            if v.ego && self.net.dirs[out].exit { base * 0.02 } else { base }
+            if v.ego && self.net.dirs[out].exit { 0.0 } else { base }
         };
         let total: f64 = exits.iter().map(|e| weight(e.0, e.1)).sum();
         let mut x = unit(splitmix(v.seed ^ (dir as u64).wrapping_mul(0x1234_5678_9abc))) * total;
@@ -398,6 +400,14 @@ impl<'n> Traffic<'n> {
                     return Some(c);
                 }
                 let succ = &l.succ;
+                let leaves_map = |c: &usize| {
+                    net.lanes[*c].succ.first().is_some_and(|&to| matches!(net.lanes[to].role, Role::Road { dir, .. } if net.dirs[dir].exit))
+                };
+                if self.vehs[k].ego
+                    && let Some(&c) = succ.iter().find(|c| !leaves_map(c))
+                {
+                    return Some(c);
+                }
                 (!succ.is_empty()).then(|| succ[(self.vehs[k].seed % succ.len() as u64) as usize])
             }
             Role::Connector { .. } | Role::DrivewayLink { .. } => l.succ.first().copied(),
@@ -426,6 +436,15 @@ impl<'n> Traffic<'n> {
             self.touched.push(lane);
         }
         self.occ[lane].push((s, k as u32));
+    }
+
+    /// Adds a vehicle to an already sorted occupancy list (spawns between rebuilds).
+    fn occupy_sorted(&mut self, lane: usize, s: f64, k: usize) {
+        if self.occ[lane].is_empty() {
+            self.touched.push(lane);
+        }
+        let at = self.occ[lane].partition_point(|x| x.0 <= s);
+        self.occ[lane].insert(at, (s, k as u32));
     }
 
     fn build_occupancy(&mut self) {
@@ -464,13 +483,27 @@ impl<'n> Traffic<'n> {
                 self.reserved[lane] += 1;
                 self.reserved_heavy[lane] += heavy;
             }
+            // A driveway vehicle cleared to go already claims the lanes it will cross and join.
+            if let (Role::Driveway { dw }, Some(g)) = (self.net.lanes[lane].role, grant)
+                && let Some((_, cross)) = self.net.driveways[dw].links.iter().find(|x| x.0 == g)
+            {
+                let to_go = self.lane_len(lane) - s + self.lane_len(g);
+                for &(cl, st) in cross {
+                    let at = if Some(&cl) == self.net.lanes[g].succ.first() { -to_go } else { st };
+                    self.occupy(cl, at, k);
+                }
+            }
             if let Role::DrivewayLink { dw } = self.net.lanes[lane].role {
                 let pos = self.center(k);
-                let wid = self.vehs[k].wid;
+                let reach = 0.5 * self.vehs[k].len;
+                // A merging vehicle counts as already in its target lane, just before its start.
+                if let Some(&target) = self.net.lanes[lane].succ.first() {
+                    self.occupy(target, s - self.lane_len(lane), k);
+                }
                 if let Some((_, cross)) = self.net.driveways[dw].links.iter().find(|x| x.0 == lane) {
-                    for &(cl, st) in cross {
+                    for &(cl, st) in cross.iter().filter(|c| Some(&c.0) != self.net.lanes[lane].succ.first()) {
                         let (ps, lat) = self.net.lanes[cl].path.project_near(pos, st, 12.0);
-                        if lat.abs() < 1.75 + 0.5 * wid + 0.4 {
+                        if lat.abs() < 1.75 + reach + 0.5 {
                             self.occupy(cl, ps, k);
                         }
                     }
@@ -494,9 +527,7 @@ impl<'n> Traffic<'n> {
         for (i, &l) in path.iter().enumerate() {
             let list = &self.occ[l];
             let from = if i == 0 { list.partition_point(|x| x.0 <= s) } else { 0 };
-            if let Some(&(sj, j)) =
-                list[from..].iter().find(|x| x.1 as usize != k && !(i > 0 && x.0 < -5.0 && self.vehs[x.1 as usize].lane != l))
-            {
+            if let Some(&(sj, j)) = list[from..].iter().find(|x| x.1 as usize != k) {
                 let o = &self.vehs[j as usize];
                 let gap = base + sj - 0.5 * (me.len + o.len);
                 return Some((gap, o.v.max(0.0), j as usize));
@@ -513,7 +544,7 @@ impl<'n> Traffic<'n> {
     /// Vehicles at most `window` behind station `s` on `lane` (and its predecessors): (distance, speed).
     fn approaching(&self, lane: usize, s: f64, window: f64, out: &mut Vec<(f64, f64)>, depth: usize) {
         for &(sj, j) in &self.occ[lane] {
-            if sj <= s + 8.0 && sj >= s - window {
+            if sj <= s + 12.0 && sj >= s - window {
                 out.push((s - sj, self.vehs[j as usize].v));
             }
         }
@@ -593,6 +624,11 @@ impl<'n> Traffic<'n> {
                         if ok {
                             reqs.push((self.t + dist / v.v.max(1.0), k));
                         }
+                    } else if matches!(self.net.lanes[stop_lane].role, Role::Road { dir, .. } if self.net.dirs[dir].major) {
+                        // Priority street of a two-way stop: no stop, claim the conflict zone in time.
+                        if dist < v.v * v.v / 4.0 + 15.0 {
+                            reqs.push((self.t + dist / v.v.max(1.0), k));
+                        }
                     } else if stopped_at_line {
                         let since = *self.vehs[k].stop_since.get_or_insert(self.t);
                         if self.t - since >= 0.8 {
@@ -610,8 +646,24 @@ impl<'n> Traffic<'n> {
             }
         }
         reqs.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        // Fairness at two-way stops: a minor-street vehicle that has waited 10 s makes the
+        // conflicting priority movements stop (no new claims) until it has gone.
+        let mut held = std::mem::take(&mut self.held);
+        held.iter_mut().for_each(|h| *h = false);
+        for &(since, k) in &reqs {
+            let Some((stop_lane, next, _)) = heads[k] else { continue };
+            if self.vehs[k].stop_since.is_some() && self.t - since > 10.0 && matches!(self.net.lanes[stop_lane].end, EndControl::Node(_)) {
+                for &c in &self.net.lanes[next].conflicts {
+                    held[c] = true;
+                }
+            }
+        }
         for (_, k) in reqs {
             let Some((stop_lane, next, _)) = heads[k] else { continue };
+            let major = matches!(self.net.lanes[stop_lane].role, Role::Road { dir, .. } if self.net.dirs[dir].major);
+            if major && held[next] {
+                continue;
+            }
             if self.can_grant(k, stop_lane, next, &approach_ttc) {
                 self.vehs[k].grant = Some(next);
                 self.vehs[k].stop_since = None;
@@ -679,6 +731,7 @@ impl<'n> Traffic<'n> {
         }
         self.t += DT;
         self.step += 1;
+        self.held = held;
         for k in 0..n {
             let rec = self.record(k);
             let v = &mut self.vehs[k];
@@ -720,16 +773,18 @@ impl<'n> Traffic<'n> {
                         return false;
                     }
                 }
-                // Left turns yield to oncoming traffic that is about to arrive.
-                if turn == Turn::Left && net.nodes[node].signal.is_some() {
-                    let phase = match net.lanes[stop_lane].role {
-                        Role::Road { dir, .. } => net.dirs[dir].phase,
-                        _ => 0,
-                    };
-                    let green = net.nodes[node].signal.as_ref().is_some_and(|s| s.aspect(phase, self.t).0 == Aspect::Green);
-                    if green && net.lanes[next].conflicts.iter().any(|&c| approach_ttc[c] < 5.0) {
-                        return false;
-                    }
+                // Left turns yield to oncoming traffic that is about to arrive; so does every movement
+                // from the minor street of a two-way stop.
+                let (phase, major) = match net.lanes[stop_lane].role {
+                    Role::Road { dir, .. } => (net.dirs[dir].phase, net.dirs[dir].major),
+                    _ => (0, false),
+                };
+                let must_yield = match &net.nodes[node].signal {
+                    Some(sig) => turn == Turn::Left && sig.aspect(phase, self.t).0 == Aspect::Green,
+                    None => net.nodes[node].two_way && (!major || turn == Turn::Left),
+                };
+                if must_yield && net.lanes[next].conflicts.iter().any(|&c| approach_ttc[c] < 5.0) {
+                    return false;
                 }
                 true
             }
@@ -1134,6 +1189,7 @@ impl<'n> Traffic<'n> {
             veh.v = v;
             veh.was_stopped = false;
             self.vehs.push(veh);
+            self.occupy_sorted(lane, s, self.vehs.len() - 1);
             self.entry_next[i] = self.draw_arrival(rng, rate);
         }
         // Driveways.
@@ -1165,6 +1221,7 @@ impl<'n> Traffic<'n> {
             veh.dw_link = Some(dw.links[pick].0);
             veh.was_stopped = true;
             self.vehs.push(veh);
+            self.occupy_sorted(dw.lane, s, self.vehs.len() - 1);
             if self.recording() {
                 self.stats.driveway_entries += 1;
             }
@@ -1231,12 +1288,16 @@ mod tests {
         let cfg = SimConfig::default();
         let mut first = 0;
         for scene in 0..20u64 {
-            let mut rng = ChaCha8Rng::seed_from_u64(scene);
+            // The same streams as `World` with seed 7.
+            let mut mrng = ChaCha8Rng::seed_from_u64(7);
+            mrng.set_stream(((scene / 4) << 1) | 1);
             let net = loop {
-                if let Ok(n) = crate::network::generate(&cfg.map, &mut rng) {
+                if let Ok(n) = crate::network::generate(&cfg.map, &mut mrng) {
                     break n;
                 }
             };
+            let mut rng = ChaCha8Rng::seed_from_u64(7);
+            rng.set_stream(scene << 1);
             let mut tr = Traffic::new(&net, &cfg.traffic, &mut rng);
             let mut seen = std::collections::HashSet::new();
             for _ in 0..260 {
@@ -1256,5 +1317,61 @@ mod tests {
             }
         }
         println!("{first} overlapping pairs");
+    }
+
+    #[test]
+    #[ignore]
+    fn debug_stuck() {
+        let cfg = SimConfig::default();
+        for scene in 0..4u64 {
+            let mut mrng = ChaCha8Rng::seed_from_u64(3);
+            mrng.set_stream(((scene / 4) << 1) | 1);
+            let net = loop {
+                if let Ok(n) = crate::network::generate(&cfg.map, &mut mrng) {
+                    break n;
+                }
+            };
+            let mut rng = ChaCha8Rng::seed_from_u64(3);
+            rng.set_stream(scene << 1);
+            let mut tr = Traffic::new(&net, &cfg.traffic, &mut rng);
+            let mut still = vec![0usize; 0];
+            for _ in 0..300 {
+                tr.step_once(&mut rng);
+                still.resize(tr.vehs.len(), 0);
+                for k in 0..tr.vehs.len() {
+                    if tr.vehs[k].v < 0.3 { still[k] += 1 } else { still[k] = 0 }
+                }
+            }
+            for k in 0..tr.vehs.len() {
+                let v = &tr.vehs[k];
+                if still[k] > 150 && !v.parked && !v.done {
+                    let lead = tr.leader_on(k, &v.path, v.s, 60.0).map(|l| (l.0, tr.vehs[l.2].id));
+                    println!(
+                        "scene {scene} stuck {:.0}s: {} lead {:?} stop_since {:?} hazard {}",
+                        still[k] as f64 / 10.0,
+                        describe(&tr, k),
+                        lead,
+                        v.stop_since,
+                        v.hazard.is_some()
+                    );
+                    if let Some(&next) = v.path.get(1) {
+                        for &c in &tr.net.lanes[next].conflicts {
+                            for j in 0..tr.vehs.len() {
+                                let o = &tr.vehs[j];
+                                if !o.done && (o.grant == Some(c) || o.lane == c) {
+                                    println!("    conflict {c} held by {}", describe(&tr, j));
+                                }
+                            }
+                        }
+                        if let Some(&to) = tr.net.lanes[next].succ.first() {
+                            println!(
+                                "    exit lane {to} first {:?}",
+                                tr.occ[to].first().map(|x| (x.0, tr.vehs[x.1 as usize].id, tr.vehs[x.1 as usize].v))
+                            );
+                        }
+                    }
+                }
+            }
+        }
     }
 }

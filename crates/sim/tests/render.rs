@@ -6,7 +6,11 @@ use actorcast_sim::{RenderOptions, SimConfig, World, render_png};
 
 #[test]
 fn renders_a_png_top_view() {
-    let cfg = SimConfig { scenes: 1, seconds: 8.0, ..SimConfig::default() };
+    let cfg = SimConfig {
+        scenes: 1,
+        seconds: std::env::var("SIM_RENDER_SECONDS").ok().and_then(|s| s.parse().ok()).unwrap_or(8.0),
+        ..SimConfig::default()
+    };
     let scenes = World::generate(&cfg, 3).unwrap();
     let png = render_png(&scenes[0], &RenderOptions { size_px: 256, step: 40, ..RenderOptions::default() }).unwrap();
     assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
@@ -15,7 +19,8 @@ fn renders_a_png_top_view() {
     assert_eq!(u32::from_be_bytes([png[20], png[21], png[22], png[23]]), 256);
     assert!(png.len() > 5_000, "a map with roads compresses to more than a blank image: {} bytes", png.len());
     if let Ok(path) = std::env::var("SIM_RENDER_OUT") {
-        let full = render_png(&scenes[0], &RenderOptions { size_px: 1400, step: 40, ..RenderOptions::default() }).unwrap();
+        let step = scenes[0].scene.grid.len / 2;
+        let full = render_png(&scenes[0], &RenderOptions { size_px: 1400, step, ..RenderOptions::default() }).unwrap();
         std::fs::write(path, full).unwrap();
     }
 }
