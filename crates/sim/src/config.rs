@@ -108,7 +108,7 @@ impl Default for MapConfig {
             blocks_y: 2,
             block_length: 95.0,
             jitter: 0.12,
-            curved_share: 0.3,
+            curved_share: 0.4,
             removed_share: 0.12,
             lanes_min: 1,
             lanes_max: 3,

@@ -167,7 +167,7 @@ struct Edge {
 
 const CURB_RADIUS: f64 = 5.0;
 const CROSSWALK: f64 = 3.5;
-const PARK_W: f64 = 2.5;
+const PARK_W: f64 = 3.0;
 const STOP_SETBACK: f64 = 5.0;
 
 fn lanes_choice(rng: &mut ChaCha8Rng, cfg: &MapConfig) -> usize {
@@ -550,8 +550,8 @@ pub(crate) fn generate(cfg: &MapConfig, rng: &mut ChaCha8Rng) -> Result<Network,
                 continue;
             }
             let o = if side == 0 { -(e.n as f64 * w + 0.5 * PARK_W) } else { e.n as f64 * w + 0.5 * PARK_W };
-            let mut s = s0 + 10.0;
-            while s + 10.0 < s1 {
+            let mut s = s0 + 16.0;
+            while s + 14.0 < s1 {
                 let near_dw = dw_plan[k].iter().any(|&(t, sd)| sd == side && (t - s).abs() < 12.0);
                 if !near_dw {
                     let h = r.tangent_at(s);

@@ -355,9 +355,9 @@ impl<'n> Traffic<'n> {
         let heavy = matches!(v.body, Body::Truck | Body::Bus);
         let weight = |t: Turn, out: usize| {
             let base = match t {
-                Turn::Straight => 0.36,
+                Turn::Straight => 0.26,
                 Turn::Left | Turn::Right if heavy => 0.0,
-                Turn::Left | Turn::Right => 0.32,
+                Turn::Left | Turn::Right => 0.37,
             };
             if v.ego && self.net.dirs[out].exit { 0.0 } else { base }
         };
@@ -1287,16 +1287,18 @@ mod tests {
     fn debug_overlaps() {
         let cfg = SimConfig::default();
         let mut first = 0;
-        for scene in 0..20u64 {
-            // The same streams as `World` with seed 7.
-            let mut mrng = ChaCha8Rng::seed_from_u64(7);
+        let seed: u64 = std::env::var("SIM_DEBUG_SEED").ok().and_then(|s| s.parse().ok()).unwrap_or(7);
+        let scenes: u64 = std::env::var("SIM_DEBUG_SCENES").ok().and_then(|s| s.parse().ok()).unwrap_or(20);
+        for scene in 0..scenes {
+            // The same streams as `World`.
+            let mut mrng = ChaCha8Rng::seed_from_u64(seed);
             mrng.set_stream(((scene / 4) << 1) | 1);
             let net = loop {
                 if let Ok(n) = crate::network::generate(&cfg.map, &mut mrng) {
                     break n;
                 }
             };
-            let mut rng = ChaCha8Rng::seed_from_u64(7);
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
             rng.set_stream(scene << 1);
             let mut tr = Traffic::new(&net, &cfg.traffic, &mut rng);
             let mut seen = std::collections::HashSet::new();
