@@ -9,7 +9,7 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::config::{MPH, MapConfig, MapKind};
-use crate::geom::{Path, conflict_distance, connector, convex_hull, resample};
+use crate::geom::{Path, conflict_distance, connector, convex_hull, cubic, resample};
 
 /// Manoeuvre through an intersection.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -413,8 +413,8 @@ pub(crate) fn generate(cfg: &MapConfig, rng: &mut ChaCha8Rng) -> Result<Network,
     // Per node, per street end: (away direction, right corner, left corner) seen looking away from the node.
     let mut node_corners: Vec<Vec<(DVec2, DVec2, DVec2)>> = vec![Vec::new(); nodes.len()];
     // Per edge per side: (driveway station, near dir's link target station, far dir's link target station).
-    const NEAR_T: f64 = 9.0;
-    const FAR_T: f64 = 11.0;
+    const NEAR_T: f64 = 11.0;
+    const FAR_T: f64 = 13.0;
     for (k, e) in edges.iter().enumerate() {
         let r = &refs[k];
         let (s0, s1) = (trims[k][0], r.len - trims[k][1]);
@@ -614,7 +614,12 @@ pub(crate) fn generate(cfg: &MapConfig, rng: &mut ChaCha8Rng) -> Result<Network,
                     continue;
                 };
                 let th = lanes[target].path.tangent_at(0.0);
-                let pts = connector(p0, dw_dir, lanes[target].path.pts[0], th);
+                // Keep the swing out of the curb short: the first control point may not reach past
+                // the target lane's centre (else a right turn on a narrow street crosses the centre line).
+                let p1 = lanes[target].path.pts[0];
+                let lateral = (p1 - p0).dot(dw_dir).abs();
+                let d = p0.distance(p1);
+                let pts = cubic(p0, p0 + dw_dir * (0.39 * d).min(0.6 * lateral), p1 - th * (0.45 * d), p1, 1.0);
                 let link = lanes.len();
                 let path = Path::new(pts);
                 let crossings: Vec<(usize, f64)> = cross_lanes

@@ -503,7 +503,9 @@ impl<'n> Traffic<'n> {
                 if let Some((_, cross)) = self.net.driveways[dw].links.iter().find(|x| x.0 == lane) {
                     for &(cl, st) in cross.iter().filter(|c| Some(&c.0) != self.net.lanes[lane].succ.first()) {
                         let (ps, lat) = self.net.lanes[cl].path.project_near(pos, st, 12.0);
-                        if lat.abs() < 1.75 + reach + 0.5 {
+                        // The driveway lies right of the crossed lanes (lat < 0): claim until the
+                        // vehicle is clear on their far side.
+                        if lat < 1.75 + reach + 0.5 {
                             self.occupy(cl, ps, k);
                         }
                     }
@@ -795,7 +797,7 @@ impl<'n> Traffic<'n> {
                     near.clear();
                     self.approaching(cl, st, 90.0, &mut near, 0);
                     for &(d, v) in &near {
-                        if d < 10.0 || d / v.max(0.1) < 6.5 {
+                        if d < 12.0 || d / v.max(0.1) < 8.0 {
                             return false;
                         }
                     }
@@ -1289,7 +1291,8 @@ mod tests {
         let mut first = 0;
         let seed: u64 = std::env::var("SIM_DEBUG_SEED").ok().and_then(|s| s.parse().ok()).unwrap_or(7);
         let scenes: u64 = std::env::var("SIM_DEBUG_SCENES").ok().and_then(|s| s.parse().ok()).unwrap_or(20);
-        for scene in 0..scenes {
+        let first_scene: u64 = std::env::var("SIM_DEBUG_FIRST").ok().and_then(|s| s.parse().ok()).unwrap_or(0);
+        for scene in first_scene..scenes {
             // The same streams as `World`.
             let mut mrng = ChaCha8Rng::seed_from_u64(seed);
             mrng.set_stream(((scene / 4) << 1) | 1);
@@ -1304,6 +1307,26 @@ mod tests {
             let mut seen = std::collections::HashSet::new();
             for _ in 0..260 {
                 tr.step_once(&mut rng);
+                if std::env::var("SIM_DEBUG_TRACE").is_ok() && tr.step == 1 {
+                    println!(
+                        "dw5 links {:?} lane36 role {:?} lane37 {:?} lane39 {:?}",
+                        tr.net.driveways[5].links, tr.net.lanes[36].role, tr.net.lanes[37].role, tr.net.lanes[39].role
+                    );
+                }
+                if std::env::var("SIM_DEBUG_TRACE").is_ok() && tr.t > 19.0 && tr.t < 25.0 {
+                    for k in 0..tr.vehs.len() {
+                        if tr.vehs[k].id == 73 || tr.vehs[k].id == 78 {
+                            let lead = tr.leader_on(k, &tr.vehs[k].path, tr.vehs[k].s, 60.0).map(|l| (l.0, tr.vehs[l.2].id));
+                            println!(
+                                "  t {:.1} {} lat {:.2} lead {lead:?} occ36 {:?}",
+                                tr.t,
+                                describe(&tr, k),
+                                tr.vehs[k].lat,
+                                tr.occ[36].iter().map(|x| (x.0, tr.vehs[x.1 as usize].id)).collect::<Vec<_>>()
+                            );
+                        }
+                    }
+                }
                 let live: Vec<usize> = (0..tr.vehs.len()).filter(|&k| !tr.vehs[k].done).collect();
                 for (x, &i) in live.iter().enumerate() {
                     for &j in &live[x + 1..] {
