@@ -18,7 +18,10 @@ fn renders_a_png_top_view() {
     assert_eq!(u32::from_be_bytes([png[16], png[17], png[18], png[19]]), 256);
     assert_eq!(u32::from_be_bytes([png[20], png[21], png[22], png[23]]), 256);
     assert!(png.len() > 5_000, "a map with roads compresses to more than a blank image: {} bytes", png.len());
+    // `SIM_RENDER_OUT=docs/sim_scene.png` writes the full-size picture of seed 0, scene 0 at t = 10 s
+    // (what `cargo xtask simulate --seed 0 --png` renders).
     if let Ok(path) = std::env::var("SIM_RENDER_OUT") {
+        let scenes = World::generate(&SimConfig { scenes: 1, ..SimConfig::default() }, 0).unwrap();
         let step = scenes[0].scene.grid.len / 2;
         let full = render_png(&scenes[0], &RenderOptions { size_px: 1400, step, ..RenderOptions::default() }).unwrap();
         std::fs::write(path, full).unwrap();
