@@ -1284,9 +1284,11 @@ mod tests {
         )
     }
 
+    /// Diagnostic twin of the realism test with the vehicles' internal state printed for every
+    /// overlapping pair (`SIM_DEBUG_SEED`, `SIM_DEBUG_FIRST`, `SIM_DEBUG_SCENES` pick the scenes).
     #[test]
     #[ignore]
-    fn debug_overlaps() {
+    fn internal_overlap_scan() {
         let cfg = SimConfig::default();
         let mut first = 0;
         let seed: u64 = std::env::var("SIM_DEBUG_SEED").ok().and_then(|s| s.parse().ok()).unwrap_or(7);
@@ -1307,26 +1309,6 @@ mod tests {
             let mut seen = std::collections::HashSet::new();
             for _ in 0..260 {
                 tr.step_once(&mut rng);
-                if std::env::var("SIM_DEBUG_TRACE").is_ok() && tr.step == 1 {
-                    println!(
-                        "dw5 links {:?} lane36 role {:?} lane37 {:?} lane39 {:?}",
-                        tr.net.driveways[5].links, tr.net.lanes[36].role, tr.net.lanes[37].role, tr.net.lanes[39].role
-                    );
-                }
-                if std::env::var("SIM_DEBUG_TRACE").is_ok() && tr.t > 19.0 && tr.t < 25.0 {
-                    for k in 0..tr.vehs.len() {
-                        if tr.vehs[k].id == 73 || tr.vehs[k].id == 78 {
-                            let lead = tr.leader_on(k, &tr.vehs[k].path, tr.vehs[k].s, 60.0).map(|l| (l.0, tr.vehs[l.2].id));
-                            println!(
-                                "  t {:.1} {} lat {:.2} lead {lead:?} occ36 {:?}",
-                                tr.t,
-                                describe(&tr, k),
-                                tr.vehs[k].lat,
-                                tr.occ[36].iter().map(|x| (x.0, tr.vehs[x.1 as usize].id)).collect::<Vec<_>>()
-                            );
-                        }
-                    }
-                }
                 let live: Vec<usize> = (0..tr.vehs.len()).filter(|&k| !tr.vehs[k].done).collect();
                 for (x, &i) in live.iter().enumerate() {
                     for &j in &live[x + 1..] {
@@ -1342,61 +1324,6 @@ mod tests {
             }
         }
         println!("{first} overlapping pairs");
-    }
-
-    #[test]
-    #[ignore]
-    fn debug_stuck() {
-        let cfg = SimConfig::default();
-        for scene in 0..4u64 {
-            let mut mrng = ChaCha8Rng::seed_from_u64(3);
-            mrng.set_stream(((scene / 4) << 1) | 1);
-            let net = loop {
-                if let Ok(n) = crate::network::generate(&cfg.map, &mut mrng) {
-                    break n;
-                }
-            };
-            let mut rng = ChaCha8Rng::seed_from_u64(3);
-            rng.set_stream(scene << 1);
-            let mut tr = Traffic::new(&net, &cfg.traffic, &mut rng);
-            let mut still = vec![0usize; 0];
-            for _ in 0..300 {
-                tr.step_once(&mut rng);
-                still.resize(tr.vehs.len(), 0);
-                for k in 0..tr.vehs.len() {
-                    if tr.vehs[k].v < 0.3 { still[k] += 1 } else { still[k] = 0 }
-                }
-            }
-            for k in 0..tr.vehs.len() {
-                let v = &tr.vehs[k];
-                if still[k] > 150 && !v.parked && !v.done {
-                    let lead = tr.leader_on(k, &v.path, v.s, 60.0).map(|l| (l.0, tr.vehs[l.2].id));
-                    println!(
-                        "scene {scene} stuck {:.0}s: {} lead {:?} stop_since {:?} hazard {}",
-                        still[k] as f64 / 10.0,
-                        describe(&tr, k),
-                        lead,
-                        v.stop_since,
-                        v.hazard.is_some()
-                    );
-                    if let Some(&next) = v.path.get(1) {
-                        for &c in &tr.net.lanes[next].conflicts {
-                            for j in 0..tr.vehs.len() {
-                                let o = &tr.vehs[j];
-                                if !o.done && (o.grant == Some(c) || o.lane == c) {
-                                    println!("    conflict {c} held by {}", describe(&tr, j));
-                                }
-                            }
-                        }
-                        if let Some(&to) = tr.net.lanes[next].succ.first() {
-                            println!(
-                                "    exit lane {to} first {:?}",
-                                tr.occ[to].first().map(|x| (x.0, tr.vehs[x.1 as usize].id, tr.vehs[x.1 as usize].v))
-                            );
-                        }
-                    }
-                }
-            }
-        }
+        assert_eq!(first, 0, "overlapping vehicle pairs (see the printed states)");
     }
 }

@@ -303,31 +303,3 @@ fn true_state(r: &TrueRec, t: f64, length: f64, width: f64) -> TrackedState {
 pub(crate) fn is_offstreet(net: &Network, l: usize) -> bool {
     matches!(net.lanes[l].role, Role::Driveway { .. } | Role::DrivewayLink { .. })
 }
-
-#[cfg(test)]
-#[allow(clippy::unwrap_used)]
-mod tests {
-    use super::*;
-
-    #[test]
-    #[ignore]
-    fn timing_breakdown() {
-        let w = World::new(SimConfig::default(), 1).unwrap();
-        let t = std::time::Instant::now();
-        for g in 0..10 {
-            w.network(g).unwrap();
-        }
-        println!("network: {:.2} ms", t.elapsed().as_secs_f64() * 100.0);
-        let net = w.network(0).unwrap();
-        let t = std::time::Instant::now();
-        for i in 0..10 {
-            w.simulate(&net, i).unwrap();
-        }
-        println!("traffic: {:.2} ms", t.elapsed().as_secs_f64() * 100.0);
-        let t = std::time::Instant::now();
-        for i in 0..10 {
-            w.scene_on(&net, i).unwrap();
-        }
-        println!("traffic + observation: {:.2} ms", t.elapsed().as_secs_f64() * 100.0);
-    }
-}
