@@ -1,1 +1,44 @@
-//! actorcast zoo.
+//! # actorcast-zoo
+//!
+//! The networks of Djuric et al., "Uncertainty-aware Short-term Motion Prediction of Traffic Actors for
+//! Autonomous Driving" (WACV 2020), in Burn 0.22, and everything to train and inspect them:
+//!
+//! * [`Features`]: the four base CNNs of §4 — AlexNet, VGG-19, ResNet-50 (v1.5 bottlenecks),
+//!   MobileNet-v2 (inverted residuals, ReLU6, width multiplier) — usable at any raster size.
+//! * [`TrajectoryNet`]: §3.3 / Fig. 2: base CNN ‖ 3-D state (velocity, acceleration, heading change
+//!   rate) → FC 4,096 → output layer of 2H (Eq. 2) or 3H (Eq. 5); or Fig. 3: the LSTM(128) decoder.
+//! * [`loss`]: Eq. 2 (mean squared displacement) and Eq. 5 (half-normal NLL, σ̂ via a stable softplus
+//!   with a floor).
+//! * [`train`] / [`train_source`]: Adam, 10⁻⁴ × 0.9 every 20,000 iterations, batch 64; rasters rendered
+//!   on the fly by [`actorcast_raster::CpuRasterizer`] in prefetching workers; atomic checkpoints with
+//!   exact resume; validation; early stopping; fine-tuning an Eq. 5 model from an Eq. 2 one.
+//! * [`TrainedModel`]: `model.json` + `weights.bpk`, loadable without the training code; implements
+//!   [`actorcast_scene::Predictor`].
+//! * [`analysis`]: MC dropout (epistemic variance) and occlusion sensitivity (§4 case studies).
+//!
+//! Everything runs on burn's pure-Rust CPU backend (`Device::flex()`) by default; features `wgpu`
+//! and `cuda` add those devices ([`DeviceKind`]).
+
+pub mod analysis;
+pub mod backbone;
+mod config;
+mod data;
+mod device;
+mod error;
+pub mod loss;
+mod model;
+mod train;
+mod trained;
+
+pub use analysis::{McDropout, OcclusionMap, mc_dropout, occlusion_sensitivity, render_occlusion_png};
+pub use backbone::Features;
+pub use config::{Backbone, Decoder, LossKind, ModelConfig, Scales};
+pub use data::{BatchSource, Dataset, HostBatch, Loader, epoch_batches, render_batch, scaled_state, sequential_batches};
+pub use device::DeviceKind;
+pub use error::ZooError;
+pub use model::{DecoderNet, DropoutMode, LstmDecoder, NetOutput, TrajectoryNet};
+pub use train::{TrainConfig, TrainProgress, TrainReport, ValMetrics, train, train_source, validate};
+pub use trained::{BatchPrediction, CONFIG_FILE, TrainedModel, WEIGHTS_FILE, save_model_dir, write_atomic};
+
+/// Re-exported so callers name devices and tensors with the same burn version.
+pub use burn;

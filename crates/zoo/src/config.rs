@@ -1,0 +1,260 @@
+//! The model configuration, as data (saved as `model.json` beside the weights).
+
+use actorcast_raster::RasterConfig;
+use serde::{Deserialize, Serialize};
+
+use crate::error::ZooError;
+
+/// The base CNN that extracts features from the raster (§3.3: "we can use any existing CNN"; §4 compares
+/// these four).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Backbone {
+    /// AlexNet (Krizhevsky et al. 2012), torchvision's single-stream variant: 5 convs, 3 max-pools,
+    /// then adaptive average pooling to 6 × 6 and flattening (9,216 features at width 1).
+    Alexnet,
+    /// VGG-19 (Simonyan & Zisserman 2015, configuration E): 16 3 × 3 convs in 5 stages, then adaptive
+    /// average pooling to 7 × 7 and flattening (25,088 features at width 1).
+    Vgg19,
+    /// ResNet-50 (He et al. 2016) with v1.5 bottlenecks (stride on the 3 × 3 conv), then global
+    /// average pooling (2,048 features at width 1).
+    Resnet50,
+    /// MobileNet-v2 (Sandler et al. 2018): inverted residuals with linear bottlenecks and ReLU6, then
+    /// global average pooling (1,280 features for widths ≤ 1).
+    MobilenetV2,
+}
+
+impl Backbone {
+    /// Display name as in the paper's Table 1.
+    pub fn display_name(self) -> &'static str {
+        match self {
+            Backbone::Alexnet => "AlexNet",
+            Backbone::Vgg19 => "VGG-19",
+            Backbone::Resnet50 => "ResNet-50",
+            Backbone::MobilenetV2 => "MobileNet-v2",
+        }
+    }
+}
+
+/// How the trajectory is decoded from the FC-4096 features (§3.3).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Decoder {
+    /// Feed-forward (Fig. 2): an output layer of 2H (Eq. 2) or 3H (Eq. 5) after the FC layer.
+    Fc,
+    /// Recurrent (Fig. 3): FC 4096 → FC `hidden` as the initial LSTM input; LSTM of size `hidden`
+    /// (paper: 128) with zero initial cell (and hidden) state; one output FC per step giving 2-D or
+    /// 3-D. Later inputs: the LSTM's previous output h_{t−1} (same size as the initial input, so the
+    /// cell needs no extra projection; see `docs/crates/zoo.md`).
+    Lstm {
+        /// LSTM size (paper: 128).
+        hidden: usize,
+    },
+}
+
+/// The training objective (§3.2).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LossKind {
+    /// Eq. 2: mean over the horizon of the squared displacement error; output 2H.
+    Mse,
+    /// Eq. 5: half-normal negative log-likelihood Σ_h d²/(2σ̂²) + log σ̂; output 3H (x, y, σ̂ per step).
+    Nll,
+}
+
+impl LossKind {
+    /// Values predicted per horizon step (2 or 3).
+    pub fn per_step(self) -> usize {
+        match self {
+            LossKind::Mse => 2,
+            LossKind::Nll => 3,
+        }
+    }
+
+    /// `Eq. 2` or `Eq. 5`.
+    pub fn equation(self) -> &'static str {
+        match self {
+            LossKind::Mse => "Eq. 2",
+            LossKind::Nll => "Eq. 5",
+        }
+    }
+}
+
+/// Constants that bring inputs and targets to order one (the network sees `value / scale`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct Scales {
+    /// Positions and σ̂: network units per metre are `1 / position_m` (default 10 m: a 3 s trajectory
+    /// at urban speed is a few units).
+    pub position_m: f64,
+    /// Speed, m/s (default 10).
+    pub speed: f64,
+    /// Longitudinal acceleration, m/s² (default 3).
+    pub acceleration: f64,
+    /// Heading change rate, rad/s (default 0.5).
+    pub yaw_rate: f64,
+}
+
+impl Default for Scales {
+    fn default() -> Self {
+        Self { position_m: 10.0, speed: 10.0, acceleration: 3.0, yaw_rate: 0.5 }
+    }
+}
+
+/// Everything that defines a network, saved as `model.json` beside its weights so a saved model
+/// loads without the code that trained it knowing its hyper-parameters.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct ModelConfig {
+    /// Base CNN.
+    pub backbone: Backbone,
+    /// Channel width multiplier of the base CNN: MobileNet-v2's α (channels rounded to multiples of
+    /// 8, as in the reference implementation); for the other backbones every conv's channel count is
+    /// scaled and rounded (at least 1). 1.0 = the original network.
+    pub width: f64,
+    /// Concatenate the 3-D actor state (velocity, acceleration, heading change rate) with the CNN
+    /// features (§3.3; the ablation of Table 1 turns it off).
+    pub use_state: bool,
+    /// Size of the FC layer after the concatenation (paper: 4,096).
+    pub head_size: usize,
+    /// Feed-forward or LSTM decoder.
+    pub decoder: Decoder,
+    /// Eq. 2 or Eq. 5.
+    pub loss: LossKind,
+    /// Prediction horizon H in steps (paper: 30 = 3 s at 10 Hz).
+    pub horizon: usize,
+    /// Dropout probability on the outputs of the head's hidden FC layers during training (0 = none,
+    /// the paper's training; MC dropout at test time sets its own p).
+    pub dropout: f64,
+    /// Lower bound on σ̂, metres: σ̂ = σ_min + position_m · softplus(raw), which keeps Eq. 5 finite.
+    pub sigma_min: f64,
+    /// Input/target scaling constants.
+    pub scales: Scales,
+    /// The raster the network reads (size, resolution, history, fading …).
+    pub raster: RasterConfig,
+}
+
+impl Default for ModelConfig {
+    fn default() -> Self {
+        Self {
+            backbone: Backbone::MobilenetV2,
+            width: 1.0,
+            use_state: true,
+            head_size: 4096,
+            decoder: Decoder::Fc,
+            loss: LossKind::Mse,
+            horizon: 30,
+            dropout: 0.0,
+            sigma_min: 0.01,
+            scales: Scales::default(),
+            raster: RasterConfig::default(),
+        }
+    }
+}
+
+impl ModelConfig {
+    /// Display name, e.g. `MobileNet-v2 LSTM (Eq. 5)`.
+    pub fn display_name(&self) -> String {
+        let dec = match self.decoder {
+            Decoder::Fc => "",
+            Decoder::Lstm { .. } => " LSTM",
+        };
+        let width = if (self.width - 1.0).abs() > 1e-9 { format!(" ×{}", self.width) } else { String::new() };
+        let state = if self.use_state { "" } else { ", no state" };
+        format!("{}{width}{dec} ({}{state})", self.backbone.display_name(), self.loss.equation())
+    }
+
+    /// Values the output layer produces per sample (2H or 3H).
+    pub fn output_len(&self) -> usize {
+        self.horizon * self.loss.per_step()
+    }
+
+    /// Checks every field, and that the base CNN's feature map does not vanish at this raster size.
+    pub fn validate(&self) -> Result<(), ZooError> {
+        let rec = "model config";
+        let bad = |field, reason: String| Err(ZooError::config(rec, field, reason));
+        if !(self.width.is_finite() && self.width > 0.0 && self.width <= 4.0) {
+            return bad("width", format!("{} is not in (0, 4]", self.width));
+        }
+        if self.head_size == 0 {
+            return bad("head_size", "must be at least 1".into());
+        }
+        if self.horizon == 0 || self.horizon > 1000 {
+            return bad("horizon", format!("{} is not in 1..=1000", self.horizon));
+        }
+        if !(self.dropout.is_finite() && (0.0..1.0).contains(&self.dropout)) {
+            return bad("dropout", format!("{} is not in [0, 1)", self.dropout));
+        }
+        if !(self.sigma_min.is_finite() && self.sigma_min > 0.0) {
+            return bad("sigma_min", format!("{} is not a positive distance", self.sigma_min));
+        }
+        if let Decoder::Lstm { hidden } = self.decoder
+            && hidden == 0
+        {
+            return bad("decoder.hidden", "must be at least 1".into());
+        }
+        let s = &self.scales;
+        for (field, v) in [
+            ("scales.position_m", s.position_m),
+            ("scales.speed", s.speed),
+            ("scales.acceleration", s.acceleration),
+            ("scales.yaw_rate", s.yaw_rate),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return bad(field, format!("{v} is not a positive number"));
+            }
+        }
+        self.raster.validate().map_err(|e| ZooError::config(rec, "raster", e.to_string()))?;
+        let min = crate::backbone::min_raster_size(self.backbone);
+        if self.raster.size < min {
+            return bad(
+                "raster.size",
+                format!(
+                    "{} px is too small for {}: its feature map vanishes below {min} px",
+                    self.raster.size,
+                    self.backbone.display_name()
+                ),
+            );
+        }
+        Ok(())
+    }
+
+    /// Reads and validates a `model.json`.
+    pub fn load(path: &std::path::Path) -> Result<Self, ZooError> {
+        let text = std::fs::read_to_string(path).map_err(|e| ZooError::io(path, "reading", e))?;
+        let cfg: Self = serde_json::from_str(&text).map_err(|e| ZooError::Json { path: path.into(), source: e })?;
+        cfg.validate().map_err(|e| match e {
+            ZooError::Config { field, reason, .. } => ZooError::Config { record: path.display().to_string(), field, reason },
+            other => other,
+        })?;
+        Ok(cfg)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_is_the_papers_mnv2_and_round_trips_json() {
+        let c = ModelConfig::default();
+        assert_eq!((c.head_size, c.horizon, c.output_len()), (4096, 30, 60));
+        c.validate().unwrap();
+        let j = serde_json::to_string(&ModelConfig { decoder: Decoder::Lstm { hidden: 128 }, loss: LossKind::Nll, ..c }).unwrap();
+        let back: ModelConfig = serde_json::from_str(&j).unwrap();
+        assert_eq!(back.decoder, Decoder::Lstm { hidden: 128 });
+        assert_eq!(back.output_len(), 90);
+        assert_eq!(back.display_name(), "MobileNet-v2 LSTM (Eq. 5)");
+    }
+
+    #[test]
+    fn rejects_bad_fields_by_name() {
+        let e = ModelConfig { dropout: 1.0, ..Default::default() }.validate().unwrap_err().to_string();
+        assert!(e.contains("dropout"), "{e}");
+        let e = ModelConfig { backbone: Backbone::Alexnet, raster: RasterConfig::with_size_same_view(32), ..Default::default() }
+            .validate()
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("raster.size"), "{e}");
+    }
+}

@@ -1,0 +1,321 @@
+//! Training data: scenes + samples → host batches (rasters rendered on the fly), and the prefetching
+//! loader that feeds the training loop.
+
+use std::cell::RefCell;
+use std::collections::HashMap;
+use std::sync::Arc;
+use std::sync::mpsc::{Receiver, sync_channel};
+
+use actorcast_raster::{CpuRasterizer, PreparedMap, RasterConfig, RasterTarget};
+use actorcast_scene::{Sample, SampleConfig, Scene, extract_samples};
+use rand::SeedableRng;
+use rand::seq::SliceRandom;
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+
+use crate::config::{ModelConfig, Scales};
+use crate::error::ZooError;
+
+/// One batch in host memory, ready to become tensors.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct HostBatch {
+    /// Number of samples N.
+    pub len: usize,
+    /// Raster side n.
+    pub size: usize,
+    /// Horizon H.
+    pub horizon: usize,
+    /// `[N, 3, n, n]` RGB in [0, 1] (raster bytes / 255), planar, row 0 = top.
+    pub images: Vec<f32>,
+    /// `[N, 3]` scaled state: speed / `scales.speed`, acceleration / `scales.acceleration`, heading
+    /// change rate / `scales.yaw_rate`.
+    pub states: Vec<f32>,
+    /// `[N, H, 2]` ground-truth future positions, actor frame, metres.
+    pub targets: Vec<f32>,
+}
+
+impl HostBatch {
+    /// Resizes every buffer for `len` samples.
+    pub fn reset(&mut self, len: usize, size: usize, horizon: usize) {
+        self.len = len;
+        self.size = size;
+        self.horizon = horizon;
+        self.images.resize(len * 3 * size * size, 0.0);
+        self.states.resize(len * 3, 0.0);
+        self.targets.resize(len * horizon * 2, 0.0);
+    }
+}
+
+/// Anything that can fill host batches by sample index: a [`Dataset`] (CPU rasterizer), or a source
+/// of pre-rendered rasters, a GPU rasterizer, a synthetic set in tests.
+pub trait BatchSource: Send + Sync {
+    /// Number of samples.
+    fn len(&self) -> usize;
+    /// Whether there are no samples.
+    fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+    /// Raster side n the batches have.
+    fn raster_size(&self) -> usize;
+    /// Horizon H of the targets.
+    fn horizon(&self) -> usize;
+    /// Fills `out` with the samples `indices` (in this order).
+    fn fill(&self, indices: &[usize], out: &mut HostBatch) -> Result<(), ZooError>;
+}
+
+/// The scaled 3-D state input of a sample.
+pub fn scaled_state(sample: &Sample, scales: &Scales) -> [f32; 3] {
+    let [v, a, w] = sample.state_vector();
+    [(v / scales.speed) as f32, (a / scales.acceleration) as f32, (w / scales.yaw_rate) as f32]
+}
+
+thread_local! {
+    static RASTER_SCRATCH: RefCell<Vec<u8>> = const { RefCell::new(Vec::new()) };
+}
+
+/// Scenes and their samples, with maps prepared once each; rasters are rendered on demand with the
+/// [`CpuRasterizer`] (in parallel over the batch with rayon).
+#[derive(Debug, Clone)]
+pub struct Dataset {
+    name: String,
+    scenes: Vec<Arc<Scene>>,
+    samples: Vec<(usize, Sample)>,
+    prepared: Vec<Arc<PreparedMap>>,
+    rasterizer: CpuRasterizer,
+    scales: Scales,
+    horizon: usize,
+}
+
+impl Dataset {
+    /// A data set of given samples (`(scene index, sample)`), for a model configuration (its raster
+    /// config, horizon and scales). Fails on a sample naming a missing scene or of the wrong horizon.
+    pub fn new(
+        name: impl Into<String>,
+        scenes: Vec<Arc<Scene>>,
+        samples: Vec<(usize, Sample)>,
+        model: &ModelConfig,
+    ) -> Result<Self, ZooError> {
+        let name = name.into();
+        let rasterizer = CpuRasterizer::new(model.raster.clone()).map_err(|e| ZooError::config("model config", "raster", e.to_string()))?;
+        for (k, (si, s)) in samples.iter().enumerate() {
+            if *si >= scenes.len() {
+                return Err(ZooError::data(&name, format!("sample {k} names scene {si} but there are {} scenes", scenes.len())));
+            }
+            if s.future.len() != model.horizon {
+                return Err(ZooError::data(
+                    &name,
+                    format!(
+                        "sample {k} (scene {}, step {}) has {} future points, the model predicts H = {}",
+                        scenes[*si].id,
+                        s.step,
+                        s.future.len(),
+                        model.horizon
+                    ),
+                ));
+            }
+        }
+        let prepared = prepare_maps(&scenes, &model.raster);
+        Ok(Self { name, scenes, samples, prepared, rasterizer, scales: model.scales, horizon: model.horizon })
+    }
+
+    /// Every sample of `scenes` under `sample_cfg` (whose horizon must equal the model's).
+    pub fn from_scenes(
+        name: impl Into<String>,
+        scenes: Vec<Arc<Scene>>,
+        sample_cfg: &SampleConfig,
+        model: &ModelConfig,
+    ) -> Result<Self, ZooError> {
+        let name = name.into();
+        let mut samples = Vec::new();
+        for (si, sc) in scenes.iter().enumerate() {
+            let s = extract_samples(sc, sample_cfg).map_err(|e| ZooError::data(&name, format!("scene {}: {e}", sc.id)))?;
+            samples.extend(s.into_iter().map(|s| (si, s)));
+        }
+        Self::new(name, scenes, samples, model)
+    }
+
+    /// The data set's name.
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    /// The scenes.
+    pub fn scenes(&self) -> &[Arc<Scene>] {
+        &self.scenes
+    }
+
+    /// The samples, `(scene index, sample)`.
+    pub fn samples(&self) -> &[(usize, Sample)] {
+        &self.samples
+    }
+}
+
+/// Prepares each distinct map (by `Arc` identity) once; returns one entry per scene.
+fn prepare_maps(scenes: &[Arc<Scene>], cfg: &RasterConfig) -> Vec<Arc<PreparedMap>> {
+    let mut by_map: HashMap<*const actorcast_scene::Map, Arc<PreparedMap>> = HashMap::new();
+    scenes.iter().map(|s| by_map.entry(Arc::as_ptr(&s.map)).or_insert_with(|| Arc::new(PreparedMap::new(&s.map, cfg))).clone()).collect()
+}
+
+impl BatchSource for Dataset {
+    fn len(&self) -> usize {
+        self.samples.len()
+    }
+
+    fn raster_size(&self) -> usize {
+        self.rasterizer.config().size
+    }
+
+    fn horizon(&self) -> usize {
+        self.horizon
+    }
+
+    fn fill(&self, indices: &[usize], out: &mut HostBatch) -> Result<(), ZooError> {
+        if let Some(&bad) = indices.iter().find(|&&i| i >= self.samples.len()) {
+            return Err(ZooError::data(&self.name, format!("sample index {bad} out of range ({} samples)", self.samples.len())));
+        }
+        let items: Vec<(&Scene, &PreparedMap, &Sample)> = indices
+            .iter()
+            .map(|&i| {
+                let (si, s) = &self.samples[i];
+                (&*self.scenes[*si], &*self.prepared[*si], s)
+            })
+            .collect();
+        render_batch(&self.rasterizer, &items, &self.scales, self.horizon, out)
+    }
+}
+
+/// Renders `items` (scene, its prepared map, sample) into `out`: rasters in parallel (rayon), scaled
+/// states, and targets (zeros for a sample whose future is not `horizon` long, e.g. at inference).
+pub fn render_batch(
+    rasterizer: &CpuRasterizer,
+    items: &[(&Scene, &PreparedMap, &Sample)],
+    scales: &Scales,
+    horizon: usize,
+    out: &mut HostBatch,
+) -> Result<(), ZooError> {
+    let n = rasterizer.config().size;
+    let (h, px) = (horizon, 3 * n * n);
+    out.reset(items.len(), n, h);
+    out.images.par_chunks_mut(px).zip(items.par_iter()).try_for_each(|(dst, (scene, map, s))| {
+        RASTER_SCRATCH.with(|buf| {
+            let mut buf = buf.borrow_mut();
+            buf.resize(px, 0);
+            rasterizer
+                .render_one(scene, map, RasterTarget::from(*s), &mut buf)
+                .map_err(|e| ZooError::Raster { scene: scene.id.clone(), source: e })?;
+            for (d, &b) in dst.iter_mut().zip(buf.iter()) {
+                *d = b as f32 * (1.0 / 255.0);
+            }
+            Ok(())
+        })
+    })?;
+    for (k, (_, _, s)) in items.iter().enumerate() {
+        out.states[3 * k..3 * k + 3].copy_from_slice(&scaled_state(s, scales));
+        let t = &mut out.targets[k * h * 2..(k + 1) * h * 2];
+        if s.future.len() == h {
+            for (i, p) in s.future.iter().enumerate() {
+                t[2 * i] = p.x as f32;
+                t[2 * i + 1] = p.y as f32;
+            }
+        } else {
+            t.fill(0.0);
+        }
+    }
+    Ok(())
+}
+
+/// The batches of one epoch: a permutation of `0..len` seeded by `(seed, epoch)`, cut into batches of
+/// `batch_size` (the last, shorter one dropped unless it is the only one, so batch norm always sees
+/// full batches).
+pub fn epoch_batches(len: usize, batch_size: usize, seed: u64, epoch: u64) -> Vec<Vec<usize>> {
+    let mut order: Vec<usize> = (0..len).collect();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ epoch.wrapping_mul(0x9E37_79B9_7F4A_7C15));
+    order.shuffle(&mut rng);
+    let mut out: Vec<Vec<usize>> = order.chunks(batch_size.max(1)).map(|c| c.to_vec()).collect();
+    if out.len() > 1 && out.last().is_some_and(|b| b.len() < batch_size) {
+        out.pop();
+    }
+    out
+}
+
+/// In-order batches of `0..len` (validation: every sample once, the last batch may be short).
+pub fn sequential_batches(len: usize, batch_size: usize) -> Vec<Vec<usize>> {
+    (0..len).collect::<Vec<_>>().chunks(batch_size.max(1)).map(|c| c.to_vec()).collect()
+}
+
+/// A prefetching loader: `threads` workers fill batches `w, w + threads, …` ahead of the consumer
+/// through bounded channels (`prefetch` batches each), and [`Loader::next`] returns them in order.
+/// Must live inside a [`std::thread::scope`].
+pub struct Loader {
+    rxs: Vec<Receiver<Result<HostBatch, ZooError>>>,
+    next: usize,
+    total: usize,
+}
+
+impl Loader {
+    /// Starts the workers in `scope`.
+    pub fn spawn<'scope, 'env>(
+        scope: &'scope std::thread::Scope<'scope, 'env>,
+        source: &'env dyn BatchSource,
+        batches: Vec<Vec<usize>>,
+        threads: usize,
+        prefetch: usize,
+    ) -> Self {
+        let threads = threads.max(1);
+        let total = batches.len();
+        let batches = Arc::new(batches);
+        let mut rxs = Vec::with_capacity(threads);
+        for w in 0..threads {
+            let (tx, rx) = sync_channel(prefetch.max(1));
+            rxs.push(rx);
+            let batches = Arc::clone(&batches);
+            scope.spawn(move || {
+                for b in (w..batches.len()).step_by(threads) {
+                    let mut hb = HostBatch::default();
+                    let r = source.fill(&batches[b], &mut hb).map(|_| hb);
+                    let failed = r.is_err();
+                    if tx.send(r).is_err() || failed {
+                        return;
+                    }
+                }
+            });
+        }
+        Self { rxs, next: 0, total }
+    }
+
+    /// Number of batches this loader yields.
+    pub fn total(&self) -> usize {
+        self.total
+    }
+}
+
+impl Iterator for Loader {
+    type Item = Result<HostBatch, ZooError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        if self.next >= self.total {
+            return None;
+        }
+        let w = self.next % self.rxs.len();
+        self.next += 1;
+        Some(self.rxs[w].recv().unwrap_or_else(|_| Err(ZooError::Interrupted("a data loader worker stopped".into()))))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn epoch_order_is_seeded_and_complete() {
+        let a = epoch_batches(10, 3, 7, 0);
+        assert_eq!(a, epoch_batches(10, 3, 7, 0));
+        assert_ne!(a, epoch_batches(10, 3, 7, 1));
+        assert_eq!(a.len(), 3); // 10 = 3 + 3 + 3 + 1, the short one dropped
+        let mut all: Vec<usize> = epoch_batches(9, 3, 7, 0).concat();
+        all.sort();
+        assert_eq!(all, (0..9).collect::<Vec<_>>());
+        assert_eq!(epoch_batches(2, 64, 1, 0).len(), 1);
+        assert_eq!(sequential_batches(5, 2), vec![vec![0, 1], vec![2, 3], vec![4]]);
+    }
+}

@@ -1,0 +1,168 @@
+//! The full network of §3.3 (Fig. 2 / Fig. 3): base CNN → [features ‖ state] → FC → output layer or
+//! LSTM decoder.
+
+use burn::module::Module;
+use burn::nn::{Linear, LinearConfig};
+use burn::tensor::activation::{relu, sigmoid};
+use burn::tensor::{Device, Distribution, Tensor};
+
+use crate::backbone::Features;
+use crate::config::{Decoder, ModelConfig};
+
+/// How dropout behaves in one forward pass.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum DropoutMode {
+    /// No dropout (evaluation).
+    Off,
+    /// Training: the config's `dropout` p on the outputs of the head's hidden FC layers, only when the
+    /// input lives on an autodiff device.
+    Train,
+    /// Monte-Carlo dropout (§4 case studies: "dropping out 50 % of randomly selected nodes in the
+    /// fully-connected layers"): this p on every hidden FC output, on any device.
+    MonteCarlo(f64),
+}
+
+/// The network's prediction for a batch, in metres in each sample's actor frame.
+#[derive(Debug, Clone)]
+pub struct NetOutput {
+    /// `[N, H, 2]` positions, metres.
+    pub xy: Tensor<3>,
+    /// `[N, H]` σ̂, metres (Eq. 5 models only).
+    pub sigma: Option<Tensor<2>>,
+}
+
+/// The LSTM decoder of Fig. 3, unrolled by hand: x₁ = FC(features) (size `hidden`), h₀ = c₀ = 0,
+/// x_t = h_{t−1} for t > 1, and one shared output FC per step.
+#[derive(Module, Debug)]
+pub struct LstmDecoder {
+    pub(crate) input: Linear,
+    pub(crate) gates_x: Linear,
+    pub(crate) gates_h: Linear,
+    pub(crate) output: Linear,
+}
+
+impl LstmDecoder {
+    fn new(head: usize, hidden: usize, per_step: usize, device: &Device) -> Self {
+        Self {
+            input: LinearConfig::new(head, hidden).init(device),
+            gates_x: LinearConfig::new(hidden, 4 * hidden).init(device),
+            gates_h: LinearConfig::new(hidden, 4 * hidden).with_bias(false).init(device),
+            output: LinearConfig::new(hidden, per_step).init(device),
+        }
+    }
+
+    fn forward(&self, f: Tensor<2>, horizon: usize, p: f64) -> Tensor<3> {
+        let [n, _] = f.dims();
+        let hidden = self.gates_h.weight.shape().dims::<2>()[0];
+        let mut x = dropout(self.input.forward(f), p);
+        let mut h: Tensor<2> = Tensor::zeros([n, hidden], &x.device());
+        let mut c: Tensor<2> = Tensor::zeros([n, hidden], &x.device());
+        let mut hs = Vec::with_capacity(horizon);
+        for _ in 0..horizon {
+            let g = self.gates_x.forward(x) + self.gates_h.forward(h);
+            let gate = |k: usize| g.clone().narrow(1, k * hidden, hidden);
+            let (i, fg, gg, o) = (gate(0), gate(1), gate(2), gate(3));
+            c = sigmoid(fg) * c + sigmoid(i) * gg.tanh();
+            h = sigmoid(o) * c.clone().tanh();
+            hs.push(h.clone().reshape([n, 1, hidden]));
+            x = h.clone();
+        }
+        self.output.forward(Tensor::cat(hs, 1))
+    }
+}
+
+/// The decoder after the FC layer.
+#[derive(Module, Debug)]
+pub enum DecoderNet {
+    /// One output layer of size 2H or 3H.
+    Fc(Linear),
+    /// The LSTM decoder.
+    Lstm(LstmDecoder),
+}
+
+/// The trajectory network: [`Features`] + head + decoder.
+#[derive(Module, Debug)]
+pub struct TrajectoryNet {
+    /// Base CNN.
+    pub features: Features,
+    /// FC layer after the concatenation (paper: 4,096, ReLU).
+    pub fc: Linear,
+    /// Output layer or LSTM decoder.
+    pub decoder: DecoderNet,
+    #[module(skip)]
+    cfg: ModelConfig,
+}
+
+fn dropout<const D: usize>(x: Tensor<D>, p: f64) -> Tensor<D> {
+    if p <= 0.0 {
+        return x;
+    }
+    let keep = 1.0 - p;
+    let mask = x.random_like(Distribution::Bernoulli(keep));
+    (x * mask).mul_scalar(1.0 / keep)
+}
+
+/// Numerically stable softplus: max(s, 0) + log1p(exp(−|s|)) (never overflows, gradient finite).
+pub(crate) fn softplus_stable<const D: usize>(s: Tensor<D>) -> Tensor<D> {
+    relu(s.clone()) + s.abs().neg().exp().log1p()
+}
+
+impl TrajectoryNet {
+    /// Builds a freshly initialised network (call [`ModelConfig::validate`] first).
+    pub fn new(cfg: &ModelConfig, device: &Device) -> Self {
+        let features = Features::new(cfg.backbone, cfg.width, device);
+        let fin = features.out_features() + if cfg.use_state { 3 } else { 0 };
+        let fc = LinearConfig::new(fin, cfg.head_size).init(device);
+        let per = cfg.loss.per_step();
+        let decoder = match cfg.decoder {
+            Decoder::Fc => DecoderNet::Fc(LinearConfig::new(cfg.head_size, cfg.horizon * per).init(device)),
+            Decoder::Lstm { hidden } => DecoderNet::Lstm(LstmDecoder::new(cfg.head_size, hidden, per, device)),
+        };
+        Self { features, fc, decoder, cfg: cfg.clone() }
+    }
+
+    /// The configuration this network was built from.
+    pub fn config(&self) -> &ModelConfig {
+        &self.cfg
+    }
+
+    /// Forward pass. `image`: `[N, 3, n, n]` in [0, 1]; `state`: `[N, 3]` scaled state (ignored
+    /// when the config has `use_state = false`).
+    pub fn forward(&self, image: Tensor<4>, state: Tensor<2>, mode: DropoutMode) -> NetOutput {
+        let p = match mode {
+            DropoutMode::Off => 0.0,
+            DropoutMode::Train if image.device().is_autodiff() => self.cfg.dropout,
+            DropoutMode::Train => 0.0,
+            DropoutMode::MonteCarlo(p) => p,
+        };
+        self.decode(self.encode(image, state), p)
+    }
+
+    /// The base CNN's features, concatenated with the state when the config uses it: `[N, F (+3)]`.
+    pub fn encode(&self, image: Tensor<4>, state: Tensor<2>) -> Tensor<2> {
+        let f = self.features.forward(image);
+        if self.cfg.use_state { Tensor::cat(vec![f, state], 1) } else { f }
+    }
+
+    /// The head on encoded features, with dropout probability `p` on the hidden FC outputs.
+    pub fn decode(&self, f: Tensor<2>, p: f64) -> NetOutput {
+        let [n, _] = f.dims();
+        let f = dropout(relu(self.fc.forward(f)), p);
+        let h = self.cfg.horizon;
+        let per = self.cfg.loss.per_step();
+        let out: Tensor<3> = match &self.decoder {
+            DecoderNet::Fc(l) => l.forward(f).reshape([n, h, per]),
+            DecoderNet::Lstm(d) => d.forward(f, h, p),
+        };
+        let scale = self.cfg.scales.position_m;
+        let xy = out.clone().narrow(2, 0, 2).mul_scalar(scale);
+        let sigma =
+            (per == 3).then(|| softplus_stable(out.narrow(2, 2, 1).reshape([n, h])).mul_scalar(scale).add_scalar(self.cfg.sigma_min));
+        NetOutput { xy, sigma }
+    }
+
+    /// Replaces the configuration's dropout p (used when fine-tuning with other settings).
+    pub(crate) fn set_config(&mut self, cfg: ModelConfig) {
+        self.cfg = cfg;
+    }
+}

@@ -1,0 +1,245 @@
+//! A saved, trained network: `model.json` (the [`ModelConfig`]) + `weights.bpk` (burn's burnpack
+//! record) in one directory, loadable without the training code; implements the shared
+//! [`Predictor`] trait (rasterize → forward → [`Prediction`]).
+
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+
+use actorcast_raster::{CpuRasterizer, PreparedMap};
+use actorcast_scene::{DVec2, Map, PredictError, Prediction, Predictor, Sample, Scene};
+use burn::module::Module;
+use burn::tensor::Device;
+use serde::de::DeserializeOwned;
+
+use crate::config::ModelConfig;
+use crate::data::{HostBatch, render_batch};
+use crate::device::DeviceKind;
+use crate::error::ZooError;
+use crate::model::{DropoutMode, TrajectoryNet};
+use crate::train::{load_weights, to_tensors};
+
+/// File name of the configuration inside a model directory.
+pub const CONFIG_FILE: &str = "model.json";
+/// File name of the weights inside a model directory.
+pub const WEIGHTS_FILE: &str = "weights.bpk";
+
+/// Predictions of a batch as plain numbers, metres, actor frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BatchPrediction {
+    /// Samples N.
+    pub len: usize,
+    /// Horizon H.
+    pub horizon: usize,
+    /// `[N, H, 2]` positions.
+    pub xy: Vec<f32>,
+    /// `[N, H]` σ̂ (Eq. 5 models).
+    pub sigma: Option<Vec<f32>>,
+}
+
+impl BatchPrediction {
+    /// Point `h` of sample `i`.
+    pub fn point(&self, i: usize, h: usize) -> DVec2 {
+        let k = (i * self.horizon + h) * 2;
+        DVec2::new(self.xy[k] as f64, self.xy[k + 1] as f64)
+    }
+
+    /// The shared [`Prediction`] of sample `i`.
+    pub fn prediction(&self, i: usize) -> Prediction {
+        let h = self.horizon;
+        Prediction {
+            points: (0..h).map(|t| self.point(i, t)).collect(),
+            sigma: self.sigma.as_ref().map(|s| s[i * h..(i + 1) * h].iter().map(|&v| v as f64).collect()),
+        }
+    }
+}
+
+/// A trained network ready for inference.
+#[derive(Debug)]
+pub struct TrainedModel {
+    net: TrajectoryNet,
+    device: Device,
+    rasterizer: CpuRasterizer,
+    name: String,
+    /// Samples per forward pass in [`Predictor::predict`] (default 32).
+    pub batch_size: usize,
+    maps: Mutex<Vec<(Arc<Map>, Arc<PreparedMap>)>>,
+}
+
+/// How many prepared maps a model keeps.
+const MAP_CACHE: usize = 16;
+
+impl TrainedModel {
+    /// Loads `dir/model.json` + `dir/weights.bpk` onto the CPU.
+    pub fn load(dir: &Path) -> Result<Self, ZooError> {
+        Self::load_with(dir, DeviceKind::Cpu)
+    }
+
+    /// Loads onto `device`.
+    pub fn load_with(dir: &Path, device: DeviceKind) -> Result<Self, ZooError> {
+        Self::load_on(dir, &device.device()?)
+    }
+
+    pub(crate) fn load_on(dir: &Path, device: &Device) -> Result<Self, ZooError> {
+        let cfg = ModelConfig::load(&dir.join(CONFIG_FILE))?;
+        let net = load_weights(TrajectoryNet::new(&cfg, device), &dir.join(WEIGHTS_FILE))?;
+        Self::from_net(net, device)
+    }
+
+    /// Wraps a network (e.g. straight from training).
+    pub fn from_net(net: TrajectoryNet, device: &Device) -> Result<Self, ZooError> {
+        let cfg = net.config().clone();
+        cfg.validate()?;
+        let rasterizer = CpuRasterizer::new(cfg.raster.clone()).map_err(|e| ZooError::config("model config", "raster", e.to_string()))?;
+        Ok(Self {
+            net: net.valid(),
+            device: device.clone(),
+            rasterizer,
+            name: cfg.display_name(),
+            batch_size: 32,
+            maps: Mutex::new(Vec::new()),
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &ModelConfig {
+        self.net.config()
+    }
+
+    /// The network.
+    pub fn net(&self) -> &TrajectoryNet {
+        &self.net
+    }
+
+    /// The device it runs on.
+    pub fn device(&self) -> &Device {
+        &self.device
+    }
+
+    /// The network, consumed.
+    pub fn into_net(self) -> TrajectoryNet {
+        self.net
+    }
+
+    /// Renames the model (the [`Predictor::name`]).
+    pub fn with_name(mut self, name: impl Into<String>) -> Self {
+        self.name = name.into();
+        self
+    }
+
+    /// Saves to `dir` (atomically: written beside it, then renamed into place).
+    pub fn save(&self, dir: &Path) -> Result<(), ZooError> {
+        save_model_dir(&self.net, dir)
+    }
+
+    /// The prepared map of `map` (cached by identity, the last 16 maps).
+    pub fn prepared_map(&self, map: &Arc<Map>) -> Arc<PreparedMap> {
+        let mut cache = match self.maps.lock() {
+            Ok(c) => c,
+            Err(poisoned) => poisoned.into_inner(),
+        };
+        if let Some((_, p)) = cache.iter().find(|(m, _)| Arc::ptr_eq(m, map)) {
+            return Arc::clone(p);
+        }
+        let p = Arc::new(PreparedMap::new(map, &self.config().raster));
+        if cache.len() >= MAP_CACHE {
+            cache.remove(0);
+        }
+        cache.push((Arc::clone(map), Arc::clone(&p)));
+        p
+    }
+
+    /// Renders the rasters and inputs of `samples` (all of `scene`).
+    pub fn host_batch(&self, scene: &Scene, samples: &[Sample]) -> Result<HostBatch, ZooError> {
+        let map = self.prepared_map(&scene.map);
+        let items: Vec<_> = samples.iter().map(|s| (scene, &*map, s)).collect();
+        let mut hb = HostBatch::default();
+        render_batch(&self.rasterizer, &items, &self.config().scales, self.config().horizon, &mut hb)?;
+        Ok(hb)
+    }
+
+    /// One forward pass over a host batch.
+    pub fn forward_host(&self, hb: &HostBatch, mode: DropoutMode) -> Result<BatchPrediction, ZooError> {
+        let (image, state, _) = to_tensors(hb, &self.device);
+        let out = self.net.forward(image, state, mode);
+        let xy = out.xy.into_data().try_to_vec::<f32>().map_err(|e| ZooError::Output(format!("{e:?}")))?;
+        let sigma = match out.sigma {
+            Some(s) => Some(s.into_data().try_to_vec::<f32>().map_err(|e| ZooError::Output(format!("{e:?}")))?),
+            None => None,
+        };
+        let h = self.config().horizon;
+        if xy.len() != hb.len * h * 2 {
+            return Err(ZooError::Output(format!("{} position values for {} samples × H = {h}", xy.len(), hb.len)));
+        }
+        Ok(BatchPrediction { len: hb.len, horizon: h, xy, sigma })
+    }
+
+    /// Predicts `samples` of `scene` in batches of [`TrainedModel::batch_size`].
+    pub fn predict_batch(&self, scene: &Scene, samples: &[Sample]) -> Result<Vec<Prediction>, ZooError> {
+        let mut out = Vec::with_capacity(samples.len());
+        for chunk in samples.chunks(self.batch_size.max(1)) {
+            let hb = self.host_batch(scene, chunk)?;
+            let p = self.forward_host(&hb, DropoutMode::Off)?;
+            out.extend((0..p.len).map(|i| p.prediction(i)));
+        }
+        Ok(out)
+    }
+}
+
+impl Predictor for TrainedModel {
+    fn name(&self) -> &str {
+        &self.name
+    }
+
+    fn predict(&self, scene: &Scene, samples: &[Sample]) -> Result<Vec<Prediction>, PredictError> {
+        let preds = self.predict_batch(scene, samples).map_err(|e| PredictError::new(format!("{}: {e}", self.name)))?;
+        for (p, s) in preds.iter().zip(samples) {
+            p.validate(self.config().horizon).map_err(|e| {
+                PredictError::new(format!("{}: scene {} track {} step {}: {e}", self.name, scene.id, s.track_index, s.step))
+            })?;
+        }
+        Ok(preds)
+    }
+}
+
+/// Writes `bytes` to `path` atomically (a temporary file in the same directory, then a rename).
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ZooError> {
+    let dir = path.parent().unwrap_or(Path::new("."));
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let tmp = dir.join(format!(".{name}.tmp{}", std::process::id()));
+    std::fs::write(&tmp, bytes).map_err(|e| ZooError::io(&tmp, "writing", e))?;
+    std::fs::rename(&tmp, path).map_err(|e| ZooError::io(path, "renaming into place", e))
+}
+
+pub(crate) fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T, ZooError> {
+    let text = std::fs::read_to_string(path).map_err(|e| ZooError::io(path, "reading", e))?;
+    serde_json::from_str(&text).map_err(|e| ZooError::Json { path: path.into(), source: e })
+}
+
+/// Saves `net` as a model directory: writes `<dir>.tmp/` completely, moves an existing `dir` aside,
+/// renames the new one into place, then removes the old one.
+pub fn save_model_dir(net: &TrajectoryNet, dir: &Path) -> Result<(), ZooError> {
+    let name = dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "model".into());
+    let parent = dir.parent().map(Path::to_path_buf).unwrap_or_else(|| PathBuf::from("."));
+    std::fs::create_dir_all(&parent).map_err(|e| ZooError::io(&parent, "creating", e))?;
+    let tmp = parent.join(format!(".{name}.tmp"));
+    let old = parent.join(format!(".{name}.old"));
+    for p in [&tmp, &old] {
+        if p.exists() {
+            std::fs::remove_dir_all(p).map_err(|e| ZooError::io(p, "removing", e))?;
+        }
+    }
+    std::fs::create_dir_all(&tmp).map_err(|e| ZooError::io(&tmp, "creating", e))?;
+    let cp = tmp.join(CONFIG_FILE);
+    let json = serde_json::to_vec_pretty(net.config()).map_err(|e| ZooError::Json { path: cp.clone(), source: e })?;
+    std::fs::write(&cp, json).map_err(|e| ZooError::io(&cp, "writing", e))?;
+    let wp = tmp.join(WEIGHTS_FILE);
+    net.valid().save_file(&wp).map_err(|e| ZooError::Record { path: wp.clone(), reason: e.to_string() })?;
+    if dir.exists() {
+        std::fs::rename(dir, &old).map_err(|e| ZooError::io(dir, "moving aside", e))?;
+    }
+    std::fs::rename(&tmp, dir).map_err(|e| ZooError::io(dir, "renaming into place", e))?;
+    if old.exists() {
+        std::fs::remove_dir_all(&old).map_err(|e| ZooError::io(&old, "removing", e))?;
+    }
+    Ok(())
+}

@@ -1,0 +1,93 @@
+//! Shapes of every backbone × decoder × loss, and save → load.
+
+mod common;
+
+use actorcast_zoo::burn::tensor::{Device, Distribution, Tensor};
+use actorcast_zoo::{Backbone, Decoder, DropoutMode, LossKind, TrainedModel, TrajectoryNet, save_model_dir};
+use common::tiny;
+
+fn size_for(b: Backbone) -> usize {
+    match b {
+        Backbone::Alexnet => 64,
+        _ => 32,
+    }
+}
+
+#[test]
+fn every_backbone_decoder_and_loss_gives_the_right_shapes() {
+    let d = Device::flex();
+    for b in [Backbone::Alexnet, Backbone::Vgg19, Backbone::Resnet50, Backbone::MobilenetV2] {
+        for dec in [Decoder::Fc, Decoder::Lstm { hidden: 8 }] {
+            for loss in [LossKind::Mse, LossKind::Nll] {
+                let n = size_for(b);
+                let cfg = tiny(b, dec, loss, n);
+                cfg.validate().unwrap();
+                let net = TrajectoryNet::new(&cfg, &d);
+                let img = Tensor::<4>::random([2, 3, n, n], Distribution::Uniform(0.0, 1.0), &d);
+                let st = Tensor::<2>::random([2, 3], Distribution::Uniform(-1.0, 1.0), &d);
+                let out = net.forward(img, st, DropoutMode::Off);
+                assert_eq!(out.xy.dims(), [2, 4, 2], "{b:?} {dec:?} {loss:?}");
+                let xy = out.xy.into_data().try_to_vec::<f32>().unwrap();
+                assert!(xy.iter().all(|v| v.is_finite()), "{b:?} {dec:?} {loss:?}");
+                match loss {
+                    LossKind::Mse => assert!(out.sigma.is_none()),
+                    LossKind::Nll => {
+                        let s = out.sigma.unwrap();
+                        assert_eq!(s.dims(), [2, 4]);
+                        assert!(s.into_data().try_to_vec::<f32>().unwrap().iter().all(|&v| v.is_finite() && v >= 0.01));
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn state_input_can_be_turned_off_and_raster_size_is_free() {
+    let d = Device::flex();
+    for n in [32, 48, 100] {
+        let cfg = actorcast_zoo::ModelConfig { use_state: false, ..tiny(Backbone::MobilenetV2, Decoder::Fc, LossKind::Mse, n) };
+        let net = TrajectoryNet::new(&cfg, &d);
+        let out = net.forward(Tensor::zeros([1, 3, n, n], &d), Tensor::zeros([1, 3], &d), DropoutMode::Off);
+        assert_eq!(out.xy.dims(), [1, 4, 2]);
+    }
+}
+
+#[test]
+fn save_then_load_gives_identical_outputs() {
+    let d = Device::flex();
+    let tmp = tempfile::tempdir().unwrap();
+    for (b, dec, loss) in
+        [(Backbone::MobilenetV2, Decoder::Lstm { hidden: 8 }, LossKind::Nll), (Backbone::Resnet50, Decoder::Fc, LossKind::Mse)]
+    {
+        let cfg = tiny(b, dec, loss, 32);
+        let net = TrajectoryNet::new(&cfg, &d);
+        let img = Tensor::<4>::random([3, 3, 32, 32], Distribution::Uniform(0.0, 1.0), &d);
+        let st = Tensor::<2>::random([3, 3], Distribution::Uniform(-1.0, 1.0), &d);
+        let before = net.forward(img.clone(), st.clone(), DropoutMode::Off).xy.into_data().try_to_vec::<f32>().unwrap();
+        let dir = tmp.path().join(format!("{b:?}"));
+        save_model_dir(&net, &dir).unwrap();
+        // Saving again over an existing model replaces it.
+        save_model_dir(&net, &dir).unwrap();
+        assert!(dir.join("model.json").exists() && dir.join("weights.bpk").exists());
+        let loaded = TrainedModel::load(&dir).unwrap();
+        assert_eq!(loaded.config(), &cfg);
+        let after = loaded.net().forward(img, st, DropoutMode::Off).xy.into_data().try_to_vec::<f32>().unwrap();
+        assert_eq!(before, after);
+    }
+}
+
+#[test]
+fn loading_a_broken_model_names_the_file() {
+    let tmp = tempfile::tempdir().unwrap();
+    let e = TrainedModel::load(tmp.path()).unwrap_err().to_string();
+    assert!(e.contains("model.json"), "{e}");
+    std::fs::write(tmp.path().join("model.json"), "{\"backbone\": \"lenet\"}").unwrap();
+    let e = TrainedModel::load(tmp.path()).unwrap_err().to_string();
+    assert!(e.contains("model.json") && e.contains("lenet"), "{e}");
+    let cfg = tiny(Backbone::MobilenetV2, Decoder::Fc, LossKind::Mse, 32);
+    std::fs::write(tmp.path().join("model.json"), serde_json::to_string(&cfg).unwrap()).unwrap();
+    std::fs::write(tmp.path().join("weights.bpk"), b"not a burnpack").unwrap();
+    let e = TrainedModel::load(tmp.path()).unwrap_err().to_string();
+    assert!(e.contains("weights.bpk"), "{e}");
+}

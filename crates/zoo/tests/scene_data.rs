@@ -1,0 +1,114 @@
+//! End to end on a hand-built scene: rasters rendered on the fly by the CPU rasterizer, training,
+//! `Predictor`, MC dropout and occlusion sensitivity.
+
+mod common;
+
+use std::ops::ControlFlow;
+use std::sync::Arc;
+
+use actorcast_scene::{
+    ActorClass, DVec2, Lane, Map, Polygon, Predictor, SampleConfig, Scene, SceneMeta, TimeGrid, Track, TrackedState, extract_samples,
+};
+use actorcast_zoo::{
+    Backbone, BatchSource, Dataset, Decoder, HostBatch, LossKind, TrainConfig, TrainedModel, mc_dropout, occlusion_sensitivity,
+    render_occlusion_png, train,
+};
+use common::tiny;
+
+/// A straight two-lane road along +x with three vehicles at 4, 8 and 12 m/s.
+fn road_scene() -> Scene {
+    let road = Polygon::new(vec![DVec2::new(-50.0, -4.0), DVec2::new(300.0, -4.0), DVec2::new(300.0, 4.0), DVec2::new(-50.0, 4.0)]);
+    let lanes = vec![
+        Lane { id: 1, centerline: vec![DVec2::new(-50.0, -2.0), DVec2::new(300.0, -2.0)], ..Default::default() },
+        Lane { id: 2, centerline: vec![DVec2::new(300.0, 2.0), DVec2::new(-50.0, 2.0)], ..Default::default() },
+    ];
+    let map = Map::new(vec![road], vec![], lanes, vec![]).unwrap();
+    let steps = 40;
+    let tracks = [(1u64, 4.0, -2.0, 0.0), (2, 8.0, -2.0, 20.0), (3, 12.0, 2.0, 5.0)]
+        .into_iter()
+        .map(|(id, v, y, x0)| Track {
+            id,
+            class: ActorClass::Vehicle,
+            first_step: 0,
+            states: (0..steps)
+                .map(|k| {
+                    let t = k as f64 * 0.1;
+                    Some(TrackedState {
+                        t,
+                        position: DVec2::new(x0 + v * t, y),
+                        velocity: DVec2::new(v, 0.0),
+                        acceleration: DVec2::ZERO,
+                        heading: 0.0,
+                        yaw_rate: 0.0,
+                        length: 4.5,
+                        width: 1.8,
+                        covariance: None,
+                    })
+                })
+                .collect(),
+        })
+        .collect();
+    Scene::new("road", Arc::new(map), tracks, TimeGrid::hz10(0.0, steps), SceneMeta::default()).unwrap()
+}
+
+#[test]
+fn trains_on_rendered_rasters_and_predicts_through_the_predictor_trait() {
+    let scene = Arc::new(road_scene());
+    let model = tiny(Backbone::MobilenetV2, Decoder::Fc, LossKind::Nll, 32);
+    let sample_cfg = SampleConfig { horizon: model.horizon, ..SampleConfig::default() };
+    let set = Dataset::from_scenes("train", vec![scene.clone()], &sample_cfg, &model).unwrap();
+    assert_eq!(set.len(), 3 * (40 - 5 - 4 + 1));
+    // The batch holds real rasters: the actor of interest (red) is drawn.
+    let mut hb = HostBatch::default();
+    set.fill(&[0, 1], &mut hb).unwrap();
+    assert_eq!((hb.len, hb.size, hb.images.len()), (2, 32, 2 * 3 * 32 * 32));
+    assert!(hb.images.iter().any(|&v| v > 0.5));
+    // 4 m/s · 0.1 s ahead, on the lane.
+    assert!((hb.targets[0] - 0.4).abs() < 1e-5 && hb.targets[1].abs() < 1e-5, "{:?}", &hb.targets[..2]);
+
+    let tmp = tempfile::tempdir().unwrap();
+    let tc = TrainConfig { iterations: 6, batch_size: 8, learning_rate: 1e-3, val_every: 3, loader_threads: 2, ..TrainConfig::default() };
+    let report = train(&model, &tc, &set, Some(&set), tmp.path(), &mut |_| ControlFlow::Continue(())).unwrap();
+    assert_eq!(report.history.len(), 2);
+
+    let m = TrainedModel::load(&report.model_dir).unwrap();
+    let samples = extract_samples(&scene, &sample_cfg).unwrap();
+    let preds = m.predict(&scene, &samples[..5]).unwrap();
+    assert_eq!(preds.len(), 5);
+    for p in &preds {
+        p.validate(4).unwrap();
+        assert!(p.sigma.is_some());
+    }
+    assert!(m.name().contains("MobileNet-v2"));
+
+    // MC dropout: p = 0 gives no variance, p = 0.5 some; σ̂ is averaged.
+    let none = mc_dropout(&m, &scene, &samples[..2], 10, 0.0).unwrap();
+    assert!(none.iter().all(|r| r.variance.iter().all(|&v| v < 1e-9)));
+    let some = mc_dropout(&m, &scene, &samples[..2], 20, 0.5).unwrap();
+    assert_eq!((some.len(), some[0].mean.len(), some[0].passes), (2, 4, 20));
+    assert!(some.iter().any(|r| r.variance.iter().any(|&v| v > 0.0)));
+    assert!(some[0].mean_sigma.as_ref().is_some_and(|s| s.len() == 4));
+    assert!(mc_dropout(&m, &scene, &samples[..1], 1, 0.5).is_err());
+
+    // Occlusion sensitivity over the 32 px raster with a 15 px box every 4 px (+ the flush edge).
+    let occ = occlusion_sensitivity(&m, &scene, &samples[0], 15, 4).unwrap();
+    assert_eq!(occ.grid_side, 6); // 0, 4, 8, 12, 16, 17
+    assert_eq!(occ.grid.len(), 36);
+    assert_eq!(occ.pixels.len(), 32 * 32);
+    assert!(occ.grid.iter().all(|v| v.is_finite() && *v >= 0.0));
+    assert!(occ.grid.iter().any(|&v| v > 0.0));
+    let png = render_occlusion_png(&occ).unwrap();
+    assert_eq!(&png[1..4], b"PNG");
+    assert!(occlusion_sensitivity(&m, &scene, &samples[0], 40, 4).is_err());
+}
+
+#[test]
+fn a_dataset_rejects_samples_it_cannot_serve() {
+    let scene = Arc::new(road_scene());
+    let model = tiny(Backbone::MobilenetV2, Decoder::Fc, LossKind::Mse, 32);
+    let samples = extract_samples(&scene, &SampleConfig { horizon: 30, ..SampleConfig::default() }).unwrap();
+    let e = Dataset::new("val", vec![scene.clone()], vec![(0, samples[0].clone())], &model).unwrap_err().to_string();
+    assert!(e.contains("val") && e.contains("H = 4"), "{e}");
+    let e = Dataset::new("val", vec![scene], vec![(3, samples[0].clone())], &model).unwrap_err().to_string();
+    assert!(e.contains("scene 3"), "{e}");
+}

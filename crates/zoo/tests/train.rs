@@ -1,0 +1,169 @@
+//! Training: overfitting, exact resume, fine-tuning, early stopping.
+
+mod common;
+
+use std::ops::ControlFlow;
+use std::sync::Mutex;
+
+use actorcast_zoo::burn::tensor::{Device, Distribution, Tensor};
+use actorcast_zoo::{
+    Backbone, Decoder, DecoderNet, DropoutMode, LossKind, TrainConfig, TrainProgress, TrainedModel, ZooError, train_source,
+};
+use common::{Synthetic, tiny};
+
+/// burn's flex RNG is process-global: tests that train (and so draw initial weights and dropout masks)
+/// take turns, or their draws interleave and seeded runs stop being reproducible.
+static RNG: Mutex<()> = Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    RNG.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+fn quiet(_: &TrainProgress) -> ControlFlow<()> {
+    ControlFlow::Continue(())
+}
+
+#[test]
+fn a_model_overfits_a_handful_of_samples() {
+    let _guard = serial();
+    let cfg = tiny(Backbone::MobilenetV2, Decoder::Fc, LossKind::Mse, 32);
+    let data = Synthetic::new(4, 32, 4, 1);
+    let tc = TrainConfig { iterations: 150, batch_size: 4, learning_rate: 1e-3, checkpoint_every: 1000, ..TrainConfig::default() };
+    let tmp = tempfile::tempdir().unwrap();
+    let mut losses = Vec::new();
+    let report = train_source(&cfg, &tc, &data, None, tmp.path(), &mut |p| {
+        losses.push(p.loss);
+        ControlFlow::Continue(())
+    })
+    .unwrap();
+    assert_eq!(report.iterations, 150);
+    let first = losses[..5].iter().sum::<f64>() / 5.0;
+    let last = losses[losses.len() - 5..].iter().sum::<f64>() / 5.0;
+    assert!(last < first / 10.0, "loss went from {first} to {last}");
+    assert!(report.model_dir.join("weights.bpk").exists());
+}
+
+#[test]
+fn resume_after_an_interruption_continues_the_same_run() {
+    let _guard = serial();
+    let cfg = tiny(Backbone::MobilenetV2, Decoder::Lstm { hidden: 8 }, LossKind::Mse, 32);
+    let cfg = actorcast_zoo::ModelConfig { dropout: 0.3, ..cfg };
+    let data = Synthetic::new(6, 32, 4, 2);
+    // 3 batches per epoch, so the run crosses epochs; the learning rate halves every 2 steps.
+    let tc = TrainConfig {
+        iterations: 7,
+        batch_size: 2,
+        learning_rate: 1e-3,
+        lr_decay: 0.5,
+        lr_decay_every: 2,
+        checkpoint_every: 2,
+        seed: 9,
+        ..TrainConfig::default()
+    };
+    let full = tempfile::tempdir().unwrap();
+    let mut full_lr = Vec::new();
+    train_source(&cfg, &tc, &data, None, full.path(), &mut |p| {
+        full_lr.push((p.iteration, p.learning_rate, p.loss));
+        ControlFlow::Continue(())
+    })
+    .unwrap();
+
+    let cut = tempfile::tempdir().unwrap();
+    let err = train_source(&cfg, &tc, &data, None, cut.path(), &mut |p| {
+        if p.iteration == 5 { ControlFlow::Break(()) } else { ControlFlow::Continue(()) }
+    })
+    .unwrap_err();
+    assert!(matches!(err, ZooError::Interrupted(_)), "{err}");
+    // The checkpoint after step 4 is the latest; resuming repeats step 5 onwards.
+    let mut resumed = Vec::new();
+    let report = train_source(&cfg, &TrainConfig { resume: true, ..tc.clone() }, &data, None, cut.path(), &mut |p| {
+        resumed.push((p.iteration, p.learning_rate, p.loss));
+        ControlFlow::Continue(())
+    })
+    .unwrap();
+    assert_eq!(report.resumed_from, Some(4));
+    assert_eq!(resumed.first().map(|r| r.0), Some(5));
+    assert_eq!(resumed.len(), 3);
+    for (r, f) in resumed.iter().zip(&full_lr[4..]) {
+        assert_eq!(r.0, f.0);
+        assert_eq!(r.1, f.1, "learning rate at iteration {}", r.0);
+        assert!((r.2 - f.2).abs() <= 1e-5 * f.2.abs().max(1.0), "loss at iteration {}: {} vs {}", r.0, r.2, f.2);
+    }
+    assert_eq!(full_lr[4].1, 1e-3 * 0.25);
+
+    // Same final weights: identical outputs on a probe batch.
+    let d = Device::flex();
+    let a = TrainedModel::load(&full.path().join("model")).unwrap();
+    let b = TrainedModel::load(&cut.path().join("model")).unwrap();
+    let img = Tensor::<4>::random([2, 3, 32, 32], Distribution::Uniform(0.0, 1.0), &d);
+    let st = Tensor::<2>::random([2, 3], Distribution::Uniform(-1.0, 1.0), &d);
+    let ya = a.net().forward(img.clone(), st.clone(), DropoutMode::Off).xy.into_data().try_to_vec::<f32>().unwrap();
+    let yb = b.net().forward(img, st, DropoutMode::Off).xy.into_data().try_to_vec::<f32>().unwrap();
+    for (x, y) in ya.iter().zip(&yb) {
+        assert!((x - y).abs() <= 1e-5 * x.abs().max(1.0), "{x} vs {y}");
+    }
+
+    // A resume with another schedule is refused, naming the field.
+    let e = train_source(&cfg, &TrainConfig { resume: true, batch_size: 3, ..tc }, &data, None, cut.path(), &mut quiet)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("schedule"), "{e}");
+}
+
+#[test]
+fn an_uncertainty_model_fine_tunes_from_a_point_model() {
+    let _guard = serial();
+    let point = tiny(Backbone::MobilenetV2, Decoder::Fc, LossKind::Mse, 32);
+    let data = Synthetic::new(4, 32, 4, 3);
+    let tmp = tempfile::tempdir().unwrap();
+    let tc = TrainConfig { iterations: 20, batch_size: 4, learning_rate: 1e-3, ..TrainConfig::default() };
+    let r = train_source(&point, &tc, &data, None, &tmp.path().join("point"), &mut quiet).unwrap();
+    let point_model = TrainedModel::load(&r.model_dir).unwrap();
+
+    let unc = actorcast_zoo::ModelConfig { loss: LossKind::Nll, ..point.clone() };
+    // One step at a learning rate too small to move anything: the xy outputs equal the point model's, σ̂ ≈ 1 m.
+    let tc2 =
+        TrainConfig { iterations: 1, batch_size: 4, learning_rate: 1e-12, init_from: Some(r.model_dir.clone()), ..TrainConfig::default() };
+    let r2 = train_source(&unc, &tc2, &data, None, &tmp.path().join("unc"), &mut quiet).unwrap();
+    let m = TrainedModel::load(&r2.model_dir).unwrap();
+    assert_eq!(m.config().loss, LossKind::Nll);
+    // Output layer: the x, y columns are the point model's, the σ̂ column starts at ≈ 1 m.
+    let (DecoderNet::Fc(old), DecoderNet::Fc(new)) = (&point_model.net().decoder, &m.net().decoder) else { panic!("fc decoders") };
+    let [d, _] = old.weight.val().dims();
+    let wo = old.weight.val().into_data().try_to_vec::<f32>().unwrap();
+    let wn = new.weight.val().reshape([d, 4, 3]).narrow(2, 0, 2).reshape([d, 8]).into_data().try_to_vec::<f32>().unwrap();
+    for (x, y) in wo.iter().zip(&wn) {
+        assert!((x - y).abs() < 1e-6, "{x} vs {y}");
+    }
+    let fo = point_model.net().fc.weight.val().into_data().try_to_vec::<f32>().unwrap();
+    let fnew = m.net().fc.weight.val().into_data().try_to_vec::<f32>().unwrap();
+    assert!(fo.iter().zip(&fnew).all(|(x, y)| (x - y).abs() < 1e-6));
+    let dev = Device::flex();
+    let img = Tensor::<4>::random([2, 3, 32, 32], Distribution::Uniform(0.0, 1.0), &dev);
+    let st = Tensor::<2>::random([2, 3], Distribution::Uniform(-1.0, 1.0), &dev);
+    let s = m.net().forward(img, st, DropoutMode::Off).sigma.unwrap().into_data().try_to_vec::<f32>().unwrap();
+    assert!(s.iter().all(|&v| (v - 1.01).abs() < 0.01), "{s:?}");
+
+    // A mismatched source is refused.
+    let other = actorcast_zoo::ModelConfig { head_size: 16, ..unc };
+    let e = train_source(&other, &tc2, &data, None, &tmp.path().join("bad"), &mut quiet).unwrap_err().to_string();
+    assert!(e.contains("init_from"), "{e}");
+}
+
+#[test]
+fn validation_runs_and_early_stopping_stops() {
+    let _guard = serial();
+    let cfg = tiny(Backbone::MobilenetV2, Decoder::Fc, LossKind::Nll, 32);
+    let train_set = Synthetic::new(4, 32, 4, 4);
+    let val_set = Synthetic::new(3, 32, 4, 5);
+    let tmp = tempfile::tempdir().unwrap();
+    // A learning rate of ~0 never improves the validation loss after the first check.
+    let tc = TrainConfig { iterations: 50, batch_size: 2, learning_rate: 1e-12, val_every: 2, patience: Some(2), ..TrainConfig::default() };
+    let r = train_source(&cfg, &tc, &train_set, Some(&val_set), tmp.path(), &mut quiet).unwrap();
+    assert!(r.stopped_early);
+    assert!(r.iterations < 50, "{}", r.iterations);
+    let best = r.best_val.unwrap();
+    assert_eq!(best.samples, 3);
+    assert!(best.loss.is_finite() && best.displacement_m > 0.0);
+    assert!(r.history.len() >= 3);
+}
