@@ -3,7 +3,8 @@ use crate::config::Rgb;
 /// Channel value of a [0, 1] intensity: `⌊255 · x + 0.5⌋` (round half up).
 #[inline]
 pub fn unit_to_u8(x: f64) -> u8 {
-    (x * 255.0 + 0.5).floor().clamp(0.0, 255.0) as u8
+    // `as` saturates (and maps NaN to 0): the same as floor + clamp for every input, without a libm call.
+    (x * 255.0 + 0.5) as u8
 }
 
 /// HSV (hue in degrees, S = V = 1) → RGB, as the lane-direction layer uses it (§3.1.1: "we use a
@@ -11,15 +12,22 @@ pub fn unit_to_u8(x: f64) -> u8 {
 /// value set to maximum"; 0° red, 120° green, 240° blue). Any finite hue is wrapped into [0°, 360°).
 /// Channels round half up: hue 90° → (128, 255, 0), 180° → (0, 255, 255), 270° → (128, 0, 255).
 pub fn hue_to_rgb(hue_deg: f64) -> Rgb {
-    let mut h = hue_deg.rem_euclid(360.0);
-    if !(h < 360.0) {
+    // Relative directions lie in (−360°, 360°): one conditional add avoids fmod on the hot path.
+    let mut h = if (0.0..360.0).contains(&hue_deg) {
+        hue_deg
+    } else if (-360.0..0.0).contains(&hue_deg) {
+        hue_deg + 360.0
+    } else {
+        hue_deg.rem_euclid(360.0)
+    };
+    if h.is_nan() || h >= 360.0 {
         // rem_euclid can return 360.0 for tiny negative inputs; NaN also lands here.
         h = 0.0;
     }
     let h6 = h / 60.0;
-    let sector = h6.floor();
-    let f = h6 - sector;
-    let (r, g, b) = match sector as u32 {
+    let sector = h6 as u32; // h6 ≥ 0: truncation = floor
+    let f = h6 - sector as f64;
+    let (r, g, b) = match sector {
         0 => (1.0, f, 0.0),
         1 => (1.0 - f, 1.0, 0.0),
         2 => (0.0, 1.0, f),
@@ -36,7 +44,15 @@ pub fn hue_to_rgb(hue_deg: f64) -> Rgb {
 /// crossing from right to left 90°, from left to right 270°.
 #[inline]
 pub fn relative_hue(segment_angle: f64, heading: f64) -> f64 {
-    (segment_angle - heading).to_degrees().rem_euclid(360.0)
+    let d = (segment_angle - heading).to_degrees();
+    if (0.0..360.0).contains(&d) {
+        d
+    } else if (-360.0..0.0).contains(&d) {
+        let w = d + 360.0;
+        if w < 360.0 { w } else { 0.0 }
+    } else {
+        d.rem_euclid(360.0)
+    }
 }
 
 #[cfg(test)]

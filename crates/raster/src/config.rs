@@ -160,7 +160,8 @@ impl RasterConfig {
     /// 255 → 255, 230, 204, 179, 153 for k = 0 … 4.
     pub fn faded(&self, color: Rgb, k: usize) -> Rgb {
         let b = self.brightness(k);
-        color.map(|c| (c as f64 * b + 0.5 + 1e-9).floor().clamp(0.0, 255.0) as u8)
+        // `as` saturates to 0..=255: floor + clamp for these non-negative values.
+        color.map(|c| (c as f64 * b + 0.5 + 1e-9) as u8)
     }
 
     /// Continuous pixel coordinates (column from the left, row from the top) of the actor's centroid.

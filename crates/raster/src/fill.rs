@@ -38,9 +38,16 @@ pub(crate) struct FillScratch {
 }
 
 /// First row (or column) index whose centre is ≥ `y`, clamped to `[0, n]`.
+///
+/// Written without `f64::ceil`, which compiles to a libm call on baseline x86-64 (no SSE4.1) and
+/// showed up in profiles.
 #[inline]
 fn first_center(y: f64, n: usize) -> usize {
-    (y - 0.5).ceil().clamp(0.0, n as f64) as usize
+    // Clamping first keeps the integer conversion exact; NaN clamps to … NaN, and `as` maps it to 0.
+    let t = (y - 0.5).clamp(-1.0, n as f64);
+    let i = t as i64; // truncation toward zero
+    let c = if (i as f64) < t { i + 1 } else { i };
+    c.clamp(0, n as i64) as usize
 }
 
 impl<'a> Canvas<'a> {
@@ -202,6 +209,15 @@ mod tests {
 
     fn count(c: &[u8], n: usize, v: u8) -> usize {
         c[..n * n].iter().filter(|&&x| x == v).count()
+    }
+
+    #[test]
+    fn first_center_is_ceil() {
+        for &(y, n) in &[(0.0, 10), (0.5, 10), (0.50001, 10), (3.2, 10), (-7.0, 10), (1e30, 10), (9.6, 10), (10.4, 10), (-0.49, 10)] {
+            let want = (y - 0.5f64).ceil().clamp(0.0, n as f64) as usize;
+            assert_eq!(first_center(y, n), want, "y = {y}");
+        }
+        assert_eq!(first_center(f64::NAN, 10), 0);
     }
 
     #[test]

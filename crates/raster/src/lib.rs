@@ -41,3 +41,9 @@ pub use error::RasterError;
 #[cfg(feature = "gpu")]
 pub use gpu::{GpuMap, GpuRasterBatch, GpuRasterizer};
 pub use prepared::{MapLayer, PreparedMap};
+/// Re-exported so consumers of [`GpuRasterBatch`] use the same wgpu version.
+#[cfg(feature = "gpu")]
+pub use wgpu;
+/// wgpu's device poll mode (re-exported for waiting on [`GpuRasterizer::render_to_buffer`]).
+#[cfg(feature = "gpu")]
+pub use wgpu::PollType;

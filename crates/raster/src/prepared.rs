@@ -226,7 +226,7 @@ pub(crate) fn clean_polygon(pts: &[DVec2]) -> Option<Vec<DVec2>> {
     }
     let n = v.len();
     let area2: f64 = (0..n).map(|i| v[i].perp_dot(v[(i + 1) % n])).sum();
-    if !(area2.abs() > 1e-12) {
+    if area2.is_nan() || area2.abs() <= 1e-12 {
         return None;
     }
     if self_intersects(&v) {
