@@ -71,6 +71,9 @@ pub struct LaneAssocConfig {
     /// Candidates whose cost is within this of the best count as tied and are split by straightness
     /// (default 0.05).
     pub tie_tolerance: f64,
+    /// Follow a path parallel to the lane centerline at the actor's current signed lateral offset
+    /// instead of converging onto the centerline (default `false`).
+    pub keep_lateral_offset: bool,
     /// H for samples without a ground-truth future (default 30).
     pub horizon: usize,
 }
@@ -89,6 +92,7 @@ impl Default for LaneAssocConfig {
             fallback: LaneFallback::Ctra,
             heading_weight: 1.0,
             tie_tolerance: 0.05,
+            keep_lateral_offset: false,
             horizon: 30,
         }
     }
@@ -256,6 +260,7 @@ impl LaneAssoc {
                 continue;
             }
             let cost = dist / cfg.radius + cfg.heading_weight * dh / max_dh;
+            let lateral = if cfg.keep_lateral_offset { (pos - proj).dot(dir.normalize_or(DVec2::X).perp()) } else { 0.0 };
             let mut start = vec![proj];
             start.extend(lane.centerline[seg + 1..].iter().copied().filter(|p| p.distance_squared(proj) > 1e-12));
             if start.len() < 2 {
@@ -295,10 +300,27 @@ impl LaneAssoc {
                     stack.push((p, l, si, u));
                 }
             }
-            out.extend(paths.into_iter().filter(|p| p.len() >= 2).map(|path| Candidate { lane: lane.id, cost, path }));
+            out.extend(paths.into_iter().filter(|p| p.len() >= 2).map(|path| Candidate {
+                lane: lane.id,
+                cost,
+                path: if lateral != 0.0 { offset_polyline(&path, lateral) } else { path },
+            }));
         }
         out
     }
+}
+
+/// `line` shifted by `d` metres to its left (vertex normals averaged over adjacent segments).
+fn offset_polyline(line: &[DVec2], d: f64) -> Vec<DVec2> {
+    let n = line.len();
+    let seg_normal = |i: usize| (line[i + 1] - line[i]).normalize_or_zero().perp();
+    (0..n)
+        .map(|i| {
+            let a = if i > 0 { seg_normal(i - 1) } else { DVec2::ZERO };
+            let b = if i + 1 < n { seg_normal(i) } else { DVec2::ZERO };
+            line[i] + (a + b).normalize_or_zero() * d
+        })
+        .collect()
 }
 
 fn polyline_len(p: &[DVec2]) -> f64 {

@@ -199,6 +199,19 @@ fn fallbacks_no_lane_wrong_direction_lane_end_and_zero_speed() {
 }
 
 #[test]
+fn lateral_offset_converges_or_is_kept() {
+    // The actor drives 1.2 m left of the lane centerline and stays there.
+    let map = Map::new(vec![], vec![], vec![lane(1, vec![DVec2::new(-50.0, 0.0), DVec2::new(300.0, 0.0)], vec![])], vec![]).unwrap();
+    let (scene, s) = scene_with(map, 10.0, 0.0, |t| (DVec2::new(10.0 * t, 1.2), 0.0));
+    let (p, _) = lane_assoc(LaneAssocMode::BestAligned).predict_one(&scene.map, &s, 0.1);
+    // Default: pure pursuit converges onto the centerline (y → −1.2 in the actor frame).
+    assert!((p.points[29].y + 1.2).abs() < 0.2, "{:?}", p.points[29]);
+    let keep = LaneAssoc::new(LaneAssocConfig { keep_lateral_offset: true, ..Default::default() }, LaneAssocMode::BestAligned).unwrap();
+    let (p, _) = keep.predict_one(&scene.map, &s, 0.1);
+    assert!(err_at(&p, &s, 30) < 0.05, "{:?}", p.points[29]);
+}
+
+#[test]
 fn constant_acceleration_profile_stops_a_braking_vehicle() {
     let map = Map::new(vec![], vec![], vec![lane(1, vec![DVec2::new(-50.0, 0.0), DVec2::new(200.0, 0.0)], vec![])], vec![]).unwrap();
     let (scene, mut s) = scene_with(map, 4.0, 0.0, |t| (DVec2::new(4.0 * t, 0.0), 0.0));
