@@ -47,8 +47,12 @@ fn bench(c: &mut Criterion) {
         Err(e) => panic!("fit: {e}"),
     };
     let la = |mode| LaneAssoc::new(LaneAssocConfig::default(), mode).unwrap_or_else(|e| panic!("{e}"));
-    let predictors: Vec<Box<dyn Predictor>> =
-        vec![Box::new(UkfBaseline::default()), Box::new(linear), Box::new(la(LaneAssocMode::BestAligned)), Box::new(la(LaneAssocMode::Oracle))];
+    let predictors: Vec<Box<dyn Predictor>> = vec![
+        Box::new(UkfBaseline::default()),
+        Box::new(linear),
+        Box::new(la(LaneAssocMode::BestAligned)),
+        Box::new(la(LaneAssocMode::Oracle)),
+    ];
     report_errors(&scene, &predictors);
     let mut g = c.benchmark_group("baselines_womd_frame");
     g.sample_size(20).measurement_time(Duration::from_secs(2)).warm_up_time(Duration::from_millis(500));
@@ -93,4 +97,3 @@ fn report_errors(scene: &Scene, predictors: &[Box<dyn Predictor>]) {
 
 criterion_group!(benches, bench);
 criterion_main!(benches);
-
