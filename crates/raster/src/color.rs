@@ -56,6 +56,7 @@ pub fn relative_hue(segment_angle: f64, heading: f64) -> f64 {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 

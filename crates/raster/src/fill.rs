@@ -204,6 +204,7 @@ impl<'a> Canvas<'a> {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 

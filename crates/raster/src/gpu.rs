@@ -485,7 +485,7 @@ impl GpuRasterizer {
         let total = targets.len() * 3 * plane;
         let buf_len = (total.div_ceil(4) * 4).max(4) as u64;
         let lim = self.device.limits();
-        if buf_len > lim.max_buffer_size || buf_len > lim.max_storage_buffer_binding_size as u64 {
+        if buf_len > lim.max_buffer_size || buf_len > lim.max_storage_buffer_binding_size {
             return Err(RasterError::Buffer {
                 what: "GPU raster batch (use fewer targets per call)",
                 expected: lim.max_storage_buffer_binding_size as usize,
@@ -685,7 +685,7 @@ impl GpuRasterizer {
         let n = self.cfg.size;
         let per = 3 * n * n;
         let lim = self.device.limits();
-        let max_batch = ((lim.max_storage_buffer_binding_size as u64).min(lim.max_buffer_size) as usize / per / 4 * 4).max(1);
+        let max_batch = (lim.max_storage_buffer_binding_size.min(lim.max_buffer_size) as usize / per / 4 * 4).max(1);
         out.resize(n, targets.len());
         let mut stats = RasterStats::default();
         for (ci, chunk) in targets.chunks(max_batch).enumerate() {
@@ -807,6 +807,7 @@ pub(crate) fn ear_clip(pts: &[DVec2]) -> Option<Vec<u32>> {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 

@@ -280,6 +280,7 @@ fn segments_intersect(a: DVec2, b: DVec2, c: DVec2, d: DVec2) -> bool {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 

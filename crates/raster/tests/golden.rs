@@ -1,4 +1,5 @@
 //! Golden-pixel tests of the CPU rasterizer on hand-built scenes (§3.1.1).
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 
 mod common;
 

@@ -1,5 +1,6 @@
 //! The GPU path on hand-built scenes: exact colours (hues, fading) and pixel-identical output to the CPU
 //! where no edge falls near a pixel centre; batches larger than one texture-array chunk.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 #![cfg(feature = "gpu")]
 
 mod common;

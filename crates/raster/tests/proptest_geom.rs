@@ -1,4 +1,5 @@
 //! Random (including wild and degenerate) geometry never panics the CPU rasterizer.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 
 mod common;
 

@@ -1,5 +1,6 @@
 //! Real data: WOMD scenario 637f20cafde22ff8 at t = 10 (the current index), every valid vehicle as the
 //! actor of interest. CPU sanity, and GPU vs CPU agreement (feature `gpu`).
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::path::Path;
 
@@ -114,14 +115,14 @@ fn womd_gpu_matches_cpu() {
     assert_eq!(b.len(), a.len());
     let n = cfg.size;
     let (mut diff, mut off_edge) = (0usize, 0usize);
-    for i in 0..a.len() {
+    for (i, target) in targets.iter().enumerate() {
         let (ra, rb) = (a.raster(i), b.raster(i));
         for p in 0..n * n {
             if px(ra, n, p) != px(rb, n, p) {
                 diff += 1;
                 // A pixel whose centre lies on a polygon edge (within half a pixel) is an edge pixel even
                 // where both sides have the same colour (e.g. a lane corridor folding onto itself).
-                if !on_edge(ra, n, p) && !near_polygon_edge(&scene, &cfg, targets[i], p) {
+                if !on_edge(ra, n, p) && !near_polygon_edge(&scene, &cfg, *target, p) {
                     off_edge += 1;
                     if off_edge < 10 {
                         eprintln!("raster {i} pixel ({}, {}): cpu {:?} gpu {:?}", p % n, p / n, px(ra, n, p), px(rb, n, p));
