@@ -196,8 +196,8 @@ pub fn render_occlusion_png(map: &OcclusionMap) -> Result<Vec<u8>, ZooError> {
         let t = if max > 0.0 { map.pixels[i] / max } else { 0.0 };
         let c = heat(t);
         let a = 0.15 + 0.85 * t;
-        for k in 0..3 {
-            rgb[3 * i + k] = (g * (1.0 - a) + 255.0 * c[k] * a).round().clamp(0.0, 255.0) as u8;
+        for (dst, ck) in rgb[3 * i..3 * i + 3].iter_mut().zip(c) {
+            *dst = (g * (1.0 - a) + 255.0 * ck * a).round().clamp(0.0, 255.0) as u8;
         }
     }
     rgb_to_png(&rgb, n, n).map_err(|e| ZooError::Output(format!("occlusion PNG: {e}")))

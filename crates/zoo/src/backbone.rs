@@ -352,6 +352,9 @@ fn global_avg_pool(x: Tensor<4>) -> Tensor<2> {
 }
 
 /// One of the four base CNNs.
+// One value per network: the stack size of the variants does not matter (and burn derives
+// `Module` for plain variants, not boxed ones).
+#[allow(clippy::large_enum_variant)]
 #[derive(Module, Debug)]
 pub enum Features {
     /// AlexNet.

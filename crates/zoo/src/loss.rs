@@ -40,6 +40,7 @@ pub fn mean_displacement(pred: Tensor<3>, target: Tensor<3>) -> Tensor<1> {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
     use crate::model::softplus_stable;

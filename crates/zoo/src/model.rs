@@ -72,6 +72,9 @@ impl LstmDecoder {
 }
 
 /// The decoder after the FC layer.
+// One value per network: the stack size of the variants does not matter (and burn derives
+// `Module` for plain variants, not boxed ones).
+#[allow(clippy::large_enum_variant)]
 #[derive(Module, Debug)]
 pub enum DecoderNet {
     /// One output layer of size 2H or 3H.

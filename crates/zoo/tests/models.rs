@@ -1,4 +1,5 @@
 //! Shapes of every backbone × decoder × loss, and save → load.
+#![allow(clippy::unwrap_used)]
 
 mod common;
 

@@ -1,5 +1,6 @@
 //! End to end on a hand-built scene: rasters rendered on the fly by the CPU rasterizer, training,
 //! `Predictor`, MC dropout and occlusion sensitivity.
+#![allow(clippy::unwrap_used)]
 
 mod common;
 

@@ -1,4 +1,5 @@
 //! Training: overfitting, exact resume, fine-tuning, early stopping.
+#![allow(clippy::unwrap_used)]
 
 mod common;
 
