@@ -7,6 +7,7 @@ mod import;
 mod inspect;
 mod simulate;
 mod test_cmd;
+mod train;
 
 /// actorcast: uncertainty-aware short-term motion prediction of traffic actors (Djuric et al. 2020).
 #[derive(Parser)]
@@ -26,6 +27,8 @@ enum Command {
     Inspect(inspect::Args),
     /// Simulate the built-in urban traffic world into MCAP logs (`--png` top views, `--stats` realism figures).
     Simulate(simulate::Args),
+    /// Train one network of the zoo (backbone, decoder, loss) on simulated scenes; resumable checkpoints.
+    Train(train::Args),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -35,5 +38,6 @@ fn main() -> anyhow::Result<()> {
         Command::Import(a) => import::run(a),
         Command::Inspect(a) => inspect::run(a),
         Command::Simulate(a) => simulate::run(a),
+        Command::Train(a) => train::run(a),
     }
 }

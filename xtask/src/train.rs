@@ -1,0 +1,169 @@
+//! `cargo xtask train`: trains one network of the zoo on simulated scenes (the embedded default data)
+//! and writes `model/` (model.json + weights.bpk), `checkpoints/` and `train_report.json`.
+
+use std::ops::ControlFlow;
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use actorcast_raster::RasterConfig;
+use actorcast_scene::{SampleConfig, Scene};
+use actorcast_sim::{SimConfig, World};
+use actorcast_zoo::{Backbone, Dataset, Decoder, DeviceKind, LossKind, ModelConfig, TrainConfig};
+use anyhow::{Context, bail};
+use indicatif::{ProgressBar, ProgressStyle};
+
+/// Train a model (AlexNet / VGG-19 / ResNet-50 / MobileNet-v2, FC or LSTM decoder, Eq. 2 or Eq. 5).
+#[derive(clap::Args)]
+pub struct Args {
+    /// Data source: `sim` (scenes of `actorcast_sim::World::generate`).
+    #[arg(long, default_value = "sim")]
+    data: String,
+    /// Simulated scenes to generate (the last 20 % are the validation set).
+    #[arg(long, default_value_t = 16)]
+    sim_scenes: usize,
+    /// Seed of the simulated world.
+    #[arg(long, default_value_t = 1)]
+    sim_seed: u64,
+    /// Output directory.
+    #[arg(long, default_value = "target/actorcast/train")]
+    out: PathBuf,
+    /// A `ModelConfig` JSON file (overrides the model flags below).
+    #[arg(long)]
+    model_config: Option<PathBuf>,
+    /// Base CNN: alexnet, vgg19, resnet50, mobilenet_v2.
+    #[arg(long, default_value = "mobilenet_v2")]
+    backbone: String,
+    /// Channel width multiplier (MobileNet-v2's α).
+    #[arg(long, default_value_t = 1.0)]
+    width: f64,
+    /// Raster side in px (the field of view stays the paper's: 0.1 m/px at 300 px).
+    #[arg(long, default_value_t = 300)]
+    size: usize,
+    /// Decoder: fc or lstm.
+    #[arg(long, default_value = "fc")]
+    decoder: String,
+    /// Loss: mse (Eq. 2) or nll (Eq. 5).
+    #[arg(long, default_value = "mse")]
+    loss: String,
+    /// Size of the FC layer.
+    #[arg(long, default_value_t = 4096)]
+    head_size: usize,
+    /// Drop the state input (ablation).
+    #[arg(long)]
+    no_state: bool,
+    /// History frames drawn (K = 1: no fading).
+    #[arg(long, default_value_t = 5)]
+    history: usize,
+    /// Optimizer steps.
+    #[arg(long, default_value_t = 2000)]
+    iterations: u64,
+    /// Batch size.
+    #[arg(long, default_value_t = 64)]
+    batch: usize,
+    /// Initial learning rate.
+    #[arg(long, default_value_t = 1e-4)]
+    lr: f64,
+    /// Checkpoint interval, steps.
+    #[arg(long, default_value_t = 500)]
+    checkpoint_every: u64,
+    /// Validation interval, steps.
+    #[arg(long, default_value_t = 500)]
+    val_every: u64,
+    /// Validate on at most this many samples.
+    #[arg(long)]
+    val_max: Option<usize>,
+    /// Early-stopping patience, in validations.
+    #[arg(long)]
+    patience: Option<usize>,
+    /// Seed of initialisation, data order and dropout.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Continue from the latest checkpoint in `--out`.
+    #[arg(long)]
+    resume: bool,
+    /// Fine-tune from a trained model directory (Eq. 5 from Eq. 2).
+    #[arg(long)]
+    init_from: Option<PathBuf>,
+    /// Device: cpu, wgpu, cuda, cuda:N.
+    #[arg(long, default_value = "cpu")]
+    device: String,
+}
+
+fn model_config(a: &Args) -> anyhow::Result<ModelConfig> {
+    if let Some(p) = &a.model_config {
+        return Ok(ModelConfig::load(p)?);
+    }
+    let backbone = match a.backbone.as_str() {
+        "alexnet" => Backbone::Alexnet,
+        "vgg19" => Backbone::Vgg19,
+        "resnet50" => Backbone::Resnet50,
+        "mobilenet_v2" | "mnv2" => Backbone::MobilenetV2,
+        b => bail!("--backbone {b}: expected alexnet, vgg19, resnet50 or mobilenet_v2"),
+    };
+    let decoder = match a.decoder.as_str() {
+        "fc" => Decoder::Fc,
+        "lstm" => Decoder::Lstm { hidden: 128 },
+        d => bail!("--decoder {d}: expected fc or lstm"),
+    };
+    let loss = match a.loss.as_str() {
+        "mse" => LossKind::Mse,
+        "nll" => LossKind::Nll,
+        l => bail!("--loss {l}: expected mse or nll"),
+    };
+    let raster = RasterConfig { history: a.history, ..RasterConfig::with_size_same_view(a.size) };
+    let cfg = ModelConfig { backbone, width: a.width, use_state: !a.no_state, head_size: a.head_size, decoder, loss, raster, ..ModelConfig::default() };
+    cfg.validate()?;
+    Ok(cfg)
+}
+
+/// Runs the subcommand.
+pub fn run(a: Args) -> anyhow::Result<()> {
+    let model = model_config(&a)?;
+    if a.data != "sim" {
+        bail!("--data {}: only `sim` is supported here (the pipeline reads logs through actorcast-logs)", a.data);
+    }
+    let sim = SimConfig { scenes: a.sim_scenes.max(2), ..SimConfig::default() };
+    eprintln!("generating {} simulated scenes (seed {}) …", sim.scenes, a.sim_seed);
+    let scenes: Vec<Arc<Scene>> = World::generate(&sim, a.sim_seed).context("simulating scenes")?.into_iter().map(|s| Arc::new(s.scene)).collect();
+    let n_val = (scenes.len() / 5).max(1);
+    let (train_scenes, val_scenes) = scenes.split_at(scenes.len() - n_val);
+    let sample_cfg = SampleConfig { history: model.raster.history, horizon: model.horizon, ..SampleConfig::default() };
+    let train_set = Dataset::from_scenes("train", train_scenes.to_vec(), &sample_cfg, &model)?;
+    let val_set = Dataset::from_scenes("val", val_scenes.to_vec(), &sample_cfg, &model)?;
+    eprintln!("{}: {} training samples ({} scenes), {} validation samples ({} scenes)", model.display_name(), train_set.samples().len(), train_scenes.len(), val_set.samples().len(), val_scenes.len());
+    let tc = TrainConfig {
+        iterations: a.iterations,
+        batch_size: a.batch,
+        learning_rate: a.lr,
+        checkpoint_every: a.checkpoint_every,
+        val_every: a.val_every,
+        val_max_samples: a.val_max,
+        patience: a.patience,
+        seed: a.seed,
+        resume: a.resume,
+        init_from: a.init_from.clone(),
+        device: DeviceKind::parse(&a.device)?,
+        ..TrainConfig::default()
+    };
+    let bar = ProgressBar::new(tc.iterations);
+    bar.set_style(ProgressStyle::with_template("{elapsed_precise} [{bar:40}] {pos}/{len} ETA {eta} {msg}").context("progress template")?.progress_chars("=> "));
+    let mut last_val = String::new();
+    let report = actorcast_zoo::train(&model, &tc, &train_set, Some(&val_set), &a.out, &mut |p| {
+        if let Some(v) = p.val {
+            last_val = format!(" | val loss {:.3} DE {:.2} m", v.loss, v.displacement_m);
+        }
+        bar.set_position(p.iteration);
+        bar.set_message(format!("loss {:.3} lr {:.1e} {:.1} samples/s{last_val}", p.loss, p.learning_rate, p.samples_per_sec));
+        ControlFlow::Continue(())
+    })?;
+    bar.finish();
+    eprintln!(
+        "done: {} iterations, {:.1} samples/s, final train loss {:.3}{}; model in {}",
+        report.iterations,
+        report.samples_per_sec,
+        report.final_train_loss,
+        report.best_val.map(|v| format!(", best val loss {:.3} / DE {:.2} m at {}", v.loss, v.displacement_m, v.iteration)).unwrap_or_default(),
+        report.model_dir.display()
+    );
+    Ok(())
+}
