@@ -111,7 +111,16 @@ fn model_config(a: &Args) -> anyhow::Result<ModelConfig> {
         l => bail!("--loss {l}: expected mse or nll"),
     };
     let raster = RasterConfig { history: a.history, ..RasterConfig::with_size_same_view(a.size) };
-    let cfg = ModelConfig { backbone, width: a.width, use_state: !a.no_state, head_size: a.head_size, decoder, loss, raster, ..ModelConfig::default() };
+    let cfg = ModelConfig {
+        backbone,
+        width: a.width,
+        use_state: !a.no_state,
+        head_size: a.head_size,
+        decoder,
+        loss,
+        raster,
+        ..ModelConfig::default()
+    };
     cfg.validate()?;
     Ok(cfg)
 }
@@ -124,13 +133,21 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     }
     let sim = SimConfig { scenes: a.sim_scenes.max(2), ..SimConfig::default() };
     eprintln!("generating {} simulated scenes (seed {}) …", sim.scenes, a.sim_seed);
-    let scenes: Vec<Arc<Scene>> = World::generate(&sim, a.sim_seed).context("simulating scenes")?.into_iter().map(|s| Arc::new(s.scene)).collect();
+    let scenes: Vec<Arc<Scene>> =
+        World::generate(&sim, a.sim_seed).context("simulating scenes")?.into_iter().map(|s| Arc::new(s.scene)).collect();
     let n_val = (scenes.len() / 5).max(1);
     let (train_scenes, val_scenes) = scenes.split_at(scenes.len() - n_val);
     let sample_cfg = SampleConfig { history: model.raster.history, horizon: model.horizon, ..SampleConfig::default() };
     let train_set = Dataset::from_scenes("train", train_scenes.to_vec(), &sample_cfg, &model)?;
     let val_set = Dataset::from_scenes("val", val_scenes.to_vec(), &sample_cfg, &model)?;
-    eprintln!("{}: {} training samples ({} scenes), {} validation samples ({} scenes)", model.display_name(), train_set.samples().len(), train_scenes.len(), val_set.samples().len(), val_scenes.len());
+    eprintln!(
+        "{}: {} training samples ({} scenes), {} validation samples ({} scenes)",
+        model.display_name(),
+        train_set.samples().len(),
+        train_scenes.len(),
+        val_set.samples().len(),
+        val_scenes.len()
+    );
     let tc = TrainConfig {
         iterations: a.iterations,
         batch_size: a.batch,
@@ -146,7 +163,11 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         ..TrainConfig::default()
     };
     let bar = ProgressBar::new(tc.iterations);
-    bar.set_style(ProgressStyle::with_template("{elapsed_precise} [{bar:40}] {pos}/{len} ETA {eta} {msg}").context("progress template")?.progress_chars("=> "));
+    bar.set_style(
+        ProgressStyle::with_template("{elapsed_precise} [{bar:40}] {pos}/{len} ETA {eta} {msg}")
+            .context("progress template")?
+            .progress_chars("=> "),
+    );
     let mut last_val = String::new();
     let report = actorcast_zoo::train(&model, &tc, &train_set, Some(&val_set), &a.out, &mut |p| {
         if let Some(v) = p.val {
@@ -162,7 +183,10 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         report.iterations,
         report.samples_per_sec,
         report.final_train_loss,
-        report.best_val.map(|v| format!(", best val loss {:.3} / DE {:.2} m at {}", v.loss, v.displacement_m, v.iteration)).unwrap_or_default(),
+        report
+            .best_val
+            .map(|v| format!(", best val loss {:.3} / DE {:.2} m at {}", v.loss, v.displacement_m, v.iteration))
+            .unwrap_or_default(),
         report.model_dir.display()
     );
     Ok(())
