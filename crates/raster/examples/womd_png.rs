@@ -29,7 +29,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let cfg = RasterConfig::default();
     let map = PreparedMap::new(&scene.map, &cfg);
     let mut batch = RasterBatch::new(&cfg);
-    CpuRasterizer::new(cfg.clone())?.render(&scene, &map, &targets, &mut batch)?;
+    let stats = CpuRasterizer::new(cfg.clone())?.render(&scene, &map, &targets, &mut batch)?;
+    println!(
+        "prepared map: {} polygons, {} segments, {} skipped; {} rasters: {} map items, {} boxes drawn",
+        map.polygon_count(),
+        map.segment_count(),
+        map.skipped(),
+        stats.rasters,
+        stats.map_items,
+        stats.boxes_drawn
+    );
     std::fs::create_dir_all(&out)?;
     for (i, t) in targets.iter().enumerate() {
         let tr = &scene.tracks[t.track_index];

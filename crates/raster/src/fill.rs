@@ -69,9 +69,19 @@ impl<'a> Canvas<'a> {
     fn span(&mut self, row: usize, x0: usize, x1: usize, c: Rgb) {
         let o = row * self.n;
         let p = self.plane;
-        self.data[o + x0..o + x1].fill(c[0]);
-        self.data[p + o + x0..p + o + x1].fill(c[1]);
-        self.data[2 * p + o + x0..2 * p + o + x1].fill(c[2]);
+        let (a, b) = (o + x0, o + x1);
+        if b - a <= 4 {
+            // Lines are 1–2 px wide: a few direct stores beat three `memset` calls.
+            for i in a..b {
+                self.data[i] = c[0];
+                self.data[p + i] = c[1];
+                self.data[2 * p + i] = c[2];
+            }
+            return;
+        }
+        self.data[a..b].fill(c[0]);
+        self.data[p + a..p + b].fill(c[1]);
+        self.data[2 * p + a..2 * p + b].fill(c[2]);
     }
 
     /// Fills the span of continuous x `[xl, xr)` on row `row`.
@@ -191,11 +201,7 @@ impl<'a> Canvas<'a> {
             for pair in s.xs.chunks_exact(2) {
                 let (a, b) = (first_center(pair[0], n), first_center(pair[1], n));
                 if a < b {
-                    let o = row * n;
-                    let p = self.plane;
-                    self.data[o + a..o + b].fill(c[0]);
-                    self.data[p + o + a..p + o + b].fill(c[1]);
-                    self.data[2 * p + o + a..2 * p + o + b].fill(c[2]);
+                    self.span(row, a, b, c);
                 }
             }
         }
