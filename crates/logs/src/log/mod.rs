@@ -323,7 +323,17 @@ pub fn read_predictions(path: &Path) -> Result<Vec<PredictionSet>, LogError> {
 }
 
 pub(crate) fn scene_from_parts(path: &Path, info: &pb::SceneInfo, map: Map, frames: &[pb::TrackedObjects]) -> Result<Scene, LogError> {
-    let grid = TimeGrid { t0: info.t0, dt: info.dt, len: usize::try_from(info.steps).unwrap_or(usize::MAX) };
+    // `write_scene` writes one `/tracks` frame per grid step; requiring that here also bounds every
+    // allocation below by the data actually present (a corrupt step count cannot allocate).
+    if info.steps != frames.len() as u64 {
+        return Err(LogError::invalid(
+            path,
+            TOPIC_SCENE_INFO,
+            "steps",
+            format!("{} grid steps but {} {TOPIC_TRACKS} frames (not a log written by write_scene?)", info.steps, frames.len()),
+        ));
+    }
+    let grid = TimeGrid { t0: info.t0, dt: info.dt, len: frames.len() };
     let mut tracks: Vec<Track> = Vec::with_capacity(info.tracks.len());
     let mut slot = std::collections::HashMap::with_capacity(info.tracks.len());
     for (i, t) in info.tracks.iter().enumerate() {
