@@ -58,12 +58,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let bar = ProgressBar::new(args.inputs.len() as u64);
     bar.set_style(
-        ProgressStyle::with_template("{bar:40} {pos}/{len} inputs {msg} [{elapsed_precise}]").unwrap_or_else(|_| ProgressStyle::default_bar()),
+        ProgressStyle::with_template("{bar:40} {pos}/{len} inputs {msg} [{elapsed_precise}]")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
     let (mut written, mut bad) = (0usize, Vec::new());
     for input in &args.inputs {
         let (scenes, errs) = scenes_of(args.format, input, args.strict);
-        if args.strict && let Some(e) = errs.first() {
+        if args.strict
+            && let Some(e) = errs.first()
+        {
             bar.abandon();
             bail!("stopping at the first bad scenario (--strict): {e}");
         }
