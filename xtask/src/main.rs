@@ -5,6 +5,8 @@ use clap::{Parser, Subcommand};
 
 mod import;
 mod inspect;
+mod pipeline;
+mod raster;
 mod simulate;
 mod test_cmd;
 mod train;
@@ -21,12 +23,16 @@ struct Cli {
 enum Command {
     /// Format check, clippy (warnings are errors) and every test, as CI runs them.
     Test(test_cmd::Args),
+    /// The paper's experiment end to end: simulate, train, evaluate, report (default preset: quick).
+    Pipeline(pipeline::Args),
     /// Import WOMD TFRecords or AV2 scenario directories into actorcast MCAP logs (one per scenario).
     Import(import::Args),
     /// Show a log's topics, message counts, time span and map summary.
     Inspect(inspect::Args),
     /// Simulate the built-in urban traffic world into MCAP logs (`--png` top views, `--stats` realism figures).
     Simulate(simulate::Args),
+    /// Render the paper's rasters (§3.1.1) of one time step of a log as PNGs plus a contact sheet.
+    Raster(raster::Args),
     /// Train one network of the zoo (backbone, decoder, loss) on simulated scenes; resumable checkpoints.
     Train(train::Args),
 }
@@ -35,9 +41,11 @@ fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     match cli.command {
         Command::Test(a) => test_cmd::run(a),
+        Command::Pipeline(a) => pipeline::run(a),
         Command::Import(a) => import::run(a),
         Command::Inspect(a) => inspect::run(a),
         Command::Simulate(a) => simulate::run(a),
         Command::Train(a) => train::run(a),
+        Command::Raster(a) => raster::run(a),
     }
 }

@@ -1,0 +1,234 @@
+//! Pipeline presets: data sizes, raster and model configurations, training schedules.
+//!
+//! * `quick` (default): fits a 2-core CPU in about 15 minutes. Keeps the paper's field of view
+//!   (25 m ahead, 5 m behind, 15 m each side) with coarser pixels, a width-reduced MobileNet-v2 with
+//!   the LSTM decoder, and the paper's two-stage schedule (Eq. 2 point model, then Eq. 5 fine-tuned
+//!   from it, §4 Training) shortened.
+//! * `smoke`: the whole pipeline in well under 3 minutes, for the test suite.
+//! * `ablation`: the twelve rows of Table 1 at reduced size.
+//! * `paper`: the paper's configuration (300 px at 0.1 m/px, K = 5, batch 64, Adam 10⁻⁴ × 0.9 every
+//!   20,000 iterations, FC 4,096), meant for a GPU.
+
+use actorcast_raster::RasterConfig;
+use actorcast_sim::SimConfig;
+use actorcast_zoo::{Backbone, Decoder, LossKind, ModelConfig, TrainConfig};
+use serde::{Deserialize, Serialize};
+
+/// A preset's name, as given on the command line.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize, Deserialize)]
+pub enum PresetName {
+    /// About 15 minutes on a 2-core CPU; shows the paper's ordering of methods.
+    Quick,
+    /// Under 3 minutes; used by the test suite.
+    Smoke,
+    /// The twelve rows of Table 1 at reduced size.
+    Ablation,
+    /// The paper's full configuration, for a GPU.
+    Paper,
+}
+
+/// One learned model of a preset.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct ModelSpec {
+    /// Folder name under `models/`.
+    pub key: String,
+    /// The model's architecture, loss and raster.
+    pub model: ModelConfig,
+    /// Its training schedule.
+    pub train: TrainConfig,
+    /// Key of the model whose weights initialise this one (the paper's Eq. 5 fine-tuning).
+    pub init_from: Option<String>,
+}
+
+impl ModelSpec {
+    /// The Table 1 "Raster" column.
+    pub fn raster_label(&self) -> &'static str {
+        if self.model.raster.history > 1 { "w/ fading" } else { "w/o fading" }
+    }
+
+    /// The method name used in tables, plots and `metrics.json`.
+    pub fn method_name(&self) -> String {
+        let fading = if self.model.raster.history > 1 { "" } else { ", no fading" };
+        let mut name = self.model.display_name();
+        if !fading.is_empty() && name.ends_with(')') {
+            name.pop();
+            name.push_str(fading);
+            name.push(')');
+        }
+        name
+    }
+}
+
+/// Everything a run needs besides the seed and the device.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Preset {
+    /// Which preset.
+    pub name: PresetName,
+    /// The simulated world (number and length of scenes, traffic).
+    pub sim: SimConfig,
+    /// Use every n-th step as t_j for training samples.
+    pub train_stride: usize,
+    /// Use every n-th step as t_j for validation and test samples.
+    pub eval_stride: usize,
+    /// Models, trained in order (a model's `init_from` must come earlier).
+    pub models: Vec<ModelSpec>,
+    /// MC-dropout passes for the case studies (§4: 100).
+    pub mc_passes: usize,
+    /// Occlusion sweep stride, px (the box is 15 × 15 px at 300 px, scaled to the raster size).
+    pub occlusion_stride: usize,
+    /// Bootstrap resamples for the intervals.
+    pub bootstrap_resamples: usize,
+}
+
+fn mnv2(width: f64, raster: &RasterConfig, decoder: Decoder, loss: LossKind, head: usize) -> ModelConfig {
+    ModelConfig {
+        backbone: Backbone::MobilenetV2,
+        width,
+        use_state: true,
+        head_size: head,
+        decoder,
+        loss,
+        raster: raster.clone(),
+        ..ModelConfig::default()
+    }
+}
+
+fn schedule(iterations: u64, batch: usize, lr: f64, decay_every: u64, seed: u64) -> TrainConfig {
+    TrainConfig {
+        iterations,
+        batch_size: batch,
+        learning_rate: lr,
+        lr_decay: 0.9,
+        lr_decay_every: decay_every,
+        seed,
+        checkpoint_every: (iterations / 10).max(10),
+        val_every: (iterations / 5).max(10),
+        val_max_samples: Some(1024),
+        resume: true,
+        loader_threads: 1,
+        prefetch: 3,
+        ..TrainConfig::default()
+    }
+}
+
+/// The point model (Eq. 2) and its uncertainty fine-tune (Eq. 5), as the paper trains its best model.
+fn two_stage(prefix: &str, point: ModelConfig, t1: TrainConfig, t2: TrainConfig) -> Vec<ModelSpec> {
+    let mut unc = point.clone();
+    unc.loss = LossKind::Nll;
+    let point_key = format!("{prefix}-eq2");
+    vec![
+        ModelSpec { key: point_key.clone(), model: point, train: t1, init_from: None },
+        ModelSpec { key: format!("{prefix}-eq5"), model: unc, train: t2, init_from: Some(point_key) },
+    ]
+}
+
+impl Preset {
+    /// The preset's configuration for a seed.
+    pub fn new(name: PresetName, seed: u64) -> Self {
+        let lstm = Decoder::Lstm { hidden: 128 };
+        match name {
+            PresetName::Smoke => {
+                let raster = RasterConfig::with_size_same_view(32);
+                let point = mnv2(0.25, &raster, lstm, LossKind::Mse, 64);
+                let mut t1 = schedule(12, 8, 1e-3, 20_000, seed);
+                t1.val_max_samples = Some(64);
+                let mut t2 = schedule(6, 8, 1e-3, 20_000, seed);
+                t2.val_max_samples = Some(64);
+                Preset {
+                    name,
+                    sim: SimConfig { scenes: 5, seconds: 8.0, ..SimConfig::default() },
+                    train_stride: 5,
+                    eval_stride: 10,
+                    models: two_stage("mnv2-lstm", point, t1, t2),
+                    mc_passes: 8,
+                    occlusion_stride: 8,
+                    bootstrap_resamples: 200,
+                }
+            }
+            PresetName::Quick => {
+                let raster = RasterConfig::with_size_same_view(64);
+                let point = mnv2(0.5, &raster, lstm, LossKind::Mse, 512);
+                Preset {
+                    name,
+                    sim: SimConfig { scenes: 40, seconds: 20.0, ..SimConfig::default() },
+                    train_stride: 2,
+                    eval_stride: 5,
+                    models: two_stage("mnv2-lstm", point, schedule(2_400, 32, 1e-3, 1_000, seed), schedule(800, 32, 3e-4, 400, seed)),
+                    mc_passes: 100,
+                    occlusion_stride: 4,
+                    bootstrap_resamples: 1_000,
+                }
+            }
+            PresetName::Ablation => {
+                let fading = RasterConfig::with_size_same_view(64);
+                let no_fading = RasterConfig { history: 1, ..fading.clone() };
+                let t = || schedule(2_000, 32, 1e-3, 1_000, seed);
+                let model = |backbone: Backbone, raster: &RasterConfig, state: bool| ModelConfig {
+                    backbone,
+                    width: 0.5,
+                    use_state: state,
+                    head_size: 512,
+                    raster: raster.clone(),
+                    ..ModelConfig::default()
+                };
+                let spec = |key: &str, m: ModelConfig| ModelSpec { key: key.into(), model: m, train: t(), init_from: None };
+                let mut models = vec![
+                    spec("alexnet-nofade-nostate", model(Backbone::Alexnet, &no_fading, false)),
+                    spec("alexnet-fade-nostate", model(Backbone::Alexnet, &fading, false)),
+                    spec("alexnet-nofade-state", model(Backbone::Alexnet, &no_fading, true)),
+                    spec("alexnet-fade-state", model(Backbone::Alexnet, &fading, true)),
+                    spec("vgg19", model(Backbone::Vgg19, &fading, true)),
+                    spec("resnet50", model(Backbone::Resnet50, &fading, true)),
+                    spec("mnv2-eq2", model(Backbone::MobilenetV2, &fading, true)),
+                ];
+                let mut eq5 = model(Backbone::MobilenetV2, &fading, true);
+                eq5.loss = LossKind::Nll;
+                models.push(ModelSpec { key: "mnv2-eq5".into(), model: eq5, train: schedule(800, 32, 3e-4, 400, seed), init_from: Some("mnv2-eq2".into()) });
+                let lstm_point = mnv2(0.5, &fading, lstm, LossKind::Mse, 512);
+                models.extend(two_stage("mnv2-lstm", lstm_point, t(), schedule(800, 32, 3e-4, 400, seed)));
+                Preset {
+                    name,
+                    sim: SimConfig { scenes: 40, seconds: 20.0, ..SimConfig::default() },
+                    train_stride: 2,
+                    eval_stride: 5,
+                    models,
+                    mc_passes: 100,
+                    occlusion_stride: 4,
+                    bootstrap_resamples: 1_000,
+                }
+            }
+            PresetName::Paper => {
+                let raster = RasterConfig::default();
+                let point = mnv2(1.0, &raster, lstm, LossKind::Mse, 4096);
+                Preset {
+                    name,
+                    sim: SimConfig { scenes: 500, seconds: 20.0, ..SimConfig::default() },
+                    train_stride: 1,
+                    eval_stride: 1,
+                    models: two_stage("mnv2-lstm", point, schedule(200_000, 64, 1e-4, 20_000, seed), schedule(100_000, 64, 1e-4, 20_000, seed)),
+                    mc_passes: 100,
+                    occlusion_stride: 5,
+                    bootstrap_resamples: 1_000,
+                }
+            }
+        }
+    }
+
+    /// Overrides the number of scenes.
+    pub fn with_scenes(mut self, scenes: usize) -> Self {
+        self.sim.scenes = scenes;
+        self
+    }
+
+    /// Overrides every model's iteration count (fine-tuning stages get a third of it), keeping the
+    /// checkpoint and validation cadence proportional.
+    pub fn with_iterations(mut self, iterations: u64) -> Self {
+        for m in &mut self.models {
+            let it = if m.init_from.is_some() { (iterations / 3).max(1) } else { iterations };
+            m.train.iterations = it;
+            m.train.checkpoint_every = (it / 10).max(10);
+            m.train.val_every = (it / 5).max(10);
+        }
+        self
+    }
+}

@@ -1,0 +1,561 @@
+//! Step 4: evaluation and the report people read: `metrics.json`, Table 1 with the paper's numbers
+//! beside ours, reliability diagrams (Fig. 4), error vs horizon (Fig. 6), case studies (Fig. 3's four
+//! columns), a time × horizon heatmap (Fig. 5), an MCAP log with predictions and the run's facts.
+
+use std::fmt::Write as _;
+use std::path::Path;
+use std::sync::Arc;
+use std::time::Instant;
+
+use actorcast_logs::PredictionSet;
+use actorcast_metrics::{BootstrapConfig, ErrorHeatmap, ErrorKind, EvalConfig, Evaluation, HeatmapKind, MetricsReport};
+use actorcast_raster::{CpuRasterizer, PreparedMap, RasterBatch, RasterConfig, RasterTarget, draw_trajectory, planar_to_png};
+use actorcast_scene::{DVec2, Prediction, Predictor, Sample, SampleConfig, Scene, extract_samples};
+use actorcast_zoo::TrainedModel;
+use anyhow::Context as _;
+
+use super::cache::write_atomic;
+use super::data::{Part, Split};
+use super::presets::Preset;
+use super::{AllPredictions, TrainedSpec, scene_samples};
+
+/// Everything the report needs.
+pub struct Context<'a> {
+    /// Run folder.
+    pub run_dir: &'a Path,
+    /// The preset.
+    pub preset: &'a Preset,
+    /// Seed.
+    pub seed: u64,
+    /// Scene split.
+    pub split: &'a Split,
+    /// Training part.
+    pub train: &'a Part,
+    /// Validation part.
+    pub val: &'a Part,
+    /// Test part.
+    pub test: &'a Part,
+    /// Methods, baselines first, in table order.
+    pub methods: &'a [Box<dyn Predictor>],
+    /// `[method][test scene]` predictions.
+    pub preds: &'a AllPredictions,
+    /// The trained models (the last is the paper's best configuration of the preset).
+    pub models: &'a [Arc<TrainedModel>],
+    /// Training facts per model.
+    pub trained: &'a [TrainedSpec],
+    /// Step log `(name, seconds, ran)`.
+    pub steps: &'a [(String, f64, bool)],
+    /// When the pipeline started.
+    pub started: Instant,
+}
+
+/// Table 1 of the paper: (method, raster, state, loss, displacement, along-track, cross-track).
+const PAPER_TABLE: &[(&str, f64, f64, f64)] = &[
+    ("UKF", 1.46, 1.21, 0.57),
+    ("Linear", 1.19, 1.03, 0.43),
+    ("Lane-assoc", 1.09, 1.09, 0.19),
+    ("AlexNet (Eq. 2, no state, no fading)", 3.14, 3.11, 0.35),
+    ("AlexNet (Eq. 2, no state)", 1.24, 1.23, 0.22),
+    ("AlexNet (Eq. 2, no fading)", 0.97, 0.94, 0.21),
+    ("AlexNet (Eq. 2)", 0.86, 0.83, 0.20),
+    ("VGG-19 (Eq. 2)", 0.77, 0.75, 0.19),
+    ("ResNet-50 (Eq. 2)", 0.76, 0.74, 0.18),
+    ("MobileNet-v2 (Eq. 2)", 0.73, 0.70, 0.18),
+    ("MobileNet-v2 (Eq. 5)", 0.71, 0.68, 0.18),
+    ("MobileNet-v2 LSTM (Eq. 5)", 0.62, 0.60, 0.14),
+];
+
+/// The paper's row for one of our methods: width multipliers are dropped; the oracle lane-assoc
+/// is the paper's Lane-assoc (it reports the best candidate); our Eq. 2 LSTM has no paper row.
+fn paper_row(method: &str) -> Option<(f64, f64, f64)> {
+    let key = if method == "Lane-assoc (oracle)" {
+        "Lane-assoc".to_string()
+    } else if method == "Lane-assoc" {
+        return None;
+    } else {
+        // "MobileNet-v2 ×0.5 LSTM (Eq. 5)" → "MobileNet-v2 LSTM (Eq. 5)".
+        let mut parts: Vec<&str> = method.split(' ').filter(|p| !p.starts_with('×')).collect();
+        parts.dedup();
+        parts.join(" ")
+    };
+    PAPER_TABLE.iter().find(|(n, ..)| *n == key).map(|&(_, d, a, c)| (d, a, c))
+}
+
+fn fmt_interval(i: &actorcast_metrics::Interval) -> String {
+    format!("{:.3} [{:.3}, {:.3}]", i.mean, i.lo, i.hi)
+}
+
+/// Runs the evaluation and writes every artefact of the report.
+pub fn write(ctx: &Context) -> anyhow::Result<()> {
+    let t_eval = Instant::now();
+    let dir = ctx.run_dir;
+    let plots = dir.join("plots");
+    std::fs::create_dir_all(&plots).with_context(|| format!("creating {}", plots.display()))?;
+
+    // Metrics over identical samples for every method.
+    let cfg = EvalConfig { bootstrap: BootstrapConfig { resamples: ctx.preset.bootstrap_resamples, seed: ctx.seed, ..BootstrapConfig::default() }, ..EvalConfig::default() };
+    let mut eval = Evaluation::new(cfg)?;
+    for (mi, m) in ctx.methods.iter().enumerate() {
+        for si in 0..ctx.test.scenes.len() {
+            let samples = scene_samples(ctx.test, si);
+            if !samples.is_empty() {
+                eval.evaluate(m.name(), &samples, &ctx.preds[mi][si])?;
+            }
+        }
+    }
+    let metrics = eval.report()?;
+    metrics.write_json(&dir.join("metrics.json"))?;
+
+    let mut md = String::new();
+    let best = ctx.methods.last().map(|m| m.name().to_string()).unwrap_or_default();
+    writeln!(md, "# actorcast report: preset `{:?}`, seed {}\n", ctx.preset.name, ctx.seed)?;
+    writeln!(
+        md,
+        "Djuric et al. (WACV 2020) §4 on our data: every method predicts the same {} test samples ({} scenes) \
+         H = 30 steps (3 s at 10 Hz) ahead. Intervals are 95 % bootstrap intervals of the mean over samples. \
+         Machine-readable numbers: [`metrics.json`](metrics.json).\n",
+        ctx.test.samples.len(),
+        ctx.test.scenes.len()
+    )?;
+
+    // Table 1.
+    writeln!(md, "## Table 1: average prediction errors (m)\n")?;
+    writeln!(md, "| Method | Raster | State | Loss | Displacement | Along-track | Cross-track | Paper (D / A / C) |")?;
+    writeln!(md, "|---|---|---|---|---|---|---|---|")?;
+    for m in &metrics.methods {
+        let spec = ctx.trained.iter().find(|t| t.spec.method_name() == m.name);
+        let (raster, state, loss) = match spec {
+            Some(t) => (t.spec.raster_label().to_string(), if t.spec.model.use_state { "yes" } else { "no" }, t.spec.model.loss.equation().to_string()),
+            None => ("–".to_string(), "yes", if m.name == "Linear" { "Eq. 2".to_string() } else { "–".to_string() }),
+        };
+        let paper = paper_row(&m.name).map(|(d, a, c)| format!("{d:.2} / {a:.2} / {c:.2}")).unwrap_or_else(|| "–".into());
+        writeln!(
+            md,
+            "| {} | {raster} | {state} | {loss} | {} | {} | {} | {paper} |",
+            m.name,
+            fmt_interval(&m.displacement),
+            fmt_interval(&m.along_track),
+            fmt_interval(&m.cross_track)
+        )?;
+    }
+    writeln!(md)?;
+    writeln!(
+        md,
+        "Lane-assoc is our honest lane follower (best-aligned nearest lane); *Lane-assoc (oracle)* picks, like the \
+         paper's Lane-assoc, the candidate path closest to the ground truth, so it sees the future.\n"
+    )?;
+    ordering_section(&mut md, &metrics, &best)?;
+
+    // Error vs horizon (Fig. 6) and reliability (Fig. 4).
+    writeln!(md, "## Error vs horizon (Fig. 6)\n")?;
+    for kind in ErrorKind::ALL {
+        let stem = plots.join(format!("horizon_{}", kind.label().to_lowercase().replace('-', "_")));
+        let files = actorcast_metrics::plot_error_vs_horizon(&metrics, kind, &format!("{} error vs horizon", kind.label()), &stem)?;
+        writeln!(md, "![{} vs horizon]({})", kind.label(), rel(dir, &files.png))?;
+    }
+    writeln!(md)?;
+    writeln!(md, "## Reliability of the predicted σ (Fig. 4)\n")?;
+    writeln!(md, "For each confidence level p, the share of observed displacement errors within the half-normal p-quantile of σ̂ (the diagonal is perfect calibration).\n")?;
+    let uncertain: Vec<&str> = metrics.methods.iter().filter(|m| m.calibration_error.is_some()).map(|m| m.name.as_str()).collect();
+    if uncertain.is_empty() {
+        writeln!(md, "No method of this preset predicts σ.\n")?;
+    }
+    for (h, label) in [(10usize, "1 s"), (30, "3 s")] {
+        let diagrams: Vec<(String, actorcast_metrics::ReliabilityDiagram)> =
+            uncertain.iter().filter_map(|n| eval.reliability(n, h).map(|d| (n.to_string(), d))).collect();
+        if diagrams.is_empty() {
+            continue;
+        }
+        let curves: Vec<(&str, &actorcast_metrics::ReliabilityDiagram)> = diagrams.iter().map(|(n, d)| (n.as_str(), d)).collect();
+        let files = actorcast_metrics::plot_reliability(&curves, &format!("Reliability at {label}"), &plots.join(format!("reliability_{}s", h / 10)))?;
+        writeln!(md, "![reliability at {label}]({})\n", rel(dir, &files.png))?;
+        for (n, d) in &diagrams {
+            writeln!(md, "- {n} at {label}: calibration error {:.3}", d.calibration_error())?;
+        }
+        writeln!(md)?;
+    }
+    for m in &metrics.methods {
+        if let Some(c) = m.calibration_error {
+            writeln!(md, "- {}: calibration error averaged over all 30 horizons {c:.3}", m.name)?;
+        }
+    }
+    writeln!(md)?;
+    let eval_secs = t_eval.elapsed().as_secs_f64();
+
+    // Case studies, heatmap, log.
+    let t_cases = Instant::now();
+    if let Some(model) = ctx.models.last() {
+        case_studies(ctx, model, &mut md)?;
+        heatmap_section(ctx, model, &mut md)?;
+    }
+    prediction_log(ctx, &mut md)?;
+    let case_secs = t_cases.elapsed().as_secs_f64();
+
+    facts_section(ctx, &mut md, eval_secs, case_secs)?;
+    write_atomic(&dir.join("report.md"), md.as_bytes())?;
+    Ok(())
+}
+
+fn rel(dir: &Path, p: &Path) -> String {
+    p.strip_prefix(dir).unwrap_or(p).display().to_string()
+}
+
+fn ordering_section(md: &mut String, metrics: &MetricsReport, best: &str) -> anyhow::Result<()> {
+    let chain = [best, "Lane-assoc", "Linear", "UKF"];
+    let found: Vec<_> = chain.iter().filter_map(|n| metrics.method(n)).collect();
+    if found.len() != chain.len() {
+        return Ok(());
+    }
+    writeln!(md, "### The paper's ordering\n")?;
+    let mut all = true;
+    for w in found.windows(2) {
+        let (a, b) = (&w[0].displacement, &w[1].displacement);
+        let ok = a.hi < b.lo;
+        all &= ok;
+        writeln!(
+            md,
+            "- {} ({:.3} m) {} {} ({:.3} m){}",
+            w[0].name,
+            a.mean,
+            if a.mean < b.mean { "<" } else { "≥" },
+            w[1].name,
+            b.mean,
+            if ok { ", intervals do not overlap" } else { ", intervals overlap or order differs" }
+        )?;
+    }
+    writeln!(md, "\n**{}**: {}.\n", if all { "Holds" } else { "Does not hold" }, chain.join(" < "))?;
+    if let (Some(b), Some(o)) = (metrics.method(best), metrics.method("Lane-assoc (oracle)")) {
+        let d = b.displacement.mean - o.displacement.mean;
+        writeln!(
+            md,
+            "Distance to the oracle lane follower: {best} is {:.3} m {} Lane-assoc (oracle) ({:.3} m); the paper's best model beats its (oracle) Lane-assoc by 0.47 m.\n",
+            d.abs(),
+            if d < 0.0 { "better than" } else { "worse than" },
+            o.displacement.mean
+        )?;
+    }
+    Ok(())
+}
+
+/// A display raster config: the paper's 300 px at 0.1 m/px (same field of view as every preset).
+fn display_cfg(model_cfg: &RasterConfig) -> RasterConfig {
+    RasterConfig { history: model_cfg.history, ..RasterConfig::default() }
+}
+
+fn render_display(scene: &Scene, sample: &Sample, cfg: &RasterConfig) -> anyhow::Result<Vec<u8>> {
+    let r = CpuRasterizer::new(cfg.clone())?;
+    let map = PreparedMap::new(&scene.map, cfg);
+    let mut batch = RasterBatch::new(cfg);
+    r.render(scene, &map, &[RasterTarget::from(sample)], &mut batch)?;
+    Ok(batch.raster(0).to_vec())
+}
+
+/// Outlines a circle of `radius_m` around an actor-frame point on a planar raster.
+fn draw_ring(raster: &mut [u8], cfg: &RasterConfig, center: DVec2, radius_m: f64, color: [u8; 3]) {
+    let n = cfg.size;
+    let plane = n * n;
+    if raster.len() < 3 * plane || !(radius_m.is_finite() && radius_m > 0.0) {
+        return;
+    }
+    let steps = ((radius_m / cfg.resolution) * 8.0).clamp(16.0, 720.0) as usize;
+    for i in 0..steps {
+        let a = i as f64 / steps as f64 * std::f64::consts::TAU;
+        let (c, r) = cfg.actor_to_pixel(center + DVec2::from_angle(a) * radius_m);
+        if c < 0.0 || r < 0.0 || c >= n as f64 || r >= n as f64 {
+            continue;
+        }
+        let idx = r as usize * n + c as usize;
+        for (ch, v) in color.iter().enumerate() {
+            raster[ch * plane + idx] = *v;
+        }
+    }
+}
+
+const GREEN: [u8; 3] = [0, 220, 0];
+const BLUE: [u8; 3] = [40, 110, 255];
+const WHITE: [u8; 3] = [255, 255, 255];
+const MAGENTA: [u8; 3] = [255, 0, 255];
+
+struct Case {
+    title: &'static str,
+    why: String,
+    scene: usize,
+    sample: Sample,
+}
+
+/// Picks up to three test samples: a turn, a lane change (or a strong braking / obstacle case) and an
+/// actor off the lane network (an off-street entry, when there is one).
+fn pick_cases(test: &Part) -> Vec<Case> {
+    let mut turn: Option<(f64, usize)> = None;
+    let mut lane_change: Option<(f64, usize)> = None;
+    let mut off_lane: Option<(f64, usize)> = None;
+    let mut brake: Option<(f64, usize)> = None;
+    for (k, (si, s)) in test.samples.iter().enumerate() {
+        let h = s.future.len();
+        if h == 0 {
+            continue;
+        }
+        let end_heading = s.future_headings[h - 1].abs();
+        let end = s.future[h - 1];
+        if end_heading > 30f64.to_radians() && turn.is_none_or(|(v, _)| end_heading > v) {
+            turn = Some((end_heading, k));
+        }
+        if end_heading < 10f64.to_radians() && end.y.abs() > 2.0 && lane_change.is_none_or(|(v, _)| end.y.abs() > v) {
+            lane_change = Some((end.y.abs(), k));
+        }
+        let speed = s.current.speed();
+        let map = &test.scenes[*si].map;
+        if speed > 1.0 && !map.lanes().is_empty() && map.lanes_within(s.current.position, 2.5).is_empty() && off_lane.is_none_or(|(v, _)| speed > v) {
+            off_lane = Some((speed, k));
+        }
+        let dv = s.current.longitudinal_acceleration();
+        if dv < -1.5 && brake.is_none_or(|(v, _)| dv < v) {
+            brake = Some((dv, k));
+        }
+    }
+    let mut out = Vec::new();
+    let mut push = |title, why: String, k: Option<(f64, usize)>| {
+        if let Some((_, k)) = k {
+            let (si, s) = &test.samples[k];
+            out.push(Case { title, why, scene: *si, sample: s.clone() });
+        }
+    };
+    push("Turn", turn.map(|(v, _)| format!("heading changes {:.0}° over 3 s", v.to_degrees())).unwrap_or_default(), turn);
+    if lane_change.is_some() {
+        push("Lane change / obstacle", lane_change.map(|(v, _)| format!("{v:.1} m lateral shift, heading kept")).unwrap_or_default(), lane_change);
+    } else {
+        push("Braking", brake.map(|(v, _)| format!("decelerating at {:.1} m/s²", -v)).unwrap_or_default(), brake);
+    }
+    push("Off-street entry", off_lane.map(|(v, _)| format!("{v:.1} m/s, no lane within 2.5 m")).unwrap_or_default(), off_lane);
+    out
+}
+
+fn case_studies(ctx: &Context, model: &TrainedModel, md: &mut String) -> anyhow::Result<()> {
+    let dir = ctx.run_dir.join("cases");
+    std::fs::create_dir_all(&dir)?;
+    let cases = pick_cases(ctx.test);
+    writeln!(md, "## Case studies (Fig. 3), model {}\n", model.name())?;
+    writeln!(
+        md,
+        "Columns: (1) ground truth (dotted green) and prediction (dotted blue) over the raster; (2) aleatoric σ̂ as \
+         circles (white) every 0.5 s; (3) epistemic spread from MC dropout (p = 0.5 in the FC layers, {} passes): \
+         mean (magenta) and √variance circles; (4) occlusion sensitivity: a black box swept over the model's input \
+         raster, brighter = larger change of the average displacement.\n",
+        ctx.preset.mc_passes
+    )?;
+    if cases.is_empty() {
+        writeln!(md, "No test sample qualified as a case study.\n")?;
+        return Ok(());
+    }
+    writeln!(md, "| Case | State | Prediction | Aleatoric σ̂ | Epistemic (MC dropout) | Occlusion |")?;
+    writeln!(md, "|---|---|---|---|---|---|")?;
+    let mcfg = model.config().raster.clone();
+    let dcfg = display_cfg(&mcfg);
+    for (ci, case) in cases.iter().enumerate() {
+        let scene = &ctx.test.scenes[case.scene];
+        let pred = model.predict(scene, std::slice::from_ref(&case.sample)).context("case study prediction")?;
+        let pred = pred.into_iter().next().context("no prediction")?;
+        let base = render_display(scene, &case.sample, &dcfg)?;
+
+        let mut c1 = base.clone();
+        draw_trajectory(&mut c1, &dcfg, &case.sample.future, GREEN, true)?;
+        draw_trajectory(&mut c1, &dcfg, &pred.points, BLUE, true)?;
+
+        let mut c2 = base.clone();
+        draw_trajectory(&mut c2, &dcfg, &pred.points, BLUE, true)?;
+        if let Some(sig) = &pred.sigma {
+            for h in (4..pred.points.len()).step_by(5) {
+                draw_ring(&mut c2, &dcfg, pred.points[h], sig[h], WHITE);
+            }
+        }
+
+        let mut c3 = base.clone();
+        let mc = actorcast_zoo::mc_dropout(model, scene, std::slice::from_ref(&case.sample), ctx.preset.mc_passes.max(2), 0.5)?;
+        if let Some(mc) = mc.first() {
+            draw_trajectory(&mut c3, &dcfg, &mc.mean, MAGENTA, true)?;
+            for h in (4..mc.mean.len()).step_by(5) {
+                draw_ring(&mut c3, &dcfg, mc.mean[h], mc.variance[h].sqrt(), WHITE);
+            }
+        }
+
+        let box_px = ((15.0 * mcfg.size as f64 / 300.0).round() as usize).max(3);
+        let occ = actorcast_zoo::occlusion_sensitivity(model, scene, &case.sample, box_px, ctx.preset.occlusion_stride.max(1))?;
+        let occ_png = actorcast_zoo::render_occlusion_png(&occ)?;
+
+        let names = ["prediction", "aleatoric", "epistemic"];
+        let mut cells = Vec::new();
+        for (img, name) in [c1, c2, c3].iter().zip(names) {
+            let file = dir.join(format!("case{ci}_{name}.png"));
+            write_atomic(&file, &planar_to_png(img, dcfg.size, dcfg.size)?)?;
+            cells.push(format!("<img src=\"{}\" width=\"220\">", rel(ctx.run_dir, &file)));
+        }
+        let occ_file = dir.join(format!("case{ci}_occlusion.png"));
+        write_atomic(&occ_file, &occ_png)?;
+        cells.push(format!("<img src=\"{}\" width=\"220\">", rel(ctx.run_dir, &occ_file)));
+        let [v, a, hcr] = case.sample.state_vector();
+        writeln!(
+            md,
+            "| **{}** ({}; actor {} at t = {:.1} s) | v = {v:.1} m/s, a = {a:.1} m/s², hcr = {:.1} °/s | {} |",
+            case.title,
+            case.why,
+            case.sample.actor,
+            case.sample.t,
+            hcr.to_degrees(),
+            cells.join(" | ")
+        )?;
+    }
+    writeln!(md)?;
+    Ok(())
+}
+
+/// Fig. 5: one actor through an event (its largest turn in the test split), every step, for the best
+/// model and the UKF.
+fn heatmap_section(ctx: &Context, model: &TrainedModel, md: &mut String) -> anyhow::Result<()> {
+    let Some((si, actor)) = ctx
+        .test
+        .samples
+        .iter()
+        .filter(|(_, s)| !s.future_headings.is_empty())
+        .max_by(|a, b| {
+            let ha = a.1.future_headings.last().map_or(0.0, |h| h.abs());
+            let hb = b.1.future_headings.last().map_or(0.0, |h| h.abs());
+            ha.total_cmp(&hb)
+        })
+        .map(|(si, s)| (*si, s.actor))
+    else {
+        return Ok(());
+    };
+    let scene = &ctx.test.scenes[si];
+    let cfg = SampleConfig { stride: 1, keep_static: true, history: model.config().raster.history.max(1), ..SampleConfig::default() };
+    let samples: Vec<Sample> = extract_samples(scene, &cfg)?.into_iter().filter(|s| s.actor == actor).collect();
+    if samples.len() < 2 {
+        return Ok(());
+    }
+    writeln!(md, "## Error heatmap through an event (Fig. 5)\n")?;
+    writeln!(md, "Actor {actor} of scene {} (its largest turn in the test split), predicted at every step: x = time, y = horizon, colour = error (m).\n", scene.id)?;
+    let ukf = actorcast_baselines::UkfBaseline::new(actorcast_baselines::UkfBaselineConfig::default());
+    let methods: [(&str, &dyn Predictor); 2] = [(model.name(), model), ("UKF", &ukf)];
+    let mut vmax: f64 = 0.0;
+    let mut maps = Vec::new();
+    for (name, m) in methods {
+        let p = m.predict(scene, &samples)?;
+        let map = ErrorHeatmap::from_samples(name, &samples, &p, scene.grid.dt)?;
+        vmax = vmax.max(map.max_error());
+        maps.push((name, map));
+    }
+    let plots = ctx.run_dir.join("plots");
+    writeln!(md, "| Method | Cross-track | Along-track |\n|---|---|---|")?;
+    for (i, (name, map)) in maps.iter().enumerate() {
+        let mut cells = Vec::new();
+        for (kind, label) in [(HeatmapKind::CrossTrack, "cross"), (HeatmapKind::AlongTrack, "along")] {
+            let files = actorcast_metrics::plot_heatmap(map, kind, &format!("{name}: {label}-track error"), Some(vmax), &plots.join(format!("heatmap_{i}_{label}")))?;
+            cells.push(format!("<img src=\"{}\" width=\"360\">", rel(ctx.run_dir, &files.png)));
+        }
+        writeln!(md, "| {name} | {} |", cells.join(" | "))?;
+    }
+    writeln!(md)?;
+    Ok(())
+}
+
+/// The first test scene as an MCAP log with the best model's and the UKF's predictions (opens in Foxglove).
+fn prediction_log(ctx: &Context, md: &mut String) -> anyhow::Result<()> {
+    let Some(scene) = ctx.test.scenes.first() else { return Ok(()) };
+    let samples = scene_samples(ctx.test, 0);
+    let mut sets = Vec::new();
+    let n = ctx.methods.len();
+    for mi in [0, n.saturating_sub(1)] {
+        let Some(m) = ctx.methods.get(mi) else { continue };
+        for (s, p) in samples.iter().zip(&ctx.preds[mi][0]) {
+            sets.push(to_set(m.name(), s, p));
+        }
+        if n == 1 {
+            break;
+        }
+    }
+    let path = ctx.run_dir.join("test_scene_predictions.mcap");
+    let tmp = path.with_extension("mcap.partial");
+    actorcast_logs::write_scene(&tmp, scene, &sets).with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, &path)?;
+    writeln!(md, "## Foxglove\n\n[`test_scene_predictions.mcap`](test_scene_predictions.mcap): test scene {} with map, boxes and the predictions of {} and UKF (`/predictions`, `/scene`).\n", scene.id, ctx.methods.last().map(|m| m.name()).unwrap_or("-"))?;
+    Ok(())
+}
+
+fn to_set(model: &str, s: &Sample, p: &Prediction) -> PredictionSet {
+    PredictionSet {
+        model: model.to_string(),
+        step: s.step,
+        actor: s.actor,
+        points_world: p.points.iter().map(|q| s.frame.to_world(*q)).collect(),
+        sigma: p.sigma.clone(),
+    }
+}
+
+fn machine() -> String {
+    let cpu = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|s| s.lines().find(|l| l.starts_with("model name")).and_then(|l| l.split(':').nth(1)).map(|s| s.trim().to_string()))
+        .unwrap_or_else(|| "unknown CPU".into());
+    let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+    format!("{cpu}, {cores} cores available, {} {}", std::env::consts::OS, std::env::consts::ARCH)
+}
+
+fn facts_section(ctx: &Context, md: &mut String, eval_secs: f64, case_secs: f64) -> anyhow::Result<()> {
+    writeln!(md, "## Run facts\n")?;
+    writeln!(md, "- Preset `{:?}`, seed {}; machine: {}", ctx.preset.name, ctx.seed, machine())?;
+    writeln!(
+        md,
+        "- Data: {} scenes of {:.0} s (split by scene {}/{}/{}); samples train {} (every {} steps), validation {}, test {} (every {} steps); static actors removed: {} train, {} test",
+        ctx.split.train.len() + ctx.split.val.len() + ctx.split.test.len(),
+        ctx.preset.sim.seconds,
+        ctx.split.train.len(),
+        ctx.split.val.len(),
+        ctx.split.test.len(),
+        ctx.train.samples.len(),
+        ctx.preset.train_stride,
+        ctx.val.samples.len(),
+        ctx.test.samples.len(),
+        ctx.preset.eval_stride,
+        ctx.train.static_removed,
+        ctx.test.static_removed
+    )?;
+    for t in ctx.trained {
+        let r = &t.spec.model.raster;
+        writeln!(
+            md,
+            "- {}: raster {} px at {:.3} m/px, K = {}; {} iterations of batch {} (lr {:.0e}{}), {:.1} training samples/s{}{}",
+            t.spec.method_name(),
+            r.size,
+            r.resolution,
+            r.history,
+            t.report.iterations,
+            t.spec.train.batch_size,
+            t.spec.train.learning_rate,
+            t.spec.init_from.as_ref().map(|p| format!(", fine-tuned from {p}")).unwrap_or_default(),
+            t.report.samples_per_sec,
+            t.report.best_val.as_ref().map(|v| format!(", best validation ADE {:.3} m", v.displacement_m)).unwrap_or_default(),
+            t.report.resumed_from.map(|i| format!(", resumed at iteration {i}")).unwrap_or_default()
+        )?;
+    }
+    writeln!(md, "\n| Step | Seconds | Ran in this invocation |\n|---|---|---|")?;
+    for (name, secs, ran) in ctx.steps {
+        writeln!(md, "| {name} | {secs:.1} | {} |", if *ran { "yes" } else { "no (up to date)" })?;
+    }
+    writeln!(md, "| report: evaluation + plots | {eval_secs:.1} | yes |")?;
+    writeln!(md, "| report: case studies + heatmap + log | {case_secs:.1} | yes |")?;
+    writeln!(md, "\nWall time of this invocation up to the report: {:.1} s.", ctx.started.elapsed().as_secs_f64())?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn paper_rows_match_our_names() {
+        assert_eq!(paper_row("UKF"), Some((1.46, 1.21, 0.57)));
+        assert_eq!(paper_row("Lane-assoc (oracle)"), Some((1.09, 1.09, 0.19)));
+        assert_eq!(paper_row("Lane-assoc"), None);
+        assert_eq!(paper_row("MobileNet-v2 ×0.5 LSTM (Eq. 5)"), Some((0.62, 0.60, 0.14)));
+        assert_eq!(paper_row("MobileNet-v2 ×0.5 LSTM (Eq. 2)"), None);
+    }
+}
