@@ -97,10 +97,58 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let mut steps = Steps::new(dir.path());
         let mut runs = 0;
-        assert!(steps.run("a", "k1", || true, || { runs += 1; Ok(()) }).unwrap());
-        assert!(!steps.run("a", "k1", || true, || { runs += 1; Ok(()) }).unwrap());
-        assert!(steps.run("a", "k1", || false, || { runs += 1; Ok(()) }).unwrap());
-        assert!(steps.run("a", "k2", || true, || { runs += 1; Ok(()) }).unwrap());
+        assert!(
+            steps
+                .run(
+                    "a",
+                    "k1",
+                    || true,
+                    || {
+                        runs += 1;
+                        Ok(())
+                    }
+                )
+                .unwrap()
+        );
+        assert!(
+            !steps
+                .run(
+                    "a",
+                    "k1",
+                    || true,
+                    || {
+                        runs += 1;
+                        Ok(())
+                    }
+                )
+                .unwrap()
+        );
+        assert!(
+            steps
+                .run(
+                    "a",
+                    "k1",
+                    || false,
+                    || {
+                        runs += 1;
+                        Ok(())
+                    }
+                )
+                .unwrap()
+        );
+        assert!(
+            steps
+                .run(
+                    "a",
+                    "k2",
+                    || true,
+                    || {
+                        runs += 1;
+                        Ok(())
+                    }
+                )
+                .unwrap()
+        );
         assert_eq!(runs, 3);
     }
 

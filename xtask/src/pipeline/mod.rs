@@ -143,7 +143,11 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         t.elapsed().as_secs_f64()
     );
     if train.samples.is_empty() || test.samples.is_empty() {
-        bail!("no samples: the training split has {} and the test split {} (scenes too short or all actors static?)", train.samples.len(), test.samples.len());
+        bail!(
+            "no samples: the training split has {} and the test split {} (scenes too short or all actors static?)",
+            train.samples.len(),
+            test.samples.len()
+        );
     }
 
     // 2. Linear baseline.
@@ -166,7 +170,13 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let mut trained = Vec::new();
     for spec in &preset.models {
         let parent_key = match &spec.init_from {
-            Some(p) => Some(model_keys.iter().find(|(k, _)| k == p).map(|(_, v)| v.clone()).with_context(|| format!("model {} starts from {p}, which the preset does not train first", spec.key))?),
+            Some(p) => Some(
+                model_keys
+                    .iter()
+                    .find(|(k, _)| k == p)
+                    .map(|(_, v)| v.clone())
+                    .with_context(|| format!("model {} starts from {p}, which the preset does not train first", spec.key))?,
+            ),
             None => None,
         };
         let key = key_of(&("train", &data_key, &train_cfg, &eval_cfg, spec, &parent_key))?;
@@ -176,15 +186,38 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             &format!("train-{}", spec.key),
             &key,
             || report_path.is_file() && dir.join("model").join(actorcast_zoo::CONFIG_FILE).is_file(),
-            || train_model(spec, &run_dir, &dir, &train, &val),
+            || {
+                // Checkpoints of an interrupted run with the same inputs are resumed; those of a run
+                // with other inputs (a changed preset or data) are stale and removed.
+                let key_file = dir.join("inputs.key");
+                if std::fs::read_to_string(&key_file).ok().as_deref() != Some(key.as_str()) {
+                    let ckpts = dir.join("checkpoints");
+                    if ckpts.exists() {
+                        std::fs::remove_dir_all(&ckpts).with_context(|| format!("removing stale {}", ckpts.display()))?;
+                    }
+                    write_atomic(&key_file, key.as_bytes())?;
+                }
+                train_model(spec, &run_dir, &dir, &train, &val)
+            },
         )?;
-        let report: TrainReport = serde_json::from_slice(&std::fs::read(&report_path)?).with_context(|| format!("parsing {}", report_path.display()))?;
+        let report: TrainReport =
+            serde_json::from_slice(&std::fs::read(&report_path)?).with_context(|| format!("parsing {}", report_path.display()))?;
         model_keys.push((spec.key.clone(), key));
         trained.push(TrainedSpec { spec: spec.clone(), report });
     }
 
     // 4. Evaluation and report.
-    let report_key = key_of(&("report", REPORT_VERSION, &data_key, &linear_key, &model_keys, &eval_cfg, preset.mc_passes, preset.occlusion_stride, preset.bootstrap_resamples))?;
+    let report_key = key_of(&(
+        "report",
+        REPORT_VERSION,
+        &data_key,
+        &linear_key,
+        &model_keys,
+        &eval_cfg,
+        preset.mc_passes,
+        preset.occlusion_stride,
+        preset.bootstrap_resamples,
+    ))?;
     let report_path = run_dir.join("report.md");
     let step_log = steps.log.clone();
     steps.run(
@@ -200,7 +233,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             ];
             let mut models = Vec::new();
             for t in &trained {
-                let m = TrainedModel::load_with(&run_dir.join("models").join(&t.spec.key).join("model"), device)?.with_name(t.spec.method_name());
+                let m = TrainedModel::load_with(&run_dir.join("models").join(&t.spec.key).join("model"), device)?
+                    .with_name(t.spec.method_name());
                 models.push(Arc::new(m));
             }
             for m in &models {
@@ -237,7 +271,11 @@ impl Predictor for SharedModel {
     fn name(&self) -> &str {
         self.0.name()
     }
-    fn predict(&self, scene: &actorcast_scene::Scene, samples: &[actorcast_scene::Sample]) -> Result<Vec<Prediction>, actorcast_scene::PredictError> {
+    fn predict(
+        &self,
+        scene: &actorcast_scene::Scene,
+        samples: &[actorcast_scene::Sample],
+    ) -> Result<Vec<Prediction>, actorcast_scene::PredictError> {
         self.0.predict(scene, samples)
     }
 }
@@ -259,7 +297,11 @@ fn evaluate_all(methods: &[Box<dyn Predictor>], test: &Part) -> anyhow::Result<A
         let t = Instant::now();
         let mut per_scene = Vec::with_capacity(by_scene.len());
         for (si, samples) in by_scene.iter().enumerate() {
-            let p = if samples.is_empty() { Vec::new() } else { m.predict(&test.scenes[si], samples).with_context(|| format!("{} on scene {}", m.name(), test.scenes[si].id))? };
+            let p = if samples.is_empty() {
+                Vec::new()
+            } else {
+                m.predict(&test.scenes[si], samples).with_context(|| format!("{} on scene {}", m.name(), test.scenes[si].id))?
+            };
             if p.len() != samples.len() {
                 bail!("{} returned {} predictions for {} samples", m.name(), p.len(), samples.len());
             }
@@ -285,6 +327,12 @@ fn train_model(spec: &ModelSpec, run_dir: &Path, dir: &Path, train: &Part, val: 
     let mut progress = |p: &actorcast_zoo::TrainProgress| {
         if let Some(v) = &p.val {
             last_val = format!(", val ADE {:.2} m", v.displacement_m);
+            if pb.is_hidden() {
+                eprintln!(
+                    "[train-{}] iteration {}/{}: loss {:.3}, {:.0} samples/s, validation loss {:.3}, ADE {:.3} m",
+                    spec.key, p.iteration, p.total, p.loss, p.samples_per_sec, v.loss, v.displacement_m
+                );
+            }
         }
         pb.set_position(p.iteration);
         pb.set_message(format!("{} loss {:.3}, {:.0} samples/s{last_val}", spec.key, p.loss, p.samples_per_sec));
@@ -295,7 +343,10 @@ fn train_model(spec: &ModelSpec, run_dir: &Path, dir: &Path, train: &Part, val: 
     if let Some(from) = report.resumed_from {
         eprintln!("[train-{}] resumed from iteration {from}", spec.key);
     }
-    eprintln!("[train-{}] {} iterations, {:.0} samples/s, final loss {:.3}", spec.key, report.iterations, report.samples_per_sec, report.final_train_loss);
+    eprintln!(
+        "[train-{}] {} iterations, {:.0} samples/s, final loss {:.3}",
+        spec.key, report.iterations, report.samples_per_sec, report.final_train_loss
+    );
     write_atomic(&dir.join("train_report.json"), &serde_json::to_vec_pretty(&report)?)?;
     Ok(())
 }

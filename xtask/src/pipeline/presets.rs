@@ -130,13 +130,13 @@ impl Preset {
             PresetName::Smoke => {
                 let raster = RasterConfig::with_size_same_view(32);
                 let point = mnv2(0.25, &raster, lstm, LossKind::Mse, 64);
-                let mut t1 = schedule(12, 8, 1e-3, 20_000, seed);
+                let mut t1 = schedule(40, 8, 1e-3, 20_000, seed);
                 t1.val_max_samples = Some(64);
-                let mut t2 = schedule(6, 8, 1e-3, 20_000, seed);
+                let mut t2 = schedule(20, 8, 1e-3, 20_000, seed);
                 t2.val_max_samples = Some(64);
                 Preset {
                     name,
-                    sim: SimConfig { scenes: 5, seconds: 8.0, ..SimConfig::default() },
+                    sim: SimConfig { scenes: 6, seconds: 10.0, ..SimConfig::default() },
                     train_stride: 5,
                     eval_stride: 10,
                     models: two_stage("mnv2-lstm", point, t1, t2),
@@ -150,10 +150,10 @@ impl Preset {
                 let point = mnv2(0.5, &raster, lstm, LossKind::Mse, 512);
                 Preset {
                     name,
-                    sim: SimConfig { scenes: 40, seconds: 20.0, ..SimConfig::default() },
-                    train_stride: 2,
-                    eval_stride: 5,
-                    models: two_stage("mnv2-lstm", point, schedule(2_400, 32, 1e-3, 1_000, seed), schedule(800, 32, 3e-4, 400, seed)),
+                    sim: SimConfig { scenes: 80, seconds: 20.0, ..SimConfig::default() },
+                    train_stride: 1,
+                    eval_stride: 2,
+                    models: two_stage("mnv2-lstm", point, schedule(1_500, 32, 1e-3, 600, seed), schedule(400, 32, 3e-4, 200, seed)),
                     mc_passes: 100,
                     occlusion_stride: 4,
                     bootstrap_resamples: 1_000,
@@ -183,7 +183,12 @@ impl Preset {
                 ];
                 let mut eq5 = model(Backbone::MobilenetV2, &fading, true);
                 eq5.loss = LossKind::Nll;
-                models.push(ModelSpec { key: "mnv2-eq5".into(), model: eq5, train: schedule(800, 32, 3e-4, 400, seed), init_from: Some("mnv2-eq2".into()) });
+                models.push(ModelSpec {
+                    key: "mnv2-eq5".into(),
+                    model: eq5,
+                    train: schedule(800, 32, 3e-4, 400, seed),
+                    init_from: Some("mnv2-eq2".into()),
+                });
                 let lstm_point = mnv2(0.5, &fading, lstm, LossKind::Mse, 512);
                 models.extend(two_stage("mnv2-lstm", lstm_point, t(), schedule(800, 32, 3e-4, 400, seed)));
                 Preset {
@@ -205,7 +210,12 @@ impl Preset {
                     sim: SimConfig { scenes: 500, seconds: 20.0, ..SimConfig::default() },
                     train_stride: 1,
                     eval_stride: 1,
-                    models: two_stage("mnv2-lstm", point, schedule(200_000, 64, 1e-4, 20_000, seed), schedule(100_000, 64, 1e-4, 20_000, seed)),
+                    models: two_stage(
+                        "mnv2-lstm",
+                        point,
+                        schedule(200_000, 64, 1e-4, 20_000, seed),
+                        schedule(100_000, 64, 1e-4, 20_000, seed),
+                    ),
                     mc_passes: 100,
                     occlusion_stride: 5,
                     bootstrap_resamples: 1_000,

@@ -93,7 +93,10 @@ pub fn write(ctx: &Context) -> anyhow::Result<()> {
     std::fs::create_dir_all(&plots).with_context(|| format!("creating {}", plots.display()))?;
 
     // Metrics over identical samples for every method.
-    let cfg = EvalConfig { bootstrap: BootstrapConfig { resamples: ctx.preset.bootstrap_resamples, seed: ctx.seed, ..BootstrapConfig::default() }, ..EvalConfig::default() };
+    let cfg = EvalConfig {
+        bootstrap: BootstrapConfig { resamples: ctx.preset.bootstrap_resamples, seed: ctx.seed, ..BootstrapConfig::default() },
+        ..EvalConfig::default()
+    };
     let mut eval = Evaluation::new(cfg)?;
     for (mi, m) in ctx.methods.iter().enumerate() {
         for si in 0..ctx.test.scenes.len() {
@@ -125,7 +128,11 @@ pub fn write(ctx: &Context) -> anyhow::Result<()> {
     for m in &metrics.methods {
         let spec = ctx.trained.iter().find(|t| t.spec.method_name() == m.name);
         let (raster, state, loss) = match spec {
-            Some(t) => (t.spec.raster_label().to_string(), if t.spec.model.use_state { "yes" } else { "no" }, t.spec.model.loss.equation().to_string()),
+            Some(t) => (
+                t.spec.raster_label().to_string(),
+                if t.spec.model.use_state { "yes" } else { "no" },
+                t.spec.model.loss.equation().to_string(),
+            ),
             None => ("–".to_string(), "yes", if m.name == "Linear" { "Eq. 2".to_string() } else { "–".to_string() }),
         };
         let paper = paper_row(&m.name).map(|(d, a, c)| format!("{d:.2} / {a:.2} / {c:.2}")).unwrap_or_else(|| "–".into());
@@ -155,7 +162,10 @@ pub fn write(ctx: &Context) -> anyhow::Result<()> {
     }
     writeln!(md)?;
     writeln!(md, "## Reliability of the predicted σ (Fig. 4)\n")?;
-    writeln!(md, "For each confidence level p, the share of observed displacement errors within the half-normal p-quantile of σ̂ (the diagonal is perfect calibration).\n")?;
+    writeln!(
+        md,
+        "For each confidence level p, the share of observed displacement errors within the half-normal p-quantile of σ̂ (the diagonal is perfect calibration).\n"
+    )?;
     let uncertain: Vec<&str> = metrics.methods.iter().filter(|m| m.calibration_error.is_some()).map(|m| m.name.as_str()).collect();
     if uncertain.is_empty() {
         writeln!(md, "No method of this preset predicts σ.\n")?;
@@ -167,7 +177,11 @@ pub fn write(ctx: &Context) -> anyhow::Result<()> {
             continue;
         }
         let curves: Vec<(&str, &actorcast_metrics::ReliabilityDiagram)> = diagrams.iter().map(|(n, d)| (n.as_str(), d)).collect();
-        let files = actorcast_metrics::plot_reliability(&curves, &format!("Reliability at {label}"), &plots.join(format!("reliability_{}s", h / 10)))?;
+        let files = actorcast_metrics::plot_reliability(
+            &curves,
+            &format!("Reliability at {label}"),
+            &plots.join(format!("reliability_{}s", h / 10)),
+        )?;
         writeln!(md, "![reliability at {label}]({})\n", rel(dir, &files.png))?;
         for (n, d) in &diagrams {
             writeln!(md, "- {n} at {label}: calibration error {:.3}", d.calibration_error())?;
@@ -305,7 +319,11 @@ fn pick_cases(test: &Part) -> Vec<Case> {
         }
         let speed = s.current.speed();
         let map = &test.scenes[*si].map;
-        if speed > 1.0 && !map.lanes().is_empty() && map.lanes_within(s.current.position, 2.5).is_empty() && off_lane.is_none_or(|(v, _)| speed > v) {
+        if speed > 1.0
+            && !map.lanes().is_empty()
+            && map.lanes_within(s.current.position, 2.5).is_empty()
+            && off_lane.is_none_or(|(v, _)| speed > v)
+        {
             off_lane = Some((speed, k));
         }
         let dv = s.current.longitudinal_acceleration();
@@ -322,7 +340,11 @@ fn pick_cases(test: &Part) -> Vec<Case> {
     };
     push("Turn", turn.map(|(v, _)| format!("heading changes {:.0}° over 3 s", v.to_degrees())).unwrap_or_default(), turn);
     if lane_change.is_some() {
-        push("Lane change / obstacle", lane_change.map(|(v, _)| format!("{v:.1} m lateral shift, heading kept")).unwrap_or_default(), lane_change);
+        push(
+            "Lane change / obstacle",
+            lane_change.map(|(v, _)| format!("{v:.1} m lateral shift, heading kept")).unwrap_or_default(),
+            lane_change,
+        );
     } else {
         push("Braking", brake.map(|(v, _)| format!("decelerating at {:.1} m/s²", -v)).unwrap_or_default(), brake);
     }
@@ -432,7 +454,11 @@ fn heatmap_section(ctx: &Context, model: &TrainedModel, md: &mut String) -> anyh
         return Ok(());
     }
     writeln!(md, "## Error heatmap through an event (Fig. 5)\n")?;
-    writeln!(md, "Actor {actor} of scene {} (its largest turn in the test split), predicted at every step: x = time, y = horizon, colour = error (m).\n", scene.id)?;
+    writeln!(
+        md,
+        "Actor {actor} of scene {} (its largest turn in the test split), predicted at every step: x = time, y = horizon, colour = error (m).\n",
+        scene.id
+    )?;
     let ukf = actorcast_baselines::UkfBaseline::new(actorcast_baselines::UkfBaselineConfig::default());
     let methods: [(&str, &dyn Predictor); 2] = [(model.name(), model), ("UKF", &ukf)];
     let mut vmax: f64 = 0.0;
@@ -448,7 +474,13 @@ fn heatmap_section(ctx: &Context, model: &TrainedModel, md: &mut String) -> anyh
     for (i, (name, map)) in maps.iter().enumerate() {
         let mut cells = Vec::new();
         for (kind, label) in [(HeatmapKind::CrossTrack, "cross"), (HeatmapKind::AlongTrack, "along")] {
-            let files = actorcast_metrics::plot_heatmap(map, kind, &format!("{name}: {label}-track error"), Some(vmax), &plots.join(format!("heatmap_{i}_{label}")))?;
+            let files = actorcast_metrics::plot_heatmap(
+                map,
+                kind,
+                &format!("{name}: {label}-track error"),
+                Some(vmax),
+                &plots.join(format!("heatmap_{i}_{label}")),
+            )?;
             cells.push(format!("<img src=\"{}\" width=\"360\">", rel(ctx.run_dir, &files.png)));
         }
         writeln!(md, "| {name} | {} |", cells.join(" | "))?;
@@ -476,7 +508,12 @@ fn prediction_log(ctx: &Context, md: &mut String) -> anyhow::Result<()> {
     let tmp = path.with_extension("mcap.partial");
     actorcast_logs::write_scene(&tmp, scene, &sets).with_context(|| format!("writing {}", tmp.display()))?;
     std::fs::rename(&tmp, &path)?;
-    writeln!(md, "## Foxglove\n\n[`test_scene_predictions.mcap`](test_scene_predictions.mcap): test scene {} with map, boxes and the predictions of {} and UKF (`/predictions`, `/scene`).\n", scene.id, ctx.methods.last().map(|m| m.name()).unwrap_or("-"))?;
+    writeln!(
+        md,
+        "## Foxglove\n\n[`test_scene_predictions.mcap`](test_scene_predictions.mcap): test scene {} with map, boxes and the predictions of {} and UKF (`/predictions`, `/scene`).\n",
+        scene.id,
+        ctx.methods.last().map(|m| m.name()).unwrap_or("-")
+    )?;
     Ok(())
 }
 
