@@ -70,7 +70,9 @@ fn bench(c: &mut Criterion) {
         Ok(gpu) => {
             eprintln!("GPU adapter: {}", gpu.adapter_name());
             let gmap = gpu.upload_map(&map).expect("upload");
-            g.bench_function("gpu_render_readback", |b| b.iter(|| black_box(gpu.render(&scene, &gmap, &targets, &mut out).expect("render"))));
+            g.bench_function("gpu_render_readback", |b| {
+                b.iter(|| black_box(gpu.render(&scene, &gmap, &targets, &mut out).expect("render")))
+            });
             g.bench_function("gpu_render_to_buffer", |b| {
                 b.iter(|| {
                     let r = gpu.render_to_buffer(&scene, &gmap, &targets).expect("render");
