@@ -9,6 +9,9 @@
 //!
 //! `cargo bench -p actorcast-benches --bench zoo` (set `ZOO_BENCH_QUICK=1` to skip the 300 px cases).
 
+// `criterion_group!` generates an undocumented public function.
+#![allow(missing_docs)]
+
 use std::hint::black_box;
 use std::time::Duration;
 
