@@ -2,6 +2,7 @@
 //! TFRecord framing + protobuf decoding + map/track conversion) and log read throughput (frames/s,
 //! `LogReader::frames` over a log of the 91-frame WOMD scene: summary, index seek, zstd, protobuf).
 //! `cargo bench -p actorcast-benches --bench logs`.
+#![allow(missing_docs)] // criterion_group! generates an undocumented function.
 
 use std::hint::black_box;
 use std::path::{Path, PathBuf};

@@ -3,6 +3,7 @@
 //! interest, all valid agents drawn: the setting of the peer figures in `shared/anchors/README.md`
 //! (nuscenes-devkit 22 rasters/s, l5kit 61.5 rasters/s with RGB). Throughput = rasters per second.
 //! `cargo bench -p actorcast-benches --bench raster`.
+#![allow(missing_docs)] // criterion_group! generates an undocumented function.
 
 use std::hint::black_box;
 use std::path::Path;

@@ -1,6 +1,7 @@
 //! Scene spatial-index benches on a synthetic 5,000-lane city (the map of
 //! `crates/scene/tests/spatial.rs`): `query_rect` with the raster's 30 m × 30 m window and
 //! `lanes_within` 5 m (the lane-association radius of §4). `cargo bench -p actorcast-benches --bench scene`.
+#![allow(missing_docs)] // criterion_group! generates an undocumented function.
 
 use std::hint::black_box;
 use std::time::Duration;

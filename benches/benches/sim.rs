@@ -3,6 +3,7 @@
 //! Throughput is reported in scene-seconds: one element = one simulated second of a scene, so
 //! criterion's `elem/s` is "scene-seconds of traffic simulated per second of wall time" (one core:
 //! criterion runs the closure on one thread). The target is ≥ 1,000.
+#![allow(missing_docs)] // criterion_group! generates an undocumented function.
 
 use std::hint::black_box;
 use std::time::Duration;

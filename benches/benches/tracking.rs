@@ -1,5 +1,6 @@
 //! Tracking benches: one UKF filter step (predict + update) and a 30-step CTRA propagation (the UKF
 //! baseline's per-sample cost). `cargo bench -p actorcast-benches --bench tracking`.
+#![allow(missing_docs)] // criterion_group! generates an undocumented function.
 
 use std::hint::black_box;
 use std::time::Duration;

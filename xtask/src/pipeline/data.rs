@@ -131,7 +131,7 @@ fn split(mut names: Vec<String>, seed: u64) -> anyhow::Result<Split> {
     if names.len() < 5 {
         bail!("{} scenes: a 3:1:1 split by scene needs at least 5", names.len());
     }
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0x5_1_17);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0x5117);
     names.shuffle(&mut rng);
     let n = names.len();
     let n_val = (n / 5).max(1);
@@ -189,6 +189,7 @@ pub fn load_part(run_dir: &Path, files: &[String], cfg: &SampleConfig) -> anyhow
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 

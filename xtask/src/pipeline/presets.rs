@@ -153,7 +153,7 @@ impl Preset {
                     sim: SimConfig { scenes: 80, seconds: 20.0, ..SimConfig::default() },
                     train_stride: 1,
                     eval_stride: 2,
-                    models: two_stage("mnv2-lstm", point, schedule(1_500, 32, 1e-3, 600, seed), schedule(400, 32, 3e-4, 200, seed)),
+                    models: two_stage("mnv2-lstm", point, schedule(1_000, 32, 1e-3, 400, seed), schedule(300, 32, 3e-4, 150, seed)),
                     mc_passes: 100,
                     occlusion_stride: 4,
                     bootstrap_resamples: 1_000,

@@ -49,7 +49,8 @@ pub struct Context<'a> {
     pub started: Instant,
 }
 
-/// Table 1 of the paper: (method, raster, state, loss, displacement, along-track, cross-track).
+/// Table 1 of the paper: (method, displacement, along-track, cross-track), metres.
+#[allow(clippy::approx_constant)] // 3.14 m is the paper's number, not π.
 const PAPER_TABLE: &[(&str, f64, f64, f64)] = &[
     ("UKF", 1.46, 1.21, 0.57),
     ("Linear", 1.19, 1.03, 0.43),
@@ -584,6 +585,7 @@ fn facts_section(ctx: &Context, md: &mut String, eval_secs: f64, case_secs: f64)
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 
