@@ -58,7 +58,7 @@ pub fn simulate(run_dir: &Path, sim: &actorcast_sim::SimConfig, seed: u64) -> an
         .map(|i| -> anyhow::Result<String> {
             let sc = world.scene(i).with_context(|| format!("simulating scene {i}"))?;
             let name = format!("data/scene-{i:04}.mcap");
-            write_log(&run_dir.join(&name), &sc.scene)?;
+            write_log(&run_dir.join(&name), &sc.scene, &[])?;
             pb.inc(1);
             Ok(name)
         })
@@ -90,7 +90,7 @@ pub fn import(run_dir: &Path, input: &Path, format: DataFormat, seed: u64) -> an
     let mut names = Vec::with_capacity(scenes.len());
     for (i, s) in scenes.iter().enumerate() {
         let name = format!("data/scene-{i:04}.mcap");
-        write_log(&run_dir.join(&name), s)?;
+        write_log(&run_dir.join(&name), s, &[])?;
         names.push(name);
     }
     split(names, seed)
@@ -118,10 +118,11 @@ fn list_inputs(input: &Path, format: DataFormat) -> anyhow::Result<Vec<PathBuf>>
     Ok(out)
 }
 
-fn write_log(path: &Path, scene: &Scene) -> anyhow::Result<()> {
-    // The log writer streams into its file; write beside and rename so a kill never leaves half a log.
+/// Writes `scene` (with `predictions`) as an actorcast log: beside the target, then renamed, so a
+/// kill never leaves half a log.
+pub fn write_log(path: &Path, scene: &Scene, predictions: &[actorcast_logs::PredictionSet]) -> anyhow::Result<()> {
     let tmp = path.with_extension("mcap.partial");
-    actorcast_logs::write_scene(&tmp, scene, &[]).with_context(|| format!("writing {}", tmp.display()))?;
+    actorcast_logs::write_scene(&tmp, scene, predictions).with_context(|| format!("writing {}", tmp.display()))?;
     std::fs::rename(&tmp, path).with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))?;
     Ok(())
 }

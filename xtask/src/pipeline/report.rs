@@ -15,7 +15,7 @@ use actorcast_zoo::TrainedModel;
 use anyhow::Context as _;
 
 use super::cache::write_atomic;
-use super::data::{Part, Split};
+use super::data::{Part, Split, write_log};
 use super::presets::Preset;
 use super::{AllPredictions, TrainedSpec, scene_samples};
 
@@ -506,9 +506,7 @@ fn prediction_log(ctx: &Context, md: &mut String) -> anyhow::Result<()> {
         }
     }
     let path = ctx.run_dir.join("test_scene_predictions.mcap");
-    let tmp = path.with_extension("mcap.partial");
-    actorcast_logs::write_scene(&tmp, scene, &sets).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, &path)?;
+    write_log(&path, scene, &sets)?;
     writeln!(
         md,
         "## Foxglove\n\n[`test_scene_predictions.mcap`](test_scene_predictions.mcap): test scene {} with map, boxes and the predictions of {} and UKF (`/predictions`, `/scene`).\n",
