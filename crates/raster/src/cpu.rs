@@ -59,6 +59,8 @@ impl std::ops::Add for RasterStats {
 struct Scratch {
     items: Vec<u32>,
     pts: Vec<DVec2>,
+    /// `pts` ranges of the polygons of the current layer.
+    rings: Vec<(usize, usize)>,
     fill: FillScratch,
 }
 
@@ -146,15 +148,30 @@ impl CpuRasterizer {
         let (lo, hi) = window_bounds(cfg, &frame);
         map.query(lo, hi, &mut s.items);
         stats.map_items = s.items.len();
-        for &id in &s.items {
+        // Consecutive polygons of one layer (items come in drawing order) are filled as one union.
+        let flush = |canvas: &mut Canvas<'_>, s: &mut Scratch, layer: Option<MapLayer>| {
+            if let Some(layer) = layer {
+                let c = if layer == MapLayer::Road { colors.road } else { colors.crosswalk };
+                canvas.fill_polygons(&s.pts, &s.rings, c, &mut s.fill);
+            }
+            s.pts.clear();
+            s.rings.clear();
+        };
+        let mut open: Option<MapLayer> = None;
+        for i in 0..s.items.len() {
+            let id = s.items[i];
             match map.items[id as usize] {
                 Item::Polygon { layer, start, end } => {
-                    s.pts.clear();
+                    if open != Some(layer) {
+                        flush(&mut canvas, s, open);
+                        open = Some(layer);
+                    }
+                    let a = s.pts.len();
                     s.pts.extend(map.poly_points[start as usize..end as usize].iter().map(|p| tf.apply(*p)));
-                    let c = if layer == MapLayer::Road { colors.road } else { colors.crosswalk };
-                    canvas.fill_polygon(&s.pts, c, &mut s.fill);
+                    s.rings.push((a, s.pts.len()));
                 }
                 Item::Quads { layer, start, end } => {
+                    flush(&mut canvas, s, open.take());
                     for q in &map.quads[start as usize..end as usize] {
                         let v = q.corners.map(|p| tf.apply(p));
                         let c = if layer == MapLayer::Centerline {
@@ -162,11 +179,13 @@ impl CpuRasterizer {
                         } else {
                             colors.lane_boundary
                         };
-                        canvas.fill_convex(&v, c);
+                        canvas.fill_parallelogram(&v, c);
                     }
                 }
             }
         }
+
+        flush(&mut canvas, s, open);
 
         // Actor boxes with fading history (§3.1.1): oldest first, other actors below the actor of interest.
         let k_max = cfg.history.min(target.step + 1);
@@ -227,7 +246,7 @@ fn draw_box(canvas: &mut Canvas<'_>, tf: &crate::config::PixelTransform, st: &Tr
         return;
     }
     let v = st.rect().corners().map(|p| tf.apply(p));
-    if canvas.fill_convex(&v, c) {
+    if canvas.fill_parallelogram(&v, c) {
         stats.boxes_drawn += 1;
     }
 }

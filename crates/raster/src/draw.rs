@@ -54,7 +54,7 @@ pub fn draw_trajectory(
         let f = d / len;
         let nrm = f.perp() * hw;
         let (a, b) = (w[0] - f * hw, w[1] + f * hw);
-        canvas.fill_convex(&[a + nrm, a - nrm, b - nrm, b + nrm], color);
+        canvas.fill_parallelogram(&[a + nrm, a - nrm, b - nrm, b + nrm], color);
     }
     Ok(())
 }
