@@ -8,7 +8,7 @@ use burn::module::{Module, ModuleVisitor, Param};
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::pool::{AdaptiveAvgPool2d, AdaptiveAvgPool2dConfig, MaxPool2d, MaxPool2dConfig};
 use burn::nn::{BatchNorm, BatchNormConfig, PaddingConfig2d};
-use burn::tensor::activation::{relu, relu6};
+use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor};
 
 use crate::config::Backbone;
@@ -38,6 +38,39 @@ fn conv(cin: usize, cout: usize, k: usize, stride: usize, pad: usize, groups: us
         .init(device)
 }
 
+/// A conv's forward pass; 1 × 1, stride-1, ungrouped, unpadded convs (MobileNet-v2's expansions and
+/// projections, ResNet's bottleneck ends) run as one broadcast matmul `W[Cout, Cin] · x[N, Cin, H·W]`
+/// on the same weight parameter. Same result as `Conv2d::forward`; on burn's CPU backend the
+/// matmul's backward (strided GEMMs) avoids the transposing copies of the generic conv weight-gradient
+/// path, which took ≈ 15 % of a MobileNet-v2 training step.
+fn conv_fwd(c: &Conv2d, x: Tensor<4>) -> Tensor<4> {
+    let pointwise = c.kernel_size == [1, 1]
+        && c.stride == [1, 1]
+        && c.groups == 1
+        && c.dilation == [1, 1]
+        && matches!(c.padding, PaddingConfig2d::Valid | PaddingConfig2d::Explicit(0, 0, 0, 0));
+    if !pointwise {
+        return c.forward(x);
+    }
+    let [n, cin, h, w] = x.dims();
+    let [cout, ..] = c.weight.dims();
+    let wt = c.weight.val().reshape([1, cout, cin]);
+    let y = wt.matmul(x.reshape([n, cin, h * w]));
+    let y = match &c.bias {
+        Some(b) => y + b.val().reshape([1, cout, 1]),
+        None => y,
+    };
+    y.reshape([n, cout, h, w])
+}
+
+/// ReLU6, `min(max(x, 0), 6)` (Sandler et al.), written as `relu(x) − relu(x − 6)`: the same function
+/// (exactly for x ≤ 12, to an f32 rounding of 6 above), but built from burn's vectorised ReLU and its
+/// backward, where `clamp` lowers to two compare + masked-fill passes whose branchy in-place loop took
+/// ≈ 18 % of a MobileNet-v2 training step on the CPU backend. Gradient: 1 on (0, 6], 0 elsewhere.
+pub fn relu6<const D: usize>(x: Tensor<D>) -> Tensor<D> {
+    relu(x.clone()) - relu(x - 6.0)
+}
+
 fn bn(c: usize, device: &Device) -> BatchNorm {
     BatchNormConfig::new(c).init(device)
 }
@@ -55,7 +88,7 @@ impl ConvBn {
     }
 
     fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        self.bn.forward(self.conv.forward(x))
+        self.bn.forward(conv_fwd(&self.conv, x))
     }
 }
 
@@ -211,9 +244,9 @@ impl Bottleneck {
             Some(d) => d.forward(x.clone()),
             None => x.clone(),
         };
-        let y = relu(self.bn1.forward(self.conv1.forward(x)));
-        let y = relu(self.bn2.forward(self.conv2.forward(y)));
-        let y = self.bn3.forward(self.conv3.forward(y));
+        let y = relu(self.bn1.forward(conv_fwd(&self.conv1, x)));
+        let y = relu(self.bn2.forward(conv_fwd(&self.conv2, y)));
+        let y = self.bn3.forward(conv_fwd(&self.conv3, y));
         relu(y + identity)
     }
 }
@@ -249,7 +282,7 @@ impl ResNet50 {
     }
 
     fn forward(&self, x: Tensor<4>) -> Tensor<2> {
-        let mut x = self.pool.forward(relu(self.bn1.forward(self.conv1.forward(x))));
+        let mut x = self.pool.forward(relu(self.bn1.forward(conv_fwd(&self.conv1, x))));
         for b in &self.blocks {
             x = b.forward(x);
         }
@@ -288,8 +321,8 @@ impl InvertedResidual {
             Some(e) => relu6(e.forward(x.clone())),
             None => x.clone(),
         };
-        let y = relu6(self.dw_bn.forward(self.dw.forward(y)));
-        let y = self.project_bn.forward(self.project.forward(y));
+        let y = relu6(self.dw_bn.forward(conv_fwd(&self.dw, y)));
+        let y = self.project_bn.forward(conv_fwd(&self.project, y));
         if self.residual { y + x } else { y }
     }
 }
@@ -338,11 +371,11 @@ impl MobileNetV2 {
     }
 
     fn forward(&self, x: Tensor<4>) -> Tensor<2> {
-        let mut x = relu6(self.stem_bn.forward(self.stem.forward(x)));
+        let mut x = relu6(self.stem_bn.forward(conv_fwd(&self.stem, x)));
         for b in &self.blocks {
             x = b.forward(x);
         }
-        global_avg_pool(relu6(self.last_bn.forward(self.last.forward(x))))
+        global_avg_pool(relu6(self.last_bn.forward(conv_fwd(&self.last, x))))
     }
 }
 
@@ -421,6 +454,48 @@ mod tests {
         assert_eq!(params(Backbone::Vgg19, 1.0), 20_024_384);
         assert_eq!(params(Backbone::Resnet50, 1.0), 23_508_032);
         assert_eq!(params(Backbone::MobilenetV2, 1.0), 2_223_872);
+    }
+
+    #[test]
+    fn pointwise_matmul_equals_conv_forward_and_gradients() {
+        use burn::tensor::Distribution;
+        let dev = Device::flex().autodiff();
+        for bias in [false, true] {
+            let c = conv(6, 5, 1, 1, 0, 1, bias, &dev);
+            let x = Tensor::<4>::random([3, 6, 4, 7], Distribution::Uniform(-1.0, 1.0), &dev).require_grad();
+            let (a, b) = (conv_fwd(&c, x.clone()), c.forward(x.clone()));
+            assert_eq!(a.dims(), [3, 5, 4, 7]);
+            let diff: f32 = (a.clone() - b.clone()).abs().max().into_scalar();
+            assert!(diff < 1e-5, "forward differs by {diff}");
+            // Same gradients for the input and the weight.
+            let ga = a.sum().backward();
+            let gb = b.sum().backward();
+            let dx: f32 = (x.grad(&ga).unwrap() - x.grad(&gb).unwrap()).abs().max().into_scalar();
+            let dw: f32 = (c.weight.grad(&ga).unwrap() - c.weight.grad(&gb).unwrap()).abs().max().into_scalar();
+            assert!(dx < 1e-4 && dw < 1e-4, "gradients differ: x {dx}, w {dw}");
+        }
+        // Not pointwise: strided, grouped and 3 × 3 convs fall through to the conv itself.
+        let c = conv(4, 4, 3, 2, 1, 4, false, &dev);
+        let x = Tensor::<4>::random([1, 4, 6, 6], Distribution::Uniform(-1.0, 1.0), &dev);
+        assert_eq!(conv_fwd(&c, x.clone()).dims(), c.forward(x).dims());
+    }
+
+    #[test]
+    fn relu6_is_clamp_with_its_gradient() {
+        let dev = Device::flex().autodiff();
+        let v = [-3.0f32, -0.0, 0.5, 5.99, 6.0, 7.0, 11.5, 12.0, 1e3];
+        let x = Tensor::<1>::from_floats(v, &dev).require_grad();
+        let y = relu6(x.clone());
+        let got: Vec<f32> = y.clone().into_data().try_to_vec::<f32>().unwrap();
+        for (g, x) in got.iter().zip(v) {
+            let want = x.clamp(0.0, 6.0);
+            let tol = if x > 12.0 { 1e-3 } else { 0.0 };
+            assert!((g - want).abs() <= tol, "relu6({x}) = {g}, want {want}");
+        }
+        let grads = y.sum().backward();
+        let gx: Vec<f32> = x.grad(&grads).unwrap().into_data().try_to_vec::<f32>().unwrap();
+        // At the kinks (measure zero) ReLU's convention applies: 0 at x = 0, 1 at x = 6.
+        assert_eq!(gx, vec![0.0, 0.0, 1.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0]);
     }
 
     #[test]
