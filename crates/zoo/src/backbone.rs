@@ -38,7 +38,8 @@ fn conv(cin: usize, cout: usize, k: usize, stride: usize, pad: usize, groups: us
         .init(device)
 }
 
-/// A conv's forward pass; 1 × 1, stride-1, ungrouped, unpadded convs (MobileNet-v2's expansions and
+/// A conv's forward pass. Depthwise convs go to [`crate::depthwise::depthwise_conv2d`]; 1 × 1, stride-1,
+/// ungrouped, unpadded convs (MobileNet-v2's expansions and
 /// projections, ResNet's bottleneck ends) run as one broadcast matmul `W[Cout, Cin] · x[N, Cin, H·W]`
 /// on the same weight parameter. Same result as `Conv2d::forward`; on burn's CPU backend the
 /// matmul's backward (strided GEMMs) avoids the transposing copies of the generic conv weight-gradient
@@ -50,7 +51,7 @@ fn conv_fwd(c: &Conv2d, x: Tensor<4>) -> Tensor<4> {
         && c.dilation == [1, 1]
         && matches!(c.padding, PaddingConfig2d::Valid | PaddingConfig2d::Explicit(0, 0, 0, 0));
     if !pointwise {
-        return c.forward(x);
+        return if c.groups > 1 { crate::depthwise::depthwise_conv2d(c, x) } else { c.forward(x) };
     }
     let [n, cin, h, w] = x.dims();
     let [cout, ..] = c.weight.dims();
@@ -433,6 +434,7 @@ impl Features {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 

@@ -23,6 +23,7 @@ pub mod analysis;
 pub mod backbone;
 mod config;
 mod data;
+mod depthwise;
 mod device;
 mod error;
 pub mod loss;
