@@ -4,7 +4,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::BaselineError;
 use crate::horizon_of;
-use crate::pursuit::{ArcPath, PurePursuitConfig, follow_path, travel};
+use crate::linear::LinearBaseline;
+use crate::pursuit::{ArcPath, PurePursuitConfig, follow_path, follow_path_distances, travel};
 use crate::ukf::propagate_stopping;
 
 /// Which candidate path the lane-association baseline reports.
@@ -136,10 +137,19 @@ pub struct LaneAssocInfo {
 /// 1999 dynamic lookahead): associate the actor with compatible lanes within 5 m, follow each lane and
 /// its successors (a bounded set of branching candidate paths) with Pure Pursuit on a kinematic
 /// vehicle, and report one candidate per [`LaneAssocMode`].
+///
+/// How far along the lane the vehicle gets is either [`LaneAssocConfig::speed`] applied to the current
+/// state, or, with [`LaneAssoc::with_progress`], the path length of a fitted [`LinearBaseline`]'s
+/// prediction: the lane gives the shape of the path, the learned state model the distance covered (the
+/// paper names no speed model; its lane-assoc's along-track error, 1.09 m, is close to its linear
+/// model's 1.03 m and well below the UKF's 1.21 m, which a constant-speed profile does not reach on
+/// stop-and-go traffic).
 #[derive(Debug, Clone)]
 pub struct LaneAssoc {
     config: LaneAssocConfig,
     mode: LaneAssocMode,
+    progress: Option<LinearBaseline>,
+    label: Option<String>,
 }
 
 struct Candidate {
@@ -152,7 +162,26 @@ impl LaneAssoc {
     /// A baseline with these settings (validated).
     pub fn new(config: LaneAssocConfig, mode: LaneAssocMode) -> Result<Self, BaselineError> {
         config.validate()?;
-        Ok(Self { config, mode })
+        Ok(Self { config, mode, progress: None, label: None })
+    }
+
+    /// Takes the distance travelled along the followed path at each step from `model`'s prediction for
+    /// the sample's state (the length of the polyline through its predicted points); when no lane can be
+    /// followed, or the actor reverses, the prediction is `model`'s own.
+    pub fn with_progress(mut self, model: LinearBaseline) -> Self {
+        self.progress = Some(model);
+        self
+    }
+
+    /// Reports under `label` instead of the mode's name (e.g. to show two speed profiles side by side).
+    pub fn with_label(mut self, label: impl Into<String>) -> Self {
+        self.label = Some(label.into());
+        self
+    }
+
+    /// The learned progress model, if any.
+    pub fn progress(&self) -> Option<&LinearBaseline> {
+        self.progress.as_ref()
     }
 
     /// The settings.
@@ -179,21 +208,34 @@ impl LaneAssoc {
             (Prediction { points, sigma: None }, LaneAssocInfo { lane, candidates, fallback })
         };
         let finite = v.is_finite() && a.is_finite() && st.position.is_finite() && st.heading.is_finite() && dt.is_finite() && dt > 0.0;
-        if !finite || (v.abs() < cfg.min_speed && a <= 0.0) {
+        // Cumulative distance per step from the learned model, when there is one.
+        let learned = self.progress.as_ref().map(|m| progress_profile(m, sample, h));
+        let stopped = match &learned {
+            Some(d) => d.last().is_none_or(|&s| s < 1e-3),
+            None => v.abs() < cfg.min_speed && a <= 0.0,
+        };
+        if !finite || stopped {
             return done(vec![DVec2::ZERO; h], None, 0, Some("stationary"));
         }
         if v < 0.0 {
             return done(self.fallback(sample, h, dt), None, 0, Some("reversing"));
         }
         // Distance the vehicle covers over the horizon, plus room for the last lookahead.
-        let travel_len: f64 = (0..h).map(|k| travel(v, a, k as f64 * dt, dt).0).sum();
+        let travel_len: f64 = match &learned {
+            Some(d) => d.last().copied().unwrap_or(0.0),
+            None => (0..h).map(|k| travel(v, a, k as f64 * dt, dt).0).sum(),
+        };
         let need = travel_len + cfg.pursuit.lookahead_max + 1.0;
         let cands = self.candidates(map, st.position, st.heading, need);
         if cands.is_empty() {
             return done(self.fallback(sample, h, dt), None, 0, Some("no lane"));
         }
         let run = |c: &Candidate| -> Vec<DVec2> {
-            follow_path(&c.path, st.position, st.heading, v, a, h, dt, &cfg.pursuit).into_iter().map(|p| sample.frame.to_actor(p)).collect()
+            let world = match &learned {
+                Some(d) => follow_path_distances(&c.path, st.position, st.heading, d, dt, &cfg.pursuit),
+                None => follow_path(&c.path, st.position, st.heading, v, a, h, dt, &cfg.pursuit),
+            };
+            world.into_iter().map(|p| sample.frame.to_actor(p)).collect()
         };
         let n = cands.len();
         let chosen = match self.mode {
@@ -228,6 +270,14 @@ impl LaneAssoc {
 
     fn fallback(&self, sample: &Sample, h: usize, dt: f64) -> Vec<DVec2> {
         let st = &sample.current;
+        if let Some(m) = &self.progress {
+            let mut pts = m.predict_state(sample.state_vector());
+            let last = pts.last().copied().unwrap_or(DVec2::ZERO);
+            pts.resize(h, last);
+            if pts.iter().all(|p| p.is_finite()) {
+                return pts;
+            }
+        }
         let pts: Vec<DVec2> = match self.config.fallback {
             LaneFallback::Ctra => match self.config.speed {
                 SpeedProfile::ConstantAcceleration => propagate_stopping(st, h, dt),
@@ -349,6 +399,9 @@ fn nearest_on(line: &[DVec2], p: DVec2) -> Option<(usize, DVec2)> {
 
 impl Predictor for LaneAssoc {
     fn name(&self) -> &str {
+        if let Some(l) = &self.label {
+            return l;
+        }
         match self.mode {
             LaneAssocMode::Oracle => "Lane-assoc (oracle)",
             LaneAssocMode::BestAligned => "Lane-assoc",
@@ -358,4 +411,21 @@ impl Predictor for LaneAssoc {
     fn predict(&self, scene: &Scene, samples: &[Sample]) -> Result<Vec<Prediction>, PredictError> {
         Ok(samples.iter().map(|s| self.predict_one(&scene.map, s, scene.grid.dt).0).collect())
     }
+}
+
+/// Cumulative path length of `model`'s prediction through its first `h` points (from the actor's
+/// position), continued at the last step's increment when the model's horizon is shorter.
+fn progress_profile(model: &LinearBaseline, sample: &Sample, h: usize) -> Vec<f64> {
+    let pts = model.predict_state(sample.state_vector());
+    let mut out = Vec::with_capacity(h);
+    let (mut prev, mut s, mut inc) = (DVec2::ZERO, 0.0f64, 0.0f64);
+    for k in 0..h {
+        if let Some(&p) = pts.get(k) {
+            inc = p.distance(prev);
+            prev = p;
+        }
+        s += if inc.is_finite() { inc } else { 0.0 };
+        out.push(s);
+    }
+    out
 }

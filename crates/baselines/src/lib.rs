@@ -28,7 +28,7 @@ mod ukf;
 pub use error::BaselineError;
 pub use lane_assoc::{LaneAssoc, LaneAssocConfig, LaneAssocInfo, LaneAssocMode, LaneFallback, SpeedProfile};
 pub use linear::{LinearAccumulator, LinearBaseline, LinearConfig};
-pub use pursuit::{PurePursuitConfig, follow_path};
+pub use pursuit::{PurePursuitConfig, follow_path, follow_path_distances};
 pub use ukf::{UkfBaseline, UkfBaselineConfig};
 
 use actorcast_scene::Sample;

@@ -180,6 +180,42 @@ pub fn follow_path(
     dt: f64,
     cfg: &PurePursuitConfig,
 ) -> Vec<DVec2> {
+    follow_path_with(path, start, heading, steps, dt, cfg, |_, t, h| travel(v0, accel, t, h))
+}
+
+/// [`follow_path`] with a given progress profile: `distance[k]` is the distance travelled along the
+/// path from the start to step `k + 1` (non-decreasing; a decrease counts as standing still), covered
+/// at uniform speed within each step. Returns `distance.len()` positions.
+pub fn follow_path_distances(path: &[DVec2], start: DVec2, heading: f64, distance: &[f64], dt: f64, cfg: &PurePursuitConfig) -> Vec<DVec2> {
+    let sub = cfg.substeps.max(1) as f64;
+    // Running maximum of the finite distances: never backwards, a non-finite entry stands still.
+    let mut reached = 0.0f64;
+    let clean: Vec<f64> = distance
+        .iter()
+        .map(|&d| {
+            if d.is_finite() {
+                reached = reached.max(d);
+            }
+            reached
+        })
+        .collect();
+    follow_path_with(path, start, heading, clean.len(), dt, cfg, |k, _, _| {
+        let ds = clean[k] - if k == 0 { 0.0 } else { clean[k - 1] };
+        (ds / sub, ds / dt)
+    })
+}
+
+/// The pure-pursuit loop; `step_travel(k, t, h)` gives the distance covered in the substep of length
+/// `h` starting at time `t` within step `k`, and the speed used for the lookahead.
+fn follow_path_with(
+    path: &[DVec2],
+    start: DVec2,
+    heading: f64,
+    steps: usize,
+    dt: f64,
+    cfg: &PurePursuitConfig,
+    mut step_travel: impl FnMut(usize, f64, f64) -> (f64, f64),
+) -> Vec<DVec2> {
     let mut out = Vec::with_capacity(steps);
     if path.len() < 2 || !(dt.is_finite() && dt > 0.0) {
         out.resize(steps, start);
@@ -191,9 +227,9 @@ pub fn follow_path(
     let (mut p, mut th) = (start, heading);
     let (_, mut seg) = arc.project_forward(p, 0, path.len());
     let mut t = 0.0;
-    for _ in 0..steps {
+    for k in 0..steps {
         for _ in 0..sub {
-            let (ds, v) = travel(v0, accel, t, h);
+            let (ds, v) = step_travel(k, t, h);
             t += h;
             if ds <= 0.0 {
                 continue;
@@ -231,6 +267,30 @@ mod tests {
         assert!((total - 0.25).abs() < 1e-9, "{total}");
         // Accelerating.
         assert!((travel(0.0, 2.0, 0.0, 1.0).0 - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn distance_profile_matches_the_speed_profile() {
+        // The same travel given as per-step distances reproduces the (v, a) run, and the positions
+        // lie at those distances along a straight path.
+        let path = [DVec2::new(0.0, 0.0), DVec2::new(300.0, 0.0)];
+        let cfg = PurePursuitConfig::default();
+        let (v0, a) = (8.0, -1.5);
+        let a_run = follow_path(&path, DVec2::ZERO, 0.0, v0, a, 30, 0.1, &cfg);
+        let sub = cfg.substeps.max(1);
+        let mut d = Vec::new();
+        let mut acc = 0.0;
+        for k in 0..30 {
+            acc += (0..sub).map(|j| travel(v0, a, (k * sub + j) as f64 * 0.1 / sub as f64, 0.1 / sub as f64).0).sum::<f64>();
+            d.push(acc);
+        }
+        let b_run = follow_path_distances(&path, DVec2::ZERO, 0.0, &d, 0.1, &cfg);
+        for ((p, q), dk) in a_run.iter().zip(&b_run).zip(&d) {
+            assert!(p.distance(*q) < 1e-9 && (q.x - dk).abs() < 1e-9 && q.y.abs() < 1e-9, "{p} {q} {dk}");
+        }
+        // A decreasing or non-finite profile stands still instead of reversing.
+        let still = follow_path_distances(&path, DVec2::ZERO, 0.0, &[1.0, 0.5, f64::NAN, 2.0], 0.1, &cfg);
+        assert!((still[1].x - 1.0).abs() < 1e-9 && (still[2].x - 1.0).abs() < 1e-9 && (still[3].x - 2.0).abs() < 1e-9);
     }
 
     #[test]

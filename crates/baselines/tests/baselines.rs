@@ -121,6 +121,56 @@ fn quarter_circle_lane_constant_speed() {
     }
 }
 
+/// A linear model that ignores the state and predicts straight ahead at `v` m/s.
+fn straight_ahead_model(v: f64) -> LinearBaseline {
+    LinearBaseline {
+        horizon: 30,
+        ridge: 0.0,
+        train_samples: 1,
+        feature_mean: [0.0; 3],
+        feature_scale: [1.0; 3],
+        weights: vec![[0.0; 3]; 60],
+        bias: (0..60).map(|o| if o % 2 == 0 { v * 0.1 * (o / 2 + 1) as f64 } else { 0.0 }).collect(),
+    }
+}
+
+#[test]
+fn learned_progress_follows_the_lane_at_the_models_distances() {
+    // Truth drives the quarter circle at 8 m/s; the tracker under-reports 4 m/s. The constant-speed
+    // lane-assoc falls 12 m behind; with the linear model's progress (straight ahead at 8 m/s) it
+    // follows the circle at the right distance.
+    let (r, v) = (25.0, 8.0);
+    let truth = |t: f64| {
+        let phi = (v * t / r).max(0.0);
+        if t < 0.0 { (DVec2::new(v * t, 0.0), 0.0) } else { (DVec2::new(r * phi.sin(), r - r * phi.cos()), phi) }
+    };
+    let (scene, s) = scene_with(quarter_circle_map(r), 4.0, 0.0, truth);
+    let slow = predict(&lane_assoc(LaneAssocMode::BestAligned), &scene, &s);
+    assert!(err_at(&slow, &s, 30) > 10.0, "constant speed: {}", err_at(&slow, &s, 30));
+    for mode in [LaneAssocMode::Oracle, LaneAssocMode::BestAligned] {
+        let la = lane_assoc(mode).with_progress(straight_ahead_model(v)).with_label("Lane-assoc (learned progress)");
+        assert_eq!(la.name(), "Lane-assoc (learned progress)");
+        let p = predict(&la, &scene, &s);
+        let e = err_at(&p, &s, 30);
+        eprintln!("learned progress, {mode:?}: {e:.3} m at 3 s");
+        assert!(e < 0.25, "{mode:?}: {e} m at 3 s");
+        // The approach lane or the arc (both start at the actor).
+        let (_, info) = la.predict_one(&scene.map, &s, 0.1);
+        assert!(matches!(info.lane, Some(1 | 2)) && info.fallback.is_none(), "{info:?}");
+    }
+    // No lane to follow: the model's own prediction. A model predicting no motion: stationary.
+    let empty = Map::new(vec![], vec![], vec![], vec![]).unwrap();
+    let (scene, s) = scene_with(empty, 4.0, 0.0, |t| (DVec2::new(4.0 * t, 0.0), 0.0));
+    let la = lane_assoc(LaneAssocMode::BestAligned).with_progress(straight_ahead_model(8.0));
+    let p = predict(&la, &scene, &s);
+    assert_eq!(p.points, straight_ahead_model(8.0).predict_state(s.state_vector()));
+    assert_eq!(la.predict_one(&scene.map, &s, 0.1).1.fallback, Some("no lane"));
+    let still = lane_assoc(LaneAssocMode::BestAligned).with_progress(straight_ahead_model(0.0));
+    let (p, info) = still.predict_one(&scene.map, &s, 0.1);
+    assert!(p.points.iter().all(|q| *q == DVec2::ZERO));
+    assert_eq!(info.fallback, Some("stationary"));
+}
+
 #[test]
 fn branching_oracle_and_best_aligned() {
     // Lane 1 along +x to the origin, then straight (lane 2) or a right turn of radius 15 m (lane 3).

@@ -225,11 +225,15 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         &report_key,
         || report_path.is_file() && run_dir.join("metrics.json").is_file(),
         || {
+            let linear = LinearBaseline::load(&linear_path)?;
+            // Lane-assoc follows the lane's shape for the distance the fitted linear model predicts;
+            // the constant-speed variant is shown beside it.
             let mut methods: Vec<Box<dyn Predictor>> = vec![
                 Box::new(UkfBaseline::new(UkfBaselineConfig::default())),
-                Box::new(LinearBaseline::load(&linear_path)?),
-                Box::new(LaneAssoc::new(LaneAssocConfig::default(), LaneAssocMode::BestAligned)?),
-                Box::new(LaneAssoc::new(LaneAssocConfig::default(), LaneAssocMode::Oracle)?),
+                Box::new(linear.clone()),
+                Box::new(LaneAssoc::new(LaneAssocConfig::default(), LaneAssocMode::BestAligned)?.with_progress(linear.clone())),
+                Box::new(LaneAssoc::new(LaneAssocConfig::default(), LaneAssocMode::Oracle)?.with_progress(linear)),
+                Box::new(LaneAssoc::new(LaneAssocConfig::default(), LaneAssocMode::BestAligned)?.with_label("Lane-assoc (constant speed)")),
             ];
             let mut models = Vec::new();
             for t in &trained {

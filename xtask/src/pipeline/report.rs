@@ -150,7 +150,9 @@ pub fn write(ctx: &Context) -> anyhow::Result<()> {
     writeln!(
         md,
         "Lane-assoc is our honest lane follower (best-aligned nearest lane); *Lane-assoc (oracle)* picks, like the \
-         paper's Lane-assoc, the candidate path closest to the ground truth, so it sees the future.\n"
+         paper's Lane-assoc, the candidate path closest to the ground truth, so it sees the future. Both follow the \
+         lane with Pure Pursuit for the distance the fitted linear model predicts (the paper names no speed model); \
+         *Lane-assoc (constant speed)* holds the tracked speed instead.\n"
     )?;
     ordering_section(&mut md, &metrics, &best)?;
 
