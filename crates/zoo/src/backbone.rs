@@ -11,6 +11,7 @@ use burn::nn::{BatchNorm, BatchNormConfig, PaddingConfig2d};
 use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor};
 
+use crate::batchnorm::batch_norm;
 use crate::config::Backbone;
 
 /// Scales a channel count by a width multiplier (at least 1).
@@ -89,7 +90,7 @@ impl ConvBn {
     }
 
     fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        self.bn.forward(conv_fwd(&self.conv, x))
+        batch_norm(&self.bn, conv_fwd(&self.conv, x))
     }
 }
 
@@ -245,9 +246,9 @@ impl Bottleneck {
             Some(d) => d.forward(x.clone()),
             None => x.clone(),
         };
-        let y = relu(self.bn1.forward(conv_fwd(&self.conv1, x)));
-        let y = relu(self.bn2.forward(conv_fwd(&self.conv2, y)));
-        let y = self.bn3.forward(conv_fwd(&self.conv3, y));
+        let y = relu(batch_norm(&self.bn1, conv_fwd(&self.conv1, x)));
+        let y = relu(batch_norm(&self.bn2, conv_fwd(&self.conv2, y)));
+        let y = batch_norm(&self.bn3, conv_fwd(&self.conv3, y));
         relu(y + identity)
     }
 }
@@ -283,7 +284,7 @@ impl ResNet50 {
     }
 
     fn forward(&self, x: Tensor<4>) -> Tensor<2> {
-        let mut x = self.pool.forward(relu(self.bn1.forward(conv_fwd(&self.conv1, x))));
+        let mut x = self.pool.forward(relu(batch_norm(&self.bn1, conv_fwd(&self.conv1, x))));
         for b in &self.blocks {
             x = b.forward(x);
         }
@@ -322,8 +323,8 @@ impl InvertedResidual {
             Some(e) => relu6(e.forward(x.clone())),
             None => x.clone(),
         };
-        let y = relu6(self.dw_bn.forward(conv_fwd(&self.dw, y)));
-        let y = self.project_bn.forward(conv_fwd(&self.project, y));
+        let y = relu6(batch_norm(&self.dw_bn, conv_fwd(&self.dw, y)));
+        let y = batch_norm(&self.project_bn, conv_fwd(&self.project, y));
         if self.residual { y + x } else { y }
     }
 }
@@ -372,11 +373,11 @@ impl MobileNetV2 {
     }
 
     fn forward(&self, x: Tensor<4>) -> Tensor<2> {
-        let mut x = relu6(self.stem_bn.forward(conv_fwd(&self.stem, x)));
+        let mut x = relu6(batch_norm(&self.stem_bn, conv_fwd(&self.stem, x)));
         for b in &self.blocks {
             x = b.forward(x);
         }
-        global_avg_pool(relu6(self.last_bn.forward(conv_fwd(&self.last, x))))
+        global_avg_pool(relu6(batch_norm(&self.last_bn, conv_fwd(&self.last, x))))
     }
 }
 

@@ -21,6 +21,7 @@
 
 pub mod analysis;
 pub mod backbone;
+mod batchnorm;
 mod config;
 mod data;
 mod depthwise;

@@ -1,0 +1,294 @@
+//! Training-mode batch normalisation (Ioffe & Szegedy 2015) with direct kernels on burn's CPU backend.
+//!
+//! burn 0.22 computes a training batch norm's statistics and gradients from generic tensor ops that
+//! move the channel axis to the front (`swap_dims` + `reshape`, each a full transposing copy) — about
+//! 18 % of a MobileNet-v2 training step on `Device::flex()`. Here the forward pass is one statistics
+//! pass and one normalising pass per channel plane, and the backward pass two, all on the `[N, C, H·W]`
+//! layout as it is, parallel over channels or planes.
+//!
+//! Same function as burn's `BatchNorm` in training: biased batch variance, `ε` inside the root, running
+//! statistics updated with the module's momentum. Other devices and inference use burn's own layer.
+
+use burn::backend::autodiff::NodeId;
+use burn::backend::autodiff::checkpoint::base::Checkpointer;
+use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
+use burn::backend::autodiff::grads::Gradients;
+use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+use burn::backend::flex::{FlexTensor, Layout};
+use burn::backend::tensor::FloatTensor;
+use burn::backend::{Autodiff, Backend, DispatchDevice, Flex, backend_extension};
+use burn::nn::BatchNorm;
+use burn::tensor::{Bytes, DType, Shape, Tensor};
+use rayon::prelude::*;
+
+/// Batch-norm kernels as backend operations.
+#[backend_extension(Flex, Autodiff)]
+pub trait BatchNormBackend: Backend {
+    /// `x` `[N, C, …]` normalised per channel with the batch's mean and biased variance, then scaled by
+    /// `gamma` `[C]` and shifted by `beta` `[C]`.
+    fn batch_norm_train_direct(x: FloatTensor<Self>, gamma: FloatTensor<Self>, beta: FloatTensor<Self>, epsilon: f64) -> FloatTensor<Self>;
+    /// Per-channel batch mean and biased variance of `x` `[N, C, …]`, as `[2, C]` (not differentiated).
+    fn channel_stats(x: FloatTensor<Self>) -> FloatTensor<Self>;
+}
+
+/// `x` viewed as `[N, C, M]`.
+#[derive(Debug, Clone, Copy)]
+struct Dims {
+    n: usize,
+    c: usize,
+    m: usize,
+}
+
+impl Dims {
+    fn of(x: &FlexTensor) -> Option<Self> {
+        let s = x.layout().shape();
+        if x.dtype() != DType::F32 || s.num_dims() < 2 || s[1] == 0 {
+            return None;
+        }
+        let n = s[0];
+        let c = s[1];
+        Some(Self { n, c, m: s.num_elements() / (n * c).max(1) })
+    }
+}
+
+fn f32_tensor(data: Vec<f32>, shape: Shape) -> FlexTensor {
+    FlexTensor::new(Bytes::from_elems(data), Layout::contiguous(shape), DType::F32)
+}
+
+fn values(t: &FlexTensor) -> FlexTensor {
+    t.to_contiguous()
+}
+
+fn slice(t: &FlexTensor) -> &[f32] {
+    t.as_slice::<f32>().unwrap_or(&[])
+}
+
+/// Per-channel (mean, biased variance), accumulated in f64.
+fn stats(x: &[f32], d: Dims) -> Vec<(f64, f64)> {
+    (0..d.c)
+        .into_par_iter()
+        .map(|c| {
+            let (mut s, mut s2) = (0.0f64, 0.0f64);
+            for n in 0..d.n {
+                let p = &x[(n * d.c + c) * d.m..(n * d.c + c + 1) * d.m];
+                let (a, b) = p.iter().fold((0.0f32, 0.0f32), |(a, b), &v| (a + v, b + v * v));
+                s += a as f64;
+                s2 += b as f64;
+            }
+            let cnt = (d.n * d.m).max(1) as f64;
+            let mean = s / cnt;
+            (mean, (s2 / cnt - mean * mean).max(0.0))
+        })
+        .collect()
+}
+
+/// (mean, 1/√(var + ε)) per channel, f32.
+fn mean_invstd(x: &[f32], d: Dims, eps: f64) -> Vec<(f32, f32)> {
+    stats(x, d).into_iter().map(|(m, v)| (m as f32, (1.0 / (v + eps).sqrt()) as f32)).collect()
+}
+
+fn forward(x: &[f32], gamma: &[f32], beta: &[f32], d: Dims, eps: f64) -> Vec<f32> {
+    let mi = mean_invstd(x, d, eps);
+    let mut out = vec![0.0f32; x.len()];
+    out.par_chunks_mut(d.m.max(1)).zip(x.par_chunks(d.m.max(1))).enumerate().for_each(|(nc, (o, xp))| {
+        let c = nc % d.c;
+        let (mean, inv) = mi[c];
+        let scale = inv * gamma[c];
+        let shift = beta[c] - mean * scale;
+        for (o, &v) in o.iter_mut().zip(xp) {
+            *o = v * scale + shift;
+        }
+    });
+    out
+}
+
+/// (dx, dγ, dβ) for upstream gradient `g`.
+fn backward(x: &[f32], gamma: &[f32], g: &[f32], d: Dims, eps: f64) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+    let mi = mean_invstd(x, d, eps);
+    // dβ = Σ g, dγ = Σ g·x̂ per channel.
+    let sums: Vec<(f32, f32)> = (0..d.c)
+        .into_par_iter()
+        .map(|c| {
+            let (mean, inv) = mi[c];
+            let (mut sg, mut sgx) = (0.0f64, 0.0f64);
+            for n in 0..d.n {
+                let o = (n * d.c + c) * d.m;
+                let (gp, xp) = (&g[o..o + d.m], &x[o..o + d.m]);
+                let (a, b) = gp.iter().zip(xp).fold((0.0f32, 0.0f32), |(a, b), (&gv, &xv)| (a + gv, b + gv * (xv - mean)));
+                sg += a as f64;
+                sgx += b as f64 * inv as f64;
+            }
+            (sg as f32, sgx as f32)
+        })
+        .collect();
+    let cnt = (d.n * d.m).max(1) as f32;
+    let mut dx = vec![0.0f32; x.len()];
+    dx.par_chunks_mut(d.m.max(1)).enumerate().for_each(|(nc, dxp)| {
+        let c = nc % d.c;
+        let (mean, inv) = mi[c];
+        let (sg, sgx) = sums[c];
+        let o = nc * d.m;
+        let (gp, xp) = (&g[o..o + d.m], &x[o..o + d.m]);
+        // dx = γ·inv/M · (M·g − Σg − x̂·Σ(g·x̂)).
+        let k = gamma[c] * inv / cnt;
+        for ((dv, &gv), &xv) in dxp.iter_mut().zip(gp).zip(xp) {
+            let xhat = (xv - mean) * inv;
+            *dv = k * (cnt * gv - sg - xhat * sgx);
+        }
+    });
+    let dgamma = sums.iter().map(|s| s.1).collect();
+    let dbeta = sums.iter().map(|s| s.0).collect();
+    (dx, dgamma, dbeta)
+}
+
+fn stats_tensor(x: &FlexTensor) -> FlexTensor {
+    let x = values(x);
+    let Some(d) = Dims::of(&x) else { return FlexTensor::zeros(Shape::new([2, 0]), DType::F32) };
+    let st = stats(slice(&x), d);
+    let mut v: Vec<f32> = st.iter().map(|s| s.0 as f32).collect();
+    v.extend(st.iter().map(|s| s.1 as f32));
+    f32_tensor(v, Shape::new([2, d.c]))
+}
+
+impl BatchNormBackend for Flex {
+    fn batch_norm_train_direct(x: FloatTensor<Self>, gamma: FloatTensor<Self>, beta: FloatTensor<Self>, epsilon: f64) -> FloatTensor<Self> {
+        let (x, gamma, beta) = (values(&x), values(&gamma), values(&beta));
+        let shape = x.layout().shape().clone();
+        match Dims::of(&x) {
+            Some(d) => f32_tensor(forward(slice(&x), slice(&gamma), slice(&beta), d, epsilon), shape),
+            // Not f32: burn's generic kernels.
+            None => {
+                use burn::backend::ops::ModuleOps;
+                Flex::batch_norm_train(x, gamma, beta, epsilon).output
+            }
+        }
+    }
+
+    fn channel_stats(x: FloatTensor<Self>) -> FloatTensor<Self> {
+        stats_tensor(&x)
+    }
+}
+
+#[derive(Debug)]
+struct BatchNormDirectBackward;
+
+impl Backward<Flex, 3> for BatchNormDirectBackward {
+    type State = (NodeId, NodeId, f64);
+
+    fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, checkpointer: &mut Checkpointer) {
+        let [node_x, node_gamma, node_beta] = ops.parents;
+        let grad = grads.consume::<Flex>(&ops.node);
+        let (x_state, gamma_state, eps) = ops.state;
+        let x = values(&checkpointer.retrieve_node_output::<FlexTensor>(x_state));
+        let gamma = values(&checkpointer.retrieve_node_output::<FlexTensor>(gamma_state));
+        let grad = values(&grad);
+        let Some(d) = Dims::of(&x) else { return };
+        let (dx, dgamma, dbeta) = backward(slice(&x), slice(&gamma), slice(&grad), d, eps);
+        if let Some(node) = node_x {
+            grads.register::<Flex>(node.id, f32_tensor(dx, x.layout().shape().clone()));
+        }
+        if let Some(node) = node_gamma {
+            grads.register::<Flex>(node.id, f32_tensor(dgamma, Shape::new([d.c])));
+        }
+        if let Some(node) = node_beta {
+            grads.register::<Flex>(node.id, f32_tensor(dbeta, Shape::new([d.c])));
+        }
+    }
+}
+
+impl<C: CheckpointStrategy> BatchNormBackend for Autodiff<Flex, C> {
+    fn batch_norm_train_direct(x: FloatTensor<Self>, gamma: FloatTensor<Self>, beta: FloatTensor<Self>, epsilon: f64) -> FloatTensor<Self> {
+        match BatchNormDirectBackward.prepare::<C>([x.node(), gamma.node(), beta.node()]).compute_bound().stateful() {
+            OpsKind::Tracked(mut prep) => {
+                let xs = prep.checkpoint(&x);
+                let gs = prep.checkpoint(&gamma);
+                let out = Flex::batch_norm_train_direct(x.into_primitive(), gamma.into_primitive(), beta.into_primitive(), epsilon);
+                prep.finish((xs, gs, epsilon), out)
+            }
+            OpsKind::UnTracked(prep) => {
+                prep.finish(Flex::batch_norm_train_direct(x.into_primitive(), gamma.into_primitive(), beta.into_primitive(), epsilon))
+            }
+        }
+    }
+
+    fn channel_stats(x: FloatTensor<Self>) -> FloatTensor<Self> {
+        // Statistics are constants to autodiff.
+        FloatTensor::<Self>::new(stats_tensor(x.primitive()))
+    }
+}
+
+fn is_flex(device: &DispatchDevice) -> bool {
+    matches!(device.clone().inner(), DispatchDevice::Flex(_))
+}
+
+/// `bn.forward(x)`, with the training path (autodiff device, layer not frozen, `[N, C, H, W]` f32 on
+/// the CPU backend) on the direct kernels; the running statistics are updated exactly as burn's layer
+/// does (`running ← (1 − momentum)·running + momentum·batch`, biased batch variance).
+pub fn batch_norm(bn: &BatchNorm, x: Tensor<4>) -> Tensor<4> {
+    let device = x.device();
+    if !(device.is_autodiff() && bn.training.is_enabled() && is_flex(device.as_dispatch())) {
+        return bn.forward(x);
+    }
+    use burn::backend::Dispatch;
+    let st = Tensor::<2>::from_dispatch(<Dispatch as BatchNormBackend>::channel_stats(x.clone().detach().into_dispatch()));
+    let c = bn.gamma.dims()[0];
+    if st.dims() != [2, c] {
+        return bn.forward(x);
+    }
+    let out = <Dispatch as BatchNormBackend>::batch_norm_train_direct(
+        x.into_dispatch(),
+        bn.gamma.val().into_dispatch(),
+        bn.beta.val().into_dispatch(),
+        bn.epsilon,
+    );
+    let mean = st.clone().narrow(0, 0, 1).reshape([c]);
+    let var = st.narrow(0, 1, 1).reshape([c]);
+    let running_mean = bn.running_mean.value_sync().to_device(&device);
+    let running_var = bn.running_var.value_sync().to_device(&device);
+    bn.running_mean.update(running_mean.mul_scalar(1.0 - bn.momentum).add(mean.mul_scalar(bn.momentum)).detach());
+    bn.running_var.update(running_var.mul_scalar(1.0 - bn.momentum).add(var.mul_scalar(bn.momentum)).detach());
+    Tensor::from_dispatch(out)
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use burn::nn::BatchNormConfig;
+    use burn::tensor::{Device, Distribution};
+
+    fn max_abs<const D: usize>(t: Tensor<D>) -> f32 {
+        t.abs().max().into_scalar()
+    }
+
+    #[test]
+    fn equals_burns_batch_norm_forward_backward_and_running_stats() {
+        let dev = Device::flex().autodiff();
+        for &(n, c, h, w) in &[(4, 3, 5, 6), (1, 2, 1, 1), (3, 8, 4, 4)] {
+            let ours = BatchNormConfig::new(c).init(&dev);
+            let theirs = BatchNormConfig::new(c).init(&dev);
+            let x = Tensor::<4>::random([n, c, h, w], Distribution::Uniform(-2.0, 3.0), &dev).require_grad();
+            let a = batch_norm(&ours, x.clone());
+            let b = theirs.forward(x.clone());
+            assert!(max_abs(a.clone() - b.clone()) < 1e-4, "forward {n}×{c}×{h}×{w}");
+            let up = Tensor::<4>::random([n, c, h, w], Distribution::Uniform(-1.0, 1.0), &dev);
+            let ga = (a * up.clone()).sum().backward();
+            let gb = (b * up).sum().backward();
+            let dx = max_abs(x.grad(&ga).unwrap() - x.grad(&gb).unwrap());
+            let dg = max_abs(ours.gamma.grad(&ga).unwrap() - theirs.gamma.grad(&gb).unwrap());
+            let db = max_abs(ours.beta.grad(&ga).unwrap() - theirs.beta.grad(&gb).unwrap());
+            assert!(dx < 1e-3 && dg < 1e-3 && db < 1e-3, "gradients x {dx}, γ {dg}, β {db} for {n}×{c}×{h}×{w}");
+            let rm = max_abs(ours.running_mean.value() - theirs.running_mean.value());
+            let rv = max_abs(ours.running_var.value() - theirs.running_var.value());
+            assert!(rm < 1e-5 && rv < 1e-4, "running stats differ: {rm} {rv}");
+        }
+    }
+
+    #[test]
+    fn inference_and_plain_devices_use_burns_layer() {
+        let dev = Device::flex();
+        let bn = BatchNormConfig::new(3).init(&dev);
+        let x = Tensor::<4>::random([2, 3, 4, 4], Distribution::Uniform(-1.0, 1.0), &dev);
+        assert_eq!(max_abs(batch_norm(&bn, x.clone()) - bn.forward(x)), 0.0);
+    }
+}
