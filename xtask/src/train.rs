@@ -39,7 +39,7 @@ pub struct Args {
     /// Raster side in px (the field of view stays the paper's: 0.1 m/px at 300 px).
     #[arg(long, default_value_t = 300)]
     size: usize,
-    /// Decoder: fc or lstm.
+    /// Decoder: fc, lstm (per-step displacements summed) or lstm-absolute (positions per step).
     #[arg(long, default_value = "fc")]
     decoder: String,
     /// Loss: mse (Eq. 2) or nll (Eq. 5).
@@ -63,6 +63,12 @@ pub struct Args {
     /// Initial learning rate.
     #[arg(long, default_value_t = 1e-4)]
     lr: f64,
+    /// Learning-rate decay ×0.9 every this many steps (paper: 20,000).
+    #[arg(long, default_value_t = 20_000)]
+    lr_decay_every: u64,
+    /// Clip gradients to this global L2 norm (default: no clipping, as the paper).
+    #[arg(long)]
+    grad_clip: Option<f64>,
     /// Checkpoint interval, steps.
     #[arg(long, default_value_t = 500)]
     checkpoint_every: u64,
@@ -102,8 +108,9 @@ fn model_config(a: &Args) -> anyhow::Result<ModelConfig> {
     };
     let decoder = match a.decoder.as_str() {
         "fc" => Decoder::Fc,
-        "lstm" => Decoder::Lstm { hidden: 128 },
-        d => bail!("--decoder {d}: expected fc or lstm"),
+        "lstm" => Decoder::Lstm { hidden: 128, increments: true },
+        "lstm-absolute" => Decoder::Lstm { hidden: 128, increments: false },
+        d => bail!("--decoder {d}: expected fc, lstm or lstm-absolute"),
     };
     let loss = match a.loss.as_str() {
         "mse" => LossKind::Mse,
@@ -152,6 +159,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         iterations: a.iterations,
         batch_size: a.batch,
         learning_rate: a.lr,
+        lr_decay_every: a.lr_decay_every,
+        grad_clip_norm: a.grad_clip,
         checkpoint_every: a.checkpoint_every,
         val_every: a.val_every,
         val_max_samples: a.val_max,

@@ -46,9 +46,17 @@ pub enum Decoder {
     /// (paper: 128) with zero initial cell (and hidden) state; one output FC per step giving 2-D or
     /// 3-D. Later inputs: the LSTM's previous output h_{t−1} (same size as the initial input, so the
     /// cell needs no extra projection; see `docs/crates/zoo.md`).
+    ///
+    /// With `increments`, each step's output FC gives the step's displacement (x, y) and the positions
+    /// are their running sums (σ̂ stays per step): the same network, but holding a speed is a constant
+    /// output instead of a ramp the bounded LSTM state must trace, which short CPU schedules learn far
+    /// faster. `false` (absolute positions per step) is what configs written without the field mean.
     Lstm {
         /// LSTM size (paper: 128).
         hidden: usize,
+        /// Per-step outputs are displacements, summed into positions.
+        #[serde(default)]
+        increments: bool,
     },
 }
 
@@ -188,7 +196,7 @@ impl ModelConfig {
         if !(self.sigma_min.is_finite() && self.sigma_min > 0.0) {
             return bad("sigma_min", format!("{} is not a positive distance", self.sigma_min));
         }
-        if let Decoder::Lstm { hidden } = self.decoder
+        if let Decoder::Lstm { hidden, .. } = self.decoder
             && hidden == 0
         {
             return bad("decoder.hidden", "must be at least 1".into());
@@ -241,9 +249,13 @@ mod tests {
         let c = ModelConfig::default();
         assert_eq!((c.head_size, c.horizon, c.output_len()), (4096, 30, 60));
         c.validate().unwrap();
-        let j = serde_json::to_string(&ModelConfig { decoder: Decoder::Lstm { hidden: 128 }, loss: LossKind::Nll, ..c }).unwrap();
+        let j = serde_json::to_string(&ModelConfig { decoder: Decoder::Lstm { hidden: 128, increments: true }, loss: LossKind::Nll, ..c })
+            .unwrap();
         let back: ModelConfig = serde_json::from_str(&j).unwrap();
-        assert_eq!(back.decoder, Decoder::Lstm { hidden: 128 });
+        assert_eq!(back.decoder, Decoder::Lstm { hidden: 128, increments: true });
+        // Configs written before `increments` existed decode as absolute positions.
+        let old: Decoder = serde_json::from_str(r#"{"lstm":{"hidden":64}}"#).unwrap();
+        assert_eq!(old, Decoder::Lstm { hidden: 64, increments: false });
         assert_eq!(back.output_len(), 90);
         assert_eq!(back.display_name(), "MobileNet-v2 LSTM (Eq. 5)");
     }

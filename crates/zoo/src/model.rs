@@ -39,11 +39,15 @@ pub struct LstmDecoder {
     pub(crate) gates_x: Linear,
     pub(crate) gates_h: Linear,
     pub(crate) output: Linear,
+    /// Outputs are per-step displacements (see [`Decoder::Lstm`]).
+    #[module(skip)]
+    pub(crate) increments: bool,
 }
 
 impl LstmDecoder {
-    fn new(head: usize, hidden: usize, per_step: usize, device: &Device) -> Self {
+    fn new(head: usize, hidden: usize, per_step: usize, increments: bool, device: &Device) -> Self {
         Self {
+            increments,
             input: LinearConfig::new(head, hidden).init(device),
             gates_x: LinearConfig::new(hidden, 4 * hidden).init(device),
             gates_h: LinearConfig::new(hidden, 4 * hidden).with_bias(false).init(device),
@@ -67,7 +71,13 @@ impl LstmDecoder {
             hs.push(h.clone().reshape([n, 1, hidden]));
             x = h.clone();
         }
-        self.output.forward(Tensor::cat(hs, 1))
+        let out = self.output.forward(Tensor::cat(hs, 1));
+        if !self.increments {
+            return out;
+        }
+        let [_, _, per] = out.dims();
+        let xy = out.clone().narrow(2, 0, 2).cumsum(1);
+        if per > 2 { Tensor::cat(vec![xy, out.narrow(2, 2, per - 2)], 2) } else { xy }
     }
 }
 
@@ -119,7 +129,7 @@ impl TrajectoryNet {
         let per = cfg.loss.per_step();
         let decoder = match cfg.decoder {
             Decoder::Fc => DecoderNet::Fc(LinearConfig::new(cfg.head_size, cfg.horizon * per).init(device)),
-            Decoder::Lstm { hidden } => DecoderNet::Lstm(LstmDecoder::new(cfg.head_size, hidden, per, device)),
+            Decoder::Lstm { hidden, increments } => DecoderNet::Lstm(LstmDecoder::new(cfg.head_size, hidden, per, increments, device)),
         };
         Self { features, fc, decoder, cfg: cfg.clone() }
     }

@@ -8,6 +8,7 @@ use std::time::Instant;
 
 use burn::module::{Module, Param};
 use burn::nn::Linear;
+use burn::optim::grad_clipping::GradientClippingConfig;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
@@ -36,6 +37,10 @@ pub struct TrainConfig {
     pub lr_decay_every: u64,
     /// Adam's ε (the paper's framework, TensorFlow/Keras, defaults to 10⁻⁷).
     pub adam_epsilon: f64,
+    /// Clip each step's gradients to this global L2 norm before Adam (`None`, the default and the
+    /// paper's setting: no clipping). Short CPU schedules at a high learning rate use it to survive the
+    /// few samples whose Eq. 2 error is tens of metres.
+    pub grad_clip_norm: Option<f64>,
     /// Seed of the weight initialisation, the data order (per epoch) and dropout masks (per iteration).
     pub seed: u64,
     /// Write a checkpoint every this many iterations (and always at the end).
@@ -70,6 +75,7 @@ impl Default for TrainConfig {
             lr_decay: 0.9,
             lr_decay_every: 20_000,
             adam_epsilon: 1e-7,
+            grad_clip_norm: None,
             seed: 0,
             checkpoint_every: 1_000,
             val_every: 1_000,
@@ -111,11 +117,16 @@ impl TrainConfig {
         if !(self.adam_epsilon.is_finite() && self.adam_epsilon > 0.0) {
             return bad("adam_epsilon", format!("{} is not positive", self.adam_epsilon));
         }
+        if let Some(c) = self.grad_clip_norm
+            && !(c.is_finite() && c > 0.0)
+        {
+            return bad("grad_clip_norm", format!("{c} is not positive"));
+        }
         Ok(())
     }
 
     /// The fields that define the optimisation trajectory (a resumed run must match them).
-    fn schedule_key(&self) -> (u64, usize, u64, u64, u64, u64, u64) {
+    fn schedule_key(&self) -> (u64, usize, u64, u64, u64, u64, u64, Option<u64>) {
         (
             self.iterations,
             self.batch_size,
@@ -124,6 +135,7 @@ impl TrainConfig {
             self.lr_decay_every,
             self.adam_epsilon.to_bits(),
             self.seed,
+            self.grad_clip_norm.map(f64::to_bits),
         )
     }
 }
@@ -235,7 +247,9 @@ pub fn train_source(
     let device = cfg.device.device()?;
     let ad = device.clone().autodiff();
 
-    let adam = AdamConfig::new().with_epsilon(cfg.adam_epsilon as f32);
+    let adam = AdamConfig::new()
+        .with_epsilon(cfg.adam_epsilon as f32)
+        .with_grad_clipping(cfg.grad_clip_norm.map(|c| GradientClippingConfig::Norm(c as f32)));
     let mut optim: ModuleOptimizer = adam.init();
     let mut best_net: Option<TrajectoryNet> = None;
     let latest = if cfg.resume { latest_checkpoint(&ckpt_root)? } else { None };

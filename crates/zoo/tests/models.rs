@@ -18,7 +18,7 @@ fn size_for(b: Backbone) -> usize {
 fn every_backbone_decoder_and_loss_gives_the_right_shapes() {
     let d = Device::flex();
     for b in [Backbone::Alexnet, Backbone::Vgg19, Backbone::Resnet50, Backbone::MobilenetV2] {
-        for dec in [Decoder::Fc, Decoder::Lstm { hidden: 8 }] {
+        for dec in [Decoder::Fc, Decoder::Lstm { hidden: 8, increments: true }] {
             for loss in [LossKind::Mse, LossKind::Nll] {
                 let n = size_for(b);
                 let cfg = tiny(b, dec, loss, n);
@@ -58,9 +58,10 @@ fn state_input_can_be_turned_off_and_raster_size_is_free() {
 fn save_then_load_gives_identical_outputs() {
     let d = Device::flex();
     let tmp = tempfile::tempdir().unwrap();
-    for (b, dec, loss) in
-        [(Backbone::MobilenetV2, Decoder::Lstm { hidden: 8 }, LossKind::Nll), (Backbone::Resnet50, Decoder::Fc, LossKind::Mse)]
-    {
+    for (b, dec, loss) in [
+        (Backbone::MobilenetV2, Decoder::Lstm { hidden: 8, increments: true }, LossKind::Nll),
+        (Backbone::Resnet50, Decoder::Fc, LossKind::Mse),
+    ] {
         let cfg = tiny(b, dec, loss, 32);
         let net = TrajectoryNet::new(&cfg, &d);
         let img = Tensor::<4>::random([3, 3, 32, 32], Distribution::Uniform(0.0, 1.0), &d);

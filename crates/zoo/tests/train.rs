@@ -47,7 +47,7 @@ fn a_model_overfits_a_handful_of_samples() {
 #[test]
 fn resume_after_an_interruption_continues_the_same_run() {
     let _guard = serial();
-    let cfg = tiny(Backbone::MobilenetV2, Decoder::Lstm { hidden: 8 }, LossKind::Mse, 32);
+    let cfg = tiny(Backbone::MobilenetV2, Decoder::Lstm { hidden: 8, increments: true }, LossKind::Mse, 32);
     let cfg = actorcast_zoo::ModelConfig { dropout: 0.3, ..cfg };
     let data = Synthetic::new(6, 32, 4, 2);
     // 3 batches per epoch, so the run crosses epochs; the learning rate halves every 2 steps.

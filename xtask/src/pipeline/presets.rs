@@ -125,7 +125,7 @@ fn two_stage(prefix: &str, point: ModelConfig, t1: TrainConfig, t2: TrainConfig)
 impl Preset {
     /// The preset's configuration for a seed.
     pub fn new(name: PresetName, seed: u64) -> Self {
-        let lstm = Decoder::Lstm { hidden: 128 };
+        let lstm = Decoder::Lstm { hidden: 128, increments: true };
         match name {
             PresetName::Smoke => {
                 let raster = RasterConfig::with_size_same_view(32);
