@@ -63,10 +63,14 @@ fn slice(t: &FlexTensor) -> &[f32] {
     t.as_slice::<f32>().unwrap_or(&[])
 }
 
+/// Elements per rayon task, at least: small late-layer planes would otherwise be thousands of tiny tasks.
+const GRAIN: usize = 16_384;
+
 /// Per-channel (mean, biased variance), accumulated in f64.
 fn stats(x: &[f32], d: Dims) -> Vec<(f64, f64)> {
     (0..d.c)
         .into_par_iter()
+        .with_min_len((GRAIN / (d.n * d.m).max(1)).max(1))
         .map(|c| {
             let (mut s, mut s2) = (0.0f64, 0.0f64);
             for n in 0..d.n {
@@ -90,15 +94,17 @@ fn mean_invstd(x: &[f32], d: Dims, eps: f64) -> Vec<(f32, f32)> {
 fn forward(x: &[f32], gamma: &[f32], beta: &[f32], d: Dims, eps: f64) -> Vec<f32> {
     let mi = mean_invstd(x, d, eps);
     let mut out = vec![0.0f32; x.len()];
-    out.par_chunks_mut(d.m.max(1)).zip(x.par_chunks(d.m.max(1))).enumerate().for_each(|(nc, (o, xp))| {
-        let c = nc % d.c;
-        let (mean, inv) = mi[c];
-        let scale = inv * gamma[c];
-        let shift = beta[c] - mean * scale;
-        for (o, &v) in o.iter_mut().zip(xp) {
-            *o = v * scale + shift;
-        }
-    });
+    out.par_chunks_mut(d.m.max(1)).zip(x.par_chunks(d.m.max(1))).with_min_len((GRAIN / d.m.max(1)).max(1)).enumerate().for_each(
+        |(nc, (o, xp))| {
+            let c = nc % d.c;
+            let (mean, inv) = mi[c];
+            let scale = inv * gamma[c];
+            let shift = beta[c] - mean * scale;
+            for (o, &v) in o.iter_mut().zip(xp) {
+                *o = v * scale + shift;
+            }
+        },
+    );
     out
 }
 
@@ -108,6 +114,7 @@ fn backward(x: &[f32], gamma: &[f32], g: &[f32], d: Dims, eps: f64) -> (Vec<f32>
     // dβ = Σ g, dγ = Σ g·x̂ per channel.
     let sums: Vec<(f32, f32)> = (0..d.c)
         .into_par_iter()
+        .with_min_len((GRAIN / (d.n * d.m).max(1)).max(1))
         .map(|c| {
             let (mean, inv) = mi[c];
             let (mut sg, mut sgx) = (0.0f64, 0.0f64);
@@ -123,7 +130,7 @@ fn backward(x: &[f32], gamma: &[f32], g: &[f32], d: Dims, eps: f64) -> (Vec<f32>
         .collect();
     let cnt = (d.n * d.m).max(1) as f32;
     let mut dx = vec![0.0f32; x.len()];
-    dx.par_chunks_mut(d.m.max(1)).enumerate().for_each(|(nc, dxp)| {
+    dx.par_chunks_mut(d.m.max(1)).with_min_len((GRAIN / d.m.max(1)).max(1)).enumerate().for_each(|(nc, dxp)| {
         let c = nc % d.c;
         let (mean, inv) = mi[c];
         let (sg, sgx) = sums[c];

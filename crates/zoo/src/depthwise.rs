@@ -154,7 +154,7 @@ impl Geometry {
     fn input_grad(&self, g: &[f32], w: &[f32]) -> Vec<f32> {
         let (plane_in, plane_out, taps) = (self.h * self.w, self.oh * self.ow, self.kh * self.kw);
         let mut dx = vec![0.0f32; self.n * self.c * plane_in];
-        dx.par_chunks_mut(plane_in).enumerate().for_each(|(nc, dxp)| {
+        dx.par_chunks_mut(plane_in).with_min_len((16_384 / plane_in.max(1)).max(1)).enumerate().for_each(|(nc, dxp)| {
             let c = nc % self.c;
             let gp = &g[nc * plane_out..(nc + 1) * plane_out];
             let wc = &w[c * taps..(c + 1) * taps];
@@ -183,7 +183,7 @@ impl Geometry {
     fn weight_grad(&self, x: &[f32], g: &[f32]) -> Vec<f32> {
         let (plane_in, plane_out, taps) = (self.h * self.w, self.oh * self.ow, self.kh * self.kw);
         let mut dw = vec![0.0f32; self.c * taps];
-        dw.par_chunks_mut(taps).enumerate().for_each(|(c, dwc)| {
+        dw.par_chunks_mut(taps).with_min_len((16_384 / (self.n * plane_in).max(1)).max(1)).enumerate().for_each(|(c, dwc)| {
             for n in 0..self.n {
                 let nc = n * self.c + c;
                 let xp = &x[nc * plane_in..(nc + 1) * plane_in];
