@@ -68,13 +68,13 @@ pub fn filter_detections(
                 sum_len += det.length;
                 sum_wid += det.width;
                 count += 1;
-                out.push(Some(f.tracked_state(t, sum_len / count as f64, sum_wid / count as f64)));
+                out.push(Some(checked(f.tracked_state(t, sum_len / count as f64, sum_wid / count as f64), k)?));
             }
             None => match ukf.as_mut() {
                 Some(f) if misses < cfg.max_coast => {
                     misses += 1;
                     f.predict(dt).map_err(at)?;
-                    out.push(Some(f.tracked_state(t, sum_len / count as f64, sum_wid / count as f64)));
+                    out.push(Some(checked(f.tracked_state(t, sum_len / count as f64, sum_wid / count as f64), k)?));
                 }
                 _ => {
                     ukf = None;
@@ -84,6 +84,15 @@ pub fn filter_detections(
         }
     }
     Ok(out)
+}
+
+/// The state, or [`TrackingError::Diverged`] when the filter produced a non-finite one (detections so
+/// far apart, e.g. 10³⁰⁰ m in one step, that velocity or acceleration overflow).
+fn checked(s: TrackedState, k: usize) -> Result<TrackedState, TrackingError> {
+    match s.validate(|| format!("filtered state at detection {k}")) {
+        Ok(()) => Ok(s),
+        Err(_) => Err(TrackingError::Diverged { record: format!("filtered state at detection {k}"), field: "state" }),
+    }
 }
 
 /// [`propagate`] with validation: the state must pass [`TrackedState::validate`], `dt` must be a
