@@ -14,12 +14,14 @@ use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
 use burn::backend::autodiff::grads::Gradients;
 use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
-use burn::backend::flex::{FlexTensor, Layout};
+use burn::backend::flex::FlexTensor;
 use burn::backend::tensor::FloatTensor;
-use burn::backend::{Autodiff, Backend, DispatchDevice, Flex, backend_extension};
+use burn::backend::{Autodiff, Backend, Flex, backend_extension};
 use burn::nn::BatchNorm;
-use burn::tensor::{Bytes, DType, Shape, Tensor};
+use burn::tensor::{DType, Shape, Tensor};
 use rayon::prelude::*;
+
+use crate::flex_ext::{GRAIN, f32_slice, f32_tensor, is_flex};
 
 /// Batch-norm kernels as backend operations.
 #[backend_extension(Flex, Autodiff)]
@@ -51,20 +53,9 @@ impl Dims {
     }
 }
 
-fn f32_tensor(data: Vec<f32>, shape: Shape) -> FlexTensor {
-    FlexTensor::new(Bytes::from_elems(data), Layout::contiguous(shape), DType::F32)
-}
-
 fn values(t: &FlexTensor) -> FlexTensor {
     t.to_contiguous()
 }
-
-fn slice(t: &FlexTensor) -> &[f32] {
-    t.as_slice::<f32>().unwrap_or(&[])
-}
-
-/// Elements per rayon task, at least: small late-layer planes would otherwise be thousands of tiny tasks.
-const GRAIN: usize = 16_384;
 
 /// Per-channel (mean, biased variance), accumulated in f64.
 fn stats(x: &[f32], d: Dims) -> Vec<(f64, f64)> {
@@ -151,7 +142,7 @@ fn backward(x: &[f32], gamma: &[f32], g: &[f32], d: Dims, eps: f64) -> (Vec<f32>
 fn stats_tensor(x: &FlexTensor) -> FlexTensor {
     let x = values(x);
     let Some(d) = Dims::of(&x) else { return FlexTensor::zeros(Shape::new([2, 0]), DType::F32) };
-    let st = stats(slice(&x), d);
+    let st = stats(f32_slice(&x), d);
     let mut v: Vec<f32> = st.iter().map(|s| s.0 as f32).collect();
     v.extend(st.iter().map(|s| s.1 as f32));
     f32_tensor(v, Shape::new([2, d.c]))
@@ -162,7 +153,7 @@ impl BatchNormBackend for Flex {
         let (x, gamma, beta) = (values(&x), values(&gamma), values(&beta));
         let shape = x.layout().shape().clone();
         match Dims::of(&x) {
-            Some(d) => f32_tensor(forward(slice(&x), slice(&gamma), slice(&beta), d, epsilon), shape),
+            Some(d) => f32_tensor(forward(f32_slice(&x), f32_slice(&gamma), f32_slice(&beta), d, epsilon), shape),
             // Not f32: burn's generic kernels.
             None => {
                 use burn::backend::ops::ModuleOps;
@@ -190,7 +181,7 @@ impl Backward<Flex, 3> for BatchNormDirectBackward {
         let gamma = values(&checkpointer.retrieve_node_output::<FlexTensor>(gamma_state));
         let grad = values(&grad);
         let Some(d) = Dims::of(&x) else { return };
-        let (dx, dgamma, dbeta) = backward(slice(&x), slice(&gamma), slice(&grad), d, eps);
+        let (dx, dgamma, dbeta) = backward(f32_slice(&x), f32_slice(&gamma), f32_slice(&grad), d, eps);
         if let Some(node) = node_x {
             grads.register::<Flex>(node.id, f32_tensor(dx, x.layout().shape().clone()));
         }
@@ -222,10 +213,6 @@ impl<C: CheckpointStrategy> BatchNormBackend for Autodiff<Flex, C> {
         // Statistics are constants to autodiff.
         FloatTensor::<Self>::new(stats_tensor(x.primitive()))
     }
-}
-
-fn is_flex(device: &DispatchDevice) -> bool {
-    matches!(device.clone().inner(), DispatchDevice::Flex(_))
 }
 
 /// `bn.forward(x)`, with the training path (autodiff device, layer not frozen, `[N, C, H, W]` f32 on

@@ -16,14 +16,16 @@ use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
 use burn::backend::autodiff::grads::Gradients;
 use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
-use burn::backend::flex::{FlexTensor, Layout};
+use burn::backend::flex::FlexTensor;
 use burn::backend::ops::{ConvOptions, ModuleOps};
 use burn::backend::tensor::FloatTensor;
-use burn::backend::{Autodiff, Backend, DispatchDevice, Flex, backend_extension};
+use burn::backend::{Autodiff, Backend, Flex, backend_extension};
 use burn::nn::PaddingConfig2d;
 use burn::nn::conv::Conv2d;
-use burn::tensor::{Bytes, DType, Shape, Tensor};
+use burn::tensor::{DType, Tensor};
 use rayon::prelude::*;
+
+use crate::flex_ext::{GRAIN, f32_slice, f32_tensor, is_flex};
 
 /// The depthwise convolution as a backend operation.
 #[backend_extension(Flex, Autodiff)]
@@ -60,7 +62,7 @@ impl Backward<Flex, 2> for DepthwiseBackward {
         match geo {
             Some(g) => {
                 let (x, w, grad) = (x.to_contiguous(), w.to_contiguous(), grad.to_contiguous());
-                let (xs, ws, gs) = (slice(&x), slice(&w), slice(&grad));
+                let (xs, ws, gs) = (f32_slice(&x), f32_slice(&w), f32_slice(&grad));
                 if let Some(node) = node_x {
                     grads.register::<Flex>(node.id, f32_tensor(g.input_grad(gs, ws), [g.n, g.c, g.h, g.w]));
                 }
@@ -95,14 +97,6 @@ impl<C: CheckpointStrategy> DepthwiseBackend for Autodiff<Flex, C> {
             OpsKind::UnTracked(prep) => prep.finish(Flex::depthwise_conv2d(x.into_primitive(), weight.into_primitive(), stride, padding)),
         }
     }
-}
-
-fn slice(t: &FlexTensor) -> &[f32] {
-    t.as_slice::<f32>().unwrap_or(&[])
-}
-
-fn f32_tensor(data: Vec<f32>, dims: [usize; 4]) -> FlexTensor {
-    FlexTensor::new(Bytes::from_elems(data), Layout::contiguous(Shape::new(dims)), DType::F32)
 }
 
 /// Sizes of one depthwise layer.
@@ -154,7 +148,7 @@ impl Geometry {
     fn input_grad(&self, g: &[f32], w: &[f32]) -> Vec<f32> {
         let (plane_in, plane_out, taps) = (self.h * self.w, self.oh * self.ow, self.kh * self.kw);
         let mut dx = vec![0.0f32; self.n * self.c * plane_in];
-        dx.par_chunks_mut(plane_in).with_min_len((16_384 / plane_in.max(1)).max(1)).enumerate().for_each(|(nc, dxp)| {
+        dx.par_chunks_mut(plane_in).with_min_len((GRAIN / plane_in.max(1)).max(1)).enumerate().for_each(|(nc, dxp)| {
             let c = nc % self.c;
             let gp = &g[nc * plane_out..(nc + 1) * plane_out];
             let wc = &w[c * taps..(c + 1) * taps];
@@ -183,7 +177,7 @@ impl Geometry {
     fn weight_grad(&self, x: &[f32], g: &[f32]) -> Vec<f32> {
         let (plane_in, plane_out, taps) = (self.h * self.w, self.oh * self.ow, self.kh * self.kw);
         let mut dw = vec![0.0f32; self.c * taps];
-        dw.par_chunks_mut(taps).with_min_len((16_384 / (self.n * plane_in).max(1)).max(1)).enumerate().for_each(|(c, dwc)| {
+        dw.par_chunks_mut(taps).with_min_len((GRAIN / (self.n * plane_in).max(1)).max(1)).enumerate().for_each(|(c, dwc)| {
             for n in 0..self.n {
                 let nc = n * self.c + c;
                 let xp = &x[nc * plane_in..(nc + 1) * plane_in];
@@ -249,11 +243,6 @@ fn dot_strided(a: &[f32], b: &[f32], s: usize) -> f32 {
         }
         acc.iter().sum()
     }
-}
-
-/// Whether tensors on `device` run on burn's CPU backend (with or without autodiff).
-fn is_flex(device: &DispatchDevice) -> bool {
-    matches!(device.clone().inner(), DispatchDevice::Flex(_))
 }
 
 /// Applies a depthwise `conv` (groups = in = out channels, square stride, symmetric explicit padding,

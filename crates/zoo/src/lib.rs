@@ -27,6 +27,7 @@ mod data;
 mod depthwise;
 mod device;
 mod error;
+mod flex_ext;
 pub mod loss;
 mod model;
 mod train;
