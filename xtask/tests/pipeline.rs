@@ -83,8 +83,8 @@ fn killed_training_resumes_without_redoing_finished_steps() {
     let ckpts = out.join("models/mnv2-lstm-eq2/checkpoints");
     let t = Instant::now();
     loop {
-        let n = std::fs::read_dir(&ckpts).map(|d| d.filter_map(Result::ok).filter(|e| e.path().is_dir()).count()).unwrap_or(0);
-        if n > 0 {
+        // `latest.json` is the checkpoint's commit point (a `.ckpt-….tmp` folder may be half written).
+        if ckpts.join("latest.json").is_file() {
             break;
         }
         if let Some(status) = child.try_wait().unwrap() {
