@@ -154,13 +154,13 @@ impl Preset {
                     train_stride: 1,
                     eval_stride: 2,
                     // A short schedule needs a steeper decay than the paper's ×0.9 per 20,000 steps: ×0.5
-                    // every 450 (Eq. 2) and every 250 (Eq. 5, from a lower 2·10⁻⁴: the fine-tune starts from
+                    // every 450 (Eq. 2) and every 250 (Eq. 5, from a lower 10⁻⁴: the fine-tune starts from
                     // a trained model and σ̂ = 1 m everywhere) steps.
                     models: two_stage(
                         "mnv2-lstm",
                         point,
                         TrainConfig { lr_decay: 0.5, ..schedule(1_800, 32, 1e-3, 450, seed) },
-                        TrainConfig { lr_decay: 0.5, ..schedule(500, 32, 2e-4, 250, seed) },
+                        TrainConfig { lr_decay: 0.5, ..schedule(500, 32, 1e-4, 250, seed) },
                     ),
                     mc_passes: 100,
                     occlusion_stride: 4,
