@@ -3,7 +3,8 @@
 //! burn 0.22 computes a training batch norm's statistics and gradients from generic tensor ops that
 //! move the channel axis to the front (`swap_dims` + `reshape`, each a full transposing copy) — about
 //! 18 % of a MobileNet-v2 training step on `Device::flex()`. Here the forward pass is one statistics
-//! pass and one normalising pass per channel plane, and the backward pass two, all on the `[N, C, H·W]`
+//! pass (shared with the running-statistics update and kept for the backward pass) and one normalising
+//! pass per channel plane, and the backward pass two, all on the `[N, C, H·W]`
 //! layout as it is, parallel over channels or planes.
 //!
 //! Same function as burn's `BatchNorm` in training: biased batch variance, `ε` inside the root, running
@@ -26,9 +27,16 @@ use crate::flex_ext::{GRAIN, f32_slice, f32_tensor, is_flex};
 /// Batch-norm kernels as backend operations.
 #[backend_extension(Flex, Autodiff)]
 pub trait BatchNormBackend: Backend {
-    /// `x` `[N, C, …]` normalised per channel with the batch's mean and biased variance, then scaled by
+    /// `x` `[N, C, …]` normalised per channel with the batch's mean and biased variance (`stats`, from
+    /// [`channel_stats`](Self::channel_stats) of this `x`; a constant to autodiff), then scaled by
     /// `gamma` `[C]` and shifted by `beta` `[C]`.
-    fn batch_norm_train_direct(x: FloatTensor<Self>, gamma: FloatTensor<Self>, beta: FloatTensor<Self>, epsilon: f64) -> FloatTensor<Self>;
+    fn batch_norm_train_direct(
+        x: FloatTensor<Self>,
+        gamma: FloatTensor<Self>,
+        beta: FloatTensor<Self>,
+        stats: FloatTensor<Self>,
+        epsilon: f64,
+    ) -> FloatTensor<Self>;
     /// Per-channel batch mean and biased variance of `x` `[N, C, …]`, as `[2, C]` (not differentiated).
     fn channel_stats(x: FloatTensor<Self>) -> FloatTensor<Self>;
 }
@@ -77,13 +85,12 @@ fn stats(x: &[f32], d: Dims) -> Vec<(f64, f64)> {
         .collect()
 }
 
-/// (mean, 1/√(var + ε)) per channel, f32.
-fn mean_invstd(x: &[f32], d: Dims, eps: f64) -> Vec<(f32, f32)> {
-    stats(x, d).into_iter().map(|(m, v)| (m as f32, (1.0 / (v + eps).sqrt()) as f32)).collect()
+/// (mean, 1/√(var + ε)) per channel from a `[2, C]` statistics tensor's values.
+fn mean_invstd(stats: &[f32], c: usize, eps: f64) -> Vec<(f32, f32)> {
+    (0..c).map(|i| (stats[i], (1.0 / (stats[c + i] as f64 + eps).sqrt()) as f32)).collect()
 }
 
-fn forward(x: &[f32], gamma: &[f32], beta: &[f32], d: Dims, eps: f64) -> Vec<f32> {
-    let mi = mean_invstd(x, d, eps);
+fn forward(x: &[f32], gamma: &[f32], beta: &[f32], d: Dims, mi: &[(f32, f32)]) -> Vec<f32> {
     let mut out = vec![0.0f32; x.len()];
     out.par_chunks_mut(d.m.max(1)).zip(x.par_chunks(d.m.max(1))).with_min_len((GRAIN / d.m.max(1)).max(1)).enumerate().for_each(
         |(nc, (o, xp))| {
@@ -100,8 +107,7 @@ fn forward(x: &[f32], gamma: &[f32], beta: &[f32], d: Dims, eps: f64) -> Vec<f32
 }
 
 /// (dx, dγ, dβ) for upstream gradient `g`.
-fn backward(x: &[f32], gamma: &[f32], g: &[f32], d: Dims, eps: f64) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
-    let mi = mean_invstd(x, d, eps);
+fn backward(x: &[f32], gamma: &[f32], g: &[f32], d: Dims, mi: &[(f32, f32)]) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
     // dβ = Σ g, dγ = Σ g·x̂ per channel.
     let sums: Vec<(f32, f32)> = (0..d.c)
         .into_par_iter()
@@ -149,11 +155,20 @@ fn stats_tensor(x: &FlexTensor) -> FlexTensor {
 }
 
 impl BatchNormBackend for Flex {
-    fn batch_norm_train_direct(x: FloatTensor<Self>, gamma: FloatTensor<Self>, beta: FloatTensor<Self>, epsilon: f64) -> FloatTensor<Self> {
-        let (x, gamma, beta) = (values(&x), values(&gamma), values(&beta));
+    fn batch_norm_train_direct(
+        x: FloatTensor<Self>,
+        gamma: FloatTensor<Self>,
+        beta: FloatTensor<Self>,
+        stats: FloatTensor<Self>,
+        epsilon: f64,
+    ) -> FloatTensor<Self> {
+        let (x, gamma, beta, stats) = (values(&x), values(&gamma), values(&beta), values(&stats));
         let shape = x.layout().shape().clone();
-        match Dims::of(&x) {
-            Some(d) => f32_tensor(forward(f32_slice(&x), f32_slice(&gamma), f32_slice(&beta), d, epsilon), shape),
+        match Dims::of(&x).filter(|d| f32_slice(&stats).len() == 2 * d.c) {
+            Some(d) => {
+                let mi = mean_invstd(f32_slice(&stats), d.c, epsilon);
+                f32_tensor(forward(f32_slice(&x), f32_slice(&gamma), f32_slice(&beta), d, &mi), shape)
+            }
             // Not f32: burn's generic kernels.
             None => {
                 use burn::backend::ops::ModuleOps;
@@ -171,17 +186,20 @@ impl BatchNormBackend for Flex {
 struct BatchNormDirectBackward;
 
 impl Backward<Flex, 3> for BatchNormDirectBackward {
-    type State = (NodeId, NodeId, f64);
+    /// (x, γ, the forward pass's `[2, C]` statistics, ε).
+    type State = (NodeId, NodeId, FlexTensor, f64);
 
     fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, checkpointer: &mut Checkpointer) {
         let [node_x, node_gamma, node_beta] = ops.parents;
         let grad = grads.consume::<Flex>(&ops.node);
-        let (x_state, gamma_state, eps) = ops.state;
+        let (x_state, gamma_state, stats, eps) = ops.state;
         let x = values(&checkpointer.retrieve_node_output::<FlexTensor>(x_state));
         let gamma = values(&checkpointer.retrieve_node_output::<FlexTensor>(gamma_state));
         let grad = values(&grad);
-        let Some(d) = Dims::of(&x) else { return };
-        let (dx, dgamma, dbeta) = backward(f32_slice(&x), f32_slice(&gamma), f32_slice(&grad), d, eps);
+        let stats = values(&stats);
+        let Some(d) = Dims::of(&x).filter(|d| f32_slice(&stats).len() == 2 * d.c) else { return };
+        let mi = mean_invstd(f32_slice(&stats), d.c, eps);
+        let (dx, dgamma, dbeta) = backward(f32_slice(&x), f32_slice(&gamma), f32_slice(&grad), d, &mi);
         if let Some(node) = node_x {
             grads.register::<Flex>(node.id, f32_tensor(dx, x.layout().shape().clone()));
         }
@@ -195,17 +213,34 @@ impl Backward<Flex, 3> for BatchNormDirectBackward {
 }
 
 impl<C: CheckpointStrategy> BatchNormBackend for Autodiff<Flex, C> {
-    fn batch_norm_train_direct(x: FloatTensor<Self>, gamma: FloatTensor<Self>, beta: FloatTensor<Self>, epsilon: f64) -> FloatTensor<Self> {
+    fn batch_norm_train_direct(
+        x: FloatTensor<Self>,
+        gamma: FloatTensor<Self>,
+        beta: FloatTensor<Self>,
+        stats: FloatTensor<Self>,
+        epsilon: f64,
+    ) -> FloatTensor<Self> {
+        let stats = stats.into_primitive();
         match BatchNormDirectBackward.prepare::<C>([x.node(), gamma.node(), beta.node()]).compute_bound().stateful() {
             OpsKind::Tracked(mut prep) => {
                 let xs = prep.checkpoint(&x);
                 let gs = prep.checkpoint(&gamma);
-                let out = Flex::batch_norm_train_direct(x.into_primitive(), gamma.into_primitive(), beta.into_primitive(), epsilon);
-                prep.finish((xs, gs, epsilon), out)
+                let out = Flex::batch_norm_train_direct(
+                    x.into_primitive(),
+                    gamma.into_primitive(),
+                    beta.into_primitive(),
+                    stats.clone(),
+                    epsilon,
+                );
+                prep.finish((xs, gs, stats, epsilon), out)
             }
-            OpsKind::UnTracked(prep) => {
-                prep.finish(Flex::batch_norm_train_direct(x.into_primitive(), gamma.into_primitive(), beta.into_primitive(), epsilon))
-            }
+            OpsKind::UnTracked(prep) => prep.finish(Flex::batch_norm_train_direct(
+                x.into_primitive(),
+                gamma.into_primitive(),
+                beta.into_primitive(),
+                stats,
+                epsilon,
+            )),
         }
     }
 
@@ -233,6 +268,7 @@ pub fn batch_norm(bn: &BatchNorm, x: Tensor<4>) -> Tensor<4> {
         x.into_dispatch(),
         bn.gamma.val().into_dispatch(),
         bn.beta.val().into_dispatch(),
+        st.clone().into_dispatch(),
         bn.epsilon,
     );
     let mean = st.clone().narrow(0, 0, 1).reshape([c]);
