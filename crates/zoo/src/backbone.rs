@@ -11,7 +11,7 @@ use burn::nn::{BatchNorm, BatchNormConfig, PaddingConfig2d};
 use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor};
 
-use crate::batchnorm::batch_norm;
+use crate::batchnorm::{Activation, batch_norm, batch_norm_act};
 use crate::config::Backbone;
 
 /// Scales a channel count by a width multiplier (at least 1).
@@ -40,29 +40,18 @@ fn conv(cin: usize, cout: usize, k: usize, stride: usize, pad: usize, groups: us
 }
 
 /// A conv's forward pass. Depthwise convs go to [`crate::depthwise::depthwise_conv2d`]; 1 × 1, stride-1,
-/// ungrouped, unpadded convs (MobileNet-v2's expansions and
-/// projections, ResNet's bottleneck ends) run as one broadcast matmul `W[Cout, Cin] · x[N, Cin, H·W]`
-/// on the same weight parameter. Same result as `Conv2d::forward`; on burn's CPU backend the
-/// matmul's backward (strided GEMMs) avoids the transposing copies of the generic conv weight-gradient
-/// path, which took ≈ 15 % of a MobileNet-v2 training step.
+/// ungrouped, unpadded convs (MobileNet-v2's expansions and projections, ResNet's bottleneck ends) to
+/// [`crate::pointwise::pointwise_conv2d`]: per-sample GEMMs on the same weight parameter. Same result
+/// as `Conv2d::forward`; on burn's CPU backend both avoid the generic conv backward's transposing
+/// copies (≈ 15 % of a MobileNet-v2 training step for the 1 × 1 convs alone).
 fn conv_fwd(c: &Conv2d, x: Tensor<4>) -> Tensor<4> {
-    let pointwise = c.kernel_size == [1, 1]
-        && c.stride == [1, 1]
-        && c.groups == 1
-        && c.dilation == [1, 1]
-        && matches!(c.padding, PaddingConfig2d::Valid | PaddingConfig2d::Explicit(0, 0, 0, 0));
-    if !pointwise {
-        return if c.groups > 1 { crate::depthwise::depthwise_conv2d(c, x) } else { c.forward(x) };
+    if crate::pointwise::is_pointwise(c) {
+        crate::pointwise::pointwise_conv2d(c, x)
+    } else if c.groups > 1 {
+        crate::depthwise::depthwise_conv2d(c, x)
+    } else {
+        c.forward(x)
     }
-    let [n, cin, h, w] = x.dims();
-    let [cout, ..] = c.weight.dims();
-    let wt = c.weight.val().reshape([1, cout, cin]);
-    let y = wt.matmul(x.reshape([n, cin, h * w]));
-    let y = match &c.bias {
-        Some(b) => y + b.val().reshape([1, cout, 1]),
-        None => y,
-    };
-    y.reshape([n, cout, h, w])
 }
 
 /// ReLU6, `min(max(x, 0), 6)` (Sandler et al.), written as `relu(x) − relu(x − 6)`: the same function
@@ -90,7 +79,11 @@ impl ConvBn {
     }
 
     fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        batch_norm(&self.bn, conv_fwd(&self.conv, x))
+        self.forward_act(x, Activation::Identity)
+    }
+
+    fn forward_act(&self, x: Tensor<4>, act: Activation) -> Tensor<4> {
+        batch_norm_act(&self.bn, conv_fwd(&self.conv, x), act)
     }
 }
 
@@ -246,8 +239,8 @@ impl Bottleneck {
             Some(d) => d.forward(x.clone()),
             None => x.clone(),
         };
-        let y = relu(batch_norm(&self.bn1, conv_fwd(&self.conv1, x)));
-        let y = relu(batch_norm(&self.bn2, conv_fwd(&self.conv2, y)));
+        let y = batch_norm_act(&self.bn1, conv_fwd(&self.conv1, x), Activation::Relu);
+        let y = batch_norm_act(&self.bn2, conv_fwd(&self.conv2, y), Activation::Relu);
         let y = batch_norm(&self.bn3, conv_fwd(&self.conv3, y));
         relu(y + identity)
     }
@@ -284,7 +277,7 @@ impl ResNet50 {
     }
 
     fn forward(&self, x: Tensor<4>) -> Tensor<2> {
-        let mut x = self.pool.forward(relu(batch_norm(&self.bn1, conv_fwd(&self.conv1, x))));
+        let mut x = self.pool.forward(batch_norm_act(&self.bn1, conv_fwd(&self.conv1, x), Activation::Relu));
         for b in &self.blocks {
             x = b.forward(x);
         }
@@ -320,10 +313,10 @@ impl InvertedResidual {
 
     fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         let y = match &self.expand {
-            Some(e) => relu6(e.forward(x.clone())),
+            Some(e) => e.forward_act(x.clone(), Activation::Relu6),
             None => x.clone(),
         };
-        let y = relu6(batch_norm(&self.dw_bn, conv_fwd(&self.dw, y)));
+        let y = batch_norm_act(&self.dw_bn, conv_fwd(&self.dw, y), Activation::Relu6);
         let y = batch_norm(&self.project_bn, conv_fwd(&self.project, y));
         if self.residual { y + x } else { y }
     }
@@ -373,11 +366,11 @@ impl MobileNetV2 {
     }
 
     fn forward(&self, x: Tensor<4>) -> Tensor<2> {
-        let mut x = relu6(batch_norm(&self.stem_bn, conv_fwd(&self.stem, x)));
+        let mut x = batch_norm_act(&self.stem_bn, conv_fwd(&self.stem, x), Activation::Relu6);
         for b in &self.blocks {
             x = b.forward(x);
         }
-        global_avg_pool(relu6(batch_norm(&self.last_bn, conv_fwd(&self.last, x))))
+        global_avg_pool(batch_norm_act(&self.last_bn, conv_fwd(&self.last, x), Activation::Relu6))
     }
 }
 

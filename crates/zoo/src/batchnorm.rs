@@ -22,20 +22,23 @@ use burn::nn::BatchNorm;
 use burn::tensor::{DType, Shape, Tensor};
 use rayon::prelude::*;
 
-use crate::flex_ext::{GRAIN, f32_slice, f32_tensor, is_flex};
+use crate::flex_ext::{GRAIN, f32_slice, f32_tensor, is_flex, par_zeros};
 
 /// Batch-norm kernels as backend operations.
 #[backend_extension(Flex, Autodiff)]
 pub trait BatchNormBackend: Backend {
     /// `x` `[N, C, …]` normalised per channel with the batch's mean and biased variance (`stats`, from
     /// [`channel_stats`](Self::channel_stats) of this `x`; a constant to autodiff), then scaled by
-    /// `gamma` `[C]` and shifted by `beta` `[C]`.
+    /// `gamma` `[C]`, shifted by `beta` `[C]` and clamped to `[lo, hi]` (the activation: ±∞ for none,
+    /// `[0, ∞)` for ReLU, `[0, 6]` for ReLU6; gradient 1 strictly inside, 0 outside).
     fn batch_norm_train_direct(
         x: FloatTensor<Self>,
         gamma: FloatTensor<Self>,
         beta: FloatTensor<Self>,
         stats: FloatTensor<Self>,
         epsilon: f64,
+        lo: f64,
+        hi: f64,
     ) -> FloatTensor<Self>;
     /// Per-channel batch mean and biased variance of `x` `[N, C, …]`, as `[2, C]` (not differentiated).
     fn channel_stats(x: FloatTensor<Self>) -> FloatTensor<Self>;
@@ -65,80 +68,154 @@ fn values(t: &FlexTensor) -> FlexTensor {
     t.to_contiguous()
 }
 
-/// Per-channel (mean, biased variance), accumulated in f64.
+/// Sixteen-lane partial sums of `f(a[i], b[i])` (two sums at once), so the loops vectorise despite
+/// f32 ordering.
+#[inline(always)]
+fn lanes_sum2(a: &[f32], b: &[f32], f: impl Fn(f32, f32) -> (f32, f32)) -> (f32, f32) {
+    let (mut s, mut t) = ([0.0f32; 16], [0.0f32; 16]);
+    let (ca, ra) = a.as_chunks::<16>();
+    let (cb, rb) = b.as_chunks::<16>();
+    for (xa, xb) in ca.iter().zip(cb) {
+        for l in 0..16 {
+            let (u, v) = f(xa[l], xb[l]);
+            s[l] += u;
+            t[l] += v;
+        }
+    }
+    let (mut u, mut v) = (s.iter().sum::<f32>(), t.iter().sum::<f32>());
+    for (&xa, &xb) in ra.iter().zip(rb) {
+        let (du, dv) = f(xa, xb);
+        u += du;
+        v += dv;
+    }
+    (u, v)
+}
+
+/// Per-channel (mean, biased variance); per-plane sums in f32 lanes, accumulated over planes in f64.
 fn stats(x: &[f32], d: Dims) -> Vec<(f64, f64)> {
     (0..d.c)
         .into_par_iter()
         .with_min_len((GRAIN / (d.n * d.m).max(1)).max(1))
         .map(|c| {
-            let (mut s, mut s2) = (0.0f64, 0.0f64);
-            for n in 0..d.n {
-                let p = &x[(n * d.c + c) * d.m..(n * d.c + c + 1) * d.m];
-                let (a, b) = p.iter().fold((0.0f32, 0.0f32), |(a, b), &v| (a + v, b + v * v));
-                s += a as f64;
-                s2 += b as f64;
-            }
-            let cnt = (d.n * d.m).max(1) as f64;
-            let mean = s / cnt;
-            (mean, (s2 / cnt - mean * mean).max(0.0))
+            pulp::Arch::new().dispatch(
+                #[inline(always)]
+                || {
+                    let (mut s, mut s2) = (0.0f64, 0.0f64);
+                    for n in 0..d.n {
+                        let p = &x[(n * d.c + c) * d.m..(n * d.c + c + 1) * d.m];
+                        let (a, b) = lanes_sum2(p, p, |v, _| (v, v * v));
+                        s += a as f64;
+                        s2 += b as f64;
+                    }
+                    let cnt = (d.n * d.m).max(1) as f64;
+                    let mean = s / cnt;
+                    (mean, (s2 / cnt - mean * mean).max(0.0))
+                },
+            )
         })
         .collect()
 }
 
-/// (mean, 1/√(var + ε)) per channel from a `[2, C]` statistics tensor's values.
-fn mean_invstd(stats: &[f32], c: usize, eps: f64) -> Vec<(f32, f32)> {
-    (0..c).map(|i| (stats[i], (1.0 / (stats[c + i] as f64 + eps).sqrt()) as f32)).collect()
+/// Per channel: (mean, 1/√(var + ε)) from a `[2, C]` statistics tensor's values, and the map
+/// `(x − mean)·scale + β` that normalises, scales by γ and shifts by β (subtracting the mean first
+/// keeps it exact to rounding when the batch variance is 0 and `scale` is huge).
+#[derive(Debug, Clone, Copy)]
+struct Channel {
+    mean: f32,
+    inv: f32,
+    scale: f32,
+    beta: f32,
 }
 
-fn forward(x: &[f32], gamma: &[f32], beta: &[f32], d: Dims, mi: &[(f32, f32)]) -> Vec<f32> {
-    let mut out = vec![0.0f32; x.len()];
+fn channels(stats: &[f32], gamma: &[f32], beta: &[f32], c: usize, eps: f64) -> Vec<Channel> {
+    (0..c)
+        .map(|i| {
+            let (mean, inv) = (stats[i], (1.0 / (stats[c + i] as f64 + eps).sqrt()) as f32);
+            Channel { mean, inv, scale: inv * gamma[i], beta: beta[i] }
+        })
+        .collect()
+}
+
+/// The activation's clamp bounds as f32.
+#[derive(Debug, Clone, Copy)]
+struct Clamp {
+    lo: f32,
+    hi: f32,
+}
+
+impl Clamp {
+    /// 1 where the pre-activation `z` is strictly inside the bounds (the gradient passes), else 0.
+    #[inline(always)]
+    fn pass(self, z: f32) -> f32 {
+        if z > self.lo && z < self.hi { 1.0 } else { 0.0 }
+    }
+}
+
+fn forward(x: &[f32], d: Dims, ch: &[Channel], act: Clamp) -> Vec<f32> {
+    let mut out = par_zeros(x.len());
     out.par_chunks_mut(d.m.max(1)).zip(x.par_chunks(d.m.max(1))).with_min_len((GRAIN / d.m.max(1)).max(1)).enumerate().for_each(
         |(nc, (o, xp))| {
-            let c = nc % d.c;
-            let (mean, inv) = mi[c];
-            let scale = inv * gamma[c];
-            let shift = beta[c] - mean * scale;
-            for (o, &v) in o.iter_mut().zip(xp) {
-                *o = v * scale + shift;
-            }
+            let Channel { mean, scale, beta, .. } = ch[nc % d.c];
+            pulp::Arch::new().dispatch(
+                #[inline(always)]
+                || {
+                    for (o, &v) in o.iter_mut().zip(xp) {
+                        *o = ((v - mean) * scale + beta).max(act.lo).min(act.hi);
+                    }
+                },
+            );
         },
     );
     out
 }
 
-/// (dx, dγ, dβ) for upstream gradient `g`.
-fn backward(x: &[f32], gamma: &[f32], g: &[f32], d: Dims, mi: &[(f32, f32)]) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
-    // dβ = Σ g, dγ = Σ g·x̂ per channel.
+/// (dx, dγ, dβ) for upstream gradient `g` (through the activation's mask).
+fn backward(x: &[f32], gamma: &[f32], g: &[f32], d: Dims, ch: &[Channel], act: Clamp) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+    // With g' = g·mask: dβ = Σ g', dγ = Σ g'·x̂ per channel.
     let sums: Vec<(f32, f32)> = (0..d.c)
         .into_par_iter()
         .with_min_len((GRAIN / (d.n * d.m).max(1)).max(1))
         .map(|c| {
-            let (mean, inv) = mi[c];
-            let (mut sg, mut sgx) = (0.0f64, 0.0f64);
-            for n in 0..d.n {
-                let o = (n * d.c + c) * d.m;
-                let (gp, xp) = (&g[o..o + d.m], &x[o..o + d.m]);
-                let (a, b) = gp.iter().zip(xp).fold((0.0f32, 0.0f32), |(a, b), (&gv, &xv)| (a + gv, b + gv * (xv - mean)));
-                sg += a as f64;
-                sgx += b as f64 * inv as f64;
-            }
-            (sg as f32, sgx as f32)
+            let Channel { mean, inv, scale, beta } = ch[c];
+            pulp::Arch::new().dispatch(
+                #[inline(always)]
+                || {
+                    let (mut sg, mut sgx) = (0.0f64, 0.0f64);
+                    for n in 0..d.n {
+                        let o = (n * d.c + c) * d.m;
+                        let (gp, xp) = (&g[o..o + d.m], &x[o..o + d.m]);
+                        let (a, b) = lanes_sum2(gp, xp, |gv, xv| {
+                            let gm = gv * act.pass((xv - mean) * scale + beta);
+                            (gm, gm * (xv - mean))
+                        });
+                        sg += a as f64;
+                        sgx += b as f64 * inv as f64;
+                    }
+                    (sg as f32, sgx as f32)
+                },
+            )
         })
         .collect();
     let cnt = (d.n * d.m).max(1) as f32;
-    let mut dx = vec![0.0f32; x.len()];
+    let mut dx = par_zeros(x.len());
     dx.par_chunks_mut(d.m.max(1)).with_min_len((GRAIN / d.m.max(1)).max(1)).enumerate().for_each(|(nc, dxp)| {
         let c = nc % d.c;
-        let (mean, inv) = mi[c];
+        let Channel { mean, inv, scale, beta } = ch[c];
         let (sg, sgx) = sums[c];
         let o = nc * d.m;
         let (gp, xp) = (&g[o..o + d.m], &x[o..o + d.m]);
-        // dx = γ·inv/M · (M·g − Σg − x̂·Σ(g·x̂)).
+        // dx = γ·inv/M · (M·g' − Σg' − x̂·Σ(g'·x̂)).
         let k = gamma[c] * inv / cnt;
-        for ((dv, &gv), &xv) in dxp.iter_mut().zip(gp).zip(xp) {
-            let xhat = (xv - mean) * inv;
-            *dv = k * (cnt * gv - sg - xhat * sgx);
-        }
+        pulp::Arch::new().dispatch(
+            #[inline(always)]
+            || {
+                for ((dv, &gv), &xv) in dxp.iter_mut().zip(gp).zip(xp) {
+                    let xhat = (xv - mean) * inv;
+                    let gm = gv * act.pass((xv - mean) * scale + beta);
+                    *dv = k * (cnt * gm - sg - xhat * sgx);
+                }
+            },
+        );
     });
     let dgamma = sums.iter().map(|s| s.1).collect();
     let dbeta = sums.iter().map(|s| s.0).collect();
@@ -161,18 +238,22 @@ impl BatchNormBackend for Flex {
         beta: FloatTensor<Self>,
         stats: FloatTensor<Self>,
         epsilon: f64,
+        lo: f64,
+        hi: f64,
     ) -> FloatTensor<Self> {
         let (x, gamma, beta, stats) = (values(&x), values(&gamma), values(&beta), values(&stats));
         let shape = x.layout().shape().clone();
         match Dims::of(&x).filter(|d| f32_slice(&stats).len() == 2 * d.c) {
             Some(d) => {
-                let mi = mean_invstd(f32_slice(&stats), d.c, epsilon);
-                f32_tensor(forward(f32_slice(&x), f32_slice(&gamma), f32_slice(&beta), d, &mi), shape)
+                let ch = channels(f32_slice(&stats), f32_slice(&gamma), f32_slice(&beta), d.c, epsilon);
+                f32_tensor(forward(f32_slice(&x), d, &ch, Clamp { lo: lo as f32, hi: hi as f32 }), shape)
             }
             // Not f32: burn's generic kernels.
             None => {
-                use burn::backend::ops::ModuleOps;
-                Flex::batch_norm_train(x, gamma, beta, epsilon).output
+                use burn::backend::ops::{FloatTensorOps, ModuleOps};
+                let y = Flex::batch_norm_train(x, gamma, beta, epsilon).output;
+                let y = if lo > f64::NEG_INFINITY { Flex::float_clamp_min(y, lo.into()) } else { y };
+                if hi < f64::INFINITY { Flex::float_clamp_max(y, hi.into()) } else { y }
             }
         }
     }
@@ -186,20 +267,22 @@ impl BatchNormBackend for Flex {
 struct BatchNormDirectBackward;
 
 impl Backward<Flex, 3> for BatchNormDirectBackward {
-    /// (x, γ, the forward pass's `[2, C]` statistics, ε).
-    type State = (NodeId, NodeId, FlexTensor, f64);
+    /// (x, γ, β, the forward pass's `[2, C]` statistics, ε, the clamp bounds).
+    type State = (NodeId, NodeId, NodeId, FlexTensor, f64, f64, f64);
 
     fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, checkpointer: &mut Checkpointer) {
         let [node_x, node_gamma, node_beta] = ops.parents;
         let grad = grads.consume::<Flex>(&ops.node);
-        let (x_state, gamma_state, stats, eps) = ops.state;
+        let (x_state, gamma_state, beta_state, stats, eps, lo, hi) = ops.state;
         let x = values(&checkpointer.retrieve_node_output::<FlexTensor>(x_state));
         let gamma = values(&checkpointer.retrieve_node_output::<FlexTensor>(gamma_state));
+        let beta = values(&checkpointer.retrieve_node_output::<FlexTensor>(beta_state));
         let grad = values(&grad);
         let stats = values(&stats);
         let Some(d) = Dims::of(&x).filter(|d| f32_slice(&stats).len() == 2 * d.c) else { return };
-        let mi = mean_invstd(f32_slice(&stats), d.c, eps);
-        let (dx, dgamma, dbeta) = backward(f32_slice(&x), f32_slice(&gamma), f32_slice(&grad), d, &mi);
+        let ch = channels(f32_slice(&stats), f32_slice(&gamma), f32_slice(&beta), d.c, eps);
+        let act = Clamp { lo: lo as f32, hi: hi as f32 };
+        let (dx, dgamma, dbeta) = backward(f32_slice(&x), f32_slice(&gamma), f32_slice(&grad), d, &ch, act);
         if let Some(node) = node_x {
             grads.register::<Flex>(node.id, f32_tensor(dx, x.layout().shape().clone()));
         }
@@ -219,20 +302,25 @@ impl<C: CheckpointStrategy> BatchNormBackend for Autodiff<Flex, C> {
         beta: FloatTensor<Self>,
         stats: FloatTensor<Self>,
         epsilon: f64,
+        lo: f64,
+        hi: f64,
     ) -> FloatTensor<Self> {
         let stats = stats.into_primitive();
         match BatchNormDirectBackward.prepare::<C>([x.node(), gamma.node(), beta.node()]).compute_bound().stateful() {
             OpsKind::Tracked(mut prep) => {
                 let xs = prep.checkpoint(&x);
                 let gs = prep.checkpoint(&gamma);
+                let bs = prep.checkpoint(&beta);
                 let out = Flex::batch_norm_train_direct(
                     x.into_primitive(),
                     gamma.into_primitive(),
                     beta.into_primitive(),
                     stats.clone(),
                     epsilon,
+                    lo,
+                    hi,
                 );
-                prep.finish((xs, gs, stats, epsilon), out)
+                prep.finish((xs, gs, bs, stats, epsilon, lo, hi), out)
             }
             OpsKind::UnTracked(prep) => prep.finish(Flex::batch_norm_train_direct(
                 x.into_primitive(),
@@ -240,6 +328,8 @@ impl<C: CheckpointStrategy> BatchNormBackend for Autodiff<Flex, C> {
                 beta.into_primitive(),
                 stats,
                 epsilon,
+                lo,
+                hi,
             )),
         }
     }
@@ -250,26 +340,67 @@ impl<C: CheckpointStrategy> BatchNormBackend for Autodiff<Flex, C> {
     }
 }
 
-/// `bn.forward(x)`, with the training path (autodiff device, layer not frozen, `[N, C, H, W]` f32 on
-/// the CPU backend) on the direct kernels; the running statistics are updated exactly as burn's layer
-/// does (`running ← (1 − momentum)·running + momentum·batch`, biased batch variance).
+/// The activation that follows a batch norm, fused into its training kernels.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Activation {
+    /// None (MobileNet-v2's linear bottleneck, ResNet's last BN of a block).
+    Identity,
+    /// `max(x, 0)`.
+    Relu,
+    /// `min(max(x, 0), 6)` (MobileNet-v2).
+    Relu6,
+}
+
+impl Activation {
+    /// The clamp bounds `[lo, hi]`.
+    fn bounds(self) -> (f64, f64) {
+        match self {
+            Self::Identity => (f64::NEG_INFINITY, f64::INFINITY),
+            Self::Relu => (0.0, f64::INFINITY),
+            Self::Relu6 => (0.0, 6.0),
+        }
+    }
+
+    /// Applies the activation with burn's tensor ops.
+    pub fn apply(self, x: Tensor<4>) -> Tensor<4> {
+        match self {
+            Self::Identity => x,
+            Self::Relu => burn::tensor::activation::relu(x),
+            Self::Relu6 => crate::backbone::relu6(x),
+        }
+    }
+}
+
+/// `bn.forward(x)`; see [`batch_norm_act`].
 pub fn batch_norm(bn: &BatchNorm, x: Tensor<4>) -> Tensor<4> {
+    batch_norm_act(bn, x, Activation::Identity)
+}
+
+/// `act(bn.forward(x))`, with the training path (autodiff device, layer not frozen, `[N, C, H, W]` f32
+/// on the CPU backend) on the direct kernels, the activation fused into them (its gradient mask is
+/// recomputed from `x` in the backward pass instead of stored); the running statistics are updated
+/// exactly as burn's layer does (`running ← (1 − momentum)·running + momentum·batch`, biased batch
+/// variance). Elsewhere burn's layer, then [`Activation::apply`].
+pub fn batch_norm_act(bn: &BatchNorm, x: Tensor<4>, act: Activation) -> Tensor<4> {
     let device = x.device();
     if !(device.is_autodiff() && bn.training.is_enabled() && is_flex(device.as_dispatch())) {
-        return bn.forward(x);
+        return act.apply(bn.forward(x));
     }
     use burn::backend::Dispatch;
     let st = Tensor::<2>::from_dispatch(<Dispatch as BatchNormBackend>::channel_stats(x.clone().detach().into_dispatch()));
     let c = bn.gamma.dims()[0];
     if st.dims() != [2, c] {
-        return bn.forward(x);
+        return act.apply(bn.forward(x));
     }
+    let (lo, hi) = act.bounds();
     let out = <Dispatch as BatchNormBackend>::batch_norm_train_direct(
         x.into_dispatch(),
         bn.gamma.val().into_dispatch(),
         bn.beta.val().into_dispatch(),
         st.clone().into_dispatch(),
         bn.epsilon,
+        lo,
+        hi,
     );
     let mean = st.clone().narrow(0, 0, 1).reshape([c]);
     let var = st.narrow(0, 1, 1).reshape([c]);
@@ -284,6 +415,7 @@ pub fn batch_norm(bn: &BatchNorm, x: Tensor<4>) -> Tensor<4> {
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
+    use burn::module::Param;
     use burn::nn::BatchNormConfig;
     use burn::tensor::{Device, Distribution};
 
@@ -294,23 +426,31 @@ mod tests {
     #[test]
     fn equals_burns_batch_norm_forward_backward_and_running_stats() {
         let dev = Device::flex().autodiff();
-        for &(n, c, h, w) in &[(4, 3, 5, 6), (1, 2, 1, 1), (3, 8, 4, 4)] {
-            let ours = BatchNormConfig::new(c).init(&dev);
-            let theirs = BatchNormConfig::new(c).init(&dev);
-            let x = Tensor::<4>::random([n, c, h, w], Distribution::Uniform(-2.0, 3.0), &dev).require_grad();
-            let a = batch_norm(&ours, x.clone());
-            let b = theirs.forward(x.clone());
-            assert!(max_abs(a.clone() - b.clone()) < 1e-4, "forward {n}×{c}×{h}×{w}");
-            let up = Tensor::<4>::random([n, c, h, w], Distribution::Uniform(-1.0, 1.0), &dev);
-            let ga = (a * up.clone()).sum().backward();
-            let gb = (b * up).sum().backward();
-            let dx = max_abs(x.grad(&ga).unwrap() - x.grad(&gb).unwrap());
-            let dg = max_abs(ours.gamma.grad(&ga).unwrap() - theirs.gamma.grad(&gb).unwrap());
-            let db = max_abs(ours.beta.grad(&ga).unwrap() - theirs.beta.grad(&gb).unwrap());
-            assert!(dx < 1e-3 && dg < 1e-3 && db < 1e-3, "gradients x {dx}, γ {dg}, β {db} for {n}×{c}×{h}×{w}");
-            let rm = max_abs(ours.running_mean.value() - theirs.running_mean.value());
-            let rv = max_abs(ours.running_var.value() - theirs.running_var.value());
-            assert!(rm < 1e-5 && rv < 1e-4, "running stats differ: {rm} {rv}");
+        for act in [Activation::Identity, Activation::Relu, Activation::Relu6] {
+            for &(n, c, h, w) in &[(4, 3, 5, 6), (1, 2, 1, 1), (3, 8, 4, 4), (2, 3, 9, 9)] {
+                let mut ours = BatchNormConfig::new(c).init(&dev);
+                let mut theirs = BatchNormConfig::new(c).init(&dev);
+                // γ = 4 and β = 1 put outputs on both sides of ReLU6's bounds.
+                for bn in [&mut ours, &mut theirs] {
+                    bn.gamma = Param::from_tensor(Tensor::full([c], 4.0, &dev));
+                    bn.beta = Param::from_tensor(Tensor::full([c], 1.0, &dev));
+                }
+                let x = Tensor::<4>::random([n, c, h, w], Distribution::Uniform(-2.0, 3.0), &dev).require_grad();
+                let a = batch_norm_act(&ours, x.clone(), act);
+                let b = act.apply(theirs.forward(x.clone()));
+                let fd = max_abs(a.clone() - b.clone());
+                assert!(fd < 1e-4, "forward {act:?} {n}×{c}×{h}×{w}: {fd}");
+                let up = Tensor::<4>::random([n, c, h, w], Distribution::Uniform(-1.0, 1.0), &dev);
+                let ga = (a * up.clone()).sum().backward();
+                let gb = (b * up).sum().backward();
+                let dx = max_abs(x.grad(&ga).unwrap() - x.grad(&gb).unwrap());
+                let dg = max_abs(ours.gamma.grad(&ga).unwrap() - theirs.gamma.grad(&gb).unwrap());
+                let db = max_abs(ours.beta.grad(&ga).unwrap() - theirs.beta.grad(&gb).unwrap());
+                assert!(dx < 1e-3 && dg < 1e-3 && db < 1e-3, "gradients x {dx}, γ {dg}, β {db} for {act:?} {n}×{c}×{h}×{w}");
+                let rm = max_abs(ours.running_mean.value() - theirs.running_mean.value());
+                let rv = max_abs(ours.running_var.value() - theirs.running_var.value());
+                assert!(rm < 1e-5 && rv < 1e-4, "running stats differ: {rm} {rv}");
+            }
         }
     }
 

@@ -25,7 +25,7 @@ use burn::nn::conv::Conv2d;
 use burn::tensor::{DType, Tensor};
 use rayon::prelude::*;
 
-use crate::flex_ext::{GRAIN, f32_slice, f32_tensor, is_flex};
+use crate::flex_ext::{GRAIN, f32_slice, f32_tensor, is_flex, par_zeros};
 
 /// The depthwise convolution as a backend operation.
 #[backend_extension(Flex, Autodiff)]
@@ -63,11 +63,12 @@ impl Backward<Flex, 2> for DepthwiseBackward {
             Some(g) => {
                 let (x, w, grad) = (x.to_contiguous(), w.to_contiguous(), grad.to_contiguous());
                 let (xs, ws, gs) = (f32_slice(&x), f32_slice(&w), f32_slice(&grad));
+                let (dx, dw) = g.backward(xs, gs, ws, node_x.is_some());
                 if let Some(node) = node_x {
-                    grads.register::<Flex>(node.id, f32_tensor(g.input_grad(gs, ws), [g.n, g.c, g.h, g.w]));
+                    grads.register::<Flex>(node.id, f32_tensor(dx, [g.n, g.c, g.h, g.w]));
                 }
                 if let Some(node) = node_w {
-                    grads.register::<Flex>(node.id, f32_tensor(g.weight_grad(xs, gs), [g.c, 1, g.kh, g.kw]));
+                    grads.register::<Flex>(node.id, f32_tensor(dw, [g.c, 1, g.kh, g.kw]));
                 }
             }
             None => {
@@ -136,112 +137,201 @@ impl Geometry {
         ok.then_some(geo)
     }
 
-    /// Output columns `ox` whose input column `ox·s + k − p` lies in `[0, w)`.
-    fn valid(&self, k: usize, out: usize, inp: usize) -> std::ops::Range<usize> {
-        // ox·s + k ≥ p  and  ox·s + k − p ≤ inp − 1.
-        let lo = if k >= self.p { 0 } else { (self.p - k).div_ceil(self.s) };
-        let hi = if inp + self.p > k { ((inp + self.p - k - 1) / self.s + 1).min(out) } else { 0 };
-        lo..hi.max(lo)
-    }
-
-    /// dL/dx: every output gradient scattered back through the filter taps.
-    fn input_grad(&self, g: &[f32], w: &[f32]) -> Vec<f32> {
+    /// dL/dx (when `want_dx`) and dL/dw in one pass over the (sample, channel) planes.
+    ///
+    /// Each plane's input is copied once into `s × s` zero-padded phase planes (phase `(a, b)` holds the
+    /// padded input's rows `≡ a` and columns `≡ b` mod `s`), all with one row stride `C`, and its output
+    /// gradient into a plane with that same row stride (zeros past column `ow`). Filter tap `(ky, kx)`
+    /// then pairs the gradient plane, as one contiguous run of `oh·C` values, with the run of phase
+    /// `(ky mod s, kx mod s)` starting at row `ky/s`, column `kx/s`: the tap's weight gradient is one
+    /// dot product and its input gradient one multiply-add over that run (the gradient's zero columns
+    /// contribute nothing). The loops are compiled for the machine's widest SIMD (`pulp` runtime
+    /// dispatch). The per-plane weight-gradient sums are reduced over samples afterwards.
+    fn backward(&self, x: &[f32], g: &[f32], w: &[f32], want_dx: bool) -> (Vec<f32>, Vec<f32>) {
         let (plane_in, plane_out, taps) = (self.h * self.w, self.oh * self.ow, self.kh * self.kw);
-        let mut dx = vec![0.0f32; self.n * self.c * plane_in];
-        dx.par_chunks_mut(plane_in).with_min_len((GRAIN / plane_in.max(1)).max(1)).enumerate().for_each(|(nc, dxp)| {
+        let planes = self.n * self.c;
+        let mut dx = if want_dx { par_zeros(planes * plane_in) } else { Vec::new() };
+        let mut partial = vec![0.0f32; planes * taps];
+        let ph = Phases::of(self);
+        let min_len = (GRAIN / plane_in.max(1)).max(1);
+        let work = |nc: usize, dxp: Option<&mut [f32]>, part: &mut [f32], scratch: &mut Scratch| {
             let c = nc % self.c;
+            let xp = &x[nc * plane_in..(nc + 1) * plane_in];
             let gp = &g[nc * plane_out..(nc + 1) * plane_out];
             let wc = &w[c * taps..(c + 1) * taps];
-            for ky in 0..self.kh {
-                let rows = self.valid(ky, self.oh, self.h);
-                for kx in 0..self.kw {
-                    let wk = wc[ky * self.kw + kx];
-                    let cols = self.valid(kx, self.ow, self.w);
-                    if cols.is_empty() {
-                        continue;
-                    }
-                    let x0 = cols.start * self.s + kx - self.p;
-                    for oy in rows.clone() {
-                        let iy = oy * self.s + ky - self.p;
-                        let grow = &gp[oy * self.ow + cols.start..oy * self.ow + cols.end];
-                        let drow = &mut dxp[iy * self.w + x0..(iy + 1) * self.w];
-                        axpy_strided(drow, grow, wk, self.s);
-                    }
-                }
-            }
-        });
-        dx
-    }
-
-    /// dL/dw: per channel and tap, the sum over samples and output positions of gradient × input.
-    fn weight_grad(&self, x: &[f32], g: &[f32]) -> Vec<f32> {
-        let (plane_in, plane_out, taps) = (self.h * self.w, self.oh * self.ow, self.kh * self.kw);
+            pulp::Arch::new().dispatch(
+                #[inline(always)]
+                || self.plane(&ph, xp, gp, wc, dxp, part, scratch),
+            );
+        };
+        let scratch = || Scratch { phases: vec![0.0; ph.len], dphases: vec![0.0; ph.len], grad: vec![0.0; ph.grad_len] };
+        if want_dx {
+            dx.par_chunks_mut(plane_in.max(1))
+                .zip(partial.par_chunks_mut(taps))
+                .with_min_len(min_len)
+                .enumerate()
+                .for_each_init(scratch, |sc, (nc, (dxp, part))| work(nc, Some(dxp), part, sc));
+        } else {
+            partial
+                .par_chunks_mut(taps)
+                .with_min_len(min_len)
+                .enumerate()
+                .for_each_init(scratch, |sc, (nc, part)| work(nc, None, part, sc));
+        }
         let mut dw = vec![0.0f32; self.c * taps];
-        dw.par_chunks_mut(taps).with_min_len((GRAIN / (self.n * plane_in).max(1)).max(1)).enumerate().for_each(|(c, dwc)| {
-            for n in 0..self.n {
-                let nc = n * self.c + c;
-                let xp = &x[nc * plane_in..(nc + 1) * plane_in];
-                let gp = &g[nc * plane_out..(nc + 1) * plane_out];
-                for ky in 0..self.kh {
-                    let rows = self.valid(ky, self.oh, self.h);
-                    for kx in 0..self.kw {
-                        let cols = self.valid(kx, self.ow, self.w);
-                        if cols.is_empty() {
-                            continue;
-                        }
-                        let x0 = cols.start * self.s + kx - self.p;
-                        let mut acc = 0.0f32;
-                        for oy in rows.clone() {
-                            let iy = oy * self.s + ky - self.p;
-                            let grow = &gp[oy * self.ow + cols.start..oy * self.ow + cols.end];
-                            let xrow = &xp[iy * self.w + x0..(iy + 1) * self.w];
-                            acc += dot_strided(grow, xrow, self.s);
-                        }
-                        dwc[ky * self.kw + kx] += acc;
+        for n in 0..self.n {
+            for (d, p) in dw.iter_mut().zip(&partial[n * self.c * taps..(n + 1) * self.c * taps]) {
+                *d += p;
+            }
+        }
+        (dx, dw)
+    }
+
+    /// One (sample, channel) plane: input `xp`, output gradient `gp`, filter `wc`; writes the plane's
+    /// weight-gradient sums into `part` and its input gradient into `dxp` (zeroed).
+    #[inline(always)]
+    fn plane(&self, ph: &Phases, xp: &[f32], gp: &[f32], wc: &[f32], dxp: Option<&mut [f32]>, part: &mut [f32], sc: &mut Scratch) {
+        let (s, p, ow, stride) = (self.s, self.p, self.ow, ph.stride);
+        let run = self.oh * stride;
+        // The input, scattered into the zero-padded phase planes.
+        sc.phases.fill(0.0);
+        for iy in 0..self.h.min(ph.rows_total.saturating_sub(p)) {
+            let r = iy + p;
+            let xrow = &xp[iy * self.w..(iy + 1) * self.w];
+            for b in 0..s {
+                let Some((j0, j1, first)) = ph.span(b, p, self.w) else { continue };
+                let base = ph.offset(r % s, b) + (r / s) * stride;
+                let dst = &mut sc.phases[base + j0..base + j1];
+                if s == 1 {
+                    dst.copy_from_slice(&xrow[first..first + (j1 - j0)]);
+                } else {
+                    for (d, &v) in dst.iter_mut().zip(xrow[first..].iter().step_by(s)) {
+                        *d = v;
                     }
                 }
             }
-        });
-        dw
-    }
-}
-
-/// `dst[i·s] += a · src[i]` for every `i` of `src` (`dst` long enough). Stride 1 is a plain zip, which
-/// the compiler vectorises.
-#[inline]
-fn axpy_strided(dst: &mut [f32], src: &[f32], a: f32, s: usize) {
-    if s == 1 {
-        for (d, x) in dst.iter_mut().zip(src) {
-            *d += a * x;
         }
-    } else {
-        for (d, x) in dst.iter_mut().step_by(s).zip(src) {
-            *d += a * x;
+        // The output gradient at row stride C.
+        sc.grad.fill(0.0);
+        for (dst, src) in sc.grad.chunks_exact_mut(stride).zip(gp.chunks_exact(ow)) {
+            dst[..ow].copy_from_slice(src);
         }
-    }
-}
-
-/// `Σ a[i] · b[i·s]`, with eight partial sums (so stride 1 vectorises despite f32 ordering).
-#[inline]
-fn dot_strided(a: &[f32], b: &[f32], s: usize) -> f32 {
-    let mut acc = [0.0f32; 8];
-    if s == 1 {
-        let n = a.len().min(b.len());
-        let (a, b) = (&a[..n], &b[..n]);
-        let mut ca = a.chunks_exact(8);
-        let mut cb = b.chunks_exact(8);
-        for (x, y) in (&mut ca).zip(&mut cb) {
-            for l in 0..8 {
-                acc[l] += x[l] * y[l];
+        let grad = &sc.grad[..run];
+        for ky in 0..self.kh {
+            for kx in 0..self.kw {
+                let start = ph.offset(ky % s, kx % s) + (ky / s) * stride + kx / s;
+                part[ky * self.kw + kx] = dot(grad, &sc.phases[start..start + run]);
             }
         }
-        let tail: f32 = ca.remainder().iter().zip(cb.remainder()).map(|(x, y)| x * y).sum();
-        acc.iter().sum::<f32>() + tail
-    } else {
-        for (i, (x, y)) in a.iter().zip(b.iter().step_by(s)).enumerate() {
-            acc[i & 7] += x * y;
+        let Some(dxp) = dxp else { return };
+        sc.dphases.fill(0.0);
+        for ky in 0..self.kh {
+            for kx in 0..self.kw {
+                let start = ph.offset(ky % s, kx % s) + (ky / s) * stride + kx / s;
+                axpy(&mut sc.dphases[start..start + run], grad, wc[ky * self.kw + kx]);
+            }
         }
-        acc.iter().sum()
+        // Gather the interior back (input pixels no output reads keep 0).
+        for iy in 0..self.h.min(ph.rows_total.saturating_sub(p)) {
+            let r = iy + p;
+            let drow = &mut dxp[iy * self.w..(iy + 1) * self.w];
+            for b in 0..s {
+                let Some((j0, j1, first)) = ph.span(b, p, self.w) else { continue };
+                let base = ph.offset(r % s, b) + (r / s) * stride;
+                let src = &sc.dphases[base + j0..base + j1];
+                if s == 1 {
+                    drow[first..first + (j1 - j0)].copy_from_slice(src);
+                } else {
+                    for (d, &v) in drow[first..].iter_mut().step_by(s).zip(src) {
+                        *d = v;
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// `Σ a[i]·b[i]` with sixteen partial sums, so that it vectorises despite f32 ordering.
+#[inline(always)]
+fn dot(a: &[f32], b: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 16];
+    let (ca, cb) = (a.chunks_exact(16), b.chunks_exact(16));
+    let tail: f32 = ca.remainder().iter().zip(cb.remainder()).map(|(x, y)| x * y).sum();
+    for (x, y) in ca.zip(cb) {
+        for l in 0..16 {
+            acc[l] += x[l] * y[l];
+        }
+    }
+    acc.iter().sum::<f32>() + tail
+}
+
+/// `dst[i] += a·src[i]`.
+#[inline(always)]
+fn axpy(dst: &mut [f32], src: &[f32], a: f32) {
+    for (d, &v) in dst.iter_mut().zip(src) {
+        *d += v * a;
+    }
+}
+
+/// Per-task scratch planes for [`Geometry::plane`].
+struct Scratch {
+    phases: Vec<f32>,
+    dphases: Vec<f32>,
+    grad: Vec<f32>,
+}
+
+/// The layout of the `s × s` phase planes of one zero-padded input plane. Only the padded rows and
+/// columns some output reads are kept: `(oh − 1)·s + kh` by `(ow − 1)·s + kw`. Every phase plane has
+/// the row stride of the widest, `C`, and one spare row, so that a tap's run of `oh·C` values never
+/// leaves its plane.
+#[derive(Debug)]
+struct Phases {
+    s: usize,
+    rows_total: usize,
+    /// Columns of phase column-class `b`.
+    cols: Vec<usize>,
+    /// The common row stride `C`.
+    stride: usize,
+    /// Start of phase `(a, b)` at index `a·s + b`.
+    starts: Vec<usize>,
+    len: usize,
+    /// Length of the output-gradient plane at stride `C`.
+    grad_len: usize,
+}
+
+impl Phases {
+    fn of(g: &Geometry) -> Self {
+        let s = g.s;
+        let rows_total = (g.oh - 1) * s + g.kh;
+        let cols_total = (g.ow - 1) * s + g.kw;
+        let rows: Vec<usize> = (0..s).map(|a| rows_total.saturating_sub(a).div_ceil(s)).collect();
+        let cols: Vec<usize> = (0..s).map(|b| cols_total.saturating_sub(b).div_ceil(s)).collect();
+        let stride = cols[0];
+        let mut starts = Vec::with_capacity(s * s);
+        let mut len = 0;
+        for &r in &rows {
+            for _ in 0..s {
+                starts.push(len);
+                len += (r + 1) * stride;
+            }
+        }
+        Self { s, rows_total, cols, stride, starts, len, grad_len: g.oh * stride }
+    }
+
+    /// For column class `b`: the phase columns `j0..j1` that hold input columns (padding `p`, input
+    /// width `w`), and the input column of `j0`; `None` when there are none.
+    #[inline(always)]
+    fn span(&self, b: usize, p: usize, w: usize) -> Option<(usize, usize, usize)> {
+        let s = self.s;
+        // Phase column j is padded column s·j + b, input column s·j + b − p ∈ [0, w).
+        let j0 = p.saturating_sub(b).div_ceil(s);
+        let j1 = (w + p).saturating_sub(b).div_ceil(s).min(self.cols[b]);
+        (j0 < j1).then(|| (j0, j1, s * j0 + b - p))
+    }
+
+    #[inline(always)]
+    fn offset(&self, a: usize, b: usize) -> usize {
+        self.starts[a * self.s + b]
     }
 }
 
@@ -294,8 +384,18 @@ mod tests {
     #[test]
     fn forward_and_gradients_equal_burns_grouped_conv() {
         let dev = Device::flex().autodiff();
-        // Stride 1 and 2, padding 0 and 1, odd and even sizes, a 5 × 5 filter.
-        for &(c, k, s, p, h, w) in &[(3, 3, 1, 1, 7, 6), (4, 3, 2, 1, 9, 8), (2, 3, 2, 0, 8, 7), (3, 5, 1, 2, 6, 6), (2, 3, 1, 0, 3, 3)] {
+        // Stride 1, 2 and 3, padding 0 to 2, odd and even sizes down to 1 × 1, a 5 × 5 filter.
+        for &(c, k, s, p, h, w) in &[
+            (3, 3, 1, 1, 7, 6),
+            (4, 3, 2, 1, 9, 8),
+            (2, 3, 2, 0, 8, 7),
+            (3, 5, 1, 2, 6, 6),
+            (2, 3, 1, 0, 3, 3),
+            (3, 3, 2, 1, 4, 4),
+            (2, 3, 2, 1, 5, 7),
+            (2, 3, 2, 1, 1, 1),
+            (2, 3, 3, 1, 8, 7),
+        ] {
             let conv = dw(c, k, s, p, &dev);
             let x = Tensor::<4>::random([2, c, h, w], Distribution::Uniform(-1.0, 1.0), &dev).require_grad();
             let ours = depthwise_conv2d(&conv, x.clone());

@@ -22,3 +22,13 @@ pub(crate) fn f32_slice(t: &FlexTensor) -> &[f32] {
 pub(crate) fn f32_tensor(data: Vec<f32>, shape: impl Into<Shape>) -> FlexTensor {
     FlexTensor::new(Bytes::from_elems(data), Layout::contiguous(shape.into()), DType::F32)
 }
+
+/// `vec![0.0; len]`, zero-filled by the rayon pool: an output buffer's first touch (page faults and
+/// the zeroing pass) would otherwise run serially on the thread that records the autodiff graph,
+/// ≈ 7 % of a MobileNet-v2 training step with both cores otherwise idle.
+pub(crate) fn par_zeros(len: usize) -> Vec<f32> {
+    use rayon::prelude::*;
+    let mut v = Vec::with_capacity(len);
+    v.par_extend(rayon::iter::repeat_n(0.0f32, len));
+    v
+}

@@ -30,6 +30,7 @@ mod error;
 mod flex_ext;
 pub mod loss;
 mod model;
+mod pointwise;
 mod train;
 mod trained;
 

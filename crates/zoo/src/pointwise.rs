@@ -1,0 +1,316 @@
+//! 1 × 1 convolution (MobileNet-v2's expansions and projections, ResNet-50's bottleneck ends) as
+//! per-sample GEMMs on burn's CPU backend, forward and backward.
+//!
+//! A 1 × 1, stride-1 conv is `y[n] = W · x[n]` with `W` `[Cout, Cin]` and `x[n]` `[Cin, H·W]`. Run as
+//! burn's broadcast matmul it cost, per training step, a zeroed-then-realigned output buffer per
+//! product (`FlexTensor::empty` zero-fills a byte vector and then copies it into an aligned
+//! allocation, serially on the calling thread: ≈ 9 % of a MobileNet-v2 step), plus a materialised
+//! `[N, Cout, Cin]` weight gradient summed afterwards. Here each sample's three products (forward,
+//! input gradient `Wᵀ·dy[n]`, weight gradient `dy[n]·x[n]ᵀ`) are single-threaded `gemm` calls run in
+//! parallel over samples, writing straight into `Vec<f32>` outputs, and the weight gradient is
+//! accumulated per worker and summed once.
+//!
+//! It is a burn backend extension for `Flex` and `Autodiff<Flex>`; on other devices (wgpu, CUDA)
+//! [`pointwise_conv2d`] is burn's `Conv2d::forward`.
+
+use burn::backend::autodiff::NodeId;
+use burn::backend::autodiff::checkpoint::base::Checkpointer;
+use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
+use burn::backend::autodiff::grads::Gradients;
+use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+use burn::backend::flex::FlexTensor;
+use burn::backend::ops::{ConvOptions, ModuleOps};
+use burn::backend::tensor::FloatTensor;
+use burn::backend::{Autodiff, Backend, Flex, backend_extension};
+use burn::nn::PaddingConfig2d;
+use burn::nn::conv::Conv2d;
+use burn::tensor::{DType, Tensor};
+use rayon::prelude::*;
+
+use crate::flex_ext::{GRAIN, f32_slice, f32_tensor, is_flex, par_zeros};
+
+/// The 1 × 1 convolution as a backend operation.
+#[backend_extension(Flex, Autodiff)]
+pub trait PointwiseBackend: Backend {
+    /// `x` `[N, Cin, H, W]`, `weight` `[Cout, Cin, 1, 1]`; stride 1, no padding, no bias. Output
+    /// `[N, Cout, H, W]`.
+    fn pointwise_conv2d(x: FloatTensor<Self>, weight: FloatTensor<Self>) -> FloatTensor<Self>;
+}
+
+fn options() -> ConvOptions<2> {
+    ConvOptions::new([1, 1], [0, 0], [1, 1], 1)
+}
+
+/// Sizes of one 1 × 1 conv: `n` samples, `cin` → `cout` channels, `m = H·W` pixels.
+#[derive(Debug, Clone, Copy)]
+struct Dims {
+    n: usize,
+    cin: usize,
+    cout: usize,
+    m: usize,
+}
+
+impl Dims {
+    /// The sizes, when both tensors are f32 and their shapes agree.
+    fn of(x: &FlexTensor, w: &FlexTensor) -> Option<Self> {
+        if x.dtype() != DType::F32 || w.dtype() != DType::F32 {
+            return None;
+        }
+        let (xs, ws) = (x.layout().shape(), w.layout().shape());
+        if xs.num_dims() != 4 || ws.num_dims() != 4 || ws[1] != xs[1] || ws[2] != 1 || ws[3] != 1 {
+            return None;
+        }
+        let d = Self { n: xs[0], cin: xs[1], cout: ws[0], m: xs[2] * xs[3] };
+        (d.n * d.cin * d.cout * d.m > 0).then_some(d)
+    }
+
+    /// Samples per rayon task: at least [`GRAIN`] output values.
+    fn min_len(&self) -> usize {
+        (GRAIN / (self.cout.max(self.cin) * self.m).max(1)).max(1)
+    }
+}
+
+/// A read-only matrix view: element `(i, j)` at `data[i·rs + j·cs]`.
+#[derive(Clone, Copy)]
+struct Mat<'a> {
+    data: &'a [f32],
+    rs: usize,
+    cs: usize,
+}
+
+/// `dst = lhs · rhs` (or `dst += lhs · rhs` when `accumulate`), `lhs` `rows × inner`, `rhs`
+/// `inner × cols`, `dst` row-major `rows × cols`; one thread.
+///
+/// # Panics
+/// When a view is too short for its shape and strides (a bug in the caller, checked before any
+/// memory is touched).
+#[allow(unsafe_code)]
+fn gemm_into(dst: &mut [f32], lhs: Mat<'_>, rhs: Mat<'_>, rows: usize, inner: usize, cols: usize, accumulate: bool) {
+    let last = |v: Mat<'_>, r: usize, c: usize| (r - 1) * v.rs + (c - 1) * v.cs;
+    assert!(rows > 0 && inner > 0 && cols > 0, "empty product");
+    assert!(dst.len() >= rows * cols, "output view too short");
+    assert!(last(lhs, rows, inner) < lhs.data.len(), "left operand view too short");
+    assert!(last(rhs, inner, cols) < rhs.data.len(), "right operand view too short");
+    // SAFETY: the asserts above bound every index gemm reads (`lhs`: i·rs + k·cs for i < rows,
+    // k < inner; `rhs`: k·rs + j·cs for k < inner, j < cols) and writes (`dst`: i·cols + j) inside
+    // the three slices; `dst` is borrowed mutably, so it aliases neither input.
+    unsafe {
+        gemm::gemm(
+            rows,
+            cols,
+            inner,
+            dst.as_mut_ptr(),
+            1,
+            cols as isize,
+            accumulate,
+            lhs.data.as_ptr(),
+            lhs.cs as isize,
+            lhs.rs as isize,
+            rhs.data.as_ptr(),
+            rhs.cs as isize,
+            rhs.rs as isize,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        );
+    }
+}
+
+impl Dims {
+    /// `y[n] = W · x[n]`.
+    fn forward(&self, x: &[f32], w: &[f32]) -> Vec<f32> {
+        let (xin, yout) = (self.cin * self.m, self.cout * self.m);
+        let mut y = par_zeros(self.n * yout);
+        let wm = Mat { data: w, rs: self.cin, cs: 1 };
+        y.par_chunks_mut(yout).with_min_len(self.min_len()).enumerate().for_each(|(i, yn)| {
+            let xm = Mat { data: &x[i * xin..(i + 1) * xin], rs: self.m, cs: 1 };
+            gemm_into(yn, wm, xm, self.cout, self.cin, self.m, false);
+        });
+        y
+    }
+
+    /// `dx[n] = Wᵀ · dy[n]` (when `want_dx`) and `dW = Σₙ dy[n] · x[n]ᵀ` (when `want_dw`).
+    fn backward(&self, x: &[f32], w: &[f32], g: &[f32], want_dx: bool, want_dw: bool) -> (Vec<f32>, Vec<f32>) {
+        let (xin, yout) = (self.cin * self.m, self.cout * self.m);
+        let dx = if want_dx {
+            let mut dx = par_zeros(self.n * xin);
+            let wt = Mat { data: w, rs: 1, cs: self.cin };
+            dx.par_chunks_mut(xin).with_min_len(self.min_len()).enumerate().for_each(|(i, dxn)| {
+                let gm = Mat { data: &g[i * yout..(i + 1) * yout], rs: self.m, cs: 1 };
+                gemm_into(dxn, wt, gm, self.cin, self.cout, self.m, false);
+            });
+            dx
+        } else {
+            Vec::new()
+        };
+        let dw = if want_dw {
+            let wlen = self.cout * self.cin;
+            (0..self.n)
+                .into_par_iter()
+                .with_min_len(self.min_len())
+                .fold(
+                    || (vec![0.0f32; wlen], false),
+                    |(mut acc, started), i| {
+                        let gm = Mat { data: &g[i * yout..(i + 1) * yout], rs: self.m, cs: 1 };
+                        // x[n]ᵀ: element (k, j) = x[n][j, k].
+                        let xt = Mat { data: &x[i * xin..(i + 1) * xin], rs: 1, cs: self.m };
+                        gemm_into(&mut acc, gm, xt, self.cout, self.m, self.cin, started);
+                        (acc, true)
+                    },
+                )
+                .map(|(acc, _)| acc)
+                .reduce(
+                    || vec![0.0f32; wlen],
+                    |mut a, b| {
+                        for (x, y) in a.iter_mut().zip(&b) {
+                            *x += y;
+                        }
+                        a
+                    },
+                )
+        } else {
+            Vec::new()
+        };
+        (dx, dw)
+    }
+}
+
+impl PointwiseBackend for Flex {
+    fn pointwise_conv2d(x: FloatTensor<Self>, weight: FloatTensor<Self>) -> FloatTensor<Self> {
+        let (x, weight) = (x.to_contiguous(), weight.to_contiguous());
+        match Dims::of(&x, &weight) {
+            Some(d) => {
+                let s = x.layout().shape();
+                let shape = [d.n, d.cout, s[2], s[3]];
+                f32_tensor(d.forward(f32_slice(&x), f32_slice(&weight)), shape)
+            }
+            None => Flex::conv2d(x, weight, None, options()),
+        }
+    }
+}
+
+#[derive(Debug)]
+struct PointwiseBackward;
+
+impl Backward<Flex, 2> for PointwiseBackward {
+    type State = (NodeId, NodeId);
+
+    fn backward(self, ops: Ops<Self::State, 2>, grads: &mut Gradients, checkpointer: &mut Checkpointer) {
+        let [node_x, node_w] = ops.parents;
+        let grad = grads.consume::<Flex>(&ops.node).to_contiguous();
+        let (x_state, w_state) = ops.state;
+        let x = checkpointer.retrieve_node_output::<FlexTensor>(x_state).to_contiguous();
+        let w = checkpointer.retrieve_node_output::<FlexTensor>(w_state).to_contiguous();
+        match Dims::of(&x, &w).filter(|_| grad.dtype() == DType::F32) {
+            Some(d) => {
+                let (dx, dw) = d.backward(f32_slice(&x), f32_slice(&w), f32_slice(&grad), node_x.is_some(), node_w.is_some());
+                if let Some(node) = node_x {
+                    grads.register::<Flex>(node.id, f32_tensor(dx, x.layout().shape().clone()));
+                }
+                if let Some(node) = node_w {
+                    grads.register::<Flex>(node.id, f32_tensor(dw, w.layout().shape().clone()));
+                }
+            }
+            None => {
+                if let Some(node) = node_x {
+                    grads.register::<Flex>(node.id, Flex::conv2d_x_backward(x.clone(), w.clone(), grad.clone(), options()));
+                }
+                if let Some(node) = node_w {
+                    grads.register::<Flex>(node.id, Flex::conv2d_weight_backward(x, w, grad, options()));
+                }
+            }
+        }
+    }
+}
+
+impl<C: CheckpointStrategy> PointwiseBackend for Autodiff<Flex, C> {
+    fn pointwise_conv2d(x: FloatTensor<Self>, weight: FloatTensor<Self>) -> FloatTensor<Self> {
+        match PointwiseBackward.prepare::<C>([x.node(), weight.node()]).compute_bound().stateful() {
+            OpsKind::Tracked(mut prep) => {
+                let xs = prep.checkpoint(&x);
+                let ws = prep.checkpoint(&weight);
+                let out = Flex::pointwise_conv2d(x.into_primitive(), weight.into_primitive());
+                prep.finish((xs, ws), out)
+            }
+            OpsKind::UnTracked(prep) => prep.finish(Flex::pointwise_conv2d(x.into_primitive(), weight.into_primitive())),
+        }
+    }
+}
+
+/// Whether `conv` is a 1 × 1, stride-1, ungrouped, undilated, unpadded conv.
+pub(crate) fn is_pointwise(c: &Conv2d) -> bool {
+    c.kernel_size == [1, 1]
+        && c.stride == [1, 1]
+        && c.groups == 1
+        && c.dilation == [1, 1]
+        && matches!(c.padding, PaddingConfig2d::Valid | PaddingConfig2d::Explicit(0, 0, 0, 0))
+}
+
+/// Applies a 1 × 1 `conv` ([`is_pointwise`]) to `x`: the extension on the CPU backend (bias, if any,
+/// added after), `conv.forward` on other devices and for any conv this does not describe.
+pub fn pointwise_conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
+    if !(is_pointwise(conv) && is_flex(x.device().as_dispatch())) {
+        return conv.forward(x);
+    }
+    let y = Tensor::<4>::from_dispatch(<burn::backend::Dispatch as PointwiseBackend>::pointwise_conv2d(
+        x.into_dispatch(),
+        conv.weight.val().into_dispatch(),
+    ));
+    match &conv.bias {
+        Some(b) => {
+            let c = b.dims()[0];
+            y + b.val().reshape([1, c, 1, 1])
+        }
+        None => y,
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use burn::nn::conv::Conv2dConfig;
+    use burn::tensor::{Device, Distribution};
+
+    fn max_abs(t: Tensor<4>) -> f32 {
+        t.abs().max().into_scalar()
+    }
+
+    #[test]
+    fn forward_and_gradients_equal_burns_conv() {
+        let dev = Device::flex().autodiff();
+        // Batch 1 and 5, one pixel and a plane, with and without bias, more and fewer outputs.
+        for &(n, cin, cout, h, w, bias) in &[(1, 3, 5, 1, 1, false), (5, 4, 2, 6, 7, false), (3, 8, 16, 4, 4, true), (2, 1, 1, 3, 2, false)]
+        {
+            let conv = Conv2dConfig::new([cin, cout], [1, 1]).with_bias(bias).init(&dev);
+            let x = Tensor::<4>::random([n, cin, h, w], Distribution::Uniform(-1.0, 1.0), &dev).require_grad();
+            let ours = pointwise_conv2d(&conv, x.clone());
+            let theirs = conv.forward(x.clone());
+            assert_eq!(ours.dims(), theirs.dims());
+            let d = max_abs(ours.clone() - theirs.clone());
+            assert!(d < 1e-5, "forward {d} for {n} {cin} {cout} {h} {w}");
+            let up = Tensor::<4>::random(ours.dims(), Distribution::Uniform(-1.0, 1.0), &dev);
+            let g1 = (ours * up.clone()).sum().backward();
+            let g2 = (theirs * up).sum().backward();
+            let dx = max_abs(x.grad(&g1).unwrap() - x.grad(&g2).unwrap());
+            let dw = max_abs(conv.weight.grad(&g1).unwrap() - conv.weight.grad(&g2).unwrap());
+            assert!(dx < 1e-4 && dw < 1e-4, "gradients differ (x {dx}, w {dw}) for {n} {cin} {cout} {h} {w}");
+            if bias {
+                let b1 = conv.bias.as_ref().unwrap().grad(&g1).unwrap();
+                let b2 = conv.bias.as_ref().unwrap().grad(&g2).unwrap();
+                assert!((b1 - b2).abs().max().into_scalar::<f32>() < 1e-4);
+            }
+        }
+    }
+
+    #[test]
+    fn other_convs_fall_through() {
+        let dev = Device::flex();
+        let conv = Conv2dConfig::new([4, 8], [1, 1]).with_stride([2, 2]).init(&dev);
+        let x = Tensor::<4>::random([1, 4, 5, 5], Distribution::Uniform(-1.0, 1.0), &dev);
+        assert_eq!(max_abs(pointwise_conv2d(&conv, x.clone()) - conv.forward(x)), 0.0);
+    }
+}
