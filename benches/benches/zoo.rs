@@ -17,7 +17,7 @@ use std::time::Duration;
 
 use actorcast_raster::RasterConfig;
 use actorcast_zoo::burn::module::Module;
-use actorcast_zoo::burn::optim::{AdamConfig, GradientsParams};
+use actorcast_zoo::burn::optim::GradientsParams;
 use actorcast_zoo::burn::tensor::{Device, Distribution, Tensor};
 use actorcast_zoo::{Backbone, Decoder, DropoutMode, LossKind, ModelConfig, TrajectoryNet, loss};
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
@@ -42,13 +42,15 @@ fn cases() -> Vec<(usize, f64, usize)> {
 }
 
 fn train(c: &mut Criterion) {
+    // As `cargo xtask` does for its training runs.
+    actorcast_zoo::tune_allocator_for_training();
     let mut g = c.benchmark_group("zoo_train");
     g.sample_size(10).warm_up_time(Duration::from_secs(1)).measurement_time(Duration::from_secs(8));
     let device = Device::flex().autodiff();
     for (size, width, batch) in cases() {
         let cfg = config(size, width);
         let mut net = Some(TrajectoryNet::new(&cfg, &device));
-        let mut optim = AdamConfig::new().with_epsilon(1e-7).init();
+        let mut optim = actorcast_zoo::adam_optimizer(1e-7, None);
         let img = Tensor::<4>::random([batch, 3, size, size], Distribution::Uniform(0.0, 1.0), &device);
         let st = Tensor::<2>::random([batch, 3], Distribution::Uniform(-1.0, 1.0), &device);
         let tgt = Tensor::<3>::random([batch, cfg.horizon, 2], Distribution::Uniform(-5.0, 20.0), &device);

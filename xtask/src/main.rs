@@ -39,6 +39,8 @@ enum Command {
 
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
+    // Training keeps its buffers in the process instead of re-faulting them every step.
+    actorcast_zoo::tune_allocator_for_training();
     match cli.command {
         Command::Test(a) => test_cmd::run(a),
         Command::Pipeline(a) => pipeline::run(a),

@@ -44,6 +44,30 @@ impl HostBatch {
         self.states.resize(len * 3, 0.0);
         self.targets.resize(len * horizon * 2, 0.0);
     }
+
+    /// Splits the batch into `parts` consecutive slices of `⌈N / parts⌉` samples (the last shorter;
+    /// fewer slices when N < parts; one empty batch stays one).
+    pub fn split(&self, parts: usize) -> Vec<HostBatch> {
+        let per = self.len.div_ceil(parts.max(1)).max(1);
+        let (img, st, tg) = (3 * self.size * self.size, 3, self.horizon * 2);
+        let mut out = Vec::new();
+        let mut start = 0;
+        loop {
+            let len = per.min(self.len - start);
+            out.push(HostBatch {
+                len,
+                size: self.size,
+                horizon: self.horizon,
+                images: self.images[start * img..(start + len) * img].to_vec(),
+                states: self.states[start * st..(start + len) * st].to_vec(),
+                targets: self.targets[start * tg..(start + len) * tg].to_vec(),
+            });
+            start += len;
+            if start >= self.len {
+                return out;
+            }
+        }
+    }
 }
 
 /// Anything that can fill host batches by sample index: a [`Dataset`] (CPU rasterizer), or a source
@@ -317,5 +341,24 @@ mod tests {
         assert_eq!(all, (0..9).collect::<Vec<_>>());
         assert_eq!(epoch_batches(2, 64, 1, 0).len(), 1);
         assert_eq!(sequential_batches(5, 2), vec![vec![0, 1], vec![2, 3], vec![4]]);
+    }
+
+    #[test]
+    fn split_keeps_every_sample_in_order() {
+        let mut hb = HostBatch::default();
+        hb.reset(5, 2, 3);
+        for (i, v) in hb.images.iter_mut().enumerate() {
+            *v = i as f32;
+        }
+        for (i, v) in hb.targets.iter_mut().enumerate() {
+            *v = -(i as f32);
+        }
+        let parts = hb.split(2);
+        assert_eq!(parts.iter().map(|p| p.len).collect::<Vec<_>>(), vec![3, 2]);
+        let images: Vec<f32> = parts.iter().flat_map(|p| p.images.clone()).collect();
+        let targets: Vec<f32> = parts.iter().flat_map(|p| p.targets.clone()).collect();
+        assert_eq!((images, targets), (hb.images.clone(), hb.targets.clone()));
+        assert_eq!(hb.split(8).len(), 5);
+        assert_eq!(hb.split(1), vec![hb.clone()]);
     }
 }

@@ -37,6 +37,16 @@ impl DeviceKind {
         }
     }
 
+    /// Parses a comma-separated device list (`cuda:0,cuda:1`; data-parallel training when it has more
+    /// than one entry, see [`crate::TrainConfig::devices`]); each entry as [`parse`](Self::parse).
+    pub fn parse_list(s: &str) -> Result<Vec<Self>, ZooError> {
+        let list = s.split(',').map(|d| Self::parse(d.trim())).collect::<Result<Vec<_>, _>>()?;
+        if list.is_empty() {
+            return Err(ZooError::Device("empty device list".into()));
+        }
+        Ok(list)
+    }
+
     /// Parses `cpu`, `wgpu`, `cuda` (= `cuda:0`) or `cuda:N`.
     pub fn parse(s: &str) -> Result<Self, ZooError> {
         match s {
@@ -49,5 +59,19 @@ impl DeviceKind {
                 .map(DeviceKind::Cuda)
                 .ok_or_else(|| ZooError::Device(format!("unknown device `{s}` (expected cpu, wgpu, cuda or cuda:N)"))),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parses_device_lists() {
+        assert_eq!(DeviceKind::parse_list("cpu").ok(), Some(vec![DeviceKind::Cpu]));
+        assert_eq!(DeviceKind::parse_list("cuda:0, cuda:1").ok(), Some(vec![DeviceKind::Cuda(0), DeviceKind::Cuda(1)]));
+        let e = DeviceKind::parse_list("cpu,tpu").unwrap_err().to_string();
+        assert!(e.contains("tpu"), "{e}");
+        assert!(DeviceKind::parse_list("cpu,").is_err());
     }
 }

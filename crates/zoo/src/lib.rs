@@ -19,6 +19,8 @@
 //! Everything runs on burn's pure-Rust CPU backend (`Device::flex()`) by default; features `wgpu`
 //! and `cuda` add those devices ([`DeviceKind`]).
 
+mod adam;
+mod alloc;
 pub mod analysis;
 pub mod backbone;
 mod batchnorm;
@@ -30,10 +32,13 @@ mod error;
 mod flex_ext;
 pub mod loss;
 mod model;
+pub mod parallel;
 mod pointwise;
 mod train;
 mod trained;
 
+pub use adam::{FusedAdam, adam_optimizer};
+pub use alloc::tune_allocator_for_training;
 pub use analysis::{McDropout, OcclusionMap, mc_dropout, occlusion_sensitivity, render_occlusion_png};
 pub use backbone::Features;
 pub use config::{Backbone, Decoder, LossKind, ModelConfig, Scales};
@@ -41,7 +46,7 @@ pub use data::{BatchSource, Dataset, HostBatch, Loader, epoch_batches, render_ba
 pub use device::DeviceKind;
 pub use error::ZooError;
 pub use model::{DecoderNet, DropoutMode, LstmDecoder, NetOutput, TrajectoryNet};
-pub use train::{TrainConfig, TrainProgress, TrainReport, ValMetrics, train, train_source, validate};
+pub use train::{SelectBy, TrainConfig, TrainProgress, TrainReport, ValMetrics, train, train_source, validate};
 pub use trained::{BatchPrediction, CONFIG_FILE, TrainedModel, WEIGHTS_FILE, save_model_dir, write_atomic};
 
 /// Re-exported so callers name devices and tensors with the same burn version.

@@ -8,17 +8,18 @@ use std::time::Instant;
 
 use burn::module::{Module, Param};
 use burn::nn::Linear;
-use burn::optim::grad_clipping::GradientClippingConfig;
-use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::optim::ModuleOptimizer;
 use burn::tensor::{Device, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 
+use crate::adam::adam_optimizer;
 use crate::config::{LossKind, ModelConfig};
 use crate::data::{BatchSource, HostBatch, Loader, epoch_batches, sequential_batches};
 use crate::device::DeviceKind;
 use crate::error::ZooError;
 use crate::loss;
 use crate::model::{DecoderNet, DropoutMode, TrajectoryNet};
+use crate::parallel::data_parallel_grads;
 use crate::trained::{read_json, save_model_dir, write_atomic};
 
 /// Training hyper-parameters and run control, all data (saved beside checkpoints).
@@ -49,8 +50,11 @@ pub struct TrainConfig {
     pub val_every: u64,
     /// Validate on at most this many samples (the first ones, in order); `None` = all.
     pub val_max_samples: Option<usize>,
-    /// Stop when this many validations in a row did not improve the validation loss.
+    /// Stop when this many validations in a row did not improve the selection criterion.
     pub patience: Option<usize>,
+    /// Which validation figure picks the saved model (and drives `patience`).
+    #[serde(default)]
+    pub select_by: SelectBy,
     /// Continue from the latest checkpoint in the output directory (same schedule, data order and
     /// learning rate as an uninterrupted run).
     pub resume: bool,
@@ -58,8 +62,14 @@ pub struct TrainConfig {
     /// corresponding model without uncertainty and then fine-tuned". Every layer is copied; an Eq. 2
     /// output layer's x, y weights become the Eq. 5 layer's x, y part (σ̂ starts at 1 m everywhere).
     pub init_from: Option<PathBuf>,
-    /// Where the network runs.
+    /// Where the network runs (when `devices` is empty).
     pub device: DeviceKind,
+    /// Data-parallel training over these devices, when not empty (`device` is then unused): each takes
+    /// `batch_size` samples of every step, so a step trains on `batch_size × devices` samples (the
+    /// paper's "batch 64 per device"); the first holds the master weights and the optimizer. See
+    /// [`crate::parallel`]'s module docs for the method and how it extends to several machines.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub devices: Vec<DeviceKind>,
     /// Data-loader worker threads (each renders whole batches; rasterization inside a batch also uses rayon).
     pub loader_threads: usize,
     /// Batches each worker may render ahead.
@@ -81,9 +91,11 @@ impl Default for TrainConfig {
             val_every: 1_000,
             val_max_samples: None,
             patience: None,
+            select_by: SelectBy::Loss,
             resume: false,
             init_from: None,
             device: DeviceKind::Cpu,
+            devices: Vec::new(),
             loader_threads: 1,
             prefetch: 2,
         }
@@ -94,6 +106,16 @@ impl TrainConfig {
     /// The learning rate of step `iteration` (0-based): lr₀ · decay^⌊iteration / every⌋.
     pub fn learning_rate_at(&self, iteration: u64) -> f64 {
         self.learning_rate * self.lr_decay.powi((iteration / self.lr_decay_every.max(1)) as i32)
+    }
+
+    /// The devices a step runs on: `devices`, or `[device]` when that is empty.
+    pub fn device_list(&self) -> Vec<DeviceKind> {
+        if self.devices.is_empty() { vec![self.device] } else { self.devices.clone() }
+    }
+
+    /// Samples per optimizer step: `batch_size` per device.
+    pub fn global_batch(&self) -> usize {
+        self.batch_size * self.device_list().len()
     }
 
     /// Checks every field.
@@ -126,10 +148,11 @@ impl TrainConfig {
     }
 
     /// The fields that define the optimisation trajectory (a resumed run must match them).
-    fn schedule_key(&self) -> (u64, usize, u64, u64, u64, u64, u64, Option<u64>) {
+    fn schedule_key(&self) -> (u64, usize, usize, u64, u64, u64, u64, u64, Option<u64>) {
         (
             self.iterations,
             self.batch_size,
+            self.device_list().len(),
             self.learning_rate.to_bits(),
             self.lr_decay.to_bits(),
             self.lr_decay_every,
@@ -137,6 +160,29 @@ impl TrainConfig {
             self.seed,
             self.grad_clip_norm.map(f64::to_bits),
         )
+    }
+}
+
+/// The validation figure that picks the saved model among the validated iterations.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SelectBy {
+    /// The training loss on the validation set (Eq. 2 or Eq. 5).
+    #[default]
+    Loss,
+    /// The mean displacement error on the validation set (Table 1's metric). A short Eq. 5 fine-tune
+    /// keeps lowering the NLL by sharpening σ̂ while its positions get worse; this keeps the iteration
+    /// with the best positions (σ̂ as trained by then).
+    Displacement,
+}
+
+impl SelectBy {
+    /// The figure to minimise.
+    pub fn key(self, m: &ValMetrics) -> f64 {
+        match self {
+            SelectBy::Loss => m.loss,
+            SelectBy::Displacement => m.displacement_m,
+        }
     }
 }
 
@@ -244,13 +290,10 @@ pub fn train_source(
     }
     std::fs::create_dir_all(out_dir).map_err(|e| ZooError::io(out_dir, "creating", e))?;
     let ckpt_root = out_dir.join("checkpoints");
-    let device = cfg.device.device()?;
-    let ad = device.clone().autodiff();
+    let devices = cfg.device_list().into_iter().map(|k| k.device().map(|d| d.autodiff())).collect::<Result<Vec<_>, _>>()?;
+    let ad = devices[0].clone();
 
-    let adam = AdamConfig::new()
-        .with_epsilon(cfg.adam_epsilon as f32)
-        .with_grad_clipping(cfg.grad_clip_norm.map(|c| GradientClippingConfig::Norm(c as f32)));
-    let mut optim: ModuleOptimizer = adam.init();
+    let mut optim: ModuleOptimizer = adam_optimizer(cfg.adam_epsilon as f32, cfg.grad_clip_norm.map(|c| c as f32));
     let mut best_net: Option<TrajectoryNet> = None;
     let latest = if cfg.resume { latest_checkpoint(&ckpt_root)? } else { None };
     let resumed_from;
@@ -308,7 +351,7 @@ pub fn train_source(
     let mut samples_done = 0usize;
     let mut stopped_early = false;
     'epochs: while st.iteration < cfg.iterations && !stopped_early {
-        let batches = epoch_batches(train_set.len(), cfg.batch_size, cfg.seed, st.epoch);
+        let batches = epoch_batches(train_set.len(), cfg.global_batch(), cfg.seed, st.epoch);
         let start = st.batch_in_epoch.min(batches.len());
         let remaining = (cfg.iterations - st.iteration) as usize;
         let todo: Vec<Vec<usize>> = batches[start..].iter().take(remaining).cloned().collect();
@@ -319,19 +362,15 @@ pub fn train_source(
                 let hb = hb?;
                 let iteration = st.iteration;
                 let lr = cfg.learning_rate_at(iteration);
-                // Dropout masks depend only on (seed, iteration): a resumed run draws the same ones.
-                ad.seed(mix(cfg.seed, iteration));
-                let (image, state, target) = to_tensors(&hb, &ad);
                 let Some(cur) = slot.take() else {
                     return Err(ZooError::Interrupted("network lost after a failed step".into()));
                 };
-                let out = cur.forward(image, state, DropoutMode::Train);
-                let l = loss::loss(&out, target);
-                let loss_value = scalar(l.clone())?;
+                // Dropout masks depend only on (seed, iteration, device): a resumed run draws the same ones.
+                let seed = |i: usize| mix(cfg.seed.wrapping_add((i as u64).wrapping_mul(0xA076_1D64_78BD_642F)), iteration);
+                let (grads, loss_value) = data_parallel_grads(&cur, &hb, &devices, &seed)?;
                 if !loss_value.is_finite() {
                     return Err(ZooError::Output(format!("training loss is {loss_value} at iteration {iteration}")));
                 }
-                let grads = GradientsParams::from_grads(l.backward(), &cur);
                 // The module moves into the step (no clone), so unshared tensors can be updated in place.
                 let net = optim.step(lr, cur, grads);
                 st.iteration += 1;
@@ -348,7 +387,7 @@ pub fn train_source(
                 {
                     let m = validate(&net.valid(), v, cfg, st.iteration)?;
                     st.history.push(m);
-                    if st.best.is_none_or(|b| m.loss < b.loss) {
+                    if st.best.is_none_or(|b| cfg.select_by.key(&m) < cfg.select_by.key(&b)) {
                         st.best = Some(m);
                         st.since_best = 0;
                         // `valid()` snapshots the weights and batch-norm running statistics (a clone would share the

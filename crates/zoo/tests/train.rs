@@ -45,6 +45,40 @@ fn a_model_overfits_a_handful_of_samples() {
 }
 
 #[test]
+fn data_parallel_training_over_two_devices_equals_one_device_with_the_whole_batch() {
+    let _guard = serial();
+    // AlexNet has no batch norm, so splitting a batch changes nothing but the summation order.
+    let cfg = tiny(Backbone::Alexnet, Decoder::Fc, LossKind::Mse, 64);
+    let data = Synthetic::new(8, 64, 4, 3);
+    let run = |tc: &TrainConfig, dir: &std::path::Path| {
+        let mut losses = Vec::new();
+        let report = train_source(&cfg, tc, &data, None, dir, &mut |p| {
+            losses.push(p.loss);
+            ControlFlow::Continue(())
+        })
+        .unwrap();
+        assert_eq!(report.iterations, tc.iterations);
+        losses
+    };
+    // Two replicas of batch 3 against one device with batch 6; eight samples make every other step
+    // two samples, split 1 + 1.
+    let one = TrainConfig { iterations: 20, batch_size: 6, learning_rate: 1e-3, checkpoint_every: 10, seed: 4, ..TrainConfig::default() };
+    let two = TrainConfig { batch_size: 3, devices: vec![actorcast_zoo::DeviceKind::Cpu, actorcast_zoo::DeviceKind::Cpu], ..one.clone() };
+    assert_eq!(two.global_batch(), 6);
+    let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let l1 = run(&one, a.path());
+    let l2 = run(&two, b.path());
+    for (i, (x, y)) in l1.iter().zip(&l2).enumerate() {
+        assert!((x - y).abs() <= 1e-3 * x.abs().max(1e-3), "iteration {}: one device {x}, two {y}", i + 1);
+    }
+    assert!(l1[l1.len() - 1] < l1[0] / 2.0, "did not learn: {l1:?}");
+    // Resuming on one device would change the step's batch: refused.
+    let resume = TrainConfig { resume: true, devices: Vec::new(), ..two.clone() };
+    let e = train_source(&cfg, &resume, &data, None, b.path(), &mut quiet).unwrap_err().to_string();
+    assert!(e.contains("schedule"), "{e}");
+}
+
+#[test]
 fn resume_after_an_interruption_continues_the_same_run() {
     let _guard = serial();
     let cfg = tiny(Backbone::MobilenetV2, Decoder::Lstm { hidden: 8, increments: true }, LossKind::Mse, 32);
@@ -167,4 +201,24 @@ fn validation_runs_and_early_stopping_stops() {
     assert_eq!(best.samples, 3);
     assert!(best.loss.is_finite() && best.displacement_m > 0.0);
     assert!(r.history.len() >= 3);
+}
+
+#[test]
+fn the_saved_model_is_the_best_by_the_chosen_validation_figure() {
+    let _guard = serial();
+    let cfg = tiny(Backbone::MobilenetV2, Decoder::Fc, LossKind::Nll, 32);
+    let train_set = Synthetic::new(4, 32, 4, 4);
+    let val_set = Synthetic::new(3, 32, 4, 5);
+    for select_by in [actorcast_zoo::SelectBy::Loss, actorcast_zoo::SelectBy::Displacement] {
+        let tmp = tempfile::tempdir().unwrap();
+        let tc = TrainConfig { iterations: 12, batch_size: 2, learning_rate: 3e-3, val_every: 2, select_by, ..TrainConfig::default() };
+        let r = train_source(&cfg, &tc, &train_set, Some(&val_set), tmp.path(), &mut quiet).unwrap();
+        let best = r.best_val.unwrap();
+        let min = r.history.iter().map(|m| select_by.key(m)).fold(f64::INFINITY, f64::min);
+        assert_eq!(select_by.key(&best), min, "{select_by:?}: {:?}", r.history);
+        // The saved model is that iteration's: its validation figures come back.
+        let m = TrainedModel::load(&r.model_dir).unwrap();
+        let again = actorcast_zoo::validate(m.net(), &val_set, &tc, best.iteration).unwrap();
+        assert!((again.displacement_m - best.displacement_m).abs() < 1e-4 * best.displacement_m, "{again:?} vs {best:?}");
+    }
 }

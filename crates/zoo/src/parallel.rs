@@ -1,0 +1,152 @@
+//! Data-parallel training steps over several devices (synchronous, as PyTorch's DDP and burn's
+//! multi-device strategy): every device takes a slice of the step's batch, runs forward and backward
+//! on a replica of the network, and the gradients are summed on the first device, which holds the
+//! master weights and the optimizer state, before one optimizer step.
+//!
+//! Each replica's loss is weighted by its share of the batch (`nᵢ / N`), so the summed gradient is
+//! the gradient of the whole batch's mean loss: for networks without batch statistics it equals the
+//! one-device step on the whole batch to rounding (tested). Batch norm normalises each slice with its
+//! own statistics (DDP without synchronised batch norm); the running statistics are the first
+//! device's. Replicas are forked from the master weights at the start of every step (the parameter
+//! broadcast), so they never drift.
+//!
+//! Beyond one machine the same step needs exactly one collective, the gradient all-reduce (and the
+//! parameter broadcast, or identical optimizer steps on every node): each node runs this loop on its
+//! own shard of the scenes with the batch slice of its rank and sums gradients over the network (a
+//! ring all-reduce, e.g. NCCL on CUDA clusters) where this module sums them over local devices.
+
+use std::borrow::Cow;
+
+use burn::module::Module;
+use burn::optim::{GradientsAccumulator, GradientsParams};
+use burn::tensor::Device;
+
+use crate::data::HostBatch;
+use crate::error::ZooError;
+use crate::flex_ext::is_flex;
+use crate::loss;
+use crate::model::{DropoutMode, TrajectoryNet};
+use crate::train::{scalar, to_tensors};
+
+/// One replica's share of a step: its (weighted) gradients, already on the master device, and its
+/// weighted loss.
+struct Share {
+    grads: GradientsParams,
+    loss: f64,
+}
+
+/// The gradients of the mean Eq. 2 / Eq. 5 loss over `batch`, split across `devices` (autodiff
+/// devices; the first holds `net`), summed on the first device, and that mean loss.
+///
+/// `seed(i)` seeds device `i` before its forward pass (dropout masks). On CPU-only device lists the
+/// replicas run one after another (each already uses every core, and burn's CPU RNG is process-wide,
+/// so this keeps runs deterministic); otherwise each device runs in its own thread.
+pub(crate) fn data_parallel_grads(
+    net: &TrajectoryNet,
+    batch: &HostBatch,
+    devices: &[Device],
+    seed: &(dyn Fn(usize) -> u64 + Sync),
+) -> Result<(GradientsParams, f64), ZooError> {
+    let Some(master) = devices.first() else {
+        return Err(ZooError::Device("no device to train on".into()));
+    };
+    let slices: Vec<Cow<'_, HostBatch>> =
+        if devices.len() == 1 { vec![Cow::Borrowed(batch)] } else { batch.split(devices.len()).into_iter().map(Cow::Owned).collect() };
+    let total = batch.len.max(1) as f64;
+    let run = |i: usize, part: &HostBatch| -> Result<Share, ZooError> {
+        let device = &devices[i];
+        let replica = if i == 0 { net.clone() } else { net.clone().fork(device) };
+        device.seed(seed(i));
+        let (image, state, target) = to_tensors(part, device);
+        let out = replica.forward(image, state, DropoutMode::Train);
+        let weight = part.len as f64 / total;
+        let l = loss::loss(&out, target).mul_scalar(weight);
+        let loss = scalar(l.clone())?;
+        let grads = GradientsParams::from_grads(l.backward(), &replica);
+        let grads = if i == 0 { grads } else { grads.to_device(master, &replica) };
+        Ok(Share { grads, loss })
+    };
+    let cpu_only = devices.iter().all(|d| is_flex(d.as_dispatch()));
+    let shares: Vec<Result<Share, ZooError>> = if cpu_only || slices.len() == 1 {
+        slices.iter().enumerate().map(|(i, p)| run(i, p.as_ref())).collect()
+    } else {
+        std::thread::scope(|s| {
+            let handles: Vec<_> = slices.iter().enumerate().map(|(i, p)| s.spawn(move || run(i, p.as_ref()))).collect();
+            handles
+                .into_iter()
+                .map(|h| h.join().unwrap_or_else(|_| Err(ZooError::Device("a data-parallel replica's thread panicked".into()))))
+                .collect()
+        })
+    };
+    let mut acc = GradientsAccumulator::<TrajectoryNet>::new();
+    let mut loss = 0.0;
+    for share in shares {
+        let share = share?;
+        loss += share.loss;
+        acc.accumulate(net, share.grads);
+    }
+    Ok((acc.grads(), loss))
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use crate::config::{Backbone, Decoder, LossKind, ModelConfig};
+    use actorcast_raster::RasterConfig;
+    use burn::module::ParamGroup;
+    use burn::tensor::Tensor;
+
+    fn batch(n: usize, size: usize, horizon: usize) -> HostBatch {
+        let mut hb = HostBatch::default();
+        hb.reset(n, size, horizon);
+        for (i, v) in hb.images.iter_mut().enumerate() {
+            *v = ((i * 37) % 101) as f32 / 101.0;
+        }
+        for (i, v) in hb.states.iter_mut().enumerate() {
+            *v = ((i * 13) % 7) as f32 / 7.0 - 0.5;
+        }
+        for (i, v) in hb.targets.iter_mut().enumerate() {
+            *v = ((i * 11) % 17) as f32 - 8.0;
+        }
+        hb
+    }
+
+    #[test]
+    fn two_replicas_give_the_whole_batch_gradient() {
+        let dev = Device::flex().autodiff();
+        let cfg = ModelConfig {
+            backbone: Backbone::MobilenetV2,
+            width: 0.25,
+            decoder: Decoder::Fc,
+            loss: LossKind::Nll,
+            dropout: 0.0,
+            raster: RasterConfig::with_size_same_view(32),
+            head_size: 32,
+            ..ModelConfig::default()
+        };
+        // Batch norm on its running statistics (frozen, parameters still trainable): the forward pass
+        // does not depend on how the batch is split, so the gradients must agree.
+        let net = TrajectoryNet::new(&cfg, &dev).freeze();
+        let group = ParamGroup::ids_from_module(net.clone());
+        let net = net.set_require_grad_group(group, true);
+        let hb = batch(5, 32, cfg.horizon);
+        let seed = |_| 7;
+        let (one, l1) = data_parallel_grads(&net, &hb, std::slice::from_ref(&dev), &seed).unwrap();
+        let (two, l2) = data_parallel_grads(&net, &hb, &[dev.clone(), dev.clone()], &seed).unwrap();
+        assert!((l1 - l2).abs() < 1e-4 * l1.abs().max(1.0), "losses {l1} vs {l2}");
+        let w = net.fc.weight.id;
+        let (a, b): (Tensor<2>, Tensor<2>) = (one.get(w).unwrap(), two.get(w).unwrap());
+        let scale: f32 = a.clone().abs().max().into_scalar();
+        let diff: f32 = (a - b).abs().max().into_scalar();
+        assert!(scale > 0.0 && diff <= 1e-4 * scale, "FC weight gradients differ by {diff} (scale {scale})");
+    }
+
+    #[test]
+    fn no_device_is_an_error() {
+        let dev = Device::flex().autodiff();
+        let cfg = ModelConfig { width: 0.25, raster: RasterConfig::with_size_same_view(32), head_size: 16, ..ModelConfig::default() };
+        let net = TrajectoryNet::new(&cfg, &dev);
+        assert!(data_parallel_grads(&net, &batch(2, 32, cfg.horizon), &[], &|_| 0).is_err());
+    }
+}
