@@ -90,7 +90,8 @@ pub struct Args {
     /// Fine-tune from a trained model directory (Eq. 5 from Eq. 2).
     #[arg(long)]
     init_from: Option<PathBuf>,
-    /// Device: cpu, wgpu, cuda, cuda:N.
+    /// Device: cpu, wgpu, cuda, cuda:N; a comma-separated list trains data-parallel (batch size per
+    /// device).
     #[arg(long, default_value = "cpu")]
     device: String,
 }
@@ -155,6 +156,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         val_set.samples().len(),
         val_scenes.len()
     );
+    let devices = DeviceKind::parse_list(&a.device)?;
     let tc = TrainConfig {
         iterations: a.iterations,
         batch_size: a.batch,
@@ -168,7 +170,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         seed: a.seed,
         resume: a.resume,
         init_from: a.init_from.clone(),
-        device: DeviceKind::parse(&a.device)?,
+        device: devices[0],
+        devices: if devices.len() > 1 { devices.clone() } else { Vec::new() },
         ..TrainConfig::default()
     };
     let bar = ProgressBar::new(tc.iterations);

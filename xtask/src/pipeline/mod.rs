@@ -40,7 +40,8 @@ pub struct Args {
     /// twelve rows, reduced size) or paper (full size, for a GPU).
     #[arg(long, value_enum, default_value = "quick")]
     pub preset: PresetName,
-    /// Where models train: cpu (burn flex), wgpu or cuda[:N] (needs the zoo's `wgpu` / `cuda` feature).
+    /// Where models train: cpu (burn flex), wgpu or cuda[:N] (needs the zoo's `wgpu` / `cuda` feature);
+    /// a comma-separated list (`cuda:0,cuda:1`) trains data-parallel, batch size per device.
     #[arg(long, default_value = "cpu")]
     pub device: String,
     /// Seed of the simulated world, the split, initialisation and data order.
@@ -84,7 +85,8 @@ pub struct TrainedSpec {
 /// Runs the pipeline.
 pub fn run(a: Args) -> anyhow::Result<()> {
     let started = Instant::now();
-    let device = DeviceKind::parse(&a.device).with_context(|| format!("--device {}", a.device))?;
+    let devices = DeviceKind::parse_list(&a.device).with_context(|| format!("--device {}", a.device))?;
+    let device = devices[0];
     let mut preset = Preset::new(a.preset, a.seed);
     if let Some(n) = a.scenes {
         preset = preset.with_scenes(n);
@@ -94,6 +96,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     }
     for m in &mut preset.models {
         m.train.device = device;
+        m.train.devices = if devices.len() > 1 { devices.clone() } else { Vec::new() };
     }
     let run_dir = a.out.clone().unwrap_or_else(|| default_run_dir(&a));
     std::fs::create_dir_all(&run_dir).with_context(|| format!("creating {}", run_dir.display()))?;

@@ -11,7 +11,7 @@
 
 use actorcast_raster::RasterConfig;
 use actorcast_sim::SimConfig;
-use actorcast_zoo::{Backbone, Decoder, LossKind, ModelConfig, TrainConfig};
+use actorcast_zoo::{Backbone, Decoder, LossKind, ModelConfig, SelectBy, TrainConfig};
 use serde::{Deserialize, Serialize};
 
 /// A preset's name, as given on the command line.
@@ -150,17 +150,19 @@ impl Preset {
                 let point = mnv2(0.5, &raster, lstm, LossKind::Mse, 512);
                 Preset {
                     name,
-                    sim: SimConfig { scenes: 80, seconds: 20.0, ..SimConfig::default() },
+                    sim: SimConfig { scenes: 160, seconds: 20.0, ..SimConfig::default() },
                     train_stride: 1,
                     eval_stride: 2,
                     // A short schedule needs a steeper decay than the paper's ×0.9 per 20,000 steps: ×0.5
-                    // every 450 (Eq. 2) and every 250 (Eq. 5, from a lower 10⁻⁴: the fine-tune starts from
-                    // a trained model and σ̂ = 1 m everywhere) steps.
+                    // every 850 (Eq. 2) and every 150 (Eq. 5, from a lower 10⁻⁴: the fine-tune starts from
+                    // a trained model and σ̂ = 1 m everywhere) steps. The fine-tune keeps the validated
+                    // iteration with the best displacement: this short, its NLL keeps falling (σ̂ still
+                    // sharpening) after its positions have started to get worse.
                     models: two_stage(
                         "mnv2-lstm",
                         point,
-                        TrainConfig { lr_decay: 0.5, ..schedule(1_800, 32, 1e-3, 450, seed) },
-                        TrainConfig { lr_decay: 0.5, ..schedule(500, 32, 1e-4, 250, seed) },
+                        TrainConfig { lr_decay: 0.5, ..schedule(3_400, 32, 1e-3, 850, seed) },
+                        TrainConfig { lr_decay: 0.5, select_by: SelectBy::Displacement, ..schedule(300, 32, 1e-4, 150, seed) },
                     ),
                     mc_passes: 100,
                     occlusion_stride: 4,
