@@ -196,7 +196,17 @@ fn text(path: &Path, row: usize, col: &str, f: &Field) -> Result<String, LogErro
     }
 }
 
+/// [`read_rows_unguarded`], with the parquet decoder's panics on corrupt pages (parquet 56 indexes
+/// and asserts on definition levels and page ranges it reads from the file) turned into an error
+/// naming the file.
 fn read_rows(path: &Path) -> Result<Rows, LogError> {
+    std::panic::catch_unwind(|| read_rows_unguarded(path)).unwrap_or_else(|p| {
+        let msg = p.downcast_ref::<String>().map(String::as_str).or_else(|| p.downcast_ref::<&str>().copied()).unwrap_or("no message");
+        Err(LogError::invalid(path, "row data", "parquet", format!("corrupt column data: the parquet decoder failed ({msg})")))
+    })
+}
+
+fn read_rows_unguarded(path: &Path) -> Result<Rows, LogError> {
     let file = File::open(path).map_err(|e| LogError::io(path, e))?;
     let reader = SerializedFileReader::new(file).map_err(|e| LogError::invalid(path, "footer", "parquet metadata", e.to_string()))?;
     let schema = reader.metadata().file_metadata().schema_descr();

@@ -28,6 +28,20 @@ fn mcap_bytes() -> Vec<u8> {
     std::fs::read(&path).expect("read")
 }
 
+/// Mutations that once made the parquet decoder panic (found by the property below).
+#[test]
+fn known_parquet_decoder_panics_are_errors() {
+    let src = PathBuf::from(AV2);
+    let pq = std::fs::read(src.join("scenario_0a1e6f0a-1817-4a98-b02e-db8c9327d151.parquet")).expect("pq");
+    let tmp = tempfile::tempdir().expect("tmp");
+    let pqp = tmp.path().join("scenario_m.parquet");
+    std::fs::write(&pqp, mutate(&pq, 123_374, &[(6_505_718_660_432_950_605, 77)])).expect("w");
+    match av2::read_files(&pqp, &src.join("log_map_archive_0a1e6f0a-1817-4a98-b02e-db8c9327d151.json")) {
+        Ok((s, _)) => assert!(s.validate().is_ok()),
+        Err(e) => assert!(e.to_string().contains("scenario_m.parquet"), "{e}"),
+    }
+}
+
 proptest! {
     #![proptest_config(ProptestConfig { cases: 200, failure_persistence: None, ..ProptestConfig::default() })]
 
