@@ -52,15 +52,14 @@ pub fn adam_optimizer(epsilon: f32, clip_norm: Option<f32>) -> ModuleOptimizer {
 }
 
 /// The f32 CPU tensor behind a plain (non-autodiff) tensor, if it is one.
-fn flex_f32<const D: usize>(t: Tensor<D>) -> Result<FlexTensor, Tensor<D>> {
-    let d = t.into_dispatch();
-    match d {
+fn flex_f32<const D: usize>(t: &Tensor<D>) -> Option<FlexTensor> {
+    match t.clone().into_dispatch() {
         DispatchTensor { kind: DispatchTensorKind::Flex(BackendTensor::Float(f)), autodiff: DispatchAutodiffContext::Disabled }
             if f.dtype() == DType::F32 =>
         {
-            Ok(f.to_contiguous())
+            Some(f.to_contiguous())
         }
-        other => Err(Tensor::from_dispatch(other)),
+        _ => None,
     }
 }
 
@@ -83,12 +82,10 @@ impl Optimizer for FusedAdam {
     ) -> (Tensor<D>, Option<Self::State<D>>) {
         let amsgrad = state.as_ref().is_some_and(|s| s.momentum.max_moment_2.is_some());
         let parts = (|| {
-            let p = flex_f32(tensor.clone()).ok()?;
-            let g = flex_f32(grad.clone()).ok()?;
+            let p = flex_f32(&tensor)?;
+            let g = flex_f32(&grad)?;
             let moments = match &state {
-                Some(s) => {
-                    Some((flex_f32(s.momentum.moment_1.clone()).ok()?, flex_f32(s.momentum.moment_2.clone()).ok()?, s.momentum.time))
-                }
+                Some(s) => Some((flex_f32(&s.momentum.moment_1)?, flex_f32(&s.momentum.moment_2)?, s.momentum.time)),
                 None => None,
             };
             Some((p, g, moments))
