@@ -306,31 +306,16 @@ impl<C: CheckpointStrategy> BatchNormBackend for Autodiff<Flex, C> {
         hi: f64,
     ) -> FloatTensor<Self> {
         let stats = stats.into_primitive();
+        let run = |x: FloatTensor<Self>, gamma: FloatTensor<Self>, beta: FloatTensor<Self>| {
+            Flex::batch_norm_train_direct(x.into_primitive(), gamma.into_primitive(), beta.into_primitive(), stats.clone(), epsilon, lo, hi)
+        };
         match BatchNormDirectBackward.prepare::<C>([x.node(), gamma.node(), beta.node()]).compute_bound().stateful() {
             OpsKind::Tracked(mut prep) => {
-                let xs = prep.checkpoint(&x);
-                let gs = prep.checkpoint(&gamma);
-                let bs = prep.checkpoint(&beta);
-                let out = Flex::batch_norm_train_direct(
-                    x.into_primitive(),
-                    gamma.into_primitive(),
-                    beta.into_primitive(),
-                    stats.clone(),
-                    epsilon,
-                    lo,
-                    hi,
-                );
-                prep.finish((xs, gs, bs, stats, epsilon, lo, hi), out)
+                let (xs, gs, bs) = (prep.checkpoint(&x), prep.checkpoint(&gamma), prep.checkpoint(&beta));
+                let out = run(x, gamma, beta);
+                prep.finish((xs, gs, bs, stats.clone(), epsilon, lo, hi), out)
             }
-            OpsKind::UnTracked(prep) => prep.finish(Flex::batch_norm_train_direct(
-                x.into_primitive(),
-                gamma.into_primitive(),
-                beta.into_primitive(),
-                stats,
-                epsilon,
-                lo,
-                hi,
-            )),
+            OpsKind::UnTracked(prep) => prep.finish(run(x, gamma, beta)),
         }
     }
 
