@@ -8,7 +8,8 @@
 //! layout as it is, parallel over channels or planes.
 //!
 //! Same function as burn's `BatchNorm` in training: biased batch variance, `ε` inside the root, running
-//! statistics updated with the module's momentum. Other devices and inference use burn's own layer.
+//! statistics updated with the module's momentum. Inference on the CPU backend runs the same one-pass
+//! kernel with the running statistics; other devices (and a frozen layer in training) use burn's own layer.
 
 use burn::backend::autodiff::NodeId;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
@@ -367,13 +368,33 @@ pub fn batch_norm(bn: &BatchNorm, x: Tensor<4>) -> Tensor<4> {
 /// exactly as burn's layer does (`running ← (1 − momentum)·running + momentum·batch`, biased batch
 /// variance). Elsewhere burn's layer, then [`Activation::apply`].
 pub fn batch_norm_act(bn: &BatchNorm, x: Tensor<4>, act: Activation) -> Tensor<4> {
+    use burn::backend::Dispatch;
     let device = x.device();
-    if !(device.is_autodiff() && bn.training.is_enabled() && is_flex(device.as_dispatch())) {
+    if !is_flex(device.as_dispatch()) {
         return act.apply(bn.forward(x));
     }
-    use burn::backend::Dispatch;
-    let st = Tensor::<2>::from_dispatch(<Dispatch as BatchNormBackend>::channel_stats(x.clone().detach().into_dispatch()));
     let c = bn.gamma.dims()[0];
+    if !device.is_autodiff() {
+        // Inference: the same one-pass kernel, normalising with the running statistics.
+        if x.dims()[1] != c {
+            return act.apply(bn.forward(x));
+        }
+        let running = Tensor::cat(vec![bn.running_mean.value_sync().reshape([1, c]), bn.running_var.value_sync().reshape([1, c])], 0);
+        let (lo, hi) = act.bounds();
+        return Tensor::from_dispatch(<Dispatch as BatchNormBackend>::batch_norm_train_direct(
+            x.into_dispatch(),
+            bn.gamma.val().into_dispatch(),
+            bn.beta.val().into_dispatch(),
+            running.into_dispatch(),
+            bn.epsilon,
+            lo,
+            hi,
+        ));
+    }
+    if !bn.training.is_enabled() {
+        return act.apply(bn.forward(x));
+    }
+    let st = Tensor::<2>::from_dispatch(<Dispatch as BatchNormBackend>::channel_stats(x.clone().detach().into_dispatch()));
     if st.dims() != [2, c] {
         return act.apply(bn.forward(x));
     }
@@ -440,10 +461,17 @@ mod tests {
     }
 
     #[test]
-    fn inference_and_plain_devices_use_burns_layer() {
+    fn inference_normalises_with_the_running_statistics_as_burns_layer() {
         let dev = Device::flex();
-        let bn = BatchNormConfig::new(3).init(&dev);
-        let x = Tensor::<4>::random([2, 3, 4, 4], Distribution::Uniform(-1.0, 1.0), &dev);
-        assert_eq!(max_abs(batch_norm(&bn, x.clone()) - bn.forward(x)), 0.0);
+        let mut bn = BatchNormConfig::new(3).init(&dev);
+        bn.gamma = Param::from_tensor(Tensor::from_floats([4.0, -2.0, 1.0], &dev));
+        bn.beta = Param::from_tensor(Tensor::from_floats([1.0, 0.5, -0.5], &dev));
+        bn.running_mean.update(Tensor::from_floats([0.3, -0.2, 0.0], &dev));
+        bn.running_var.update(Tensor::from_floats([2.0, 0.5, 1e-3], &dev));
+        let x = Tensor::<4>::random([2, 3, 4, 5], Distribution::Uniform(-3.0, 3.0), &dev);
+        for act in [Activation::Identity, Activation::Relu, Activation::Relu6] {
+            let d = max_abs(batch_norm_act(&bn, x.clone(), act) - act.apply(bn.forward(x.clone())));
+            assert!(d < 1e-4, "{act:?}: {d}");
+        }
     }
 }

@@ -26,8 +26,14 @@ pub(crate) fn f32_tensor(data: Vec<f32>, shape: impl Into<Shape>) -> FlexTensor 
 /// `vec![0.0; len]`, zero-filled by the rayon pool: an output buffer's first touch (page faults and
 /// the zeroing pass) would otherwise run serially on the thread that records the autodiff graph,
 /// ≈ 7 % of a MobileNet-v2 training step with both cores otherwise idle.
+///
+/// Buffers of 32 MiB and more (glibc's largest mmap threshold) come from `calloc`'s fresh zero pages
+/// instead: nothing to fill, and their first touch happens in the caller's parallel writes.
 pub(crate) fn par_zeros(len: usize) -> Vec<f32> {
     use rayon::prelude::*;
+    if len >= (32 << 20) / std::mem::size_of::<f32>() {
+        return vec![0.0f32; len];
+    }
     let mut v = Vec::with_capacity(len);
     v.par_extend(rayon::iter::repeat_n(0.0f32, len));
     v
