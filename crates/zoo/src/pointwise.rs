@@ -8,7 +8,7 @@
 //! `[N, Cout, Cin]` weight gradient summed afterwards. Here each sample's three products (forward,
 //! input gradient `Wᵀ·dy[n]`, weight gradient `dy[n]·x[n]ᵀ`) are single-threaded `gemm` calls run in
 //! parallel over samples, writing straight into `Vec<f32>` outputs, and the weight gradient is
-//! accumulated per worker and summed once.
+//! accumulated over fixed chunks of samples and the chunks summed in order (deterministic).
 //!
 //! It is a burn backend extension for `Flex` and `Autodiff<Flex>`; on other devices (wgpu, CUDA)
 //! [`pointwise_conv2d`] is burn's `Conv2d::forward`.
@@ -147,30 +147,30 @@ impl Dims {
             Vec::new()
         };
         let dw = if want_dw {
+            // Fixed chunks of samples, each its own partial sum, added in chunk order: the result does
+            // not depend on how rayon schedules the chunks (seeded runs stay bit-reproducible).
             let wlen = self.cout * self.cin;
-            (0..self.n)
+            let per = self.min_len().max(4);
+            let partials: Vec<Vec<f32>> = (0..self.n.div_ceil(per))
                 .into_par_iter()
-                .with_min_len(self.min_len())
-                .fold(
-                    || (vec![0.0f32; wlen], false),
-                    |(mut acc, started), i| {
+                .map(|k| {
+                    let mut acc = vec![0.0f32; wlen];
+                    for (j, i) in (k * per..((k + 1) * per).min(self.n)).enumerate() {
                         let gm = Mat { data: &g[i * yout..(i + 1) * yout], rs: self.m, cs: 1 };
                         // x[n]ᵀ: element (k, j) = x[n][j, k].
                         let xt = Mat { data: &x[i * xin..(i + 1) * xin], rs: 1, cs: self.m };
-                        gemm_into(&mut acc, gm, xt, self.cout, self.m, self.cin, started);
-                        (acc, true)
-                    },
-                )
-                .map(|(acc, _)| acc)
-                .reduce(
-                    || vec![0.0f32; wlen],
-                    |mut a, b| {
-                        for (x, y) in a.iter_mut().zip(&b) {
-                            *x += y;
-                        }
-                        a
-                    },
-                )
+                        gemm_into(&mut acc, gm, xt, self.cout, self.m, self.cin, j > 0);
+                    }
+                    acc
+                })
+                .collect();
+            let mut dw = vec![0.0f32; wlen];
+            for part in &partials {
+                for (d, p) in dw.iter_mut().zip(part) {
+                    *d += p;
+                }
+            }
+            dw
         } else {
             Vec::new()
         };

@@ -222,3 +222,26 @@ fn the_saved_model_is_the_best_by_the_chosen_validation_figure() {
         assert!((again.displacement_m - best.displacement_m).abs() < 1e-4 * best.displacement_m, "{again:?} vs {best:?}");
     }
 }
+
+#[test]
+fn seeded_runs_are_bit_identical() {
+    let _guard = serial();
+    // Batch 8 splits the parallel kernels' reductions into several chunks.
+    let cfg = tiny(Backbone::MobilenetV2, Decoder::Lstm { hidden: 8, increments: true }, LossKind::Mse, 32);
+    let data = Synthetic::new(16, 32, 4, 6);
+    let tc = TrainConfig { iterations: 6, batch_size: 8, learning_rate: 1e-3, checkpoint_every: 100, seed: 3, ..TrainConfig::default() };
+    let run = || {
+        let tmp = tempfile::tempdir().unwrap();
+        let mut losses = Vec::new();
+        train_source(&cfg, &tc, &data, None, tmp.path(), &mut |p| {
+            losses.push(p.loss.to_bits());
+            ControlFlow::Continue(())
+        })
+        .unwrap();
+        losses
+    };
+    let first = run();
+    for _ in 0..2 {
+        assert_eq!(run(), first);
+    }
+}
