@@ -116,7 +116,16 @@ pub fn extract_samples_with_stats(scene: &Scene, cfg: &SampleConfig) -> Result<(
         return Ok((out, stats));
     }
     let r2 = cfg.static_max_displacement * cfg.static_max_displacement;
-    for step in (k - 1..scene.grid.len - h).step_by(cfg.stride) {
+    // Only steps some track covers can give a sample: walk the sampling grid (k − 1, k − 1 + stride, …)
+    // from the first track's start to the last track's end, not the whole time grid (which may be
+    // far longer than any track, up to `usize::MAX` steps).
+    let (Some(first), Some(end)) = (scene.tracks.iter().map(|t| t.first_step).min(), scene.tracks.iter().map(|t| t.end_step()).max())
+    else {
+        return Ok((out, stats));
+    };
+    let lo = k - 1;
+    let start = if first > lo { lo.saturating_add((first - lo).div_ceil(cfg.stride).saturating_mul(cfg.stride)) } else { lo };
+    for step in (start..(scene.grid.len - h).min(end)).step_by(cfg.stride) {
         for (ti, track) in scene.tracks.iter().enumerate() {
             if step < track.first_step || step >= track.end_step() {
                 continue;

@@ -31,6 +31,26 @@ fn build(tracks: Vec<Track>, grid: TimeGrid) -> Result<Scene, SceneError> {
     Scene::new("s1", Arc::new(Map::empty()), tracks, grid, SceneMeta::default())
 }
 
+/// A time grid far longer than its tracks (here `usize::MAX` steps) is walked only where tracks are:
+/// extraction once looped over every grid step (found hanging by the property below).
+#[test]
+fn a_huge_time_grid_with_short_tracks_extracts_quickly() {
+    let grid = TimeGrid { t0: 0.0, dt: 0.1, len: usize::MAX };
+    let mut late = track(2, &grid, 30);
+    late.first_step = 1_000;
+    for (k, s) in late.states.iter_mut().enumerate() {
+        s.as_mut().unwrap().t = grid.time(1_000 + k);
+    }
+    let scene = build(vec![track(1, &grid, 30), late], grid).unwrap();
+    let c = SampleConfig { history: 5, horizon: 10, stride: 3, keep_static: true, ..Default::default() };
+    let samples = extract_samples(&scene, &c).unwrap();
+    // Steps 4, 7, …, 19 for track 1 (windows 0..=29) and, on the same stride grid, 1006 … 1018 for
+    // track 2 (its first full history ends at 1004).
+    let steps: Vec<(u64, usize)> = samples.iter().map(|s| (s.actor, s.step)).collect();
+    let want: Vec<(u64, usize)> = (4..20).step_by(3).map(|k| (1, k)).chain((1_006..1_020).step_by(3).map(|k| (2, k))).collect();
+    assert_eq!(steps, want);
+}
+
 /// Track 7 with state 2 modified by `f`; returns the error message.
 fn err_with(f: impl FnOnce(&mut TrackedState)) -> String {
     let grid = TimeGrid::hz10(0.0, 10);
