@@ -453,7 +453,7 @@ mod tests {
     }
 
     #[test]
-    fn pointwise_matmul_equals_conv_forward_and_gradients() {
+    fn conv_fwd_routes_1x1_convs_to_an_equal_op_with_equal_gradients() {
         use burn::tensor::Distribution;
         let dev = Device::flex().autodiff();
         for bias in [false, true] {
