@@ -3,9 +3,12 @@
 //!
 //! burn 0.22 differentiates a grouped convolution's weight by looping over the groups: for a depthwise
 //! layer that is one slice, one transposing copy and one small convolution per channel, which took
-//! ≈ 20 % of a MobileNet-v2 training step on `Device::flex()`. Here the forward pass is burn's own
-//! depthwise kernel and the backward pass is two direct loops, parallel over channels (weight gradient)
-//! and over (sample, channel) planes (input gradient), each the forward pass's multiply-adds once.
+//! ≈ 20 % of a MobileNet-v2 training step on `Device::flex()`. Here both passes run over zero-padded
+//! phase planes (see [`Geometry::backward`]), parallel over (sample, channel) planes: the forward pass
+//! is one multiply-add per filter tap over a contiguous run, the backward pass one dot product (weight
+//! gradient) and one multiply-add (input gradient) per tap. burn's own depthwise forward kernel
+//! checks each tap's valid output range per row and took ≈ 10 % of a 64 px training step, more than
+//! the whole backward pass does here.
 //!
 //! It is a burn backend extension (`#[backend_extension]`) implemented for `Flex` and
 //! `Autodiff<Flex>`; on other devices (wgpu, CUDA) [`depthwise_conv2d`] is burn's `conv2d` with
@@ -41,8 +44,17 @@ fn options(channels: usize, stride: usize, padding: usize) -> ConvOptions<2> {
 
 impl DepthwiseBackend for Flex {
     fn depthwise_conv2d(x: FloatTensor<Self>, weight: FloatTensor<Self>, stride: usize, padding: usize) -> FloatTensor<Self> {
-        let c = weight.layout().shape()[0];
-        Flex::conv2d(x, weight, None, options(c, stride, padding))
+        match Geometry::new(&x, &weight, stride, padding) {
+            Some(g) => {
+                let (x, weight) = (x.to_contiguous(), weight.to_contiguous());
+                let y = g.forward(f32_slice(&x), f32_slice(&weight));
+                f32_tensor(y, [g.n, g.c, g.oh, g.ow])
+            }
+            None => {
+                let c = weight.layout().shape()[0];
+                Flex::conv2d(x, weight, None, options(c, stride, padding))
+            }
+        }
     }
 }
 
@@ -116,25 +128,92 @@ struct Geometry {
 }
 
 impl Geometry {
-    /// The sizes, when all three tensors are f32 and their shapes agree.
+    /// The sizes of a depthwise conv of `x` `[N, C, H, W]` by `w` `[C, 1, kh, kw]`, when both are f32
+    /// and their shapes agree.
+    fn new(x: &FlexTensor, w: &FlexTensor, s: usize, p: usize) -> Option<Self> {
+        if x.dtype() != DType::F32 || w.dtype() != DType::F32 || s == 0 {
+            return None;
+        }
+        let (xs, ws) = (x.layout().shape(), w.layout().shape());
+        if xs.num_dims() != 4 || ws.num_dims() != 4 {
+            return None;
+        }
+        let (h, wd, kh, kw) = (xs[2], xs[3], ws[2], ws[3]);
+        let ok = ws[0] == xs[1] && ws[1] == 1 && kh > 0 && kw > 0 && h + 2 * p >= kh && wd + 2 * p >= kw;
+        ok.then(|| Self { n: xs[0], c: xs[1], h, w: wd, kh, kw, oh: (h + 2 * p - kh) / s + 1, ow: (wd + 2 * p - kw) / s + 1, s, p })
+    }
+
+    /// [`Self::new`], when the output gradient `g` also has the output's f32 shape.
     fn of(x: &FlexTensor, w: &FlexTensor, g: &FlexTensor, s: usize, p: usize) -> Option<Self> {
-        if [x.dtype(), w.dtype(), g.dtype()].iter().any(|d| *d != DType::F32) || s == 0 {
-            return None;
-        }
-        let (xs, ws, gs) = (x.layout().shape(), w.layout().shape(), g.layout().shape());
-        if xs.num_dims() != 4 || ws.num_dims() != 4 || gs.num_dims() != 4 {
-            return None;
-        }
-        let geo = Self { n: xs[0], c: xs[1], h: xs[2], w: xs[3], kh: ws[2], kw: ws[3], oh: gs[2], ow: gs[3], s, p };
-        let ok = ws[0] == geo.c
-            && ws[1] == 1
-            && gs[0] == geo.n
-            && gs[1] == geo.c
-            && geo.h + 2 * p >= geo.kh
-            && geo.w + 2 * p >= geo.kw
-            && geo.oh == (geo.h + 2 * p - geo.kh) / s + 1
-            && geo.ow == (geo.w + 2 * p - geo.kw) / s + 1;
+        let geo = Self::new(x, w, s, p)?;
+        let gs = g.layout().shape();
+        let ok = g.dtype() == DType::F32 && gs.num_dims() == 4 && gs[0] == geo.n && gs[1] == geo.c && gs[2] == geo.oh && gs[3] == geo.ow;
         ok.then_some(geo)
+    }
+
+    /// The output `[N, C, oh, ow]`: per (sample, channel) plane, the input is scattered into its phase
+    /// planes (as in [`Self::backward`]) and each filter tap adds its weight times one contiguous run
+    /// of a phase plane into an accumulator at row stride `C`, whose first `ow` columns are the
+    /// output rows.
+    fn forward(&self, x: &[f32], w: &[f32]) -> Vec<f32> {
+        let (plane_in, plane_out, taps) = (self.h * self.w, self.oh * self.ow, self.kh * self.kw);
+        let mut y = par_zeros(self.n * self.c * plane_out);
+        let ph = Phases::of(self);
+        let min_len = (GRAIN / plane_in.max(1)).max(1);
+        y.par_chunks_mut(plane_out).with_min_len(min_len).enumerate().for_each(|(nc, yp)| {
+            let c = nc % self.c;
+            let xp = &x[nc * plane_in..(nc + 1) * plane_in];
+            let wc = &w[c * taps..(c + 1) * taps];
+            Scratch::with(&ph, |mut sc| {
+                pulp::Arch::new().dispatch(
+                    #[inline(always)]
+                    || self.plane_forward(&ph, xp, wc, yp, &mut sc),
+                )
+            });
+        });
+        y
+    }
+
+    /// One (sample, channel) plane of [`Self::forward`]: input `xp`, filter `wc`, output `yp`.
+    #[inline(always)]
+    fn plane_forward(&self, ph: &Phases, xp: &[f32], wc: &[f32], yp: &mut [f32], sc: &mut Bufs<'_>) {
+        let (s, stride) = (self.s, ph.stride);
+        let run = self.oh * stride;
+        self.scatter(ph, xp, sc.phases);
+        let acc = &mut sc.grad[..run];
+        acc.fill(0.0);
+        for ky in 0..self.kh {
+            for kx in 0..self.kw {
+                let start = ph.offset(ky % s, kx % s) + (ky / s) * stride + kx / s;
+                axpy(acc, &sc.phases[start..start + run], wc[ky * self.kw + kx]);
+            }
+        }
+        for (dst, src) in yp.chunks_exact_mut(self.ow).zip(acc.chunks_exact(stride)) {
+            dst.copy_from_slice(&src[..self.ow]);
+        }
+    }
+
+    /// Scatters input plane `xp` into the zero-padded phase planes `phases` (layout `ph`).
+    #[inline(always)]
+    fn scatter(&self, ph: &Phases, xp: &[f32], phases: &mut [f32]) {
+        let (s, p, stride) = (self.s, self.p, ph.stride);
+        phases.fill(0.0);
+        for iy in 0..self.h.min(ph.rows_total.saturating_sub(p)) {
+            let r = iy + p;
+            let xrow = &xp[iy * self.w..(iy + 1) * self.w];
+            for b in 0..s {
+                let Some((j0, j1, first)) = ph.span(b, p, self.w) else { continue };
+                let base = ph.offset(r % s, b) + (r / s) * stride;
+                let dst = &mut phases[base + j0..base + j1];
+                if s == 1 {
+                    dst.copy_from_slice(&xrow[first..first + (j1 - j0)]);
+                } else {
+                    for (d, &v) in dst.iter_mut().zip(xrow[first..].iter().step_by(s)) {
+                        *d = v;
+                    }
+                }
+            }
+        }
     }
 
     /// dL/dx (when `want_dx`) and dL/dw in one pass over the (sample, channel) planes.
@@ -154,29 +233,30 @@ impl Geometry {
         let mut partial = vec![0.0f32; planes * taps];
         let ph = Phases::of(self);
         let min_len = (GRAIN / plane_in.max(1)).max(1);
-        let work = |nc: usize, dxp: Option<&mut [f32]>, part: &mut [f32], scratch: &mut Scratch| {
+        let work = |nc: usize, dxp: Option<&mut [f32]>, part: &mut [f32]| {
             let c = nc % self.c;
             let xp = &x[nc * plane_in..(nc + 1) * plane_in];
             let gp = &g[nc * plane_out..(nc + 1) * plane_out];
             let wc = &w[c * taps..(c + 1) * taps];
-            pulp::Arch::new().dispatch(
-                #[inline(always)]
-                || self.plane(&ph, xp, gp, wc, dxp, part, scratch),
-            );
+            Scratch::with(&ph, |mut sc| {
+                pulp::Arch::new().dispatch(
+                    #[inline(always)]
+                    || self.plane(&ph, xp, gp, wc, dxp, part, &mut sc),
+                )
+            });
         };
-        let scratch = || Scratch { phases: vec![0.0; ph.len], dphases: vec![0.0; ph.len], grad: vec![0.0; ph.grad_len] };
         if want_dx {
             dx.par_chunks_mut(plane_in.max(1))
                 .zip(partial.par_chunks_mut(taps))
                 .with_min_len(min_len)
                 .enumerate()
-                .for_each_init(scratch, |sc, (nc, (dxp, part))| work(nc, Some(dxp), part, sc));
+                .for_each(|(nc, (dxp, part))| work(nc, Some(dxp), part));
         } else {
             partial
                 .par_chunks_mut(taps)
                 .with_min_len(min_len)
                 .enumerate()
-                .for_each_init(scratch, |sc, (nc, part)| work(nc, None, part, sc));
+                .for_each(|(nc, part)| work(nc, None, part));
         }
         let mut dw = vec![0.0f32; self.c * taps];
         for n in 0..self.n {
@@ -190,27 +270,10 @@ impl Geometry {
     /// One (sample, channel) plane: input `xp`, output gradient `gp`, filter `wc`; writes the plane's
     /// weight-gradient sums into `part` and its input gradient into `dxp` (zeroed).
     #[inline(always)]
-    fn plane(&self, ph: &Phases, xp: &[f32], gp: &[f32], wc: &[f32], dxp: Option<&mut [f32]>, part: &mut [f32], sc: &mut Scratch) {
+    fn plane(&self, ph: &Phases, xp: &[f32], gp: &[f32], wc: &[f32], dxp: Option<&mut [f32]>, part: &mut [f32], sc: &mut Bufs<'_>) {
         let (s, p, ow, stride) = (self.s, self.p, self.ow, ph.stride);
         let run = self.oh * stride;
-        // The input, scattered into the zero-padded phase planes.
-        sc.phases.fill(0.0);
-        for iy in 0..self.h.min(ph.rows_total.saturating_sub(p)) {
-            let r = iy + p;
-            let xrow = &xp[iy * self.w..(iy + 1) * self.w];
-            for b in 0..s {
-                let Some((j0, j1, first)) = ph.span(b, p, self.w) else { continue };
-                let base = ph.offset(r % s, b) + (r / s) * stride;
-                let dst = &mut sc.phases[base + j0..base + j1];
-                if s == 1 {
-                    dst.copy_from_slice(&xrow[first..first + (j1 - j0)]);
-                } else {
-                    for (d, &v) in dst.iter_mut().zip(xrow[first..].iter().step_by(s)) {
-                        *d = v;
-                    }
-                }
-            }
-        }
+        self.scatter(ph, xp, sc.phases);
         // The output gradient at row stride C.
         sc.grad.fill(0.0);
         for (dst, src) in sc.grad.chunks_exact_mut(stride).zip(gp.chunks_exact(ow)) {
@@ -273,11 +336,38 @@ fn axpy(dst: &mut [f32], src: &[f32], a: f32) {
     }
 }
 
-/// Per-task scratch planes for [`Geometry::plane`].
+/// Each rayon thread's scratch planes for [`Geometry::plane`] and [`Geometry::plane_forward`], kept
+/// between planes and layers (grown, never shrunk): fresh zeroed planes per rayon task were ≈ 6 % of
+/// a 64 px training step.
+#[derive(Default)]
 struct Scratch {
     phases: Vec<f32>,
     dphases: Vec<f32>,
     grad: Vec<f32>,
+}
+
+/// One plane's views of a [`Scratch`], sized for its layer (contents unspecified: each use fills them).
+struct Bufs<'a> {
+    phases: &'a mut [f32],
+    dphases: &'a mut [f32],
+    grad: &'a mut [f32],
+}
+
+impl Scratch {
+    /// Runs `f` on this thread's scratch, sized for layout `ph`.
+    fn with<R>(ph: &Phases, f: impl FnOnce(Bufs<'_>) -> R) -> R {
+        thread_local! {
+            static SCRATCH: std::cell::RefCell<Scratch> = std::cell::RefCell::new(Scratch::default());
+        }
+        SCRATCH.with_borrow_mut(|sc| {
+            for (v, len) in [(&mut sc.phases, ph.len), (&mut sc.dphases, ph.len), (&mut sc.grad, ph.grad_len)] {
+                if v.len() < len {
+                    v.resize(len, 0.0);
+                }
+            }
+            f(Bufs { phases: &mut sc.phases[..ph.len], dphases: &mut sc.dphases[..ph.len], grad: &mut sc.grad[..ph.grad_len] })
+        })
+    }
 }
 
 /// The layout of the `s × s` phase planes of one zero-padded input plane. Only the padded rows and
