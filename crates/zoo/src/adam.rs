@@ -5,7 +5,7 @@
 //! run serially on the training thread when the op is small and in parallel otherwise: ≈ 8 % of the
 //! CPU time of a MobileNet-v2 step at 64 px, most of it with the other core idle. [`FusedAdam`] computes
 //! the same update — burn's formula, operation for operation — in one parallel pass that reads the
-//! parameter, its gradient and both moments and writes the three new tensors. Its state is burn's
+//! parameter, its gradient and both moments and writes the three back in place. Its state is burn's
 //! [`AdamState`], so checkpoints are burn's Adam records; on other devices (and other dtypes) it is
 //! burn's `Adam`.
 
@@ -16,7 +16,7 @@ use burn::optim::{Adam, AdamConfig, AdamState, AdaptiveMomentumState, ModuleOpti
 use burn::tensor::{DType, Device, Tensor};
 use rayon::prelude::*;
 
-use crate::flex_ext::{GRAIN, f32_slice, f32_tensor, par_zeros};
+use crate::flex_ext::{GRAIN, f32_slice, f32_tensor};
 
 /// Adam with burn's defaults for β₁ = 0.9, β₂ = 0.999 and the given ε (the paper trains with Adam;
 /// TensorFlow's ε = 10⁻⁷ is our default), optional gradient-norm clipping; one pass per parameter on
@@ -52,15 +52,22 @@ pub fn adam_optimizer(epsilon: f32, clip_norm: Option<f32>) -> ModuleOptimizer {
 }
 
 /// The f32 CPU tensor behind a plain (non-autodiff) tensor, if it is one.
-fn flex_f32<const D: usize>(t: &Tensor<D>) -> Option<FlexTensor> {
-    match t.clone().into_dispatch() {
+fn flex_f32<const D: usize>(t: Tensor<D>) -> Option<FlexTensor> {
+    match t.into_dispatch() {
         DispatchTensor { kind: DispatchTensorKind::Flex(BackendTensor::Float(f)), autodiff: DispatchAutodiffContext::Disabled }
             if f.dtype() == DType::F32 =>
         {
-            Some(f.to_contiguous())
+            Some(f)
         }
         _ => None,
     }
+}
+
+/// `t` with a buffer holding exactly its elements in order: `t` itself when it already does (a view
+/// is copied out).
+fn exact(t: FlexTensor) -> FlexTensor {
+    let n = t.layout().num_elements();
+    if t.layout().contiguous_offsets() == Some((0, n)) && t.storage::<f32>().len() == n { t } else { t.to_contiguous() }
 }
 
 fn to_tensor<const D: usize>(f: FlexTensor) -> Tensor<D> {
@@ -68,6 +75,29 @@ fn to_tensor<const D: usize>(f: FlexTensor) -> Tensor<D> {
         kind: DispatchTensorKind::Flex(BackendTensor::Float(f)),
         autodiff: DispatchAutodiffContext::Disabled,
     })
+}
+
+/// Whether one step's tensors are all f32 CPU tensors of one length, and the state not AMSGrad's.
+fn fusable<const D: usize>(tensor: &Tensor<D>, grad: &Tensor<D>, state: Option<&AdamState<D>>) -> bool {
+    let n = tensor.shape().num_elements();
+    let ok = |t: &Tensor<D>| t.shape().num_elements() == n && flex_f32(t.clone()).is_some();
+    ok(tensor)
+        && ok(grad)
+        && state.is_none_or(|s| s.momentum.max_moment_2.is_none() && ok(&s.momentum.moment_1) && ok(&s.momentum.moment_2))
+}
+
+/// The parts of one [`fusable`] update: parameter, gradient, both moments (zeros before the first
+/// step, which gives burn's first-step formula exactly: `0·β + x = x`) and the step count.
+fn parts<const D: usize>(tensor: Tensor<D>, grad: Tensor<D>, state: Option<AdamState<D>>) -> (FlexTensor, FlexTensor, FlexTensor, FlexTensor, usize) {
+    let shape = tensor.shape();
+    let zeros = || f32_tensor(vec![0.0; shape.num_elements()], shape.clone());
+    // (`fusable` checked every tensor; the zeros are not reached.)
+    let own = |t: Tensor<D>| flex_f32(t).map_or_else(zeros, exact);
+    let (m1, m2, time) = match state {
+        Some(s) => (own(s.momentum.moment_1), own(s.momentum.moment_2), s.momentum.time),
+        None => (zeros(), zeros(), 0),
+    };
+    (own(tensor), own(grad), m1, m2, time)
 }
 
 impl Optimizer for FusedAdam {
@@ -80,59 +110,37 @@ impl Optimizer for FusedAdam {
         grad: Tensor<D>,
         state: Option<Self::State<D>>,
     ) -> (Tensor<D>, Option<Self::State<D>>) {
-        let amsgrad = state.as_ref().is_some_and(|s| s.momentum.max_moment_2.is_some());
-        let parts = (|| {
-            let p = flex_f32(&tensor)?;
-            let g = flex_f32(&grad)?;
-            let moments = match &state {
-                Some(s) => Some((flex_f32(&s.momentum.moment_1)?, flex_f32(&s.momentum.moment_2)?, s.momentum.time)),
-                None => None,
-            };
-            Some((p, g, moments))
-        })();
-        let Some((p, g, moments)) = parts.filter(|(p, g, m)| {
-            let n = f32_slice(p).len();
-            !amsgrad && f32_slice(g).len() == n && m.as_ref().is_none_or(|(m1, m2, _)| f32_slice(m1).len() == n && f32_slice(m2).len() == n)
-        }) else {
+        if !fusable(&tensor, &grad, state.as_ref()) {
             return self.fallback.step(lr, tensor, grad, state);
-        };
-        let shape = p.layout().shape().clone();
-        let time = moments.as_ref().map_or(0, |m| m.2) + 1;
+        }
+        let (mut p, g, mut m1, mut m2, time) = parts(tensor, grad, state);
+        let time = time + 1;
         let (b1, b2) = (self.beta_1, self.beta_2);
         // burn's formula: θ − lr · m·c / (√v + ε·√(1 − β₂ᵗ)), c = √(1 − β₂ᵗ) / (1 − β₁ᵗ).
         let bias2_sqrt = (1.0 - b2.powi(time as i32)).sqrt();
         let combined = bias2_sqrt / (1.0 - b1.powi(time as i32));
         let eps = self.epsilon * bias2_sqrt;
         let lr = lr as f32;
-        let (ps, gs) = (f32_slice(&p), f32_slice(&g));
-        let n = ps.len();
-        let (mut np, mut nm1, mut nm2) = (par_zeros(n), par_zeros(n), par_zeros(n));
-        let update = |o: usize, (np, (nm1, nm2)): (&mut [f32], (&mut [f32], &mut [f32])), m: Option<(&[f32], &[f32])>| {
-            let len = np.len();
-            let (pc, gc) = (&ps[o..o + len], &gs[o..o + len]);
-            for i in 0..len {
-                let gv = gc[i];
-                let (m1, m2) = match m {
-                    Some((m1, m2)) => (m1[o + i] * b1 + gv * (1.0 - b1), m2[o + i] * b2 + gv * gv * (1.0 - b2)),
-                    None => (gv * (1.0 - b1), gv * gv * (1.0 - b2)),
-                };
-                nm1[i] = m1;
-                nm2[i] = m2;
-                np[i] = pc[i] - (m1 * combined / (m2.sqrt() + eps)) * lr;
-            }
-        };
+        let gs = f32_slice(&g);
+        // In place: the parameter and the moments are normally this step's only owners (burn hands
+        // them over by value), so `storage_mut` writes their buffers without a copy; a shared buffer
+        // is copied first. New buffers for a large layer's three tensors were ≈ 250 MB of fresh
+        // zero pages per 64 px step (FC 4,096 over a 2 × 2 × 1,280 feature map).
+        let (ps, m1s, m2s) = (p.storage_mut::<f32>(), m1.storage_mut::<f32>(), m2.storage_mut::<f32>());
         let chunk = GRAIN;
-        let m = moments.as_ref().map(|(m1, m2, _)| (f32_slice(m1), f32_slice(m2)));
-        np.par_chunks_mut(chunk)
-            .zip(nm1.par_chunks_mut(chunk).zip(nm2.par_chunks_mut(chunk)))
-            .enumerate()
-            .for_each(|(k, out)| update(k * chunk, out, m));
-        let state = AdamState::new(AdaptiveMomentumState::new(
-            time,
-            to_tensor(f32_tensor(nm1, shape.clone())),
-            to_tensor(f32_tensor(nm2, shape.clone())),
-        ));
-        (to_tensor(f32_tensor(np, shape)), Some(state))
+        ps.par_chunks_mut(chunk).zip(m1s.par_chunks_mut(chunk).zip(m2s.par_chunks_mut(chunk))).zip(gs.par_chunks(chunk)).for_each(
+            |((pc, (m1c, m2c)), gc)| {
+                for (((pv, m1v), m2v), &gv) in pc.iter_mut().zip(m1c.iter_mut()).zip(m2c.iter_mut()).zip(gc) {
+                    let m1 = *m1v * b1 + gv * (1.0 - b1);
+                    let m2 = *m2v * b2 + gv * gv * (1.0 - b2);
+                    *m1v = m1;
+                    *m2v = m2;
+                    *pv -= (m1 * combined / (m2.sqrt() + eps)) * lr;
+                }
+            },
+        );
+        let state = AdamState::new(AdaptiveMomentumState::new(time, to_tensor(m1), to_tensor(m2)));
+        (to_tensor(p), Some(state))
     }
 
     fn to_device<const D: usize>(state: Self::State<D>, device: &Device) -> Self::State<D> {
@@ -159,7 +167,12 @@ mod tests {
             for step in 0..4 {
                 let g = Tensor::<1>::random([n], Distribution::Uniform(-1.0, 1.0), &dev);
                 let lr = 1e-3 * (step + 1) as f64;
+                // A tensor sharing the parameter's buffer keeps its values (the update copies a shared
+                // buffer and writes an unshared one in place).
+                let kept = p1.clone();
+                let kept_values = kept.to_data();
                 let (a, sa) = ours.step(lr, p1, g.clone(), s1);
+                assert_eq!(kept.to_data(), kept_values, "step {step}: a shared buffer was written");
                 let (b, sb) = theirs.step(lr, p2, g, s2);
                 let d: f32 = (a.clone() - b.clone()).abs().max().into_scalar();
                 assert!(d < 1e-6, "step {step}, n {n}: parameters differ by {d}");
