@@ -23,18 +23,70 @@ pub(crate) fn f32_tensor(data: Vec<f32>, shape: impl Into<Shape>) -> FlexTensor 
     FlexTensor::new(Bytes::from_elems(data), Layout::contiguous(shape.into()), DType::F32)
 }
 
+/// Runs `f` on a thread of rayon's pool when `device` is burn's CPU backend (else here).
+///
+/// The CPU kernels split their work over rayon's pool, one thread per core. Called from outside the
+/// pool, a step's serial parts (graph bookkeeping, small ops) run on a third thread while the pool's
+/// threads spin and yield beside it on the same cores; run inside the pool, the serial parts have a
+/// core to themselves and the waiting thread runs the other half of each parallel op. MobileNet-v2 at
+/// 64 px trained 12 % faster this way (222 → 248 samples/s on 2 cores).
+pub fn on_cpu_pool<R: Send>(device: &burn::tensor::Device, f: impl FnOnce() -> R + Send) -> R {
+    if is_flex(device.as_dispatch()) && rayon::current_thread_index().is_none() { rayon::scope(|_| f()) } else { f() }
+}
+
 /// `vec![0.0; len]`, zero-filled by the rayon pool: an output buffer's first touch (page faults and
 /// the zeroing pass) would otherwise run serially on the thread that records the autodiff graph,
 /// ≈ 7 % of a MobileNet-v2 training step with both cores otherwise idle.
+///
+/// The pool writes blocks of sixteen zeros (one 64-byte store each; one `f32` at a time, through
+/// rayon's collect, took 11 % of a 64 px training step), and the block vector is reinterpreted as
+/// `f32`s in place (`bytemuck`, no copy).
 ///
 /// Buffers of 32 MiB and more (glibc's largest mmap threshold) come from `calloc`'s fresh zero pages
 /// instead: nothing to fill, and their first touch happens in the caller's parallel writes.
 pub(crate) fn par_zeros(len: usize) -> Vec<f32> {
     use rayon::prelude::*;
-    if len >= (32 << 20) / std::mem::size_of::<f32>() {
+    const LANES: usize = 16;
+    if len >= (32 << 20) / std::mem::size_of::<f32>() || len < GRAIN {
         return vec![0.0f32; len];
     }
-    let mut v = Vec::with_capacity(len);
-    v.par_extend(rayon::iter::repeat_n(0.0f32, len));
-    v
+    let blocks = len.div_ceil(LANES);
+    let mut v: Vec<[f32; LANES]> = Vec::with_capacity(blocks);
+    v.par_extend(rayon::iter::repeat_n([0.0f32; LANES], blocks).with_min_len(GRAIN / LANES));
+    match bytemuck::allocation::try_cast_vec::<[f32; LANES], f32>(v) {
+        Ok(mut v) => {
+            v.truncate(len);
+            v
+        }
+        // Unreachable (`[f32; 16]` has `f32`'s alignment and a multiple of its size).
+        Err(_) => vec![0.0f32; len],
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn on_cpu_pool_runs_cpu_work_on_a_pool_thread_and_returns_its_value() {
+        let flex = burn::tensor::Device::flex();
+        assert!(rayon::current_thread_index().is_none());
+        assert!(on_cpu_pool(&flex, || rayon::current_thread_index().is_some()));
+        assert_eq!(on_cpu_pool(&flex, || 7), 7);
+        // Already on the pool: runs in place.
+        let nested = on_cpu_pool(&flex, || {
+            let outer = rayon::current_thread_index();
+            on_cpu_pool(&flex, || rayon::current_thread_index() == outer)
+        });
+        assert!(nested);
+    }
+
+    #[test]
+    fn par_zeros_is_len_zeros_for_small_odd_and_huge_lengths() {
+        for len in [0, 1, 15, 17, GRAIN - 1, GRAIN, GRAIN * 3 + 5, (32 << 20) / 4 + 3] {
+            let v = par_zeros(len);
+            assert_eq!(v.len(), len);
+            assert!(v.iter().all(|&x| x == 0.0), "len {len}");
+        }
+    }
 }

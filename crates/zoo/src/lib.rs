@@ -45,6 +45,7 @@ pub use config::{Backbone, Decoder, LossKind, ModelConfig, Scales};
 pub use data::{BatchSource, Dataset, HostBatch, Loader, epoch_batches, render_batch, scaled_state, sequential_batches};
 pub use device::DeviceKind;
 pub use error::ZooError;
+pub use flex_ext::on_cpu_pool;
 pub use model::{DecoderNet, DropoutMode, LstmDecoder, NetOutput, TrajectoryNet};
 pub use train::{SelectBy, TrainConfig, TrainProgress, TrainReport, ValMetrics, train, train_source, validate};
 pub use trained::{BatchPrediction, CONFIG_FILE, TrainedModel, WEIGHTS_FILE, save_model_dir, write_atomic};

@@ -17,6 +17,7 @@ use crate::config::{LossKind, ModelConfig};
 use crate::data::{BatchSource, HostBatch, Loader, epoch_batches, sequential_batches};
 use crate::device::DeviceKind;
 use crate::error::ZooError;
+use crate::flex_ext::on_cpu_pool;
 use crate::loss;
 use crate::model::{DecoderNet, DropoutMode, TrajectoryNet};
 use crate::parallel::data_parallel_grads;
@@ -367,12 +368,15 @@ pub fn train_source(
                 };
                 // Dropout masks depend only on (seed, iteration, device): a resumed run draws the same ones.
                 let seed = |i: usize| mix(cfg.seed.wrapping_add((i as u64).wrapping_mul(0xA076_1D64_78BD_642F)), iteration);
-                let (grads, loss_value) = data_parallel_grads(&cur, &hb, &devices, &seed)?;
-                if !loss_value.is_finite() {
-                    return Err(ZooError::Output(format!("training loss is {loss_value} at iteration {iteration}")));
-                }
-                // The module moves into the step (no clone), so unshared tensors can be updated in place.
-                let net = optim.step(lr, cur, grads);
+                let optim_ref = &mut optim;
+                let (net, loss_value) = on_cpu_pool(&devices[0], || -> Result<(TrajectoryNet, f64), ZooError> {
+                    let (grads, loss_value) = data_parallel_grads(&cur, &hb, &devices, &seed)?;
+                    if !loss_value.is_finite() {
+                        return Err(ZooError::Output(format!("training loss is {loss_value} at iteration {iteration}")));
+                    }
+                    // The module moves into the step (no clone), so unshared tensors are updated in place.
+                    Ok((optim_ref.step(lr, cur, grads), loss_value))
+                })?;
                 st.iteration += 1;
                 st.batch_in_epoch += 1;
                 samples_done += hb.len;
@@ -513,9 +517,10 @@ pub fn validate(net: &TrajectoryNet, set: &dyn BatchSource, cfg: &TrainConfig, i
         for hb in Loader::spawn(scope, set, batches, cfg.loader_threads, cfg.prefetch) {
             let hb = hb?;
             let (image, state, target) = to_tensors(&hb, &device);
-            let out = net.forward(image, state, DropoutMode::Off);
-            let l = scalar(loss::loss(&out, target.clone()))?;
-            let de = scalar(loss::mean_displacement(out.xy, target))?;
+            let (l, de) = on_cpu_pool(&device, || -> Result<(f64, f64), ZooError> {
+                let out = net.forward(image, state, DropoutMode::Off);
+                Ok((scalar(loss::loss(&out, target.clone()))?, scalar(loss::mean_displacement(out.xy, target))?))
+            })?;
             loss_sum += l * hb.len as f64;
             de_sum += de * hb.len as f64;
             count += hb.len;

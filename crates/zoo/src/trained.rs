@@ -15,6 +15,7 @@ use crate::config::ModelConfig;
 use crate::data::{HostBatch, render_batch};
 use crate::device::DeviceKind;
 use crate::error::ZooError;
+use crate::flex_ext::on_cpu_pool;
 use crate::model::{DropoutMode, TrajectoryNet};
 use crate::train::{load_weights, to_tensors};
 
@@ -160,12 +161,16 @@ impl TrainedModel {
     /// One forward pass over a host batch.
     pub fn forward_host(&self, hb: &HostBatch, mode: DropoutMode) -> Result<BatchPrediction, ZooError> {
         let (image, state, _) = to_tensors(hb, &self.device);
-        let out = self.net.forward(image, state, mode);
-        let xy = out.xy.into_data().try_to_vec::<f32>().map_err(|e| ZooError::Output(format!("{e:?}")))?;
-        let sigma = match out.sigma {
-            Some(s) => Some(s.into_data().try_to_vec::<f32>().map_err(|e| ZooError::Output(format!("{e:?}")))?),
-            None => None,
-        };
+        let net = &self.net;
+        let (xy, sigma) = on_cpu_pool(&self.device, || -> Result<_, ZooError> {
+            let out = net.forward(image, state, mode);
+            let xy = out.xy.into_data().try_to_vec::<f32>().map_err(|e| ZooError::Output(format!("{e:?}")))?;
+            let sigma = match out.sigma {
+                Some(s) => Some(s.into_data().try_to_vec::<f32>().map_err(|e| ZooError::Output(format!("{e:?}")))?),
+                None => None,
+            };
+            Ok((xy, sigma))
+        })?;
         let h = self.config().horizon;
         if xy.len() != hb.len * h * 2 {
             return Err(ZooError::Output(format!("{} position values for {} samples × H = {h}", xy.len(), hb.len)));
