@@ -23,7 +23,7 @@ use burn::nn::BatchNorm;
 use burn::tensor::{DType, Shape, Tensor};
 use rayon::prelude::*;
 
-use crate::flex_ext::{GRAIN, f32_slice, f32_tensor, is_flex, par_zeros};
+use crate::flex_ext::{GRAIN, f32_slice, f32_tensor, is_flex, par_fill};
 
 /// Batch-norm kernels as backend operations.
 #[backend_extension(Flex, Autodiff)]
@@ -153,21 +153,15 @@ impl Clamp {
 }
 
 fn forward(x: &[f32], d: Dims, ch: &[Channel], act: Clamp) -> Vec<f32> {
-    let mut out = par_zeros(x.len());
-    out.par_chunks_mut(d.m.max(1)).zip(x.par_chunks(d.m.max(1))).with_min_len((GRAIN / d.m.max(1)).max(1)).enumerate().for_each(
-        |(nc, (o, xp))| {
-            let Channel { mean, scale, beta, .. } = ch[nc % d.c];
-            pulp::Arch::new().dispatch(
-                #[inline(always)]
-                || {
-                    for (o, &v) in o.iter_mut().zip(xp) {
-                        *o = ((v - mean) * scale + beta).max(act.lo).min(act.hi);
-                    }
-                },
-            );
-        },
-    );
-    out
+    let m = d.m.max(1);
+    par_fill(x.len(), m, (GRAIN / m).max(1), |nc, out| {
+        let Channel { mean, scale, beta, .. } = ch[nc % d.c];
+        let xp = &x[nc * m..((nc + 1) * m).min(x.len())];
+        pulp::Arch::new().dispatch(
+            #[inline(always)]
+            || out.extend(xp.iter().map(|&v| ((v - mean) * scale + beta).max(act.lo).min(act.hi))),
+        );
+    })
 }
 
 /// (dx, dγ, dβ) for upstream gradient `g` (through the activation's mask).
@@ -198,23 +192,23 @@ fn backward(x: &[f32], gamma: &[f32], g: &[f32], d: Dims, ch: &[Channel], act: C
         })
         .collect();
     let cnt = (d.n * d.m).max(1) as f32;
-    let mut dx = par_zeros(x.len());
-    dx.par_chunks_mut(d.m.max(1)).with_min_len((GRAIN / d.m.max(1)).max(1)).enumerate().for_each(|(nc, dxp)| {
+    let m = d.m.max(1);
+    let dx = par_fill(x.len(), m, (GRAIN / m).max(1), |nc, out| {
         let c = nc % d.c;
         let Channel { mean, inv, scale, beta } = ch[c];
         let (sg, sgx) = sums[c];
-        let o = nc * d.m;
-        let (gp, xp) = (&g[o..o + d.m], &x[o..o + d.m]);
+        let o = nc * m;
+        let (gp, xp) = (&g[o..(o + m).min(g.len())], &x[o..(o + m).min(x.len())]);
         // dx = γ·inv/M · (M·g' − Σg' − x̂·Σ(g'·x̂)).
         let k = gamma[c] * inv / cnt;
         pulp::Arch::new().dispatch(
             #[inline(always)]
             || {
-                for ((dv, &gv), &xv) in dxp.iter_mut().zip(gp).zip(xp) {
+                out.extend(gp.iter().zip(xp).map(|(&gv, &xv)| {
                     let xhat = (xv - mean) * inv;
                     let gm = gv * act.pass((xv - mean) * scale + beta);
-                    *dv = k * (cnt * gm - sg - xhat * sgx);
-                }
+                    k * (cnt * gm - sg - xhat * sgx)
+                }))
             },
         );
     });

@@ -28,7 +28,7 @@ use burn::nn::conv::Conv2d;
 use burn::tensor::{DType, Tensor};
 use rayon::prelude::*;
 
-use crate::flex_ext::{GRAIN, f32_slice, f32_tensor, is_flex, par_zeros};
+use crate::flex_ext::{Filler, GRAIN, f32_slice, f32_tensor, is_flex, par_fill, par_zeros};
 
 /// The depthwise convolution as a backend operation.
 #[backend_extension(Flex, Autodiff)]
@@ -157,26 +157,24 @@ impl Geometry {
     /// output rows.
     fn forward(&self, x: &[f32], w: &[f32]) -> Vec<f32> {
         let (plane_in, plane_out, taps) = (self.h * self.w, self.oh * self.ow, self.kh * self.kw);
-        let mut y = par_zeros(self.n * self.c * plane_out);
         let ph = Phases::of(self);
         let min_len = (GRAIN / plane_in.max(1)).max(1);
-        y.par_chunks_mut(plane_out).with_min_len(min_len).enumerate().for_each(|(nc, yp)| {
+        par_fill(self.n * self.c * plane_out, plane_out, min_len, |nc, out| {
             let c = nc % self.c;
             let xp = &x[nc * plane_in..(nc + 1) * plane_in];
             let wc = &w[c * taps..(c + 1) * taps];
             Scratch::with(&ph, |mut sc| {
                 pulp::Arch::new().dispatch(
                     #[inline(always)]
-                    || self.plane_forward(&ph, xp, wc, yp, &mut sc),
+                    || self.plane_forward(&ph, xp, wc, out, &mut sc),
                 )
             });
-        });
-        y
+        })
     }
 
-    /// One (sample, channel) plane of [`Self::forward`]: input `xp`, filter `wc`, output `yp`.
+    /// One (sample, channel) plane of [`Self::forward`]: input `xp`, filter `wc`, output rows to `out`.
     #[inline(always)]
-    fn plane_forward(&self, ph: &Phases, xp: &[f32], wc: &[f32], yp: &mut [f32], sc: &mut Bufs<'_>) {
+    fn plane_forward(&self, ph: &Phases, xp: &[f32], wc: &[f32], out: &mut Filler<'_>, sc: &mut Bufs<'_>) {
         let (s, stride) = (self.s, ph.stride);
         let run = self.oh * stride;
         self.scatter(ph, xp, sc.phases);
@@ -188,8 +186,8 @@ impl Geometry {
                 axpy(acc, &sc.phases[start..start + run], wc[ky * self.kw + kx]);
             }
         }
-        for (dst, src) in yp.chunks_exact_mut(self.ow).zip(acc.chunks_exact(stride)) {
-            dst.copy_from_slice(&src[..self.ow]);
+        for row in acc.chunks_exact(stride) {
+            out.extend(row[..self.ow].iter().copied());
         }
     }
 

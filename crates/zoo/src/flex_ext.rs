@@ -2,6 +2,8 @@
 
 use burn::backend::DispatchDevice;
 use burn::backend::flex::{FlexTensor, Layout};
+use std::mem::MaybeUninit;
+
 use burn::tensor::{Bytes, DType, Shape};
 
 /// Elements per rayon task, at least: small late-layer planes would otherwise be thousands of tiny
@@ -32,6 +34,51 @@ pub(crate) fn f32_tensor(data: Vec<f32>, shape: impl Into<Shape>) -> FlexTensor 
 /// 64 px trained 12 % faster this way (222 → 248 samples/s on 2 cores).
 pub fn on_cpu_pool<R: Send>(device: &burn::tensor::Device, f: impl FnOnce() -> R + Send) -> R {
     if is_flex(device.as_dispatch()) && rayon::current_thread_index().is_none() { rayon::scope(|_| f()) } else { f() }
+}
+
+/// Writes one output chunk of [`par_fill`], front to back.
+pub(crate) struct Filler<'a> {
+    slots: &'a mut [MaybeUninit<f32>],
+    written: usize,
+}
+
+impl Filler<'_> {
+    /// Appends `values`, up to the end of the chunk.
+    #[inline(always)]
+    pub(crate) fn extend(&mut self, values: impl IntoIterator<Item = f32>) {
+        let mut n = 0;
+        for (slot, v) in self.slots[self.written..].iter_mut().zip(values) {
+            slot.write(v);
+            n += 1;
+        }
+        self.written += n;
+    }
+}
+
+/// A vector of `len` values written in parallel chunks (values `k·chunk_len ..` for chunk `k`, the
+/// last possibly shorter; at least `min_len` chunks per rayon task) by `fill(k, filler)`, without a
+/// zero pass first: zero-filling each output and then overwriting it was two full writes of memory
+/// where one does (≈ 6 % of a MobileNet-v2 step at 64 px). Values `fill` does not write are 0.
+#[allow(unsafe_code)]
+pub(crate) fn par_fill(len: usize, chunk_len: usize, min_len: usize, fill: impl Fn(usize, &mut Filler<'_>) + Sync) -> Vec<f32> {
+    use rayon::prelude::*;
+    if len == 0 || chunk_len == 0 {
+        return vec![0.0; len];
+    }
+    let mut out: Vec<f32> = Vec::with_capacity(len);
+    out.spare_capacity_mut()[..len].par_chunks_mut(chunk_len).with_min_len(min_len.max(1)).enumerate().for_each(|(k, slots)| {
+        let mut f = Filler { slots, written: 0 };
+        fill(k, &mut f);
+        let Filler { slots, written } = f;
+        for slot in &mut slots[written..] {
+            slot.write(0.0);
+        }
+    });
+    // SAFETY: the chunks above partition the first `len` slots; in each, `Filler::extend` wrote the
+    // first `written` slots (it counts only the slots it writes) and the loop after `fill` the rest.
+    // A panic in any chunk propagates before this line, leaving `out` empty.
+    unsafe { out.set_len(len) };
+    out
 }
 
 /// `vec![0.0; len]`, zero-filled by the rayon pool: an output buffer's first touch (page faults and
@@ -79,6 +126,25 @@ mod tests {
             on_cpu_pool(&flex, || rayon::current_thread_index() == outer)
         });
         assert!(nested);
+    }
+
+    #[test]
+    fn par_fill_writes_each_chunk_and_zeros_what_a_chunk_leaves() {
+        // Chunks of 7 over 31 values (the last one 3 long); chunk k writes k + 2 values at most.
+        let v = par_fill(31, 7, 1, |k, out| out.extend((0..k + 2).map(|i| (10 * k + i) as f32 + 1.0)));
+        assert_eq!(v.len(), 31);
+        for (idx, &x) in v.iter().enumerate() {
+            let (k, i) = (idx / 7, idx % 7);
+            let want = if i < k + 2 { (10 * k + i) as f32 + 1.0 } else { 0.0 };
+            assert_eq!(x, want, "value {idx}");
+        }
+        // Two calls append; values past the chunk are dropped.
+        let v = par_fill(4, 4, 1, |_, out| {
+            out.extend([1.0, 2.0]);
+            out.extend([3.0, 4.0, 5.0]);
+        });
+        assert_eq!(v, [1.0, 2.0, 3.0, 4.0]);
+        assert!(par_fill(0, 4, 1, |_, out| out.extend([1.0])).is_empty());
     }
 
     #[test]

@@ -8,6 +8,7 @@ use burn::tensor::{Device, Distribution, Tensor};
 
 use crate::backbone::Features;
 use crate::config::{Decoder, ModelConfig};
+use crate::dense::linear;
 
 /// How dropout behaves in one forward pass.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -58,12 +59,12 @@ impl LstmDecoder {
     fn forward(&self, f: Tensor<2>, horizon: usize, p: f64) -> Tensor<3> {
         let [n, _] = f.dims();
         let hidden = self.gates_h.weight.shape().dims::<2>()[0];
-        let mut x = dropout(self.input.forward(f), p);
+        let mut x = dropout(linear(&self.input, f), p);
         let mut h: Tensor<2> = Tensor::zeros([n, hidden], &x.device());
         let mut c: Tensor<2> = Tensor::zeros([n, hidden], &x.device());
         let mut hs = Vec::with_capacity(horizon);
         for _ in 0..horizon {
-            let g = self.gates_x.forward(x) + self.gates_h.forward(h);
+            let g = linear(&self.gates_x, x) + linear(&self.gates_h, h);
             let gate = |k: usize| g.clone().narrow(1, k * hidden, hidden);
             let (i, fg, gg, o) = (gate(0), gate(1), gate(2), gate(3));
             c = sigmoid(fg) * c + sigmoid(i) * gg.tanh();
@@ -71,7 +72,7 @@ impl LstmDecoder {
             hs.push(h.clone().reshape([n, 1, hidden]));
             x = h.clone();
         }
-        let out = self.output.forward(Tensor::cat(hs, 1));
+        let out = linear(&self.output, Tensor::cat(hs, 1));
         if !self.increments {
             return out;
         }
@@ -160,11 +161,11 @@ impl TrajectoryNet {
     /// The head on encoded features, with dropout probability `p` on the hidden FC outputs.
     pub fn decode(&self, f: Tensor<2>, p: f64) -> NetOutput {
         let [n, _] = f.dims();
-        let f = dropout(relu(self.fc.forward(f)), p);
+        let f = dropout(relu(linear(&self.fc, f)), p);
         let h = self.cfg.horizon;
         let per = self.cfg.loss.per_step();
         let out: Tensor<3> = match &self.decoder {
-            DecoderNet::Fc(l) => l.forward(f).reshape([n, h, per]),
+            DecoderNet::Fc(l) => linear(l, f).reshape([n, h, per]),
             DecoderNet::Lstm(d) => d.forward(f, h, p),
         };
         let scale = self.cfg.scales.position_m;

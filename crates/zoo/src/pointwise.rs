@@ -7,7 +7,7 @@
 //! allocation, serially on the calling thread: ≈ 9 % of a MobileNet-v2 step), plus a materialised
 //! `[N, Cout, Cin]` weight gradient summed afterwards. Here each sample's three products (forward,
 //! input gradient `Wᵀ·dy[n]`, weight gradient `dy[n]·x[n]ᵀ`) are single-threaded `gemm` calls run in
-//! parallel over samples, writing straight into `Vec<f32>` outputs, and the weight gradient is
+//! parallel over samples, writing straight into new, unfilled outputs ([`crate::matmul`]), and the weight gradient is
 //! accumulated over fixed chunks of samples and the chunks summed in order (deterministic).
 //!
 //! It is a burn backend extension for `Flex` and `Autodiff<Flex>`; on other devices (wgpu, CUDA)
@@ -27,7 +27,8 @@ use burn::nn::conv::Conv2d;
 use burn::tensor::{DType, Tensor};
 use rayon::prelude::*;
 
-use crate::flex_ext::{GRAIN, f32_slice, f32_tensor, is_flex, par_zeros};
+use crate::flex_ext::{GRAIN, f32_slice, f32_tensor, is_flex};
+use crate::matmul::{Mat, Parallelism, Product, gemm_into, gemm_out};
 
 /// The 1 × 1 convolution as a backend operation.
 #[backend_extension(Flex, Autodiff)]
@@ -70,79 +71,32 @@ impl Dims {
     }
 }
 
-/// A read-only matrix view: element `(i, j)` at `data[i·rs + j·cs]`.
-#[derive(Clone, Copy)]
-struct Mat<'a> {
-    data: &'a [f32],
-    rs: usize,
-    cs: usize,
-}
-
-/// `dst = lhs · rhs` (or `dst += lhs · rhs` when `accumulate`), `lhs` `rows × inner`, `rhs`
-/// `inner × cols`, `dst` row-major `rows × cols`; one thread.
-///
-/// # Panics
-/// When a view is too short for its shape and strides (a bug in the caller, checked before any
-/// memory is touched).
-#[allow(unsafe_code)]
-fn gemm_into(dst: &mut [f32], lhs: Mat<'_>, rhs: Mat<'_>, rows: usize, inner: usize, cols: usize, accumulate: bool) {
-    let last = |v: Mat<'_>, r: usize, c: usize| (r - 1) * v.rs + (c - 1) * v.cs;
-    assert!(rows > 0 && inner > 0 && cols > 0, "empty product");
-    assert!(dst.len() >= rows * cols, "output view too short");
-    assert!(last(lhs, rows, inner) < lhs.data.len(), "left operand view too short");
-    assert!(last(rhs, inner, cols) < rhs.data.len(), "right operand view too short");
-    // SAFETY: the asserts above bound every index gemm reads (`lhs`: i·rs + k·cs for i < rows,
-    // k < inner; `rhs`: k·rs + j·cs for k < inner, j < cols) and writes (`dst`: i·cols + j) inside
-    // the three slices; `dst` is borrowed mutably, so it aliases neither input.
-    unsafe {
-        gemm::gemm(
-            rows,
-            cols,
-            inner,
-            dst.as_mut_ptr(),
-            1,
-            cols as isize,
-            accumulate,
-            lhs.data.as_ptr(),
-            lhs.cs as isize,
-            lhs.rs as isize,
-            rhs.data.as_ptr(),
-            rhs.cs as isize,
-            rhs.rs as isize,
-            1.0,
-            1.0,
-            false,
-            false,
-            false,
-            gemm::Parallelism::None,
-        );
-    }
-}
-
 impl Dims {
     /// `y[n] = W · x[n]`.
     fn forward(&self, x: &[f32], w: &[f32]) -> Vec<f32> {
         let (xin, yout) = (self.cin * self.m, self.cout * self.m);
-        let mut y = par_zeros(self.n * yout);
         let wm = Mat { data: w, rs: self.cin, cs: 1 };
-        y.par_chunks_mut(yout).with_min_len(self.min_len()).enumerate().for_each(|(i, yn)| {
-            let xm = Mat { data: &x[i * xin..(i + 1) * xin], rs: self.m, cs: 1 };
-            gemm_into(yn, wm, xm, self.cout, self.cin, self.m, false);
-        });
-        y
+        gemm_out(self.n * yout, yout, self.min_len(), Parallelism::None, |i| Product {
+            lhs: wm,
+            rhs: Mat { data: &x[i * xin..(i + 1) * xin], rs: self.m, cs: 1 },
+            rows: self.cout,
+            inner: self.cin,
+            cols: self.m,
+        })
     }
 
     /// `dx[n] = Wᵀ · dy[n]` (when `want_dx`) and `dW = Σₙ dy[n] · x[n]ᵀ` (when `want_dw`).
     fn backward(&self, x: &[f32], w: &[f32], g: &[f32], want_dx: bool, want_dw: bool) -> (Vec<f32>, Vec<f32>) {
         let (xin, yout) = (self.cin * self.m, self.cout * self.m);
         let dx = if want_dx {
-            let mut dx = par_zeros(self.n * xin);
             let wt = Mat { data: w, rs: 1, cs: self.cin };
-            dx.par_chunks_mut(xin).with_min_len(self.min_len()).enumerate().for_each(|(i, dxn)| {
-                let gm = Mat { data: &g[i * yout..(i + 1) * yout], rs: self.m, cs: 1 };
-                gemm_into(dxn, wt, gm, self.cin, self.cout, self.m, false);
-            });
-            dx
+            gemm_out(self.n * xin, xin, self.min_len(), Parallelism::None, |i| Product {
+                lhs: wt,
+                rhs: Mat { data: &g[i * yout..(i + 1) * yout], rs: self.m, cs: 1 },
+                rows: self.cin,
+                inner: self.cout,
+                cols: self.m,
+            })
         } else {
             Vec::new()
         };
@@ -159,7 +113,7 @@ impl Dims {
                         let gm = Mat { data: &g[i * yout..(i + 1) * yout], rs: self.m, cs: 1 };
                         // x[n]ᵀ: element (k, j) = x[n][j, k].
                         let xt = Mat { data: &x[i * xin..(i + 1) * xin], rs: 1, cs: self.m };
-                        gemm_into(&mut acc, gm, xt, self.cout, self.m, self.cin, j > 0);
+                        gemm_into(&mut acc, Product { lhs: gm, rhs: xt, rows: self.cout, inner: self.m, cols: self.cin }, j > 0);
                     }
                     acc
                 })
