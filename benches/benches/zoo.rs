@@ -73,6 +73,7 @@ fn train(c: &mut Criterion) {
 }
 
 fn infer(c: &mut Criterion) {
+    actorcast_zoo::tune_allocator_for_training();
     let mut g = c.benchmark_group("zoo_infer");
     g.sample_size(10).warm_up_time(Duration::from_secs(1)).measurement_time(Duration::from_secs(5));
     let device = Device::flex();

@@ -16,7 +16,7 @@ use burn::optim::{Adam, AdamConfig, AdamState, AdaptiveMomentumState, ModuleOpti
 use burn::tensor::{DType, Device, Tensor};
 use rayon::prelude::*;
 
-use crate::flex_ext::{GRAIN, f32_slice, f32_tensor};
+use crate::flex_ext::{GRAIN, exact, f32_slice, f32_tensor};
 
 /// Adam with burn's defaults for β₁ = 0.9, β₂ = 0.999 and the given ε (the paper trains with Adam;
 /// TensorFlow's ε = 10⁻⁷ is our default), optional gradient-norm clipping; one pass per parameter on
@@ -61,13 +61,6 @@ fn flex_f32<const D: usize>(t: Tensor<D>) -> Option<FlexTensor> {
         }
         _ => None,
     }
-}
-
-/// `t` with a buffer holding exactly its elements in order: `t` itself when it already does (a view
-/// is copied out).
-fn exact(t: FlexTensor) -> FlexTensor {
-    let n = t.layout().num_elements();
-    if t.layout().contiguous_offsets() == Some((0, n)) && t.storage::<f32>().len() == n { t } else { t.to_contiguous() }
 }
 
 fn to_tensor<const D: usize>(f: FlexTensor) -> Tensor<D> {

@@ -23,7 +23,7 @@ use burn::nn::BatchNorm;
 use burn::tensor::{DType, Shape, Tensor};
 use rayon::prelude::*;
 
-use crate::flex_ext::{GRAIN, f32_slice, f32_tensor, is_flex, par_fill};
+use crate::flex_ext::{GRAIN, exact, f32_slice, f32_tensor, is_flex, par_fill};
 
 /// Batch-norm kernels as backend operations.
 #[backend_extension(Flex, Autodiff)]
@@ -164,6 +164,22 @@ fn forward(x: &[f32], d: Dims, ch: &[Channel], act: Clamp) -> Vec<f32> {
     })
 }
 
+/// [`forward`], overwriting `x`.
+fn forward_in_place(x: &mut [f32], d: Dims, ch: &[Channel], act: Clamp) {
+    let m = d.m.max(1);
+    x.par_chunks_mut(m).with_min_len((GRAIN / m).max(1)).enumerate().for_each(|(nc, xp)| {
+        let Channel { mean, scale, beta, .. } = ch[nc % d.c];
+        pulp::Arch::new().dispatch(
+            #[inline(always)]
+            || {
+                for v in xp.iter_mut() {
+                    *v = ((*v - mean) * scale + beta).max(act.lo).min(act.hi);
+                }
+            },
+        );
+    });
+}
+
 /// (dx, dγ, dβ) for upstream gradient `g` (through the activation's mask).
 fn backward(x: &[f32], gamma: &[f32], g: &[f32], d: Dims, ch: &[Channel], act: Clamp) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
     // With g' = g·mask: dβ = Σ g', dγ = Σ g'·x̂ per channel.
@@ -236,12 +252,21 @@ impl BatchNormBackend for Flex {
         lo: f64,
         hi: f64,
     ) -> FloatTensor<Self> {
-        let (x, gamma, beta, stats) = (values(&x), values(&gamma), values(&beta), values(&stats));
+        let (mut x, gamma, beta, stats) = (exact(x), values(&gamma), values(&beta), values(&stats));
         let shape = x.layout().shape().clone();
         match Dims::of(&x).filter(|d| f32_slice(&stats).len() == 2 * d.c) {
             Some(d) => {
                 let ch = channels(f32_slice(&stats), f32_slice(&gamma), f32_slice(&beta), d.c, epsilon);
-                f32_tensor(forward(f32_slice(&x), d, &ch, Clamp { lo: lo as f32, hi: hi as f32 }), shape)
+                let act = Clamp { lo: lo as f32, hi: hi as f32 };
+                // In place when `x` is this op's alone (inference: the conv output it follows); in
+                // training the autodiff graph keeps `x` for the backward pass.
+                match x.try_storage_mut::<f32>() {
+                    Some(xs) => {
+                        forward_in_place(xs, d, &ch, act);
+                        x
+                    }
+                    None => f32_tensor(forward(f32_slice(&x), d, &ch, act), shape),
+                }
             }
             // Not f32: burn's generic kernels.
             None => {
@@ -462,10 +487,20 @@ mod tests {
         bn.beta = Param::from_tensor(Tensor::from_floats([1.0, 0.5, -0.5], &dev));
         bn.running_mean.update(Tensor::from_floats([0.3, -0.2, 0.0], &dev));
         bn.running_var.update(Tensor::from_floats([2.0, 0.5, 1e-3], &dev));
+        // burn's layer reads `value()`, which sees an update only once it has been synced.
+        let _ = (bn.running_mean.value_sync(), bn.running_var.value_sync());
         let x = Tensor::<4>::random([2, 3, 4, 5], Distribution::Uniform(-3.0, 3.0), &dev);
+        let before = x.to_data();
         for act in [Activation::Identity, Activation::Relu, Activation::Relu6] {
-            let d = max_abs(batch_norm_act(&bn, x.clone(), act) - act.apply(bn.forward(x.clone())));
-            assert!(d < 1e-4, "{act:?}: {d}");
+            let want = act.apply(bn.forward(x.clone()));
+            // `x` shared (a new output) and a fresh unshared copy (normalised in place).
+            let shared = batch_norm_act(&bn, x.clone(), act);
+            let own = batch_norm_act(&bn, Tensor::from_data(x.to_data(), &dev), act);
+            for (what, y) in [("shared", shared), ("in place", own)] {
+                let d = max_abs(y - want.clone());
+                assert!(d < 1e-4, "{act:?} {what}: {d}");
+            }
+            assert_eq!(x.to_data(), before, "the shared input was written");
         }
     }
 }

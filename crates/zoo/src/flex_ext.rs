@@ -20,6 +20,15 @@ pub(crate) fn f32_slice(t: &FlexTensor) -> &[f32] {
     t.as_slice::<f32>().unwrap_or(&[])
 }
 
+/// `t` with a buffer holding exactly its elements in order: `t` itself when it already does (a view
+/// is copied out). Unlike `to_contiguous` this keeps an unshared buffer unshared, so it can be
+/// written in place.
+pub(crate) fn exact(t: FlexTensor) -> FlexTensor {
+    let n = t.layout().num_elements();
+    let whole = t.layout().contiguous_offsets() == Some((0, n)) && t.bytes().len() == n * t.dtype().size();
+    if whole { t } else { t.to_contiguous() }
+}
+
 /// A contiguous f32 tensor owning `data`.
 pub(crate) fn f32_tensor(data: Vec<f32>, shape: impl Into<Shape>) -> FlexTensor {
     FlexTensor::new(Bytes::from_elems(data), Layout::contiguous(shape.into()), DType::F32)
