@@ -41,14 +41,17 @@ fn conv(cin: usize, cout: usize, k: usize, stride: usize, pad: usize, groups: us
 
 /// A conv's forward pass. Depthwise convs go to [`crate::depthwise::depthwise_conv2d`]; 1 × 1, stride-1,
 /// ungrouped, unpadded convs (MobileNet-v2's expansions and projections, ResNet's bottleneck ends) to
-/// [`crate::pointwise::pointwise_conv2d`]: per-sample GEMMs on the same weight parameter. Same result
-/// as `Conv2d::forward`; on burn's CPU backend both avoid the generic conv backward's transposing
-/// copies (≈ 15 % of a MobileNet-v2 training step for the 1 × 1 convs alone).
+/// [`crate::pointwise::pointwise_conv2d`]: per-sample GEMMs on the same weight parameter; convs on
+/// the raster's few channels (the stems) to [`crate::stem::stem_conv2d`]. Same result as
+/// `Conv2d::forward`; on burn's CPU backend they avoid the generic conv backward's transposing copies
+/// (≈ 15 % of a MobileNet-v2 training step for the 1 × 1 convs alone).
 fn conv_fwd(c: &Conv2d, x: Tensor<4>) -> Tensor<4> {
     if crate::pointwise::is_pointwise(c) {
         crate::pointwise::pointwise_conv2d(c, x)
     } else if c.groups > 1 {
         crate::depthwise::depthwise_conv2d(c, x)
+    } else if crate::stem::is_stem(c) {
+        crate::stem::stem_conv2d(c, x)
     } else {
         c.forward(x)
     }
@@ -470,7 +473,7 @@ mod tests {
             let dw: f32 = (c.weight.grad(&ga).unwrap() - c.weight.grad(&gb).unwrap()).abs().max().into_scalar();
             assert!(dx < 1e-4 && dw < 1e-4, "gradients differ: x {dx}, w {dw}");
         }
-        // Not pointwise: strided, grouped and 3 × 3 convs fall through to the conv itself.
+        // Not pointwise (a strided, grouped 3 × 3 conv): routed elsewhere, same output shape.
         let c = conv(4, 4, 3, 2, 1, 4, false, &dev);
         let x = Tensor::<4>::random([1, 4, 6, 6], Distribution::Uniform(-1.0, 1.0), &dev);
         assert_eq!(conv_fwd(&c, x.clone()).dims(), c.forward(x).dims());

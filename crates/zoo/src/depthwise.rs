@@ -114,23 +114,23 @@ impl<C: CheckpointStrategy> DepthwiseBackend for Autodiff<Flex, C> {
 
 /// Sizes of one depthwise layer.
 #[derive(Debug, Clone, Copy)]
-struct Geometry {
-    n: usize,
-    c: usize,
-    h: usize,
-    w: usize,
-    kh: usize,
-    kw: usize,
-    oh: usize,
-    ow: usize,
-    s: usize,
-    p: usize,
+pub(crate) struct Geometry {
+    pub(crate) n: usize,
+    pub(crate) c: usize,
+    pub(crate) h: usize,
+    pub(crate) w: usize,
+    pub(crate) kh: usize,
+    pub(crate) kw: usize,
+    pub(crate) oh: usize,
+    pub(crate) ow: usize,
+    pub(crate) s: usize,
+    pub(crate) p: usize,
 }
 
 impl Geometry {
     /// The sizes of a depthwise conv of `x` `[N, C, H, W]` by `w` `[C, 1, kh, kw]`, when both are f32
     /// and their shapes agree.
-    fn new(x: &FlexTensor, w: &FlexTensor, s: usize, p: usize) -> Option<Self> {
+    pub(crate) fn new(x: &FlexTensor, w: &FlexTensor, s: usize, p: usize) -> Option<Self> {
         if x.dtype() != DType::F32 || w.dtype() != DType::F32 || s == 0 {
             return None;
         }
@@ -175,14 +175,14 @@ impl Geometry {
     /// One (sample, channel) plane of [`Self::forward`]: input `xp`, filter `wc`, output rows to `out`.
     #[inline(always)]
     fn plane_forward(&self, ph: &Phases, xp: &[f32], wc: &[f32], out: &mut Filler<'_>, sc: &mut Bufs<'_>) {
-        let (s, stride) = (self.s, ph.stride);
+        let stride = ph.stride;
         let run = self.oh * stride;
         self.scatter(ph, xp, sc.phases);
         let acc = &mut sc.grad[..run];
         acc.fill(0.0);
         for ky in 0..self.kh {
             for kx in 0..self.kw {
-                let start = ph.offset(ky % s, kx % s) + (ky / s) * stride + kx / s;
+                let start = ph.tap(ky, kx);
                 axpy(acc, &sc.phases[start..start + run], wc[ky * self.kw + kx]);
             }
         }
@@ -193,7 +193,7 @@ impl Geometry {
 
     /// Scatters input plane `xp` into the zero-padded phase planes `phases` (layout `ph`).
     #[inline(always)]
-    fn scatter(&self, ph: &Phases, xp: &[f32], phases: &mut [f32]) {
+    pub(crate) fn scatter(&self, ph: &Phases, xp: &[f32], phases: &mut [f32]) {
         let (s, p, stride) = (self.s, self.p, ph.stride);
         phases.fill(0.0);
         for iy in 0..self.h.min(ph.rows_total.saturating_sub(p)) {
@@ -280,7 +280,7 @@ impl Geometry {
         let grad = &sc.grad[..run];
         for ky in 0..self.kh {
             for kx in 0..self.kw {
-                let start = ph.offset(ky % s, kx % s) + (ky / s) * stride + kx / s;
+                let start = ph.tap(ky, kx);
                 part[ky * self.kw + kx] = dot(grad, &sc.phases[start..start + run]);
             }
         }
@@ -288,7 +288,7 @@ impl Geometry {
         sc.dphases.fill(0.0);
         for ky in 0..self.kh {
             for kx in 0..self.kw {
-                let start = ph.offset(ky % s, kx % s) + (ky / s) * stride + kx / s;
+                let start = ph.tap(ky, kx);
                 axpy(&mut sc.dphases[start..start + run], grad, wc[ky * self.kw + kx]);
             }
         }
@@ -314,7 +314,7 @@ impl Geometry {
 
 /// `Σ a[i]·b[i]` with sixteen partial sums, so that it vectorises despite f32 ordering.
 #[inline(always)]
-fn dot(a: &[f32], b: &[f32]) -> f32 {
+pub(crate) fn dot(a: &[f32], b: &[f32]) -> f32 {
     let mut acc = [0.0f32; 16];
     let (ca, cb) = (a.chunks_exact(16), b.chunks_exact(16));
     let tail: f32 = ca.remainder().iter().zip(cb.remainder()).map(|(x, y)| x * y).sum();
@@ -328,7 +328,7 @@ fn dot(a: &[f32], b: &[f32]) -> f32 {
 
 /// `dst[i] += a·src[i]`.
 #[inline(always)]
-fn axpy(dst: &mut [f32], src: &[f32], a: f32) {
+pub(crate) fn axpy(dst: &mut [f32], src: &[f32], a: f32) {
     for (d, &v) in dst.iter_mut().zip(src) {
         *d += v * a;
     }
@@ -373,22 +373,22 @@ impl Scratch {
 /// the row stride of the widest, `C`, and one spare row, so that a tap's run of `oh·C` values never
 /// leaves its plane.
 #[derive(Debug)]
-struct Phases {
+pub(crate) struct Phases {
     s: usize,
     rows_total: usize,
     /// Columns of phase column-class `b`.
     cols: Vec<usize>,
     /// The common row stride `C`.
-    stride: usize,
+    pub(crate) stride: usize,
     /// Start of phase `(a, b)` at index `a·s + b`.
     starts: Vec<usize>,
-    len: usize,
+    pub(crate) len: usize,
     /// Length of the output-gradient plane at stride `C`.
-    grad_len: usize,
+    pub(crate) grad_len: usize,
 }
 
 impl Phases {
-    fn of(g: &Geometry) -> Self {
+    pub(crate) fn of(g: &Geometry) -> Self {
         let s = g.s;
         let rows_total = (g.oh - 1) * s + g.kh;
         let cols_total = (g.ow - 1) * s + g.kw;
@@ -417,8 +417,15 @@ impl Phases {
         (j0 < j1).then(|| (j0, j1, s * j0 + b - p))
     }
 
+    /// Where filter tap `(ky, kx)`'s run of `oh·C` values starts.
     #[inline(always)]
-    fn offset(&self, a: usize, b: usize) -> usize {
+    pub(crate) fn tap(&self, ky: usize, kx: usize) -> usize {
+        let s = self.s;
+        self.offset(ky % s, kx % s) + (ky / s) * self.stride + kx / s
+    }
+
+    #[inline(always)]
+    pub(crate) fn offset(&self, a: usize, b: usize) -> usize {
         self.starts[a * self.s + b]
     }
 }

@@ -36,6 +36,7 @@ pub mod loss;
 mod model;
 pub mod parallel;
 mod pointwise;
+mod stem;
 mod train;
 mod trained;
 
