@@ -398,6 +398,12 @@ pub enum Features {
     MobilenetV2(MobileNetV2),
 }
 
+/// Raster pixels per pass of the base CNN at inference on the CPU (see [`Features::forward`]): 4
+/// samples at 300 px (MobileNet-v2 at batch 32: 497 ms whole, 504 ms in passes of 11, 462 ms in
+/// passes of 4); batches of 100 px rasters up to 39 samples run whole (passes of 4 were slower there:
+/// 45 → 56 ms at batch 32, too little work per parallel op).
+pub const INFER_MICRO_PIXELS: usize = 3 << 17;
+
 impl Features {
     /// Builds `backbone` at `width` on `device`.
     pub fn new(backbone: Backbone, width: f64, device: &Device) -> Self {
@@ -420,7 +426,24 @@ impl Features {
     }
 
     /// `[N, 3, n, n]` → `[N, F]`.
+    ///
+    /// Inference on burn's CPU backend runs a large batch through the network in micro-batches of
+    /// [`INFER_MICRO_PIXELS`] raster pixels (at least 4 samples): every sample's features are the same
+    /// either way (batch norm uses its running statistics), but a micro-batch's activations stay in
+    /// the caches from one layer to the next, where a whole batch's (276 MB for one expanded
+    /// MobileNet-v2 layer at 300 px, batch 32) stream through memory for every layer.
     pub fn forward(&self, x: Tensor<4>) -> Tensor<2> {
+        let [n, _, h, w] = x.dims();
+        let device = x.device();
+        let micro = (INFER_MICRO_PIXELS / (h * w).max(1)).max(4);
+        if n > micro && !device.is_autodiff() && crate::flex_ext::is_flex(device.as_dispatch()) {
+            let parts = (0..n).step_by(micro).map(|i| self.forward_all(x.clone().narrow(0, i, micro.min(n - i))));
+            return Tensor::cat(parts.collect(), 0);
+        }
+        self.forward_all(x)
+    }
+
+    fn forward_all(&self, x: Tensor<4>) -> Tensor<2> {
         match self {
             Features::Alexnet(m) => m.forward(x),
             Features::Vgg19(m) => m.forward(x),
@@ -504,6 +527,21 @@ mod tests {
         assert_eq!(make_divisible(24.0 * 0.75, 8), 24); // 18 → 16 is < 0.9·18, so 24
         assert_eq!(make_divisible(1280.0, 8), 1280);
         assert_eq!(make_divisible(96.0 * 1.4, 8), 136);
+    }
+
+    #[test]
+    fn inference_in_micro_batches_equals_the_whole_batch() {
+        use burn::tensor::Distribution;
+        let dev = Device::flex();
+        let f = Features::new(Backbone::MobilenetV2, 0.25, &dev);
+        // 4 samples per micro-batch at this size: two full micro-batches and a short one.
+        let size = 384;
+        assert_eq!((INFER_MICRO_PIXELS / (size * size)).max(4), 4);
+        let x = Tensor::<4>::random([9, 3, size, size], Distribution::Uniform(0.0, 1.0), &dev);
+        let (parts, whole) = (f.forward(x.clone()), f.forward_all(x));
+        assert_eq!(parts.dims(), whole.dims());
+        let d: f32 = (parts - whole).abs().max().into_scalar();
+        assert!(d < 1e-5, "micro-batched features differ by {d}");
     }
 
     #[test]
