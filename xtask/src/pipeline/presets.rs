@@ -150,11 +150,11 @@ impl Preset {
                 let point = mnv2(0.5, &raster, lstm, LossKind::Mse, 512);
                 Preset {
                     name,
-                    sim: SimConfig { scenes: 160, seconds: 20.0, ..SimConfig::default() },
+                    sim: SimConfig { scenes: 240, seconds: 20.0, ..SimConfig::default() },
                     train_stride: 1,
                     eval_stride: 2,
                     // A short schedule needs a steeper decay than the paper's ×0.9 per 20,000 steps: ×0.5
-                    // every 800 (Eq. 2, validated every 400 steps to keep the best of eight) and every 150
+                    // every 1,100 (Eq. 2, validated every 400 steps to keep the best of eleven) and every 150
                     // (Eq. 5, from a lower 10⁻⁴: the fine-tune starts from a trained model and σ̂ = 1 m
                     // everywhere) steps. The fine-tune keeps the validated iteration with the best
                     // displacement: this short, its NLL keeps falling (σ̂ still sharpening) after its
@@ -162,7 +162,7 @@ impl Preset {
                     models: two_stage(
                         "mnv2-lstm",
                         point,
-                        TrainConfig { lr_decay: 0.5, val_every: 400, ..schedule(3_200, 32, 1e-3, 800, seed) },
+                        TrainConfig { lr_decay: 0.5, val_every: 400, ..schedule(4_400, 32, 1e-3, 1_100, seed) },
                         TrainConfig { lr_decay: 0.5, select_by: SelectBy::Displacement, ..schedule(300, 32, 1e-4, 150, seed) },
                     ),
                     mc_passes: 100,
