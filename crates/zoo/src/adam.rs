@@ -81,7 +81,11 @@ fn fusable<const D: usize>(tensor: &Tensor<D>, grad: &Tensor<D>, state: Option<&
 
 /// The parts of one [`fusable`] update: parameter, gradient, both moments (zeros before the first
 /// step, which gives burn's first-step formula exactly: `0·β + x = x`) and the step count.
-fn parts<const D: usize>(tensor: Tensor<D>, grad: Tensor<D>, state: Option<AdamState<D>>) -> (FlexTensor, FlexTensor, FlexTensor, FlexTensor, usize) {
+fn parts<const D: usize>(
+    tensor: Tensor<D>,
+    grad: Tensor<D>,
+    state: Option<AdamState<D>>,
+) -> (FlexTensor, FlexTensor, FlexTensor, FlexTensor, usize) {
     let shape = tensor.shape();
     let zeros = || f32_tensor(vec![0.0; shape.num_elements()], shape.clone());
     // (`fusable` checked every tensor; the zeros are not reached.)

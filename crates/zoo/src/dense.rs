@@ -25,7 +25,7 @@ use burn::backend::{Autodiff, Backend, Flex, backend_extension};
 use burn::nn::Linear;
 use burn::tensor::{DType, Tensor};
 
-use crate::flex_ext::{f32_slice, f32_tensor, is_flex};
+use crate::flex_ext::{backward_inputs, f32_slice, f32_tensor, is_flex};
 use crate::matmul::{Mat, Parallelism, Product, gemm_out};
 
 /// The matrix product of a fully connected layer as a backend operation.
@@ -128,11 +128,9 @@ impl Backward<Flex, 2> for DenseBackward {
     type State = (NodeId, NodeId);
 
     fn backward(self, ops: Ops<Self::State, 2>, grads: &mut Gradients, checkpointer: &mut Checkpointer) {
-        let [node_x, node_w] = ops.parents;
-        let grad = grads.consume::<Flex>(&ops.node).to_contiguous();
         let (x_state, w_state) = ops.state;
-        let x = checkpointer.retrieve_node_output::<FlexTensor>(x_state).to_contiguous();
-        let w = checkpointer.retrieve_node_output::<FlexTensor>(w_state).to_contiguous();
+        let (grad, x, w) = backward_inputs(&ops, x_state, w_state, grads, checkpointer);
+        let [node_x, node_w] = ops.parents;
         match Dims::of(&x, &w).filter(|_| grad.dtype() == DType::F32) {
             Some(d) => {
                 let (xs, ws, gs) = (f32_slice(&x), f32_slice(&w), f32_slice(&grad));
@@ -200,12 +198,9 @@ pub fn linear<const D: usize>(layer: &Linear, x: Tensor<D>) -> Tensor<D> {
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
+    use crate::flex_ext::testing::{bias_diff, grad_diff, max_abs, same_as_burn};
     use burn::nn::LinearConfig;
     use burn::tensor::{Device, Distribution};
-
-    fn max_abs<const D: usize>(t: Tensor<D>) -> f32 {
-        t.abs().max().into_scalar()
-    }
 
     #[test]
     fn forward_and_gradients_equal_burns_linear() {
@@ -215,22 +210,10 @@ mod tests {
         for &(n, din, dout, bias) in &[(1, 3, 5, true), (7, 70, 9, false), (4, 33, 2, true), (64, 200, 128, true)] {
             let layer = LinearConfig::new(din, dout).with_bias(bias).init(&dev);
             let x = Tensor::<2>::random([n, din], Distribution::Uniform(-1.0, 1.0), &dev).require_grad();
-            let ours = linear(&layer, x.clone());
-            let theirs = layer.forward(x.clone());
-            assert_eq!(ours.dims(), theirs.dims());
-            let d = max_abs(ours.clone() - theirs.clone());
-            assert!(d < 1e-4, "forward {d} for {n} {din} {dout}");
-            let up = Tensor::<2>::random(ours.dims(), Distribution::Uniform(-1.0, 1.0), &dev);
-            let g1 = (ours * up.clone()).sum().backward();
-            let g2 = (theirs * up).sum().backward();
-            let dx = max_abs(x.grad(&g1).unwrap() - x.grad(&g2).unwrap());
-            let dw = max_abs(layer.weight.grad(&g1).unwrap() - layer.weight.grad(&g2).unwrap());
-            assert!(dx < 1e-4 && dw < 1e-4, "gradients differ (x {dx}, w {dw}) for {n} {din} {dout}");
-            if bias {
-                let b1 = layer.bias.as_ref().unwrap().grad(&g1).unwrap();
-                let b2 = layer.bias.as_ref().unwrap().grad(&g2).unwrap();
-                assert!(max_abs(b1 - b2) < 1e-4);
-            }
+            let what = format!("{n} {din} {dout} bias {bias}");
+            let g = same_as_burn(&what, &x, linear(&layer, x.clone()), layer.forward(x.clone()), 1e-4);
+            let (dw, db) = (grad_diff(&layer.weight, &g), bias_diff(layer.bias.as_ref(), &g));
+            assert!(dw < 1e-4 && db < 1e-4, "{what}: parameter gradients differ (w {dw}, b {db})");
         }
     }
 

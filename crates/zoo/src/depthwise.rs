@@ -28,7 +28,7 @@ use burn::nn::conv::Conv2d;
 use burn::tensor::{DType, Tensor};
 use rayon::prelude::*;
 
-use crate::flex_ext::{Filler, GRAIN, f32_slice, f32_tensor, is_flex, par_fill, par_zeros};
+use crate::flex_ext::{Filler, GRAIN, backward_inputs, f32_slice, f32_tensor, is_flex, par_fill, par_zeros};
 
 /// The depthwise convolution as a backend operation.
 #[backend_extension(Flex, Autodiff)]
@@ -65,15 +65,12 @@ impl Backward<Flex, 2> for DepthwiseBackward {
     type State = (NodeId, NodeId, usize, usize);
 
     fn backward(self, ops: Ops<Self::State, 2>, grads: &mut Gradients, checkpointer: &mut Checkpointer) {
-        let [node_x, node_w] = ops.parents;
-        let grad = grads.consume::<Flex>(&ops.node);
         let (x_state, w_state, stride, padding) = ops.state;
-        let x = checkpointer.retrieve_node_output::<FlexTensor>(x_state);
-        let w = checkpointer.retrieve_node_output::<FlexTensor>(w_state);
+        let (grad, x, w) = backward_inputs(&ops, x_state, w_state, grads, checkpointer);
+        let [node_x, node_w] = ops.parents;
         let geo = Geometry::of(&x, &w, &grad, stride, padding);
         match geo {
             Some(g) => {
-                let (x, w, grad) = (x.to_contiguous(), w.to_contiguous(), grad.to_contiguous());
                 let (xs, ws, gs) = (f32_slice(&x), f32_slice(&w), f32_slice(&grad));
                 let (dx, dw) = g.backward(xs, gs, ws, node_x.is_some());
                 if let Some(node) = node_x {
@@ -250,11 +247,7 @@ impl Geometry {
                 .enumerate()
                 .for_each(|(nc, (dxp, part))| work(nc, Some(dxp), part));
         } else {
-            partial
-                .par_chunks_mut(taps)
-                .with_min_len(min_len)
-                .enumerate()
-                .for_each(|(nc, part)| work(nc, None, part));
+            partial.par_chunks_mut(taps).with_min_len(min_len).enumerate().for_each(|(nc, part)| work(nc, None, part));
         }
         let mut dw = vec![0.0f32; self.c * taps];
         for n in 0..self.n {
@@ -460,6 +453,7 @@ pub fn depthwise_conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
+    use crate::flex_ext::testing::{grad_diff, max_abs, same_as_burn};
     use burn::nn::conv::Conv2dConfig;
     use burn::tensor::{Device, Distribution};
 
@@ -470,10 +464,6 @@ mod tests {
             .with_groups(c)
             .with_bias(false)
             .init(dev)
-    }
-
-    fn max_abs(t: Tensor<4>) -> f32 {
-        t.abs().max().into_scalar()
     }
 
     #[test]
@@ -493,18 +483,10 @@ mod tests {
         ] {
             let conv = dw(c, k, s, p, &dev);
             let x = Tensor::<4>::random([2, c, h, w], Distribution::Uniform(-1.0, 1.0), &dev).require_grad();
-            let ours = depthwise_conv2d(&conv, x.clone());
-            let theirs = conv.forward(x.clone());
-            assert_eq!(ours.dims(), theirs.dims());
-            let d = max_abs(ours.clone() - theirs.clone());
-            assert!(d < 1e-5, "forward {d} for {c} {k} {s} {p} {h} {w}");
-            // A non-uniform upstream gradient.
-            let up = Tensor::<4>::random(ours.dims(), Distribution::Uniform(-1.0, 1.0), &dev);
-            let g1 = (ours * up.clone()).sum().backward();
-            let g2 = (theirs * up).sum().backward();
-            let dx = max_abs(x.grad(&g1).unwrap() - x.grad(&g2).unwrap());
-            let dwt = max_abs(conv.weight.grad(&g1).unwrap() - conv.weight.grad(&g2).unwrap());
-            assert!(dx < 1e-4 && dwt < 1e-4, "gradients differ (x {dx}, w {dwt}) for {c} {k} {s} {p} {h} {w}");
+            let what = format!("{c} {k} {s} {p} {h} {w}");
+            let g = same_as_burn(&what, &x, depthwise_conv2d(&conv, x.clone()), conv.forward(x.clone()), 1e-5);
+            let dwt = grad_diff(&conv.weight, &g);
+            assert!(dwt < 1e-4, "{what}: weight gradients differ by {dwt}");
         }
     }
 

@@ -1,7 +1,13 @@
 //! Helpers shared by the CPU-backend extensions ([`crate::depthwise`], [`crate::batchnorm`]).
 
-use burn::backend::DispatchDevice;
+use burn::backend::autodiff::NodeId;
+use burn::backend::autodiff::checkpoint::base::Checkpointer;
+use burn::backend::autodiff::grads::Gradients;
+use burn::backend::autodiff::ops::Ops;
 use burn::backend::flex::{FlexTensor, Layout};
+use burn::backend::{DispatchDevice, Flex};
+use burn::module::Param;
+use burn::tensor::Tensor;
 use std::mem::MaybeUninit;
 
 use burn::tensor::{Bytes, DType, Shape};
@@ -27,6 +33,32 @@ pub(crate) fn exact(t: FlexTensor) -> FlexTensor {
     let n = t.layout().num_elements();
     let whole = t.layout().contiguous_offsets() == Some((0, n)) && t.bytes().len() == n * t.dtype().size();
     if whole { t } else { t.to_contiguous() }
+}
+
+/// A two-input op's backward inputs: its output gradient and the checkpointed values of its inputs
+/// `x` and `w`, each contiguous.
+pub(crate) fn backward_inputs<S, const N: usize>(
+    ops: &Ops<S, N>,
+    x: NodeId,
+    w: NodeId,
+    grads: &mut Gradients,
+    checkpointer: &mut Checkpointer,
+) -> (FlexTensor, FlexTensor, FlexTensor) {
+    let grad = grads.consume::<Flex>(&ops.node).to_contiguous();
+    let x = checkpointer.retrieve_node_output::<FlexTensor>(x).to_contiguous();
+    let w = checkpointer.retrieve_node_output::<FlexTensor>(w).to_contiguous();
+    (grad, x, w)
+}
+
+/// `y` plus a conv's per-channel `bias` (none: `y`).
+pub(crate) fn add_channel_bias(y: Tensor<4>, bias: Option<&Param<Tensor<1>>>) -> Tensor<4> {
+    match bias {
+        Some(b) => {
+            let c = b.dims()[0];
+            y + b.val().reshape([1, c, 1, 1])
+        }
+        None => y,
+    }
 }
 
 /// A contiguous f32 tensor owning `data`.
@@ -116,6 +148,49 @@ pub(crate) fn par_zeros(len: usize) -> Vec<f32> {
         }
         // Unreachable (`[f32; 16]` has `f32`'s alignment and a multiple of its size).
         Err(_) => vec![0.0f32; len],
+    }
+}
+
+/// Checks shared by the extensions' tests.
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+pub(crate) mod testing {
+    use burn::module::Param;
+    use burn::tensor::{Distribution, Gradients, Tensor};
+
+    pub(crate) fn max_abs<const D: usize>(t: Tensor<D>) -> f32 {
+        t.abs().max().into_scalar()
+    }
+
+    /// Checks an extension's output `ours` against burn's `theirs` for the same tracked input `x`:
+    /// shapes, forward values to `fwd_tol`, and the input gradient to 10⁻⁴ under one random upstream
+    /// gradient. Returns both backward passes' gradients (for the parameters' checks).
+    pub(crate) fn same_as_burn<const D: usize>(
+        what: &str,
+        x: &Tensor<D>,
+        ours: Tensor<D>,
+        theirs: Tensor<D>,
+        fwd_tol: f32,
+    ) -> (Gradients, Gradients) {
+        assert_eq!(ours.dims(), theirs.dims(), "{what}: shapes");
+        let d = max_abs(ours.clone() - theirs.clone());
+        assert!(d < fwd_tol, "{what}: forward differs by {d}");
+        let up = Tensor::<D>::random(ours.dims(), Distribution::Uniform(-1.0, 1.0), &ours.device());
+        let g1 = (ours * up.clone()).sum().backward();
+        let g2 = (theirs * up).sum().backward();
+        let dx = max_abs(x.grad(&g1).unwrap() - x.grad(&g2).unwrap());
+        assert!(dx < 1e-4, "{what}: input gradients differ by {dx}");
+        (g1, g2)
+    }
+
+    /// The largest difference between `p`'s gradients in the two backward passes `g`.
+    pub(crate) fn grad_diff<const K: usize>(p: &Param<Tensor<K>>, g: &(Gradients, Gradients)) -> f32 {
+        max_abs(p.grad(&g.0).unwrap() - p.grad(&g.1).unwrap())
+    }
+
+    /// `Some(gradient difference)` of an optional bias.
+    pub(crate) fn bias_diff(b: Option<&Param<Tensor<1>>>, g: &(Gradients, Gradients)) -> f32 {
+        b.map_or(0.0, |b| grad_diff(b, g))
     }
 }
 

@@ -143,7 +143,9 @@ mod tests {
         let mut out = vec![0.0f32; p.rows * p.cols];
         for i in 0..p.rows {
             for j in 0..p.cols {
-                let s: f64 = (0..p.inner).map(|k| p.lhs.data[i * p.lhs.rs + k * p.lhs.cs] as f64 * p.rhs.data[k * p.rhs.rs + j * p.rhs.cs] as f64).sum();
+                let s: f64 = (0..p.inner)
+                    .map(|k| p.lhs.data[i * p.lhs.rs + k * p.lhs.cs] as f64 * p.rhs.data[k * p.rhs.rs + j * p.rhs.cs] as f64)
+                    .sum();
                 out[i * p.cols + j] = s as f32;
             }
         }
@@ -222,6 +224,10 @@ mod tests {
     fn a_short_view_is_refused_before_gemm_runs() {
         let a = values(4, 0);
         let mut dst = vec![0.0; 4];
-        gemm_into(&mut dst, Product { lhs: Mat { data: &a, rs: 2, cs: 1 }, rhs: Mat { data: &a[..3], rs: 2, cs: 1 }, rows: 2, inner: 2, cols: 2 }, false);
+        gemm_into(
+            &mut dst,
+            Product { lhs: Mat { data: &a, rs: 2, cs: 1 }, rhs: Mat { data: &a[..3], rs: 2, cs: 1 }, rows: 2, inner: 2, cols: 2 },
+            false,
+        );
     }
 }

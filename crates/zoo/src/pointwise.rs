@@ -27,7 +27,7 @@ use burn::nn::conv::Conv2d;
 use burn::tensor::{DType, Tensor};
 use rayon::prelude::*;
 
-use crate::flex_ext::{GRAIN, f32_slice, f32_tensor, is_flex};
+use crate::flex_ext::{GRAIN, add_channel_bias, backward_inputs, f32_slice, f32_tensor, is_flex};
 use crate::matmul::{Mat, Parallelism, Product, gemm_into, gemm_out};
 
 /// The 1 × 1 convolution as a backend operation.
@@ -153,11 +153,9 @@ impl Backward<Flex, 2> for PointwiseBackward {
     type State = (NodeId, NodeId);
 
     fn backward(self, ops: Ops<Self::State, 2>, grads: &mut Gradients, checkpointer: &mut Checkpointer) {
-        let [node_x, node_w] = ops.parents;
-        let grad = grads.consume::<Flex>(&ops.node).to_contiguous();
         let (x_state, w_state) = ops.state;
-        let x = checkpointer.retrieve_node_output::<FlexTensor>(x_state).to_contiguous();
-        let w = checkpointer.retrieve_node_output::<FlexTensor>(w_state).to_contiguous();
+        let (grad, x, w) = backward_inputs(&ops, x_state, w_state, grads, checkpointer);
+        let [node_x, node_w] = ops.parents;
         match Dims::of(&x, &w).filter(|_| grad.dtype() == DType::F32) {
             Some(d) => {
                 let (dx, dw) = d.backward(f32_slice(&x), f32_slice(&w), f32_slice(&grad), node_x.is_some(), node_w.is_some());
@@ -213,25 +211,16 @@ pub fn pointwise_conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
         x.into_dispatch(),
         conv.weight.val().into_dispatch(),
     ));
-    match &conv.bias {
-        Some(b) => {
-            let c = b.dims()[0];
-            y + b.val().reshape([1, c, 1, 1])
-        }
-        None => y,
-    }
+    add_channel_bias(y, conv.bias.as_ref())
 }
 
 #[cfg(test)]
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
+    use crate::flex_ext::testing::{bias_diff, grad_diff, max_abs, same_as_burn};
     use burn::nn::conv::Conv2dConfig;
     use burn::tensor::{Device, Distribution};
-
-    fn max_abs(t: Tensor<4>) -> f32 {
-        t.abs().max().into_scalar()
-    }
 
     #[test]
     fn forward_and_gradients_equal_burns_conv() {
@@ -241,22 +230,10 @@ mod tests {
         {
             let conv = Conv2dConfig::new([cin, cout], [1, 1]).with_bias(bias).init(&dev);
             let x = Tensor::<4>::random([n, cin, h, w], Distribution::Uniform(-1.0, 1.0), &dev).require_grad();
-            let ours = pointwise_conv2d(&conv, x.clone());
-            let theirs = conv.forward(x.clone());
-            assert_eq!(ours.dims(), theirs.dims());
-            let d = max_abs(ours.clone() - theirs.clone());
-            assert!(d < 1e-5, "forward {d} for {n} {cin} {cout} {h} {w}");
-            let up = Tensor::<4>::random(ours.dims(), Distribution::Uniform(-1.0, 1.0), &dev);
-            let g1 = (ours * up.clone()).sum().backward();
-            let g2 = (theirs * up).sum().backward();
-            let dx = max_abs(x.grad(&g1).unwrap() - x.grad(&g2).unwrap());
-            let dw = max_abs(conv.weight.grad(&g1).unwrap() - conv.weight.grad(&g2).unwrap());
-            assert!(dx < 1e-4 && dw < 1e-4, "gradients differ (x {dx}, w {dw}) for {n} {cin} {cout} {h} {w}");
-            if bias {
-                let b1 = conv.bias.as_ref().unwrap().grad(&g1).unwrap();
-                let b2 = conv.bias.as_ref().unwrap().grad(&g2).unwrap();
-                assert!((b1 - b2).abs().max().into_scalar::<f32>() < 1e-4);
-            }
+            let what = format!("{n} {cin} {cout} {h} {w} bias {bias}");
+            let g = same_as_burn(&what, &x, pointwise_conv2d(&conv, x.clone()), conv.forward(x.clone()), 1e-5);
+            let (dw, db) = (grad_diff(&conv.weight, &g), bias_diff(conv.bias.as_ref(), &g));
+            assert!(dw < 1e-4 && db < 1e-4, "{what}: parameter gradients differ (w {dw}, b {db})");
         }
     }
 

@@ -29,7 +29,7 @@ use burn::tensor::{DType, Tensor};
 use rayon::prelude::*;
 
 use crate::depthwise::{Geometry, Phases, axpy, dot};
-use crate::flex_ext::{f32_slice, f32_tensor, is_flex, par_fill};
+use crate::flex_ext::{add_channel_bias, backward_inputs, f32_slice, f32_tensor, is_flex, par_fill};
 
 /// Input channels up to which a conv counts as a stem conv (RGB rasters have 3).
 pub(crate) const MAX_STEM_CHANNELS: usize = 4;
@@ -180,11 +180,9 @@ impl Backward<Flex, 2> for StemBackward {
     type State = (NodeId, NodeId, usize, usize);
 
     fn backward(self, ops: Ops<Self::State, 2>, grads: &mut Gradients, checkpointer: &mut Checkpointer) {
-        let [node_x, node_w] = ops.parents;
-        let grad = grads.consume::<Flex>(&ops.node).to_contiguous();
         let (x_state, w_state, stride, padding) = ops.state;
-        let x = checkpointer.retrieve_node_output::<FlexTensor>(x_state).to_contiguous();
-        let w = checkpointer.retrieve_node_output::<FlexTensor>(w_state).to_contiguous();
+        let (grad, x, w) = backward_inputs(&ops, x_state, w_state, grads, checkpointer);
+        let [node_x, node_w] = ops.parents;
         if let Some(node) = node_x {
             grads.register::<Flex>(node.id, Flex::conv2d_x_backward(x.clone(), w.clone(), grad.clone(), options(stride, padding)));
         }
@@ -243,25 +241,16 @@ pub fn stem_conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
         conv.stride[0],
         pad,
     ));
-    match &conv.bias {
-        Some(b) => {
-            let c = b.dims()[0];
-            y + b.val().reshape([1, c, 1, 1])
-        }
-        None => y,
-    }
+    add_channel_bias(y, conv.bias.as_ref())
 }
 
 #[cfg(test)]
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
+    use crate::flex_ext::testing::{bias_diff, grad_diff, max_abs, same_as_burn};
     use burn::nn::conv::Conv2dConfig;
     use burn::tensor::{Device, Distribution};
-
-    fn max_abs(t: Tensor<4>) -> f32 {
-        t.abs().max().into_scalar()
-    }
 
     #[test]
     fn forward_and_gradients_equal_burns_conv() {
@@ -283,22 +272,11 @@ mod tests {
                 .init(&dev);
             assert!(is_stem(&conv));
             let x = Tensor::<4>::random([n, cin, h, w], Distribution::Uniform(-1.0, 1.0), &dev).require_grad();
-            let ours = stem_conv2d(&conv, x.clone());
-            let theirs = conv.forward(x.clone());
-            assert_eq!(ours.dims(), theirs.dims());
-            let d = max_abs(ours.clone() - theirs.clone());
-            assert!(d < 1e-4, "forward {d} for {n} {cin} {cout} {k} {s} {p} {h} {w}");
-            let up = Tensor::<4>::random(ours.dims(), Distribution::Uniform(-1.0, 1.0), &dev);
-            let g1 = (ours * up.clone()).sum().backward();
-            let g2 = (theirs * up).sum().backward();
-            let dx = max_abs(x.grad(&g1).unwrap() - x.grad(&g2).unwrap());
-            let dw = max_abs(conv.weight.grad(&g1).unwrap() - conv.weight.grad(&g2).unwrap());
-            assert!(dx < 1e-4 && dw < 1e-3, "gradients differ (x {dx}, w {dw}) for {n} {cin} {cout} {k} {s} {p} {h} {w}");
-            if bias {
-                let b1 = conv.bias.as_ref().unwrap().grad(&g1).unwrap();
-                let b2 = conv.bias.as_ref().unwrap().grad(&g2).unwrap();
-                assert!((b1 - b2).abs().max().into_scalar::<f32>() < 1e-3);
-            }
+            let what = format!("{n} {cin} {cout} {k} {s} {p} {h} {w} bias {bias}");
+            let g = same_as_burn(&what, &x, stem_conv2d(&conv, x.clone()), conv.forward(x.clone()), 1e-4);
+            // Sums over up to 32 × 32 output pixels: a looser bound for the weight and bias.
+            let (dw, db) = (grad_diff(&conv.weight, &g), bias_diff(conv.bias.as_ref(), &g));
+            assert!(dw < 1e-3 && db < 1e-3, "{what}: parameter gradients differ (w {dw}, b {db})");
         }
     }
 
