@@ -57,16 +57,18 @@ fn train(c: &mut Criterion) {
         g.throughput(Throughput::Elements(batch as u64));
         g.bench_function(BenchmarkId::from_parameter(format!("{size}px_w{width}_b{batch}")), |b| {
             // As `train` runs each step: on a thread of rayon's pool.
-            b.iter(|| actorcast_zoo::on_cpu_pool(&device, || {
-                let Some(m) = net.take() else { return };
-                let out = m.forward(img.clone(), st.clone(), DropoutMode::Train);
-                let l = loss::loss(&out, tgt.clone());
-                let grads = GradientsParams::from_grads(l.backward(), &m);
-                let m = optim.step(1e-4, m, grads);
-                // Reading one weight back waits for the step to finish.
-                black_box(m.fc.bias.as_ref().map(|b| b.val().into_data()));
-                net = Some(m);
-            }))
+            b.iter(|| {
+                actorcast_zoo::on_cpu_pool(&device, || {
+                    let Some(m) = net.take() else { return };
+                    let out = m.forward(img.clone(), st.clone(), DropoutMode::Train);
+                    let l = loss::loss(&out, tgt.clone());
+                    let grads = GradientsParams::from_grads(l.backward(), &m);
+                    let m = optim.step(1e-4, m, grads);
+                    // Reading one weight back waits for the step to finish.
+                    black_box(m.fc.bias.as_ref().map(|b| b.val().into_data()));
+                    net = Some(m);
+                })
+            })
         });
     }
     g.finish();
@@ -87,7 +89,9 @@ fn infer(c: &mut Criterion) {
             let st = Tensor::<2>::random([batch, 3], Distribution::Uniform(-1.0, 1.0), &device);
             g.throughput(Throughput::Elements(batch as u64));
             g.bench_function(BenchmarkId::from_parameter(format!("{size}px_w{width}_b{batch}")), |b| {
-                b.iter(|| actorcast_zoo::on_cpu_pool(&device, || black_box(net.forward(img.clone(), st.clone(), DropoutMode::Off).xy.into_data())))
+                b.iter(|| {
+                    actorcast_zoo::on_cpu_pool(&device, || black_box(net.forward(img.clone(), st.clone(), DropoutMode::Off).xy.into_data()))
+                })
             });
         }
     }
