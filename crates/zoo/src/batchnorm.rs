@@ -433,6 +433,12 @@ pub fn batch_norm_act(bn: &BatchNorm, x: Tensor<4>, act: Activation) -> Tensor<4
     let running_var = bn.running_var.value_sync().to_device(&device);
     bn.running_mean.update(running_mean.mul_scalar(1.0 - bn.momentum).add(mean.mul_scalar(bn.momentum)).detach());
     bn.running_var.update(running_var.mul_scalar(1.0 - bn.momentum).add(var.mul_scalar(bn.momentum)).detach());
+    // burn's `RunningState` keys updates by thread: `value_sync` on a thread without a pending update
+    // of its own returns the value from before another thread's update, and the pending updates of
+    // several threads are averaged at the next sync. Steps run on whichever rayon thread is free
+    // (`on_cpu_pool`), so settle this update now, on this thread: the statistics follow one chain of
+    // updates (and seeded runs stay reproducible) whichever threads run the steps.
+    let _ = (bn.running_mean.value_sync(), bn.running_var.value_sync());
     Tensor::from_dispatch(out)
 }
 
@@ -472,11 +478,34 @@ mod tests {
                 let dg = max_abs(ours.gamma.grad(&ga).unwrap() - theirs.gamma.grad(&gb).unwrap());
                 let db = max_abs(ours.beta.grad(&ga).unwrap() - theirs.beta.grad(&gb).unwrap());
                 assert!(dx < 1e-3 && dg < 1e-3 && db < 1e-3, "gradients x {dx}, γ {dg}, β {db} for {act:?} {n}×{c}×{h}×{w}");
-                let rm = max_abs(ours.running_mean.value() - theirs.running_mean.value());
-                let rv = max_abs(ours.running_var.value() - theirs.running_var.value());
+                // (`value_sync`: burn's layer leaves its update pending, ours settles it.)
+                let rm = max_abs(ours.running_mean.value_sync() - theirs.running_mean.value_sync());
+                let rv = max_abs(ours.running_var.value_sync() - theirs.running_var.value_sync());
                 assert!(rm < 1e-5 && rv < 1e-4, "running stats differ: {rm} {rv}");
             }
         }
+    }
+
+    #[test]
+    fn running_statistics_chain_across_the_threads_that_run_the_steps() {
+        let dev = Device::flex().autodiff();
+        let bn = BatchNormConfig::new(2).init(&dev);
+        let batches: Vec<Tensor<4>> = (0..3).map(|i| Tensor::<4>::random([4, 2, 3, 3], Distribution::Uniform(-1.0 + i as f64, 2.0 + i as f64), &dev)).collect();
+        // Each step on its own thread, as rayon's pool may schedule them.
+        for x in &batches {
+            std::thread::scope(|s| {
+                s.spawn(|| batch_norm_act(&bn, x.clone(), Activation::Relu));
+            });
+        }
+        // The same three updates chained by hand: running ← 0.9·running + 0.1·batch mean.
+        let mut want = Tensor::<1>::zeros([2], &dev);
+        for x in &batches {
+            let mean = x.clone().swap_dims(0, 1).reshape([2, 36]).mean_dim(1).reshape([2]);
+            want = want.mul_scalar(1.0 - bn.momentum) + mean.mul_scalar(bn.momentum);
+        }
+        let got = bn.running_mean.value_sync();
+        let d = max_abs(got - want);
+        assert!(d < 1e-5, "running mean is off the single chain by {d}");
     }
 
     #[test]
