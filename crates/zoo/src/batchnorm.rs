@@ -490,7 +490,8 @@ mod tests {
     fn running_statistics_chain_across_the_threads_that_run_the_steps() {
         let dev = Device::flex().autodiff();
         let bn = BatchNormConfig::new(2).init(&dev);
-        let batches: Vec<Tensor<4>> = (0..3).map(|i| Tensor::<4>::random([4, 2, 3, 3], Distribution::Uniform(-1.0 + i as f64, 2.0 + i as f64), &dev)).collect();
+        let batches: Vec<Tensor<4>> =
+            (0..3).map(|i| Tensor::<4>::random([4, 2, 3, 3], Distribution::Uniform(-1.0 + i as f64, 2.0 + i as f64), &dev)).collect();
         // Each step on its own thread, as rayon's pool may schedule them.
         for x in &batches {
             std::thread::scope(|s| {

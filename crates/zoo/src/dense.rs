@@ -25,7 +25,7 @@ use burn::backend::{Autodiff, Backend, Flex, backend_extension};
 use burn::nn::Linear;
 use burn::tensor::{DType, Tensor};
 
-use crate::flex_ext::{backward_inputs, f32_slice, f32_tensor, is_flex};
+use crate::flex_ext::{backward_inputs, f32_shapes, f32_slice, f32_tensor, is_flex};
 use crate::matmul::{Mat, Parallelism, Product, gemm_out};
 
 /// The matrix product of a fully connected layer as a backend operation.
@@ -52,11 +52,8 @@ struct Dims {
 impl Dims {
     /// The sizes, when both tensors are 2-D f32 and agree.
     fn of(x: &FlexTensor, w: &FlexTensor) -> Option<Self> {
-        if x.dtype() != DType::F32 || w.dtype() != DType::F32 {
-            return None;
-        }
-        let (xs, ws) = (x.layout().shape(), w.layout().shape());
-        if xs.num_dims() != 2 || ws.num_dims() != 2 || xs[1] != ws[0] {
+        let (xs, ws) = f32_shapes(x, w, 2)?;
+        if xs[1] != ws[0] {
             return None;
         }
         let d = Self { n: xs[0], din: xs[1], dout: ws[1] };

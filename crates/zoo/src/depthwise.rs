@@ -28,7 +28,7 @@ use burn::nn::conv::Conv2d;
 use burn::tensor::{DType, Tensor};
 use rayon::prelude::*;
 
-use crate::flex_ext::{Filler, GRAIN, backward_inputs, f32_slice, f32_tensor, is_flex, par_fill, par_zeros};
+use crate::flex_ext::{Filler, GRAIN, backward_inputs, f32_shapes, f32_slice, f32_tensor, is_flex, par_fill, par_zeros};
 
 /// The depthwise convolution as a backend operation.
 #[backend_extension(Flex, Autodiff)]
@@ -128,11 +128,8 @@ impl Geometry {
     /// The sizes of a depthwise conv of `x` `[N, C, H, W]` by `w` `[C, 1, kh, kw]`, when both are f32
     /// and their shapes agree.
     pub(crate) fn new(x: &FlexTensor, w: &FlexTensor, s: usize, p: usize) -> Option<Self> {
-        if x.dtype() != DType::F32 || w.dtype() != DType::F32 || s == 0 {
-            return None;
-        }
-        let (xs, ws) = (x.layout().shape(), w.layout().shape());
-        if xs.num_dims() != 4 || ws.num_dims() != 4 {
+        let (xs, ws) = f32_shapes(x, w, 4)?;
+        if s == 0 {
             return None;
         }
         let (h, wd, kh, kw) = (xs[2], xs[3], ws[2], ws[3]);

@@ -61,6 +61,13 @@ pub(crate) fn add_channel_bias(y: Tensor<4>, bias: Option<&Param<Tensor<1>>>) ->
     }
 }
 
+/// The shapes of an op's input `x` and weight `w` when both are f32 tensors of rank `rank`.
+pub(crate) fn f32_shapes<'a>(x: &'a FlexTensor, w: &'a FlexTensor, rank: usize) -> Option<(&'a Shape, &'a Shape)> {
+    let (xs, ws) = (x.layout().shape(), w.layout().shape());
+    let ok = x.dtype() == DType::F32 && w.dtype() == DType::F32 && xs.num_dims() == rank && ws.num_dims() == rank;
+    ok.then_some((xs, ws))
+}
+
 /// A contiguous f32 tensor owning `data`.
 pub(crate) fn f32_tensor(data: Vec<f32>, shape: impl Into<Shape>) -> FlexTensor {
     FlexTensor::new(Bytes::from_elems(data), Layout::contiguous(shape.into()), DType::F32)

@@ -27,7 +27,7 @@ use burn::nn::conv::Conv2d;
 use burn::tensor::{DType, Tensor};
 use rayon::prelude::*;
 
-use crate::flex_ext::{GRAIN, add_channel_bias, backward_inputs, f32_slice, f32_tensor, is_flex};
+use crate::flex_ext::{GRAIN, add_channel_bias, backward_inputs, f32_shapes, f32_slice, f32_tensor, is_flex};
 use crate::matmul::{Mat, Parallelism, Product, gemm_into, gemm_out};
 
 /// The 1 × 1 convolution as a backend operation.
@@ -54,11 +54,8 @@ struct Dims {
 impl Dims {
     /// The sizes, when both tensors are f32 and their shapes agree.
     fn of(x: &FlexTensor, w: &FlexTensor) -> Option<Self> {
-        if x.dtype() != DType::F32 || w.dtype() != DType::F32 {
-            return None;
-        }
-        let (xs, ws) = (x.layout().shape(), w.layout().shape());
-        if xs.num_dims() != 4 || ws.num_dims() != 4 || ws[1] != xs[1] || ws[2] != 1 || ws[3] != 1 {
+        let (xs, ws) = f32_shapes(x, w, 4)?;
+        if ws[1] != xs[1] || ws[2] != 1 || ws[3] != 1 {
             return None;
         }
         let d = Self { n: xs[0], cin: xs[1], cout: ws[0], m: xs[2] * xs[3] };

@@ -29,7 +29,7 @@ use burn::tensor::{DType, Tensor};
 use rayon::prelude::*;
 
 use crate::depthwise::{Geometry, Phases, axpy, dot};
-use crate::flex_ext::{add_channel_bias, backward_inputs, f32_slice, f32_tensor, is_flex, par_fill};
+use crate::flex_ext::{add_channel_bias, backward_inputs, f32_shapes, f32_slice, f32_tensor, is_flex, par_fill};
 
 /// Input channels up to which a conv counts as a stem conv (RGB rasters have 3).
 pub(crate) const MAX_STEM_CHANNELS: usize = 4;
@@ -56,11 +56,8 @@ struct Dims {
 impl Dims {
     /// The sizes, when both tensors are f32 and their shapes agree.
     fn of(x: &FlexTensor, w: &FlexTensor, s: usize, p: usize) -> Option<Self> {
-        if x.dtype() != DType::F32 || w.dtype() != DType::F32 || s == 0 {
-            return None;
-        }
-        let (xs, ws) = (x.layout().shape(), w.layout().shape());
-        if xs.num_dims() != 4 || ws.num_dims() != 4 || ws[1] != xs[1] || ws[2] == 0 || ws[3] == 0 {
+        let (xs, ws) = f32_shapes(x, w, 4)?;
+        if s == 0 || ws[1] != xs[1] || ws[2] == 0 || ws[3] == 0 {
             return None;
         }
         let (h, wd, kh, kw) = (xs[2], xs[3], ws[2], ws[3]);
