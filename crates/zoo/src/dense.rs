@@ -25,7 +25,7 @@ use burn::backend::{Autodiff, Backend, Flex, backend_extension};
 use burn::nn::Linear;
 use burn::tensor::{DType, Tensor};
 
-use crate::flex_ext::{backward_inputs, f32_shapes, f32_slice, f32_tensor, is_flex};
+use crate::flex_ext::{backward_inputs, f32_shapes, f32_slice, f32_tensor, is_flex, register_grads};
 use crate::matmul::{Mat, Parallelism, Product, gemm_out};
 
 /// The matrix product of a fully connected layer as a backend operation.
@@ -127,26 +127,23 @@ impl Backward<Flex, 2> for DenseBackward {
     fn backward(self, ops: Ops<Self::State, 2>, grads: &mut Gradients, checkpointer: &mut Checkpointer) {
         let (x_state, w_state) = ops.state;
         let (grad, x, w) = backward_inputs(&ops, x_state, w_state, grads, checkpointer);
-        let [node_x, node_w] = ops.parents;
+        let needs = ops.parents.map(|p| p.map(|n| n.id));
         match Dims::of(&x, &w).filter(|_| grad.dtype() == DType::F32) {
             Some(d) => {
                 let (xs, ws, gs) = (f32_slice(&x), f32_slice(&w), f32_slice(&grad));
-                if let Some(node) = node_x {
-                    grads.register::<Flex>(node.id, f32_tensor(d.grad_x(gs, ws), [d.n, d.din]));
-                }
-                if let Some(node) = node_w {
-                    grads.register::<Flex>(node.id, f32_tensor(d.grad_w(xs, gs), [d.din, d.dout]));
-                }
+                register_grads(
+                    grads,
+                    needs,
+                    || f32_tensor(d.grad_x(gs, ws), [d.n, d.din]),
+                    || f32_tensor(d.grad_w(xs, gs), [d.din, d.dout]),
+                );
             }
-            None => {
-                if let Some(node) = node_x {
-                    let wt = Flex::float_swap_dims(w.clone(), 0, 1);
-                    grads.register::<Flex>(node.id, Flex::float_matmul(grad.clone(), wt));
-                }
-                if let Some(node) = node_w {
-                    grads.register::<Flex>(node.id, Flex::float_matmul(Flex::float_swap_dims(x, 0, 1), grad));
-                }
-            }
+            None => register_grads(
+                grads,
+                needs,
+                || Flex::float_matmul(grad.clone(), Flex::float_swap_dims(w.clone(), 0, 1)),
+                || Flex::float_matmul(Flex::float_swap_dims(x.clone(), 0, 1), grad.clone()),
+            ),
         }
     }
 }

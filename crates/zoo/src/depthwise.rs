@@ -28,7 +28,7 @@ use burn::nn::conv::Conv2d;
 use burn::tensor::{DType, Tensor};
 use rayon::prelude::*;
 
-use crate::flex_ext::{Filler, GRAIN, backward_inputs, f32_shapes, f32_slice, f32_tensor, is_flex, par_fill, par_zeros};
+use crate::flex_ext::{Filler, GRAIN, backward_inputs, f32_shapes, f32_slice, f32_tensor, is_flex, par_fill, par_zeros, register_grads};
 
 /// The depthwise convolution as a backend operation.
 #[backend_extension(Flex, Autodiff)]
@@ -67,29 +67,22 @@ impl Backward<Flex, 2> for DepthwiseBackward {
     fn backward(self, ops: Ops<Self::State, 2>, grads: &mut Gradients, checkpointer: &mut Checkpointer) {
         let (x_state, w_state, stride, padding) = ops.state;
         let (grad, x, w) = backward_inputs(&ops, x_state, w_state, grads, checkpointer);
-        let [node_x, node_w] = ops.parents;
-        let geo = Geometry::of(&x, &w, &grad, stride, padding);
-        match geo {
+        let needs = ops.parents.map(|p| p.map(|n| n.id));
+        match Geometry::of(&x, &w, &grad, stride, padding) {
             Some(g) => {
                 let (xs, ws, gs) = (f32_slice(&x), f32_slice(&w), f32_slice(&grad));
-                let (dx, dw) = g.backward(xs, gs, ws, node_x.is_some());
-                if let Some(node) = node_x {
-                    grads.register::<Flex>(node.id, f32_tensor(dx, [g.n, g.c, g.h, g.w]));
-                }
-                if let Some(node) = node_w {
-                    grads.register::<Flex>(node.id, f32_tensor(dw, [g.c, 1, g.kh, g.kw]));
-                }
+                let (dx, dw) = g.backward(xs, gs, ws, needs[0].is_some());
+                register_grads(grads, needs, || f32_tensor(dx, [g.n, g.c, g.h, g.w]), || f32_tensor(dw, [g.c, 1, g.kh, g.kw]));
             }
             None => {
                 // Not f32 (or an unexpected shape): burn's generic backward.
-                let c = w.layout().shape()[0];
-                let opt = options(c, stride, padding);
-                if let Some(node) = node_x {
-                    grads.register::<Flex>(node.id, Flex::conv2d_x_backward(x.clone(), w.clone(), grad.clone(), opt.clone()));
-                }
-                if let Some(node) = node_w {
-                    grads.register::<Flex>(node.id, Flex::conv2d_weight_backward(x, w, grad, opt));
-                }
+                let opt = options(w.layout().shape()[0], stride, padding);
+                register_grads(
+                    grads,
+                    needs,
+                    || Flex::conv2d_x_backward(x.clone(), w.clone(), grad.clone(), opt.clone()),
+                    || Flex::conv2d_weight_backward(x.clone(), w.clone(), grad.clone(), opt.clone()),
+                );
             }
         }
     }

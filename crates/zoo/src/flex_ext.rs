@@ -50,6 +50,22 @@ pub(crate) fn backward_inputs<S, const N: usize>(
     (grad, x, w)
 }
 
+/// Registers the input gradients a two-input backward pass was asked for: `dx()` for the first input
+/// when `needs[0]` names its node, `dw()` for the second likewise (each computed only then).
+pub(crate) fn register_grads(
+    grads: &mut Gradients,
+    needs: [Option<NodeId>; 2],
+    dx: impl FnOnce() -> FlexTensor,
+    dw: impl FnOnce() -> FlexTensor,
+) {
+    if let Some(id) = needs[0] {
+        grads.register::<Flex>(id, dx());
+    }
+    if let Some(id) = needs[1] {
+        grads.register::<Flex>(id, dw());
+    }
+}
+
 /// `y` plus a conv's per-channel `bias` (none: `y`).
 pub(crate) fn add_channel_bias(y: Tensor<4>, bias: Option<&Param<Tensor<1>>>) -> Tensor<4> {
     match bias {

@@ -27,7 +27,7 @@ use burn::nn::conv::Conv2d;
 use burn::tensor::{DType, Tensor};
 use rayon::prelude::*;
 
-use crate::flex_ext::{GRAIN, add_channel_bias, backward_inputs, f32_shapes, f32_slice, f32_tensor, is_flex};
+use crate::flex_ext::{GRAIN, add_channel_bias, backward_inputs, f32_shapes, f32_slice, f32_tensor, is_flex, register_grads};
 use crate::matmul::{Mat, Parallelism, Product, gemm_into, gemm_out};
 
 /// The 1 × 1 convolution as a backend operation.
@@ -152,25 +152,18 @@ impl Backward<Flex, 2> for PointwiseBackward {
     fn backward(self, ops: Ops<Self::State, 2>, grads: &mut Gradients, checkpointer: &mut Checkpointer) {
         let (x_state, w_state) = ops.state;
         let (grad, x, w) = backward_inputs(&ops, x_state, w_state, grads, checkpointer);
-        let [node_x, node_w] = ops.parents;
+        let needs = ops.parents.map(|p| p.map(|n| n.id));
         match Dims::of(&x, &w).filter(|_| grad.dtype() == DType::F32) {
             Some(d) => {
-                let (dx, dw) = d.backward(f32_slice(&x), f32_slice(&w), f32_slice(&grad), node_x.is_some(), node_w.is_some());
-                if let Some(node) = node_x {
-                    grads.register::<Flex>(node.id, f32_tensor(dx, x.layout().shape().clone()));
-                }
-                if let Some(node) = node_w {
-                    grads.register::<Flex>(node.id, f32_tensor(dw, w.layout().shape().clone()));
-                }
+                let (dx, dw) = d.backward(f32_slice(&x), f32_slice(&w), f32_slice(&grad), needs[0].is_some(), needs[1].is_some());
+                register_grads(grads, needs, || f32_tensor(dx, x.layout().shape().clone()), || f32_tensor(dw, w.layout().shape().clone()));
             }
-            None => {
-                if let Some(node) = node_x {
-                    grads.register::<Flex>(node.id, Flex::conv2d_x_backward(x.clone(), w.clone(), grad.clone(), options()));
-                }
-                if let Some(node) = node_w {
-                    grads.register::<Flex>(node.id, Flex::conv2d_weight_backward(x, w, grad, options()));
-                }
-            }
+            None => register_grads(
+                grads,
+                needs,
+                || Flex::conv2d_x_backward(x.clone(), w.clone(), grad.clone(), options()),
+                || Flex::conv2d_weight_backward(x.clone(), w.clone(), grad.clone(), options()),
+            ),
         }
     }
 }

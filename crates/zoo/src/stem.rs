@@ -29,7 +29,7 @@ use burn::tensor::{DType, Tensor};
 use rayon::prelude::*;
 
 use crate::depthwise::{Geometry, Phases, axpy, dot};
-use crate::flex_ext::{add_channel_bias, backward_inputs, f32_shapes, f32_slice, f32_tensor, is_flex, par_fill};
+use crate::flex_ext::{add_channel_bias, backward_inputs, f32_shapes, f32_slice, f32_tensor, is_flex, par_fill, register_grads};
 
 /// Input channels up to which a conv counts as a stem conv (RGB rasters have 3).
 pub(crate) const MAX_STEM_CHANNELS: usize = 4;
@@ -179,20 +179,17 @@ impl Backward<Flex, 2> for StemBackward {
     fn backward(self, ops: Ops<Self::State, 2>, grads: &mut Gradients, checkpointer: &mut Checkpointer) {
         let (x_state, w_state, stride, padding) = ops.state;
         let (grad, x, w) = backward_inputs(&ops, x_state, w_state, grads, checkpointer);
-        let [node_x, node_w] = ops.parents;
-        if let Some(node) = node_x {
-            grads.register::<Flex>(node.id, Flex::conv2d_x_backward(x.clone(), w.clone(), grad.clone(), options(stride, padding)));
-        }
-        if let Some(node) = node_w {
-            let shape = w.layout().shape().clone();
+        let needs = ops.parents.map(|p| p.map(|n| n.id));
+        let opt = options(stride, padding);
+        let dw = || {
             let ours = Dims::of(&x, &w, stride, padding)
                 .filter(|d| grad.dtype() == DType::F32 && f32_slice(&grad).len() == d.geo.n * d.cout * d.geo.oh * d.geo.ow);
-            let dw = match ours {
-                Some(d) => f32_tensor(d.grad_w(f32_slice(&x), f32_slice(&grad)), shape),
-                None => Flex::conv2d_weight_backward(x, w, grad, options(stride, padding)),
-            };
-            grads.register::<Flex>(node.id, dw);
-        }
+            match ours {
+                Some(d) => f32_tensor(d.grad_w(f32_slice(&x), f32_slice(&grad)), w.layout().shape().clone()),
+                None => Flex::conv2d_weight_backward(x.clone(), w.clone(), grad.clone(), opt.clone()),
+            }
+        };
+        register_grads(grads, needs, || Flex::conv2d_x_backward(x.clone(), w.clone(), grad.clone(), opt.clone()), dw);
     }
 }
 
