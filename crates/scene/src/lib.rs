@@ -13,10 +13,13 @@
 //! * [`extract_samples`]: training / evaluation windows (history K, horizon H = 30) with the
 //!   static-actor and class filters.
 //! * [`Predictor`] / [`Prediction`]: the seam shared by baselines and learned models.
+//! * [`SigmaCalibration`] / [`Calibrated`]: per-horizon-step recalibration of σ̂ (temperature
+//!   scaling or isotonic), fitted on held-out predictions, saved as JSON.
 //!
 //! Nothing in this crate panics on bad data: constructors validate and return [`SceneError`]
 //! naming the offending record and field.
 
+mod calibration;
 mod error;
 mod frame;
 mod geometry;
@@ -26,6 +29,10 @@ mod sample;
 mod scene;
 mod track;
 
+pub use calibration::{
+    CALIBRATION_VERSION, Calibrated, CalibrationMethod, FitStats, SigmaCalibration, StepCalibration, StepMap, calibration_error,
+    calibration_levels, step_errors,
+};
 pub use error::SceneError;
 pub use frame::ActorFrame;
 pub use geometry::{OrientedRect, Polygon, Polyline, normalize_angle, point_segment_distance, polyline_length};
