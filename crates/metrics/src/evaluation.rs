@@ -4,10 +4,12 @@ use actorcast_scene::{Prediction, Sample};
 use serde::{Deserialize, Serialize};
 
 use crate::bootstrap::{BootstrapConfig, Interval, bootstrap_means, normal_interval};
+use crate::calibration::{CalibrationReport, CalibrationStats, calibration_table_markdown};
 use crate::error::MetricsError;
 use crate::errors::step_errors;
 use crate::io::write_atomic;
-use crate::reliability::{ReliabilityCounts, ReliabilityDiagram, default_levels};
+use crate::reliability::{ReliabilityDiagram, default_levels};
+use crate::womd::{ActorSelection, WomdConfig, WomdMetrics, WomdReport, womd_table_markdown};
 
 /// How an evaluation aggregates.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -23,11 +25,20 @@ pub struct EvalConfig {
     /// Horizon steps whose full diagrams go into the report (default 10 and 30: 1 s and 3 s, Fig. 4).
     /// Calibration errors are reported for every step.
     pub reliability_horizons: Vec<usize>,
+    /// The Waymo Open Motion metrics (default: Waymo's challenge config; at H = 30 only its 3 s step
+    /// is covered). Its `dt` should equal `dt`.
+    pub womd: WomdConfig,
 }
 
 impl Default for EvalConfig {
     fn default() -> Self {
-        Self { dt: 0.1, bootstrap: BootstrapConfig::default(), reliability_levels: default_levels(), reliability_horizons: vec![10, 30] }
+        Self {
+            dt: 0.1,
+            bootstrap: BootstrapConfig::default(),
+            reliability_levels: default_levels(),
+            reliability_horizons: vec![10, 30],
+            womd: WomdConfig::default(),
+        }
     }
 }
 
@@ -44,6 +55,7 @@ impl EvalConfig {
                 reason: "need at least one level, each strictly between 0 and 1".into(),
             });
         }
+        WomdMetrics::new(self.womd.clone())?;
         Ok(())
     }
 }
@@ -60,8 +72,10 @@ struct MethodAccum {
     /// Per horizon step: sums and sums of squares of the three measures.
     sum: Vec<[f64; 3]>,
     sum_sq: Vec<[f64; 3]>,
-    /// Per horizon step, when the method predicts σ̂.
-    reliability: Option<Vec<ReliabilityCounts>>,
+    /// Reliability counts and calibration sums per horizon step, when the method predicts σ̂.
+    calibration: Option<CalibrationStats>,
+    /// WOMD metrics of the selected samples.
+    womd: WomdMetrics,
 }
 
 /// Accumulates per-method, per-sample errors (Table 1, Fig. 4, Fig. 6) over any number of scenes.
@@ -103,8 +117,22 @@ impl Evaluation {
     /// Adds `predictions[i]` for `samples[i]` under `method`. Every prediction is validated first
     /// ([`Prediction::validate`]: H points, all finite, σ̂ positive and finite), so a rejected call
     /// records nothing; the error names the method, the sample index and the horizon step. A method
-    /// must keep one horizon and either always or never predict σ̂.
+    /// must keep one horizon and either always or never predict σ̂. The WOMD metrics count every
+    /// moving sample ([`ActorSelection::AllMoving`]); see [`Evaluation::evaluate_selected`].
     pub fn evaluate(&mut self, method: &str, samples: &[Sample], predictions: &[Prediction]) -> Result<(), MetricsError> {
+        self.evaluate_selected(method, samples, predictions, &ActorSelection::AllMoving)
+    }
+
+    /// [`Evaluation::evaluate`], with the WOMD metrics restricted to the samples `womd_selection`
+    /// includes (e.g. [`ActorSelection::for_scene`] of the samples' scene). Table 1, the curves and
+    /// the calibration statistics use every sample.
+    pub fn evaluate_selected(
+        &mut self,
+        method: &str,
+        samples: &[Sample],
+        predictions: &[Prediction],
+        womd_selection: &ActorSelection,
+    ) -> Result<(), MetricsError> {
         if samples.len() != predictions.len() {
             return Err(MetricsError::Mismatch(format!(
                 "method `{method}`: {} samples but {} predictions",
@@ -116,7 +144,7 @@ impl Evaluation {
         let existing = self.methods.iter().position(|m| m.name == method);
         let horizon = existing.map_or(first.future.len(), |i| self.methods[i].horizon);
         let has_sigma = match existing {
-            Some(i) => self.methods[i].reliability.is_some(),
+            Some(i) => self.methods[i].calibration.is_some(),
             None => predictions[0].sigma.is_some(),
         };
         if horizon == 0 {
@@ -151,7 +179,11 @@ impl Evaluation {
                     means: Vec::new(),
                     sum: vec![[0.0; 3]; horizon],
                     sum_sq: vec![[0.0; 3]; horizon],
-                    reliability: has_sigma.then(|| vec![ReliabilityCounts::new(&self.cfg.reliability_levels); horizon]),
+                    calibration: match has_sigma {
+                        true => Some(CalibrationStats::new(&self.cfg.reliability_levels, self.cfg.dt)?),
+                        false => None,
+                    },
+                    womd: WomdMetrics::new(self.cfg.womd.clone())?,
                 });
                 self.methods.len() - 1
             }
@@ -170,9 +202,14 @@ impl Evaluation {
                     m.sum[h][k] += v[k];
                     m.sum_sq[h][k] += v[k] * v[k];
                 }
-                if let (Some(rel), Some(sig)) = (m.reliability.as_mut(), p.sigma.as_ref()) {
-                    rel[h].add(e.displacement, sig[h]);
+                if let (Some(cal), Some(sig)) = (m.calibration.as_mut(), p.sigma.as_ref()) {
+                    cal.record_error(h, e.displacement, sig[h]);
                 }
+            }
+            if womd_selection.includes(s) {
+                m.womd.record_validated(womd_selection.kind(), s, p, horizon);
+            } else {
+                m.womd.record_not_selected(1);
             }
             m.keys.push((s.actor, s.step));
             m.means.push(acc.map(|a| a * inv_h));
@@ -183,9 +220,17 @@ impl Evaluation {
     /// The reliability diagram of `method` at horizon step `horizon_step` (1-based), when the method
     /// predicts σ̂ and the step exists.
     pub fn reliability(&self, method: &str, horizon_step: usize) -> Option<ReliabilityDiagram> {
-        let m = self.find(method)?;
-        let rel = m.reliability.as_ref()?;
-        (horizon_step >= 1).then(|| rel.get(horizon_step - 1)).flatten().map(|c| c.diagram(horizon_step, self.cfg.dt))
+        self.find(method)?.calibration.as_ref()?.diagram(horizon_step)
+    }
+
+    /// The calibration statistics of `method`, when it predicts σ̂.
+    pub fn calibration(&self, method: &str) -> Option<&CalibrationStats> {
+        self.find(method)?.calibration.as_ref()
+    }
+
+    /// The WOMD metrics accumulator of `method`.
+    pub fn womd(&self, method: &str) -> Option<&WomdMetrics> {
+        self.find(method).map(|m| &m.womd)
     }
 
     /// Paired bootstrap of the difference `a − b` of the horizon-averaged errors over the same samples
@@ -238,15 +283,13 @@ impl Evaluation {
                     }
                 })
                 .collect();
-            let (reliability, calibration_error_per_step) = match &m.reliability {
-                Some(rel) => {
-                    let diagrams: Vec<ReliabilityDiagram> = rel.iter().enumerate().map(|(h, c)| c.diagram(h + 1, self.cfg.dt)).collect();
-                    let per_step: Vec<f64> = diagrams.iter().map(ReliabilityDiagram::calibration_error).collect();
-                    let chosen = diagrams.into_iter().filter(|d| self.cfg.reliability_horizons.contains(&d.horizon_step)).collect();
-                    (chosen, per_step)
-                }
-                None => (Vec::new(), Vec::new()),
+            let calibration = m.calibration.as_ref().map(|c| c.report(conf));
+            let reliability: Vec<ReliabilityDiagram> = match &m.calibration {
+                Some(c) => (1..=c.horizon()).filter(|h| self.cfg.reliability_horizons.contains(h)).filter_map(|h| c.diagram(h)).collect(),
+                None => Vec::new(),
             };
+            let calibration_error_per_step: Vec<f64> =
+                calibration.as_ref().map(|c| c.per_step.iter().map(|s| s.calibration_error).collect()).unwrap_or_default();
             let calibration_error = (!calibration_error_per_step.is_empty())
                 .then(|| calibration_error_per_step.iter().sum::<f64>() / calibration_error_per_step.len() as f64);
             methods.push(MethodMetrics {
@@ -261,6 +304,8 @@ impl Evaluation {
                 reliability,
                 calibration_error,
                 calibration_error_per_step,
+                womd: Some(m.womd.report(&self.cfg.bootstrap)),
+                calibration,
             });
         }
         let mut paired = Vec::new();
@@ -316,6 +361,13 @@ pub struct MethodMetrics {
     pub calibration_error: Option<f64>,
     /// Calibration error per horizon step (empty without σ̂).
     pub calibration_error_per_step: Vec<f64>,
+    /// Waymo Open Motion metrics (k = 1) of the selected samples (absent in files written before
+    /// they were added).
+    #[serde(default)]
+    pub womd: Option<WomdReport>,
+    /// Calibration statistics per horizon step and averaged (None without σ̂).
+    #[serde(default)]
+    pub calibration: Option<CalibrationReport>,
 }
 
 impl MethodMetrics {
@@ -397,5 +449,19 @@ impl MetricsReport {
             ));
         }
         s
+    }
+
+    /// The WOMD metrics of every method that has them, as a markdown table ([`womd_table_markdown`]).
+    pub fn womd_table_markdown(&self) -> String {
+        let rows: Vec<(&str, &WomdReport)> = self.methods.iter().filter_map(|m| m.womd.as_ref().map(|w| (m.name.as_str(), w))).collect();
+        womd_table_markdown(&rows)
+    }
+
+    /// The calibration statistics of every method with σ̂ at 1 s, 2 s, 3 s and averaged over the
+    /// horizon, as a markdown table ([`calibration_table_markdown`]).
+    pub fn calibration_table_markdown(&self) -> String {
+        let rows: Vec<(&str, &CalibrationReport)> =
+            self.methods.iter().filter_map(|m| m.calibration.as_ref().map(|c| (m.name.as_str(), c))).collect();
+        calibration_table_markdown(&rows, &[1.0, 2.0, 3.0])
     }
 }

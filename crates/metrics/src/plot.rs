@@ -11,6 +11,7 @@ use plotters::prelude::*;
 use plotters::style::colors::colormaps::ViridisRGB;
 use serde::{Deserialize, Serialize};
 
+use crate::calibration::CalibrationReport;
 use crate::error::MetricsError;
 use crate::errors::ErrorKind;
 use crate::evaluation::MetricsReport;
@@ -251,6 +252,159 @@ pub fn plot_reliability(curves: &[(&str, &ReliabilityDiagram)], title: &str, ste
         return Err(MetricsError::Plot { path: with_suffix(stem, "png"), reason: "no reliability curves to draw".into() });
     }
     render(&ReliabilityFig { curves, title }, stem)
+}
+
+struct CalibrationFig<'a> {
+    curves: &'a [(&'a str, &'a CalibrationReport)],
+    title: &'a str,
+}
+
+impl Figure for CalibrationFig<'_> {
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<(), String> {
+        root.fill(&WHITE).map_err(s)?;
+        let pts = |r: &CalibrationReport| -> Vec<(f64, f64)> {
+            r.per_step
+                .iter()
+                .filter(|st| st.samples > 0 && st.calibration_error.is_finite())
+                .map(|st| (st.horizon_s, st.calibration_error))
+                .collect()
+        };
+        let x_max = self.curves.iter().flat_map(|(_, r)| pts(r)).map(|p| p.0).fold(0.1, f64::max);
+        let y_max = (self.curves.iter().flat_map(|(_, r)| pts(r)).map(|p| p.1).fold(0.02, f64::max) * 1.15).min(0.5);
+        let mut chart = ChartBuilder::on(root)
+            .caption(self.title, (FONT, 24))
+            .margin(15)
+            .x_label_area_size(50)
+            .y_label_area_size(65)
+            .build_cartesian_2d(0f64..x_max, 0f64..y_max)
+            .map_err(s)?;
+        chart
+            .configure_mesh()
+            .x_desc("Prediction horizon [s]")
+            .y_desc("Calibration error (mean |observed − expected|)")
+            .label_style((FONT, 15))
+            .axis_desc_style((FONT, 17))
+            .draw()
+            .map_err(s)?;
+        for (i, (name, r)) in self.curves.iter().enumerate() {
+            let c = color(i);
+            let p = pts(r);
+            let label = format!("{name} (mean {:.3})", r.mean_over_horizon.calibration_error);
+            chart
+                .draw_series(LineSeries::new(p.iter().copied(), c.stroke_width(2)))
+                .map_err(s)?
+                .label(label)
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], c.stroke_width(3)));
+            chart.draw_series(p.iter().map(|&q| Circle::new(q, 3, c.filled()))).map_err(s)?;
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperLeft)
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font((FONT, 15))
+            .draw()
+            .map_err(s)?;
+        Ok(())
+    }
+}
+
+/// Calibration error vs horizon: one line per `(label, report)` (a method, or a variant such as
+/// "raw" and "recalibrated"), x = horizon in seconds, y = [`crate::ReliabilityDiagram::calibration_error`]
+/// of that step; the legend gives the mean over the horizon. Writes `<stem>.png` and `<stem>.svg`.
+pub fn plot_calibration_vs_horizon(curves: &[(&str, &CalibrationReport)], title: &str, stem: &Path) -> Result<PlotFiles, MetricsError> {
+    if curves.is_empty() || curves.iter().all(|(_, r)| r.per_step.iter().all(|st| st.samples == 0)) {
+        return Err(MetricsError::Plot { path: with_suffix(stem, "png"), reason: "no calibration curves to draw".into() });
+    }
+    render(&CalibrationFig { curves, title }, stem)
+}
+
+struct ReliabilityPanelsFig<'a> {
+    curves: &'a [(&'a str, &'a [ReliabilityDiagram])],
+    steps: &'a [usize],
+    title: &'a str,
+}
+
+impl Figure for ReliabilityPanelsFig<'_> {
+    fn size(&self) -> (u32, u32) {
+        (620 * self.steps.len().max(1) as u32, 680)
+    }
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<(), String> {
+        root.fill(&WHITE).map_err(s)?;
+        let root = root.titled(self.title, (FONT, 24)).map_err(s)?;
+        let panels = root.split_evenly((1, self.steps.len().max(1)));
+        for (panel, &h) in panels.iter().zip(self.steps) {
+            let horizon_s = self.curves.iter().find_map(|(_, ds)| ds.iter().find(|d| d.horizon_step == h)).map(|d| d.horizon_s);
+            let caption = match horizon_s {
+                Some(t) => format!("{t:.1} s"),
+                None => format!("horizon step {h}"),
+            };
+            let mut chart = ChartBuilder::on(panel)
+                .caption(caption, (FONT, 20))
+                .margin(15)
+                .x_label_area_size(50)
+                .y_label_area_size(65)
+                .build_cartesian_2d(0f64..1f64, 0f64..1f64)
+                .map_err(s)?;
+            chart
+                .configure_mesh()
+                .x_desc("Expected fraction p")
+                .y_desc("Observed fraction of errors within q_p(σ)")
+                .label_style((FONT, 15))
+                .axis_desc_style((FONT, 16))
+                .draw()
+                .map_err(s)?;
+            chart
+                .draw_series(DashedLineSeries::new(vec![(0.0, 0.0), (1.0, 1.0)], 8, 6, BLACK.stroke_width(1)))
+                .map_err(s)?
+                .label("perfect calibration")
+                .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], BLACK.stroke_width(1)));
+            // One colour per variant, the same in every panel.
+            for (i, (name, ds)) in self.curves.iter().enumerate() {
+                let Some(d) = ds.iter().find(|d| d.horizon_step == h) else { continue };
+                let c = color(i);
+                let pts: Vec<(f64, f64)> =
+                    d.expected.iter().copied().zip(d.observed.iter().copied()).filter(|(_, o)| o.is_finite()).collect();
+                let label = format!("{name} (cal. error {:.3}, n = {})", d.calibration_error(), d.samples);
+                chart
+                    .draw_series(LineSeries::new(pts.iter().copied(), c.stroke_width(2)))
+                    .map_err(s)?
+                    .label(label)
+                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], c.stroke_width(3)));
+                chart.draw_series(pts.iter().map(|&p| Circle::new(p, 3, c.filled()))).map_err(s)?;
+            }
+            chart
+                .configure_series_labels()
+                .position(SeriesLabelPosition::UpperLeft)
+                .background_style(WHITE.mix(0.85))
+                .border_style(BLACK)
+                .label_font((FONT, 14))
+                .draw()
+                .map_err(s)?;
+        }
+        Ok(())
+    }
+}
+
+/// Reliability diagrams of several variants side by side, one panel per horizon step in
+/// `horizon_steps` (e.g. `&[10, 30]`: 1 s and 3 s), each variant in the same colour in every panel.
+/// `curves` holds, per variant, its diagrams (e.g. [`crate::MethodMetrics::reliability`] or
+/// [`crate::CalibrationStats::diagrams`]); a variant without a diagram at a step is left out of that
+/// panel. Writes `<stem>.png` and `<stem>.svg`.
+pub fn plot_reliability_panels(
+    curves: &[(&str, &[ReliabilityDiagram])],
+    horizon_steps: &[usize],
+    title: &str,
+    stem: &Path,
+) -> Result<PlotFiles, MetricsError> {
+    let any = horizon_steps.iter().any(|h| curves.iter().any(|(_, ds)| ds.iter().any(|d| d.horizon_step == *h)));
+    if horizon_steps.is_empty() || !any {
+        return Err(MetricsError::Plot {
+            path: with_suffix(stem, "png"),
+            reason: format!("no reliability diagram at horizon steps {horizon_steps:?} to draw"),
+        });
+    }
+    render(&ReliabilityPanelsFig { curves, steps: horizon_steps, title }, stem)
 }
 
 struct HeatmapFig<'a> {
