@@ -1,46 +1,4 @@
-//! Recalibration of the predicted σ̂, one map per horizon step, fitted on held-out predictions
-//! (issue #15: "recalibration fitted on the validation split").
-//!
-//! Eq. 4 of the paper models the displacement error as half-normal, d ~ FN(0, σ̂²), whose CDF is
-//! erf(d / (σ̂√2)): "we expect 68 % of observed errors to be within the predicted one sigma". A network
-//! trained with Eq. 5 need not honour that on unseen data (σ̂ is typically too large at 1 s and too
-//! small at 3 s), so a [`SigmaCalibration`] maps each predicted σ̂ at horizon step h to a calibrated σ'
-//! and leaves the positions alone. Two maps per step ([`StepMap`]):
-//!
-//! * **Temperature scaling** ([`CalibrationMethod::Scaling`]): σ' = s_h·σ̂, with s_h the maximum
-//!   half-normal likelihood scale. The negative log-likelihood Σ_i d_i²/(2 s² σ̂_i²) + log(s σ̂_i) is
-//!   minimised at the closed form s_h² = mean(d²/σ̂²).
-//! * **Isotonic** ([`CalibrationMethod::Isotonic`]): a monotone piecewise-linear map σ̂ → σ'
-//!   (see [`StepMap::Isotonic`] for the construction) for a step whose miscalibration depends on σ̂
-//!   itself, which one scale cannot fix.
-//!
-//! [`CalibrationMethod::Auto`] scales every step and switches a step to the isotonic map only where
-//! scaling leaves the calibration error above a threshold and the isotonic map lowers it.
-//!
-//! The calibration error is the one of the report's reliability diagrams (Fig. 4;
-//! `actorcast_metrics::ReliabilityDiagram::calibration_error`): at the levels p = 0.05, 0.10, …, 0.95,
-//! the fraction of errors within the half-normal p-quantile q_p = σ·√2·erfinv(p), and the mean absolute
-//! gap to p ([`calibration_error`]).
-//!
-//! A calibration is saved as JSON ([`SigmaCalibration::save`], atomically) and loaded with every
-//! number validated ([`SigmaCalibration::load`]); [`Calibrated`] wraps any [`Predictor`].
-//!
-//! The file (`calibration.json` in a model directory):
-//!
-//! ```json
-//! {
-//!   "version": 1,
-//!   "method": { "auto": { "threshold": 0.02 } },
-//!   "steps": [
-//!     { "map": { "scale": 0.83 }, "fit": { "samples": 5120, "raw_error": 0.11, "error": 0.006 } },
-//!     { "map": { "isotonic": { "sigma_hat": [0.4, 0.9, 2.1], "sigma": [0.5, 1.2, 3.4] } },
-//!       "fit": { "samples": 5120, "raw_error": 0.14, "error": 0.009 } }
-//!   ]
-//! }
-//! ```
-//!
-//! `method` is `"scaling"`, `"isotonic"`, `{"auto": {"threshold": t}}`, or absent for a hand-made
-//! calibration ([`SigmaCalibration::from_scales`]); `fit` is absent there too.
+//! σ̂ recalibration per horizon step: [`SigmaCalibration`], [`Calibrated`] (see `SigmaCalibration`'s docs).
 
 use std::path::Path;
 
@@ -57,7 +15,7 @@ pub const CALIBRATION_VERSION: u32 = 1;
 
 /// Default threshold of [`CalibrationMethod::Auto`]: a step whose scaled calibration error stays above
 /// 0.02 (2 percentage points of coverage, on average over the levels) gets the isotonic map.
-pub const DEFAULT_THRESHOLD: f64 = 0.02;
+pub const DEFAULT_CALIBRATION_THRESHOLD: f64 = 0.02;
 
 /// The isotonic map uses σ̂-bins of at least this many errors (fewer bins on small data).
 const ISOTONIC_MIN_PER_BIN: usize = 250;
@@ -81,9 +39,9 @@ pub enum CalibrationMethod {
 }
 
 impl Default for CalibrationMethod {
-    /// [`CalibrationMethod::Auto`] with [`DEFAULT_THRESHOLD`].
+    /// [`CalibrationMethod::Auto`] with [`DEFAULT_CALIBRATION_THRESHOLD`].
     fn default() -> Self {
-        CalibrationMethod::Auto { threshold: DEFAULT_THRESHOLD }
+        CalibrationMethod::Auto { threshold: DEFAULT_CALIBRATION_THRESHOLD }
     }
 }
 
@@ -195,7 +153,50 @@ pub struct StepCalibration {
     pub fit: Option<FitStats>,
 }
 
-/// A per-horizon-step map from the predicted σ̂ to a calibrated σ' (see the [module](self) docs).
+/// A per-horizon-step map from the predicted σ̂ to a calibrated σ', fitted on held-out predictions
+/// (issue #15: "recalibration fitted on the validation split").
+///
+/// Eq. 4 of the paper models the displacement error as half-normal, d ~ FN(0, σ̂²), whose CDF is
+/// erf(d / (σ̂√2)): "we expect 68 % of observed errors to be within the predicted one sigma". A network
+/// trained with Eq. 5 need not honour that on unseen data (σ̂ is typically too large at 1 s and too
+/// small at 3 s), so a `SigmaCalibration` maps each predicted σ̂ at horizon step h to a calibrated σ'
+/// and leaves the positions alone. Two maps per step ([`StepMap`]):
+///
+/// * **Temperature scaling** ([`CalibrationMethod::Scaling`]): σ' = s_h·σ̂, with s_h the maximum
+///   half-normal likelihood scale. The negative log-likelihood Σ_i d_i²/(2 s² σ̂_i²) + log(s σ̂_i) is
+///   minimised at the closed form s_h² = mean(d²/σ̂²).
+/// * **Isotonic** ([`CalibrationMethod::Isotonic`]): a monotone piecewise-linear map σ̂ → σ'
+///   (see [`StepMap::Isotonic`] for the construction) for a step whose miscalibration depends on σ̂
+///   itself, which one scale cannot fix.
+///
+/// [`CalibrationMethod::Auto`] scales every step and switches a step to the isotonic map only where
+/// scaling leaves the calibration error above a threshold and the isotonic map lowers it.
+///
+/// The calibration error is the one of the report's reliability diagrams (Fig. 4;
+/// `actorcast_metrics::ReliabilityDiagram::calibration_error`): at the levels p = 0.05, 0.10, …, 0.95,
+/// the fraction of errors within the half-normal p-quantile q_p = σ·√2·erfinv(p), and the mean absolute
+/// gap to p ([`calibration_error`]).
+///
+/// A calibration is saved as JSON ([`SigmaCalibration::save`], atomically) and loaded with every
+/// number validated ([`SigmaCalibration::load`]); [`Calibrated`] wraps any [`Predictor`].
+///
+/// The file (`calibration.json` in a model directory):
+///
+/// ```json
+/// {
+///   "version": 1,
+///   "method": { "auto": { "threshold": 0.02 } },
+///   "steps": [
+///     { "map": { "scale": 0.83 }, "fit": { "samples": 5120, "raw_error": 0.11, "error": 0.006 } },
+///     { "map": { "isotonic": { "sigma_hat": [0.4, 0.9, 2.1], "sigma": [0.5, 1.2, 3.4] } },
+///       "fit": { "samples": 5120, "raw_error": 0.14, "error": 0.009 } }
+///   ]
+/// }
+/// ```
+///
+/// `method` is `"scaling"`, `"isotonic"`, `{"auto": {"threshold": t}}`, or absent for a hand-made
+/// calibration ([`SigmaCalibration::from_scales`]); `fit` is absent there too.
+///
 /// Every instance is valid: built by [`SigmaCalibration::fit`], [`SigmaCalibration::new`],
 /// [`SigmaCalibration::from_scales`] or [`SigmaCalibration::load`], all of which validate.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -262,7 +263,7 @@ pub fn calibration_error(pairs: &[(f64, f64)]) -> f64 {
 }
 
 /// The displacement errors of (sample, prediction) pairs, grouped by horizon step: `out[h]` holds
-/// (d, σ̂) of every pair at step h, d = |future[h] − points[h]| (Eq. 1, both in the sample's actor
+/// (d, σ̂) of every pair at step h, d = |`future[h]` − `points[h]`| (Eq. 1, both in the sample's actor
 /// frame). Every prediction must carry σ̂, and every pair the same horizon H = `points.len()` =
 /// `future.len()` = `sigma.len()`; numbers must be finite, σ̂ > 0.
 pub fn step_errors<'a>(pairs: impl IntoIterator<Item = (&'a Sample, &'a Prediction)>) -> Result<Vec<Vec<(f64, f64)>>, SceneError> {
@@ -394,7 +395,7 @@ impl SigmaCalibration {
         Ok(cal)
     }
 
-    /// Temperature scaling with given scales, one per horizon step (σ' = scales[h]·σ̂).
+    /// Temperature scaling with given scales, one per horizon step (σ' = `scales[h]`·σ̂).
     pub fn from_scales(scales: &[f64]) -> Result<Self, SceneError> {
         Self::new(None, scales.iter().map(|&s| StepCalibration { map: StepMap::Scale(s), fit: None }).collect())
     }

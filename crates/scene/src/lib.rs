@@ -30,8 +30,8 @@ mod scene;
 mod track;
 
 pub use calibration::{
-    CALIBRATION_VERSION, Calibrated, CalibrationMethod, FitStats, SigmaCalibration, StepCalibration, StepMap, calibration_error,
-    calibration_levels, step_errors,
+    CALIBRATION_VERSION, Calibrated, CalibrationMethod, DEFAULT_CALIBRATION_THRESHOLD, FitStats, SigmaCalibration, StepCalibration,
+    StepMap, calibration_error, calibration_levels, step_errors,
 };
 pub use error::SceneError;
 pub use frame::ActorFrame;

@@ -12,8 +12,9 @@
 //! * [`train`] / [`train_source`]: Adam, 10⁻⁴ × 0.9 every 20,000 iterations, batch 64; rasters rendered
 //!   on the fly by [`actorcast_raster::CpuRasterizer`] in prefetching workers; atomic checkpoints with
 //!   exact resume; validation; early stopping; fine-tuning an Eq. 5 model from an Eq. 2 one.
-//! * [`TrainedModel`]: `model.json` + `weights.bpk`, loadable without the training code; implements
-//!   [`actorcast_scene::Predictor`].
+//! * [`TrainedModel`]: `model.json` + `weights.bpk` (+ an optional `calibration.json`, a σ̂
+//!   recalibration applied to every prediction; [`save_calibration`]), loadable without the training
+//!   code; implements [`actorcast_scene::Predictor`].
 //! * [`analysis`]: MC dropout (epistemic variance) and occlusion sensitivity (§4 case studies).
 //!
 //! Everything runs on burn's pure-Rust CPU backend (`Device::flex()`) by default; features `wgpu`
@@ -51,7 +52,9 @@ pub use error::ZooError;
 pub use flex_ext::on_cpu_pool;
 pub use model::{DecoderNet, DropoutMode, LstmDecoder, NetOutput, TrajectoryNet};
 pub use train::{SelectBy, TrainConfig, TrainProgress, TrainReport, ValMetrics, train, train_source, validate};
-pub use trained::{BatchPrediction, CONFIG_FILE, TrainedModel, WEIGHTS_FILE, save_model_dir, write_atomic};
+pub use trained::{
+    BatchPrediction, CALIBRATION_FILE, CONFIG_FILE, TrainedModel, WEIGHTS_FILE, save_calibration, save_model_dir, write_atomic,
+};
 
 /// Re-exported so callers name devices and tensors with the same burn version.
 pub use burn;

@@ -1,17 +1,26 @@
 //! A saved, trained network: `model.json` (the [`ModelConfig`]) + `weights.bpk` (burn's burnpack
 //! record) in one directory, loadable without the training code; implements the shared
 //! [`Predictor`] trait (rasterize → forward → [`Prediction`]).
+//!
+//! A model directory may also hold `calibration.json`, a [`SigmaCalibration`] of the model's σ̂
+//! fitted on held-out predictions (e.g. the validation split; [`save_calibration`] writes it).
+//! [`TrainedModel::load`] loads it when present, and [`TrainedModel::predict_batch`] and
+//! [`Predictor::predict`] apply it, so every consumer gets calibrated σ (Eq. 4: "we expect 68 % of
+//! observed errors to be within the predicted one sigma"); [`TrainedModel::predict_raw`] gives the
+//! network's own σ̂. A calibration belongs to one set of weights: [`save_model_dir`] (new weights, e.g.
+//! from training) writes a directory without it, so re-saving or retraining a model drops its
+//! calibration and it must be fitted again; [`TrainedModel::save`] (the same weights) keeps it.
 
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
 use actorcast_raster::{CpuRasterizer, PreparedMap};
-use actorcast_scene::{DVec2, Map, PredictError, Prediction, Predictor, Sample, Scene};
+use actorcast_scene::{DVec2, Map, PredictError, Prediction, Predictor, Sample, Scene, SceneError, SigmaCalibration};
 use burn::module::Module;
 use burn::tensor::Device;
 use serde::de::DeserializeOwned;
 
-use crate::config::ModelConfig;
+use crate::config::{LossKind, ModelConfig};
 use crate::data::{HostBatch, render_batch};
 use crate::device::DeviceKind;
 use crate::error::ZooError;
@@ -23,6 +32,8 @@ use crate::train::{load_weights, to_tensors};
 pub const CONFIG_FILE: &str = "model.json";
 /// File name of the weights inside a model directory.
 pub const WEIGHTS_FILE: &str = "weights.bpk";
+/// File name of the optional σ̂ calibration inside a model directory ([`SigmaCalibration`] JSON).
+pub const CALIBRATION_FILE: &str = "calibration.json";
 
 /// Predictions of a batch as plain numbers, metres, actor frame.
 #[derive(Debug, Clone, PartialEq)]
@@ -64,13 +75,15 @@ pub struct TrainedModel {
     /// Samples per forward pass in [`Predictor::predict`] (default 32).
     pub batch_size: usize,
     maps: Mutex<Vec<(Arc<Map>, Arc<PreparedMap>)>>,
+    calibration: Option<SigmaCalibration>,
 }
 
 /// How many prepared maps a model keeps.
 const MAP_CACHE: usize = 16;
 
 impl TrainedModel {
-    /// Loads `dir/model.json` + `dir/weights.bpk` onto the CPU.
+    /// Loads `dir/model.json` + `dir/weights.bpk` onto the CPU, and `dir/calibration.json` when the
+    /// directory holds one (a directory without it loads uncalibrated).
     pub fn load(dir: &Path) -> Result<Self, ZooError> {
         Self::load_with(dir, DeviceKind::Cpu)
     }
@@ -83,7 +96,18 @@ impl TrainedModel {
     pub(crate) fn load_on(dir: &Path, device: &Device) -> Result<Self, ZooError> {
         let cfg = ModelConfig::load(&dir.join(CONFIG_FILE))?;
         let net = load_weights(TrajectoryNet::new(&cfg, device), &dir.join(WEIGHTS_FILE))?;
-        Self::from_net(net, device)
+        let mut model = Self::from_net(net, device)?;
+        let cal_path = dir.join(CALIBRATION_FILE);
+        match std::fs::metadata(&cal_path) {
+            Ok(_) => {
+                let cal = SigmaCalibration::load(&cal_path).map_err(|e| calibration_file_error(&cal_path, e))?;
+                check_calibration(model.config(), &cal, &cal_path.display().to_string())?;
+                model.calibration = Some(cal);
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) => return Err(ZooError::io(&cal_path, "reading", e)),
+        }
+        Ok(model)
     }
 
     /// Wraps a network (e.g. straight from training).
@@ -98,7 +122,31 @@ impl TrainedModel {
             name: cfg.display_name(),
             batch_size: 32,
             maps: Mutex::new(Vec::new()),
+            calibration: None,
         })
+    }
+
+    /// The σ̂ calibration applied by [`TrainedModel::predict_batch`] (none: raw σ̂). A model that has
+    /// one is already calibrated: wrapping it in [`actorcast_scene::Calibrated`] as well would map σ̂
+    /// twice.
+    pub fn calibration(&self) -> Option<&SigmaCalibration> {
+        self.calibration.as_ref()
+    }
+
+    /// Sets (or with `None` removes) the σ̂ calibration. It must cover the model's horizon H, and the
+    /// model must predict σ̂ (Eq. 5); otherwise nothing changes.
+    pub fn set_calibration(&mut self, calibration: Option<SigmaCalibration>) -> Result<(), ZooError> {
+        if let Some(cal) = &calibration {
+            check_calibration(self.config(), cal, "calibration")?;
+        }
+        self.calibration = calibration;
+        Ok(())
+    }
+
+    /// The model with this σ̂ calibration (see [`TrainedModel::set_calibration`]).
+    pub fn with_calibration(mut self, calibration: SigmaCalibration) -> Result<Self, ZooError> {
+        self.set_calibration(Some(calibration))?;
+        Ok(self)
     }
 
     /// The configuration.
@@ -127,9 +175,10 @@ impl TrainedModel {
         self
     }
 
-    /// Saves to `dir` (atomically: written beside it, then renamed into place).
+    /// Saves to `dir` (atomically: written beside it, then renamed into place), with its calibration
+    /// as `calibration.json` when it has one (the weights are the ones it was fitted for).
     pub fn save(&self, dir: &Path) -> Result<(), ZooError> {
-        save_model_dir(&self.net, dir)
+        save_dir(&self.net, self.calibration.as_ref(), dir)
     }
 
     /// The prepared map of `map` (cached by identity, the last 16 maps).
@@ -158,7 +207,8 @@ impl TrainedModel {
         Ok(hb)
     }
 
-    /// One forward pass over a host batch.
+    /// One forward pass over a host batch: the network's raw σ̂ (no calibration; see
+    /// [`TrainedModel::predict_batch`]).
     pub fn forward_host(&self, hb: &HostBatch, mode: DropoutMode) -> Result<BatchPrediction, ZooError> {
         let (image, state, _) = to_tensors(hb, &self.device);
         let net = &self.net;
@@ -178,8 +228,24 @@ impl TrainedModel {
         Ok(BatchPrediction { len: hb.len, horizon: h, xy, sigma })
     }
 
-    /// Predicts `samples` of `scene` in batches of [`TrainedModel::batch_size`].
+    /// Predicts `samples` of `scene` in batches of [`TrainedModel::batch_size`], with σ̂ mapped by the
+    /// model's calibration when it has one ([`TrainedModel::calibration`]).
     pub fn predict_batch(&self, scene: &Scene, samples: &[Sample]) -> Result<Vec<Prediction>, ZooError> {
+        let mut out = self.predict_raw(scene, samples)?;
+        if let Some(cal) = &self.calibration {
+            for (p, s) in out.iter_mut().zip(samples) {
+                cal.apply(p).map_err(|e| {
+                    ZooError::Output(format!("calibrating scene {} track {} step {}: {e}", scene.id, s.track_index, s.step))
+                })?;
+            }
+        }
+        Ok(out)
+    }
+
+    /// Predicts `samples` of `scene` with the network's raw σ̂ (no calibration), in batches of
+    /// [`TrainedModel::batch_size`]: what a calibration is fitted on, and the "raw" of a raw vs
+    /// recalibrated comparison.
+    pub fn predict_raw(&self, scene: &Scene, samples: &[Sample]) -> Result<Vec<Prediction>, ZooError> {
         let mut out = Vec::with_capacity(samples.len());
         for chunk in samples.chunks(self.batch_size.max(1)) {
             let hb = self.host_batch(scene, chunk)?;
@@ -220,9 +286,48 @@ pub(crate) fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T, ZooError>
     serde_json::from_str(&text).map_err(|e| ZooError::Json { path: path.into(), source: e })
 }
 
+/// A calibration file's error as a zoo error naming the file and field.
+fn calibration_file_error(path: &Path, e: SceneError) -> ZooError {
+    match e {
+        SceneError::Invalid { record, field, reason } => ZooError::Config { record, field, reason },
+        SceneError::NonFinite { record, field, value } => ZooError::Config { record, field, reason: format!("not finite ({value})") },
+        other => ZooError::config(path.display().to_string(), "calibration", other.to_string()),
+    }
+}
+
+/// Checks that `cal` fits a model of `cfg`: the same horizon, and a model that predicts σ̂.
+fn check_calibration(cfg: &ModelConfig, cal: &SigmaCalibration, record: &str) -> Result<(), ZooError> {
+    if cfg.loss != LossKind::Nll {
+        return Err(ZooError::config(record, "calibration", format!("the model predicts no σ̂ ({} loss)", cfg.loss.equation())));
+    }
+    if cal.horizon() != cfg.horizon {
+        return Err(ZooError::config(record, "steps", format!("{} calibrated steps for a model of H = {}", cal.horizon(), cfg.horizon)));
+    }
+    Ok(())
+}
+
+/// Writes `calibration` into the model directory `dir` as `calibration.json`, atomically (a temporary
+/// file, then a rename), after checking it against `dir/model.json` (same horizon, an Eq. 5 model).
+/// [`TrainedModel::load`] picks it up from then on.
+pub fn save_calibration(dir: &Path, calibration: &SigmaCalibration) -> Result<(), ZooError> {
+    let cp = dir.join(CONFIG_FILE);
+    let cfg = ModelConfig::load(&cp)?;
+    check_calibration(&cfg, calibration, &cp.display().to_string())?;
+    let path = dir.join(CALIBRATION_FILE);
+    calibration.save(&path).map_err(|e| calibration_file_error(&path, e))
+}
+
 /// Saves `net` as a model directory: writes `<dir>.tmp/` completely, moves an existing `dir` aside,
 /// renames the new one into place, then removes the old one.
+///
+/// The new directory holds no `calibration.json`, even where `dir` had one: a calibration is fitted
+/// to one set of weights, and new weights invalidate it (fit and [`save_calibration`] it again).
+/// [`TrainedModel::save`] keeps a model's own calibration.
 pub fn save_model_dir(net: &TrajectoryNet, dir: &Path) -> Result<(), ZooError> {
+    save_dir(net, None, dir)
+}
+
+fn save_dir(net: &TrajectoryNet, calibration: Option<&SigmaCalibration>, dir: &Path) -> Result<(), ZooError> {
     let name = dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "model".into());
     let parent = dir.parent().map(Path::to_path_buf).unwrap_or_else(|| PathBuf::from("."));
     std::fs::create_dir_all(&parent).map_err(|e| ZooError::io(&parent, "creating", e))?;
@@ -239,6 +344,10 @@ pub fn save_model_dir(net: &TrajectoryNet, dir: &Path) -> Result<(), ZooError> {
     std::fs::write(&cp, json).map_err(|e| ZooError::io(&cp, "writing", e))?;
     let wp = tmp.join(WEIGHTS_FILE);
     net.valid().save_file(&wp).map_err(|e| ZooError::Record { path: wp.clone(), reason: e.to_string() })?;
+    if let Some(cal) = calibration {
+        let path = tmp.join(CALIBRATION_FILE);
+        cal.save(&path).map_err(|e| calibration_file_error(&path, e))?;
+    }
     if dir.exists() {
         std::fs::rename(dir, &old).map_err(|e| ZooError::io(dir, "moving aside", e))?;
     }
