@@ -2,7 +2,7 @@
 //! sensitivity (which parts of the raster the model looks at).
 
 use actorcast_raster::rgb_to_png;
-use actorcast_scene::{DVec2, Sample, Scene};
+use actorcast_scene::{DVec2, Prediction, Predictor, Sample, Scene};
 use burn::tensor::Tensor;
 
 use crate::data::HostBatch;
@@ -44,11 +44,15 @@ pub fn mc_dropout(model: &TrainedModel, scene: &Scene, samples: &[Sample], passe
     for chunk in samples.chunks(model.batch_size.max(1)) {
         let hb = model.host_batch(scene, chunk)?;
         let (image, state, _) = to_tensors(&hb, model.device());
+        let prior = model.net().kinematic_prior(&state);
         let f = model.net().encode(image, state);
         let [n, d] = f.dims();
         // [passes · n, d]: pass-major copies of the features.
         let rep: Tensor<2> = f.reshape([1, n, d]).repeat_dim(0, passes).reshape([passes * n, d]);
-        let o = model.net().decode(rep, p);
+        let mut o = model.net().decode(rep, p);
+        if let Some(offset) = prior {
+            o.xy = o.xy + offset.reshape([1, n, h, 2]).repeat_dim(0, passes).reshape([passes * n, h, 2]);
+        }
         let xy = o.xy.into_data().try_to_vec::<f32>().map_err(|e| ZooError::Output(format!("{e:?}")))?;
         let sig = match o.sigma {
             Some(s) => Some(s.into_data().try_to_vec::<f32>().map_err(|e| ZooError::Output(format!("{e:?}")))?),
@@ -93,6 +97,32 @@ pub fn mc_dropout(model: &TrainedModel, scene: &Scene, samples: &[Sample], passe
         }
     }
     Ok(out)
+}
+
+/// Total uncertainty (beyond the paper): the model's σ̂ (aleatoric; recalibrated when the model has
+/// a calibration) combined with the MC-dropout spread of its positions (epistemic):
+/// σ_total² = σ̂² + var_MC, with var_MC = var_x + var_y over `passes` dropout passes at probability
+/// `p` ([`mc_dropout`]). Positions are the deterministic prediction (dropout off). The paper shows
+/// MC-dropout spread only in case studies; this makes it a σ a reliability diagram can judge, so a
+/// user sees whether epistemic spread adds calibration on unfamiliar scenes.
+pub fn predict_total_uncertainty(
+    model: &TrainedModel,
+    scene: &Scene,
+    samples: &[Sample],
+    passes: usize,
+    p: f64,
+) -> Result<Vec<Prediction>, ZooError> {
+    let mut preds = model.predict_batch(scene, samples)?;
+    let mc = mc_dropout(model, scene, samples, passes, p)?;
+    for (pred, m) in preds.iter_mut().zip(&mc) {
+        let Some(sigma) = pred.sigma.as_mut() else {
+            return Err(ZooError::Output(format!("{}: total uncertainty needs an Eq. 5 model (σ̂)", model.name())));
+        };
+        for (s, v) in sigma.iter_mut().zip(&m.variance) {
+            *s = (*s * *s + v).sqrt();
+        }
+    }
+    Ok(preds)
 }
 
 /// An occlusion-sensitivity map over one raster.

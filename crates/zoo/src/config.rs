@@ -136,6 +136,20 @@ pub struct ModelConfig {
     pub dropout: f64,
     /// Lower bound on σ̂, metres: σ̂ = σ_min + position_m · softplus(raw), which keeps Eq. 5 finite.
     pub sigma_min: f64,
+    /// Per-step σ̂ scale of an Eq. 5 network, metres (`horizon` values): σ̂_h = σ_min + prior_h ·
+    /// softplus(raw_h) instead of `position_m · softplus(raw_h)`. [`crate::SigmaInit::FromErrors`]
+    /// sets it to the point model's RMS displacement error per step (the half-normal maximum-likelihood
+    /// σ of its errors), so the fine-tune starts calibrated on average at every horizon and the network
+    /// only learns each sample's factor. `None`: one scale for every step (the paper's output).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sigma_prior: Option<Vec<f64>>,
+    /// Predict the residual to a constant-velocity rollout (beyond the paper): positions =
+    /// v · t_h along the actor's heading (the x axis of its frame, t_h = h × 0.1 s at 10 Hz) + the
+    /// network's output, with v the state input's speed. The network then starts at the
+    /// constant-velocity prediction and learns only what the map and the history change, which small
+    /// real training sets cannot otherwise teach it in a short schedule. Needs `use_state`.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub kinematic_prior: bool,
     /// Input/target scaling constants.
     pub scales: Scales,
     /// The raster the network reads (size, resolution, history, fading …).
@@ -154,6 +168,8 @@ impl Default for ModelConfig {
             horizon: 30,
             dropout: 0.0,
             sigma_min: 0.01,
+            sigma_prior: None,
+            kinematic_prior: false,
             scales: Scales::default(),
             raster: RasterConfig::default(),
         }
@@ -195,6 +211,17 @@ impl ModelConfig {
         }
         if !(self.sigma_min.is_finite() && self.sigma_min > 0.0) {
             return bad("sigma_min", format!("{} is not a positive distance", self.sigma_min));
+        }
+        if self.kinematic_prior && !self.use_state {
+            return bad("kinematic_prior", "needs use_state (the rollout's speed is the state input's)".into());
+        }
+        if let Some(p) = &self.sigma_prior {
+            if p.len() != self.horizon {
+                return bad("sigma_prior", format!("{} values for H = {}", p.len(), self.horizon));
+            }
+            if let Some(h) = p.iter().position(|v| !(v.is_finite() && *v > 0.0)) {
+                return bad("sigma_prior", format!("value {h} ({}) is not a positive distance", p[h]));
+            }
         }
         if let Decoder::Lstm { hidden, .. } = self.decoder
             && hidden == 0

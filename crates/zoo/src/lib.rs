@@ -43,7 +43,7 @@ mod trained;
 
 pub use adam::{FusedAdam, adam_optimizer};
 pub use alloc::tune_allocator_for_training;
-pub use analysis::{McDropout, OcclusionMap, mc_dropout, occlusion_sensitivity, render_occlusion_png};
+pub use analysis::{McDropout, OcclusionMap, mc_dropout, occlusion_sensitivity, predict_total_uncertainty, render_occlusion_png};
 pub use backbone::Features;
 pub use config::{Backbone, Decoder, LossKind, ModelConfig, Scales};
 pub use data::{BatchSource, Dataset, HostBatch, Loader, epoch_batches, render_batch, scaled_state, sequential_batches};
@@ -51,7 +51,7 @@ pub use device::DeviceKind;
 pub use error::ZooError;
 pub use flex_ext::on_cpu_pool;
 pub use model::{DecoderNet, DropoutMode, LstmDecoder, NetOutput, TrajectoryNet};
-pub use train::{SelectBy, TrainConfig, TrainProgress, TrainReport, ValMetrics, train, train_source, validate};
+pub use train::{SelectBy, SigmaInit, TrainConfig, TrainProgress, TrainReport, ValMetrics, train, train_source, validate};
 pub use trained::{
     BatchPrediction, CALIBRATION_FILE, CONFIG_FILE, TrainedModel, WEIGHTS_FILE, save_calibration, save_model_dir, write_atomic,
 };

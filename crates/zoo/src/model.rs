@@ -4,7 +4,7 @@
 use burn::module::Module;
 use burn::nn::{Linear, LinearConfig};
 use burn::tensor::activation::{relu, sigmoid};
-use burn::tensor::{Device, Distribution, Tensor};
+use burn::tensor::{Device, Distribution, Tensor, TensorData};
 
 use crate::backbone::Features;
 use crate::config::{Decoder, ModelConfig};
@@ -22,6 +22,9 @@ pub enum DropoutMode {
     /// fully-connected layers"): this p on every hidden FC output, on any device.
     MonteCarlo(f64),
 }
+
+/// Length of one horizon step, seconds (H steps at 10 Hz, §4).
+pub const STEP_S: f64 = 0.1;
 
 /// The network's prediction for a batch, in metres in each sample's actor frame.
 #[derive(Debug, Clone)]
@@ -149,7 +152,28 @@ impl TrajectoryNet {
             DropoutMode::Train => 0.0,
             DropoutMode::MonteCarlo(p) => p,
         };
-        self.decode(self.encode(image, state), p)
+        let prior = self.kinematic_prior(&state);
+        let mut out = self.decode(self.encode(image, state), p);
+        if let Some(offset) = prior {
+            out.xy = out.xy + offset;
+        }
+        out
+    }
+
+    /// The constant-velocity rollout `[N, H, 2]` (metres, actor frame) that a network with
+    /// [`ModelConfig::kinematic_prior`] adds to its output; `None` without it. `state`: `[N, 3]` scaled.
+    pub fn kinematic_prior(&self, state: &Tensor<2>) -> Option<Tensor<3>> {
+        if !self.cfg.kinematic_prior {
+            return None;
+        }
+        let [n, _] = state.dims();
+        let h = self.cfg.horizon;
+        let device = state.device();
+        let speed = state.clone().narrow(1, 0, 1).mul_scalar(self.cfg.scales.speed); // [N, 1], m/s
+        let times: Vec<f32> = (1..=h).map(|k| k as f32 * STEP_S as f32).collect();
+        let t = Tensor::<2>::from_data(TensorData::new(times, [1, h]), &device);
+        let x = speed.mul(t).reshape([n, h, 1]);
+        Some(Tensor::cat(vec![x, Tensor::zeros([n, h, 1], &device)], 2))
     }
 
     /// The base CNN's features, concatenated with the state when the config uses it: `[N, F (+3)]`.
@@ -170,8 +194,17 @@ impl TrajectoryNet {
         };
         let scale = self.cfg.scales.position_m;
         let xy = out.clone().narrow(2, 0, 2).mul_scalar(scale);
-        let sigma =
-            (per == 3).then(|| softplus_stable(out.narrow(2, 2, 1).reshape([n, h])).mul_scalar(scale).add_scalar(self.cfg.sigma_min));
+        let sigma = (per == 3).then(|| {
+            let raw = softplus_stable(out.narrow(2, 2, 1).reshape([n, h]));
+            let scaled = match &self.cfg.sigma_prior {
+                Some(prior) => {
+                    let p: Vec<f32> = prior.iter().map(|&v| v as f32).collect();
+                    raw.mul(Tensor::<2>::from_data(TensorData::new(p, [1, h]), &xy.device()))
+                }
+                None => raw.mul_scalar(scale),
+            };
+            scaled.add_scalar(self.cfg.sigma_min)
+        });
         NetOutput { xy, sigma }
     }
 

@@ -71,6 +71,9 @@ pub struct TrainConfig {
     /// [`crate::parallel`]'s module docs for the method and how it extends to several machines.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub devices: Vec<DeviceKind>,
+    /// How an Eq. 5 network fine-tuned from an Eq. 2 model (`init_from`) starts its σ̂.
+    #[serde(default, skip_serializing_if = "SigmaInit::is_constant")]
+    pub sigma_init: SigmaInit,
     /// Data-loader worker threads (each renders whole batches; rasterization inside a batch also uses rayon).
     pub loader_threads: usize,
     /// Batches each worker may render ahead.
@@ -97,6 +100,7 @@ impl Default for TrainConfig {
             init_from: None,
             device: DeviceKind::Cpu,
             devices: Vec::new(),
+            sigma_init: SigmaInit::Constant,
             loader_threads: 1,
             prefetch: 2,
         }
@@ -161,6 +165,28 @@ impl TrainConfig {
             self.seed,
             self.grad_clip_norm.map(f64::to_bits),
         )
+    }
+}
+
+/// How the σ̂ of an Eq. 5 fine-tune starts (§4: the uncertainty model "was initialized with a
+/// corresponding model without uncertainty and then fine-tuned"; the paper does not say how σ̂ starts).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SigmaInit {
+    /// σ̂ = 1 m at every step: the σ column of the output layer is zero-weighted.
+    #[default]
+    Constant,
+    /// σ̂_h starts at the point model's RMS displacement error at step h (the half-normal
+    /// maximum-likelihood σ of its errors), measured on the validation set (the training set when
+    /// there is none; at most `val_max_samples`), and is kept as the model's per-step σ̂ scale
+    /// ([`ModelConfig::sigma_prior`]). Errors grow tenfold over 3 s, so a constant start leaves a short
+    /// fine-tune underconfident early and overconfident late.
+    FromErrors,
+}
+
+impl SigmaInit {
+    fn is_constant(&self) -> bool {
+        *self == SigmaInit::Constant
     }
 }
 
@@ -289,6 +315,14 @@ pub fn train_source(
     if let Some(v) = val_set {
         check_source("val", v, model)?;
     }
+    let with_prior;
+    let model = match sigma_prior(model, cfg, val_set.unwrap_or(train_set))? {
+        Some(prior) => {
+            with_prior = ModelConfig { sigma_prior: Some(prior), ..model.clone() };
+            &with_prior
+        }
+        None => model,
+    };
     std::fs::create_dir_all(out_dir).map_err(|e| ZooError::io(out_dir, "creating", e))?;
     let ckpt_root = out_dir.join("checkpoints");
     let devices = cfg.device_list().into_iter().map(|k| k.device().map(|d| d.autodiff())).collect::<Result<Vec<_>, _>>()?;
@@ -606,6 +640,47 @@ fn write_checkpoint(
     Ok(dir)
 }
 
+/// The per-step σ̂ scale [`SigmaInit::FromErrors`] gives `model`: the RMS displacement error per step
+/// of the Eq. 2 model `cfg.init_from` on (the first `val_max_samples` of) `set`; `None` when it does
+/// not apply (another init, no Eq. 2 source, or a prior already set). Deterministic, so a resumed run
+/// computes the same prior.
+fn sigma_prior(model: &ModelConfig, cfg: &TrainConfig, set: &dyn BatchSource) -> Result<Option<Vec<f64>>, ZooError> {
+    let Some(dir) = &cfg.init_from else { return Ok(None) };
+    if cfg.sigma_init != SigmaInit::FromErrors || model.loss != LossKind::Nll || model.sigma_prior.is_some() {
+        return Ok(None);
+    }
+    let source = ModelConfig::load(&dir.join(crate::trained::CONFIG_FILE))?;
+    if source.loss != LossKind::Mse {
+        return Ok(None);
+    }
+    let device = cfg.device.device()?;
+    let net = load_weights(TrajectoryNet::new(&source, &device), &dir.join(crate::trained::WEIGHTS_FILE))?.valid();
+    let n = cfg.val_max_samples.map_or(set.len(), |m| m.min(set.len()));
+    let h = model.horizon;
+    let mut sums = vec![0.0f64; h];
+    let mut count = 0usize;
+    std::thread::scope(|scope| {
+        for hb in Loader::spawn(scope, set, sequential_batches(n, cfg.batch_size), cfg.loader_threads, cfg.prefetch) {
+            let hb = hb?;
+            let (image, state, target) = to_tensors(&hb, &device);
+            let d2 = on_cpu_pool(&device, || {
+                let out = net.forward(image, state, DropoutMode::Off);
+                loss::squared_displacement(out.xy, target).into_data().try_to_vec::<f32>().map_err(|e| ZooError::Output(format!("{e:?}")))
+            })?;
+            for (i, v) in d2.iter().enumerate() {
+                sums[i % h] += *v as f64;
+            }
+            count += hb.len;
+        }
+        Ok::<(), ZooError>(())
+    })?;
+    if count == 0 {
+        return Ok(None);
+    }
+    // σ̂_h = σ_min + prior_h · softplus(raw), and the fine-tune starts at softplus(raw) = 1.
+    Ok(Some(sums.iter().map(|s| ((s / count as f64).sqrt() - model.sigma_min).max(model.sigma_min)).collect()))
+}
+
 /// Builds the Eq. 5 network for `model` from a trained model at `dir` (§4: "initialized with a
 /// corresponding model without uncertainty and then fine-tuned").
 fn fine_tune_init(model: &ModelConfig, dir: &Path, device: &Device) -> Result<TrajectoryNet, ZooError> {
@@ -617,22 +692,25 @@ fn fine_tune_init(model: &ModelConfig, dir: &Path, device: &Device) -> Result<Tr
         && sc.head_size == model.head_size
         && sc.decoder == model.decoder
         && sc.horizon == model.horizon
+        && sc.kinematic_prior == model.kinematic_prior
         && sc.raster.size == model.raster.size;
     if !same {
         return Err(ZooError::config(
             rec,
             "model",
-            "init_from must have the same backbone, width, state input, head size, decoder, horizon and raster size",
+            "init_from must have the same backbone, width, state input, head size, decoder, horizon, kinematic prior and raster size",
         ));
     }
     // Loaded straight onto the (autodiff) training device.
     let mut net = load_weights(TrajectoryNet::new(&sc, device), &dir.join(crate::trained::WEIGHTS_FILE))?;
     let fresh = TrajectoryNet::new(model, device);
+    // softplus(raw) at the start: 0.1 (× the 10 m position scale = 1 m), or 1 (× the per-step prior).
+    let start = if model.sigma_prior.is_some() { 1.0 } else { 0.1 };
     net.decoder = match (net.decoder, fresh.decoder, sc.loss, model.loss) {
         (d, _, a, b) if a == b => d,
-        (DecoderNet::Fc(old), DecoderNet::Fc(_), LossKind::Mse, LossKind::Nll) => DecoderNet::Fc(widen_output(old, model.horizon)),
+        (DecoderNet::Fc(old), DecoderNet::Fc(_), LossKind::Mse, LossKind::Nll) => DecoderNet::Fc(widen_output(old, model.horizon, start)),
         (DecoderNet::Lstm(mut old), DecoderNet::Lstm(_), LossKind::Mse, LossKind::Nll) => {
-            old.output = widen_output(old.output, 1);
+            old.output = widen_output(old.output, 1, start);
             DecoderNet::Lstm(old)
         }
         _ => {
@@ -644,14 +722,15 @@ fn fine_tune_init(model: &ModelConfig, dir: &Path, device: &Device) -> Result<Tr
 }
 
 /// An output layer of `steps × 2` (x, y per step) → `steps × 3` (x, y, raw σ): x, y copied, the σ
-/// column zero-weighted with bias softplus⁻¹(0.1) so σ̂ starts at ≈ 1 m (= 0.1 × the 10 m scale).
-fn widen_output(old: Linear, steps: usize) -> Linear {
+/// column zero-weighted with bias softplus⁻¹(`start`), so σ̂ starts at `start` × its scale (0.1 × the
+/// 10 m position scale ≈ 1 m, or 1 × the per-step prior).
+fn widen_output(old: Linear, steps: usize, start: f64) -> Linear {
     let w = old.weight.val();
     let [d, _] = w.dims();
     let device = w.device();
     let w3 = Tensor::cat(vec![w.reshape([d, steps, 2]), Tensor::zeros([d, steps, 1], &device)], 2).reshape([d, steps * 3]);
     let b = old.bias.map(|b| b.val()).unwrap_or_else(|| Tensor::zeros([steps * 2], &device));
-    let raw = (0.1f64.exp() - 1.0).ln();
+    let raw = (start.exp() - 1.0).ln();
     let b3 = Tensor::cat(vec![b.reshape([steps, 2]), Tensor::<2>::zeros([steps, 1], &device).add_scalar(raw)], 1).reshape([steps * 3]);
     // `detach()`: parameters must be leaves of the autodiff graph.
     Linear { weight: Param::from_tensor(w3.detach()), bias: Some(Param::from_tensor(b3.detach())) }

@@ -186,6 +186,85 @@ fn an_uncertainty_model_fine_tunes_from_a_point_model() {
 }
 
 #[test]
+fn sigma_from_errors_starts_the_fine_tune_at_the_point_models_rms_error_per_step() {
+    let _guard = serial();
+    let point = tiny(Backbone::MobilenetV2, Decoder::Fc, LossKind::Mse, 32);
+    let data = Synthetic::new(8, 32, 4, 5);
+    let tmp = tempfile::tempdir().unwrap();
+    let tc = TrainConfig { iterations: 10, batch_size: 4, learning_rate: 1e-3, ..TrainConfig::default() };
+    let r = train_source(&point, &tc, &data, None, &tmp.path().join("point"), &mut quiet).unwrap();
+    let point_model = TrainedModel::load(&r.model_dir).unwrap();
+    // The point model's RMS displacement per step over the 8 samples, by hand.
+    let mut hb = actorcast_zoo::HostBatch::default();
+    actorcast_zoo::BatchSource::fill(&data, &(0..8).collect::<Vec<_>>(), &mut hb).unwrap();
+    let p = point_model.forward_host(&hb, DropoutMode::Off).unwrap();
+    let rms: Vec<f64> = (0..4)
+        .map(|h| {
+            let s: f64 = (0..8)
+                .map(|i| {
+                    let k = (i * 4 + h) * 2;
+                    let (tx, ty) = (hb.targets[k] as f64, hb.targets[k + 1] as f64);
+                    let q = p.point(i, h);
+                    (q.x - tx).powi(2) + (q.y - ty).powi(2)
+                })
+                .sum();
+            (s / 8.0).sqrt()
+        })
+        .collect();
+
+    let unc = actorcast_zoo::ModelConfig { loss: LossKind::Nll, ..point.clone() };
+    let tc2 = TrainConfig {
+        iterations: 1,
+        batch_size: 4,
+        learning_rate: 1e-12,
+        init_from: Some(r.model_dir.clone()),
+        sigma_init: actorcast_zoo::SigmaInit::FromErrors,
+        ..TrainConfig::default()
+    };
+    let r2 = train_source(&unc, &tc2, &data, None, &tmp.path().join("unc"), &mut quiet).unwrap();
+    let m = TrainedModel::load(&r2.model_dir).unwrap();
+    let prior = m.config().sigma_prior.clone().expect("the fine-tune records its per-step σ̂ scale");
+    for (a, b) in prior.iter().zip(&rms) {
+        assert!((a + m.config().sigma_min - b).abs() < 1e-3 * b.max(1.0), "prior {prior:?} vs RMS {rms:?}");
+    }
+    // σ̂ starts at the prior at every step.
+    let q = m.forward_host(&hb, DropoutMode::Off).unwrap();
+    let sig = q.sigma.unwrap();
+    for i in 0..8 {
+        for h in 0..4 {
+            let want = prior[h] + m.config().sigma_min;
+            assert!((sig[i * 4 + h] as f64 - want).abs() < 1e-3 * want.max(1.0), "σ̂ {} vs {want}", sig[i * 4 + h]);
+        }
+    }
+    // A wrong-length prior is refused by name.
+    let bad = actorcast_zoo::ModelConfig { sigma_prior: Some(vec![1.0; 3]), ..unc };
+    assert!(bad.validate().unwrap_err().to_string().contains("sigma_prior"));
+}
+
+#[test]
+fn a_kinematic_prior_adds_the_constant_velocity_rollout() {
+    let _guard = serial();
+    let cfg = actorcast_zoo::ModelConfig { kinematic_prior: true, ..tiny(Backbone::MobilenetV2, Decoder::Fc, LossKind::Mse, 32) };
+    cfg.validate().unwrap();
+    let dev = Device::flex();
+    let net = actorcast_zoo::TrajectoryNet::new(&cfg, &dev);
+    let img = Tensor::<4>::random([2, 3, 32, 32], Distribution::Uniform(0.0, 1.0), &dev);
+    let st = Tensor::<2>::from_data(actorcast_zoo::burn::tensor::TensorData::new(vec![1.2f32, 0.1, 0.0, -0.3, 0.0, 0.2], [2, 3]), &dev);
+    let with = net.forward(img.clone(), st.clone(), DropoutMode::Off).xy.into_data().try_to_vec::<f32>().unwrap();
+    let without = net.decode(net.encode(img, st), 0.0).xy.into_data().try_to_vec::<f32>().unwrap();
+    // v = 12 m/s and −3 m/s (scaled by 10 m/s): x_h = v · 0.1 s · h, y unchanged.
+    for (i, v) in [12.0f32, -3.0].iter().enumerate() {
+        for h in 0..4 {
+            let k = (i * 4 + h) * 2;
+            assert!((with[k] - without[k] - v * 0.1 * (h + 1) as f32).abs() < 1e-4, "sample {i} step {h}");
+            assert!((with[k + 1] - without[k + 1]).abs() < 1e-6);
+        }
+    }
+    let no_state = actorcast_zoo::ModelConfig { use_state: false, ..cfg };
+    assert!(no_state.validate().unwrap_err().to_string().contains("kinematic_prior"));
+}
+
+#[test]
 fn validation_runs_and_early_stopping_stops() {
     let _guard = serial();
     let cfg = tiny(Backbone::MobilenetV2, Decoder::Fc, LossKind::Nll, 32);
