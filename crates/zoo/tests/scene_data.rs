@@ -12,7 +12,7 @@ use actorcast_scene::{
 };
 use actorcast_zoo::{
     Backbone, BatchSource, Dataset, Decoder, HostBatch, LossKind, TrainConfig, TrainedModel, mc_dropout, occlusion_sensitivity,
-    render_occlusion_png, train,
+    predict_total_uncertainty, render_occlusion_png, train,
 };
 use common::tiny;
 
@@ -90,6 +90,21 @@ fn trains_on_rendered_rasters_and_predicts_through_the_predictor_trait() {
     assert!(some.iter().any(|r| r.variance.iter().any(|&v| v > 0.0)));
     assert!(some[0].mean_sigma.as_ref().is_some_and(|s| s.len() == 4));
     assert!(mc_dropout(&m, &scene, &samples[..1], 1, 0.5).is_err());
+
+    // Total uncertainty: the deterministic positions, σ_total² = σ̂² + var_MC (p = 0: σ̂ itself).
+    let total0 = predict_total_uncertainty(&m, &scene, &samples[..2], 10, 0.0).unwrap();
+    let total = predict_total_uncertainty(&m, &scene, &samples[..2], 20, 0.5).unwrap();
+    for (i, (t0, t)) in total0.iter().zip(&total).enumerate() {
+        assert_eq!(t0.points, preds[i].points);
+        assert_eq!(t.points, preds[i].points);
+        let (s, s0, st) = (preds[i].sigma.as_ref().unwrap(), t0.sigma.as_ref().unwrap(), t.sigma.as_ref().unwrap());
+        for h in 0..4 {
+            assert!((s0[h] - s[h]).abs() < 1e-6, "p = 0 adds nothing");
+            assert!(st[h] >= s[h] - 1e-9, "the epistemic part never lowers σ");
+        }
+    }
+    let grew = total.iter().zip(&preds).any(|(t, p)| t.sigma.as_ref().unwrap().iter().zip(p.sigma.as_ref().unwrap()).any(|(a, b)| a > b));
+    assert!(grew, "dropout at p = 0.5 spreads the positions");
 
     // Occlusion sensitivity over the 32 px raster with a 15 px box every 4 px (+ the flush edge).
     let occ = occlusion_sensitivity(&m, &scene, &samples[0], 15, 4).unwrap();
