@@ -108,3 +108,131 @@ fn killed_training_resumes_without_redoing_finished_steps() {
     assert!(log.contains("[train-mnv2-lstm-eq2] resumed from iteration"), "{log}");
     assert!(out.join("report.md").is_file());
 }
+
+/// `../shared/data` beside the checkout (the real-data fixtures, see its README).
+fn shared_data() -> std::path::PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data")
+}
+
+#[test]
+fn smoke_pipeline_runs_on_real_logs_of_every_format_and_keeps_the_good_ones() {
+    let data = shared_data();
+    let dir = tempfile::tempdir().unwrap();
+    // An MCAP input: one WOMD scenario imported by `cargo xtask import`.
+    let mcap_dir = dir.path().join("mcap");
+    let import = xtask()
+        .args(["import", "--format", "womd", "--out"])
+        .arg(&mcap_dir)
+        .arg(data.join("womd/motion_data_one_scenario.tfrecord"))
+        .output()
+        .unwrap();
+    assert!(import.status.success(), "{}", String::from_utf8_lossy(&import.stderr));
+    // Bad inputs beside the good ones: a truncated shard and a shard with a bit flip in a payload.
+    let bad_dir = dir.path().join("bad");
+    std::fs::create_dir_all(&bad_dir).unwrap();
+    let shard = std::fs::read(data.join("womd/womd_scenario_input.tfrecord")).unwrap();
+    std::fs::write(bad_dir.join("truncated.tfrecord"), &shard[..shard.len() / 2]).unwrap();
+    let mut flipped = shard.clone();
+    flipped[shard.len() / 3] ^= 0x10;
+    std::fs::write(bad_dir.join("flipped.tfrecord"), &flipped).unwrap();
+
+    let out = dir.path().join("run");
+    let run = xtask()
+        .args(["pipeline", "--preset", "smoke", "--seed", "1", "--out"])
+        .arg(&out)
+        .arg("--data")
+        .arg(data.join("womd/val15"))
+        .arg(data.join("av2"))
+        .arg(&mcap_dir)
+        .arg(&bad_dir)
+        .output()
+        .unwrap();
+    let log = String::from_utf8_lossy(&run.stderr);
+    assert!(run.status.success(), "pipeline --data failed:\n{log}");
+    assert!(!log.contains("panicked"), "{log}");
+    assert!(log.contains("truncated.tfrecord") && log.contains("flipped.tfrecord"), "bad shards must be named:\n{log}");
+
+    // 15 val15 scenes + 1 AV2 + 1 MCAP; the bad shards give nothing (their one scenario is damaged).
+    let summary: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("data/import.json")).unwrap()).unwrap();
+    let names = summary["names"].as_array().unwrap();
+    assert_eq!(names.len(), 17, "{summary:#}");
+    let formats: Vec<&str> = summary["sources"].as_array().unwrap().iter().map(|s| s["format"].as_str().unwrap()).collect();
+    for f in ["Womd", "Av2", "Mcap"] {
+        assert!(formats.contains(&f), "{formats:?}");
+    }
+    let bad: Vec<&serde_json::Value> =
+        summary["sources"].as_array().unwrap().iter().filter(|s| !s["errors"].as_array().unwrap().is_empty()).collect();
+    assert_eq!(bad.len(), 2, "{summary:#}");
+    let split: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("data/split.json")).unwrap()).unwrap();
+    assert_eq!(
+        split["train"].as_array().unwrap().len() + split["val"].as_array().unwrap().len() + split["test"].as_array().unwrap().len(),
+        17
+    );
+    assert!(!split["pretrain"].as_array().unwrap().is_empty(), "the sim-to-real schedule needs simulated scenes");
+
+    let report = std::fs::read_to_string(out.join("report.md")).unwrap();
+    for section in [
+        "## Table 1",
+        "## Reliability",
+        "## Calibration of σ̂: raw and recalibrated",
+        "## Waymo Open Motion metrics",
+        "## Lane follower",
+        "### Validation at each checkpoint",
+        "## Run facts",
+    ] {
+        assert!(report.contains(section), "report.md lacks {section}");
+    }
+    assert!(report.contains("every moving vehicle"), "val15's scenes name no tracks_to_predict:\n{report}");
+    for model in ["mnv2-lstm-eq5", "s2r-mnv2-lstm-eq5"] {
+        let cal = out.join("models").join(model).join("model/calibration.json");
+        assert!(cal.is_file(), "{} missing", cal.display());
+    }
+    let diag: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("lane_assoc_diagnostics.json")).unwrap()).unwrap();
+    assert!(diag["samples"].as_u64().unwrap() > 0);
+    let metrics: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("metrics.json")).unwrap()).unwrap();
+    for m in metrics["methods"].as_array().unwrap() {
+        let ade = m["womd"]["steps"][0]["min_ade"]["mean"].as_f64().unwrap_or(f64::NAN);
+        assert!(ade.is_finite() && ade >= 0.0, "{}: WOMD minADE {ade}", m["name"]);
+        if m["name"].as_str().unwrap().contains("Eq. 5") {
+            assert!(m["calibration"]["mean_over_horizon"]["calibration_error"].as_f64().is_some(), "{}", m["name"]);
+            assert!(m["calibration_raw"]["mean_over_horizon"]["calibration_error"].as_f64().is_some(), "{}", m["name"]);
+        }
+    }
+    let methods: Vec<&str> = metrics["methods"].as_array().unwrap().iter().map(|m| m["name"].as_str().unwrap()).collect();
+    for want in ["UKF", "Linear", "Lane-assoc", "Lane-assoc (oracle)"] {
+        assert!(methods.contains(&want), "{methods:?}");
+    }
+    assert!(methods.iter().any(|n| n.contains("Eq. 5") && n.contains("sim → real")), "{methods:?}");
+    assert!(methods.iter().any(|n| n.contains("Eq. 5") && !n.contains("sim")), "{methods:?}");
+
+    // The rerun finds the import up to date.
+    let again = xtask()
+        .args(["pipeline", "--preset", "smoke", "--seed", "1", "--out"])
+        .arg(&out)
+        .arg("--data")
+        .arg(data.join("womd/val15"))
+        .arg(data.join("av2"))
+        .arg(&mcap_dir)
+        .arg(&bad_dir)
+        .output()
+        .unwrap();
+    assert!(again.status.success());
+    assert!(String::from_utf8_lossy(&again.stderr).contains("[data] up to date"));
+}
+
+#[test]
+fn pipeline_data_names_an_input_it_cannot_read() {
+    let dir = tempfile::tempdir().unwrap();
+    let notes = dir.path().join("notes.txt");
+    std::fs::write(&notes, "not a log").unwrap();
+    let out = dir.path().join("run");
+    let run = xtask().args(["pipeline", "--preset", "smoke", "--out"]).arg(&out).arg("--data").arg(&notes).output().unwrap();
+    assert!(!run.status.success());
+    let log = String::from_utf8_lossy(&run.stderr);
+    assert!(log.contains("notes.txt") && log.contains("--format"), "{log}");
+    let empty = dir.path().join("empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    let run = xtask().args(["pipeline", "--preset", "smoke", "--out"]).arg(&out).arg("--data").arg(&empty).output().unwrap();
+    assert!(!run.status.success());
+    assert!(String::from_utf8_lossy(&run.stderr).contains("no WOMD"), "{}", String::from_utf8_lossy(&run.stderr));
+}

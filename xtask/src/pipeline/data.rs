@@ -2,8 +2,9 @@
 //! `data/`, split 3:1:1 into train / validation / test *by scene* (§4: "used 3:1:1 split"), never by
 //! sample, so no test actor's past is seen in training.
 
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 
 use actorcast_scene::{Sample, SampleConfig, Scene, extract_samples_with_stats};
 use anyhow::{Context, bail};
@@ -16,7 +17,7 @@ use serde::{Deserialize, Serialize};
 use super::cache::write_atomic;
 
 /// Where the scenes come from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, clap::ValueEnum, Serialize, Deserialize)]
 pub enum DataFormat {
     /// Waymo Open Motion `Scenario` TFRecords (`*.tfrecord*`).
     Womd,
@@ -35,6 +36,9 @@ pub struct Split {
     pub val: Vec<String>,
     /// … of the test scenes.
     pub test: Vec<String>,
+    /// Simulated scenes for pretraining beside real data (the sim-to-real schedule); empty otherwise.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub pretrain: Vec<String>,
 }
 
 /// Progress bar style shared by the pipeline's bars.
@@ -49,72 +53,253 @@ pub fn bar(len: u64, what: &str) -> ProgressBar {
 
 /// Generates the simulated scenes of `sim` and writes them as logs; returns the split.
 pub fn simulate(run_dir: &Path, sim: &actorcast_sim::SimConfig, seed: u64) -> anyhow::Result<Split> {
+    split(simulate_logs(run_dir, sim, seed, "data")?, seed)
+}
+
+/// Generates the simulated scenes of `sim` as logs `<folder>/scene-NNNN.mcap` (relative to the run
+/// folder); returns their names.
+pub fn simulate_logs(run_dir: &Path, sim: &actorcast_sim::SimConfig, seed: u64, folder: &str) -> anyhow::Result<Vec<String>> {
     let world = actorcast_sim::World::new(sim.clone(), seed).context("configuring the simulated world")?;
-    let data_dir = run_dir.join("data");
+    let data_dir = run_dir.join(folder);
     std::fs::create_dir_all(&data_dir).with_context(|| format!("creating {}", data_dir.display()))?;
     let pb = bar(sim.scenes as u64, "simulate");
     let names: Vec<String> = (0..sim.scenes)
         .into_par_iter()
         .map(|i| -> anyhow::Result<String> {
             let sc = world.scene(i).with_context(|| format!("simulating scene {i}"))?;
-            let name = format!("data/scene-{i:04}.mcap");
+            let name = format!("{folder}/scene-{i:04}.mcap");
             write_log(&run_dir.join(&name), &sc.scene, &[])?;
             pb.inc(1);
             Ok(name)
         })
         .collect::<anyhow::Result<_>>()?;
     pb.finish_and_clear();
-    split(names, seed)
+    Ok(names)
 }
 
-/// Imports real logs from `input` (a file or a folder) and writes them as actorcast logs.
-pub fn import(run_dir: &Path, input: &Path, format: DataFormat, seed: u64) -> anyhow::Result<Split> {
-    let mut scenes: Vec<Scene> = Vec::new();
-    let files = list_inputs(input, format)?;
-    if files.is_empty() {
-        bail!("{}: no {format:?} inputs found", input.display());
-    }
-    for f in &files {
-        match format {
-            DataFormat::Womd => {
-                let (good, bad) = actorcast_logs::womd::read_tfrecord_lenient(f);
-                for e in bad {
-                    eprintln!("warning: skipped a bad scenario: {e}");
+/// Imports real logs from `inputs` (files or folders, formats mixed; `format` forces one format) and
+/// writes each scenario as an actorcast log under `data/` as soon as it is decoded. A WOMD shard is
+/// streamed record by record (as many records in flight as rayon has threads), so memory stays
+/// bounded by the threads, not by the number of scenarios. Bad scenarios are reported on stderr and in
+/// `data/import.json` and skipped; the good ones are kept. Returns the split.
+pub fn import(run_dir: &Path, inputs: &[PathBuf], format: Option<DataFormat>, seed: u64) -> anyhow::Result<Split> {
+    let sources = list_sources(inputs, format)?;
+    let data_dir = run_dir.join("data");
+    std::fs::create_dir_all(&data_dir).with_context(|| format!("creating {}", data_dir.display()))?;
+    let pb = bar(sources.len() as u64, "import");
+    let claimed: Mutex<HashMap<String, String>> = Mutex::new(HashMap::new());
+    let mut summary = ImportSummary::default();
+    for (path, fmt) in &sources {
+        pb.set_message(path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default());
+        let outcomes = import_source(run_dir, path, *fmt, &claimed)?;
+        let mut src = SourceSummary { path: path.display().to_string(), format: *fmt, scenes: 0, errors: Vec::new() };
+        for o in outcomes {
+            match o {
+                Outcome::Written(name) => {
+                    src.scenes += 1;
+                    summary.names.push(name);
                 }
-                scenes.extend(good);
+                Outcome::Duplicate(msg) => summary.duplicates.push(msg),
+                Outcome::Bad(msg) => src.errors.push(msg),
             }
-            DataFormat::Av2 => scenes.push(actorcast_logs::av2::read_scenario(f)?),
-            DataFormat::Mcap => scenes.push(actorcast_logs::read_scene(f)?),
         }
+        src.errors.sort();
+        for e in &src.errors {
+            pb.suspend(|| eprintln!("warning: skipped a bad scenario: {e}"));
+        }
+        summary.sources.push(src);
+        pb.inc(1);
     }
-    let mut names = Vec::with_capacity(scenes.len());
-    for (i, s) in scenes.iter().enumerate() {
-        let name = format!("data/scene-{i:04}.mcap");
-        write_log(&run_dir.join(&name), s, &[])?;
-        names.push(name);
+    pb.finish_and_clear();
+    summary.names.sort();
+    summary.duplicates.sort();
+    for d in &summary.duplicates {
+        eprintln!("warning: {d}");
     }
-    split(names, seed)
+    let bad: usize = summary.sources.iter().map(|s| s.errors.len()).sum();
+    eprintln!("[import] {} scenes from {} sources ({bad} bad scenarios skipped)", summary.names.len(), sources.len());
+    write_atomic(&data_dir.join("import.json"), &serde_json::to_vec_pretty(&summary)?)?;
+    if summary.names.is_empty() {
+        bail!("no scenario could be imported from {} source(s); see the warnings above", sources.len());
+    }
+    split(summary.names, seed)
 }
 
-fn list_inputs(input: &Path, format: DataFormat) -> anyhow::Result<Vec<PathBuf>> {
-    let meta = std::fs::metadata(input).with_context(|| format!("reading {}", input.display()))?;
-    if meta.is_file() {
-        return Ok(vec![input.to_path_buf()]);
+/// What the import step read, written to `data/import.json`.
+#[derive(Debug, Default, Serialize, Deserialize)]
+pub struct ImportSummary {
+    /// Every input file or scenario folder, with what came of it.
+    pub sources: Vec<SourceSummary>,
+    /// Logs written (relative to the run folder), sorted.
+    pub names: Vec<String>,
+    /// Scenarios skipped because an earlier one had the same id.
+    pub duplicates: Vec<String>,
+}
+
+/// One input of the import step.
+#[derive(Debug, Serialize, Deserialize)]
+pub struct SourceSummary {
+    /// The file or folder.
+    pub path: String,
+    /// Its format.
+    pub format: DataFormat,
+    /// Scenarios imported from it.
+    pub scenes: usize,
+    /// Why its bad scenarios were skipped.
+    pub errors: Vec<String>,
+}
+
+/// What became of one scenario of a source.
+enum Outcome {
+    Written(String),
+    Duplicate(String),
+    Bad(String),
+}
+
+/// File stem of a scene's log: its id with anything but `[A-Za-z0-9_.-]` replaced by `_`.
+fn log_stem(id: &str) -> String {
+    id.chars().map(|c| if c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.') { c } else { '_' }).collect()
+}
+
+/// Writes one imported scene as `data/<id>.mcap` unless an earlier scenario had the same id.
+fn keep_scene(
+    run_dir: &Path,
+    source: &Path,
+    scene: Result<Scene, String>,
+    claimed: &Mutex<HashMap<String, String>>,
+) -> anyhow::Result<Outcome> {
+    let scene = match scene {
+        Ok(s) => s,
+        Err(e) => return Ok(Outcome::Bad(e)),
+    };
+    let name = format!("data/{}.mcap", log_stem(&scene.id));
+    {
+        let mut c = claimed.lock().map_err(|_| anyhow::anyhow!("import bookkeeping poisoned by an earlier panic"))?;
+        if let Some(first) = c.get(&name) {
+            return Ok(Outcome::Duplicate(format!(
+                "scenario {} of {} has the id of one imported from {first}: kept that one",
+                scene.id,
+                source.display()
+            )));
+        }
+        c.insert(name.clone(), source.display().to_string());
+    }
+    write_log(&run_dir.join(&name), &scene, &[])?;
+    Ok(Outcome::Written(name))
+}
+
+fn import_source(
+    run_dir: &Path,
+    path: &Path,
+    format: DataFormat,
+    claimed: &Mutex<HashMap<String, String>>,
+) -> anyhow::Result<Vec<Outcome>> {
+    use actorcast_logs::tfrecord::{RecordError, TfRecordReader};
+    match format {
+        DataFormat::Womd => {
+            let reader = match TfRecordReader::open(path) {
+                Ok(r) => r,
+                Err(e) => return Ok(vec![Outcome::Bad(e.to_string())]),
+            };
+            // `par_bridge` pulls records only as threads become free: decoded scenes are written and
+            // dropped on the pool thread, so a large shard never sits in memory.
+            reader
+                .par_bridge()
+                .map(|(index, rec)| {
+                    let scene = match rec {
+                        Ok(payload) => {
+                            actorcast_logs::womd::decode_scenario(&payload, path, index).map(|i| i.scene).map_err(|e| e.to_string())
+                        }
+                        Err(RecordError::Fatal(e) | RecordError::Skip(e)) => Err(e.to_string()),
+                    };
+                    keep_scene(run_dir, path, scene, claimed)
+                })
+                .collect()
+        }
+        DataFormat::Av2 => {
+            Ok(vec![keep_scene(run_dir, path, actorcast_logs::av2::read_scenario(path).map_err(|e| e.to_string()), claimed)?])
+        }
+        DataFormat::Mcap => Ok(vec![keep_scene(run_dir, path, actorcast_logs::read_scene(path).map_err(|e| e.to_string()), claimed)?]),
+    }
+}
+
+/// The format a file's name says, if any: `*.tfrecord*` (WOMD shards are named
+/// `….tfrecord-00000-of-00150`) or `*.mcap`.
+fn format_of_file(path: &Path) -> Option<DataFormat> {
+    let name = path.file_name()?.to_string_lossy();
+    if name.contains(".tfrecord") {
+        Some(DataFormat::Womd)
+    } else if name.ends_with(".mcap") {
+        Some(DataFormat::Mcap)
+    } else {
+        None
+    }
+}
+
+/// Whether `dir` is an Argoverse 2 scenario folder (holds a `scenario_*.parquet`).
+fn is_av2_scenario(dir: &Path) -> bool {
+    std::fs::read_dir(dir).is_ok_and(|entries| {
+        entries.flatten().any(|e| {
+            let n = e.file_name().to_string_lossy().into_owned();
+            n.starts_with("scenario_") && n.ends_with(".parquet")
+        })
+    })
+}
+
+/// How deep [`list_sources`] looks into folders.
+const MAX_DEPTH: usize = 4;
+
+/// Every input to import, with its format: files by name (or `forced`), folders searched up to four
+/// levels deep for WOMD shards, MCAP logs and AV2 scenario folders. Files of no known format inside a
+/// folder (READMEs, checksums) are passed over; a named file of no known format is an error.
+pub fn list_sources(inputs: &[PathBuf], forced: Option<DataFormat>) -> anyhow::Result<Vec<(PathBuf, DataFormat)>> {
+    fn walk(dir: &Path, depth: usize, forced: Option<DataFormat>, out: &mut Vec<(PathBuf, DataFormat)>) -> anyhow::Result<()> {
+        if is_av2_scenario(dir) {
+            if forced.is_none_or(|f| f == DataFormat::Av2) {
+                out.push((dir.to_path_buf(), DataFormat::Av2));
+            }
+            return Ok(());
+        }
+        let mut entries: Vec<PathBuf> = std::fs::read_dir(dir)
+            .with_context(|| format!("listing {}", dir.display()))?
+            .map(|e| e.map(|e| e.path()))
+            .collect::<Result<_, _>>()
+            .with_context(|| format!("listing {}", dir.display()))?;
+        entries.sort();
+        for p in entries {
+            if p.is_dir() {
+                if depth < MAX_DEPTH {
+                    walk(&p, depth + 1, forced, out)?;
+                }
+            } else if let Some(f) = format_of_file(&p)
+                && forced.is_none_or(|g| g == f)
+            {
+                out.push((p, f));
+            }
+        }
+        Ok(())
     }
     let mut out = Vec::new();
-    for entry in std::fs::read_dir(input).with_context(|| format!("listing {}", input.display()))? {
-        let p = entry.with_context(|| format!("listing {}", input.display()))?.path();
-        let name = p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-        let keep = match format {
-            DataFormat::Womd => p.is_file() && name.contains(".tfrecord"),
-            DataFormat::Av2 => p.is_dir(),
-            DataFormat::Mcap => p.is_file() && name.ends_with(".mcap"),
-        };
-        if keep {
-            out.push(p);
+    for input in inputs {
+        let meta = std::fs::metadata(input).with_context(|| format!("--data {}", input.display()))?;
+        if meta.is_dir() {
+            let before = out.len();
+            walk(input, 0, forced, &mut out)?;
+            if out.len() == before {
+                let what = forced
+                    .map(|f| format!("{f:?}"))
+                    .unwrap_or_else(|| "WOMD (*.tfrecord*), MCAP (*.mcap) or AV2 (scenario_*.parquet folder)".into());
+                bail!("--data {}: no {what} inputs found", input.display());
+            }
+        } else {
+            match (forced, format_of_file(input)) {
+                (Some(f), _) | (None, Some(f)) => out.push((input.clone(), f)),
+                (None, None) => bail!("--data {}: cannot tell its format from the name; name it with --format", input.display()),
+            }
         }
     }
     out.sort();
+    out.dedup();
     Ok(out)
 }
 
@@ -140,7 +325,7 @@ fn split(mut names: Vec<String>, seed: u64) -> anyhow::Result<Split> {
     let n_train = n - n_val - n_test;
     let test = names.split_off(n_train + n_val);
     let val = names.split_off(n_train);
-    Ok(Split { train: names, val, test })
+    Ok(Split { train: names, val, test, pretrain: Vec::new() })
 }
 
 /// Writes the split.
@@ -157,7 +342,7 @@ pub fn load_split(run_dir: &Path) -> anyhow::Result<Split> {
 
 /// Whether every log of the split is present.
 pub fn split_ok(run_dir: &Path) -> bool {
-    load_split(run_dir).is_ok_and(|s| s.train.iter().chain(&s.val).chain(&s.test).all(|f| run_dir.join(f).is_file()))
+    load_split(run_dir).is_ok_and(|s| s.train.iter().chain(&s.val).chain(&s.test).chain(&s.pretrain).all(|f| run_dir.join(f).is_file()))
 }
 
 /// Scenes of one split part with their samples.

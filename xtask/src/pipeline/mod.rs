@@ -21,14 +21,15 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use actorcast_baselines::{LaneAssoc, LaneAssocConfig, LaneAssocMode, LinearBaseline, LinearConfig, UkfBaseline, UkfBaselineConfig};
-use actorcast_scene::{Prediction, Predictor, SampleConfig};
+use actorcast_scene::{CalibrationMethod, SigmaCalibration};
+use actorcast_scene::{Prediction, Predictor, Sample, SampleConfig};
 use actorcast_zoo::{Dataset, DeviceKind, TrainReport, TrainedModel};
 use anyhow::{Context, bail};
 use serde::Serialize;
 
 pub use cache::{Steps, key_of, write_atomic};
 pub use data::{DataFormat, Part};
-pub use presets::{ModelSpec, Preset, PresetName};
+pub use presets::{ModelSpec, Preset, PresetName, TrainOn};
 
 /// Bumped when the report's contents change, so old runs regenerate their report.
 const REPORT_VERSION: u32 = 1;
@@ -57,10 +58,14 @@ pub struct Args {
     /// Training iterations of the point models (fine-tuning stages get a third; overrides the preset).
     #[arg(long)]
     pub iterations: Option<u64>,
-    /// Use real logs instead of the simulated world: a file or folder of `--format` inputs.
-    #[arg(long, requires = "format")]
-    pub data: Option<PathBuf>,
-    /// Format of `--data`.
+    /// Use real logs instead of the simulated world: one or more files or folders, formats mixed —
+    /// WOMD `Scenario` TFRecords (`*.tfrecord*`, any number of scenarios per shard), Argoverse 2
+    /// scenario folders (`scenario_*.parquet` + map JSON), actorcast MCAP logs (`*.mcap`); folders are
+    /// searched four levels deep. The run also pretrains a model on the built-in world and fine-tunes
+    /// it on the real training split (the sim-to-real rows of Table 1).
+    #[arg(long, num_args = 1..)]
+    pub data: Vec<PathBuf>,
+    /// Read every `--data` input as this format (default: told by each file's name).
     #[arg(long, value_enum)]
     pub format: Option<DataFormat>,
 }
@@ -91,6 +96,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     if let Some(n) = a.scenes {
         preset = preset.with_scenes(n);
     }
+    if !a.data.is_empty() {
+        preset = preset.for_real_data();
+    }
     if let Some(n) = a.iterations {
         preset = preset.with_iterations(n);
     }
@@ -110,19 +118,32 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     struct DataKey<'a> {
         sim: &'a actorcast_sim::SimConfig,
         seed: u64,
-        data: Option<&'a Path>,
+        data: Option<&'a [PathBuf]>,
         format: Option<DataFormat>,
+        #[serde(skip_serializing_if = "std::ops::Not::not")]
+        pretrain: bool,
     }
-    let data_key = key_of(&DataKey { sim: &preset.sim, seed: a.seed, data: a.data.as_deref(), format: a.format })?;
+    let pretrain = preset.models.iter().any(|m| m.train_on == TrainOn::Sim);
+    let data_key = key_of(&DataKey {
+        sim: &preset.sim,
+        seed: a.seed,
+        data: (!a.data.is_empty()).then_some(a.data.as_slice()),
+        format: a.format,
+        pretrain,
+    })?;
     steps.run(
         "data",
         &data_key,
         || data::split_ok(&run_dir),
         || {
-            let split = match (&a.data, a.format) {
-                (Some(input), Some(format)) => data::import(&run_dir, input, format, a.seed)?,
-                _ => data::simulate(&run_dir, &preset.sim, a.seed)?,
+            let mut split = if a.data.is_empty() {
+                data::simulate(&run_dir, &preset.sim, a.seed)?
+            } else {
+                data::import(&run_dir, &a.data, a.format, a.seed)?
             };
+            if pretrain {
+                split.pretrain = data::simulate_logs(&run_dir, &preset.sim, a.seed, "data/sim")?;
+            }
             data::save_split(&run_dir, &split)
         },
     )?;
@@ -135,6 +156,10 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let train = data::load_part(&run_dir, &split.train, &train_cfg)?;
     let val = data::load_part(&run_dir, &split.val, &eval_cfg)?;
     let test = data::load_part(&run_dir, &split.test, &eval_cfg)?;
+    let sim_train = if pretrain { Some(data::load_part(&run_dir, &split.pretrain, &train_cfg)?) } else { None };
+    if let Some(p) = &sim_train {
+        eprintln!("[samples] pretraining {} (from {} simulated scenes)", p.samples.len(), p.scenes.len());
+    }
     eprintln!(
         "[samples] train {} (from {} scenes), val {} ({}), test {} ({}) in {:.1} s",
         train.samples.len(),
@@ -200,7 +225,12 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                     }
                     write_atomic(&key_file, key.as_bytes())?;
                 }
-                train_model(spec, &run_dir, &dir, &train, &val)
+                let on = match (spec.train_on, &sim_train) {
+                    (TrainOn::Sim, Some(p)) => p,
+                    (TrainOn::Sim, None) => bail!("model {} trains on simulated scenes, which this run has none of", spec.key),
+                    (TrainOn::Split, _) => &train,
+                };
+                train_model(spec, &run_dir, &dir, on, &val)
             },
         )?;
         let report: TrainReport =
@@ -208,6 +238,40 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         model_keys.push((spec.key.clone(), key));
         trained.push(TrainedSpec { spec: spec.clone(), report });
     }
+
+    // 3b. σ̂ recalibration (beyond the paper): a per-step map fitted on the validation split's raw
+    // predictions, saved as the model's `calibration.json`, which `TrainedModel` applies whenever it
+    // predicts. Never fitted on test samples.
+    let mut calibrate_keys = Vec::new();
+    for (t, (_, train_key)) in trained.iter().zip(&model_keys) {
+        if t.spec.model.loss != actorcast_zoo::LossKind::Nll {
+            continue;
+        }
+        let dir = run_dir.join("models").join(&t.spec.key).join("model");
+        let key = key_of(&("calibrate", train_key, &eval_cfg, CalibrationMethod::default()))?;
+        if val.samples.is_empty() {
+            eprintln!("[calibrate-{}] no validation samples: σ̂ stays raw", t.spec.key);
+            continue;
+        }
+        steps.run(
+            &format!("calibrate-{}", t.spec.key),
+            &key,
+            || dir.join(actorcast_zoo::CALIBRATION_FILE).is_file(),
+            || {
+                let fit = fit_calibration(&dir, device, &val)?;
+                eprintln!(
+                    "[calibrate-{}] fitted on {} validation samples: calibration error {:.3} raw → {:.3} recalibrated (on the fit data)",
+                    t.spec.key,
+                    val.samples.len(),
+                    fit.1,
+                    fit.2
+                );
+                Ok(())
+            },
+        )?;
+        calibrate_keys.push((format!("calibrate-{}", t.spec.key), key));
+    }
+    model_keys.extend(calibrate_keys);
 
     // 4. Evaluation and report.
     let report_key = key_of(&(
@@ -253,12 +317,14 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 preset: &preset,
                 seed: a.seed,
                 split: &split,
+                source: describe_source(&[&train, &val, &test], !a.data.is_empty()),
                 train: &train,
                 val: &val,
                 test: &test,
                 methods: &methods,
                 preds: &preds,
                 models: &models,
+                best: best_model(&trained),
                 trained: &trained,
                 steps: &step_log,
                 started,
@@ -269,6 +335,68 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     eprintln!("report: {}", report_path.display());
     eprintln!("pipeline finished in {:.1} s", started.elapsed().as_secs_f64());
     Ok(())
+}
+
+/// `simulated`, or `real (12 womd, 1 av2)` counting the scenes' sources.
+fn describe_source(parts: &[&Part], real: bool) -> String {
+    if !real {
+        return "simulated".into();
+    }
+    let mut counts: std::collections::BTreeMap<&str, usize> = std::collections::BTreeMap::new();
+    for p in parts {
+        for s in &p.scenes {
+            *counts.entry(s.meta.source.as_str()).or_default() += 1;
+        }
+    }
+    let list: Vec<String> = counts.iter().map(|(k, v)| format!("{v} {k}")).collect();
+    format!("real ({})", list.join(", "))
+}
+
+/// The model a run is judged by (the report's ordering line and case studies): among the models
+/// that predict σ (Eq. 5, the paper's best configuration), the one with the lowest displacement on
+/// the *validation* split (never the test split); the last model when none validated.
+pub fn best_model(trained: &[TrainedSpec]) -> usize {
+    let val = |t: &TrainedSpec| t.report.best_val.as_ref().map(|v| v.displacement_m).filter(|d| d.is_finite());
+    trained
+        .iter()
+        .enumerate()
+        .filter(|(_, t)| t.spec.model.loss == actorcast_zoo::LossKind::Nll)
+        .filter_map(|(i, t)| val(t).map(|d| (i, d)))
+        .min_by(|a, b| a.1.total_cmp(&b.1))
+        .map(|(i, _)| i)
+        .unwrap_or(trained.len().saturating_sub(1))
+}
+
+/// Fits a model's σ̂ calibration on `val` (its raw predictions) and saves it into the model
+/// directory; returns it with the mean calibration error over the horizon before and after, on `val`.
+fn fit_calibration(dir: &Path, device: DeviceKind, val: &Part) -> anyhow::Result<(SigmaCalibration, f64, f64)> {
+    let model = TrainedModel::load_with(dir, device)?;
+    let pb = data::bar(val.samples.len() as u64, "calibrate");
+    let mut preds = Vec::with_capacity(val.samples.len());
+    for si in 0..val.scenes.len() {
+        let samples = scene_samples(val, si);
+        if samples.is_empty() {
+            continue;
+        }
+        let p = model.predict_raw(&val.scenes[si], &samples).with_context(|| format!("predicting scene {}", val.scenes[si].id))?;
+        pb.inc(samples.len() as u64);
+        preds.extend(samples.into_iter().zip(p));
+    }
+    pb.finish_and_clear();
+    let cal = SigmaCalibration::fit(preds.iter().map(|(s, p)| (s, p)), CalibrationMethod::default())
+        .with_context(|| format!("fitting the σ̂ calibration of {}", dir.display()))?;
+    let mean_ce = |ps: &[(Sample, Prediction)]| -> anyhow::Result<f64> {
+        let steps = actorcast_scene::step_errors(ps.iter().map(|(s, p)| (s, p)))?;
+        Ok(steps.iter().map(|e| actorcast_scene::calibration_error(e)).sum::<f64>() / steps.len().max(1) as f64)
+    };
+    let before = mean_ce(&preds)?;
+    let mut after = preds.clone();
+    for (_, p) in &mut after {
+        cal.apply(p)?;
+    }
+    let after_ce = mean_ce(&after)?;
+    actorcast_zoo::save_calibration(dir, &cal)?;
+    Ok((cal, before, after_ce))
 }
 
 /// A loaded model shared between the method list and the case studies.

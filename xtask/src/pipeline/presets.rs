@@ -11,7 +11,7 @@
 
 use actorcast_raster::RasterConfig;
 use actorcast_sim::SimConfig;
-use actorcast_zoo::{Backbone, Decoder, LossKind, ModelConfig, SelectBy, TrainConfig};
+use actorcast_zoo::{Backbone, Decoder, LossKind, ModelConfig, SelectBy, SigmaInit, TrainConfig};
 use serde::{Deserialize, Serialize};
 
 /// A preset's name, as given on the command line.
@@ -38,6 +38,29 @@ pub struct ModelSpec {
     pub train: TrainConfig,
     /// Key of the model whose weights initialise this one (the paper's Eq. 5 fine-tuning).
     pub init_from: Option<String>,
+    /// Which scenes it trains on.
+    #[serde(default, skip_serializing_if = "TrainOn::is_split")]
+    pub train_on: TrainOn,
+    /// Tells models of one architecture apart in tables (e.g. `sim → real`); part of the method name.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub variant: Option<String>,
+}
+
+/// The scenes a model trains on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TrainOn {
+    /// The run's training split (simulated scenes, or the real logs of `--data`).
+    #[default]
+    Split,
+    /// Simulated scenes generated for pretraining beside real `--data` (the sim-to-real schedule).
+    Sim,
+}
+
+impl TrainOn {
+    fn is_split(&self) -> bool {
+        *self == TrainOn::Split
+    }
 }
 
 impl ModelSpec {
@@ -48,11 +71,18 @@ impl ModelSpec {
 
     /// The method name used in tables, plots and `metrics.json`.
     pub fn method_name(&self) -> String {
-        let fading = if self.model.raster.history > 1 { "" } else { ", no fading" };
+        let mut extra = String::new();
+        if self.model.raster.history <= 1 {
+            extra.push_str(", no fading");
+        }
+        if let Some(v) = &self.variant {
+            extra.push_str(", ");
+            extra.push_str(v);
+        }
         let mut name = self.model.display_name();
-        if !fading.is_empty() && name.ends_with(')') {
+        if !extra.is_empty() && name.ends_with(')') {
             name.pop();
-            name.push_str(fading);
+            name.push_str(&extra);
             name.push(')');
         }
         name
@@ -112,14 +142,83 @@ fn schedule(iterations: u64, batch: usize, lr: f64, decay_every: u64, seed: u64)
 }
 
 /// The point model (Eq. 2) and its uncertainty fine-tune (Eq. 5), as the paper trains its best model.
-fn two_stage(prefix: &str, point: ModelConfig, t1: TrainConfig, t2: TrainConfig) -> Vec<ModelSpec> {
+fn two_stage(prefix: &str, point: ModelConfig, t1: TrainConfig, mut t2: TrainConfig) -> Vec<ModelSpec> {
+    // σ̂ starts at the point model's error per step (a constant 1 m start left the short fine-tune
+    // underconfident at 1 s and overconfident at 3 s).
+    t2.sigma_init = SigmaInit::FromErrors;
     let mut unc = point.clone();
     unc.loss = LossKind::Nll;
     let point_key = format!("{prefix}-eq2");
     vec![
-        ModelSpec { key: point_key.clone(), model: point, train: t1, init_from: None },
-        ModelSpec { key: format!("{prefix}-eq5"), model: unc, train: t2, init_from: Some(point_key) },
+        ModelSpec { key: point_key.clone(), model: point, train: t1, init_from: None, train_on: TrainOn::Split, variant: None },
+        ModelSpec {
+            key: format!("{prefix}-eq5"),
+            model: unc,
+            train: t2,
+            init_from: Some(point_key),
+            train_on: TrainOn::Split,
+            variant: None,
+        },
     ]
+}
+
+/// Iteration counts of [`Preset::for_real_data`]'s chains (the Eq. 5 stages keep the preset's).
+#[derive(Debug, Clone, Copy)]
+struct RealSchedule {
+    /// Simulated scenes for pretraining.
+    sim_scenes: usize,
+    /// Eq. 2 steps on the real split alone, and the learning-rate halving period.
+    real: u64,
+    real_decay_every: u64,
+    /// Eq. 2 pretraining steps on the simulated scenes, and the halving period.
+    pretrain: u64,
+    pretrain_decay_every: u64,
+    /// Eq. 2 fine-tuning steps on the real split after pretraining, their starting rate and halving period.
+    finetune: u64,
+    finetune_lr: f64,
+    finetune_decay_every: u64,
+    /// Validations per training run.
+    validations: u64,
+}
+
+impl RealSchedule {
+    fn of(name: PresetName) -> Self {
+        match name {
+            PresetName::Smoke => Self {
+                sim_scenes: 6,
+                real: 40,
+                real_decay_every: 20_000,
+                pretrain: 40,
+                pretrain_decay_every: 20_000,
+                finetune: 20,
+                finetune_lr: 5e-4,
+                finetune_decay_every: 20_000,
+                validations: 2,
+            },
+            PresetName::Quick | PresetName::Ablation => Self {
+                sim_scenes: 160,
+                real: 2_000,
+                real_decay_every: 500,
+                pretrain: 2_000,
+                pretrain_decay_every: 500,
+                finetune: 1_000,
+                finetune_lr: 3e-4,
+                finetune_decay_every: 250,
+                validations: 5,
+            },
+            PresetName::Paper => Self {
+                sim_scenes: 500,
+                real: 200_000,
+                real_decay_every: 20_000,
+                pretrain: 200_000,
+                pretrain_decay_every: 20_000,
+                finetune: 100_000,
+                finetune_lr: 1e-4,
+                finetune_decay_every: 20_000,
+                validations: 10,
+            },
+        }
+    }
 }
 
 impl Preset {
@@ -182,7 +281,14 @@ impl Preset {
                     raster: raster.clone(),
                     ..ModelConfig::default()
                 };
-                let spec = |key: &str, m: ModelConfig| ModelSpec { key: key.into(), model: m, train: t(), init_from: None };
+                let spec = |key: &str, m: ModelConfig| ModelSpec {
+                    key: key.into(),
+                    model: m,
+                    train: t(),
+                    init_from: None,
+                    train_on: TrainOn::Split,
+                    variant: None,
+                };
                 let mut models = vec![
                     spec("alexnet-nofade-nostate", model(Backbone::Alexnet, &no_fading, false)),
                     spec("alexnet-fade-nostate", model(Backbone::Alexnet, &fading, false)),
@@ -197,8 +303,10 @@ impl Preset {
                 models.push(ModelSpec {
                     key: "mnv2-eq5".into(),
                     model: eq5,
-                    train: schedule(800, 32, 3e-4, 400, seed),
+                    train: TrainConfig { sigma_init: SigmaInit::FromErrors, ..schedule(800, 32, 3e-4, 400, seed) },
                     init_from: Some("mnv2-eq2".into()),
+                    train_on: TrainOn::Split,
+                    variant: None,
                 });
                 let lstm_point = mnv2(0.5, &fading, lstm, LossKind::Mse, 512);
                 models.extend(two_stage("mnv2-lstm", lstm_point, t(), schedule(800, 32, 3e-4, 400, seed)));
@@ -233,6 +341,58 @@ impl Preset {
                 }
             }
         }
+    }
+
+    /// The preset for real logs (`--data`, §4's real-traffic setting): the preset's own two-stage
+    /// model (Eq. 2, then Eq. 5 fine-tuned from it) trains on the real training split alone, and a
+    /// second chain of the same network is *pretrained on the built-in world* (`sim` scenes, free and
+    /// plentiful), fine-tuned on the real training split, then given its Eq. 5 stage. Both chains'
+    /// rows stand in Table 1; every model is validated (and its saved iteration chosen) on the real
+    /// validation split. The networks predict the residual to a constant-velocity rollout
+    /// ([`ModelConfig::kinematic_prior`]).
+    pub fn for_real_data(mut self) -> Self {
+        let n = self.models.len();
+        let chain_ok = n >= 2 && self.models[n - 1].init_from.as_deref() == Some(self.models[n - 2].key.as_str());
+        if !chain_ok {
+            return self;
+        }
+        let s = RealSchedule::of(self.name);
+        let (mut point, mut unc) = (self.models[n - 2].clone(), self.models[n - 1].clone());
+        // Real training splits are small: start every network at the constant-velocity rollout.
+        point.model.kinematic_prior = true;
+        unc.model.kinematic_prior = true;
+        let retime = |mut t: TrainConfig, iterations: u64, lr: f64, every: u64| {
+            t.iterations = iterations;
+            t.learning_rate = lr;
+            t.lr_decay_every = every;
+            t.checkpoint_every = (iterations / 10).max(10);
+            t.val_every = (iterations / s.validations).max(10);
+            t
+        };
+        self.sim.scenes = s.sim_scenes;
+        let real_point =
+            ModelSpec { train: retime(point.train.clone(), s.real, point.train.learning_rate, s.real_decay_every), ..point.clone() };
+        let pre_key = format!("sim-{}", point.key);
+        let pre = ModelSpec {
+            key: pre_key.clone(),
+            train: retime(point.train.clone(), s.pretrain, point.train.learning_rate, s.pretrain_decay_every),
+            train_on: TrainOn::Sim,
+            variant: Some("sim only".into()),
+            ..point.clone()
+        };
+        let ft_key = format!("s2r-{}", point.key);
+        let ft = ModelSpec {
+            key: ft_key.clone(),
+            train: retime(point.train.clone(), s.finetune, s.finetune_lr, s.finetune_decay_every),
+            init_from: Some(pre_key),
+            variant: Some("sim → real".into()),
+            ..point.clone()
+        };
+        let ft_unc =
+            ModelSpec { key: format!("s2r-{}", unc.key), init_from: Some(ft_key), variant: Some("sim → real".into()), ..unc.clone() };
+        self.models.truncate(n - 2);
+        self.models.extend([real_point, unc, pre, ft, ft_unc]);
+        self
     }
 
     /// Overrides the number of scenes.

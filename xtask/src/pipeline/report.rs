@@ -7,8 +7,12 @@ use std::path::Path;
 use std::sync::Arc;
 use std::time::Instant;
 
+use actorcast_baselines::{LaneAssoc, LaneAssocConfig, LaneAssocDiagnostics, LaneAssocMode, LinearBaseline};
 use actorcast_logs::PredictionSet;
-use actorcast_metrics::{BootstrapConfig, ErrorHeatmap, ErrorKind, EvalConfig, Evaluation, HeatmapKind, MetricsReport};
+use actorcast_metrics::{
+    ActorSelection, BootstrapConfig, CalibrationReport, CalibrationStats, ErrorHeatmap, ErrorKind, EvalConfig, Evaluation, HeatmapKind,
+    MetricsReport,
+};
 use actorcast_raster::{CpuRasterizer, PreparedMap, RasterBatch, RasterConfig, RasterTarget, draw_trajectory, planar_to_png};
 use actorcast_scene::{DVec2, Prediction, Predictor, Sample, SampleConfig, Scene, extract_samples};
 use actorcast_zoo::TrainedModel;
@@ -29,6 +33,8 @@ pub struct Context<'a> {
     pub seed: u64,
     /// Scene split.
     pub split: &'a Split,
+    /// Where the scenes came from: `simulated`, or `real (N WOMD, M AV2, …)`.
+    pub source: String,
     /// Training part.
     pub train: &'a Part,
     /// Validation part.
@@ -39,8 +45,10 @@ pub struct Context<'a> {
     pub methods: &'a [Box<dyn Predictor>],
     /// `[method][test scene]` predictions.
     pub preds: &'a AllPredictions,
-    /// The trained models (the last is the paper's best configuration of the preset).
+    /// The trained models, in preset order.
     pub models: &'a [Arc<TrainedModel>],
+    /// Index (into `models`) of the model the ordering line and case studies use: see [`super::best_model`].
+    pub best: usize,
     /// Training facts per model.
     pub trained: &'a [TrainedSpec],
     /// Step log `(name, seconds, ran)`.
@@ -103,15 +111,21 @@ pub fn write(ctx: &Context) -> anyhow::Result<()> {
         for si in 0..ctx.test.scenes.len() {
             let samples = scene_samples(ctx.test, si);
             if !samples.is_empty() {
-                eval.evaluate(m.name(), &samples, &ctx.preds[mi][si])?;
+                // WOMD metrics on the scene's `tracks_to_predict` when it has them, else on every
+                // moving vehicle; Table 1 uses every sample either way.
+                let selection = ActorSelection::for_scene(&ctx.test.scenes[si].meta);
+                eval.evaluate_selected(m.name(), &samples, &ctx.preds[mi][si], &selection)?;
             }
         }
     }
     let metrics = eval.report()?;
     metrics.write_json(&dir.join("metrics.json"))?;
+    let raw = raw_calibration(ctx)?;
+    let total = total_calibration(ctx)?;
+    add_calibration_variants(&dir.join("metrics.json"), &raw, total.as_ref())?;
 
     let mut md = String::new();
-    let best = ctx.methods.last().map(|m| m.name().to_string()).unwrap_or_default();
+    let best = ctx.models.get(ctx.best).map(|m| m.name().to_string()).unwrap_or_default();
     writeln!(md, "# actorcast report: preset `{:?}`, seed {}\n", ctx.preset.name, ctx.seed)?;
     writeln!(
         md,
@@ -197,11 +211,14 @@ pub fn write(ctx: &Context) -> anyhow::Result<()> {
         }
     }
     writeln!(md)?;
+    calibration_section(ctx, &mut md, &eval, &metrics, &raw, total.as_ref(), &plots)?;
+    womd_section(ctx, &mut md, &metrics)?;
+    lane_section(ctx, &mut md)?;
     let eval_secs = t_eval.elapsed().as_secs_f64();
 
     // Case studies, heatmap, log.
     let t_cases = Instant::now();
-    if let Some(model) = ctx.models.last() {
+    if let Some(model) = ctx.models.get(ctx.best) {
         case_studies(ctx, model, &mut md)?;
         heatmap_section(ctx, model, &mut md)?;
     }
@@ -210,6 +227,194 @@ pub fn write(ctx: &Context) -> anyhow::Result<()> {
 
     facts_section(ctx, &mut md, eval_secs, case_secs)?;
     write_atomic(&dir.join("report.md"), md.as_bytes())?;
+    Ok(())
+}
+
+/// The raw-σ̂ calibration (before the model's recalibration) of every model that has a calibration:
+/// `(method name, raw report)`, on the test samples.
+fn raw_calibration(ctx: &Context) -> anyhow::Result<Vec<(String, CalibrationStats, CalibrationReport)>> {
+    let mut out = Vec::new();
+    for m in ctx.models.iter().filter(|m| m.calibration().is_some()) {
+        let mut stats = CalibrationStats::with_defaults();
+        for (si, scene) in ctx.test.scenes.iter().enumerate() {
+            let samples = scene_samples(ctx.test, si);
+            if samples.is_empty() {
+                continue;
+            }
+            let p = m.predict_raw(scene, &samples).with_context(|| format!("{} (raw σ̂) on scene {}", m.name(), scene.id))?;
+            stats.add_all(&samples, &p)?;
+        }
+        let report = stats.report(0.95);
+        out.push((m.name().to_string(), stats, report));
+    }
+    Ok(out)
+}
+
+/// MC-dropout passes of the total-uncertainty variant (fewer than the case studies' 100: it runs over
+/// every test sample) and their dropout probability (§4: 50 %).
+const TOTAL_PASSES: usize = 16;
+const TOTAL_DROPOUT: f64 = 0.5;
+
+/// The calibration of the judged model's total uncertainty σ_total² = σ̂² + var_MC
+/// (`zoo::predict_total_uncertainty`) on the test samples, when it predicts σ̂.
+fn total_calibration(ctx: &Context) -> anyhow::Result<Option<(String, CalibrationStats, CalibrationReport)>> {
+    let Some(m) = ctx.models.get(ctx.best).filter(|m| m.config().loss == actorcast_zoo::LossKind::Nll) else { return Ok(None) };
+    let mut stats = CalibrationStats::with_defaults();
+    for (si, scene) in ctx.test.scenes.iter().enumerate() {
+        let samples = scene_samples(ctx.test, si);
+        if samples.is_empty() {
+            continue;
+        }
+        let p = actorcast_zoo::predict_total_uncertainty(m, scene, &samples, TOTAL_PASSES, TOTAL_DROPOUT)
+            .with_context(|| format!("{} (total uncertainty) on scene {}", m.name(), scene.id))?;
+        stats.add_all(&samples, &p)?;
+    }
+    let report = stats.report(0.95);
+    Ok(Some((m.name().to_string(), stats, report)))
+}
+
+/// Adds each recalibrated method's raw-σ̂ calibration to `metrics.json` as `calibration_raw`, and the
+/// judged model's total-uncertainty calibration as `calibration_total`.
+fn add_calibration_variants(
+    path: &Path,
+    raw: &[(String, CalibrationStats, CalibrationReport)],
+    total: Option<&(String, CalibrationStats, CalibrationReport)>,
+) -> anyhow::Result<()> {
+    if raw.is_empty() && total.is_none() {
+        return Ok(());
+    }
+    let mut v: serde_json::Value = serde_json::from_slice(&std::fs::read(path)?).with_context(|| format!("parsing {}", path.display()))?;
+    if let Some(methods) = v.get_mut("methods").and_then(|m| m.as_array_mut()) {
+        for m in methods {
+            let name = m.get("name").and_then(|n| n.as_str()).unwrap_or_default().to_string();
+            let Some(obj) = m.as_object_mut() else { continue };
+            if let Some((_, _, r)) = raw.iter().find(|(n, ..)| *n == name) {
+                obj.insert("calibration_raw".into(), serde_json::to_value(r)?);
+            }
+            if let Some((_, _, r)) = total.filter(|(n, ..)| *n == name) {
+                obj.insert("calibration_total".into(), serde_json::to_value(r)?);
+            }
+        }
+    }
+    write_atomic(path, &serde_json::to_vec_pretty(&v)?)
+}
+
+fn calibration_section(
+    ctx: &Context,
+    md: &mut String,
+    eval: &Evaluation,
+    metrics: &MetricsReport,
+    raw: &[(String, CalibrationStats, CalibrationReport)],
+    total: Option<&(String, CalibrationStats, CalibrationReport)>,
+    plots: &Path,
+) -> anyhow::Result<()> {
+    let with_sigma: Vec<&actorcast_metrics::MethodMetrics> = metrics.methods.iter().filter(|m| m.calibration.is_some()).collect();
+    if with_sigma.is_empty() {
+        return Ok(());
+    }
+    writeln!(
+        md,
+        "## Calibration of σ̂: raw and recalibrated
+"
+    )?;
+    writeln!(
+        md,
+        "Each Eq. 5 model's σ̂ is recalibrated per horizon step on the *validation* split (temperature scaling by \
+         half-normal maximum likelihood, an isotonic map where scaling is not enough; `models/<model>/model/calibration.json`), \
+         and every prediction above uses it. *Raw* is the network's own σ̂ on the same test samples. *Total* (beyond the \
+         paper) adds the epistemic spread of {TOTAL_PASSES} MC-dropout passes at p = {TOTAL_DROPOUT} to the recalibrated σ̂: \
+         σ_total² = σ̂² + var_MC.\n"
+    )?;
+    let mut rows: Vec<(String, &CalibrationReport)> = Vec::new();
+    for m in &with_sigma {
+        let Some(rec) = m.calibration.as_ref() else { continue };
+        match raw.iter().find(|(n, ..)| *n == m.name) {
+            Some((_, _, r)) => {
+                rows.push((format!("{} raw", m.name), r));
+                rows.push((format!("{} recalibrated", m.name), rec));
+            }
+            None => rows.push((m.name.clone(), rec)),
+        }
+        if let Some((_, _, t)) = total.filter(|(n, ..)| *n == m.name) {
+            rows.push((format!("{} total (σ̂ ⊕ MC dropout)", m.name), t));
+        }
+    }
+    let table: Vec<(&str, &CalibrationReport)> = rows.iter().map(|(n, r)| (n.as_str(), *r)).collect();
+    writeln!(md, "{}", actorcast_metrics::calibration_table_markdown(&table, &[1.0, 2.0, 3.0]))?;
+    let files =
+        actorcast_metrics::plot_calibration_vs_horizon(&table, "Calibration error vs horizon", &plots.join("calibration_vs_horizon"))?;
+    writeln!(md, "![calibration error vs horizon]({})\n", rel(ctx.run_dir, &files.png))?;
+    // Raw vs recalibrated reliability at 1 s and 3 s, for the model the run is judged by.
+    let best = ctx.models.get(ctx.best).map(|m| m.name().to_string()).unwrap_or_default();
+    let mut stats: Vec<(String, Vec<actorcast_metrics::ReliabilityDiagram>)> = Vec::new();
+    if let Some((_, r, _)) = raw.iter().find(|(n, ..)| *n == best) {
+        stats.push((format!("{best} raw"), r.diagrams(&[10, 30])));
+    }
+    if let Some(c) = eval.calibration(&best) {
+        let label = if stats.is_empty() { best.clone() } else { format!("{best} recalibrated") };
+        stats.push((label, c.diagrams(&[10, 30])));
+    }
+    if let Some((_, t, _)) = total.filter(|(n, ..)| *n == best) {
+        stats.push((format!("{best} total"), t.diagrams(&[10, 30])));
+    }
+    let curves: Vec<(&str, &[actorcast_metrics::ReliabilityDiagram])> = stats.iter().map(|(n, d)| (n.as_str(), d.as_slice())).collect();
+    if !curves.is_empty() {
+        let files = actorcast_metrics::plot_reliability_panels(
+            &curves,
+            &[10, 30],
+            &format!("{best}: raw vs recalibrated σ̂"),
+            &plots.join("reliability_raw_vs_recalibrated"),
+        )?;
+        writeln!(md, "![raw vs recalibrated reliability]({})\n", rel(ctx.run_dir, &files.png))?;
+    }
+    Ok(())
+}
+
+/// §4 Baselines 3 on this data: what happened to each test sample under the honest lane follower
+/// (`baselines::LaneAssoc::diagnose`), as rates; also written to `lane_assoc_diagnostics.json`.
+fn lane_section(ctx: &Context, md: &mut String) -> anyhow::Result<()> {
+    let linear = LinearBaseline::load(&ctx.run_dir.join("baselines/linear.json"))?;
+    let lane = LaneAssoc::new(LaneAssocConfig::default(), LaneAssocMode::BestAligned)?.with_progress(linear);
+    let mut diag = LaneAssocDiagnostics::default();
+    for (si, scene) in ctx.test.scenes.iter().enumerate() {
+        let samples = scene_samples(ctx.test, si);
+        if !samples.is_empty() {
+            diag.merge(&lane.diagnose(scene, &samples));
+        }
+    }
+    diag.check().map_err(|e| anyhow::anyhow!("lane-assoc diagnostics are inconsistent: {e}"))?;
+    write_atomic(&ctx.run_dir.join("lane_assoc_diagnostics.json"), &serde_json::to_vec_pretty(&diag)?)?;
+    writeln!(md, "## Lane follower: what happened to each test sample\n")?;
+    writeln!(
+        md,
+        "Outcomes of the honest Lane-assoc on the {} test samples ([`lane_assoc_diagnostics.json`](lane_assoc_diagnostics.json)): \
+         whether it followed a lane or fell back to the kinematic model (and why), splits, dead ends, lanes against the actor's \
+         motion, and how often its choice differs from the oracle's.\n",
+        ctx.test.samples.len()
+    )?;
+    writeln!(md, "{}", diag.markdown())?;
+    Ok(())
+}
+
+fn womd_section(ctx: &Context, md: &mut String, metrics: &MetricsReport) -> anyhow::Result<()> {
+    writeln!(
+        md,
+        "## Waymo Open Motion metrics (k = 1, 3 s)
+"
+    )?;
+    let used = metrics.methods.first().and_then(|m| m.womd.as_ref()).map(|w| w.selection.used()).unwrap_or("none");
+    let who = match used {
+        "tracks_to_predict" => "the scenes' `tracks_to_predict`",
+        "all_moving" => "every moving vehicle (the scenes name no `tracks_to_predict`)",
+        "mixed" => "`tracks_to_predict` where a scene names them, every moving vehicle elsewhere",
+        _ => "no objects",
+    };
+    writeln!(
+        md,
+        "As Waymo's `motion_metrics` defines them, on the 2 Hz points up to 3 s of every test window (t_j at every {}th step, not only the source's current step) of {who}: minADE over the points up to the horizon, minFDE at it, and the miss rate with the speed-scaled lateral / longitudinal thresholds (1 m / 2 m at 3 s) in the ground truth's heading.\n",
+        ctx.preset.eval_stride
+    )?;
+    writeln!(md, "{}", metrics.womd_table_markdown())?;
     Ok(())
 }
 
@@ -537,14 +742,21 @@ fn machine() -> String {
     format!("{cpu}, {cores} cores available, {} {}", std::env::consts::OS, std::env::consts::ARCH)
 }
 
+/// Mean scene length of a part, seconds.
+fn mean_seconds(part: &Part) -> f64 {
+    let n = part.scenes.len().max(1) as f64;
+    part.scenes.iter().map(|s| s.grid.len as f64 * s.grid.dt).sum::<f64>() / n
+}
+
 fn facts_section(ctx: &Context, md: &mut String, eval_secs: f64, case_secs: f64) -> anyhow::Result<()> {
     writeln!(md, "## Run facts\n")?;
     writeln!(md, "- Preset `{:?}`, seed {}; machine: {}", ctx.preset.name, ctx.seed, machine())?;
     writeln!(
         md,
-        "- Data: {} scenes of {:.0} s (split by scene {}/{}/{}); samples train {} (every {} steps), validation {}, test {} (every {} steps); static actors removed: {} train, {} test",
+        "- Data: {} {} scenes of {:.0} s on average (split by scene {}/{}/{}); samples train {} (every {} steps), validation {}, test {} (every {} steps); static actors removed: {} train, {} test",
         ctx.split.train.len() + ctx.split.val.len() + ctx.split.test.len(),
-        ctx.preset.sim.seconds,
+        ctx.source,
+        mean_seconds(ctx.test),
         ctx.split.train.len(),
         ctx.split.val.len(),
         ctx.split.test.len(),
@@ -573,6 +785,22 @@ fn facts_section(ctx: &Context, md: &mut String, eval_secs: f64, case_secs: f64)
             t.report.best_val.as_ref().map(|v| format!(", best validation ADE {:.3} m", v.displacement_m)).unwrap_or_default(),
             t.report.resumed_from.map(|i| format!(", resumed at iteration {i}")).unwrap_or_default()
         )?;
+    }
+    writeln!(md, "\n### Validation at each checkpoint\n")?;
+    writeln!(
+        md,
+        "The loss is Eq. 2 (mean squared displacement, m²) or Eq. 5 (the half-normal NLL summed over the horizon); the saved iteration is marked.\n"
+    )?;
+    for t in ctx.trained {
+        if t.report.history.is_empty() {
+            continue;
+        }
+        let best = t.report.best_val.as_ref().map(|v| v.iteration);
+        let row = |v: &actorcast_zoo::ValMetrics| {
+            format!("{}{} ({:.3}, {:.3} m)", v.iteration, if Some(v.iteration) == best { "*" } else { "" }, v.loss, v.displacement_m)
+        };
+        let rows: Vec<String> = t.report.history.iter().map(row).collect();
+        writeln!(md, "- {} ({}, ADE): {}", t.spec.method_name(), t.spec.model.loss.equation(), rows.join(", "))?;
     }
     writeln!(md, "\n| Step | Seconds | Ran in this invocation |\n|---|---|---|")?;
     for (name, secs, ran) in ctx.steps {
