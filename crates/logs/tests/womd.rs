@@ -92,19 +92,27 @@ fn derived_kinematics_are_consistent() {
     let (s, _) = one("motion_data_one_scenario.tfrecord");
     // Where three consecutive states are valid, acceleration is the central difference of velocity.
     let mut checked = 0;
+    let mut flips = 0;
     for t in &s.tracks {
         for k in (t.first_step + 1)..t.end_step().saturating_sub(1) {
             if let (Some(a), Some(b), Some(c)) = (t.state_at(k - 1), t.state_at(k), t.state_at(k + 1)) {
                 let acc = (c.velocity - a.velocity) / 0.2;
                 assert!((b.acceleration - acc).length() < 1e-9);
-                let w = actorcast_scene::normalize_angle(c.heading - a.heading) / 0.2;
-                assert!((b.yaw_rate - w).abs() < 1e-9);
+                // The heading change is taken modulo the half turn a box's heading is ambiguous by.
+                let mut dh = actorcast_scene::normalize_angle(c.heading - a.heading);
+                if dh.abs() > std::f64::consts::FRAC_PI_2 {
+                    flips += 1;
+                    dh -= std::f64::consts::PI.copysign(dh);
+                }
+                assert!((b.yaw_rate - dh / 0.2).abs() < 1e-9);
+                assert!(b.yaw_rate.abs() <= std::f64::consts::FRAC_PI_2 / 0.2 + 1e-9);
                 assert!(b.heading > -std::f64::consts::PI && b.heading <= std::f64::consts::PI);
                 checked += 1;
             }
         }
     }
     assert!(checked > 3000, "{checked}");
+    eprintln!("{flips} half-turn heading flips among {checked} central differences");
 }
 
 #[test]

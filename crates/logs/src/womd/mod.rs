@@ -38,9 +38,11 @@
 //!   `width`.
 //! * **Derived kinematics** (WOMD has no acceleration or yaw rate): at step k with valid neighbours k−1 and
 //!   k+1, `a_k = (v_{k+1} − v_{k−1}) / (t_{k+1} − t_{k−1})` and `ω_k = wrap(θ_{k+1} − θ_{k−1}) / (t_{k+1} −
-//!   t_{k−1})` (central differences; `wrap` unwraps the heading difference into (−π, π]). With only one
-//!   valid neighbour the one-sided difference is used; an isolated valid state gets zero. Times are the
-//!   grid times.
+//!   t_{k−1})` (central differences; `wrap` unwraps the heading difference into (−π/2, π/2]: a box's
+//!   heading is ambiguous by a half turn, and real WOMD tracks flip it by π between two steps — one
+//!   val40 vehicle at 11 m/s got ω = 15.6 rad/s from a flip, and the linear model's prediction from it
+//!   was 140 m off; no vehicle turns more than 90° in 0.2 s). With only one valid neighbour the
+//!   one-sided difference is used; an isolated valid state gets zero. Times are the grid times.
 //!
 //! # Time grid
 //! `t0 = timestamps_seconds[0]`, `dt` = 0.1 s (10 Hz), one step per timestamp. Every timestamp must lie
@@ -323,7 +325,21 @@ pub(crate) fn derivatives(raw: &[Option<RawState>], grid: &TimeGrid, k: usize) -
     };
     let dt = grid.time(b.0) - grid.time(a.0);
     let (sa, sb) = (a.1, b.1);
-    ((sb.1 - sa.1) / dt, normalize_angle(sb.2 - sa.2) / dt)
+    ((sb.1 - sa.1) / dt, wrap_half_turn(sb.2 - sa.2) / dt)
+}
+
+/// `a` wrapped into (−π/2, π/2]: a heading change modulo the half turn by which a box's heading is
+/// ambiguous.
+pub(crate) fn wrap_half_turn(a: f64) -> f64 {
+    let h = std::f64::consts::FRAC_PI_2;
+    let w = normalize_angle(a);
+    if w > h {
+        w - std::f64::consts::PI
+    } else if w <= -h {
+        w + std::f64::consts::PI
+    } else {
+        w
+    }
 }
 
 fn points(pts: &[proto::MapPoint], path: &Path, rec: impl Fn() -> String, field: &str) -> Result<Vec<DVec2>, LogError> {
@@ -571,6 +587,15 @@ mod tests {
         assert!((a1.x - 10.0).abs() < 1e-9, "one-sided backward difference");
         let (a3, w3) = derivatives(&raw, &grid, 3);
         assert_eq!((a3, w3), (DVec2::ZERO, 0.0), "isolated state");
+        // A box heading flipped by a half turn between two steps (a labelling glitch, not a turn):
+        // the yaw rate is the small remainder, not ±π / 0.2 s.
+        let raw = vec![s(5.0, 0.30), s(5.0, 0.31 - std::f64::consts::PI), s(5.0, 0.32)];
+        let (_, w1) = derivatives(&raw, &grid, 1);
+        assert!((w1 - 0.1).abs() < 1e-9, "{w1}");
+        let (_, w0) = derivatives(&raw, &grid, 0);
+        assert!((w0 - 0.1).abs() < 1e-9, "{w0}");
+        assert!((wrap_half_turn(3.0) - (3.0 - std::f64::consts::PI)).abs() < 1e-12);
+        assert!((wrap_half_turn(-1.0) + 1.0).abs() < 1e-12);
     }
 
     #[test]
