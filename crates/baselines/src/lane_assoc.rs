@@ -31,6 +31,21 @@ pub enum SpeedProfile {
     ConstantAcceleration,
 }
 
+/// How [`LaneAssocMode::BestAligned`] picks among the candidate paths (without the future).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum HonestChoice {
+    /// The lowest association cost (`lateral / radius + heading_weight · |Δheading| / max_heading_diff`);
+    /// among candidates within `tie_tolerance` of it (the branches of one lane share its cost), the
+    /// straightest path. Blind at splits: a turning actor is sent straight on.
+    Straightest,
+    /// (default) The candidate whose first [`LaneAssocConfig::choice_steps`] predicted points lie
+    /// closest to the actor's own kinematic extrapolation (the progress model's prediction with
+    /// [`LaneAssoc::with_progress`], otherwise CTRA; both use the current yaw rate), plus
+    /// `choice_cost_weight` × the association cost: at a split the branch the actor has started to
+    /// turn into wins.
+    Kinematic,
+}
+
 /// What the baseline does when it cannot follow a lane.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum LaneFallback {
@@ -73,8 +88,25 @@ pub struct LaneAssocConfig {
     /// (default 0.05).
     pub tie_tolerance: f64,
     /// Follow a path parallel to the lane centerline at the actor's current signed lateral offset
-    /// instead of converging onto the centerline (default `false`).
+    /// instead of converging onto the centerline (default `true`: on real WOMD maps a vehicle's
+    /// offset from the mapped centerline mostly persists over 3 s — a lane missing from the map, a
+    /// parked row, a wide lane — and snapping onto the centerline cost 0.12 m of the oracle's
+    /// cross-track error, see `docs/crates/baselines.md`).
     pub keep_lateral_offset: bool,
+    /// With `keep_lateral_offset`, the offset decays as exp(−t/τ) along the path (t = distance /
+    /// mean speed); τ in seconds, 0 = the offset is kept unchanged (default 0).
+    pub lateral_offset_decay_s: f64,
+    /// How the honest mode chooses among candidates (default [`HonestChoice::Kinematic`]).
+    pub choice: HonestChoice,
+    /// Steps of the kinematic extrapolation compared with each candidate (default 20 = 2 s).
+    pub choice_steps: usize,
+    /// Weight of the association cost (≤ 2) in metres added to the kinematic distance (default 0.5).
+    pub choice_cost_weight: f64,
+    /// Poor association: when even the candidate closest to the kinematic extrapolation is on
+    /// average farther than this from it over `choice_steps`, metres, no lane explains the motion and
+    /// the baseline falls back ([`FallbackReason::PoorAssociation`]; both modes, decided without the
+    /// future). 0 disables it (default 0.7 m).
+    pub max_kinematic_distance: f64,
     /// H for samples without a ground-truth future (default 30).
     pub horizon: usize,
 }
@@ -93,7 +125,12 @@ impl Default for LaneAssocConfig {
             fallback: LaneFallback::Ctra,
             heading_weight: 1.0,
             tie_tolerance: 0.05,
-            keep_lateral_offset: false,
+            keep_lateral_offset: true,
+            lateral_offset_decay_s: 0.0,
+            choice: HonestChoice::Kinematic,
+            choice_steps: 20,
+            choice_cost_weight: 0.5,
+            max_kinematic_distance: 0.7,
             horizon: 30,
         }
     }
@@ -118,6 +155,18 @@ impl LaneAssocConfig {
         if !(self.heading_weight.is_finite() && self.heading_weight >= 0.0 && self.tie_tolerance.is_finite() && self.tie_tolerance >= 0.0) {
             return bad("heading_weight", "weights must be finite and ≥ 0".into());
         }
+        if !(self.lateral_offset_decay_s.is_finite() && self.lateral_offset_decay_s >= 0.0) {
+            return bad("lateral_offset_decay_s", format!("{} s is not ≥ 0", self.lateral_offset_decay_s));
+        }
+        if self.choice_steps == 0 {
+            return bad("choice_steps", "must be at least 1".into());
+        }
+        if !(self.choice_cost_weight.is_finite() && self.choice_cost_weight >= 0.0) {
+            return bad("choice_cost_weight", format!("{} is not ≥ 0", self.choice_cost_weight));
+        }
+        if !(self.max_kinematic_distance.is_finite() && self.max_kinematic_distance >= 0.0) {
+            return bad("max_kinematic_distance", format!("{} m is not ≥ 0", self.max_kinematic_distance));
+        }
         self.pursuit.validate()
     }
 }
@@ -129,8 +178,72 @@ pub struct LaneAssocInfo {
     pub lane: Option<LaneId>,
     /// Number of candidate paths considered.
     pub candidates: usize,
-    /// Why no lane was followed, when none was: `"stationary"`, `"no lane"`, `"reversing"`.
-    pub fallback: Option<&'static str>,
+    /// Why no lane was followed, when none was.
+    pub fallback: Option<FallbackReason>,
+}
+
+/// Why lane-assoc did not follow a lane for a sample (see [`LaneAssocInfo::fallback`] and
+/// [`crate::LaneAssocDiagnostics`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FallbackReason {
+    /// The state (or the grid step) is not finite: predicted stationary.
+    NonFinite,
+    /// Standing still (speed below [`LaneAssocConfig::min_speed`] without acceleration, or a progress
+    /// model predicting < 1 mm of travel): predicted stationary.
+    Stationary,
+    /// Driving backwards (v < 0): the fallback prediction.
+    Reversing,
+    /// No lane centerline within [`LaneAssocConfig::radius`]: the fallback prediction.
+    NoLaneInRadius,
+    /// Lanes within the radius, but none within [`LaneAssocConfig::max_heading_diff_deg`] of the
+    /// actor's heading (opposite or crossing lanes only): the fallback prediction.
+    HeadingGate,
+    /// Candidates exist, but none agrees with the actor's kinematic extrapolation within
+    /// [`LaneAssocConfig::max_kinematic_distance`] (a lane change, a turn into a driveway, a lane
+    /// missing from the map): the fallback prediction.
+    PoorAssociation,
+    /// Pure pursuit on the chosen path gave a non-finite point: the fallback prediction.
+    NonFinitePath,
+}
+
+impl FallbackReason {
+    /// Every reason, in a stable order (the order of [`crate::LaneAssocDiagnostics`]'s fields).
+    pub const ALL: [FallbackReason; 7] = [
+        FallbackReason::NonFinite,
+        FallbackReason::Stationary,
+        FallbackReason::Reversing,
+        FallbackReason::NoLaneInRadius,
+        FallbackReason::HeadingGate,
+        FallbackReason::PoorAssociation,
+        FallbackReason::NonFinitePath,
+    ];
+
+    /// A short stable label (`"non-finite"`, `"stationary"`, `"reversing"`, `"no lane in radius"`,
+    /// `"heading gate"`, `"poor association"`, `"non-finite path"`).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            FallbackReason::NonFinite => "non-finite",
+            FallbackReason::Stationary => "stationary",
+            FallbackReason::Reversing => "reversing",
+            FallbackReason::NoLaneInRadius => "no lane in radius",
+            FallbackReason::HeadingGate => "heading gate",
+            FallbackReason::PoorAssociation => "poor association",
+            FallbackReason::NonFinitePath => "non-finite path",
+        }
+    }
+
+    /// Whether the prediction is the stationary one (all points at the actor-frame origin) rather
+    /// than the fallback model's.
+    pub fn is_stationary(self) -> bool {
+        matches!(self, FallbackReason::NonFinite | FallbackReason::Stationary)
+    }
+}
+
+impl std::fmt::Display for FallbackReason {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
 }
 
 /// "Lane-assoc" (§4 Baselines 3; Bertha 2015 lane association, Coulter 1992 Pure Pursuit, Chen & Tan
@@ -152,10 +265,63 @@ pub struct LaneAssoc {
     label: Option<String>,
 }
 
-struct Candidate {
-    lane: LaneId,
-    cost: f64,
-    path: Vec<DVec2>,
+/// One candidate path: a lane from the actor's projection on, continued through successors.
+pub(crate) struct Candidate {
+    /// The associated (first) lane.
+    pub(crate) lane: LaneId,
+    /// Best-aligned cost of the associated lane.
+    pub(crate) cost: f64,
+    /// The path (world frame, ≥ 2 points).
+    pub(crate) path: Vec<DVec2>,
+    /// Its length, metres.
+    pub(crate) length: f64,
+    /// Whether it ended at a lane without successors before the needed length.
+    pub(crate) dead_end: bool,
+    /// Direction of the associated lane at the actor's projection, radians.
+    pub(crate) lane_heading: f64,
+}
+
+/// Everything decided about one sample before a path is chosen.
+pub(crate) struct Plan {
+    /// Number of points to predict.
+    pub(crate) h: usize,
+    /// Cumulative distance per step from the progress model, when there is one.
+    pub(crate) learned: Option<Vec<f64>>,
+    /// Distance the actor covers over the horizon, metres.
+    pub(crate) travel: f64,
+    /// Path length wanted (travel + the last lookahead + 1 m).
+    pub(crate) need: f64,
+    /// Lanes within the radius (before the heading gate).
+    pub(crate) lanes_in_radius: usize,
+    /// Whether the nearest lane within the radius runs against the actor's heading (> 135°).
+    pub(crate) nearest_opposite: bool,
+    /// Candidate paths (empty when falling back).
+    pub(crate) cands: Vec<Candidate>,
+    /// Why no lane is followed, when none is.
+    pub(crate) fallback: Option<FallbackReason>,
+}
+
+/// The candidates' predictions and the honest choice among them.
+pub(crate) struct Decision {
+    /// Pure pursuit along each candidate, actor frame.
+    pub(crate) runs: Vec<Vec<DVec2>>,
+    /// The honest choice.
+    pub(crate) honest: Option<usize>,
+    /// No candidate agrees with the kinematic extrapolation ([`FallbackReason::PoorAssociation`]).
+    pub(crate) poor: bool,
+}
+
+impl Decision {
+    /// The oracle choice: the candidate with the lowest average displacement against `truth`.
+    pub(crate) fn oracle(&self, truth: &[DVec2]) -> Option<usize> {
+        self.runs
+            .iter()
+            .map(|r| mean_displacement(r, truth))
+            .enumerate()
+            .filter(|x| x.1.is_finite())
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+            .map(|x| x.0)
+    }
 }
 
 impl LaneAssoc {
@@ -196,76 +362,140 @@ impl LaneAssoc {
 
     /// Predicts one sample on `map` with grid step `dt`, with how it was done.
     pub fn predict_one(&self, map: &Map, sample: &Sample, dt: f64) -> (Prediction, LaneAssocInfo) {
+        let plan = self.plan(map, sample, dt);
+        let done = |points: Vec<DVec2>, lane, fallback| {
+            (Prediction { points, sigma: None }, LaneAssocInfo { lane, candidates: plan.cands.len(), fallback })
+        };
+        if let Some(reason) = plan.fallback {
+            return done(self.fallback_points(sample, &plan, reason, dt), None, Some(reason));
+        }
+        let dec = self.decide(&plan, sample, dt);
+        if dec.poor {
+            let r = FallbackReason::PoorAssociation;
+            return done(self.fallback_points(sample, &plan, r, dt), None, Some(r));
+        }
+        let chosen = match self.mode {
+            LaneAssocMode::Oracle if sample.future.len() == plan.h => dec.oracle(&sample.future),
+            _ => dec.honest,
+        };
+        match chosen.map(|i| (i, &dec.runs[i])) {
+            Some((i, pts)) if pts.iter().all(|p| p.is_finite()) => done(pts.clone(), Some(plan.cands[i].lane), None),
+            _ => {
+                let r = FallbackReason::NonFinitePath;
+                done(self.fallback_points(sample, &plan, r, dt), None, Some(r))
+            }
+        }
+    }
+
+    /// Runs every candidate and makes the honest choice (and the poor-association decision).
+    pub(crate) fn decide(&self, plan: &Plan, sample: &Sample, dt: f64) -> Decision {
+        let cfg = &self.config;
+        let runs: Vec<Vec<DVec2>> = plan.cands.iter().map(|c| self.run(plan, c, sample, dt)).collect();
+        match cfg.choice {
+            HonestChoice::Straightest => {
+                let best_cost = plan.cands.iter().map(|c| c.cost).fold(f64::INFINITY, f64::min);
+                let honest = plan
+                    .cands
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, c)| c.cost <= best_cost + cfg.tie_tolerance)
+                    .map(|(i, c)| (i, ArcPath::new(&c.path).turning(plan.need), c.cost))
+                    .min_by(|x, y| x.1.total_cmp(&y.1).then(x.2.total_cmp(&y.2)))
+                    .map(|(i, _, _)| i);
+                Decision { runs, honest, poor: false }
+            }
+            HonestChoice::Kinematic => {
+                let reference = self.fallback(sample, plan.h, dt);
+                let n = cfg.choice_steps.min(plan.h).min(reference.len());
+                let scored = runs.iter().enumerate().map(|(i, r)| {
+                    let kin = mean_displacement(&r[..n.min(r.len())], &reference[..n]);
+                    (i, kin, kin + cfg.choice_cost_weight * plan.cands[i].cost)
+                });
+                let best = scored.filter(|x| x.2.is_finite()).min_by(|x, y| x.2.total_cmp(&y.2));
+                let poor = cfg.max_kinematic_distance > 0.0 && best.is_none_or(|b| b.1 > cfg.max_kinematic_distance);
+                Decision { runs, honest: best.map(|b| b.0), poor }
+            }
+        }
+    }
+
+    /// Association, candidate paths and the fallback decision for one sample.
+    pub(crate) fn plan(&self, map: &Map, sample: &Sample, dt: f64) -> Plan {
         let cfg = &self.config;
         let h = horizon_of(sample, cfg.horizon);
         let st = &sample.current;
         let v = st.speed();
-        let a = match cfg.speed {
-            SpeedProfile::Constant => 0.0,
-            SpeedProfile::ConstantAcceleration => st.longitudinal_acceleration(),
-        };
-        let done = |points: Vec<DVec2>, lane, candidates, fallback| {
-            (Prediction { points, sigma: None }, LaneAssocInfo { lane, candidates, fallback })
+        let a = self.accel(sample);
+        let mut plan = Plan {
+            h,
+            learned: None,
+            travel: 0.0,
+            need: 0.0,
+            lanes_in_radius: 0,
+            nearest_opposite: false,
+            cands: Vec::new(),
+            fallback: None,
         };
         let finite = v.is_finite() && a.is_finite() && st.position.is_finite() && st.heading.is_finite() && dt.is_finite() && dt > 0.0;
-        // Cumulative distance per step from the learned model, when there is one.
-        let learned = self.progress.as_ref().map(|m| progress_profile(m, sample, h));
-        let stopped = match &learned {
+        if !finite {
+            plan.fallback = Some(FallbackReason::NonFinite);
+            return plan;
+        }
+        plan.learned = self.progress.as_ref().map(|m| progress_profile(m, sample, h));
+        let stopped = match &plan.learned {
             Some(d) => d.last().is_none_or(|&s| s < 1e-3),
             None => v.abs() < cfg.min_speed && a <= 0.0,
         };
-        if !finite || stopped {
-            return done(vec![DVec2::ZERO; h], None, 0, Some("stationary"));
+        if stopped {
+            plan.fallback = Some(FallbackReason::Stationary);
+            return plan;
         }
         if v < 0.0 {
-            return done(self.fallback(sample, h, dt), None, 0, Some("reversing"));
+            plan.fallback = Some(FallbackReason::Reversing);
+            return plan;
         }
         // Distance the vehicle covers over the horizon, plus room for the last lookahead.
-        let travel_len: f64 = match &learned {
+        plan.travel = match &plan.learned {
             Some(d) => d.last().copied().unwrap_or(0.0),
             None => (0..h).map(|k| travel(v, a, k as f64 * dt, dt).0).sum(),
         };
-        let need = travel_len + cfg.pursuit.lookahead_max + 1.0;
-        let cands = self.candidates(map, st.position, st.heading, need);
-        if cands.is_empty() {
-            return done(self.fallback(sample, h, dt), None, 0, Some("no lane"));
+        plan.need = plan.travel + cfg.pursuit.lookahead_max + 1.0;
+        // Length over which a kept lateral offset decays by 1/e (∞: kept).
+        let mean_speed = plan.travel / (h.max(1) as f64 * dt);
+        let decay = if cfg.lateral_offset_decay_s > 0.0 { mean_speed.max(1.0) * cfg.lateral_offset_decay_s } else { f64::INFINITY };
+        let (cands, in_radius, opposite) = self.candidates(map, st.position, st.heading, plan.need, decay);
+        plan.lanes_in_radius = in_radius;
+        plan.nearest_opposite = opposite;
+        plan.cands = cands;
+        if plan.cands.is_empty() {
+            plan.fallback = Some(if in_radius == 0 { FallbackReason::NoLaneInRadius } else { FallbackReason::HeadingGate });
         }
-        let run = |c: &Candidate| -> Vec<DVec2> {
-            let world = match &learned {
-                Some(d) => follow_path_distances(&c.path, st.position, st.heading, d, dt, &cfg.pursuit),
-                None => follow_path(&c.path, st.position, st.heading, v, a, h, dt, &cfg.pursuit),
-            };
-            world.into_iter().map(|p| sample.frame.to_actor(p)).collect()
-        };
-        let n = cands.len();
-        let chosen = match self.mode {
-            LaneAssocMode::Oracle if sample.future.len() == h => {
-                let mut best: Option<(f64, usize, Vec<DVec2>)> = None;
-                for (i, c) in cands.iter().enumerate() {
-                    let pts = run(c);
-                    let ade = pts.iter().zip(&sample.future).map(|(p, g)| p.distance(*g)).sum::<f64>() / h.max(1) as f64;
-                    if best.as_ref().is_none_or(|b| ade < b.0) {
-                        best = Some((ade, i, pts));
-                    }
-                }
-                best.map(|(_, i, pts)| (i, pts))
-            }
-            _ => {
-                let best_cost = cands.iter().map(|c| c.cost).fold(f64::INFINITY, f64::min);
-                let i = cands
-                    .iter()
-                    .enumerate()
-                    .filter(|(_, c)| c.cost <= best_cost + cfg.tie_tolerance)
-                    .map(|(i, c)| (i, ArcPath::new(&c.path).turning(need), c.cost))
-                    .min_by(|x, y| x.1.total_cmp(&y.1).then(x.2.total_cmp(&y.2)))
-                    .map(|(i, _, _)| i);
-                i.map(|i| (i, run(&cands[i])))
-            }
-        };
-        match chosen {
-            Some((i, pts)) if pts.iter().all(|p| p.is_finite()) => done(pts, Some(cands[i].lane), n, None),
-            _ => done(self.fallback(sample, h, dt), None, n, Some("no lane")),
+        plan
+    }
+
+    fn accel(&self, sample: &Sample) -> f64 {
+        match self.config.speed {
+            SpeedProfile::Constant => 0.0,
+            SpeedProfile::ConstantAcceleration => sample.current.longitudinal_acceleration(),
         }
+    }
+
+    /// Pure pursuit along candidate `c`, actor frame.
+    pub(crate) fn run(&self, plan: &Plan, c: &Candidate, sample: &Sample, dt: f64) -> Vec<DVec2> {
+        let cfg = &self.config;
+        let st = &sample.current;
+        let world = match &plan.learned {
+            Some(d) => follow_path_distances(&c.path, st.position, st.heading, d, dt, &cfg.pursuit),
+            None => follow_path(&c.path, st.position, st.heading, st.speed(), self.accel(sample), plan.h, dt, &cfg.pursuit),
+        };
+        world.into_iter().map(|p| sample.frame.to_actor(p)).collect()
+    }
+
+    /// The prediction used when no lane is followed.
+    pub(crate) fn fallback_points(&self, sample: &Sample, plan: &Plan, reason: FallbackReason, dt: f64) -> Vec<DVec2> {
+        if reason.is_stationary() {
+            return vec![DVec2::ZERO; plan.h];
+        }
+        self.fallback(sample, plan.h, dt)
     }
 
     fn fallback(&self, sample: &Sample, h: usize, dt: f64) -> Vec<DVec2> {
@@ -294,18 +524,26 @@ impl LaneAssoc {
 
     /// Candidate paths: for every compatible lane within the radius, the lane from the actor's
     /// projection on, continued through successors (depth-first, bounded) until `need` metres.
-    fn candidates(&self, map: &Map, pos: DVec2, heading: f64, need: f64) -> Vec<Candidate> {
+    /// Also returns the number of lanes within the radius (before the heading gate) and whether the
+    /// nearest of them runs against `heading` (by more than 135°).
+    fn candidates(&self, map: &Map, pos: DVec2, heading: f64, need: f64, decay: f64) -> (Vec<Candidate>, usize, bool) {
         let cfg = &self.config;
         let max_dh = cfg.max_heading_diff_deg.to_radians();
         let mut out = Vec::new();
-        for (li, dist) in map.lanes_within(pos, cfg.radius) {
+        let near = map.lanes_within(pos, cfg.radius);
+        let mut nearest_opposite = false;
+        for (k, &(li, dist)) in near.iter().enumerate() {
             if out.len() >= cfg.max_paths {
                 break;
             }
             let lane = &map.lanes()[li];
             let Some((seg, proj)) = nearest_on(&lane.centerline, pos) else { continue };
             let dir = lane.centerline[seg + 1] - lane.centerline[seg];
-            let dh = normalize_angle(dir.y.atan2(dir.x) - heading).abs();
+            let lane_heading = dir.y.atan2(dir.x);
+            let dh = normalize_angle(lane_heading - heading).abs();
+            if k == 0 {
+                nearest_opposite = dh > OPPOSITE_RAD;
+            }
             if dh > max_dh {
                 continue;
             }
@@ -328,7 +566,8 @@ impl LaneAssoc {
                 let succ: Vec<usize> =
                     map.lanes()[last].successors.iter().filter(|id| !used.contains(id)).filter_map(|id| map.lane_position(*id)).collect();
                 if len >= need || succ.is_empty() || used.len() >= cfg.max_path_lanes {
-                    paths.push(pts);
+                    let dead_end = len < need && succ.is_empty();
+                    paths.push((pts, len, dead_end));
                     continue;
                 }
                 // Push in reverse so the first successor is explored first.
@@ -350,25 +589,66 @@ impl LaneAssoc {
                     stack.push((p, l, si, u));
                 }
             }
-            out.extend(paths.into_iter().filter(|p| p.len() >= 2).map(|path| Candidate {
+            out.extend(paths.into_iter().filter(|p| p.0.len() >= 2).map(|(path, length, dead_end)| Candidate {
                 lane: lane.id,
                 cost,
-                path: if lateral != 0.0 { offset_polyline(&path, lateral) } else { path },
+                path: if lateral != 0.0 { offset_polyline(&path, lateral, decay) } else { path },
+                length,
+                dead_end,
+                lane_heading,
             }));
         }
-        out
+        (out, near.len(), nearest_opposite)
     }
 }
 
-/// `line` shifted by `d` metres to its left (vertex normals averaged over adjacent segments).
-fn offset_polyline(line: &[DVec2], d: f64) -> Vec<DVec2> {
+/// A lane runs "against" an actor when its direction differs from the actor's heading by more than
+/// this (135°).
+const OPPOSITE_RAD: f64 = 0.75 * std::f64::consts::PI;
+
+/// Mean distance between corresponding points (the average displacement error).
+pub(crate) fn mean_displacement(pred: &[DVec2], truth: &[DVec2]) -> f64 {
+    let n = pred.len().min(truth.len());
+    if n == 0 {
+        return 0.0;
+    }
+    pred.iter().zip(truth).map(|(p, g)| p.distance(*g)).sum::<f64>() / n as f64
+}
+/// `line` shifted to its left by `d · exp(−s / decay)` metres at arc length `s` (vertex normals
+/// averaged over adjacent segments; `decay = ∞` keeps the offset). With a finite decay, segments are
+/// first split to at most 1 m over the first six decay lengths, so the offset decays smoothly.
+fn offset_polyline(line: &[DVec2], d: f64, decay: f64) -> Vec<DVec2> {
+    let dense: Vec<DVec2>;
+    let line = if decay.is_finite() {
+        let mut out = Vec::with_capacity(line.len());
+        let mut s = 0.0;
+        for w in line.windows(2) {
+            out.push(w[0]);
+            let len = w[0].distance(w[1]);
+            if s < 6.0 * decay && len > 1.0 {
+                let k = (len.ceil() as usize).min(10_000);
+                out.extend((1..k).map(|j| w[0].lerp(w[1], j as f64 / k as f64)));
+            }
+            s += len;
+        }
+        out.extend(line.last().copied());
+        dense = out;
+        &dense[..]
+    } else {
+        line
+    };
     let n = line.len();
     let seg_normal = |i: usize| (line[i + 1] - line[i]).normalize_or_zero().perp();
+    let mut s = 0.0;
     (0..n)
         .map(|i| {
+            if i > 0 {
+                s += line[i].distance(line[i - 1]);
+            }
             let a = if i > 0 { seg_normal(i - 1) } else { DVec2::ZERO };
             let b = if i + 1 < n { seg_normal(i) } else { DVec2::ZERO };
-            line[i] + (a + b).normalize_or_zero() * d
+            let di = if decay.is_finite() { d * (-s / decay).exp() } else { d };
+            line[i] + (a + b).normalize_or_zero() * di
         })
         .collect()
 }

@@ -19,14 +19,18 @@
 //! Every prediction is in the sample's actor frame (x forward, y left), H points at t_{j+1} … t_{j+H},
 //! with H = the sample's ground-truth length. Nothing here panics on bad data.
 
+mod diagnostics;
 mod error;
 mod lane_assoc;
 mod linear;
 mod pursuit;
 mod ukf;
 
+pub use diagnostics::{
+    DiagnosticRate, LaneAssocDiagnostics, MOTION_DISAGREE_DEG, MOTION_MIN_M, OFF_LANES_CTE_M, SPLIT_SPREAD_M, WRONG_CHOICE_MARGIN_M,
+};
 pub use error::BaselineError;
-pub use lane_assoc::{LaneAssoc, LaneAssocConfig, LaneAssocInfo, LaneAssocMode, LaneFallback, SpeedProfile};
+pub use lane_assoc::{FallbackReason, HonestChoice, LaneAssoc, LaneAssocConfig, LaneAssocInfo, LaneAssocMode, LaneFallback, SpeedProfile};
 pub use linear::{LinearAccumulator, LinearBaseline, LinearConfig};
 pub use pursuit::{PurePursuitConfig, follow_path, follow_path_distances};
 pub use ukf::{UkfBaseline, UkfBaselineConfig};

@@ -50,8 +50,11 @@ fn err_at(p: &Prediction, s: &Sample, h: usize) -> f64 {
     p.points[h - 1].distance(s.future[h - 1])
 }
 
+/// Lane-assoc without the poor-association gate: these scenes test path following, and several give
+/// the tracker a yaw rate of 0 on a curve on purpose (the gate would fall back there, see
+/// `poor_association_gate_uses_the_yaw_rate`).
 fn lane_assoc(mode: LaneAssocMode) -> LaneAssoc {
-    LaneAssoc::new(LaneAssocConfig::default(), mode).unwrap()
+    LaneAssoc::new(LaneAssocConfig { max_kinematic_distance: 0.0, ..Default::default() }, mode).unwrap()
 }
 
 fn predict(p: &dyn Predictor, scene: &Scene, s: &Sample) -> Prediction {
@@ -164,11 +167,11 @@ fn learned_progress_follows_the_lane_at_the_models_distances() {
     let la = lane_assoc(LaneAssocMode::BestAligned).with_progress(straight_ahead_model(8.0));
     let p = predict(&la, &scene, &s);
     assert_eq!(p.points, straight_ahead_model(8.0).predict_state(s.state_vector()));
-    assert_eq!(la.predict_one(&scene.map, &s, 0.1).1.fallback, Some("no lane"));
+    assert_eq!(la.predict_one(&scene.map, &s, 0.1).1.fallback, Some(FallbackReason::NoLaneInRadius));
     let still = lane_assoc(LaneAssocMode::BestAligned).with_progress(straight_ahead_model(0.0));
     let (p, info) = still.predict_one(&scene.map, &s, 0.1);
     assert!(p.points.iter().all(|q| *q == DVec2::ZERO));
-    assert_eq!(info.fallback, Some("stationary"));
+    assert_eq!(info.fallback, Some(FallbackReason::Stationary));
 }
 
 #[test]
@@ -212,13 +215,13 @@ fn fallbacks_no_lane_wrong_direction_lane_end_and_zero_speed() {
     let truth = |t: f64| (DVec2::new(10.0 * t, 0.0), 0.0);
     let (scene, s) = scene_with(Map::empty(), 10.0, 0.0, truth);
     let (p, info) = lane_assoc(LaneAssocMode::BestAligned).predict_one(&scene.map, &s, 0.1);
-    assert_eq!(info.fallback, Some("no lane"));
+    assert_eq!(info.fallback, Some(FallbackReason::NoLaneInRadius));
     assert_eq!(p, UkfBaseline::default().predict_one(&s, 0.1));
     // Only an opposite-direction lane nearby: not associated.
     let opposite = Map::new(vec![], vec![], vec![lane(9, vec![DVec2::new(100.0, 3.0), DVec2::new(-100.0, 3.0)], vec![])], vec![]).unwrap();
     let (scene, s) = scene_with(opposite, 10.0, 0.0, truth);
     let (_, info) = lane_assoc(LaneAssocMode::Oracle).predict_one(&scene.map, &s, 0.1);
-    assert_eq!(info.fallback, Some("no lane"));
+    assert_eq!(info.fallback, Some(FallbackReason::HeadingGate));
     // A lane ending 10 m ahead without successors: continue straight past its end.
     let short = Map::new(vec![], vec![], vec![lane(5, vec![DVec2::new(-20.0, 0.0), DVec2::new(10.0, 0.0)], vec![])], vec![]).unwrap();
     let (scene, s) = scene_with(short, 10.0, 0.0, truth);
@@ -230,7 +233,7 @@ fn fallbacks_no_lane_wrong_direction_lane_end_and_zero_speed() {
     let mut ks = s.clone();
     ks.is_static = true;
     let (p, info) = la.predict_one(&scene.map, &ks, 0.1);
-    assert_eq!(info.fallback, Some("stationary"));
+    assert_eq!(info.fallback, Some(FallbackReason::Stationary));
     assert!(p.points.iter().all(|q| *q == DVec2::ZERO));
     assert_eq!(p.points.len(), 30);
     // A reversing actor falls back too, and a sample without a future gets the configured horizon.
@@ -239,7 +242,7 @@ fn fallbacks_no_lane_wrong_direction_lane_end_and_zero_speed() {
     rev.future.clear();
     rev.future_headings.clear();
     let (p, info) = la.predict_one(&scene.map, &rev, 0.1);
-    assert_eq!(info.fallback, Some("reversing"));
+    assert_eq!(info.fallback, Some(FallbackReason::Reversing));
     assert_eq!(p.points.len(), 30);
     assert!(p.points.iter().all(|q| q.is_finite()) && p.points[29].x < -8.0);
     // Non-finite state: no panic, stationary.
@@ -253,12 +256,63 @@ fn lateral_offset_converges_or_is_kept() {
     // The actor drives 1.2 m left of the lane centerline and stays there.
     let map = Map::new(vec![], vec![], vec![lane(1, vec![DVec2::new(-50.0, 0.0), DVec2::new(300.0, 0.0)], vec![])], vec![]).unwrap();
     let (scene, s) = scene_with(map, 10.0, 0.0, |t| (DVec2::new(10.0 * t, 1.2), 0.0));
-    let (p, _) = lane_assoc(LaneAssocMode::BestAligned).predict_one(&scene.map, &s, 0.1);
-    // Default: pure pursuit converges onto the centerline (y → −1.2 in the actor frame).
+    let snap = LaneAssoc::new(LaneAssocConfig { keep_lateral_offset: false, ..Default::default() }, LaneAssocMode::BestAligned).unwrap();
+    let (p, info) = snap.predict_one(&scene.map, &s, 0.1);
+    // Without keep_lateral_offset pure pursuit converges onto the centerline (y → −1.2 in the actor
+    // frame), unless the poor-association gate sees that the actor does not converge.
+    if info.fallback.is_none() {
+        assert!((p.points[29].y + 1.2).abs() < 0.2, "{:?}", p.points[29]);
+    }
+    let snap = LaneAssoc::new(
+        LaneAssocConfig { keep_lateral_offset: false, max_kinematic_distance: 0.0, ..Default::default() },
+        LaneAssocMode::BestAligned,
+    )
+    .unwrap();
+    let (p, _) = snap.predict_one(&scene.map, &s, 0.1);
     assert!((p.points[29].y + 1.2).abs() < 0.2, "{:?}", p.points[29]);
-    let keep = LaneAssoc::new(LaneAssocConfig { keep_lateral_offset: true, ..Default::default() }, LaneAssocMode::BestAligned).unwrap();
-    let (p, _) = keep.predict_one(&scene.map, &s, 0.1);
-    assert!(err_at(&p, &s, 30) < 0.05, "{:?}", p.points[29]);
+    // Default: the offset is kept.
+    let (p, info) = LaneAssoc::new(LaneAssocConfig::default(), LaneAssocMode::BestAligned).unwrap().predict_one(&scene.map, &s, 0.1);
+    assert!(info.fallback.is_none() && err_at(&p, &s, 30) < 0.05, "{:?} {info:?}", p.points[29]);
+    // A decaying offset ends between the two.
+    let decay = LaneAssoc::new(
+        LaneAssocConfig { lateral_offset_decay_s: 1.0, max_kinematic_distance: 0.0, ..Default::default() },
+        LaneAssocMode::BestAligned,
+    )
+    .unwrap();
+    let (p, _) = decay.predict_one(&scene.map, &s, 0.1);
+    assert!(p.points[29].y < -0.5 && p.points[29].y > -1.2, "{:?}", p.points[29]);
+}
+
+#[test]
+fn poor_association_gate_uses_the_yaw_rate() {
+    // The quarter circle at 8 m/s: a tracker yaw rate of 0 says "straight on", which no lane does
+    // over 2 s → poor association, the fallback (CTRA) prediction; the yaw rate of the turn (v / R)
+    // agrees with the arc → the lane is followed.
+    let (r, v) = (25.0, 8.0);
+    let truth = |t: f64| {
+        let phi = (v * t / r).max(0.0);
+        if t < 0.0 { (DVec2::new(v * t, 0.0), 0.0) } else { (DVec2::new(r * phi.sin(), r - r * phi.cos()), phi) }
+    };
+    let la = LaneAssoc::new(LaneAssocConfig::default(), LaneAssocMode::BestAligned).unwrap();
+    let (_, s) = scene_with(quarter_circle_map(r), v, 0.0, truth);
+    let (p, info) = la.predict_one(&quarter_circle_map(r), &s, 0.1);
+    assert_eq!(info.fallback, Some(FallbackReason::PoorAssociation));
+    assert_eq!(p, UkfBaseline::default().predict_one(&s, 0.1));
+    let (scene, s) = scene_with(quarter_circle_map(r), v, v / r, truth);
+    for mode in [LaneAssocMode::BestAligned, LaneAssocMode::Oracle] {
+        let la = LaneAssoc::new(LaneAssocConfig::default(), mode).unwrap();
+        let (p, info) = la.predict_one(&scene.map, &s, 0.1);
+        assert!(info.fallback.is_none(), "{info:?}");
+        assert!(err_at(&p, &s, 30) < 0.25, "{mode:?}: {}", err_at(&p, &s, 30));
+        let d = la.diagnose(&scene, std::slice::from_ref(&s));
+        assert_eq!((d.samples, d.followed, d.truth_samples), (1, 1, 1));
+        d.check().unwrap();
+    }
+    // Straightest (the old honest choice) has no gate.
+    let old =
+        LaneAssoc::new(LaneAssocConfig { choice: HonestChoice::Straightest, ..Default::default() }, LaneAssocMode::BestAligned).unwrap();
+    let (_, s) = scene_with(quarter_circle_map(r), v, 0.0, truth);
+    assert!(old.predict_one(&quarter_circle_map(r), &s, 0.1).1.fallback.is_none());
 }
 
 #[test]
