@@ -415,3 +415,51 @@ impl LaneAssoc {
         d
     }
 }
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn merge_rates_and_check() {
+        let a = LaneAssocDiagnostics {
+            scenes: 1,
+            samples: 10,
+            followed: 7,
+            fallback_stationary: 1,
+            fallback_no_lane_in_radius: 2,
+            associated_tried: 9,
+            candidates_sum: 14,
+            truth_samples: 7,
+            honest_ade_sum: 7.0,
+            oracle_ade_sum: 5.0,
+            ..Default::default()
+        };
+        a.check().unwrap();
+        let mut m = LaneAssocDiagnostics::default();
+        m += &a;
+        m.merge(&a);
+        assert_eq!((m.scenes, m.samples, m.followed, m.fallbacks(), m.association_failures()), (2, 20, 14, 6, 4));
+        m.check().unwrap();
+        let r = m.rates();
+        let get = |n: &str| r.iter().find(|x| x.name == n).unwrap().clone();
+        assert!((get("followed").rate - 0.7).abs() < 1e-12 && get("followed").of == "samples");
+        assert!((get("mean_candidates").rate - 2.0).abs() < 1e-12);
+        assert!((get("mean_honest_ade_m").rate - 1.0).abs() < 1e-12);
+        // Zero denominators give 0, not NaN.
+        assert!(LaneAssocDiagnostics::default().rates().iter().all(|x| x.rate == 0.0));
+        LaneAssocDiagnostics::default().check().unwrap();
+        assert!(m.markdown().contains("| followed a lane | 14 | 20 samples | 70.0 % |"));
+        // Inconsistent counts are reported, not accepted.
+        let bad = LaneAssocDiagnostics { followed: 8, ..a.clone() };
+        assert!(bad.check().unwrap_err().contains("samples"));
+        let bad = LaneAssocDiagnostics { truth_wrong_choice: 1, ..a.clone() };
+        assert!(bad.check().is_err());
+        let bad = LaneAssocDiagnostics { oracle_ade_sum: 8.0, ..a };
+        assert!(bad.check().is_err());
+        // Reading JSON with fields missing (an older file) defaults them to 0.
+        let old: LaneAssocDiagnostics = serde_json::from_str(r#"{"samples": 3, "fallback_stationary": 3, "scenes": 1}"#).unwrap();
+        old.check().unwrap();
+    }
+}
