@@ -21,8 +21,8 @@
 //!   | motorcyclist | 2.2 × 0.8 |
 //!   | static, background, construction, unknown, other | 1.0 × 1.0 |
 //!
-//! * Acceleration and yaw rate: central finite differences of velocity and unwrapped heading over valid
-//!   neighbours, exactly as for WOMD (see [`crate::womd`]).
+//! * Acceleration and yaw rate: causal (backward) finite differences of velocity and unwrapped heading,
+//!   exactly as for WOMD (see [`crate::womd`]).
 //! * Grid: 10 Hz, `t0 = start_timestamp` (ns) / 10⁹, `len = num_timestamps`; a row's step is its `timestep`.
 //!
 //! # Meta

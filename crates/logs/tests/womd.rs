@@ -90,12 +90,14 @@ fn womd_scenario_input_counts_and_values() {
 #[test]
 fn derived_kinematics_are_consistent() {
     let (s, _) = one("motion_data_one_scenario.tfrecord");
-    // Where three consecutive states are valid, acceleration is the central difference of velocity.
+    // Where three consecutive states are valid, acceleration is the backward difference over the two
+    // steps before (causal: no state looks at a later one).
     let mut checked = 0;
     let mut flips = 0;
     for t in &s.tracks {
         for k in (t.first_step + 1)..t.end_step().saturating_sub(1) {
-            if let (Some(a), Some(b), Some(c)) = (t.state_at(k - 1), t.state_at(k), t.state_at(k + 1)) {
+            if let (Some(a), Some(_), Some(c)) = (t.state_at(k - 1), t.state_at(k), t.state_at(k + 1)) {
+                let b = c;
                 let acc = (c.velocity - a.velocity) / 0.2;
                 assert!((b.acceleration - acc).length() < 1e-9);
                 // The heading change is taken modulo the half turn a box's heading is ambiguous by.
@@ -112,7 +114,7 @@ fn derived_kinematics_are_consistent() {
         }
     }
     assert!(checked > 3000, "{checked}");
-    eprintln!("{flips} half-turn heading flips among {checked} central differences");
+    eprintln!("{flips} half-turn heading flips among {checked} backward differences");
 }
 
 #[test]

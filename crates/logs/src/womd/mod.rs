@@ -36,13 +36,16 @@
 //! * States with `valid = false` become gaps (`None`); the track spans its first to its last valid step.
 //! * Position = `center_x/y`, velocity = `velocity_x/y`, heading normalized to (−π, π], box = `length` ×
 //!   `width`.
-//! * **Derived kinematics** (WOMD has no acceleration or yaw rate): at step k with valid neighbours k−1 and
-//!   k+1, `a_k = (v_{k+1} − v_{k−1}) / (t_{k+1} − t_{k−1})` and `ω_k = wrap(θ_{k+1} − θ_{k−1}) / (t_{k+1} −
-//!   t_{k−1})` (central differences; `wrap` unwraps the heading difference into (−π/2, π/2]: a box's
-//!   heading is ambiguous by a half turn, and real WOMD tracks flip it by π between two steps — one
-//!   val40 vehicle at 11 m/s got ω = 15.6 rad/s from a flip, and the linear model's prediction from it
-//!   was 140 m off; no vehicle turns more than 90° in 0.2 s). With only one valid neighbour the
-//!   one-sided difference is used; an isolated valid state gets zero. Times are the grid times.
+//! * **Derived kinematics** (WOMD has no acceleration or yaw rate), *causal*: a state may use only the
+//!   states at or before its own time (an onboard tracker cannot see the next frame, and a central
+//!   difference would hand every predictor 0.1 s of the future it is asked to predict). At step k,
+//!   with j = k − 2 when that state is valid (else k − 1), `a_k = (v_k − v_j) / (t_k − t_j)` and
+//!   `ω_k = wrap(θ_k − θ_j) / (t_k − t_j)` (the 0.2 s backward difference has the noise of a central
+//!   one, delayed by a step; `wrap` unwraps the heading difference into (−π/2, π/2]: a box's heading
+//!   is ambiguous by a half turn, and real WOMD tracks flip it by π between two steps — one val40
+//!   vehicle at 11 m/s got ω = 15.6 rad/s from a flip, and the linear model's prediction from it was
+//!   140 m off; no vehicle turns more than 90° in 0.2 s). A state with no valid predecessor within two
+//!   steps (a track's first) gets zero.
 //!
 //! # Time grid
 //! `t0 = timestamps_seconds[0]`, `dt` = 0.1 s (10 Hz), one step per timestamp. Every timestamp must lie
@@ -306,26 +309,13 @@ fn convert_tracks(sc: &proto::Scenario, grid: &TimeGrid, path: &Path, rec: &str)
 /// A valid raw state: position, velocity, heading, length, width.
 pub(crate) type RawState = (DVec2, DVec2, f64, f64, f64);
 
-/// Central (or one-sided) finite differences of velocity and unwrapped heading over valid neighbours.
+/// Causal finite differences of velocity and unwrapped heading: from the state two steps back (one when that is a gap) to this one.
 pub(crate) fn derivatives(raw: &[Option<RawState>], grid: &TimeGrid, k: usize) -> (DVec2, f64) {
-    let prev = k.checked_sub(1).and_then(|j| raw[j].map(|s| (j, s)));
-    let next = raw.get(k + 1).copied().flatten().map(|s| (k + 1, s));
-    let cur = raw[k].map(|s| (k, s));
-    let (a, b) = match (prev, next) {
-        (Some(p), Some(n)) => (p, n),
-        (Some(p), None) => match cur {
-            Some(c) => (p, c),
-            None => return (DVec2::ZERO, 0.0),
-        },
-        (None, Some(n)) => match cur {
-            Some(c) => (c, n),
-            None => return (DVec2::ZERO, 0.0),
-        },
-        (None, None) => return (DVec2::ZERO, 0.0),
-    };
-    let dt = grid.time(b.0) - grid.time(a.0);
-    let (sa, sb) = (a.1, b.1);
-    ((sb.1 - sa.1) / dt, wrap_half_turn(sb.2 - sa.2) / dt)
+    let Some(cur) = raw.get(k).copied().flatten() else { return (DVec2::ZERO, 0.0) };
+    let back = |n: usize| k.checked_sub(n).and_then(|j| raw[j].map(|s| (j, s)));
+    let Some((j, prev)) = back(2).or_else(|| back(1)) else { return (DVec2::ZERO, 0.0) };
+    let dt = grid.time(k) - grid.time(j);
+    ((cur.1 - prev.1) / dt, wrap_half_turn(cur.2 - prev.2) / dt)
 }
 
 /// `a` wrapped into (−π/2, π/2]: a heading change modulo the half turn by which a box's heading is
@@ -574,26 +564,34 @@ mod tests {
     }
 
     #[test]
-    fn central_differences() {
-        let grid = TimeGrid::hz10(0.0, 4);
+    fn backward_differences_never_look_ahead() {
+        let grid = TimeGrid::hz10(0.0, 5);
         let s = |vx: f64, h: f64| Some((DVec2::ZERO, DVec2::new(vx, 0.0), h, 4.0, 2.0));
         // Heading crosses ±π: the difference must be unwrapped.
-        let raw = vec![s(1.0, 3.1), s(2.0, -3.1), None, s(5.0, 0.0)];
-        let (a0, w0) = derivatives(&raw, &grid, 0);
-        assert!((a0.x - 10.0).abs() < 1e-9);
+        let raw = vec![s(1.0, 3.1), s(2.0, -3.1), None, s(5.0, 0.0), s(9.0, 0.1)];
+        assert_eq!(derivatives(&raw, &grid, 0), (DVec2::ZERO, 0.0), "a track's first state has no past");
+        let (a1, w1) = derivatives(&raw, &grid, 1);
+        assert!((a1.x - 10.0).abs() < 1e-9, "one step back");
         let expect = normalize_angle(-3.1 - 3.1) / 0.1;
-        assert!((w0 - expect).abs() < 1e-9 && w0 > 0.0);
-        let (a1, _) = derivatives(&raw, &grid, 1);
-        assert!((a1.x - 10.0).abs() < 1e-9, "one-sided backward difference");
-        let (a3, w3) = derivatives(&raw, &grid, 3);
-        assert_eq!((a3, w3), (DVec2::ZERO, 0.0), "isolated state");
+        assert!((w1 - expect).abs() < 1e-9 && w1 > 0.0);
+        let (a3, _) = derivatives(&raw, &grid, 3);
+        assert!((a3.x - 15.0).abs() < 1e-9, "two steps back (3 m/s over 0.2 s)");
+        let (a4, w4) = derivatives(&raw, &grid, 4);
+        assert!((a4.x - 40.0).abs() < 1e-9 && (w4 - 1.0).abs() < 1e-9, "one step back when two steps back is a gap");
+        assert_eq!(derivatives(&raw, &grid, 2), (DVec2::ZERO, 0.0), "a gap");
+        // A later state never changes an earlier one's derivatives.
+        let mut changed = raw.clone();
+        changed[4] = s(-50.0, 2.0);
+        for k in 0..4 {
+            assert_eq!(derivatives(&raw, &grid, k), derivatives(&changed, &grid, k), "step {k}");
+        }
         // A box heading flipped by a half turn between two steps (a labelling glitch, not a turn):
         // the yaw rate is the small remainder, not ±π / 0.2 s.
         let raw = vec![s(5.0, 0.30), s(5.0, 0.31 - std::f64::consts::PI), s(5.0, 0.32)];
         let (_, w1) = derivatives(&raw, &grid, 1);
         assert!((w1 - 0.1).abs() < 1e-9, "{w1}");
-        let (_, w0) = derivatives(&raw, &grid, 0);
-        assert!((w0 - 0.1).abs() < 1e-9, "{w0}");
+        let (_, w2) = derivatives(&raw, &grid, 2);
+        assert!((w2 - 0.1).abs() < 1e-9, "{w2}");
         assert!((wrap_half_turn(3.0) - (3.0 - std::f64::consts::PI)).abs() < 1e-12);
         assert!((wrap_half_turn(-1.0) + 1.0).abs() < 1e-12);
     }
