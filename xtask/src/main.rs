@@ -3,6 +3,7 @@
 
 use clap::{Parser, Subcommand};
 
+mod bench;
 mod import;
 mod inspect;
 mod pipeline;
@@ -35,6 +36,8 @@ enum Command {
     Raster(raster::Args),
     /// Train one network of the zoo (backbone, decoder, loss) on simulated scenes; resumable checkpoints.
     Train(train::Args),
+    /// Benchmark suite: figures + reference workload → target/bench/<sha>.json; --compare, --history, --peers.
+    Bench(bench::Args),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -49,5 +52,6 @@ fn main() -> anyhow::Result<()> {
         Command::Simulate(a) => simulate::run(a),
         Command::Train(a) => train::run(a),
         Command::Raster(a) => raster::run(a),
+        Command::Bench(a) => bench::run(a),
     }
 }

@@ -1,0 +1,145 @@
+//! `--peers`: the TensorFlow anchor (`shared/anchors/tf_mnv2.py`, the paper's framework) beside the
+//! same network in the zoo — MobileNet-v2 ×0.5 + state + FC 4096 + 3H output, half-normal NLL, Adam,
+//! at the quick preset's raster (64 px) and batch (32) — on fixed random inputs, when `python3` can
+//! import `tensorflow`.
+
+use std::hint::black_box;
+use std::path::PathBuf;
+use std::process::Command;
+use std::time::Instant;
+
+use actorcast_raster::RasterConfig;
+use actorcast_zoo::burn::module::Module;
+use actorcast_zoo::burn::optim::GradientsParams;
+use actorcast_zoo::burn::tensor::{Device, Distribution, Tensor};
+use actorcast_zoo::{Backbone, Decoder, DropoutMode, LossKind, ModelConfig, TrajectoryNet, loss};
+use anyhow::{Context, bail};
+
+use super::record::{Better, Peer};
+
+const SIZE: usize = 64;
+const ALPHA: f64 = 0.5;
+const BATCH: usize = 32;
+const STEPS: usize = 5;
+
+fn anchor() -> PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/anchors/tf_mnv2.py")
+}
+
+/// Whether `python3 -c "import tensorflow"` works.
+pub fn tensorflow_available() -> bool {
+    Command::new("python3").args(["-c", "import tensorflow"]).output().map(|o| o.status.success()).unwrap_or(false)
+}
+
+/// The figure after `marker` on the line starting with `prefix` (e.g. `train:` … `samples/s`).
+fn parse_before(text: &str, prefix: &str, unit: &str) -> Option<f64> {
+    let line = text.lines().find(|l| l.starts_with(prefix))?;
+    let head = &line[..line.find(unit)?];
+    head.split_whitespace().last()?.parse().ok()
+}
+
+fn ours() -> anyhow::Result<(f64, f64, f64)> {
+    let cfg = ModelConfig {
+        backbone: Backbone::MobilenetV2,
+        width: ALPHA,
+        decoder: Decoder::Fc,
+        loss: LossKind::Nll,
+        raster: RasterConfig::with_size_same_view(SIZE),
+        ..ModelConfig::default()
+    };
+    let device = Device::flex().autodiff();
+    let mut net = Some(TrajectoryNet::new(&cfg, &device));
+    let mut optim = actorcast_zoo::adam_optimizer(1e-7, None);
+    let img = Tensor::<4>::random([BATCH, 3, SIZE, SIZE], Distribution::Uniform(0.0, 1.0), &device);
+    let st = Tensor::<2>::random([BATCH, 3], Distribution::Uniform(-1.0, 1.0), &device);
+    let tgt = Tensor::<3>::random([BATCH, cfg.horizon, 2], Distribution::Uniform(-5.0, 20.0), &device);
+    let mut step = || {
+        actorcast_zoo::on_cpu_pool(&device, || {
+            let Some(m) = net.take() else { return };
+            let out = m.forward(img.clone(), st.clone(), DropoutMode::Train);
+            let l = loss::loss(&out, tgt.clone());
+            let grads = GradientsParams::from_grads(l.backward(), &m);
+            let m = optim.step(1e-4, m, grads);
+            black_box(m.fc.bias.as_ref().map(|b| b.val().into_data()));
+            net = Some(m);
+        })
+    };
+    step();
+    let t = Instant::now();
+    for _ in 0..STEPS {
+        step();
+    }
+    let train = (STEPS * BATCH) as f64 / t.elapsed().as_secs_f64();
+    let plain = Device::flex();
+    let inf = TrajectoryNet::new(&cfg, &plain).valid();
+    let mut lat = [0.0; 2];
+    for (slot, b) in lat.iter_mut().zip([1usize, 32]) {
+        let x = Tensor::<4>::random([b, 3, SIZE, SIZE], Distribution::Uniform(0.0, 1.0), &plain);
+        let s = Tensor::<2>::random([b, 3], Distribution::Uniform(-1.0, 1.0), &plain);
+        let run = || actorcast_zoo::on_cpu_pool(&plain, || black_box(inf.forward(x.clone(), s.clone(), DropoutMode::Off).xy.into_data()));
+        run();
+        let t = Instant::now();
+        for _ in 0..10 {
+            run();
+        }
+        *slot = 1e3 * t.elapsed().as_secs_f64() / 10.0;
+    }
+    Ok((train, lat[0], lat[1]))
+}
+
+/// Runs the anchor and our network; `Ok(None)` with the reason printed when TensorFlow is missing.
+pub fn run() -> anyhow::Result<Option<Vec<Peer>>> {
+    if !tensorflow_available() {
+        eprintln!("peers: skipped (`python3 -c \"import tensorflow\"` fails; `pip install tensorflow-cpu` to enable)");
+        return Ok(None);
+    }
+    let script = anchor();
+    if !script.exists() {
+        eprintln!("peers: skipped ({} not found)", script.display());
+        return Ok(None);
+    }
+    eprintln!("peers: TensorFlow anchor {} --size {SIZE} --batch {BATCH} --alpha {ALPHA} --steps {STEPS}", script.display());
+    let out = Command::new("python3")
+        .arg(&script)
+        .args(["--size", &SIZE.to_string(), "--batch", &BATCH.to_string(), "--alpha", &ALPHA.to_string(), "--steps", &STEPS.to_string()])
+        .output()
+        .context("running the TensorFlow anchor")?;
+    if !out.status.success() {
+        bail!("the TensorFlow anchor failed ({}):\n{}", out.status, String::from_utf8_lossy(&out.stderr));
+    }
+    let text = String::from_utf8_lossy(&out.stdout);
+    let tf_train = parse_before(&text, "train:", "samples/s");
+    let tf_b1 = parse_before(&text, "infer: batch=1 ", "ms/batch");
+    let tf_b32 = parse_before(&text, "infer: batch=32 ", "ms/batch");
+    let (Some(tf_train), Some(tf_b1), Some(tf_b32)) = (tf_train, tf_b1, tf_b32) else {
+        bail!("could not read the TensorFlow anchor's output:\n{text}");
+    };
+    let (train, b1, b32) = ours()?;
+    let name = format!("MobileNet-v2 x{ALPHA} + FC 4096, Eq. 5, {SIZE} px");
+    Ok(Some(vec![
+        Peer {
+            label: format!("train {name}, batch {BATCH}"),
+            unit: "samples/s".into(),
+            ours: train,
+            theirs: tf_train,
+            better: Better::Higher,
+        },
+        Peer { label: format!("inference {name}, batch 1"), unit: "ms/batch".into(), ours: b1, theirs: tf_b1, better: Better::Lower },
+        Peer { label: format!("inference {name}, batch 32"), unit: "ms/batch".into(), ours: b32, theirs: tf_b32, better: Better::Lower },
+    ]))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn reads_the_anchor_output() {
+        let text = "train: size=64 batch=32 alpha=0.5 123.45 samples/s (259 ms/step)\n\
+                    infer: batch=1 12.3 ms/batch, 81.3 samples/s\n\
+                    infer: batch=32 45.6 ms/batch, 701.8 samples/s\n";
+        assert_eq!(parse_before(text, "train:", "samples/s"), Some(123.45));
+        assert_eq!(parse_before(text, "infer: batch=1 ", "ms/batch"), Some(12.3));
+        assert_eq!(parse_before(text, "infer: batch=32 ", "ms/batch"), Some(45.6));
+    }
+}
