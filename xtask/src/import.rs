@@ -2,6 +2,7 @@
 
 use std::path::{Path, PathBuf};
 
+use actorcast_logs::tfrecord::{RecordError, TfRecordReader};
 use actorcast_logs::{LogError, av2, log, womd};
 use actorcast_scene::Scene;
 use anyhow::{Context, bail};
@@ -39,18 +40,40 @@ fn log_name(id: &str) -> String {
     format!("{s}.mcap")
 }
 
-fn scenes_of(format: Format, input: &Path, strict: bool) -> (Vec<Scene>, Vec<LogError>) {
+/// Streams the scenarios of one input to `out`: a WOMD file record by record (each scene written and
+/// dropped before the next is read, so a shard of any size fits in memory), an AV2 folder as one
+/// scene. Returns `(written, bad)`; with `strict` the first bad scenario is an error.
+fn import_one(format: Format, input: &Path, out: &Path, strict: bool, bad: &mut Vec<String>) -> anyhow::Result<usize> {
+    let mut written = 0;
+    let mut keep = |scene: Result<Scene, LogError>, bad: &mut Vec<String>| -> anyhow::Result<()> {
+        let result = scene.and_then(|s| log::write_scene(&out.join(log_name(&s.id)), &s, &[]));
+        match result {
+            Ok(()) => written += 1,
+            Err(e) if strict => bail!("stopping at the first bad scenario (--strict): {e}"),
+            Err(e) => bad.push(e.to_string()),
+        }
+        Ok(())
+    };
     match format {
-        Format::Womd if strict => match womd::read_tfrecord(input) {
-            Ok(s) => (s, Vec::new()),
-            Err(e) => (Vec::new(), vec![e]),
-        },
-        Format::Womd => womd::read_tfrecord_lenient(input),
-        Format::Av2 => match av2::read_scenario(input) {
-            Ok(s) => (vec![s], Vec::new()),
-            Err(e) => (Vec::new(), vec![e]),
-        },
+        Format::Womd => {
+            let reader = match TfRecordReader::open(input) {
+                Ok(r) => r,
+                Err(e) => {
+                    keep(Err(e), bad)?;
+                    return Ok(written);
+                }
+            };
+            for (index, rec) in reader {
+                let scene = match rec {
+                    Ok(payload) => womd::decode_scenario(&payload, input, index).map(|i| i.scene),
+                    Err(RecordError::Fatal(e) | RecordError::Skip(e)) => Err(e),
+                };
+                keep(scene, bad)?;
+            }
+        }
+        Format::Av2 => keep(av2::read_scenario(input), bad)?,
     }
+    Ok(written)
 }
 
 /// Runs the import.
@@ -61,25 +84,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         ProgressStyle::with_template("{bar:40} {pos}/{len} inputs {msg} [{elapsed_precise}]")
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
-    let (mut written, mut bad) = (0usize, Vec::new());
+    let (mut written, mut bad) = (0usize, Vec::<String>::new());
     for input in &args.inputs {
-        let (scenes, errs) = scenes_of(args.format, input, args.strict);
-        if args.strict
-            && let Some(e) = errs.first()
-        {
-            bar.abandon();
-            bail!("stopping at the first bad scenario (--strict): {e}");
-        }
-        bad.extend(errs.iter().map(|e| e.to_string()));
-        for s in scenes {
-            let path = args.out.join(log_name(&s.id));
-            match log::write_scene(&path, &s, &[]) {
-                Ok(()) => written += 1,
-                Err(e) if args.strict => {
-                    bar.abandon();
-                    bail!("stopping at the first bad scenario (--strict): {e}");
-                }
-                Err(e) => bad.push(e.to_string()),
+        match import_one(args.format, input, &args.out, args.strict, &mut bad) {
+            Ok(n) => written += n,
+            Err(e) => {
+                bar.abandon();
+                return Err(e);
             }
         }
         bar.set_message(format!("{written} logs, {} bad", bad.len()));
