@@ -195,15 +195,17 @@ impl RealSchedule {
                 finetune_decay_every: 20_000,
                 validations: 2,
             },
+            // Two chains in the quick budget: 1,500 + 1,500 + 800 Eq. 2 steps and two 300-step Eq. 5
+            // stages (4,400 steps, as many as the simulated quick preset trains).
             PresetName::Quick | PresetName::Ablation => Self {
                 sim_scenes: 160,
-                real: 2_000,
-                real_decay_every: 500,
-                pretrain: 2_000,
-                pretrain_decay_every: 500,
-                finetune: 1_000,
+                real: 1_500,
+                real_decay_every: 400,
+                pretrain: 1_500,
+                pretrain_decay_every: 400,
+                finetune: 800,
                 finetune_lr: 3e-4,
-                finetune_decay_every: 250,
+                finetune_decay_every: 200,
                 validations: 5,
             },
             PresetName::Paper => Self {
