@@ -137,16 +137,19 @@ fn smoke_pipeline_runs_on_real_logs_of_every_format_and_keeps_the_good_ones() {
     std::fs::write(bad_dir.join("flipped.tfrecord"), &flipped).unwrap();
 
     let out = dir.path().join("run");
-    let run = xtask()
-        .args(["pipeline", "--preset", "smoke", "--seed", "1", "--out"])
-        .arg(&out)
-        .arg("--data")
-        .arg(data.join("womd/val15"))
-        .arg(data.join("av2"))
-        .arg(&mcap_dir)
-        .arg(&bad_dir)
-        .output()
-        .unwrap();
+    let pipeline = || {
+        xtask()
+            .args(["pipeline", "--preset", "smoke", "--seed", "1", "--out"])
+            .arg(&out)
+            .arg("--data")
+            .arg(data.join("womd/val15"))
+            .arg(data.join("av2"))
+            .arg(&mcap_dir)
+            .arg(&bad_dir)
+            .output()
+            .unwrap()
+    };
+    let run = pipeline();
     let log = String::from_utf8_lossy(&run.stderr);
     assert!(run.status.success(), "pipeline --data failed:\n{log}");
     assert!(!log.contains("panicked"), "{log}");
@@ -206,16 +209,7 @@ fn smoke_pipeline_runs_on_real_logs_of_every_format_and_keeps_the_good_ones() {
     assert!(methods.iter().any(|n| n.contains("Eq. 5") && !n.contains("sim")), "{methods:?}");
 
     // The rerun finds the import up to date.
-    let again = xtask()
-        .args(["pipeline", "--preset", "smoke", "--seed", "1", "--out"])
-        .arg(&out)
-        .arg("--data")
-        .arg(data.join("womd/val15"))
-        .arg(data.join("av2"))
-        .arg(&mcap_dir)
-        .arg(&bad_dir)
-        .output()
-        .unwrap();
+    let again = pipeline();
     assert!(again.status.success());
     assert!(String::from_utf8_lossy(&again.stderr).contains("[data] up to date"));
 }
