@@ -411,7 +411,7 @@ fn womd_section(ctx: &Context, md: &mut String, metrics: &MetricsReport) -> anyh
     };
     writeln!(
         md,
-        "As Waymo's `motion_metrics` defines them, on the 2 Hz points up to 3 s of every test window (t_j at every {}th step, not only the source's current step) of {who}: minADE over the points up to the horizon, minFDE at it, and the miss rate with the speed-scaled lateral / longitudinal thresholds (1 m / 2 m at 3 s) in the ground truth's heading.\n",
+        "As Waymo's `motion_metrics` defines them, on the 2 Hz points up to 3 s of every test window (t_j every {} steps, not only the source's current step) of {who}: minADE over the points up to the horizon, minFDE at it, and the miss rate with the speed-scaled lateral / longitudinal thresholds (1 m / 2 m at 3 s) in the ground truth's heading.\n",
         ctx.preset.eval_stride
     )?;
     writeln!(md, "{}", metrics.womd_table_markdown())?;
