@@ -5,7 +5,7 @@
 //! throughputs, `old/new − 1` for times. A figure *regresses* when its change is below −threshold,
 //! where its threshold is the larger of
 //!
-//! * the base threshold ([`DEFAULT_THRESHOLD`], 25 %; doubled when the two runs come from different
+//! * the base threshold ([`DEFAULT_THRESHOLD`], 40 %; doubled when the two runs come from different
 //!   CPU models or core counts, where the reference captures the machine only approximately), and
 //! * the sum of the two runs' relative spreads over their repeats (so a figure that was noisy in
 //!   either run needs a larger drop to fail).
@@ -18,8 +18,11 @@ use anyhow::bail;
 
 use super::record::{BenchRun, Better};
 
-/// Base regression threshold on a normalised figure: 25 %.
-pub const DEFAULT_THRESHOLD: f64 = 0.25;
+/// Base regression threshold on a normalised figure: 40 %. Five full runs of one commit on this
+/// 2-core machine, at load averages from 1.3 to 7, moved normalised figures by up to 17 % between
+/// idle runs and up to 43 % across loads (the reference workload's own repeats spread 20–60 %, which
+/// the per-figure spreads do not include); a halving (−50 %) still fails.
+pub const DEFAULT_THRESHOLD: f64 = 0.40;
 
 /// The outcome for one figure.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -216,7 +219,7 @@ mod tests {
     #[test]
     fn other_machines_double_the_base_threshold_and_quick_does_not_mix() {
         let old = run(&[("raster", Better::Higher, &[100.0, 100.0])]);
-        let mut new = run(&[("raster", Better::Higher, &[65.0, 65.0])]);
+        let mut new = run(&[("raster", Better::Higher, &[50.0, 50.0])]);
         assert_eq!(compare(&old, &new, DEFAULT_THRESHOLD).expect("compare").verdicts[0].status, Status::Regressed);
         new.machine.cpu_model = "other cpu".into();
         let c = compare(&old, &new, DEFAULT_THRESHOLD).expect("compare");
