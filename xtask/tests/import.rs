@@ -47,3 +47,14 @@ fn import_streams_a_shard_and_skips_the_damaged_record() {
     let err = String::from_utf8_lossy(&strict.stderr);
     assert!(err.contains("--strict") && err.contains("record 1"), "{err}");
 }
+
+#[test]
+fn a_parquet_file_that_makes_the_decoder_panic_is_a_named_error_and_prints_no_panic() {
+    let input = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/fuzz/av2-parquet-panic");
+    let dir = tempfile::tempdir().unwrap();
+    let run = xtask().args(["import", "--format", "av2", "--out"]).arg(dir.path().join("logs")).arg(&input).output().unwrap();
+    let (stdout, stderr) = (String::from_utf8_lossy(&run.stdout), String::from_utf8_lossy(&run.stderr));
+    assert!(!run.status.success(), "nothing could be imported");
+    assert!(!stdout.contains("panicked") && !stderr.contains("panicked"), "a panic reached the terminal:\n{stderr}");
+    assert!(stdout.contains("scenario_0a1e6f0a") && stdout.contains("parquet"), "{stdout}\n{stderr}");
+}

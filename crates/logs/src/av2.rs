@@ -199,11 +199,37 @@ fn text(path: &Path, row: usize, col: &str, f: &Field) -> Result<String, LogErro
 /// [`read_rows_unguarded`], with the parquet decoder's panics on corrupt pages (parquet 56 indexes
 /// and asserts on definition levels and page ranges it reads from the file) turned into an error
 /// naming the file.
+///
+/// The panic is not printed either: while the decoder runs, this thread's panics are silenced by a
+/// hook installed once that defers to the previous hook for every other panic (other threads, and
+/// this thread outside the decoder).
 fn read_rows(path: &Path) -> Result<Rows, LogError> {
-    std::panic::catch_unwind(|| read_rows_unguarded(path)).unwrap_or_else(|p| {
+    install_quiet_hook();
+    QUIET_PANICS.with(|q| q.set(true));
+    let result = std::panic::catch_unwind(|| read_rows_unguarded(path));
+    QUIET_PANICS.with(|q| q.set(false));
+    result.unwrap_or_else(|p| {
         let msg = p.downcast_ref::<String>().map(String::as_str).or_else(|| p.downcast_ref::<&str>().copied()).unwrap_or("no message");
         Err(LogError::invalid(path, "row data", "parquet", format!("corrupt column data: the parquet decoder failed ({msg})")))
     })
+}
+
+thread_local! {
+    /// Set while this thread runs the parquet decoder inside [`read_rows`].
+    static QUIET_PANICS: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// Wraps the process's panic hook (once) so that panics on a thread inside [`read_rows`] print nothing.
+fn install_quiet_hook() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        let previous = std::panic::take_hook();
+        std::panic::set_hook(Box::new(move |info| {
+            if !QUIET_PANICS.with(|q| q.get()) {
+                previous(info);
+            }
+        }));
+    });
 }
 
 fn read_rows_unguarded(path: &Path) -> Result<Rows, LogError> {
