@@ -4,46 +4,14 @@
 
 mod common;
 
-use std::sync::Arc;
-
-use actorcast_scene::{
-    ActorClass, Calibrated, CalibrationMethod, DVec2, Map, Polygon, Predictor, SampleConfig, Scene, SceneMeta, SigmaCalibration, TimeGrid,
-    Track, TrackedState, extract_samples,
-};
+use actorcast_scene::{Calibrated, CalibrationMethod, Predictor, SampleConfig, Scene, SigmaCalibration, extract_samples};
 use actorcast_zoo::burn::tensor::Device;
 use actorcast_zoo::{Backbone, CALIBRATION_FILE, Decoder, LossKind, TrainedModel, TrajectoryNet, save_calibration, save_model_dir};
 use common::tiny;
 
 /// A straight road along +x with two vehicles.
 fn road_scene() -> Scene {
-    let road = Polygon::new(vec![DVec2::new(-50.0, -4.0), DVec2::new(300.0, -4.0), DVec2::new(300.0, 4.0), DVec2::new(-50.0, 4.0)]);
-    let map = Map::new(vec![road], vec![], vec![], vec![]).unwrap();
-    let steps = 12;
-    let tracks = [(1u64, 4.0, -2.0, 0.0), (2, 9.0, 2.0, 10.0)]
-        .into_iter()
-        .map(|(id, v, y, x0)| Track {
-            id,
-            class: ActorClass::Vehicle,
-            first_step: 0,
-            states: (0..steps)
-                .map(|k| {
-                    let t = k as f64 * 0.1;
-                    Some(TrackedState {
-                        t,
-                        position: DVec2::new(x0 + v * t, y),
-                        velocity: DVec2::new(v, 0.0),
-                        acceleration: DVec2::ZERO,
-                        heading: 0.0,
-                        yaw_rate: 0.0,
-                        length: 4.5,
-                        width: 1.8,
-                        covariance: None,
-                    })
-                })
-                .collect(),
-        })
-        .collect();
-    Scene::new("road", Arc::new(map), tracks, TimeGrid::hz10(0.0, steps), SceneMeta::default()).unwrap()
+    common::straight_road(vec![], &[(1, 4.0, -2.0, 0.0), (2, 9.0, 2.0, 10.0)], 12)
 }
 
 const SCALES: [f64; 4] = [0.5, 1.25, 2.0, 3.5];

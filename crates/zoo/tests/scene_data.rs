@@ -7,9 +7,7 @@ mod common;
 use std::ops::ControlFlow;
 use std::sync::Arc;
 
-use actorcast_scene::{
-    ActorClass, DVec2, Lane, Map, Polygon, Predictor, SampleConfig, Scene, SceneMeta, TimeGrid, Track, TrackedState, extract_samples,
-};
+use actorcast_scene::{DVec2, Lane, Predictor, SampleConfig, Scene, extract_samples};
 use actorcast_zoo::{
     Backbone, BatchSource, Dataset, Decoder, HostBatch, LossKind, TrainConfig, TrainedModel, mc_dropout, occlusion_sensitivity,
     predict_total_uncertainty, render_occlusion_png, train,
@@ -18,38 +16,11 @@ use common::tiny;
 
 /// A straight two-lane road along +x with three vehicles at 4, 8 and 12 m/s.
 fn road_scene() -> Scene {
-    let road = Polygon::new(vec![DVec2::new(-50.0, -4.0), DVec2::new(300.0, -4.0), DVec2::new(300.0, 4.0), DVec2::new(-50.0, 4.0)]);
     let lanes = vec![
         Lane { id: 1, centerline: vec![DVec2::new(-50.0, -2.0), DVec2::new(300.0, -2.0)], ..Default::default() },
         Lane { id: 2, centerline: vec![DVec2::new(300.0, 2.0), DVec2::new(-50.0, 2.0)], ..Default::default() },
     ];
-    let map = Map::new(vec![road], vec![], lanes, vec![]).unwrap();
-    let steps = 40;
-    let tracks = [(1u64, 4.0, -2.0, 0.0), (2, 8.0, -2.0, 20.0), (3, 12.0, 2.0, 5.0)]
-        .into_iter()
-        .map(|(id, v, y, x0)| Track {
-            id,
-            class: ActorClass::Vehicle,
-            first_step: 0,
-            states: (0..steps)
-                .map(|k| {
-                    let t = k as f64 * 0.1;
-                    Some(TrackedState {
-                        t,
-                        position: DVec2::new(x0 + v * t, y),
-                        velocity: DVec2::new(v, 0.0),
-                        acceleration: DVec2::ZERO,
-                        heading: 0.0,
-                        yaw_rate: 0.0,
-                        length: 4.5,
-                        width: 1.8,
-                        covariance: None,
-                    })
-                })
-                .collect(),
-        })
-        .collect();
-    Scene::new("road", Arc::new(map), tracks, TimeGrid::hz10(0.0, steps), SceneMeta::default()).unwrap()
+    common::straight_road(lanes, &[(1, 4.0, -2.0, 0.0), (2, 8.0, -2.0, 20.0), (3, 12.0, 2.0, 5.0)], 40)
 }
 
 #[test]

@@ -1,6 +1,9 @@
 #![allow(dead_code)]
 
+use std::sync::Arc;
+
 use actorcast_raster::RasterConfig;
+use actorcast_scene::{ActorClass, DVec2, Lane, Map, Polygon, Scene, SceneMeta, TimeGrid, Track, TrackedState};
 use actorcast_zoo::{Backbone, BatchSource, Decoder, HostBatch, LossKind, ModelConfig, ZooError};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -69,4 +72,36 @@ impl BatchSource for Synthetic {
         }
         Ok(())
     }
+}
+
+/// A straight road along +x (y in [−4, 4] m), with the given lanes, `steps` steps at 10 Hz, and one
+/// vehicle per `(id, speed m/s, y, x at t = 0)` driving along +x at constant speed.
+pub fn straight_road(lanes: Vec<Lane>, vehicles: &[(u64, f64, f64, f64)], steps: usize) -> Scene {
+    let road = Polygon::new(vec![DVec2::new(-50.0, -4.0), DVec2::new(300.0, -4.0), DVec2::new(300.0, 4.0), DVec2::new(-50.0, 4.0)]);
+    let map = Map::new(vec![road], vec![], lanes, vec![]).expect("map");
+    let tracks = vehicles
+        .iter()
+        .map(|&(id, v, y, x0)| Track {
+            id,
+            class: ActorClass::Vehicle,
+            first_step: 0,
+            states: (0..steps)
+                .map(|k| {
+                    let t = k as f64 * 0.1;
+                    Some(TrackedState {
+                        t,
+                        position: DVec2::new(x0 + v * t, y),
+                        velocity: DVec2::new(v, 0.0),
+                        acceleration: DVec2::ZERO,
+                        heading: 0.0,
+                        yaw_rate: 0.0,
+                        length: 4.5,
+                        width: 1.8,
+                        covariance: None,
+                    })
+                })
+                .collect(),
+        })
+        .collect();
+    Scene::new("road", Arc::new(map), tracks, TimeGrid::hz10(0.0, steps), SceneMeta::default()).expect("scene")
 }
