@@ -196,51 +196,68 @@ struct ReliabilityFig<'a> {
     title: &'a str,
 }
 
+/// One reliability chart on `area`: the diagonal, then each `(colour index, legend label, diagram)`
+/// as a line with markers, the legend in the upper left.
+fn reliability_chart<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    (caption, caption_px): (&str, u32),
+    (x_desc, y_desc): (&str, &str),
+    curves: &[(usize, String, &ReliabilityDiagram)],
+) -> Result<(), String> {
+    let mut chart = ChartBuilder::on(area)
+        .caption(caption, (FONT, caption_px))
+        .margin(15)
+        .x_label_area_size(50)
+        .y_label_area_size(65)
+        .build_cartesian_2d(0f64..1f64, 0f64..1f64)
+        .map_err(s)?;
+    chart.configure_mesh().x_desc(x_desc).y_desc(y_desc).label_style((FONT, 15)).axis_desc_style((FONT, 16)).draw().map_err(s)?;
+    chart
+        .draw_series(DashedLineSeries::new(vec![(0.0, 0.0), (1.0, 1.0)], 8, 6, BLACK.stroke_width(1)))
+        .map_err(s)?
+        .label("perfect calibration")
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], BLACK.stroke_width(1)));
+    for (i, label, d) in curves {
+        let c = color(*i);
+        let pts: Vec<(f64, f64)> = d.expected.iter().copied().zip(d.observed.iter().copied()).filter(|(_, o)| o.is_finite()).collect();
+        chart
+            .draw_series(LineSeries::new(pts.iter().copied(), c.stroke_width(2)))
+            .map_err(s)?
+            .label(label.as_str())
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], c.stroke_width(3)));
+        chart.draw_series(pts.iter().map(|&p| Circle::new(p, 3, c.filled()))).map_err(s)?;
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperLeft)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font((FONT, 14))
+        .draw()
+        .map_err(s)?;
+    Ok(())
+}
+
 impl Figure for ReliabilityFig<'_> {
     fn size(&self) -> (u32, u32) {
         (700, 650)
     }
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<(), String> {
         root.fill(&WHITE).map_err(s)?;
-        let mut chart = ChartBuilder::on(root)
-            .caption(self.title, (FONT, 24))
-            .margin(15)
-            .x_label_area_size(50)
-            .y_label_area_size(65)
-            .build_cartesian_2d(0f64..1f64, 0f64..1f64)
-            .map_err(s)?;
-        chart
-            .configure_mesh()
-            .x_desc("Expected fraction p (half-normal quantile of predicted σ)")
-            .y_desc("Observed fraction of errors within it")
-            .label_style((FONT, 15))
-            .axis_desc_style((FONT, 16))
-            .draw()
-            .map_err(s)?;
-        chart
-            .draw_series(DashedLineSeries::new(vec![(0.0, 0.0), (1.0, 1.0)], 8, 6, BLACK.stroke_width(1)))
-            .map_err(s)?
-            .label("perfect calibration")
-            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], BLACK.stroke_width(1)));
-        for (i, (name, d)) in self.curves.iter().enumerate() {
-            let c = color(i);
-            let pts: Vec<(f64, f64)> = d.expected.iter().copied().zip(d.observed.iter().copied()).filter(|(_, o)| o.is_finite()).collect();
-            let label = format!("{name}, {:.1} s (cal. error {:.3}, n = {})", d.horizon_s, d.calibration_error(), d.samples);
-            chart
-                .draw_series(LineSeries::new(pts.iter().copied(), c.stroke_width(2)))
-                .map_err(s)?
-                .label(label)
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], c.stroke_width(3)));
-            chart.draw_series(pts.iter().map(|&p| Circle::new(p, 3, c.filled()))).map_err(s)?;
-        }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperLeft)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font((FONT, 14))
-            .draw()
-            .map_err(s)?;
+        let curves: Vec<(usize, String, &ReliabilityDiagram)> = self
+            .curves
+            .iter()
+            .enumerate()
+            .map(|(i, (name, d))| {
+                (i, format!("{name}, {:.1} s (cal. error {:.3}, n = {})", d.horizon_s, d.calibration_error(), d.samples), *d)
+            })
+            .collect();
+        reliability_chart(
+            root,
+            (self.title, 24),
+            ("Expected fraction p (half-normal quantile of predicted σ)", "Observed fraction of errors within it"),
+            &curves,
+        )?;
         Ok(())
     }
 }
@@ -339,48 +356,17 @@ impl Figure for ReliabilityPanelsFig<'_> {
                 Some(t) => format!("{t:.1} s"),
                 None => format!("horizon step {h}"),
             };
-            let mut chart = ChartBuilder::on(panel)
-                .caption(caption, (FONT, 20))
-                .margin(15)
-                .x_label_area_size(50)
-                .y_label_area_size(65)
-                .build_cartesian_2d(0f64..1f64, 0f64..1f64)
-                .map_err(s)?;
-            chart
-                .configure_mesh()
-                .x_desc("Expected fraction p")
-                .y_desc("Observed fraction of errors within q_p(σ)")
-                .label_style((FONT, 15))
-                .axis_desc_style((FONT, 16))
-                .draw()
-                .map_err(s)?;
-            chart
-                .draw_series(DashedLineSeries::new(vec![(0.0, 0.0), (1.0, 1.0)], 8, 6, BLACK.stroke_width(1)))
-                .map_err(s)?
-                .label("perfect calibration")
-                .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], BLACK.stroke_width(1)));
             // One colour per variant, the same in every panel.
-            for (i, (name, ds)) in self.curves.iter().enumerate() {
-                let Some(d) = ds.iter().find(|d| d.horizon_step == h) else { continue };
-                let c = color(i);
-                let pts: Vec<(f64, f64)> =
-                    d.expected.iter().copied().zip(d.observed.iter().copied()).filter(|(_, o)| o.is_finite()).collect();
-                let label = format!("{name} (cal. error {:.3}, n = {})", d.calibration_error(), d.samples);
-                chart
-                    .draw_series(LineSeries::new(pts.iter().copied(), c.stroke_width(2)))
-                    .map_err(s)?
-                    .label(label)
-                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], c.stroke_width(3)));
-                chart.draw_series(pts.iter().map(|&p| Circle::new(p, 3, c.filled()))).map_err(s)?;
-            }
-            chart
-                .configure_series_labels()
-                .position(SeriesLabelPosition::UpperLeft)
-                .background_style(WHITE.mix(0.85))
-                .border_style(BLACK)
-                .label_font((FONT, 14))
-                .draw()
-                .map_err(s)?;
+            let curves: Vec<(usize, String, &ReliabilityDiagram)> = self
+                .curves
+                .iter()
+                .enumerate()
+                .filter_map(|(i, (name, ds))| {
+                    let d = ds.iter().find(|d| d.horizon_step == h)?;
+                    Some((i, format!("{name} (cal. error {:.3}, n = {})", d.calibration_error(), d.samples), d))
+                })
+                .collect();
+            reliability_chart(panel, (&caption, 20), ("Expected fraction p", "Observed fraction of errors within q_p(σ)"), &curves)?;
         }
         Ok(())
     }

@@ -258,13 +258,13 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             &key,
             || dir.join(actorcast_zoo::CALIBRATION_FILE).is_file(),
             || {
-                let fit = fit_calibration(&dir, device, &val)?;
+                let (raw, recalibrated) = fit_calibration(&dir, device, &val)?;
                 eprintln!(
                     "[calibrate-{}] fitted on {} validation samples: calibration error {:.3} raw → {:.3} recalibrated (on the fit data)",
                     t.spec.key,
                     val.samples.len(),
-                    fit.1,
-                    fit.2
+                    raw,
+                    recalibrated
                 );
                 Ok(())
             },
@@ -368,8 +368,8 @@ pub fn best_model(trained: &[TrainedSpec]) -> usize {
 }
 
 /// Fits a model's σ̂ calibration on `val` (its raw predictions) and saves it into the model
-/// directory; returns it with the mean calibration error over the horizon before and after, on `val`.
-fn fit_calibration(dir: &Path, device: DeviceKind, val: &Part) -> anyhow::Result<(SigmaCalibration, f64, f64)> {
+/// directory; returns the mean calibration error over the horizon before and after, on `val`.
+fn fit_calibration(dir: &Path, device: DeviceKind, val: &Part) -> anyhow::Result<(f64, f64)> {
     let model = TrainedModel::load_with(dir, device)?;
     let pb = data::bar(val.samples.len() as u64, "calibrate");
     let mut preds = Vec::with_capacity(val.samples.len());
@@ -396,7 +396,7 @@ fn fit_calibration(dir: &Path, device: DeviceKind, val: &Part) -> anyhow::Result
     }
     let after_ce = mean_ce(&after)?;
     actorcast_zoo::save_calibration(dir, &cal)?;
-    Ok((cal, before, after_ce))
+    Ok((before, after_ce))
 }
 
 /// A loaded model shared between the method list and the case studies.
