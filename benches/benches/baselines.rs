@@ -58,7 +58,7 @@ fn bench(c: &mut Criterion) {
     g.sample_size(20).measurement_time(Duration::from_secs(2)).warm_up_time(Duration::from_millis(500));
     g.throughput(Throughput::Elements(frame.len() as u64));
     for p in &predictors {
-        g.bench_function(p.name(), |b| b.iter(|| black_box(p.predict(&scene, black_box(&frame)))));
+        g.bench_function(p.name(), |b| b.iter(|| black_box(p.predict_samples(&scene, black_box(&frame)))));
     }
     g.finish();
 }
@@ -69,7 +69,7 @@ fn report_errors(scene: &Scene, predictors: &[Box<dyn Predictor>]) {
     let Ok(samples) = extract_samples(scene, &SampleConfig::default()) else { return };
     let Ok(mut ev) = actorcast_metrics::Evaluation::new(actorcast_metrics::EvalConfig::default()) else { return };
     for p in predictors {
-        match p.predict(scene, &samples) {
+        match p.predict_samples(scene, &samples) {
             Ok(preds) => {
                 if let Err(e) = ev.evaluate(p.name(), &samples, &preds) {
                     eprintln!("{e}");
@@ -82,7 +82,7 @@ fn report_errors(scene: &Scene, predictors: &[Box<dyn Predictor>]) {
     let keep = LaneAssocConfig { keep_lateral_offset: true, ..Default::default() };
     for mode in [LaneAssocMode::BestAligned, LaneAssocMode::Oracle] {
         if let Ok(la) = LaneAssoc::new(keep.clone(), mode)
-            && let Ok(preds) = la.predict(scene, &samples)
+            && let Ok(preds) = la.predict_samples(scene, &samples)
         {
             let name = format!("{} keep-offset", la.name());
             if let Err(e) = ev.evaluate(&name, &samples, &preds) {

@@ -11,7 +11,7 @@ use std::hint::black_box;
 use std::time::Duration;
 
 use actorcast_metrics::{EvalConfig, Evaluation};
-use actorcast_scene::{ActorFrame, DVec2, Prediction, Sample, TrackedState};
+use actorcast_scene::{ActorFrame, DVec2, Prediction, PredictorInput, Sample, TrackedState};
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 
 const CHUNK: usize = 10_000;
@@ -38,13 +38,15 @@ fn data() -> (Vec<Sample>, Vec<Prediction>) {
         let points = future.iter().enumerate().map(|(h, p)| *p + DVec2::new(0.03 * h as f64 * w, 0.2 * w)).collect();
         preds.push(Prediction { points, sigma: Some((1..=30).map(|h| 0.1 + 0.02 * h as f64).collect()) });
         samples.push(Sample {
-            track_index: 0,
-            actor: i as u64,
-            step: 10,
-            t: 1.0,
-            current: cur,
-            frame: ActorFrame::of(&cur),
-            history: vec![cur],
+            input: PredictorInput {
+                track_index: 0,
+                actor: i as u64,
+                step: 10,
+                t: 1.0,
+                current: cur,
+                frame: ActorFrame::of(&cur),
+                history: vec![cur],
+            },
             future,
             future_headings: headings,
             is_static: false,

@@ -124,8 +124,11 @@ fn main() {
         let honest = LaneAssoc::new(cfg.clone(), LaneAssocMode::BestAligned).unwrap().with_progress(model.clone());
         let oracle = LaneAssoc::new(cfg.clone(), LaneAssocMode::Oracle).unwrap().with_progress(model.clone());
         for (scene, samples) in fold {
-            let preds: [Vec<Prediction>; 3] =
-                [model.predict(scene, samples).unwrap(), honest.predict(scene, samples).unwrap(), oracle.predict(scene, samples).unwrap()];
+            let preds: [Vec<Prediction>; 3] = [
+                model.predict_samples(scene, samples).unwrap(),
+                honest.predict_samples(scene, samples).unwrap(),
+                oracle.predict_samples(scene, samples).unwrap(),
+            ];
             for (m, p) in preds.iter().enumerate() {
                 for (s, q) in samples.iter().zip(p) {
                     acc[m].add(s, q);

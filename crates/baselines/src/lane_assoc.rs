@@ -1,9 +1,8 @@
-use actorcast_scene::{DVec2, LaneId, Map, PredictError, Prediction, Predictor, Sample, Scene, normalize_angle};
+use actorcast_scene::{DVec2, LaneId, Map, PredictError, Prediction, Predictor, PredictorInput, Sample, Scene, normalize_angle};
 use actorcast_tracking::propagate;
 use serde::{Deserialize, Serialize};
 
 use crate::error::BaselineError;
-use crate::horizon_of;
 use crate::linear::LinearBaseline;
 use crate::pursuit::{ArcPath, PurePursuitConfig, follow_path, follow_path_distances, travel};
 use crate::ukf::propagate_stopping;
@@ -360,8 +359,19 @@ impl LaneAssoc {
         self.mode
     }
 
-    /// Predicts one sample on `map` with grid step `dt`, with how it was done.
+    /// Predicts one labelled sample on `map` with grid step `dt`, with how it was done. The oracle
+    /// mode picks its candidate with the sample's ground truth; the honest mode ignores it.
     pub fn predict_one(&self, map: &Map, sample: &Sample, dt: f64) -> (Prediction, LaneAssocInfo) {
+        self.predict_with(map, &sample.input, Some(&sample.future), dt)
+    }
+
+    /// Predicts one input (no labels: online use) on `map` with grid step `dt`, with how it was
+    /// done. With no ground truth the oracle mode chooses as the honest one does.
+    pub fn predict_input(&self, map: &Map, input: &PredictorInput, dt: f64) -> (Prediction, LaneAssocInfo) {
+        self.predict_with(map, input, None, dt)
+    }
+
+    fn predict_with(&self, map: &Map, sample: &PredictorInput, truth: Option<&[DVec2]>, dt: f64) -> (Prediction, LaneAssocInfo) {
         let plan = self.plan(map, sample, dt);
         let done = |points: Vec<DVec2>, lane, fallback| {
             (Prediction { points, sigma: None }, LaneAssocInfo { lane, candidates: plan.cands.len(), fallback })
@@ -375,7 +385,10 @@ impl LaneAssoc {
             return done(self.fallback_points(sample, &plan, r, dt), None, Some(r));
         }
         let chosen = match self.mode {
-            LaneAssocMode::Oracle if sample.future.len() == plan.h => dec.oracle(&sample.future),
+            LaneAssocMode::Oracle => match truth {
+                Some(future) if future.len() == plan.h => dec.oracle(future),
+                _ => dec.honest,
+            },
             _ => dec.honest,
         };
         match chosen.map(|i| (i, &dec.runs[i])) {
@@ -388,7 +401,7 @@ impl LaneAssoc {
     }
 
     /// Runs every candidate and makes the honest choice (and the poor-association decision).
-    pub(crate) fn decide(&self, plan: &Plan, sample: &Sample, dt: f64) -> Decision {
+    pub(crate) fn decide(&self, plan: &Plan, sample: &PredictorInput, dt: f64) -> Decision {
         let cfg = &self.config;
         let runs: Vec<Vec<DVec2>> = plan.cands.iter().map(|c| self.run(plan, c, sample, dt)).collect();
         match cfg.choice {
@@ -419,9 +432,9 @@ impl LaneAssoc {
     }
 
     /// Association, candidate paths and the fallback decision for one sample.
-    pub(crate) fn plan(&self, map: &Map, sample: &Sample, dt: f64) -> Plan {
+    pub(crate) fn plan(&self, map: &Map, sample: &PredictorInput, dt: f64) -> Plan {
         let cfg = &self.config;
-        let h = horizon_of(sample, cfg.horizon);
+        let h = cfg.horizon;
         let st = &sample.current;
         let v = st.speed();
         let a = self.accel(sample);
@@ -472,7 +485,7 @@ impl LaneAssoc {
         plan
     }
 
-    fn accel(&self, sample: &Sample) -> f64 {
+    fn accel(&self, sample: &PredictorInput) -> f64 {
         match self.config.speed {
             SpeedProfile::Constant => 0.0,
             SpeedProfile::ConstantAcceleration => sample.current.longitudinal_acceleration(),
@@ -480,7 +493,7 @@ impl LaneAssoc {
     }
 
     /// Pure pursuit along candidate `c`, actor frame.
-    pub(crate) fn run(&self, plan: &Plan, c: &Candidate, sample: &Sample, dt: f64) -> Vec<DVec2> {
+    pub(crate) fn run(&self, plan: &Plan, c: &Candidate, sample: &PredictorInput, dt: f64) -> Vec<DVec2> {
         let cfg = &self.config;
         let st = &sample.current;
         let world = match &plan.learned {
@@ -491,14 +504,14 @@ impl LaneAssoc {
     }
 
     /// The prediction used when no lane is followed.
-    pub(crate) fn fallback_points(&self, sample: &Sample, plan: &Plan, reason: FallbackReason, dt: f64) -> Vec<DVec2> {
+    pub(crate) fn fallback_points(&self, sample: &PredictorInput, plan: &Plan, reason: FallbackReason, dt: f64) -> Vec<DVec2> {
         if reason.is_stationary() {
             return vec![DVec2::ZERO; plan.h];
         }
         self.fallback(sample, plan.h, dt)
     }
 
-    fn fallback(&self, sample: &Sample, h: usize, dt: f64) -> Vec<DVec2> {
+    fn fallback(&self, sample: &PredictorInput, h: usize, dt: f64) -> Vec<DVec2> {
         let st = &sample.current;
         if let Some(m) = &self.progress {
             let mut pts = m.predict_state(sample.state_vector());
@@ -688,14 +701,22 @@ impl Predictor for LaneAssoc {
         }
     }
 
-    fn predict(&self, scene: &Scene, samples: &[Sample]) -> Result<Vec<Prediction>, PredictError> {
+    fn predict(&self, scene: &Scene, inputs: &[PredictorInput]) -> Result<Vec<Prediction>, PredictError> {
+        Ok(inputs.iter().map(|s| self.predict_input(&scene.map, s, scene.grid.dt).0).collect())
+    }
+
+    fn predict_samples(&self, scene: &Scene, samples: &[Sample]) -> Result<Vec<Prediction>, PredictError> {
         Ok(samples.iter().map(|s| self.predict_one(&scene.map, s, scene.grid.dt).0).collect())
+    }
+
+    fn is_causal(&self) -> bool {
+        self.mode != LaneAssocMode::Oracle
     }
 }
 
 /// Cumulative path length of `model`'s prediction through its first `h` points (from the actor's
 /// position), continued at the last step's increment when the model's horizon is shorter.
-fn progress_profile(model: &LinearBaseline, sample: &Sample, h: usize) -> Vec<f64> {
+fn progress_profile(model: &LinearBaseline, sample: &PredictorInput, h: usize) -> Vec<f64> {
     let pts = model.predict_state(sample.state_vector());
     let mut out = Vec::with_capacity(h);
     let (mut prev, mut s, mut inc) = (DVec2::ZERO, 0.0f64, 0.0f64);

@@ -34,11 +34,3 @@ pub use lane_assoc::{FallbackReason, HonestChoice, LaneAssoc, LaneAssocConfig, L
 pub use linear::{LinearAccumulator, LinearBaseline, LinearConfig};
 pub use pursuit::{PurePursuitConfig, follow_path, follow_path_distances};
 pub use ukf::{UkfBaseline, UkfBaselineConfig};
-
-use actorcast_scene::Sample;
-
-/// The number of points to predict for `sample`: its ground-truth horizon, or `default` when the
-/// sample carries no future (online use).
-pub(crate) fn horizon_of(sample: &Sample, default: usize) -> usize {
-    if sample.future.is_empty() { default } else { sample.future.len() }
-}

@@ -1,7 +1,7 @@
 use std::io::Write;
 use std::path::Path;
 
-use actorcast_scene::{DVec2, PredictError, Prediction, Predictor, Sample, Scene};
+use actorcast_scene::{DVec2, PredictError, Prediction, Predictor, PredictorInput, Sample, Scene};
 use nalgebra::{DMatrix, Matrix3};
 use serde::{Deserialize, Serialize};
 
@@ -244,21 +244,7 @@ impl Predictor for LinearBaseline {
         "Linear"
     }
 
-    fn predict(&self, _scene: &Scene, samples: &[Sample]) -> Result<Vec<Prediction>, PredictError> {
-        samples
-            .iter()
-            .map(|s| {
-                if !s.future.is_empty() && s.future.len() != self.horizon {
-                    return Err(PredictError::new(format!(
-                        "linear model fitted for H = {} but sample (actor {}, step {}) has H = {}",
-                        self.horizon,
-                        s.actor,
-                        s.step,
-                        s.future.len()
-                    )));
-                }
-                Ok(Prediction { points: self.predict_state(s.state_vector()), sigma: None })
-            })
-            .collect()
+    fn predict(&self, _scene: &Scene, inputs: &[PredictorInput]) -> Result<Vec<Prediction>, PredictError> {
+        Ok(inputs.iter().map(|s| Prediction { points: self.predict_state(s.state_vector()), sigma: None }).collect())
     }
 }

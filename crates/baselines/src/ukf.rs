@@ -1,8 +1,6 @@
-use actorcast_scene::{DVec2, PredictError, Prediction, Predictor, Sample, Scene, TrackedState};
+use actorcast_scene::{DVec2, PredictError, Prediction, Predictor, PredictorInput, Scene, TrackedState};
 use actorcast_tracking::{CtraState, ctra_from_tracked, ctra_step, propagate};
 use serde::{Deserialize, Serialize};
-
-use crate::horizon_of;
 
 /// Settings of the UKF baseline.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -35,9 +33,9 @@ impl UkfBaseline {
         Self { config }
     }
 
-    /// Predicts one sample with grid step `dt`.
-    pub fn predict_one(&self, sample: &Sample, dt: f64) -> Prediction {
-        let h = horizon_of(sample, self.config.horizon);
+    /// Predicts one input with grid step `dt` ([`UkfBaselineConfig::horizon`] points).
+    pub fn predict_one(&self, sample: &PredictorInput, dt: f64) -> Prediction {
+        let h = self.config.horizon;
         let points = if self.config.stop_at_zero_speed {
             propagate_stopping(&sample.current, h, dt).into_iter().map(|p| sample.frame.to_actor(p)).collect()
         } else {
@@ -73,7 +71,7 @@ impl Predictor for UkfBaseline {
         "UKF"
     }
 
-    fn predict(&self, scene: &Scene, samples: &[Sample]) -> Result<Vec<Prediction>, PredictError> {
-        Ok(samples.iter().map(|s| self.predict_one(s, scene.grid.dt)).collect())
+    fn predict(&self, scene: &Scene, inputs: &[PredictorInput]) -> Result<Vec<Prediction>, PredictError> {
+        Ok(inputs.iter().map(|s| self.predict_one(s, scene.grid.dt)).collect())
     }
 }

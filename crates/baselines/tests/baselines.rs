@@ -6,8 +6,8 @@ use std::sync::Arc;
 
 use actorcast_baselines::*;
 use actorcast_scene::{
-    ActorClass, ActorFrame, DVec2, Lane, Map, Prediction, Predictor, Sample, SampleConfig, Scene, SceneMeta, TimeGrid, Track, TrackedState,
-    extract_samples,
+    ActorClass, ActorFrame, DVec2, Lane, Map, Prediction, Predictor, PredictorInput, Sample, SampleConfig, Scene, SceneMeta, TimeGrid,
+    Track, TrackedState, extract_samples,
 };
 
 fn state(t: f64, pos: DVec2, heading: f64, speed: f64, yaw_rate: f64) -> TrackedState {
@@ -58,7 +58,7 @@ fn lane_assoc(mode: LaneAssocMode) -> LaneAssoc {
 }
 
 fn predict(p: &dyn Predictor, scene: &Scene, s: &Sample) -> Prediction {
-    let out = p.predict(scene, std::slice::from_ref(s)).unwrap();
+    let out = p.predict_samples(scene, std::slice::from_ref(s)).unwrap();
     assert_eq!(out.len(), 1);
     out[0].validate(30).unwrap();
     out.into_iter().next().unwrap()
@@ -343,13 +343,15 @@ fn linear_sample(i: usize, v: f64, a: f64, w: f64, f: impl Fn(usize, [f64; 3]) -
     cur.acceleration = DVec2::from_angle(0.7) * a;
     let x = cur.state_vector();
     Sample {
-        track_index: 0,
-        actor: i as u64,
-        step: 4,
-        t: 0.4,
-        current: cur,
-        frame: ActorFrame::of(&cur),
-        history: vec![cur],
+        input: PredictorInput {
+            track_index: 0,
+            actor: i as u64,
+            step: 4,
+            t: 0.4,
+            current: cur,
+            frame: ActorFrame::of(&cur),
+            history: vec![cur],
+        },
         future: (1..=30).map(|h| f(h, x)).collect(),
         future_headings: vec![0.0; 30],
         is_static: false,
@@ -393,7 +395,7 @@ fn linear_model_recovers_known_coefficients_and_round_trips() {
     }
     // Predictions through the Predictor trait match the model.
     let scene = Scene::new("x", Arc::new(Map::empty()), vec![], TimeGrid::hz10(0.0, 1), SceneMeta::default()).unwrap();
-    let preds = m.predict(&scene, &samples[..5]).unwrap();
+    let preds = m.predict_samples(&scene, &samples[..5]).unwrap();
     for (p, s) in preds.iter().zip(&samples) {
         p.validate(30).unwrap();
         let exact = truth(30, s.state_vector());

@@ -49,8 +49,11 @@ fn lane_assoc_on_real_val15_scenes() {
         let model = &linear[1 - i % 2];
         let honest = LaneAssoc::new(LaneAssocConfig::default(), LaneAssocMode::BestAligned).unwrap().with_progress(model.clone());
         let oracle = LaneAssoc::new(LaneAssocConfig::default(), LaneAssocMode::Oracle).unwrap().with_progress(model.clone());
-        let preds =
-            [model.predict(scene, samples).unwrap(), honest.predict(scene, samples).unwrap(), oracle.predict(scene, samples).unwrap()];
+        let preds = [
+            model.predict_samples(scene, samples).unwrap(),
+            honest.predict_samples(scene, samples).unwrap(),
+            oracle.predict_samples(scene, samples).unwrap(),
+        ];
         for (m, p) in preds.iter().enumerate() {
             for (s, q) in samples.iter().zip(p) {
                 q.validate(s.future.len()).unwrap();

@@ -3,7 +3,7 @@
 //! synthetic predictors, `metrics.json` and the plots.
 
 use actorcast_metrics::*;
-use actorcast_scene::{ActorFrame, DVec2, Prediction, Sample, TrackedState};
+use actorcast_scene::{ActorFrame, DVec2, Prediction, PredictorInput, Sample, TrackedState};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
@@ -26,13 +26,7 @@ fn state(t: f64) -> TrackedState {
 fn sample(actor: u64, step: usize, h: usize) -> Sample {
     let cur = state(step as f64 * 0.1);
     Sample {
-        track_index: 0,
-        actor,
-        step,
-        t: cur.t,
-        current: cur,
-        frame: ActorFrame::of(&cur),
-        history: vec![cur],
+        input: PredictorInput { track_index: 0, actor, step, t: cur.t, current: cur, frame: ActorFrame::of(&cur), history: vec![cur] },
         future: (1..=h).map(|k| DVec2::new(k as f64, 0.0)).collect(),
         future_headings: vec![0.0; h],
         is_static: false,

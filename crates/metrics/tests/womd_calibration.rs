@@ -6,7 +6,7 @@ use std::collections::BTreeSet;
 use std::f64::consts::FRAC_PI_2;
 
 use actorcast_metrics::*;
-use actorcast_scene::{ActorFrame, DVec2, Prediction, Sample, SceneMeta, TrackedState};
+use actorcast_scene::{ActorFrame, DVec2, Prediction, PredictorInput, Sample, SceneMeta, TrackedState};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
@@ -26,13 +26,7 @@ fn sample_at(actor: u64, step: usize, h: usize, speed: f64, heading: f64) -> Sam
         covariance: None,
     };
     Sample {
-        track_index: 0,
-        actor,
-        step,
-        t: cur.t,
-        current: cur,
-        frame: ActorFrame::of(&cur),
-        history: vec![cur],
+        input: PredictorInput { track_index: 0, actor, step, t: cur.t, current: cur, frame: ActorFrame::of(&cur), history: vec![cur] },
         future: (1..=h).map(|k| DVec2::new(k as f64, 0.0)).collect(),
         future_headings: vec![heading; h],
         is_static: false,

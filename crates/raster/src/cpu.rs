@@ -1,6 +1,6 @@
 use std::cell::RefCell;
 
-use actorcast_scene::{ActorFrame, DVec2, Sample, Scene, TrackedState};
+use actorcast_scene::{ActorFrame, DVec2, PredictorInput, Sample, Scene, TrackedState};
 use rayon::prelude::*;
 
 use crate::batch::RasterBatch;
@@ -19,9 +19,15 @@ pub struct RasterTarget {
     pub step: usize,
 }
 
+impl From<&PredictorInput> for RasterTarget {
+    fn from(s: &PredictorInput) -> Self {
+        Self { track_index: s.track_index, step: s.step }
+    }
+}
+
 impl From<&Sample> for RasterTarget {
     fn from(s: &Sample) -> Self {
-        Self { track_index: s.track_index, step: s.step }
+        Self::from(&s.input)
     }
 }
 

@@ -7,7 +7,7 @@ use statrs::function::erf::erf_inv;
 
 use crate::error::SceneError;
 use crate::predict::{PredictError, Prediction, Predictor};
-use crate::sample::Sample;
+use crate::sample::{PredictorInput, Sample};
 use crate::scene::Scene;
 
 /// The file format version [`SigmaCalibration::save`] writes and [`SigmaCalibration::load`] accepts.
@@ -619,19 +619,42 @@ impl<P: Predictor> Calibrated<P> {
     }
 }
 
-impl<P: Predictor> Predictor for Calibrated<P> {
-    fn name(&self) -> &str {
-        &self.name
-    }
-
-    fn predict(&self, scene: &Scene, samples: &[Sample]) -> Result<Vec<Prediction>, PredictError> {
-        let mut preds = self.inner.predict(scene, samples)?;
-        for (p, s) in preds.iter_mut().zip(samples) {
+impl<P: Predictor> Calibrated<P> {
+    /// Maps the σ̂ of `preds` (one per input of `scene`, in order) through the calibration.
+    fn apply_all<'a>(
+        &self,
+        scene: &Scene,
+        mut preds: Vec<Prediction>,
+        inputs: impl Iterator<Item = &'a PredictorInput>,
+    ) -> Result<Vec<Prediction>, PredictError> {
+        for (p, s) in preds.iter_mut().zip(inputs) {
             self.calibration.apply(p).map_err(|e| {
                 PredictError::new(format!("{}: scene {} track {} step {}: {e}", self.name, scene.id, s.track_index, s.step))
             })?;
         }
         Ok(preds)
+    }
+}
+
+impl<P: Predictor> Predictor for Calibrated<P> {
+    fn name(&self) -> &str {
+        &self.name
+    }
+
+    fn predict(&self, scene: &Scene, inputs: &[PredictorInput]) -> Result<Vec<Prediction>, PredictError> {
+        self.apply_all(scene, self.inner.predict(scene, inputs)?, inputs.iter())
+    }
+
+    fn predict_samples(&self, scene: &Scene, samples: &[Sample]) -> Result<Vec<Prediction>, PredictError> {
+        self.apply_all(scene, self.inner.predict_samples(scene, samples)?, samples.iter().map(|s| &s.input))
+    }
+
+    fn is_causal(&self) -> bool {
+        self.inner.is_causal()
+    }
+
+    fn history(&self) -> usize {
+        self.inner.history()
     }
 }
 

@@ -38,7 +38,7 @@ pub use frame::ActorFrame;
 pub use geometry::{OrientedRect, Polygon, Polyline, normalize_angle, point_segment_distance, polyline_length};
 pub use map::{Lane, LaneId, LineKind, Map, MapElement, MapLine};
 pub use predict::{PredictError, Prediction, Predictor};
-pub use sample::{Sample, SampleConfig, SampleStats, extract_samples, extract_samples_with_stats};
+pub use sample::{PredictorInput, Sample, SampleConfig, SampleStats, extract_samples, extract_samples_with_stats};
 pub use scene::{Scene, SceneMeta, TimeGrid};
 pub use track::{ActorClass, ActorId, StateCovariance, Track, TrackedState};
 

@@ -1,8 +1,10 @@
+use std::sync::Arc;
+
 use glam::DVec2;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-use crate::sample::Sample;
+use crate::sample::{PredictorInput, Sample};
 use crate::scene::Scene;
 
 /// A predicted trajectory for one sample: H positions in the sample's actor frame at
@@ -49,12 +51,82 @@ impl PredictError {
     }
 }
 
-/// The seam shared by baselines and learned models: samples of one scene in, one prediction per
-/// sample out, in the same order. Implementations may batch internally.
+/// The seam shared by baselines and learned models: the inputs of one scene in (what each actor
+/// shows at its t_j, no future), one prediction per input out, in the same order. Implementations
+/// may batch internally.
+///
+/// Offline, [`Predictor::predict_samples`] predicts labelled [`Sample`]s; online, a forecaster
+/// builds [`PredictorInput`]s from live tracker frames and calls [`Predictor::predict`] directly,
+/// so the same implementation serves both with no ground truth on the online path.
 pub trait Predictor: Send + Sync {
     /// Display name, e.g. `UKF`, `Linear`, `Lane-assoc (oracle)`, `MobileNet-v2 LSTM (Eq. 5)`.
     fn name(&self) -> &str;
 
-    /// Predicts every sample (all from `scene`).
-    fn predict(&self, scene: &Scene, samples: &[Sample]) -> Result<Vec<Prediction>, PredictError>;
+    /// Predicts every input (all from `scene`; the scene may hold only the past of t_j).
+    fn predict(&self, scene: &Scene, inputs: &[PredictorInput]) -> Result<Vec<Prediction>, PredictError>;
+
+    /// Predicts labelled samples (offline evaluation). The default predicts their inputs; only a
+    /// method that reads the labels (an oracle, for analysis) overrides it.
+    fn predict_samples(&self, scene: &Scene, samples: &[Sample]) -> Result<Vec<Prediction>, PredictError> {
+        self.predict(scene, &Sample::inputs(samples))
+    }
+
+    /// Whether [`Predictor::predict`] works without labels (false for an oracle): what an online
+    /// forecaster checks before accepting a predictor.
+    fn is_causal(&self) -> bool {
+        true
+    }
+
+    /// How many states of history K the predictor reads (t_{j−K+1} … t_j: the actor's own and, in
+    /// a raster, the other actors' boxes): 1 for the baselines, the raster's K for a learned model
+    /// (§3.1.1: K = 1 or 5). An online forecaster keeps at least this many frames.
+    fn history(&self) -> usize {
+        1
+    }
+}
+
+/// Forwards to the pointee, so a boxed or shared predictor is a predictor.
+impl<P: Predictor + ?Sized> Predictor for Box<P> {
+    fn name(&self) -> &str {
+        (**self).name()
+    }
+
+    fn predict(&self, scene: &Scene, inputs: &[PredictorInput]) -> Result<Vec<Prediction>, PredictError> {
+        (**self).predict(scene, inputs)
+    }
+
+    fn predict_samples(&self, scene: &Scene, samples: &[Sample]) -> Result<Vec<Prediction>, PredictError> {
+        (**self).predict_samples(scene, samples)
+    }
+
+    fn is_causal(&self) -> bool {
+        (**self).is_causal()
+    }
+
+    fn history(&self) -> usize {
+        (**self).history()
+    }
+}
+
+/// Forwards to the pointee, so a boxed or shared predictor is a predictor.
+impl<P: Predictor + ?Sized> Predictor for Arc<P> {
+    fn name(&self) -> &str {
+        (**self).name()
+    }
+
+    fn predict(&self, scene: &Scene, inputs: &[PredictorInput]) -> Result<Vec<Prediction>, PredictError> {
+        (**self).predict(scene, inputs)
+    }
+
+    fn predict_samples(&self, scene: &Scene, samples: &[Sample]) -> Result<Vec<Prediction>, PredictError> {
+        (**self).predict_samples(scene, samples)
+    }
+
+    fn is_causal(&self) -> bool {
+        (**self).is_causal()
+    }
+
+    fn history(&self) -> usize {
+        (**self).history()
+    }
 }

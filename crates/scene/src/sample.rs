@@ -53,9 +53,15 @@ impl SampleConfig {
     }
 }
 
-/// One (actor i, time t_j) window: what a predictor sees and what it must predict.
+/// What a predictor sees of one actor i at time t_j (§3): its tracked state, its actor-centric
+/// frame and its K-step history, all at or before t_j. Nothing here depends on the future, so the
+/// same type serves offline evaluation (inside a [`Sample`]) and online forecasting from live
+/// tracker frames; baselines and learned models predict from it ([`crate::Predictor::predict`]).
+///
+/// The other actors and the map a predictor may look at (the rasterizer draws them) come from the
+/// [`Scene`] passed beside the inputs, at steps ≤ `step`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Sample {
+pub struct PredictorInput {
     /// Index of the actor's track in [`Scene::tracks`].
     pub track_index: usize,
     /// The actor's id.
@@ -70,6 +76,43 @@ pub struct Sample {
     pub frame: ActorFrame,
     /// States at t_{j−K+1} … t_j, oldest first (the last is `current`).
     pub history: Vec<TrackedState>,
+}
+
+impl PredictorInput {
+    /// The input for `track_index` of `scene` at grid step `step` with history K = `history`:
+    /// `None` when the track lacks a state at any of t_{j−K+1} … t_j.
+    pub fn at(scene: &Scene, track_index: usize, step: usize, history: usize) -> Option<Self> {
+        let track = scene.tracks.get(track_index)?;
+        if history == 0 || step + 1 < history {
+            return None;
+        }
+        let states: Option<Vec<TrackedState>> = (step + 1 - history..=step).map(|s| track.state_at(s).copied()).collect();
+        let states = states?;
+        let current = *states.last()?;
+        Some(Self {
+            track_index,
+            actor: track.id,
+            step,
+            t: scene.grid.time(step),
+            current,
+            frame: ActorFrame::of(&current),
+            history: states,
+        })
+    }
+
+    /// The paper's 3-D state input (§3.3): velocity, acceleration, heading change rate.
+    pub fn state_vector(&self) -> [f64; 3] {
+        self.current.state_vector()
+    }
+}
+
+/// One (actor i, time t_j) window: what a predictor sees ([`PredictorInput`], reachable through
+/// `Deref`, so `sample.current` reads `sample.input.current`) plus what it is scored against (the
+/// ground-truth future, the labels).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Sample {
+    /// The predictor's view at t_j (no future in it).
+    pub input: PredictorInput,
     /// Ground-truth positions at t_{j+1} … t_{j+H}, actor frame, metres (training labels are the
     /// tracked positions, as in the paper).
     pub future: Vec<DVec2>,
@@ -79,10 +122,37 @@ pub struct Sample {
     pub is_static: bool,
 }
 
+impl std::ops::Deref for Sample {
+    type Target = PredictorInput;
+
+    fn deref(&self) -> &PredictorInput {
+        &self.input
+    }
+}
+
+impl std::ops::DerefMut for Sample {
+    fn deref_mut(&mut self) -> &mut PredictorInput {
+        &mut self.input
+    }
+}
+
+impl AsRef<PredictorInput> for Sample {
+    fn as_ref(&self) -> &PredictorInput {
+        &self.input
+    }
+}
+
+impl AsRef<PredictorInput> for PredictorInput {
+    fn as_ref(&self) -> &PredictorInput {
+        self
+    }
+}
+
 impl Sample {
-    /// The paper's 3-D state input (§3.3): velocity, acceleration, heading change rate.
-    pub fn state_vector(&self) -> [f64; 3] {
-        self.current.state_vector()
+    /// The predictor inputs of `samples`, in order (what [`crate::Predictor::predict_samples`]
+    /// hands to [`crate::Predictor::predict`]).
+    pub fn inputs(samples: &[Sample]) -> Vec<PredictorInput> {
+        samples.iter().map(|s| s.input.clone()).collect()
     }
 }
 
@@ -147,13 +217,15 @@ pub fn extract_samples_with_stats(scene: &Scene, cfg: &SampleConfig) -> Result<(
             }
             let frame = ActorFrame::of(&current);
             out.push(Sample {
-                track_index: ti,
-                actor: track.id,
-                step,
-                t: scene.grid.time(step),
-                current,
-                frame,
-                history: window[..k].iter().map(|s| **s).collect(),
+                input: PredictorInput {
+                    track_index: ti,
+                    actor: track.id,
+                    step,
+                    t: scene.grid.time(step),
+                    current,
+                    frame,
+                    history: window[..k].iter().map(|s| **s).collect(),
+                },
                 future: window[k..].iter().map(|s| frame.to_actor(s.position)).collect(),
                 future_headings: window[k..].iter().map(|s| frame.heading_to_actor(s.heading)).collect(),
                 is_static,

@@ -5,8 +5,8 @@
 use std::sync::Arc;
 
 use actorcast_scene::{
-    ActorFrame, Calibrated, CalibrationMethod, DVec2, Map, PredictError, Prediction, Predictor, Sample, Scene, SceneError, SceneMeta,
-    SigmaCalibration, StepMap, TimeGrid, TrackedState, calibration_error, step_errors,
+    ActorFrame, Calibrated, CalibrationMethod, DVec2, Map, PredictError, Prediction, Predictor, PredictorInput, Sample, Scene, SceneError,
+    SceneMeta, SigmaCalibration, StepMap, TimeGrid, TrackedState, calibration_error, step_errors,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -65,13 +65,15 @@ fn state(t: f64) -> TrackedState {
 fn sample(step: usize, future: Vec<DVec2>) -> Sample {
     let n = future.len();
     Sample {
-        track_index: 0,
-        actor: 1,
-        step,
-        t: step as f64 * 0.1,
-        current: state(step as f64 * 0.1),
-        frame: ActorFrame::new(DVec2::ZERO, 0.0),
-        history: vec![state(step as f64 * 0.1)],
+        input: PredictorInput {
+            track_index: 0,
+            actor: 1,
+            step,
+            t: step as f64 * 0.1,
+            current: state(step as f64 * 0.1),
+            frame: ActorFrame::new(DVec2::ZERO, 0.0),
+            history: vec![state(step as f64 * 0.1)],
+        },
         future,
         future_headings: vec![0.0; n],
         is_static: false,
@@ -363,8 +365,8 @@ impl Predictor for Fixed {
     fn name(&self) -> &str {
         "Fixed"
     }
-    fn predict(&self, _scene: &Scene, samples: &[Sample]) -> Result<Vec<Prediction>, PredictError> {
-        Ok(samples.iter().map(|_| Prediction { points: vec![DVec2::ZERO; 2], sigma: Some(vec![1.0, 1.0]) }).collect())
+    fn predict(&self, _scene: &Scene, inputs: &[PredictorInput]) -> Result<Vec<Prediction>, PredictError> {
+        Ok(inputs.iter().map(|_| Prediction { points: vec![DVec2::ZERO; 2], sigma: Some(vec![1.0, 1.0]) }).collect())
     }
 }
 
@@ -375,12 +377,12 @@ fn calibrated_wraps_any_predictor() {
     let samples = vec![sample(0, vec![DVec2::X; 2]), sample(1, vec![DVec2::X; 2])];
     let wrapped = Calibrated::new(Fixed, SigmaCalibration::from_scales(&[0.5, 4.0]).unwrap());
     assert_eq!(wrapped.name(), "Fixed (recalibrated)");
-    let preds = wrapped.predict(&scene, &samples).unwrap();
+    let preds = wrapped.predict_samples(&scene, &samples).unwrap();
     assert_eq!(preds.len(), 2);
     assert!(preds.iter().all(|p| p.sigma == Some(vec![0.5, 4.0]) && p.points == vec![DVec2::ZERO; 2]));
-    assert_eq!(wrapped.inner().predict(&scene, &samples).unwrap()[0].sigma, Some(vec![1.0, 1.0]));
+    assert_eq!(wrapped.inner().predict_samples(&scene, &samples).unwrap()[0].sigma, Some(vec![1.0, 1.0]));
     // A calibration for another horizon is an error naming the sample, not a panic.
     let wrong = Calibrated::new(Fixed, SigmaCalibration::from_scales(&[1.0; 3]).unwrap()).with_name("W");
-    let e = wrong.predict(&scene, &samples).unwrap_err().to_string();
+    let e = wrong.predict_samples(&scene, &samples).unwrap_err().to_string();
     assert!(e.starts_with("W: scene empty track 0 step 0"), "{e}");
 }

@@ -2,7 +2,7 @@
 //! sensitivity (which parts of the raster the model looks at).
 
 use actorcast_raster::rgb_to_png;
-use actorcast_scene::{DVec2, Prediction, Predictor, Sample, Scene};
+use actorcast_scene::{DVec2, Prediction, Predictor, PredictorInput, Scene};
 use burn::tensor::Tensor;
 
 use crate::data::HostBatch;
@@ -32,7 +32,13 @@ pub struct McDropout {
 /// process 100 times, and visualizing variance of the resulting trajectory points". Dropout with
 /// probability `p` on the head's hidden FC outputs, `passes` times; the base CNN runs once (it has no
 /// dropout), and the passes run as one batch through the head. Samples must all be of `scene`.
-pub fn mc_dropout(model: &TrainedModel, scene: &Scene, samples: &[Sample], passes: usize, p: f64) -> Result<Vec<McDropout>, ZooError> {
+pub fn mc_dropout<I: AsRef<PredictorInput>>(
+    model: &TrainedModel,
+    scene: &Scene,
+    samples: &[I],
+    passes: usize,
+    p: f64,
+) -> Result<Vec<McDropout>, ZooError> {
     if passes < 2 {
         return Err(ZooError::config("mc_dropout", "passes", format!("{passes}: need at least 2 passes for a variance")));
     }
@@ -105,10 +111,10 @@ pub fn mc_dropout(model: &TrainedModel, scene: &Scene, samples: &[Sample], passe
 /// `p` ([`mc_dropout`]). Positions are the deterministic prediction (dropout off). The paper shows
 /// MC-dropout spread only in case studies; this makes it a σ a reliability diagram can judge, so a
 /// user sees whether epistemic spread adds calibration on unfamiliar scenes.
-pub fn predict_total_uncertainty(
+pub fn predict_total_uncertainty<I: AsRef<PredictorInput>>(
     model: &TrainedModel,
     scene: &Scene,
-    samples: &[Sample],
+    samples: &[I],
     passes: usize,
     p: f64,
 ) -> Result<Vec<Prediction>, ZooError> {
@@ -152,7 +158,7 @@ pub struct OcclusionMap {
 pub fn occlusion_sensitivity(
     model: &TrainedModel,
     scene: &Scene,
-    sample: &Sample,
+    sample: &PredictorInput,
     box_px: usize,
     stride: usize,
 ) -> Result<OcclusionMap, ZooError> {

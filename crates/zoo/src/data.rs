@@ -7,7 +7,7 @@ use std::sync::Arc;
 use std::sync::mpsc::{Receiver, sync_channel};
 
 use actorcast_raster::{CpuRasterizer, PreparedMap, RasterConfig, RasterTarget};
-use actorcast_scene::{Sample, SampleConfig, Scene, extract_samples};
+use actorcast_scene::{PredictorInput, Sample, SampleConfig, Scene, extract_samples};
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
@@ -87,8 +87,8 @@ pub trait BatchSource: Send + Sync {
     fn fill(&self, indices: &[usize], out: &mut HostBatch) -> Result<(), ZooError>;
 }
 
-/// The scaled 3-D state input of a sample.
-pub fn scaled_state(sample: &Sample, scales: &Scales) -> [f32; 3] {
+/// The scaled 3-D state input of a sample (or of any predictor input).
+pub fn scaled_state(sample: &PredictorInput, scales: &Scales) -> [f32; 3] {
     let [v, a, w] = sample.state_vector();
     [(v / scales.speed) as f32, (a / scales.acceleration) as f32, (w / scales.yaw_rate) as f32]
 }
@@ -209,7 +209,7 @@ impl BatchSource for Dataset {
 }
 
 /// Renders `items` (scene, its prepared map, sample) into `out`: rasters in parallel (rayon), scaled
-/// states, and targets (zeros for a sample whose future is not `horizon` long, e.g. at inference).
+/// states, and targets (zeros for a sample whose future is not `horizon` long).
 pub fn render_batch(
     rasterizer: &CpuRasterizer,
     items: &[(&Scene, &PreparedMap, &Sample)],
@@ -217,9 +217,33 @@ pub fn render_batch(
     horizon: usize,
     out: &mut HostBatch,
 ) -> Result<(), ZooError> {
+    let inputs: Vec<(&Scene, &PreparedMap, &PredictorInput)> = items.iter().map(|(sc, m, s)| (*sc, *m, &s.input)).collect();
+    render_inputs(rasterizer, &inputs, scales, horizon, out)?;
+    let h = horizon;
+    for (k, (_, _, s)) in items.iter().enumerate() {
+        if s.future.len() == h {
+            let t = &mut out.targets[k * h * 2..(k + 1) * h * 2];
+            for (i, p) in s.future.iter().enumerate() {
+                t[2 * i] = p.x as f32;
+                t[2 * i + 1] = p.y as f32;
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Renders predictor inputs (no labels: inference, online forecasting) into `out`, reusing its
+/// buffers: rasters in parallel (rayon), scaled states, and zero targets.
+pub fn render_inputs(
+    rasterizer: &CpuRasterizer,
+    items: &[(&Scene, &PreparedMap, &PredictorInput)],
+    scales: &Scales,
+    horizon: usize,
+    out: &mut HostBatch,
+) -> Result<(), ZooError> {
     let n = rasterizer.config().size;
-    let (h, px) = (horizon, 3 * n * n);
-    out.reset(items.len(), n, h);
+    let px = 3 * n * n;
+    out.reset(items.len(), n, horizon);
     out.images.par_chunks_mut(px).zip(items.par_iter()).try_for_each(|(dst, (scene, map, s))| {
         RASTER_SCRATCH.with(|buf| {
             let mut buf = buf.borrow_mut();
@@ -235,16 +259,8 @@ pub fn render_batch(
     })?;
     for (k, (_, _, s)) in items.iter().enumerate() {
         out.states[3 * k..3 * k + 3].copy_from_slice(&scaled_state(s, scales));
-        let t = &mut out.targets[k * h * 2..(k + 1) * h * 2];
-        if s.future.len() == h {
-            for (i, p) in s.future.iter().enumerate() {
-                t[2 * i] = p.x as f32;
-                t[2 * i + 1] = p.y as f32;
-            }
-        } else {
-            t.fill(0.0);
-        }
     }
+    out.targets.fill(0.0);
     Ok(())
 }
 

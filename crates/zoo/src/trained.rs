@@ -15,13 +15,13 @@ use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
 use actorcast_raster::{CpuRasterizer, PreparedMap};
-use actorcast_scene::{DVec2, Map, PredictError, Prediction, Predictor, Sample, Scene, SceneError, SigmaCalibration};
+use actorcast_scene::{DVec2, Map, PredictError, Prediction, Predictor, PredictorInput, Sample, Scene, SceneError, SigmaCalibration};
 use burn::module::Module;
 use burn::tensor::Device;
 use serde::de::DeserializeOwned;
 
 use crate::config::{LossKind, ModelConfig};
-use crate::data::{HostBatch, render_batch};
+use crate::data::{HostBatch, render_inputs};
 use crate::device::DeviceKind;
 use crate::error::ZooError;
 use crate::flex_ext::on_cpu_pool;
@@ -75,6 +75,9 @@ pub struct TrainedModel {
     /// Samples per forward pass in [`Predictor::predict`] (default 32).
     pub batch_size: usize,
     maps: Mutex<Vec<(Arc<Map>, Arc<PreparedMap>)>>,
+    /// Host batches kept between calls, so repeated predictions (one per tracker frame) render into
+    /// the same buffers instead of allocating a raster batch each time.
+    batches: Mutex<Vec<HostBatch>>,
     calibration: Option<SigmaCalibration>,
 }
 
@@ -122,6 +125,7 @@ impl TrainedModel {
             name: cfg.display_name(),
             batch_size: 32,
             maps: Mutex::new(Vec::new()),
+            batches: Mutex::new(Vec::new()),
             calibration: None,
         })
     }
@@ -198,13 +202,39 @@ impl TrainedModel {
         p
     }
 
-    /// Renders the rasters and inputs of `samples` (all of `scene`).
-    pub fn host_batch(&self, scene: &Scene, samples: &[Sample]) -> Result<HostBatch, ZooError> {
-        let map = self.prepared_map(&scene.map);
-        let items: Vec<_> = samples.iter().map(|s| (scene, &*map, s)).collect();
+    /// Renders the rasters and inputs of `inputs` (all of `scene`; [`Sample`]s or
+    /// [`PredictorInput`]s) into a new host batch.
+    pub fn host_batch<I: AsRef<PredictorInput>>(&self, scene: &Scene, inputs: &[I]) -> Result<HostBatch, ZooError> {
         let mut hb = HostBatch::default();
-        render_batch(&self.rasterizer, &items, &self.config().scales, self.config().horizon, &mut hb)?;
+        self.render_into(scene, inputs, &mut hb)?;
         Ok(hb)
+    }
+
+    /// Renders the rasters and inputs of `inputs` (all of `scene`) into `hb`, reusing its buffers.
+    pub fn render_into<I: AsRef<PredictorInput>>(&self, scene: &Scene, inputs: &[I], hb: &mut HostBatch) -> Result<(), ZooError> {
+        let map = self.prepared_map(&scene.map);
+        let items: Vec<_> = inputs.iter().map(|s| (scene, &*map, s.as_ref())).collect();
+        render_inputs(&self.rasterizer, &items, &self.config().scales, self.config().horizon, hb)
+    }
+
+    /// A host batch from the pool (or a new one); give it back with [`TrainedModel::recycle`].
+    fn pooled_batch(&self) -> HostBatch {
+        match self.batches.lock() {
+            Ok(mut pool) => pool.pop(),
+            Err(poisoned) => poisoned.into_inner().pop(),
+        }
+        .unwrap_or_default()
+    }
+
+    fn recycle(&self, hb: HostBatch) {
+        let mut pool = match self.batches.lock() {
+            Ok(p) => p,
+            Err(poisoned) => poisoned.into_inner(),
+        };
+        // One buffer per thread that predicts at once is enough.
+        if pool.len() < 4 {
+            pool.push(hb);
+        }
     }
 
     /// One forward pass over a host batch: the network's raw σ̂ (no calibration; see
@@ -228,12 +258,14 @@ impl TrainedModel {
         Ok(BatchPrediction { len: hb.len, horizon: h, xy, sigma })
     }
 
-    /// Predicts `samples` of `scene` in batches of [`TrainedModel::batch_size`], with σ̂ mapped by the
-    /// model's calibration when it has one ([`TrainedModel::calibration`]).
-    pub fn predict_batch(&self, scene: &Scene, samples: &[Sample]) -> Result<Vec<Prediction>, ZooError> {
-        let mut out = self.predict_raw(scene, samples)?;
+    /// Predicts `inputs` of `scene` ([`Sample`]s or [`PredictorInput`]s) in batches of
+    /// [`TrainedModel::batch_size`], with σ̂ mapped by the model's calibration when it has one
+    /// ([`TrainedModel::calibration`]).
+    pub fn predict_batch<I: AsRef<PredictorInput>>(&self, scene: &Scene, inputs: &[I]) -> Result<Vec<Prediction>, ZooError> {
+        let mut out = self.predict_raw(scene, inputs)?;
         if let Some(cal) = &self.calibration {
-            for (p, s) in out.iter_mut().zip(samples) {
+            for (p, s) in out.iter_mut().zip(inputs) {
+                let s = s.as_ref();
                 cal.apply(p).map_err(|e| {
                     ZooError::Output(format!("calibrating scene {} track {} step {}: {e}", scene.id, s.track_index, s.step))
                 })?;
@@ -242,17 +274,30 @@ impl TrainedModel {
         Ok(out)
     }
 
-    /// Predicts `samples` of `scene` with the network's raw σ̂ (no calibration), in batches of
+    /// Predicts `inputs` of `scene` with the network's raw σ̂ (no calibration), in batches of
     /// [`TrainedModel::batch_size`]: what a calibration is fitted on, and the "raw" of a raw vs
-    /// recalibrated comparison.
-    pub fn predict_raw(&self, scene: &Scene, samples: &[Sample]) -> Result<Vec<Prediction>, ZooError> {
-        let mut out = Vec::with_capacity(samples.len());
-        for chunk in samples.chunks(self.batch_size.max(1)) {
-            let hb = self.host_batch(scene, chunk)?;
+    /// recalibrated comparison. The raster batch is rendered into a pooled buffer.
+    pub fn predict_raw<I: AsRef<PredictorInput>>(&self, scene: &Scene, inputs: &[I]) -> Result<Vec<Prediction>, ZooError> {
+        let mut out = Vec::with_capacity(inputs.len());
+        let mut hb = self.pooled_batch();
+        for chunk in inputs.chunks(self.batch_size.max(1)) {
+            self.render_into(scene, chunk, &mut hb)?;
             let p = self.forward_host(&hb, DropoutMode::Off)?;
             out.extend((0..p.len).map(|i| p.prediction(i)));
         }
+        self.recycle(hb);
         Ok(out)
+    }
+
+    fn predict_checked<I: AsRef<PredictorInput>>(&self, scene: &Scene, inputs: &[I]) -> Result<Vec<Prediction>, PredictError> {
+        let preds = self.predict_batch(scene, inputs).map_err(|e| PredictError::new(format!("{}: {e}", self.name)))?;
+        for (p, s) in preds.iter().zip(inputs) {
+            let s = s.as_ref();
+            p.validate(self.config().horizon).map_err(|e| {
+                PredictError::new(format!("{}: scene {} track {} step {}: {e}", self.name, scene.id, s.track_index, s.step))
+            })?;
+        }
+        Ok(preds)
     }
 }
 
@@ -261,14 +306,17 @@ impl Predictor for TrainedModel {
         &self.name
     }
 
-    fn predict(&self, scene: &Scene, samples: &[Sample]) -> Result<Vec<Prediction>, PredictError> {
-        let preds = self.predict_batch(scene, samples).map_err(|e| PredictError::new(format!("{}: {e}", self.name)))?;
-        for (p, s) in preds.iter().zip(samples) {
-            p.validate(self.config().horizon).map_err(|e| {
-                PredictError::new(format!("{}: scene {} track {} step {}: {e}", self.name, scene.id, s.track_index, s.step))
-            })?;
-        }
-        Ok(preds)
+    fn predict(&self, scene: &Scene, inputs: &[PredictorInput]) -> Result<Vec<Prediction>, PredictError> {
+        self.predict_checked(scene, inputs)
+    }
+
+    fn predict_samples(&self, scene: &Scene, samples: &[Sample]) -> Result<Vec<Prediction>, PredictError> {
+        self.predict_checked(scene, samples)
+    }
+
+    /// The raster's history K (§3.1.1: boxes at t_{j−K+1} … t_j).
+    fn history(&self) -> usize {
+        self.config().raster.history.max(1)
     }
 }
 

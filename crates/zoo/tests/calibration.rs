@@ -30,7 +30,7 @@ fn a_model_directory_with_and_without_calibration() {
     let plain = TrainedModel::load(&dir).unwrap();
     assert!(plain.calibration().is_none());
     let raw = plain.predict_raw(&scene, &samples).unwrap();
-    assert_eq!(plain.predict(&scene, &samples).unwrap(), raw);
+    assert_eq!(plain.predict_samples(&scene, &samples).unwrap(), raw);
 
     // With it: σ = raw σ̂ × the step's scale, positions unchanged.
     let cal = SigmaCalibration::from_scales(&SCALES).unwrap();
@@ -38,7 +38,7 @@ fn a_model_directory_with_and_without_calibration() {
     assert!(dir.join(CALIBRATION_FILE).exists());
     let m = TrainedModel::load(&dir).unwrap();
     assert_eq!(m.calibration(), Some(&cal));
-    let calibrated = m.predict(&scene, &samples).unwrap();
+    let calibrated = m.predict_samples(&scene, &samples).unwrap();
     let raw_again = m.predict_raw(&scene, &samples).unwrap();
     assert_eq!(m.predict_batch(&scene, &samples).unwrap(), calibrated);
     for ((c, r), r0) in calibrated.iter().zip(&raw_again).zip(&raw) {
@@ -52,7 +52,7 @@ fn a_model_directory_with_and_without_calibration() {
     }
     // The generic wrapper over the uncalibrated model gives the same σ.
     let wrapped = Calibrated::new(plain, cal.clone());
-    let w = wrapped.predict(&scene, &samples).unwrap();
+    let w = wrapped.predict_samples(&scene, &samples).unwrap();
     for (a, b) in w.iter().zip(&calibrated) {
         for (x, y) in a.sigma.as_ref().unwrap().iter().zip(b.sigma.as_ref().unwrap()) {
             assert!((x - y).abs() <= 1e-6 * y);
@@ -70,7 +70,7 @@ fn a_model_directory_with_and_without_calibration() {
     // set / remove / with.
     let mut m = m;
     m.set_calibration(None).unwrap();
-    assert_eq!(m.predict(&scene, &samples).unwrap(), m.predict_raw(&scene, &samples).unwrap());
+    assert_eq!(m.predict_samples(&scene, &samples).unwrap(), m.predict_raw(&scene, &samples).unwrap());
     let fitted = SigmaCalibration::fit(samples.iter().zip(&raw), CalibrationMethod::Scaling).unwrap();
     let m = m.with_calibration(fitted.clone()).unwrap();
     assert_eq!(m.calibration(), Some(&fitted));

@@ -45,7 +45,7 @@ fn trains_on_rendered_rasters_and_predicts_through_the_predictor_trait() {
 
     let m = TrainedModel::load(&report.model_dir).unwrap();
     let samples = extract_samples(&scene, &sample_cfg).unwrap();
-    let preds = m.predict(&scene, &samples[..5]).unwrap();
+    let preds = m.predict_samples(&scene, &samples[..5]).unwrap();
     assert_eq!(preds.len(), 5);
     for p in &preds {
         p.validate(4).unwrap();

@@ -10,7 +10,7 @@
 //! 4. `report`: evaluate every method on the same test samples, write `metrics.json`, plots,
 //!    case studies, the error heatmap, an MCAP log with predictions and `report.md`.
 
-mod cache;
+pub(crate) mod cache;
 mod data;
 mod presets;
 mod report;
@@ -309,7 +309,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 models.push(Arc::new(m));
             }
             for m in &models {
-                methods.push(Box::new(SharedModel(m.clone())));
+                methods.push(Box::new(Arc::clone(m)));
             }
             let preds = evaluate_all(&methods, &test)?;
             let ctx = report::Context {
@@ -399,22 +399,6 @@ fn fit_calibration(dir: &Path, device: DeviceKind, val: &Part) -> anyhow::Result
     Ok((before, after_ce))
 }
 
-/// A loaded model shared between the method list and the case studies.
-struct SharedModel(Arc<TrainedModel>);
-
-impl Predictor for SharedModel {
-    fn name(&self) -> &str {
-        self.0.name()
-    }
-    fn predict(
-        &self,
-        scene: &actorcast_scene::Scene,
-        samples: &[actorcast_scene::Sample],
-    ) -> Result<Vec<Prediction>, actorcast_scene::PredictError> {
-        self.0.predict(scene, samples)
-    }
-}
-
 /// Predictions of every method for every test scene: `[method][scene]`, aligned with that scene's samples.
 pub type AllPredictions = Vec<Vec<Vec<Prediction>>>;
 
@@ -435,7 +419,7 @@ fn evaluate_all(methods: &[Box<dyn Predictor>], test: &Part) -> anyhow::Result<A
             let p = if samples.is_empty() {
                 Vec::new()
             } else {
-                m.predict(&test.scenes[si], samples).with_context(|| format!("{} on scene {}", m.name(), test.scenes[si].id))?
+                m.predict_samples(&test.scenes[si], samples).with_context(|| format!("{} on scene {}", m.name(), test.scenes[si].id))?
             };
             if p.len() != samples.len() {
                 bail!("{} returned {} predictions for {} samples", m.name(), p.len(), samples.len());

@@ -583,7 +583,7 @@ fn case_studies(ctx: &Context, model: &TrainedModel, md: &mut String) -> anyhow:
     let dcfg = display_cfg(&mcfg);
     for (ci, case) in cases.iter().enumerate() {
         let scene = &ctx.test.scenes[case.scene];
-        let pred = model.predict(scene, std::slice::from_ref(&case.sample)).context("case study prediction")?;
+        let pred = model.predict_samples(scene, std::slice::from_ref(&case.sample)).context("case study prediction")?;
         let pred = pred.into_iter().next().context("no prediction")?;
         let base = render_display(scene, &case.sample, &dcfg)?;
 
@@ -672,7 +672,7 @@ fn heatmap_section(ctx: &Context, model: &TrainedModel, md: &mut String) -> anyh
     let mut vmax: f64 = 0.0;
     let mut maps = Vec::new();
     for (name, m) in methods {
-        let p = m.predict(scene, &samples)?;
+        let p = m.predict_samples(scene, &samples)?;
         let map = ErrorHeatmap::from_samples(name, &samples, &p, scene.grid.dt)?;
         vmax = vmax.max(map.max_error());
         maps.push((name, map));
