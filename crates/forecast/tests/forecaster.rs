@@ -1,0 +1,176 @@
+//! The forecaster against the offline path (same predictions for the same model and times) and
+//! its documented policies for bad frames.
+#![allow(clippy::unwrap_used)]
+
+use std::collections::HashMap;
+use std::sync::Arc;
+
+use actorcast_baselines::{LaneAssoc, LaneAssocConfig, LaneAssocMode, UkfBaseline};
+use actorcast_forecast::{ForecastError, Forecaster, ForecasterConfig, SkipReason, TrackedActor, TrackerFrame};
+use actorcast_raster::RasterConfig;
+use actorcast_scene::{ActorClass, DVec2, Map, Predictor, SampleConfig, Scene, TrackedState, extract_samples};
+use actorcast_sim::{SimConfig, World};
+use actorcast_zoo::burn::tensor::Device;
+use actorcast_zoo::{Backbone, Decoder, LossKind, ModelConfig, TrainedModel, TrajectoryNet};
+
+fn sim_scene() -> Scene {
+    let cfg = SimConfig { scenes: 1, seconds: 6.0, ..SimConfig::default() };
+    World::generate(&cfg, 3).unwrap().remove(0).scene
+}
+
+/// Replays `scene` through a forecaster of `predictor` and compares every forecast with the
+/// offline prediction of the sample at the same actor and step; returns how many were compared.
+fn replay_matches_offline<P: Predictor>(scene: &Scene, predictor: P, tol: f64) -> usize {
+    let k = predictor.history();
+    let samples = extract_samples(scene, &SampleConfig { history: k, keep_static: true, ..SampleConfig::default() }).unwrap();
+    let offline = predictor.predict_samples(scene, &samples).unwrap();
+    let by_key: HashMap<(u64, usize), usize> = samples.iter().enumerate().map(|(i, s)| ((s.actor, s.step), i)).collect();
+    let cfg = ForecasterConfig { keep_static: true, ..ForecasterConfig::default() };
+    let mut f = Forecaster::new(Arc::clone(&scene.map), predictor, cfg).unwrap();
+    assert_eq!(f.history(), k);
+    let mut compared = 0;
+    for frame in TrackerFrame::replay(scene) {
+        let out = f.push(&frame).unwrap();
+        for fc in &out.forecasts {
+            let Some(&i) = by_key.get(&(fc.actor, out.step)) else { continue };
+            let (a, b) = (&fc.prediction, &offline[i]);
+            assert_eq!(a.points.len(), b.points.len());
+            for (p, q) in a.points.iter().zip(&b.points) {
+                assert!(p.distance(*q) <= tol, "actor {} step {}: {p} vs offline {q}", fc.actor, out.step);
+            }
+            for (w, p) in fc.points_world.iter().zip(&b.points) {
+                assert!(w.distance(samples[i].frame.to_world(*p)) <= tol);
+            }
+            match (&a.sigma, &b.sigma) {
+                (Some(x), Some(y)) => x.iter().zip(y).for_each(|(u, v)| assert!((u - v).abs() <= tol)),
+                (None, None) => {}
+                other => panic!("σ differs: {other:?}"),
+            }
+            compared += 1;
+        }
+    }
+    compared
+}
+
+#[test]
+fn baselines_forecast_live_exactly_as_offline() {
+    let scene = sim_scene();
+    let la = LaneAssoc::new(LaneAssocConfig::default(), LaneAssocMode::BestAligned).unwrap();
+    assert!(replay_matches_offline(&scene, la, 1e-9) > 50);
+    assert!(replay_matches_offline(&scene, UkfBaseline::default(), 1e-9) > 50);
+}
+
+#[test]
+fn a_trained_model_forecasts_live_as_offline_with_its_history() {
+    let scene = sim_scene();
+    let cfg = ModelConfig {
+        backbone: Backbone::MobilenetV2,
+        width: 0.25,
+        head_size: 32,
+        decoder: Decoder::Fc,
+        loss: LossKind::Nll,
+        raster: RasterConfig::with_size_same_view(32),
+        ..ModelConfig::default()
+    };
+    let device = Device::flex();
+    let model = TrainedModel::from_net(TrajectoryNet::new(&cfg, &device), &device).unwrap();
+    assert_eq!(model.history(), 5);
+    assert!(replay_matches_offline(&scene, model, 1e-4) > 50);
+}
+
+fn car(t: f64, x: f64, speed: f64) -> TrackedState {
+    TrackedState {
+        t,
+        position: DVec2::new(x, 0.0),
+        velocity: DVec2::new(speed, 0.0),
+        acceleration: DVec2::ZERO,
+        heading: 0.0,
+        yaw_rate: 0.0,
+        length: 4.5,
+        width: 1.9,
+        covariance: None,
+    }
+}
+
+fn frame(t: f64, actors: &[(u64, ActorClass, TrackedState)]) -> TrackerFrame {
+    TrackerFrame { t, actors: actors.iter().map(|&(id, class, state)| TrackedActor { id, class, state }).collect() }
+}
+
+fn ukf_forecaster(history: usize) -> Forecaster<UkfBaseline> {
+    Forecaster::new(Arc::new(Map::empty()), UkfBaseline::default(), ForecasterConfig { history, ..ForecasterConfig::default() }).unwrap()
+}
+
+#[test]
+fn frames_out_of_order_duplicate_or_off_grid_are_rejected_and_change_nothing() {
+    let mut f = ukf_forecaster(3);
+    let v = ActorClass::Vehicle;
+    f.push(&frame(10.0, &[(1, v, car(10.0, 0.0, 10.0))])).unwrap();
+    f.push(&frame(10.1, &[(1, v, car(10.1, 1.0, 10.0))])).unwrap();
+    let dup = f.push(&frame(10.1, &[(1, v, car(10.1, 1.0, 10.0))])).unwrap_err();
+    assert!(matches!(dup, ForecastError::OutOfOrder { .. }), "{dup}");
+    assert!(dup.to_string().contains("time order"), "{dup}");
+    assert!(matches!(f.push(&frame(10.0, &[])).unwrap_err(), ForecastError::OutOfOrder { .. }));
+    let off = f.push(&frame(10.15, &[(1, v, car(10.15, 1.5, 10.0))])).unwrap_err();
+    assert!(matches!(off, ForecastError::OffGrid { .. }) && off.to_string().contains("field `t`"), "{off}");
+    assert!(matches!(f.push(&frame(f64::NAN, &[])).unwrap_err(), ForecastError::NonFiniteTime(_)));
+    // Nothing above changed the history: the next frame completes K = 3 (small clock jitter is fine).
+    let out = f.push(&frame(10.201, &[(1, v, car(10.2, 2.0, 10.0))])).unwrap();
+    assert_eq!(out.step, 2);
+    assert_eq!(out.forecasts.len(), 1, "{:?}", out.skipped);
+    assert!((out.forecasts[0].points_world[29].x - 32.0).abs() < 1e-6);
+}
+
+#[test]
+fn a_gap_new_ids_and_bad_states_are_skipped_with_their_reason() {
+    let mut f = ukf_forecaster(2);
+    let (v, p) = (ActorClass::Vehicle, ActorClass::Pedestrian);
+    let out = f.push(&frame(0.0, &[(1, v, car(0.0, 0.0, 10.0)), (2, p, car(0.0, 5.0, 1.0))])).unwrap();
+    assert_eq!(out.skipped.len(), 2);
+    assert_eq!(out.skipped[0].reason, SkipReason::TooLittleHistory { have: 1, need: 2 });
+    assert_eq!(out.skipped[1].reason, SkipReason::Class(p));
+    let mut nan = car(0.1, 9.0, 10.0);
+    nan.velocity.x = f64::NAN;
+    let parked = car(0.1, 20.0, 0.0);
+    let out = f
+        .push(&frame(
+            0.1,
+            &[(1, v, car(0.1, 1.0, 10.0)), (3, v, nan), (4, v, car(0.1, 30.0, 5.0)), (4, v, car(0.1, 31.0, 5.0)), (5, v, parked)],
+        ))
+        .unwrap();
+    assert_eq!(out.forecasts.iter().map(|f| f.actor).collect::<Vec<_>>(), vec![1]);
+    let reasons: Vec<(u64, String)> = out.skipped.iter().map(|s| (s.actor, s.reason.to_string())).collect();
+    assert!(reasons[0].0 == 3 && reasons[0].1.contains("velocity.x"), "{reasons:?}");
+    assert_eq!(out.skipped[1].reason, SkipReason::DuplicateId);
+    assert!(matches!(out.skipped[2].reason, SkipReason::TooLittleHistory { have: 1, need: 2 }));
+    // Actor 5 at rest: static once it has its history.
+    let out = f.push(&frame(0.2, &[(1, v, car(0.2, 2.0, 10.0)), (5, v, car(0.2, 20.0, 0.0))])).unwrap();
+    assert!(matches!(out.skipped[0].reason, SkipReason::Static { .. }), "{:?}", out.skipped);
+    // Two frames missing: actor 1 needs K consecutive states again.
+    let out = f.push(&frame(0.5, &[(1, v, car(0.5, 5.0, 10.0))])).unwrap();
+    assert_eq!(out.step, 5);
+    assert_eq!(out.skipped[0].reason, SkipReason::TooLittleHistory { have: 1, need: 2 });
+    let out = f.push(&frame(0.6, &[(1, v, car(0.6, 6.0, 10.0))])).unwrap();
+    assert_eq!(out.forecasts.len(), 1);
+    // A state whose time is not the frame's is not stored.
+    let out = f.push(&frame(0.7, &[(1, v, car(0.4, 7.0, 10.0))])).unwrap();
+    assert!(out.skipped[0].reason.to_string().contains("field `t`"), "{:?}", out.skipped);
+    // A reset starts a new grid: earlier times are accepted again.
+    f.reset();
+    assert_eq!(f.push(&frame(0.0, &[])).unwrap().step, 0);
+}
+
+#[test]
+fn an_oracle_or_a_bad_config_is_refused() {
+    let oracle = LaneAssoc::new(LaneAssocConfig::default(), LaneAssocMode::Oracle).unwrap();
+    let e = Forecaster::new(Arc::new(Map::empty()), oracle, ForecasterConfig::default()).unwrap_err();
+    assert!(matches!(e, ForecastError::NotCausal(_)) && e.to_string().contains("oracle"), "{e}");
+    for cfg in [
+        ForecasterConfig { dt: 0.0, ..ForecasterConfig::default() },
+        ForecasterConfig { history: 0, ..ForecasterConfig::default() },
+        ForecasterConfig { time_tolerance: 0.5, ..ForecasterConfig::default() },
+        ForecasterConfig { static_max_speed: f64::NAN, ..ForecasterConfig::default() },
+    ] {
+        let e = Forecaster::new(Arc::new(Map::empty()), UkfBaseline::default(), cfg).unwrap_err();
+        assert!(matches!(e, ForecastError::Config { .. }) && e.to_string().contains("field `"), "{e}");
+    }
+}
