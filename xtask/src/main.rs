@@ -7,6 +7,7 @@ mod bench;
 mod import;
 mod inspect;
 mod pipeline;
+mod predict;
 mod raster;
 mod simulate;
 mod test_cmd;
@@ -26,6 +27,8 @@ enum Command {
     Test(test_cmd::Args),
     /// The paper's experiment end to end: simulate, train, evaluate, report (default preset: quick).
     Pipeline(pipeline::Args),
+    /// Replay logs frame by frame through the onboard forecaster (a model or a baseline); write them with `/predictions`.
+    Predict(predict::Args),
     /// Import WOMD TFRecords or AV2 scenario directories into actorcast MCAP logs (one per scenario).
     Import(import::Args),
     /// Show a log's topics, message counts, time span and map summary.
@@ -47,6 +50,7 @@ fn main() -> anyhow::Result<()> {
     match cli.command {
         Command::Test(a) => test_cmd::run(a),
         Command::Pipeline(a) => pipeline::run(a),
+        Command::Predict(a) => predict::run(a),
         Command::Import(a) => import::run(a),
         Command::Inspect(a) => inspect::run(a),
         Command::Simulate(a) => simulate::run(a),

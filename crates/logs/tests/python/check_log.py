@@ -10,6 +10,7 @@ Usage: check_log.py LOG [EXPECT ...]
   object:STEP:ID:x=V        x (or y, heading, length, width) of object ID in the /tracks frame of STEP (|diff| < 1e-9)
   schema:/topic=NAME        schema name of /topic
   predictions=N             total trajectories over all /predictions messages
+  point:STEP:ACTOR:H:x=V    x (or y, sigma) of point H of ACTOR's trajectory in the /predictions message of STEP (|diff| < 1e-9)
 Exit status 0 when every expectation holds; prints one line per failure otherwise.
 """
 import sys
@@ -30,6 +31,7 @@ def main(argv):
     objects = 0
     predictions = 0
     frames = {}
+    trajectories = {}
     with open(path, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
         summary = reader.get_summary()
@@ -48,6 +50,7 @@ def main(argv):
                 predictions += len(decoded.trajectories)
                 for t in decoded.trajectories:
                     assert not t.has_sigma or len(t.sigma) == len(t.points)
+                    trajectories[(decoded.step, t.actor)] = t
             elif schema.name == "foxglove.SceneUpdate":
                 assert len(decoded.entities) >= 1
         stats = summary.statistics
@@ -79,6 +82,14 @@ def main(argv):
                 got = {"x": o.position.x, "y": o.position.y}.get(field, None)
                 if got is None:
                     got = getattr(o, field)
+                ok = abs(got - float(want)) < 1e-9
+        elif key.startswith("point:"):
+            _, step, actor, h, field = key.split(":")
+            t = trajectories.get((int(step), int(actor)))
+            if t is None or int(h) >= len(t.points):
+                got, ok = None, False
+            else:
+                got = t.sigma[int(h)] if field == "sigma" else getattr(t.points[int(h)], field)
                 ok = abs(got - float(want)) < 1e-9
         else:
             got, ok = "unknown expectation", False

@@ -1,0 +1,148 @@
+//! Onboard forecaster latency: one tracker frame of N vehicles in, forecasts for all of them out
+//! (rasterize every actor in one batch, one forward pass), on the real WOMD map of scene
+//! `637f20cafde22ff8` (`shared/data/womd`), with the vehicles placed on its lanes 8 m apart,
+//! driving at 8 m/s.
+//!
+//! * `forecast_frame/quick/<N>`: the quick preset's network (MobileNet-v2 ×0.5, 64 px, LSTM
+//!   decoder, FC 512, Eq. 5), N = 10, 50, 100.
+//! * `forecast_frame/paper/50`: the paper's network at its raster (MobileNet-v2 ×1.0, 300 px,
+//!   LSTM decoder, FC 4096, Eq. 5); skipped with `FORECAST_BENCH_QUICK=1`.
+//! * `forecast_frame/lane-assoc/50`: the lane follower, for scale.
+//!
+//! Weights are random (latency does not depend on them). `cargo bench -p actorcast-benches --bench forecast`.
+
+// `criterion_group!` generates an undocumented public function.
+#![allow(missing_docs)]
+
+use std::hint::black_box;
+use std::path::Path;
+use std::sync::Arc;
+use std::time::Duration;
+
+use actorcast_baselines::{LaneAssoc, LaneAssocConfig, LaneAssocMode};
+use actorcast_forecast::{Forecaster, ForecasterConfig, TrackedActor, TrackerFrame};
+use actorcast_raster::RasterConfig;
+use actorcast_scene::{ActorClass, DVec2, Map, Predictor, TrackedState};
+use actorcast_zoo::burn::tensor::Device;
+use actorcast_zoo::{Backbone, Decoder, LossKind, ModelConfig, TrainedModel, TrajectoryNet};
+use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
+
+const WOMD: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data/womd/motion_data_one_scenario.tfrecord");
+const SPEED: f64 = 8.0;
+
+/// Up to `n` lane points 8 m apart (position, heading), nearest the map's centre first.
+fn spots(map: &Map, n: usize) -> Vec<(DVec2, f64)> {
+    let mut cands = Vec::new();
+    for lane in map.lanes() {
+        let c = &lane.centerline;
+        for w in c.windows(2) {
+            let d = w[1] - w[0];
+            if d.length() > 1e-3 {
+                cands.push((w[0], d.y.atan2(d.x)));
+            }
+        }
+    }
+    let centre = cands.iter().map(|c| c.0).sum::<DVec2>() / cands.len().max(1) as f64;
+    cands.sort_by(|a, b| a.0.distance(centre).total_cmp(&b.0.distance(centre)));
+    let mut out: Vec<(DVec2, f64)> = Vec::new();
+    for c in cands {
+        if out.iter().all(|o| o.0.distance(c.0) >= 8.0) {
+            out.push(c);
+            if out.len() == n {
+                break;
+            }
+        }
+    }
+    out
+}
+
+fn frame(spots: &[(DVec2, f64)], step: usize) -> TrackerFrame {
+    let t = step as f64 * 0.1;
+    let actors = spots
+        .iter()
+        .enumerate()
+        .map(|(i, &(p, h))| {
+            let dir = DVec2::from_angle(h);
+            TrackedActor {
+                id: i as u64,
+                class: ActorClass::Vehicle,
+                state: TrackedState {
+                    t,
+                    position: p + dir * SPEED * t,
+                    velocity: dir * SPEED,
+                    acceleration: DVec2::ZERO,
+                    heading: h,
+                    yaw_rate: 0.0,
+                    length: 4.6,
+                    width: 1.9,
+                    covariance: None,
+                },
+            }
+        })
+        .collect();
+    TrackerFrame { t, actors }
+}
+
+fn model(width: f64, size: usize, head: usize) -> TrainedModel {
+    let cfg = ModelConfig {
+        backbone: Backbone::MobilenetV2,
+        width,
+        use_state: true,
+        head_size: head,
+        decoder: Decoder::Lstm { hidden: 128, increments: true },
+        loss: LossKind::Nll,
+        raster: if size == 300 { RasterConfig::default() } else { RasterConfig::with_size_same_view(size) },
+        ..ModelConfig::default()
+    };
+    let device = Device::flex();
+    let mut m = TrainedModel::from_net(TrajectoryNet::new(&cfg, &device), &device).unwrap_or_else(|e| panic!("{e}"));
+    m.batch_size = 1024;
+    m
+}
+
+fn bench_one(c: &mut Criterion, group: &str, map: &Arc<Map>, predictor: Arc<dyn Predictor>, n: usize, samples: usize) {
+    let spots = spots(map, n);
+    assert_eq!(spots.len(), n, "the map has room for {} vehicles 8 m apart", spots.len());
+    let mut f = Forecaster::new(Arc::clone(map), predictor, ForecasterConfig::default()).unwrap_or_else(|e| panic!("{e}"));
+    let k = f.history();
+    for step in 0..k - 1 {
+        f.push(&frame(&spots, step)).unwrap_or_else(|e| panic!("{e}"));
+    }
+    let mut g = c.benchmark_group("forecast_frame");
+    g.sample_size(samples).warm_up_time(Duration::from_secs(1)).measurement_time(Duration::from_secs(5));
+    g.throughput(Throughput::Elements(n as u64));
+    let mut step = k - 1;
+    g.bench_function(BenchmarkId::new(group, n), |b| {
+        b.iter(|| {
+            let out = f.push(black_box(&frame(&spots, step))).unwrap_or_else(|e| panic!("{e}"));
+            assert_eq!(out.forecasts.len(), n);
+            step += 1;
+            black_box(out)
+        })
+    });
+    g.finish();
+}
+
+fn bench(c: &mut Criterion) {
+    let scene = match actorcast_logs::womd::read_tfrecord(Path::new(WOMD)) {
+        Ok(mut s) => s.remove(0),
+        Err(e) => {
+            eprintln!("skipping forecast bench: {e}");
+            return;
+        }
+    };
+    let map = Arc::clone(&scene.map);
+    let quick: Arc<dyn Predictor> = Arc::new(model(0.5, 64, 512));
+    for n in [10, 50, 100] {
+        bench_one(c, "quick", &map, Arc::clone(&quick), n, 20);
+    }
+    let la: Arc<dyn Predictor> =
+        Arc::new(LaneAssoc::new(LaneAssocConfig::default(), LaneAssocMode::BestAligned).unwrap_or_else(|e| panic!("{e}")));
+    bench_one(c, "lane-assoc", &map, la, 50, 20);
+    if std::env::var_os("FORECAST_BENCH_QUICK").is_none() {
+        bench_one(c, "paper", &map, Arc::new(model(1.0, 300, 4096)), 50, 10);
+    }
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

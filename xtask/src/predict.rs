@@ -1,0 +1,249 @@
+//! `cargo xtask predict`: replays logs frame by frame through the onboard forecaster
+//! (`actorcast-forecast`) and writes each log again with `/predictions` and the Foxglove views.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Duration;
+
+use actorcast_baselines::{LaneAssoc, LaneAssocConfig, LaneAssocMode, UkfBaseline};
+use actorcast_forecast::{Forecaster, ForecasterConfig, TrackerFrame};
+use actorcast_logs::{PredictionSet, read_scene, write_scene};
+use actorcast_scene::{Predictor, Scene};
+use actorcast_zoo::{DeviceKind, TrainedModel};
+use anyhow::{Context, bail};
+use serde::Serialize;
+
+use crate::pipeline::cache::write_atomic;
+
+/// A baseline to forecast with instead of a trained model.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BaselineKind {
+    /// "UKF": the tracked state propagated with the CTRA model (§4 Baselines 1).
+    Ukf,
+    /// "Lane-assoc": lane association + pure pursuit at constant speed (§4 Baselines 3).
+    LaneAssoc,
+}
+
+/// Replay logs' `/tracks` through the onboard forecaster; write each log with `/predictions`.
+#[derive(clap::Args, Debug)]
+#[command(group(clap::ArgGroup::new("predictor").required(true).args(["model", "baseline"])))]
+pub struct Args {
+    /// Logs to replay (`.mcap`: simulated, or imported WOMD / AV2 with `cargo xtask import`).
+    #[arg(required = true)]
+    pub logs: Vec<PathBuf>,
+    /// A model directory (`model.json` + `weights.bpk`, and `calibration.json` when fitted): σ is
+    /// calibrated when it has one.
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Forecast with a baseline instead of a model.
+    #[arg(long, value_enum)]
+    pub baseline: Option<BaselineKind>,
+    /// Output folder: one log per input (same file name) and `predict.json` (latency, errors).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Device for the model: `cpu` (default) or `wgpu`.
+    #[arg(long, default_value = "cpu")]
+    pub device: String,
+    /// Forecast static actors too (by default they are skipped, as offline).
+    #[arg(long)]
+    pub keep_static: bool,
+}
+
+/// Latency percentiles of one set of frames, milliseconds.
+#[derive(Debug, Clone, Copy, Serialize, PartialEq)]
+pub struct Latency {
+    /// Frames measured.
+    pub frames: usize,
+    /// Median.
+    pub p50_ms: f64,
+    /// 99th percentile.
+    pub p99_ms: f64,
+    /// Slowest frame.
+    pub max_ms: f64,
+}
+
+impl Latency {
+    fn of(mut d: Vec<Duration>) -> Option<Self> {
+        if d.is_empty() {
+            return None;
+        }
+        d.sort();
+        let pct = |q: f64| d[((d.len() - 1) as f64 * q).round() as usize].as_secs_f64() * 1e3;
+        Some(Self { frames: d.len(), p50_ms: pct(0.5), p99_ms: pct(0.99), max_ms: pct(1.0) })
+    }
+}
+
+/// Errors of the forecasts whose whole future the log holds.
+#[derive(Debug, Clone, Copy, Serialize, PartialEq, Default)]
+pub struct ForecastErrors {
+    /// Forecasts scored.
+    pub forecasts: usize,
+    /// Displacement error averaged over the horizon, metres.
+    pub ade_m: f64,
+    /// Displacement error at the last point (3 s for H = 30), metres.
+    pub fde_m: f64,
+}
+
+/// What one log gave.
+#[derive(Debug, Clone, Serialize)]
+pub struct LogSummary {
+    /// The input log.
+    pub log: String,
+    /// The written log.
+    pub out: String,
+    /// Frames replayed.
+    pub frames: usize,
+    /// Forecasts made.
+    pub forecasts: usize,
+    /// Actor skips, by reason kind ([`actorcast_forecast::SkipReason::kind`]).
+    pub skipped: std::collections::BTreeMap<String, usize>,
+    /// Largest number of actors forecast in one frame.
+    pub max_actors_per_frame: usize,
+    /// Latency of every frame with at least one forecast.
+    pub latency: Option<Latency>,
+    /// Errors against the log's future, where it has one.
+    pub errors: Option<ForecastErrors>,
+}
+
+/// The whole run (`predict.json`).
+#[derive(Debug, Clone, Serialize)]
+pub struct PredictSummary {
+    /// The predictor's name.
+    pub predictor: String,
+    /// History K the forecaster kept.
+    pub history: usize,
+    /// Per log.
+    pub logs: Vec<LogSummary>,
+    /// Over every log's frames.
+    pub latency: Option<Latency>,
+}
+
+fn predictor(args: &Args) -> anyhow::Result<Arc<dyn Predictor>> {
+    if let Some(dir) = &args.model {
+        let device = DeviceKind::parse(&args.device).with_context(|| format!("--device {}", args.device))?;
+        let mut m = TrainedModel::load_with(dir, device).with_context(|| format!("loading model directory {}", dir.display()))?;
+        // One raster batch and one forward pass per frame, however many actors it holds.
+        m.batch_size = 1024;
+        return Ok(Arc::new(m));
+    }
+    Ok(match args.baseline {
+        Some(BaselineKind::Ukf) => Arc::new(UkfBaseline::default()),
+        Some(BaselineKind::LaneAssoc) => Arc::new(LaneAssoc::new(LaneAssocConfig::default(), LaneAssocMode::BestAligned)?),
+        None => bail!("give --model DIR or --baseline"),
+    })
+}
+
+/// Runs the replay.
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let predictor = predictor(&args)?;
+    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    let cfg = ForecasterConfig { keep_static: args.keep_static, ..ForecasterConfig::default() };
+    let mut logs = Vec::new();
+    let mut all = Vec::new();
+    let mut history = predictor.history();
+    for path in &args.logs {
+        let name = path.file_name().with_context(|| format!("{} is not a file", path.display()))?;
+        let out = args.out.join(name);
+        if out.canonicalize().ok().is_some_and(|o| path.canonicalize().ok().is_some_and(|p| p == o)) {
+            bail!("{}: --out would overwrite the input log; choose another folder", path.display());
+        }
+        let scene = read_scene(path).with_context(|| format!("reading {}", path.display()))?;
+        let (summary, sets, latencies, k) =
+            replay(&scene, Arc::clone(&predictor), cfg.clone()).with_context(|| format!("replaying {}", path.display()))?;
+        history = k;
+        write_scene(&out, &scene, &sets).with_context(|| format!("writing {}", out.display()))?;
+        let summary = LogSummary { log: path.display().to_string(), out: out.display().to_string(), ..summary };
+        print_log(&summary);
+        all.extend(latencies);
+        logs.push(summary);
+    }
+    let summary = PredictSummary { predictor: predictor.name().to_string(), history, logs, latency: Latency::of(all) };
+    if let Some(l) = &summary.latency {
+        println!(
+            "{}: {} logs, {} frames: latency p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms per frame",
+            summary.predictor,
+            summary.logs.len(),
+            l.frames,
+            l.p50_ms,
+            l.p99_ms,
+            l.max_ms
+        );
+    }
+    let json_path = args.out.join("predict.json");
+    write_atomic(&json_path, &serde_json::to_vec_pretty(&summary)?)?;
+    println!("wrote {} logs and {}", summary.logs.len(), json_path.display());
+    Ok(())
+}
+
+fn print_log(s: &LogSummary) {
+    let lat = s
+        .latency
+        .map_or("no forecasts".into(), |l| format!("latency p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms", l.p50_ms, l.p99_ms, l.max_ms));
+    println!("{} → {}: {} frames, {} forecasts (≤ {} actors a frame); {lat}", s.log, s.out, s.frames, s.forecasts, s.max_actors_per_frame);
+    if let Some(e) = s.errors {
+        println!(
+            "  against the log's future: {} forecasts, displacement {:.3} m averaged, {:.3} m at the last point",
+            e.forecasts, e.ade_m, e.fde_m
+        );
+    }
+    if !s.skipped.is_empty() {
+        let parts: Vec<String> = s.skipped.iter().map(|(k, n)| format!("{k} {n}")).collect();
+        println!("  skipped: {}", parts.join(", "));
+    }
+}
+
+type Replay = (LogSummary, Vec<PredictionSet>, Vec<Duration>, usize);
+
+/// Replays `scene`'s frames through a new forecaster: the summary (without paths), the prediction
+/// sets for the log, every frame's latency and the history K used.
+pub fn replay(scene: &Scene, predictor: Arc<dyn Predictor>, cfg: ForecasterConfig) -> anyhow::Result<Replay> {
+    let name = predictor.name().to_string();
+    let mut f = Forecaster::new(Arc::clone(&scene.map), predictor, cfg)?;
+    let mut sets = Vec::new();
+    let mut latencies = Vec::new();
+    let mut summary = LogSummary {
+        log: String::new(),
+        out: String::new(),
+        frames: 0,
+        forecasts: 0,
+        skipped: Default::default(),
+        max_actors_per_frame: 0,
+        latency: None,
+        errors: None,
+    };
+    let (mut errors, mut de_sum, mut points) = (ForecastErrors::default(), 0.0, 0usize);
+    for frame in TrackerFrame::replay(scene) {
+        let out = f.push(&frame)?;
+        summary.frames += 1;
+        for s in &out.skipped {
+            *summary.skipped.entry(s.reason.kind().to_string()).or_default() += 1;
+        }
+        if out.forecasts.is_empty() {
+            continue;
+        }
+        latencies.push(out.latency);
+        summary.forecasts += out.forecasts.len();
+        summary.max_actors_per_frame = summary.max_actors_per_frame.max(out.forecasts.len());
+        let step = scene.grid.step_of(out.t).with_context(|| format!("frame at t = {} s is off the log's grid", out.t))?;
+        for fc in out.forecasts {
+            if let Some(track) = scene.track(fc.actor) {
+                let truth: Option<Vec<_>> = (1..=fc.points_world.len()).map(|h| track.state_at(step + h).map(|s| s.position)).collect();
+                if let Some(truth) = truth.filter(|t| !t.is_empty()) {
+                    let d: Vec<f64> = fc.points_world.iter().zip(&truth).map(|(p, q)| p.distance(*q)).collect();
+                    de_sum += d.iter().sum::<f64>();
+                    points += d.len();
+                    errors.fde_m += d[d.len() - 1];
+                    errors.forecasts += 1;
+                }
+            }
+            sets.push(PredictionSet { model: name.clone(), step, actor: fc.actor, points_world: fc.points_world, sigma: fc.sigma });
+        }
+    }
+    if errors.forecasts > 0 {
+        errors.ade_m = de_sum / points as f64;
+        errors.fde_m /= errors.forecasts as f64;
+        summary.errors = Some(errors);
+    }
+    summary.latency = Latency::of(latencies.clone());
+    Ok((summary, sets, latencies, f.history()))
+}

@@ -1,0 +1,152 @@
+//! End-to-end tests of `cargo xtask predict`: an imported real WOMD log and a simulated one replayed
+//! frame by frame through the onboard forecaster; the written log's predictions equal the offline
+//! predictions of the same model at the same times, and the Python `mcap` reader decodes it.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use actorcast_logs::{LogReader, read_scene};
+use actorcast_raster::RasterConfig;
+use actorcast_scene::{Predictor, SampleConfig, SigmaCalibration, extract_samples};
+use actorcast_zoo::burn::tensor::Device;
+use actorcast_zoo::{Backbone, Decoder, LossKind, ModelConfig, TrainedModel, TrajectoryNet, save_calibration, save_model_dir};
+
+fn xtask() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_actorcast-xtask"));
+    c.env("ACTORCAST_NO_PROGRESS", "1");
+    c
+}
+
+fn ok(mut c: Command) -> String {
+    let run = c.output().unwrap();
+    let stdout = String::from_utf8_lossy(&run.stdout).into_owned();
+    assert!(run.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&run.stderr));
+    stdout
+}
+
+fn failure(mut c: Command) -> String {
+    let run = c.output().unwrap();
+    assert!(!run.status.success(), "{}", String::from_utf8_lossy(&run.stdout));
+    String::from_utf8_lossy(&run.stderr).into_owned()
+}
+
+/// One real WOMD scenario imported as a log.
+fn womd_log(dir: &Path) -> PathBuf {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/womd/val15/48b0814dee9301a0.tfrecord");
+    let out = dir.join("logs");
+    let mut c = xtask();
+    c.args(["import", "--format", "womd", "--out"]).arg(&out).arg(src);
+    ok(c);
+    out.join("48b0814dee9301a0.mcap")
+}
+
+/// A narrow Eq. 5 network with random weights and K = 5 (the history the forecaster must keep),
+/// saved with a calibration so the forecasts' σ are the calibrated ones.
+fn model_dir(dir: &Path) -> (PathBuf, TrainedModel) {
+    let cfg = ModelConfig {
+        backbone: Backbone::MobilenetV2,
+        width: 0.25,
+        head_size: 32,
+        decoder: Decoder::Fc,
+        loss: LossKind::Nll,
+        raster: RasterConfig::with_size_same_view(32),
+        ..ModelConfig::default()
+    };
+    let path = dir.join("model");
+    save_model_dir(&TrajectoryNet::new(&cfg, &Device::flex()), &path).unwrap();
+    let scales: Vec<f64> = (0..cfg.horizon).map(|h| 0.8 + 0.05 * h as f64).collect();
+    save_calibration(&path, &SigmaCalibration::from_scales(&scales).unwrap()).unwrap();
+    (path.clone(), TrainedModel::load(&path).unwrap())
+}
+
+#[test]
+fn predict_replays_a_real_log_as_the_offline_pipeline_predicts_it() {
+    let tmp = tempfile::tempdir().unwrap();
+    let log = womd_log(tmp.path());
+    let (dir, model) = model_dir(tmp.path());
+    let out = tmp.path().join("out");
+    let mut c = xtask();
+    c.arg("predict").arg(&log).arg("--model").arg(&dir).arg("--out").arg(&out);
+    let stdout = ok(c);
+    assert!(stdout.contains("latency p50") && stdout.contains("p99") && stdout.contains("against the log's future"), "{stdout}");
+    let written = out.join("48b0814dee9301a0.mcap");
+    let summary: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("predict.json")).unwrap()).unwrap();
+    assert_eq!(summary["history"], 5);
+    assert!(summary["latency"]["p50_ms"].as_f64().unwrap() > 0.0);
+    assert!(summary["logs"][0]["errors"]["ade_m"].as_f64().unwrap().is_finite());
+
+    // The written log's predictions are the offline ones of the same model at the same (actor, step).
+    let scene = read_scene(&log).unwrap();
+    let samples = extract_samples(&scene, &SampleConfig { keep_static: true, ..SampleConfig::default() }).unwrap();
+    let offline = model.predict_samples(&scene, &samples).unwrap();
+    let by_key: HashMap<(u64, usize), usize> = samples.iter().enumerate().map(|(i, s)| ((s.actor, s.step), i)).collect();
+    let logged = LogReader::open(&written).unwrap().predictions(None).unwrap();
+    assert_eq!(summary["logs"][0]["forecasts"].as_u64().unwrap() as usize, logged.len());
+    let mut compared = 0;
+    for p in &logged {
+        assert_eq!(p.model, model.name());
+        let Some(&i) = by_key.get(&(p.actor, p.step)) else { continue };
+        let s = &samples[i];
+        for (w, q) in p.points_world.iter().zip(&offline[i].points) {
+            assert!(w.distance(s.frame.to_world(*q)) < 1e-4, "actor {} step {}", p.actor, p.step);
+        }
+        let (a, b) = (p.sigma.as_ref().unwrap(), offline[i].sigma.as_ref().unwrap());
+        assert!(a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-4));
+        compared += 1;
+    }
+    assert!(compared >= 20, "{compared} of {} logged predictions have an offline sample", logged.len());
+
+    // An independent reader decodes it: every message, and one predicted point to the last digit.
+    let python = std::env::var("ACTORCAST_PYTHON").unwrap_or_else(|_| "python3".into());
+    let probe = Command::new(&python).args(["-c", "import mcap, mcap_protobuf"]).output();
+    if !matches!(&probe, Ok(o) if o.status.success()) {
+        assert!(std::env::var_os("CI").is_none(), "CI is set but {python} cannot import mcap / mcap_protobuf");
+        eprintln!("SKIPPED the Python check: pip install mcap mcap-protobuf-support");
+        return;
+    }
+    let p = &logged[logged.len() / 2];
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../crates/logs/tests/python/check_log.py");
+    let run = Command::new(&python)
+        .arg(script)
+        .arg(&written)
+        .arg(format!("predictions={}", logged.len()))
+        .arg(format!("count:/tracks={}", scene.grid.len))
+        .arg(format!("point:{}:{}:29:x={:?}", p.step, p.actor, p.points_world[29].x))
+        .arg(format!("point:{}:{}:29:sigma={:?}", p.step, p.actor, p.sigma.as_ref().unwrap()[29]))
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}{}", String::from_utf8_lossy(&run.stdout), String::from_utf8_lossy(&run.stderr));
+}
+
+#[test]
+fn predict_runs_a_baseline_on_a_simulated_log_and_names_bad_inputs() {
+    let tmp = tempfile::tempdir().unwrap();
+    let sim = tmp.path().join("sim");
+    let mut c = xtask();
+    c.args(["simulate", "--scenes", "1", "--seconds", "6", "--seed", "3", "--out"]).arg(&sim);
+    ok(c);
+    let log = std::fs::read_dir(&sim).unwrap().map(|e| e.unwrap().path()).find(|p| p.extension().is_some_and(|e| e == "mcap")).unwrap();
+    let out = tmp.path().join("out");
+    let mut c = xtask();
+    c.arg("predict").arg(&log).args(["--baseline", "lane-assoc", "--out"]).arg(&out);
+    let stdout = ok(c);
+    assert!(stdout.contains("Lane-assoc") && stdout.contains("latency p50"), "{stdout}");
+    let logged = LogReader::open(&out.join(log.file_name().unwrap())).unwrap().predictions(None).unwrap();
+    assert!(!logged.is_empty() && logged.iter().all(|p| p.points_world.len() == 30 && p.sigma.is_none()));
+
+    // A missing log, a missing model directory, no predictor, and an output over the input.
+    let mut c = xtask();
+    c.arg("predict").arg(tmp.path().join("nope.mcap")).args(["--baseline", "ukf", "--out"]).arg(&out);
+    assert!(failure(c).contains("nope.mcap"));
+    let mut c = xtask();
+    c.arg("predict").arg(&log).arg("--model").arg(tmp.path().join("no-model")).arg("--out").arg(&out);
+    assert!(failure(c).contains("no-model"));
+    let mut c = xtask();
+    c.arg("predict").arg(&log).arg("--out").arg(&out);
+    assert!(failure(c).contains("--model"));
+    let mut c = xtask();
+    c.arg("predict").arg(&log).args(["--baseline", "ukf", "--out"]).arg(&sim);
+    assert!(failure(c).contains("overwrite"));
+}
