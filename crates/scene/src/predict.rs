@@ -85,48 +85,33 @@ pub trait Predictor: Send + Sync {
     }
 }
 
-/// Forwards to the pointee, so a boxed or shared predictor is a predictor.
-impl<P: Predictor + ?Sized> Predictor for Box<P> {
-    fn name(&self) -> &str {
-        (**self).name()
-    }
+/// `impl Predictor for $ptr<P>`, forwarding every method to the pointee.
+macro_rules! forward_predictor {
+    ($ptr:ident) => {
+        /// Forwards to the pointee, so a boxed or shared predictor is a predictor.
+        impl<P: Predictor + ?Sized> Predictor for $ptr<P> {
+            fn name(&self) -> &str {
+                (**self).name()
+            }
 
-    fn predict(&self, scene: &Scene, inputs: &[PredictorInput]) -> Result<Vec<Prediction>, PredictError> {
-        (**self).predict(scene, inputs)
-    }
+            fn predict(&self, scene: &Scene, inputs: &[PredictorInput]) -> Result<Vec<Prediction>, PredictError> {
+                (**self).predict(scene, inputs)
+            }
 
-    fn predict_samples(&self, scene: &Scene, samples: &[Sample]) -> Result<Vec<Prediction>, PredictError> {
-        (**self).predict_samples(scene, samples)
-    }
+            fn predict_samples(&self, scene: &Scene, samples: &[Sample]) -> Result<Vec<Prediction>, PredictError> {
+                (**self).predict_samples(scene, samples)
+            }
 
-    fn is_causal(&self) -> bool {
-        (**self).is_causal()
-    }
+            fn is_causal(&self) -> bool {
+                (**self).is_causal()
+            }
 
-    fn history(&self) -> usize {
-        (**self).history()
-    }
+            fn history(&self) -> usize {
+                (**self).history()
+            }
+        }
+    };
 }
 
-/// Forwards to the pointee, so a boxed or shared predictor is a predictor.
-impl<P: Predictor + ?Sized> Predictor for Arc<P> {
-    fn name(&self) -> &str {
-        (**self).name()
-    }
-
-    fn predict(&self, scene: &Scene, inputs: &[PredictorInput]) -> Result<Vec<Prediction>, PredictError> {
-        (**self).predict(scene, inputs)
-    }
-
-    fn predict_samples(&self, scene: &Scene, samples: &[Sample]) -> Result<Vec<Prediction>, PredictError> {
-        (**self).predict_samples(scene, samples)
-    }
-
-    fn is_causal(&self) -> bool {
-        (**self).is_causal()
-    }
-
-    fn history(&self) -> usize {
-        (**self).history()
-    }
-}
+forward_predictor!(Box);
+forward_predictor!(Arc);
