@@ -36,7 +36,7 @@ fn data() -> (Vec<Sample>, Vec<Prediction>) {
         let future: Vec<DVec2> = (1..=30).map(|h| DVec2::new(h as f64, w * h as f64 * 0.05)).collect();
         let headings: Vec<f64> = (1..=30).map(|h| w * 0.01 * h as f64).collect();
         let points = future.iter().enumerate().map(|(h, p)| *p + DVec2::new(0.03 * h as f64 * w, 0.2 * w)).collect();
-        preds.push(Prediction { points, sigma: Some((1..=30).map(|h| 0.1 + 0.02 * h as f64).collect()) });
+        preds.push(Prediction::new(points, Some((1..=30).map(|h| 0.1 + 0.02 * h as f64).collect())));
         samples.push(Sample {
             input: PredictorInput {
                 track_index: 0,

@@ -374,7 +374,7 @@ impl LaneAssoc {
     fn predict_with(&self, map: &Map, sample: &PredictorInput, truth: Option<&[DVec2]>, dt: f64) -> (Prediction, LaneAssocInfo) {
         let plan = self.plan(map, sample, dt);
         let done = |points: Vec<DVec2>, lane, fallback| {
-            (Prediction { points, sigma: None }, LaneAssocInfo { lane, candidates: plan.cands.len(), fallback })
+            (Prediction { points, sigma: None, sigma_along_cross: None }, LaneAssocInfo { lane, candidates: plan.cands.len(), fallback })
         };
         if let Some(reason) = plan.fallback {
             return done(self.fallback_points(sample, &plan, reason, dt), None, Some(reason));

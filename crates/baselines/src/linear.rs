@@ -245,6 +245,9 @@ impl Predictor for LinearBaseline {
     }
 
     fn predict(&self, _scene: &Scene, inputs: &[PredictorInput]) -> Result<Vec<Prediction>, PredictError> {
-        Ok(inputs.iter().map(|s| Prediction { points: self.predict_state(s.state_vector()), sigma: None }).collect())
+        Ok(inputs
+            .iter()
+            .map(|s| Prediction { points: self.predict_state(s.state_vector()), sigma: None, sigma_along_cross: None })
+            .collect())
     }
 }

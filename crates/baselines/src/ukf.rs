@@ -41,7 +41,7 @@ impl UkfBaseline {
         } else {
             propagate(&sample.current, h, dt).iter().map(|s| sample.frame.to_actor(s.position)).collect()
         };
-        Prediction { points, sigma: None }
+        Prediction { points, sigma: None, sigma_along_cross: None }
     }
 }
 

@@ -34,7 +34,7 @@ fn sample(actor: u64, step: usize, h: usize) -> Sample {
 }
 
 fn pred(points: Vec<DVec2>, sigma: Option<Vec<f64>>) -> Prediction {
-    Prediction { points, sigma }
+    Prediction { points, sigma, sigma_along_cross: None }
 }
 
 #[test]

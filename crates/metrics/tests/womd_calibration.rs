@@ -35,7 +35,7 @@ fn sample_at(actor: u64, step: usize, h: usize, speed: f64, heading: f64) -> Sam
 
 /// The ground truth with `offset` added at every step.
 fn shifted(s: &Sample, offset: DVec2) -> Prediction {
-    Prediction { points: s.future.iter().map(|p| *p + offset).collect(), sigma: None }
+    Prediction { points: s.future.iter().map(|p| *p + offset).collect(), sigma: None, sigma_along_cross: None }
 }
 
 fn womd() -> WomdMetrics {
@@ -110,7 +110,7 @@ fn min_ade_uses_only_the_2hz_points() {
     let s = sample_at(1, 10, 30, 20.0, 0.0);
     let points: Vec<DVec2> =
         (1..=30).map(|h| s.future[h - 1] + if h % 5 == 0 { DVec2::new(0.0, (h / 5) as f64) } else { DVec2::new(100.0, 0.0) }).collect();
-    let p = Prediction { points, sigma: None };
+    let p = Prediction { points, sigma: None, sigma_along_cross: None };
     let m = womd().evaluate_pair(&s, &p).unwrap();
     let at3 = m[0].unwrap();
     assert!((at3.ade - 3.5).abs() < 1e-12 && (at3.fde - 6.0).abs() < 1e-12, "{at3:?}");
@@ -138,7 +138,7 @@ fn shorter_horizons_evaluate_only_the_steps_covered() {
     let mut w = WomdMetrics::new(cfg).unwrap();
     // H = 20 prediction against a 30-step truth, and a 30-step prediction against a 20-step truth.
     let s30 = sample_at(1, 10, 30, 20.0, 0.0);
-    let p20 = Prediction { points: s30.future[..20].iter().map(|p| *p + DVec2::new(0.0, 1.0)).collect(), sigma: None };
+    let p20 = Prediction::new(s30.future[..20].iter().map(|p| *p + DVec2::new(0.0, 1.0)).collect(), None);
     let s20 = sample_at(2, 10, 20, 20.0, 0.0);
     let p30 = shifted(&s30, DVec2::new(0.0, 3.0));
     assert_eq!(w.add_all(&ActorSelection::AllMoving, &[s30.clone(), s20], &[p20, p30]).unwrap(), 2);
@@ -217,7 +217,7 @@ fn synthetic(samples: &[Sample], rng: &mut ChaCha8Rng, true_sigma: f64, reported
                     *p + DVec2::from_angle(rng.random_range(0.0..std::f64::consts::TAU)) * d.abs()
                 })
                 .collect();
-            Prediction { points, sigma: Some(vec![reported_sigma; s.future.len()]) }
+            Prediction { points, sigma: Some(vec![reported_sigma; s.future.len()]), sigma_along_cross: None }
         })
         .collect()
 }

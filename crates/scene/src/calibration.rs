@@ -485,7 +485,9 @@ impl SigmaCalibration {
 
     /// Replaces the prediction's σ̂ by the calibrated σ', point by point (positions unchanged). A
     /// prediction without σ̂ is left as it is; one with σ̂ must have H = [`SigmaCalibration::horizon`]
-    /// of them, each positive and finite (nothing is changed on error).
+    /// of them, each positive and finite (nothing is changed on error). Along/cross-track σ
+    /// ([`Prediction::sigma_along_cross`]) are scaled by each step's σ'/σ̂, so they keep their ratio
+    /// and stay equivalent to the calibrated radial σ'.
     pub fn apply(&self, prediction: &mut Prediction) -> Result<(), SceneError> {
         let Some(sigma) = &mut prediction.sigma else {
             return Ok(());
@@ -496,8 +498,18 @@ impl SigmaCalibration {
         for (h, &s) in sigma.iter().enumerate() {
             check_sigma(&|| format!("prediction horizon step {h}"), s)?;
         }
-        for (s, st) in sigma.iter_mut().zip(&self.steps) {
-            *s = st.map.map(*s);
+        if let Some(ac) = &prediction.sigma_along_cross
+            && ac.len() != sigma.len()
+        {
+            return Err(invalid("prediction", "sigma_along_cross", format!("{} pairs for {} σ̂", ac.len(), sigma.len())));
+        }
+        for (h, (s, st)) in sigma.iter_mut().zip(&self.steps).enumerate() {
+            let mapped = st.map.map(*s);
+            // Along/cross-track σ keep their ratio: both scale with the radial σ̂ they are equivalent to.
+            if let Some(ac) = &mut prediction.sigma_along_cross {
+                ac[h] = ac[h].scaled(mapped / *s);
+            }
+            *s = mapped;
         }
         Ok(())
     }

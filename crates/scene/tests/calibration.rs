@@ -5,8 +5,8 @@
 use std::sync::Arc;
 
 use actorcast_scene::{
-    ActorFrame, Calibrated, CalibrationMethod, DVec2, Map, PredictError, Prediction, Predictor, PredictorInput, Sample, Scene, SceneError,
-    SceneMeta, SigmaCalibration, StepMap, TimeGrid, TrackedState, calibration_error, step_errors,
+    ActorFrame, AlongCrossSigma, Calibrated, CalibrationMethod, DVec2, Map, PredictError, Prediction, Predictor, PredictorInput, Sample,
+    Scene, SceneError, SceneMeta, SigmaCalibration, StepMap, TimeGrid, TrackedState, calibration_error, step_errors,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -154,7 +154,7 @@ fn a_known_scale_error_is_fixed_on_held_out_data() {
                         *p + d * DVec2::new(a.cos(), a.sin())
                     })
                     .collect();
-                (sample(i, future), Prediction { points, sigma: Some(sigma) })
+                (sample(i, future), Prediction { points, sigma: Some(sigma), sigma_along_cross: None })
             })
             .collect()
     };
@@ -324,7 +324,10 @@ fn fits_reject_empty_input_and_bad_numbers() {
     let none: Vec<(Sample, Prediction)> = vec![];
     let e = SigmaCalibration::fit(none.iter().map(|(s, p)| (s, p)), CalibrationMethod::default()).unwrap_err();
     assert_eq!(field_of(e), "pairs");
-    let good = (sample(0, vec![DVec2::X, DVec2::Y]), Prediction { points: vec![DVec2::ZERO; 2], sigma: Some(vec![1.0, 1.0]) });
+    let good = (
+        sample(0, vec![DVec2::X, DVec2::Y]),
+        Prediction { points: vec![DVec2::ZERO; 2], sigma: Some(vec![1.0, 1.0]), sigma_along_cross: None },
+    );
     let check = |pairs: Vec<(Sample, Prediction)>| field_of(step_errors(pairs.iter().map(|(s, p)| (s, p))).unwrap_err());
     assert_eq!(check(vec![(good.0.clone(), Prediction { sigma: None, ..good.1.clone() })]), "sigma");
     assert_eq!(check(vec![(good.0.clone(), Prediction { sigma: Some(vec![1.0, f64::NAN]), ..good.1.clone() })]), "sigma_hat");
@@ -332,7 +335,7 @@ fn fits_reject_empty_input_and_bad_numbers() {
     assert_eq!(check(vec![(good.0.clone(), Prediction { points: vec![DVec2::ZERO, DVec2::NAN], ..good.1.clone() })]), "points");
     assert_eq!(check(vec![(sample(0, vec![DVec2::X, DVec2::NAN]), good.1.clone())]), "future");
     assert_eq!(check(vec![(sample(0, vec![DVec2::X]), good.1.clone())]), "future");
-    let short = (sample(1, vec![DVec2::X]), Prediction { points: vec![DVec2::ZERO], sigma: Some(vec![1.0]) });
+    let short = (sample(1, vec![DVec2::X]), Prediction { points: vec![DVec2::ZERO], sigma: Some(vec![1.0]), sigma_along_cross: None });
     let e = step_errors([(&good.0, &good.1), (&short.0, &short.1)]).unwrap_err();
     assert!(e.to_string().contains("pair 1"), "{e}");
     assert_eq!(field_of(e), "points");
@@ -343,19 +346,32 @@ fn fits_reject_empty_input_and_bad_numbers() {
 #[test]
 fn apply_checks_the_prediction() {
     let cal = SigmaCalibration::from_scales(&[2.0, 3.0]).unwrap();
-    let mut p = Prediction { points: vec![DVec2::ZERO; 2], sigma: Some(vec![1.0, 0.5]) };
+    let mut p = Prediction { points: vec![DVec2::ZERO; 2], sigma: Some(vec![1.0, 0.5]), sigma_along_cross: None };
     cal.apply(&mut p).unwrap();
     assert_eq!(p.sigma, Some(vec![2.0, 1.5]));
-    let mut no_sigma = Prediction { points: vec![DVec2::ZERO; 2], sigma: None };
+    let mut no_sigma = Prediction { points: vec![DVec2::ZERO; 2], sigma: None, sigma_along_cross: None };
     cal.apply(&mut no_sigma).unwrap();
     assert_eq!(no_sigma.sigma, None);
-    let mut wrong = Prediction { points: vec![DVec2::ZERO; 3], sigma: Some(vec![1.0; 3]) };
+    let mut wrong = Prediction { points: vec![DVec2::ZERO; 3], sigma: Some(vec![1.0; 3]), sigma_along_cross: None };
     assert_eq!(field_of(cal.apply(&mut wrong).unwrap_err()), "sigma");
-    let mut bad = Prediction { points: vec![DVec2::ZERO; 2], sigma: Some(vec![1.0, -1.0]) };
+    let mut bad = Prediction { points: vec![DVec2::ZERO; 2], sigma: Some(vec![1.0, -1.0]), sigma_along_cross: None };
     assert!(cal.apply(&mut bad).is_err());
     assert_eq!(bad.sigma, Some(vec![1.0, -1.0]), "nothing changes on error");
     assert!(cal.sigma(2, 1.0).is_err());
     assert!(cal.sigma(0, 0.0).is_err());
+
+    // Along/cross-track σ scale with the radial σ̂ (ratio kept): (3, 4) → radial 5 → ×2 and ×3.
+    let ac = vec![AlongCrossSigma { along: 3.0, cross: 4.0 }; 2];
+    let mut p = Prediction::with_along_cross(vec![DVec2::ZERO; 2], ac);
+    cal.apply(&mut p).unwrap();
+    assert_eq!(p.sigma, Some(vec![10.0, 15.0]));
+    let got = p.sigma_along_cross.as_ref().unwrap();
+    assert!((got[0].along - 6.0).abs() < 1e-12 && (got[0].cross - 8.0).abs() < 1e-12, "{got:?}");
+    assert!((got[1].along - 9.0).abs() < 1e-12 && (got[1].cross - 12.0).abs() < 1e-12, "{got:?}");
+    p.validate(2).unwrap();
+    let mut short = Prediction::with_along_cross(vec![DVec2::ZERO; 2], vec![AlongCrossSigma { along: 3.0, cross: 4.0 }; 2]);
+    short.sigma_along_cross.as_mut().unwrap().pop();
+    assert_eq!(field_of(cal.apply(&mut short).unwrap_err()), "sigma_along_cross");
 }
 
 /// Predicts zeros with σ̂ = 1 at every step.
@@ -366,7 +382,10 @@ impl Predictor for Fixed {
         "Fixed"
     }
     fn predict(&self, _scene: &Scene, inputs: &[PredictorInput]) -> Result<Vec<Prediction>, PredictError> {
-        Ok(inputs.iter().map(|_| Prediction { points: vec![DVec2::ZERO; 2], sigma: Some(vec![1.0, 1.0]) }).collect())
+        Ok(inputs
+            .iter()
+            .map(|_| Prediction { points: vec![DVec2::ZERO; 2], sigma: Some(vec![1.0, 1.0]), sigma_along_cross: None })
+            .collect())
     }
 }
 

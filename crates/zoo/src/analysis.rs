@@ -110,7 +110,8 @@ pub fn mc_dropout<I: AsRef<PredictorInput>>(
 /// σ_total² = σ̂² + var_MC, with var_MC = var_x + var_y over `passes` dropout passes at probability
 /// `p` ([`mc_dropout`]). Positions are the deterministic prediction (dropout off). The paper shows
 /// MC-dropout spread only in case studies; this makes it a σ a reliability diagram can judge, so a
-/// user sees whether epistemic spread adds calibration on unfamiliar scenes.
+/// user sees whether epistemic spread adds calibration on unfamiliar scenes. The result is isotropic:
+/// a model's along/cross-track σ ([`Prediction::sigma_along_cross`]) are left out.
 pub fn predict_total_uncertainty<I: AsRef<PredictorInput>>(
     model: &TrainedModel,
     scene: &Scene,
@@ -127,6 +128,9 @@ pub fn predict_total_uncertainty<I: AsRef<PredictorInput>>(
         for (s, v) in sigma.iter_mut().zip(&m.variance) {
             *s = (*s * *s + v).sqrt();
         }
+        // The total is isotropic (the MC spread is not split along/across the track): a model's
+        // along/cross-track σ would no longer match it.
+        pred.sigma_along_cross = None;
     }
     Ok(preds)
 }

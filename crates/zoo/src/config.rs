@@ -88,6 +88,47 @@ impl LossKind {
     }
 }
 
+/// How an Eq. 5 network expresses its uncertainty per horizon step (beyond the paper for
+/// [`SigmaKind::AlongCross`]). Saved in `model.json` as `"sigma": "isotropic"` or `"along_cross"`; files
+/// without the field are isotropic.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SigmaKind {
+    /// One σ̂ per step (Eq. 5, the paper's model): the half-normal NLL of the displacement d,
+    /// Σ_h d²/(2σ̂²) + log σ̂. Output 3H (x, y, σ̂ per step).
+    #[default]
+    Isotropic,
+    /// Two σ per step, along and across the predicted direction of travel (the trajectory's own tangent
+    /// at step h, [`actorcast_scene::travel_directions`]): the Gaussian NLL of the 2-D error split into
+    /// its along/cross components, Σ_h e_a²/(2σ_a²) + e_c²/(2σ_c²) + log σ_a + log σ_c
+    /// ([`crate::loss::along_cross_nll_loss`]). The paper's errors are far from isotropic (Table 1,
+    /// MobileNet-v2 LSTM, Eq. 5: along-track 0.60 m, cross-track 0.14 m averaged over 3 s), and its
+    /// case studies speak of lower cross-track uncertainty at higher speed; one isotropic σ̂ cannot
+    /// say either. Output 4H (x, y, σ_along, σ_cross per step). Needs `loss = nll`.
+    AlongCross,
+}
+
+impl SigmaKind {
+    fn is_isotropic(&self) -> bool {
+        *self == SigmaKind::Isotropic
+    }
+}
+
+/// Parses `"isotropic"` / `"along_cross"`; anything else is an error naming the field `sigma` and the
+/// accepted values (serde's own message names neither the field nor, for a string, the record).
+impl<'de> Deserialize<'de> for SigmaKind {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let s = String::deserialize(d)?;
+        match s.as_str() {
+            "isotropic" => Ok(SigmaKind::Isotropic),
+            "along_cross" => Ok(SigmaKind::AlongCross),
+            other => {
+                Err(serde::de::Error::custom(format!("field `sigma`: unknown σ kind {other:?}, expected \"isotropic\" or \"along_cross\"")))
+            }
+        }
+    }
+}
+
 /// Constants that bring inputs and targets to order one (the network sees `value / scale`).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
@@ -129,6 +170,10 @@ pub struct ModelConfig {
     pub decoder: Decoder,
     /// Eq. 2 or Eq. 5.
     pub loss: LossKind,
+    /// One isotropic σ̂ per step (Eq. 5) or σ along / across the direction of travel (beyond the
+    /// paper); only for `loss = nll`. Absent in `model.json` = isotropic (and not written for it).
+    #[serde(default, skip_serializing_if = "SigmaKind::is_isotropic")]
+    pub sigma: SigmaKind,
     /// Prediction horizon H in steps (paper: 30 = 3 s at 10 Hz).
     pub horizon: usize,
     /// Dropout probability on the outputs of the head's hidden FC layers during training (0 = none,
@@ -141,8 +186,16 @@ pub struct ModelConfig {
     /// sets it to the point model's RMS displacement error per step (the half-normal maximum-likelihood
     /// σ of its errors), so the fine-tune starts calibrated on average at every horizon and the network
     /// only learns each sample's factor. `None`: one scale for every step (the paper's output).
+    ///
+    /// With [`SigmaKind::AlongCross`] this is the scale of σ_along (the point model's RMS along-track
+    /// error per step, in its own direction of travel) and [`ModelConfig::sigma_prior_cross`] that of σ_cross.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub sigma_prior: Option<Vec<f64>>,
+    /// Per-step scale of σ_cross, metres (`horizon` values; [`SigmaKind::AlongCross`] only): σ_cross,h =
+    /// σ_min + prior_h · softplus(raw_h). [`crate::SigmaInit::FromErrors`] sets it to the point model's
+    /// RMS cross-track error per step. `None`: `position_m` for every step.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sigma_prior_cross: Option<Vec<f64>>,
     /// Predict the residual to a constant-velocity rollout (beyond the paper): positions =
     /// v · t_h along the actor's heading (the x axis of its frame, t_h = h × 0.1 s at 10 Hz) + the
     /// network's output, with v the state input's speed. The network then starts at the
@@ -165,10 +218,12 @@ impl Default for ModelConfig {
             head_size: 4096,
             decoder: Decoder::Fc,
             loss: LossKind::Mse,
+            sigma: SigmaKind::Isotropic,
             horizon: 30,
             dropout: 0.0,
             sigma_min: 0.01,
             sigma_prior: None,
+            sigma_prior_cross: None,
             kinematic_prior: false,
             scales: Scales::default(),
             raster: RasterConfig::default(),
@@ -177,7 +232,7 @@ impl Default for ModelConfig {
 }
 
 impl ModelConfig {
-    /// Display name, e.g. `MobileNet-v2 LSTM (Eq. 5)`.
+    /// Display name, e.g. `MobileNet-v2 LSTM (Eq. 5)` or `MobileNet-v2 ×0.5 LSTM (Eq. 5, along/cross σ)`.
     pub fn display_name(&self) -> String {
         let dec = match self.decoder {
             Decoder::Fc => "",
@@ -185,12 +240,24 @@ impl ModelConfig {
         };
         let width = if (self.width - 1.0).abs() > 1e-9 { format!(" ×{}", self.width) } else { String::new() };
         let state = if self.use_state { "" } else { ", no state" };
-        format!("{}{width}{dec} ({}{state})", self.backbone.display_name(), self.loss.equation())
+        let sigma = if self.along_cross() { ", along/cross σ" } else { "" };
+        format!("{}{width}{dec} ({}{sigma}{state})", self.backbone.display_name(), self.loss.equation())
     }
 
-    /// Values the output layer produces per sample (2H or 3H).
+    /// Whether the network predicts σ along and across its direction of travel (an Eq. 5 model with
+    /// [`SigmaKind::AlongCross`]).
+    pub fn along_cross(&self) -> bool {
+        self.loss == LossKind::Nll && self.sigma == SigmaKind::AlongCross
+    }
+
+    /// Values predicted per horizon step: 2 (Eq. 2), 3 (Eq. 5) or 4 (Eq. 5 with along/cross σ).
+    pub fn per_step(&self) -> usize {
+        if self.along_cross() { 4 } else { self.loss.per_step() }
+    }
+
+    /// Values the output layer produces per sample (2H, 3H or 4H).
     pub fn output_len(&self) -> usize {
-        self.horizon * self.loss.per_step()
+        self.horizon * self.per_step()
     }
 
     /// Checks every field, and that the base CNN's feature map does not vanish at this raster size.
@@ -215,12 +282,20 @@ impl ModelConfig {
         if self.kinematic_prior && !self.use_state {
             return bad("kinematic_prior", "needs use_state (the rollout's speed is the state input's)".into());
         }
-        if let Some(p) = &self.sigma_prior {
-            if p.len() != self.horizon {
-                return bad("sigma_prior", format!("{} values for H = {}", p.len(), self.horizon));
-            }
-            if let Some(h) = p.iter().position(|v| !(v.is_finite() && *v > 0.0)) {
-                return bad("sigma_prior", format!("value {h} ({}) is not a positive distance", p[h]));
+        if self.sigma == SigmaKind::AlongCross && self.loss != LossKind::Nll {
+            return bad("sigma", "along_cross needs loss = nll (an Eq. 2 model predicts no σ)".into());
+        }
+        if self.sigma_prior_cross.is_some() && !self.along_cross() {
+            return bad("sigma_prior_cross", "only a model with sigma = along_cross has a cross-track σ".into());
+        }
+        for (field, prior) in [("sigma_prior", &self.sigma_prior), ("sigma_prior_cross", &self.sigma_prior_cross)] {
+            if let Some(p) = prior {
+                if p.len() != self.horizon {
+                    return bad(field, format!("{} values for H = {}", p.len(), self.horizon));
+                }
+                if let Some(h) = p.iter().position(|v| !(v.is_finite() && *v > 0.0)) {
+                    return bad(field, format!("value {h} ({}) is not a positive distance", p[h]));
+                }
             }
         }
         if let Decoder::Lstm { hidden, .. } = self.decoder
@@ -296,5 +371,42 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("raster.size"), "{e}");
+        let e = ModelConfig { sigma: SigmaKind::AlongCross, ..Default::default() }.validate().unwrap_err().to_string();
+        assert!(e.contains("sigma") && e.contains("loss = nll"), "{e}");
+        let ac = ModelConfig { loss: LossKind::Nll, sigma: SigmaKind::AlongCross, ..Default::default() };
+        let e = ModelConfig { sigma_prior_cross: Some(vec![1.0; 29]), ..ac.clone() }.validate().unwrap_err().to_string();
+        assert!(e.contains("sigma_prior_cross") && e.contains("29 values"), "{e}");
+        let e =
+            ModelConfig { sigma: SigmaKind::Isotropic, sigma_prior_cross: Some(vec![1.0; 30]), ..ac }.validate().unwrap_err().to_string();
+        assert!(e.contains("sigma_prior_cross"), "{e}");
+    }
+
+    #[test]
+    fn along_cross_sigma_round_trips_and_old_files_are_isotropic() {
+        let ac = ModelConfig { loss: LossKind::Nll, sigma: SigmaKind::AlongCross, width: 0.5, ..Default::default() };
+        ac.validate().unwrap();
+        assert_eq!((ac.per_step(), ac.output_len()), (4, 120));
+        assert_eq!(ac.display_name(), "MobileNet-v2 ×0.5 (Eq. 5, along/cross σ)");
+        let j = serde_json::to_string(&ac).unwrap();
+        assert!(j.contains(r#""sigma":"along_cross""#), "{j}");
+        assert_eq!(serde_json::from_str::<ModelConfig>(&j).unwrap(), ac);
+        // Isotropic configs write no `sigma` key, so their JSON (and the pipeline's cache keys) are unchanged.
+        let iso = ModelConfig { loss: LossKind::Nll, ..Default::default() };
+        let j = serde_json::to_string(&iso).unwrap();
+        assert!(!j.contains(r#""sigma""#), "{j}");
+        assert_eq!(serde_json::from_str::<ModelConfig>(&j).unwrap().sigma, SigmaKind::Isotropic);
+        assert_eq!(iso.per_step(), 3);
+    }
+
+    #[test]
+    fn unknown_sigma_kind_names_the_field_and_the_file() {
+        let dir = std::env::temp_dir().join(format!("actorcast-sigma-kind-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("model.json");
+        std::fs::write(&path, r#"{"loss": "nll", "sigma": "anisotropic"}"#).unwrap();
+        let e = ModelConfig::load(&path).unwrap_err().to_string();
+        std::fs::remove_dir_all(&dir).unwrap();
+        assert!(e.contains("model.json") && e.contains("field `sigma`") && e.contains("\"anisotropic\""), "{e}");
+        assert!(e.contains("along_cross"), "{e}");
     }
 }

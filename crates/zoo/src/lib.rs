@@ -45,7 +45,7 @@ pub use adam::{FusedAdam, adam_optimizer};
 pub use alloc::tune_allocator_for_training;
 pub use analysis::{McDropout, OcclusionMap, mc_dropout, occlusion_sensitivity, predict_total_uncertainty, render_occlusion_png};
 pub use backbone::Features;
-pub use config::{Backbone, Decoder, LossKind, ModelConfig, Scales};
+pub use config::{Backbone, Decoder, LossKind, ModelConfig, Scales, SigmaKind};
 pub use data::{BatchSource, Dataset, HostBatch, Loader, epoch_batches, render_batch, render_inputs, scaled_state, sequential_batches};
 pub use device::DeviceKind;
 pub use error::ZooError;

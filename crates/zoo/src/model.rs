@@ -31,8 +31,12 @@ pub const STEP_S: f64 = 0.1;
 pub struct NetOutput {
     /// `[N, H, 2]` positions, metres.
     pub xy: Tensor<3>,
-    /// `[N, H]` σ̂, metres (Eq. 5 models only).
+    /// `[N, H]` σ̂, metres (Eq. 5 models only). For a model with along/cross σ, their radial-equivalent
+    /// scale √(σ_along² + σ_cross²) (see [`actorcast_scene::AlongCrossSigma::radial`]).
     pub sigma: Option<Tensor<2>>,
+    /// `[N, H, 2]` (σ_along, σ_cross), metres, along / across the predicted direction of travel
+    /// ([`crate::loss::travel_directions`]); models with [`crate::SigmaKind::AlongCross`] only.
+    pub sigma_along_cross: Option<Tensor<3>>,
 }
 
 /// The LSTM decoder of Fig. 3, unrolled by hand: x₁ = FC(features) (size `hidden`), h₀ = c₀ = 0,
@@ -130,7 +134,7 @@ impl TrajectoryNet {
         let features = Features::new(cfg.backbone, cfg.width, device);
         let fin = features.out_features() + if cfg.use_state { 3 } else { 0 };
         let fc = LinearConfig::new(fin, cfg.head_size).init(device);
-        let per = cfg.loss.per_step();
+        let per = cfg.per_step();
         let decoder = match cfg.decoder {
             Decoder::Fc => DecoderNet::Fc(LinearConfig::new(cfg.head_size, cfg.horizon * per).init(device)),
             Decoder::Lstm { hidden, increments } => DecoderNet::Lstm(LstmDecoder::new(cfg.head_size, hidden, per, increments, device)),
@@ -187,25 +191,38 @@ impl TrajectoryNet {
         let [n, _] = f.dims();
         let f = dropout(relu(linear(&self.fc, f)), p);
         let h = self.cfg.horizon;
-        let per = self.cfg.loss.per_step();
+        let per = self.cfg.per_step();
         let out: Tensor<3> = match &self.decoder {
             DecoderNet::Fc(l) => linear(l, f).reshape([n, h, per]),
             DecoderNet::Lstm(d) => d.forward(f, h, p),
         };
         let scale = self.cfg.scales.position_m;
         let xy = out.clone().narrow(2, 0, 2).mul_scalar(scale);
-        let sigma = (per == 3).then(|| {
-            let raw = softplus_stable(out.narrow(2, 2, 1).reshape([n, h]));
-            let scaled = match &self.cfg.sigma_prior {
+        let device = xy.device();
+        // σ = σ_min + scale_h · softplus(raw), scale_h = the per-step prior or the position scale.
+        let sigma_of = |raw: Tensor<2>, prior: Option<&Vec<f64>>| {
+            let raw = softplus_stable(raw);
+            let scaled = match prior {
                 Some(prior) => {
                     let p: Vec<f32> = prior.iter().map(|&v| v as f32).collect();
-                    raw.mul(Tensor::<2>::from_data(TensorData::new(p, [1, h]), &xy.device()))
+                    raw.mul(Tensor::<2>::from_data(TensorData::new(p, [1, h]), &device))
                 }
                 None => raw.mul_scalar(scale),
             };
             scaled.add_scalar(self.cfg.sigma_min)
-        });
-        NetOutput { xy, sigma }
+        };
+        let column = |k: usize| out.clone().narrow(2, k, 1).reshape([n, h]);
+        match per {
+            3 => NetOutput { xy, sigma: Some(sigma_of(column(2), self.cfg.sigma_prior.as_ref())), sigma_along_cross: None },
+            4 => {
+                let along = sigma_of(column(2), self.cfg.sigma_prior.as_ref());
+                let cross = sigma_of(column(3), self.cfg.sigma_prior_cross.as_ref());
+                let radial = (along.clone().powi_scalar(2) + cross.clone().powi_scalar(2)).sqrt();
+                let ac = Tensor::cat(vec![along.reshape([n, h, 1]), cross.reshape([n, h, 1])], 2);
+                NetOutput { xy, sigma: Some(radial), sigma_along_cross: Some(ac) }
+            }
+            _ => NetOutput { xy, sigma: None, sigma_along_cross: None },
+        }
     }
 
     /// Replaces the configuration's dropout p (used when fine-tuning with other settings).

@@ -317,8 +317,8 @@ pub fn train_source(
     }
     let with_prior;
     let model = match sigma_prior(model, cfg, val_set.unwrap_or(train_set))? {
-        Some(prior) => {
-            with_prior = ModelConfig { sigma_prior: Some(prior), ..model.clone() };
+        Some((prior, cross)) => {
+            with_prior = ModelConfig { sigma_prior: Some(prior), sigma_prior_cross: cross, ..model.clone() };
             &with_prior
         }
         None => model,
@@ -640,11 +640,19 @@ fn write_checkpoint(
     Ok(dir)
 }
 
+/// Per-step σ scales: σ̂ (or σ_along) and, for along/cross σ, σ_cross.
+type SigmaPrior = (Vec<f64>, Option<Vec<f64>>);
+
 /// The per-step σ̂ scale [`SigmaInit::FromErrors`] gives `model`: the RMS displacement error per step
 /// of the Eq. 2 model `cfg.init_from` on (the first `val_max_samples` of) `set`; `None` when it does
 /// not apply (another init, no Eq. 2 source, or a prior already set). Deterministic, so a resumed run
 /// computes the same prior.
-fn sigma_prior(model: &ModelConfig, cfg: &TrainConfig, set: &dyn BatchSource) -> Result<Option<Vec<f64>>, ZooError> {
+///
+/// For a model with along/cross σ ([`crate::SigmaKind::AlongCross`]) the two scales are the point
+/// model's RMS along-track and cross-track errors per step, in its own direction of travel
+/// ([`loss::travel_directions`], the frame the fine-tuned σ are defined in): the Gaussian
+/// maximum-likelihood σ of each component. Returned as (along, Some(cross)).
+fn sigma_prior(model: &ModelConfig, cfg: &TrainConfig, set: &dyn BatchSource) -> Result<Option<SigmaPrior>, ZooError> {
     let Some(dir) = &cfg.init_from else { return Ok(None) };
     if cfg.sigma_init != SigmaInit::FromErrors || model.loss != LossKind::Nll || model.sigma_prior.is_some() {
         return Ok(None);
@@ -653,22 +661,39 @@ fn sigma_prior(model: &ModelConfig, cfg: &TrainConfig, set: &dyn BatchSource) ->
     if source.loss != LossKind::Mse {
         return Ok(None);
     }
+    let along_cross = model.along_cross();
     let device = cfg.device.device()?;
     let net = load_weights(TrajectoryNet::new(&source, &device), &dir.join(crate::trained::WEIGHTS_FILE))?.valid();
     let n = cfg.val_max_samples.map_or(set.len(), |m| m.min(set.len()));
     let h = model.horizon;
+    // Per step: Σ d² (isotropic), or Σ e_a² and Σ e_c² (along/cross).
     let mut sums = vec![0.0f64; h];
+    let mut sums_cross = vec![0.0f64; h];
     let mut count = 0usize;
     std::thread::scope(|scope| {
         for hb in Loader::spawn(scope, set, sequential_batches(n, cfg.batch_size), cfg.loader_threads, cfg.prefetch) {
             let hb = hb?;
             let (image, state, target) = to_tensors(&hb, &device);
-            let d2 = on_cpu_pool(&device, || {
+            let values = on_cpu_pool(&device, || {
                 let out = net.forward(image, state, DropoutMode::Off);
-                loss::squared_displacement(out.xy, target).into_data().try_to_vec::<f32>().map_err(|e| ZooError::Output(format!("{e:?}")))
+                let t = if along_cross {
+                    let dirs = loss::travel_directions(out.xy.clone());
+                    loss::along_cross_errors(out.xy, target, dirs).powi_scalar(2)
+                } else {
+                    let [b, _, _] = out.xy.dims();
+                    loss::squared_displacement(out.xy, target).reshape([b, h, 1])
+                };
+                t.into_data().try_to_vec::<f32>().map_err(|e| ZooError::Output(format!("{e:?}")))
             })?;
-            for (i, v) in d2.iter().enumerate() {
-                sums[i % h] += *v as f64;
+            if along_cross {
+                for (i, c) in values.chunks_exact(2).enumerate() {
+                    sums[i % h] += c[0] as f64;
+                    sums_cross[i % h] += c[1] as f64;
+                }
+            } else {
+                for (i, v) in values.iter().enumerate() {
+                    sums[i % h] += *v as f64;
+                }
             }
             count += hb.len;
         }
@@ -678,7 +703,8 @@ fn sigma_prior(model: &ModelConfig, cfg: &TrainConfig, set: &dyn BatchSource) ->
         return Ok(None);
     }
     // σ̂_h = σ_min + prior_h · softplus(raw), and the fine-tune starts at softplus(raw) = 1.
-    Ok(Some(sums.iter().map(|s| ((s / count as f64).sqrt() - model.sigma_min).max(model.sigma_min)).collect()))
+    let prior = |sums: &[f64]| sums.iter().map(|s| ((s / count as f64).sqrt() - model.sigma_min).max(model.sigma_min)).collect();
+    Ok(Some((prior(&sums), along_cross.then(|| prior(&sums_cross)))))
 }
 
 /// Builds the Eq. 5 network for `model` from a trained model at `dir` (§4: "initialized with a
@@ -704,34 +730,47 @@ fn fine_tune_init(model: &ModelConfig, dir: &Path, device: &Device) -> Result<Tr
     // Loaded straight onto the (autodiff) training device.
     let mut net = load_weights(TrajectoryNet::new(&sc, device), &dir.join(crate::trained::WEIGHTS_FILE))?;
     let fresh = TrajectoryNet::new(model, device);
-    // softplus(raw) at the start: 0.1 (× the 10 m position scale = 1 m), or 1 (× the per-step prior).
-    let start = if model.sigma_prior.is_some() { 1.0 } else { 0.1 };
+    // softplus(raw) at the start: 0.1 (× the 10 m position scale = 1 m), or 1 (× the per-step prior);
+    // one σ column (Eq. 5) or two (σ_along, σ_cross).
+    let start = |prior: &Option<Vec<f64>>| if prior.is_some() { 1.0 } else { 0.1 };
+    let starts = if model.along_cross() {
+        vec![start(&model.sigma_prior), start(&model.sigma_prior_cross)]
+    } else {
+        vec![start(&model.sigma_prior)]
+    };
     net.decoder = match (net.decoder, fresh.decoder, sc.loss, model.loss) {
-        (d, _, a, b) if a == b => d,
-        (DecoderNet::Fc(old), DecoderNet::Fc(_), LossKind::Mse, LossKind::Nll) => DecoderNet::Fc(widen_output(old, model.horizon, start)),
+        (d, _, a, b) if a == b && sc.per_step() == model.per_step() => d,
+        (DecoderNet::Fc(old), DecoderNet::Fc(_), LossKind::Mse, LossKind::Nll) => DecoderNet::Fc(widen_output(old, model.horizon, &starts)),
         (DecoderNet::Lstm(mut old), DecoderNet::Lstm(_), LossKind::Mse, LossKind::Nll) => {
-            old.output = widen_output(old.output, 1, start);
+            old.output = widen_output(old.output, 1, &starts);
             DecoderNet::Lstm(old)
         }
         _ => {
-            return Err(ZooError::config(rec, "loss", "can only fine-tune an Eq. 5 model from an Eq. 2 model (or continue the same loss)"));
+            return Err(ZooError::config(
+                rec,
+                "loss",
+                "can only fine-tune an Eq. 5 model (isotropic or along/cross σ) from an Eq. 2 model, or continue the same loss and σ kind",
+            ));
         }
     };
     net.set_config(model.clone());
     Ok(net)
 }
 
-/// An output layer of `steps × 2` (x, y per step) → `steps × 3` (x, y, raw σ): x, y copied, the σ
-/// column zero-weighted with bias softplus⁻¹(`start`), so σ̂ starts at `start` × its scale (0.1 × the
-/// 10 m position scale ≈ 1 m, or 1 × the per-step prior).
-fn widen_output(old: Linear, steps: usize, start: f64) -> Linear {
+/// An output layer of `steps × 2` (x, y per step) → `steps × (2 + k)` (x, y, then k = `starts.len()`
+/// raw σ: one for Eq. 5, σ_along and σ_cross for along/cross σ): x, y copied, each σ column
+/// zero-weighted with bias softplus⁻¹(`start`), so σ starts at `start` × its scale (0.1 × the 10 m
+/// position scale ≈ 1 m, or 1 × the per-step prior).
+fn widen_output(old: Linear, steps: usize, starts: &[f64]) -> Linear {
     let w = old.weight.val();
     let [d, _] = w.dims();
+    let k = starts.len();
     let device = w.device();
-    let w3 = Tensor::cat(vec![w.reshape([d, steps, 2]), Tensor::zeros([d, steps, 1], &device)], 2).reshape([d, steps * 3]);
+    let w3 = Tensor::cat(vec![w.reshape([d, steps, 2]), Tensor::zeros([d, steps, k], &device)], 2).reshape([d, steps * (2 + k)]);
     let b = old.bias.map(|b| b.val()).unwrap_or_else(|| Tensor::zeros([steps * 2], &device));
-    let raw = (start.exp() - 1.0).ln();
-    let b3 = Tensor::cat(vec![b.reshape([steps, 2]), Tensor::<2>::zeros([steps, 1], &device).add_scalar(raw)], 1).reshape([steps * 3]);
+    let raw: Vec<f32> = (0..steps).flat_map(|_| starts.iter().map(|s| (s.exp() - 1.0).ln() as f32)).collect();
+    let raw = Tensor::<2>::from_data(TensorData::new(raw, [steps, k]), &device);
+    let b3 = Tensor::cat(vec![b.reshape([steps, 2]), raw], 1).reshape([steps * (2 + k)]);
     // `detach()`: parameters must be leaves of the autodiff graph.
     Linear { weight: Param::from_tensor(w3.detach()), bias: Some(Param::from_tensor(b3.detach())) }
 }

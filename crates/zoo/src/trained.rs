@@ -15,7 +15,9 @@ use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
 use actorcast_raster::{CpuRasterizer, PreparedMap};
-use actorcast_scene::{DVec2, Map, PredictError, Prediction, Predictor, PredictorInput, Sample, Scene, SceneError, SigmaCalibration};
+use actorcast_scene::{
+    AlongCrossSigma, DVec2, Map, PredictError, Prediction, Predictor, PredictorInput, Sample, Scene, SceneError, SigmaCalibration,
+};
 use burn::module::Module;
 use burn::tensor::Device;
 use serde::de::DeserializeOwned;
@@ -44,8 +46,11 @@ pub struct BatchPrediction {
     pub horizon: usize,
     /// `[N, H, 2]` positions.
     pub xy: Vec<f32>,
-    /// `[N, H]` σ̂ (Eq. 5 models).
+    /// `[N, H]` σ̂ (Eq. 5 models; the radial-equivalent scale for models with along/cross σ).
     pub sigma: Option<Vec<f32>>,
+    /// `[N, H, 2]` (σ_along, σ_cross) along / across each prediction's own direction of travel
+    /// (models with [`crate::SigmaKind::AlongCross`]).
+    pub sigma_along_cross: Option<Vec<f32>>,
 }
 
 impl BatchPrediction {
@@ -55,12 +60,20 @@ impl BatchPrediction {
         DVec2::new(self.xy[k] as f64, self.xy[k + 1] as f64)
     }
 
-    /// The shared [`Prediction`] of sample `i`.
+    /// The shared [`Prediction`] of sample `i`. With along/cross σ, `sigma` is their radial-equivalent
+    /// scale computed in `f64` ([`Prediction::with_along_cross`]), so the two always agree exactly.
     pub fn prediction(&self, i: usize) -> Prediction {
         let h = self.horizon;
-        Prediction {
-            points: (0..h).map(|t| self.point(i, t)).collect(),
-            sigma: self.sigma.as_ref().map(|s| s[i * h..(i + 1) * h].iter().map(|&v| v as f64).collect()),
+        let points = (0..h).map(|t| self.point(i, t)).collect();
+        match &self.sigma_along_cross {
+            Some(ac) => Prediction::with_along_cross(
+                points,
+                ac[i * h * 2..(i + 1) * h * 2]
+                    .chunks_exact(2)
+                    .map(|c| AlongCrossSigma { along: c[0] as f64, cross: c[1] as f64 })
+                    .collect(),
+            ),
+            None => Prediction::new(points, self.sigma.as_ref().map(|s| s[i * h..(i + 1) * h].iter().map(|&v| v as f64).collect())),
         }
     }
 }
@@ -242,20 +255,29 @@ impl TrainedModel {
     pub fn forward_host(&self, hb: &HostBatch, mode: DropoutMode) -> Result<BatchPrediction, ZooError> {
         let (image, state, _) = to_tensors(hb, &self.device);
         let net = &self.net;
-        let (xy, sigma) = on_cpu_pool(&self.device, || -> Result<_, ZooError> {
+        let (xy, sigma, sigma_along_cross) = on_cpu_pool(&self.device, || -> Result<_, ZooError> {
             let out = net.forward(image, state, mode);
             let xy = out.xy.into_data().try_to_vec::<f32>().map_err(|e| ZooError::Output(format!("{e:?}")))?;
             let sigma = match out.sigma {
                 Some(s) => Some(s.into_data().try_to_vec::<f32>().map_err(|e| ZooError::Output(format!("{e:?}")))?),
                 None => None,
             };
-            Ok((xy, sigma))
+            let ac = match out.sigma_along_cross {
+                Some(s) => Some(s.into_data().try_to_vec::<f32>().map_err(|e| ZooError::Output(format!("{e:?}")))?),
+                None => None,
+            };
+            Ok((xy, sigma, ac))
         })?;
         let h = self.config().horizon;
         if xy.len() != hb.len * h * 2 {
             return Err(ZooError::Output(format!("{} position values for {} samples × H = {h}", xy.len(), hb.len)));
         }
-        Ok(BatchPrediction { len: hb.len, horizon: h, xy, sigma })
+        if let Some(ac) = &sigma_along_cross
+            && ac.len() != hb.len * h * 2
+        {
+            return Err(ZooError::Output(format!("{} along/cross σ values for {} samples × H = {h}", ac.len(), hb.len)));
+        }
+        Ok(BatchPrediction { len: hb.len, horizon: h, xy, sigma, sigma_along_cross })
     }
 
     /// Predicts `inputs` of `scene` ([`Sample`]s or [`PredictorInput`]s) in batches of

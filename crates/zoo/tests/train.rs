@@ -324,3 +324,98 @@ fn seeded_runs_are_bit_identical() {
         assert_eq!(run(), first);
     }
 }
+
+/// The point model's RMS along- and cross-track errors per step over `hb`, in its own direction of
+/// travel (by hand, with the scene crate's rule).
+fn rms_along_cross(p: &actorcast_zoo::BatchPrediction, hb: &actorcast_zoo::HostBatch) -> (Vec<f64>, Vec<f64>) {
+    let (n, h) = (p.len, p.horizon);
+    let (mut a, mut c) = (vec![0.0; h], vec![0.0; h]);
+    for i in 0..n {
+        let pts: Vec<actorcast_scene::DVec2> = (0..h).map(|t| p.point(i, t)).collect();
+        for (t, u) in actorcast_scene::travel_directions(&pts).iter().enumerate() {
+            let k = (i * h + t) * 2;
+            let truth = actorcast_scene::DVec2::new(hb.targets[k] as f64, hb.targets[k + 1] as f64);
+            let (ea, ec) = actorcast_scene::along_cross_error(pts[t], truth, *u);
+            a[t] += ea * ea;
+            c[t] += ec * ec;
+        }
+    }
+    let rms = |v: Vec<f64>| v.into_iter().map(|s| (s / n as f64).sqrt()).collect();
+    (rms(a), rms(c))
+}
+
+#[test]
+fn an_along_cross_model_starts_at_the_point_models_rms_errors_per_direction_and_its_loss_falls() {
+    let _guard = serial();
+    let point = tiny(Backbone::MobilenetV2, Decoder::Lstm { hidden: 8, increments: true }, LossKind::Mse, 32);
+    let data = Synthetic::new(8, 32, 4, 7);
+    let tmp = tempfile::tempdir().unwrap();
+    let tc = TrainConfig { iterations: 30, batch_size: 4, learning_rate: 1e-3, ..TrainConfig::default() };
+    let r = train_source(&point, &tc, &data, None, &tmp.path().join("point"), &mut quiet).unwrap();
+    let point_model = TrainedModel::load(&r.model_dir).unwrap();
+    let mut hb = actorcast_zoo::HostBatch::default();
+    actorcast_zoo::BatchSource::fill(&data, &(0..8).collect::<Vec<_>>(), &mut hb).unwrap();
+    let (rms_a, rms_c) = rms_along_cross(&point_model.forward_host(&hb, DropoutMode::Off).unwrap(), &hb);
+
+    let ac = actorcast_zoo::ModelConfig { loss: LossKind::Nll, sigma: actorcast_zoo::SigmaKind::AlongCross, ..point.clone() };
+    let fine = |iterations, learning_rate, dir: &str, losses: &mut Vec<f64>| {
+        let tc2 = TrainConfig {
+            iterations,
+            batch_size: 4,
+            learning_rate,
+            init_from: Some(r.model_dir.clone()),
+            sigma_init: actorcast_zoo::SigmaInit::FromErrors,
+            ..TrainConfig::default()
+        };
+        let r2 = train_source(&ac, &tc2, &data, None, &tmp.path().join(dir), &mut |p| {
+            losses.push(p.loss);
+            ControlFlow::Continue(())
+        })
+        .unwrap();
+        TrainedModel::load(&r2.model_dir).unwrap()
+    };
+    // One step too small to move anything: the priors are the RMS errors per direction, σ starts there.
+    let m = fine(1, 1e-12, "start", &mut Vec::new());
+    let cfg = m.config().clone();
+    assert_eq!(cfg.sigma, actorcast_zoo::SigmaKind::AlongCross);
+    let (pa, pc) = (cfg.sigma_prior.clone().unwrap(), cfg.sigma_prior_cross.clone().expect("a cross-track prior"));
+    for h in 0..4 {
+        for (got, want) in [(pa[h], rms_a[h]), (pc[h], rms_c[h])] {
+            let want = (want - cfg.sigma_min).max(cfg.sigma_min);
+            assert!((got - want).abs() < 1e-3 * want.max(1.0), "step {h}: prior {got} vs RMS {want} ({pa:?} / {pc:?})");
+        }
+    }
+    assert!(pa.iter().zip(&pc).any(|(a, c)| (a - c).abs() > 1e-3), "along and cross priors differ: {pa:?} / {pc:?}");
+    let q = m.forward_host(&hb, DropoutMode::Off).unwrap();
+    let (sig, sac) = (q.sigma.clone().unwrap(), q.sigma_along_cross.clone().unwrap());
+    for i in 0..8 {
+        for h in 0..4 {
+            let (a, c) = (sac[(i * 4 + h) * 2] as f64, sac[(i * 4 + h) * 2 + 1] as f64);
+            let (wa, wc) = (pa[h] + cfg.sigma_min, pc[h] + cfg.sigma_min);
+            assert!((a - wa).abs() < 1e-3 * wa.max(1.0) && (c - wc).abs() < 1e-3 * wc.max(1.0), "σ ({a}, {c}) vs ({wa}, {wc})");
+            assert!((sig[i * 4 + h] as f64 - a.hypot(c)).abs() < 1e-4 * a.hypot(c).max(1.0), "radial σ");
+        }
+    }
+    // The shared prediction carries both, validated; a calibration keeps their ratio.
+    let p = q.prediction(0);
+    p.validate(4).unwrap();
+    let s = p.sigma_along_cross.as_ref().unwrap();
+    assert_eq!(p.sigma.as_ref().unwrap()[2], s[2].radial());
+
+    // Training lowers the along/cross NLL.
+    let mut losses = Vec::new();
+    let trained = fine(60, 3e-3, "train", &mut losses);
+    let first = losses[..10].iter().sum::<f64>() / 10.0;
+    let last = losses[losses.len() - 10..].iter().sum::<f64>() / 10.0;
+    eprintln!("along/cross NLL: first 10 steps {first:.3}, last 10 steps {last:.3}; curve {losses:.3?}");
+    assert!(last < first - 1.0, "loss went from {first} to {last}");
+    assert!(trained.forward_host(&hb, DropoutMode::Off).unwrap().sigma_along_cross.is_some());
+
+    // An isotropic Eq. 5 model cannot continue as an along/cross one (the output layers differ).
+    let iso = actorcast_zoo::ModelConfig { loss: LossKind::Nll, ..point };
+    let tc3 = TrainConfig { iterations: 1, batch_size: 4, learning_rate: 1e-12, ..TrainConfig::default() };
+    let r3 = train_source(&iso, &tc3, &data, None, &tmp.path().join("iso"), &mut quiet).unwrap();
+    let tc4 = TrainConfig { init_from: Some(r3.model_dir), ..tc3 };
+    let e = train_source(&ac, &tc4, &data, None, &tmp.path().join("bad"), &mut quiet).unwrap_err().to_string();
+    assert!(e.contains("loss") && e.contains("σ kind"), "{e}");
+}
