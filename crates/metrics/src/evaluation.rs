@@ -5,6 +5,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::bootstrap::{BootstrapConfig, Interval, bootstrap_means, normal_interval};
 use crate::calibration::{CalibrationReport, CalibrationStats, calibration_table_markdown};
+use crate::directional::{AlongCrossReport, AlongCrossStats, along_cross_table_markdown};
 use crate::error::MetricsError;
 use crate::errors::step_errors;
 use crate::io::write_atomic;
@@ -74,6 +75,10 @@ struct MethodAccum {
     sum_sq: Vec<[f64; 3]>,
     /// Reliability counts and calibration sums per horizon step, when the method predicts σ̂.
     calibration: Option<CalibrationStats>,
+    /// The same per direction (along / across the predicted direction of travel), when it predicts σ̂.
+    along_cross: Option<AlongCrossStats>,
+    /// Whether its predictions carry along/cross-track σ.
+    has_along_cross: bool,
     /// WOMD metrics of the selected samples.
     womd: WomdMetrics,
 }
@@ -147,6 +152,10 @@ impl Evaluation {
             Some(i) => self.methods[i].calibration.is_some(),
             None => predictions[0].sigma.is_some(),
         };
+        let has_along_cross = match existing {
+            Some(i) => self.methods[i].has_along_cross,
+            None => predictions[0].sigma_along_cross.is_some(),
+        };
         if horizon == 0 {
             return Err(MetricsError::Mismatch(format!("method `{method}`: sample 0 has an empty ground-truth future")));
         }
@@ -168,6 +177,13 @@ impl Evaluation {
                     "prediction has sigma but this method's other predictions do not".into()
                 }));
             }
+            if p.sigma_along_cross.is_some() != has_along_cross {
+                return Err(invalid(if has_along_cross {
+                    "prediction has no sigma_along_cross but this method's other predictions do".into()
+                } else {
+                    "prediction has sigma_along_cross but this method's other predictions do not".into()
+                }));
+            }
         }
         let idx = match existing {
             Some(i) => i,
@@ -183,6 +199,11 @@ impl Evaluation {
                         true => Some(CalibrationStats::new(&self.cfg.reliability_levels, self.cfg.dt)?),
                         false => None,
                     },
+                    along_cross: match has_sigma {
+                        true => Some(AlongCrossStats::new(&self.cfg.reliability_levels, self.cfg.dt)?),
+                        false => None,
+                    },
+                    has_along_cross,
                     womd: WomdMetrics::new(self.cfg.womd.clone())?,
                 });
                 self.methods.len() - 1
@@ -206,6 +227,9 @@ impl Evaluation {
                     cal.record_error(h, e.displacement, sig[h]);
                 }
             }
+            if let Some(ac) = m.along_cross.as_mut() {
+                ac.record_validated(s, p, horizon);
+            }
             if womd_selection.includes(s) {
                 m.womd.record_validated(womd_selection.kind(), s, p, horizon);
             } else {
@@ -226,6 +250,12 @@ impl Evaluation {
     /// The calibration statistics of `method`, when it predicts σ̂.
     pub fn calibration(&self, method: &str) -> Option<&CalibrationStats> {
         self.find(method)?.calibration.as_ref()
+    }
+
+    /// The per-direction calibration statistics of `method` (along / across its predicted direction of
+    /// travel; σ̂/√2 for both when it predicts one isotropic σ̂), when it predicts σ̂.
+    pub fn along_cross(&self, method: &str) -> Option<&AlongCrossStats> {
+        self.find(method)?.along_cross.as_ref()
     }
 
     /// The WOMD metrics accumulator of `method`.
@@ -306,6 +336,7 @@ impl Evaluation {
                 calibration_error_per_step,
                 womd: Some(m.womd.report(&self.cfg.bootstrap)),
                 calibration,
+                along_cross: m.along_cross.as_ref().and_then(|a| a.report(conf, &self.cfg.reliability_horizons)),
             });
         }
         let mut paired = Vec::new();
@@ -368,6 +399,11 @@ pub struct MethodMetrics {
     /// Calibration statistics per horizon step and averaged (None without σ̂).
     #[serde(default)]
     pub calibration: Option<CalibrationReport>,
+    /// Calibration per direction, along and across the method's own predicted direction of travel
+    /// (beyond the paper; [`crate::AlongCrossStats`]): its along/cross-track σ, or σ̂/√2 for both
+    /// when it predicts one σ̂. None without σ̂, and absent in files written before it was added.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub along_cross: Option<AlongCrossReport>,
 }
 
 impl MethodMetrics {
@@ -463,5 +499,18 @@ impl MetricsReport {
         let rows: Vec<(&str, &CalibrationReport)> =
             self.methods.iter().filter_map(|m| m.calibration.as_ref().map(|c| (m.name.as_str(), c))).collect();
         calibration_table_markdown(&rows, &[1.0, 2.0, 3.0])
+    }
+
+    /// The per-direction calibration of every method with σ̂ at 1 s, 2 s, 3 s and averaged over the
+    /// horizon ([`along_cross_table_markdown`]); `predicted_only` keeps the methods that predict
+    /// along/cross σ themselves.
+    pub fn along_cross_table_markdown(&self, predicted_only: bool) -> String {
+        let rows: Vec<(&str, &AlongCrossReport)> = self
+            .methods
+            .iter()
+            .filter_map(|m| m.along_cross.as_ref().map(|c| (m.name.as_str(), c)))
+            .filter(|(_, c)| !predicted_only || c.sigma_source == crate::SigmaSource::Predicted)
+            .collect();
+        along_cross_table_markdown(&rows, &[1.0, 2.0, 3.0])
     }
 }

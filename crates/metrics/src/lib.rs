@@ -24,6 +24,7 @@
 
 mod bootstrap;
 mod calibration;
+mod directional;
 mod error;
 mod errors;
 mod evaluation;
@@ -38,6 +39,7 @@ pub use calibration::{
     COVERAGE_68, COVERAGE_95, CalibrationReport, CalibrationStats, CalibrationStepStats, CalibrationSummary, calibration_table_markdown,
     half_normal_nll,
 };
+pub use directional::{AlongCrossReport, AlongCrossStats, SigmaSource, along_cross_sigmas, along_cross_table_markdown};
 pub use error::MetricsError;
 pub use errors::{ErrorKind, SampleErrors, StepErrors, sample_errors, step_errors};
 pub use evaluation::{EvalConfig, Evaluation, HorizonMetrics, MethodMetrics, MetricsReport, PairedDifference};
