@@ -8,7 +8,7 @@ use std::sync::Arc;
 use actorcast_raster::RasterConfig;
 use actorcast_scene::{SampleConfig, Scene};
 use actorcast_sim::{SimConfig, World};
-use actorcast_zoo::{Backbone, Dataset, Decoder, DeviceKind, LossKind, ModelConfig, TrainConfig};
+use actorcast_zoo::{Backbone, Dataset, Decoder, DeviceKind, LossKind, ModelConfig, SigmaKind, TrainConfig};
 use anyhow::{Context, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -45,6 +45,10 @@ pub struct Args {
     /// Loss: mse (Eq. 2) or nll (Eq. 5).
     #[arg(long, default_value = "mse")]
     loss: String,
+    /// σ of an nll model: isotropic (Eq. 5, one σ̂ per step) or along-cross (σ along and across the
+    /// predicted direction of travel, beyond the paper).
+    #[arg(long, value_enum, default_value_t = SigmaArg::Isotropic)]
+    sigma: SigmaArg,
     /// Size of the FC layer.
     #[arg(long, default_value_t = 4096)]
     head_size: usize,
@@ -118,6 +122,10 @@ fn model_config(a: &Args) -> anyhow::Result<ModelConfig> {
         "nll" => LossKind::Nll,
         l => bail!("--loss {l}: expected mse or nll"),
     };
+    let sigma = match a.sigma {
+        SigmaArg::Isotropic => SigmaKind::Isotropic,
+        SigmaArg::AlongCross => SigmaKind::AlongCross,
+    };
     let raster = RasterConfig { history: a.history, ..RasterConfig::with_size_same_view(a.size) };
     let cfg = ModelConfig {
         backbone,
@@ -126,11 +134,21 @@ fn model_config(a: &Args) -> anyhow::Result<ModelConfig> {
         head_size: a.head_size,
         decoder,
         loss,
+        sigma,
         raster,
         ..ModelConfig::default()
     };
     cfg.validate()?;
     Ok(cfg)
+}
+
+/// `--sigma`: the σ head of an nll model.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum SigmaArg {
+    /// One σ̂ per step (Eq. 5).
+    Isotropic,
+    /// σ along and across the predicted direction of travel (beyond the paper).
+    AlongCross,
 }
 
 /// Runs the subcommand.

@@ -38,6 +38,21 @@ fn smoke_preset_writes_a_complete_report() {
         assert!(names.contains(&want), "metrics.json lacks {want}: {names:?}");
     }
     assert!(names.iter().any(|n| n.contains("MobileNet-v2") && n.contains("Eq. 5")), "{names:?}");
+    // The along/cross-track σ row (beyond the paper): per-direction calibration raw and recalibrated,
+    // in metrics.json and in its report section.
+    let ac = methods.iter().find(|m| m["name"].as_str().unwrap().contains("along/cross σ")).expect("an along/cross σ row");
+    for key in ["along_cross", "along_cross_raw"] {
+        assert_eq!(ac[key]["sigma_source"], "predicted", "{key}");
+        for dir in ["along", "cross"] {
+            let s = &ac[key][dir]["mean_over_horizon"];
+            let (ce, nll) = (s["calibration_error"].as_f64().unwrap(), s["nll"].as_f64().unwrap());
+            assert!(ce.is_finite() && (0.0..=1.0).contains(&ce) && nll.is_finite(), "{key}.{dir}: {s}");
+            eprintln!("smoke {key}.{dir}: calibration error {ce:.3}, NLL {nll:.3}");
+        }
+    }
+    assert!(ac["calibration"]["mean_over_horizon"]["calibration_error"].as_f64().is_some());
+    assert!(report.contains("## Along/cross-track σ (beyond the paper)") && report.contains("along/cross NLL"), "{report}");
+    assert!(report.contains("reliability_along_cross.png"));
     for m in methods {
         for k in ["displacement", "along_track", "cross_track"] {
             let v = m[k]["mean"].as_f64().unwrap_or(f64::NAN);

@@ -353,14 +353,15 @@ fn describe_source(parts: &[&Part], real: bool) -> String {
 }
 
 /// The model a run is judged by (the report's ordering line and case studies): among the models
-/// that predict σ (Eq. 5, the paper's best configuration), the one with the lowest displacement on
+/// that predict σ (Eq. 5, the paper's best configuration; along/cross-track σ models, beyond the
+/// paper, are compared in their own report section instead), the one with the lowest displacement on
 /// the *validation* split (never the test split); the last model when none validated.
 pub fn best_model(trained: &[TrainedSpec]) -> usize {
     let val = |t: &TrainedSpec| t.report.best_val.as_ref().map(|v| v.displacement_m).filter(|d| d.is_finite());
     trained
         .iter()
         .enumerate()
-        .filter(|(_, t)| t.spec.model.loss == actorcast_zoo::LossKind::Nll)
+        .filter(|(_, t)| t.spec.model.loss == actorcast_zoo::LossKind::Nll && !t.spec.model.along_cross())
         .filter_map(|(i, t)| val(t).map(|d| (i, d)))
         .min_by(|a, b| a.1.total_cmp(&b.1))
         .map(|(i, _)| i)

@@ -3,7 +3,8 @@
 //! * `quick` (default): fits a 2-core CPU in about 15 minutes. Keeps the paper's field of view
 //!   (25 m ahead, 5 m behind, 15 m each side) with coarser pixels, a width-reduced MobileNet-v2 with
 //!   the LSTM decoder, and the paper's two-stage schedule (Eq. 2 point model, then Eq. 5 fine-tuned
-//!   from it, §4 Training) shortened.
+//!   from it, §4 Training) shortened, plus (beyond the paper) an along/cross-track σ model fine-tuned
+//!   from the same point model with the same Eq. 5 schedule.
 //! * `smoke`: the whole pipeline in well under 3 minutes, for the test suite.
 //! * `ablation`: the twelve rows of Table 1 at reduced size.
 //! * `paper`: the paper's configuration (300 px at 0.1 m/px, K = 5, batch 64, Adam 10⁻⁴ × 0.9 every
@@ -11,7 +12,7 @@
 
 use actorcast_raster::RasterConfig;
 use actorcast_sim::SimConfig;
-use actorcast_zoo::{Backbone, Decoder, LossKind, ModelConfig, SelectBy, SigmaInit, TrainConfig};
+use actorcast_zoo::{Backbone, Decoder, LossKind, ModelConfig, SelectBy, SigmaInit, SigmaKind, TrainConfig};
 use serde::{Deserialize, Serialize};
 
 /// A preset's name, as given on the command line.
@@ -141,7 +142,9 @@ fn schedule(iterations: u64, batch: usize, lr: f64, decay_every: u64, seed: u64)
     }
 }
 
-/// The point model (Eq. 2) and its uncertainty fine-tune (Eq. 5), as the paper trains its best model.
+/// The point model (Eq. 2) and its uncertainty fine-tune (Eq. 5), as the paper trains its best model,
+/// then (beyond the paper) the same fine-tune of the same point model with along/cross-track σ
+/// ([`along_cross_stage`]).
 fn two_stage(prefix: &str, point: ModelConfig, t1: TrainConfig, mut t2: TrainConfig) -> Vec<ModelSpec> {
     // σ̂ starts at the point model's error per step (a constant 1 m start left the short fine-tune
     // underconfident at 1 s and overconfident at 3 s).
@@ -149,17 +152,27 @@ fn two_stage(prefix: &str, point: ModelConfig, t1: TrainConfig, mut t2: TrainCon
     let mut unc = point.clone();
     unc.loss = LossKind::Nll;
     let point_key = format!("{prefix}-eq2");
-    vec![
-        ModelSpec { key: point_key.clone(), model: point, train: t1, init_from: None, train_on: TrainOn::Split, variant: None },
-        ModelSpec {
-            key: format!("{prefix}-eq5"),
-            model: unc,
-            train: t2,
-            init_from: Some(point_key),
-            train_on: TrainOn::Split,
-            variant: None,
-        },
-    ]
+    let eq5 = ModelSpec {
+        key: format!("{prefix}-eq5"),
+        model: unc,
+        train: t2,
+        init_from: Some(point_key.clone()),
+        train_on: TrainOn::Split,
+        variant: None,
+    };
+    let ac = along_cross_stage(&eq5);
+    vec![ModelSpec { key: point_key, model: point, train: t1, init_from: None, train_on: TrainOn::Split, variant: None }, eq5, ac]
+}
+
+/// The along/cross-track σ variant of an Eq. 5 stage (key `<key>-ac`, method name "… (Eq. 5,
+/// along/cross σ)"): the same point model, schedule and `SigmaInit::FromErrors` (σ_along and σ_cross
+/// start at the point model's RMS along- and cross-track errors per step), with two σ per step
+/// ([`SigmaKind::AlongCross`]).
+fn along_cross_stage(eq5: &ModelSpec) -> ModelSpec {
+    let mut ac = eq5.clone();
+    ac.key = format!("{}-ac", eq5.key);
+    ac.model.sigma = SigmaKind::AlongCross;
+    ac
 }
 
 /// Iteration counts of [`Preset::for_real_data`]'s chains (the Eq. 5 stages keep the preset's).
@@ -352,10 +365,19 @@ impl Preset {
     /// rows stand in Table 1; every model is validated (and its saved iteration chosen) on the real
     /// validation split. The networks predict the residual to a constant-velocity rollout
     /// ([`ModelConfig::kinematic_prior`]).
+    ///
+    /// An along/cross-track σ stage of the preset (the last model, fine-tuned from the same point
+    /// model) is kept for the real-split chain, with the kinematic prior too; the sim-to-real chain
+    /// gets none (one beyond-the-paper row is enough to compare, and the budget stays the preset's).
     pub fn for_real_data(mut self) -> Self {
+        let along_cross = match self.models.last() {
+            Some(m) if m.model.along_cross() => self.models.pop(),
+            _ => None,
+        };
         let n = self.models.len();
         let chain_ok = n >= 2 && self.models[n - 1].init_from.as_deref() == Some(self.models[n - 2].key.as_str());
         if !chain_ok {
+            self.models.extend(along_cross);
             return self;
         }
         let s = RealSchedule::of(self.name);
@@ -392,8 +414,10 @@ impl Preset {
         };
         let ft_unc =
             ModelSpec { key: format!("s2r-{}", unc.key), init_from: Some(ft_key), variant: Some("sim → real".into()), ..unc.clone() };
+        let real_ac = along_cross.map(|_| along_cross_stage(&unc));
         self.models.truncate(n - 2);
         self.models.extend([real_point, unc, pre, ft, ft_unc]);
+        self.models.extend(real_ac);
         self
     }
 
@@ -413,5 +437,41 @@ impl Preset {
             m.train.val_every = (it / 5).max(10);
         }
         self
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_training_preset_has_one_along_cross_row_fine_tuned_from_its_point_model() {
+        for name in [PresetName::Smoke, PresetName::Quick, PresetName::Ablation, PresetName::Paper] {
+            for real in [false, true] {
+                let p = if real { Preset::new(name, 0).for_real_data() } else { Preset::new(name, 0) };
+                let ac: Vec<&ModelSpec> = p.models.iter().filter(|m| m.model.along_cross()).collect();
+                assert_eq!(ac.len(), 1, "{name:?} real {real}");
+                let ac = ac[0];
+                let eq5 = p.models.iter().find(|m| m.key == ac.key.trim_end_matches("-ac")).unwrap();
+                // The same stage as the isotropic Eq. 5 model but for the σ head.
+                assert_eq!(ac.init_from, eq5.init_from, "{name:?}");
+                assert_eq!(ac.train, eq5.train);
+                assert_eq!(ModelConfig { sigma: SigmaKind::Isotropic, ..ac.model.clone() }, eq5.model);
+                assert_eq!(ac.train.sigma_init, SigmaInit::FromErrors);
+                assert!(ac.method_name().contains("along/cross σ"), "{}", ac.method_name());
+                // Its source is trained before it.
+                let src = p.models.iter().position(|m| Some(&m.key) == ac.init_from.as_ref()).unwrap();
+                assert!(src < p.models.iter().position(|m| m.key == ac.key).unwrap());
+                ac.model.validate().unwrap();
+                if real {
+                    assert!(ac.model.kinematic_prior && ac.variant.is_none());
+                }
+            }
+        }
+        let smoke = Preset::new(PresetName::Smoke, 0);
+        let ac = smoke.models.iter().find(|m| m.model.along_cross()).unwrap();
+        assert_eq!((ac.key.as_str(), ac.train.iterations), ("mnv2-lstm-eq5-ac", 20), "the smoke row stays tiny");
+        assert_eq!(ac.method_name(), "MobileNet-v2 ×0.25 LSTM (Eq. 5, along/cross σ)");
     }
 }

@@ -10,8 +10,8 @@ use std::time::Instant;
 use actorcast_baselines::{LaneAssoc, LaneAssocConfig, LaneAssocDiagnostics, LaneAssocMode, LinearBaseline};
 use actorcast_logs::PredictionSet;
 use actorcast_metrics::{
-    ActorSelection, BootstrapConfig, CalibrationReport, CalibrationStats, ErrorHeatmap, ErrorKind, EvalConfig, Evaluation, HeatmapKind,
-    MetricsReport,
+    ActorSelection, AlongCrossReport, AlongCrossStats, BootstrapConfig, CalibrationReport, CalibrationStats, ErrorHeatmap, ErrorKind,
+    EvalConfig, Evaluation, HeatmapKind, MetricsReport, SigmaSource,
 };
 use actorcast_raster::{CpuRasterizer, PreparedMap, RasterBatch, RasterConfig, RasterTarget, draw_trajectory, planar_to_png};
 use actorcast_scene::{DVec2, Prediction, Predictor, Sample, SampleConfig, Scene, extract_samples};
@@ -123,6 +123,8 @@ pub fn write(ctx: &Context) -> anyhow::Result<()> {
     let raw = raw_calibration(ctx)?;
     let total = total_calibration(ctx)?;
     add_calibration_variants(&dir.join("metrics.json"), &raw, total.as_ref())?;
+    let raw_ac = raw_along_cross(ctx)?;
+    add_along_cross_raw(&dir.join("metrics.json"), &raw_ac)?;
 
     let mut md = String::new();
     let best = ctx.models.get(ctx.best).map(|m| m.name().to_string()).unwrap_or_default();
@@ -146,7 +148,7 @@ pub fn write(ctx: &Context) -> anyhow::Result<()> {
             Some(t) => (
                 t.spec.raster_label().to_string(),
                 if t.spec.model.use_state { "yes" } else { "no" },
-                t.spec.model.loss.equation().to_string(),
+                if t.spec.model.along_cross() { "along/cross NLL".to_string() } else { t.spec.model.loss.equation().to_string() },
             ),
             None => ("–".to_string(), "yes", if m.name == "Linear" { "Eq. 2".to_string() } else { "–".to_string() }),
         };
@@ -212,6 +214,7 @@ pub fn write(ctx: &Context) -> anyhow::Result<()> {
     }
     writeln!(md)?;
     calibration_section(ctx, &mut md, &eval, &metrics, &raw, total.as_ref(), &plots)?;
+    along_cross_section(ctx, &mut md, &metrics, &raw_ac, &plots)?;
     womd_section(ctx, &mut md, &metrics)?;
     lane_section(ctx, &mut md)?;
     let eval_secs = t_eval.elapsed().as_secs_f64();
@@ -248,6 +251,115 @@ fn raw_calibration(ctx: &Context) -> anyhow::Result<Vec<(String, CalibrationStat
         out.push((m.name().to_string(), stats, report));
     }
     Ok(out)
+}
+
+/// The raw per-direction calibration (before recalibration) of every model with along/cross-track σ
+/// and a calibration, on the test samples.
+fn raw_along_cross(ctx: &Context) -> anyhow::Result<Vec<(String, AlongCrossReport)>> {
+    let mut out = Vec::new();
+    for m in ctx.models.iter().filter(|m| m.calibration().is_some() && m.config().along_cross()) {
+        let mut stats = AlongCrossStats::with_defaults();
+        for (si, scene) in ctx.test.scenes.iter().enumerate() {
+            let samples = scene_samples(ctx.test, si);
+            if samples.is_empty() {
+                continue;
+            }
+            let p = m.predict_raw(scene, &samples).with_context(|| format!("{} (raw σ) on scene {}", m.name(), scene.id))?;
+            stats.add_all(&samples, &p)?;
+        }
+        if let Some(r) = stats.report(0.95, &[10, 30]) {
+            out.push((m.name().to_string(), r));
+        }
+    }
+    Ok(out)
+}
+
+/// Adds each along/cross model's raw per-direction calibration to `metrics.json` as `along_cross_raw`.
+fn add_along_cross_raw(path: &Path, raw: &[(String, AlongCrossReport)]) -> anyhow::Result<()> {
+    if raw.is_empty() {
+        return Ok(());
+    }
+    let mut v: serde_json::Value = serde_json::from_slice(&std::fs::read(path)?).with_context(|| format!("parsing {}", path.display()))?;
+    if let Some(methods) = v.get_mut("methods").and_then(|m| m.as_array_mut()) {
+        for m in methods {
+            let name = m.get("name").and_then(|n| n.as_str()).unwrap_or_default().to_string();
+            if let (Some(obj), Some((_, r))) = (m.as_object_mut(), raw.iter().find(|(n, _)| *n == name)) {
+                obj.insert("along_cross_raw".into(), serde_json::to_value(r)?);
+            }
+        }
+    }
+    write_atomic(path, &serde_json::to_vec_pretty(&v)?)
+}
+
+/// Along/cross-track σ (beyond the paper): per-direction calibration of the models that predict it
+/// (raw and recalibrated), beside the judged isotropic Eq. 5 model read as σ̂/√2 per direction, with
+/// their reliability diagrams at 1 s and 3 s.
+fn along_cross_section(
+    ctx: &Context,
+    md: &mut String,
+    metrics: &MetricsReport,
+    raw: &[(String, AlongCrossReport)],
+    plots: &Path,
+) -> anyhow::Result<()> {
+    let predicted: Vec<&actorcast_metrics::MethodMetrics> =
+        metrics.methods.iter().filter(|m| m.along_cross.as_ref().is_some_and(|a| a.sigma_source == SigmaSource::Predicted)).collect();
+    if predicted.is_empty() {
+        return Ok(());
+    }
+    writeln!(
+        md,
+        "## Along/cross-track σ (beyond the paper)
+"
+    )?;
+    writeln!(
+        md,
+        "Eq. 5 gives one isotropic σ̂ per step, but errors are far from isotropic (the paper's Table 1: along-track \
+         0.60 m, cross-track 0.14 m for its best model). The *along/cross σ* model is the same point model fine-tuned \
+         with two σ per step, along and across its own predicted direction of travel (the tangent from point h − 1 to \
+         h), on the Gaussian NLL Σ_h e_a²/(2σ_a²) + e_c²/(2σ_c²) + log σ_a + log σ_c; its `sigma` everywhere above is \
+         the radial-equivalent √(σ_a² + σ_c²). Here each direction is judged on its own, in the prediction's own \
+         direction (what a planner has; Table 1's along/cross-track *errors* use the ground-truth heading), against \
+         the isotropic Eq. 5 model's σ̂/√2 per direction (the isotropic 2-D Gaussian with the same E[d²]). \
+         Recalibration scales both σ by the radial map (ratio kept).\n"
+    )?;
+    let best = ctx.models.get(ctx.best).map(|m| m.name().to_string()).unwrap_or_default();
+    let mut rows: Vec<(String, &AlongCrossReport)> = Vec::new();
+    for m in &predicted {
+        let Some(rec) = m.along_cross.as_ref() else { continue };
+        match raw.iter().find(|(n, _)| *n == m.name) {
+            Some((_, r)) => {
+                rows.push((format!("{} raw", m.name), r));
+                rows.push((format!("{} recalibrated", m.name), rec));
+            }
+            None => rows.push((m.name.clone(), rec)),
+        }
+    }
+    let iso = metrics.method(&best).and_then(|m| m.along_cross.as_ref()).filter(|a| a.sigma_source == SigmaSource::Isotropic);
+    if let Some(a) = iso {
+        rows.push((best.clone(), a));
+    }
+    let table: Vec<(&str, &AlongCrossReport)> = rows.iter().map(|(n, r)| (n.as_str(), *r)).collect();
+    writeln!(md, "{}", actorcast_metrics::along_cross_table_markdown(&table, &[1.0, 2.0, 3.0]))?;
+    let mut curves: Vec<(String, Vec<actorcast_metrics::ReliabilityDiagram>)> = Vec::new();
+    for m in &predicted {
+        if let Some(a) = &m.along_cross {
+            curves.push((format!("{} along", m.name), a.reliability_along.clone()));
+            curves.push((format!("{} cross", m.name), a.reliability_cross.clone()));
+        }
+    }
+    if let Some(a) = iso {
+        curves.push((format!("{best} along (σ̂/√2)"), a.reliability_along.clone()));
+        curves.push((format!("{best} cross (σ̂/√2)"), a.reliability_cross.clone()));
+    }
+    let refs: Vec<(&str, &[actorcast_metrics::ReliabilityDiagram])> = curves.iter().map(|(n, d)| (n.as_str(), d.as_slice())).collect();
+    let files = actorcast_metrics::plot_reliability_panels(
+        &refs,
+        &[10, 30],
+        "Reliability per direction (predicted direction of travel)",
+        &plots.join("reliability_along_cross"),
+    )?;
+    writeln!(md, "![reliability per direction]({})\n", rel(ctx.run_dir, &files.png))?;
+    Ok(())
 }
 
 /// MC-dropout passes of the total-uncertainty variant (fewer than the case studies' 100: it runs over
