@@ -93,3 +93,45 @@ fn loading_a_broken_model_names_the_file() {
     let e = TrainedModel::load(tmp.path()).unwrap_err().to_string();
     assert!(e.contains("weights.bpk"), "{e}");
 }
+
+#[test]
+fn an_along_cross_head_gives_two_floored_sigmas_per_step_and_survives_save_and_load() {
+    let d = Device::flex();
+    let tmp = tempfile::tempdir().unwrap();
+    for dec in [Decoder::Fc, Decoder::Lstm { hidden: 8, increments: true }] {
+        let cfg = actorcast_zoo::ModelConfig {
+            sigma: actorcast_zoo::SigmaKind::AlongCross,
+            ..tiny(Backbone::MobilenetV2, dec, LossKind::Nll, 32)
+        };
+        cfg.validate().unwrap();
+        let net = TrajectoryNet::new(&cfg, &d);
+        let img = Tensor::<4>::random([3, 3, 32, 32], Distribution::Uniform(0.0, 1.0), &d);
+        let st = Tensor::<2>::random([3, 3], Distribution::Uniform(-1.0, 1.0), &d);
+        let out = net.forward(img.clone(), st.clone(), DropoutMode::Off);
+        let ac = out.sigma_along_cross.expect("along/cross σ");
+        assert_eq!(ac.dims(), [3, 4, 2], "{dec:?}");
+        let ac = ac.into_data().try_to_vec::<f32>().unwrap();
+        let radial = out.sigma.unwrap().into_data().try_to_vec::<f32>().unwrap();
+        assert!(ac.iter().all(|&v| v.is_finite() && v >= 0.01), "{ac:?}");
+        for (k, r) in radial.iter().enumerate() {
+            assert!((r - ac[2 * k].hypot(ac[2 * k + 1])).abs() < 1e-5, "radial σ at {k}");
+        }
+        let dir = tmp.path().join(format!("{dec:?}"));
+        save_model_dir(&net, &dir).unwrap();
+        let loaded = TrainedModel::load(&dir).unwrap();
+        assert_eq!(loaded.config(), &cfg);
+        let again = loaded.net().forward(img, st, DropoutMode::Off).sigma_along_cross.unwrap().into_data().try_to_vec::<f32>().unwrap();
+        assert_eq!(ac, again);
+        // The host path fills BatchPrediction / Prediction::sigma_along_cross, which validates.
+        let mut hb = actorcast_zoo::HostBatch::default();
+        actorcast_zoo::BatchSource::fill(&common::Synthetic::new(2, 32, 4, 1), &[0, 1], &mut hb).unwrap();
+        let bp = loaded.forward_host(&hb, DropoutMode::Off).unwrap();
+        assert_eq!(bp.sigma_along_cross.as_ref().map(Vec::len), Some(2 * 4 * 2));
+        for i in 0..2 {
+            let p = bp.prediction(i);
+            p.validate(4).unwrap();
+            let pairs = p.sigma_along_cross.as_ref().unwrap();
+            assert!(pairs.iter().zip(p.sigma.as_ref().unwrap()).all(|(a, s)| (a.radial() - s).abs() < 1e-12));
+        }
+    }
+}
