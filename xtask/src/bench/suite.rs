@@ -11,7 +11,7 @@ use std::time::Instant;
 use actorcast_raster::{CpuRasterizer, PreparedMap, RasterBatch, RasterConfig, RasterTarget};
 use actorcast_scene::{ActorClass, SampleConfig, Scene, extract_samples};
 use actorcast_sim::{SimConfig, World};
-use actorcast_zoo::{Dataset, DeviceKind, DropoutMode, ModelConfig, TrainConfig, TrainedModel, TrajectoryNet, ZooError};
+use actorcast_zoo::{Dataset, DeviceKind, DropoutMode, ModelConfig, SigmaKind, TrainConfig, TrainedModel, TrajectoryNet, ZooError};
 use anyhow::{Context, bail};
 
 use super::record::{Better, Threads};
@@ -152,11 +152,12 @@ pub fn raster(size: Size) -> anyhow::Result<Vec<Measured>> {
 }
 
 /// The network of the quick preset (its Eq. 2 stage, the bulk of its training steps) and its
-/// training schedule; `--quick` uses the smoke preset's.
+/// training schedule, and the model inference is timed on (its last isotropic-σ̂ stage, the Eq. 5
+/// model the run is judged by); `--quick` uses the smoke preset's.
 fn preset_model(size: Size) -> (ModelConfig, TrainConfig, ModelConfig) {
     let preset = Preset::new(if size.quick { PresetName::Smoke } else { PresetName::Quick }, 42);
     let first = &preset.models[0];
-    let last = preset.models.last().unwrap_or(first);
+    let last = preset.models.iter().rev().find(|m| m.model.sigma == SigmaKind::Isotropic).unwrap_or(first);
     (first.model.clone(), first.train.clone(), last.model.clone())
 }
 
