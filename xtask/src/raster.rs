@@ -73,10 +73,7 @@ fn parse_class(s: &str) -> anyhow::Result<ActorClass> {
 }
 
 fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
-    let tmp = path.with_extension("png.tmp");
-    std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))?;
-    Ok(())
+    actorcast_scene::write_atomic(path, bytes).with_context(|| format!("writing {}", path.display()))
 }
 
 /// Renders and writes the rasters.

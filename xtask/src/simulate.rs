@@ -101,9 +101,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             let png = render_png(s, &RenderOptions { step, ..RenderOptions::default() })?;
             let idx = s.scene.id.rsplit('-').next().unwrap_or("0");
             let path = args.out.join(format!("scene-{idx}.png"));
-            let tmp = path.with_extension("png.tmp");
-            std::fs::write(&tmp, png).with_context(|| format!("writing {}", tmp.display()))?;
-            std::fs::rename(&tmp, &path).with_context(|| format!("renaming to {}", path.display()))?;
+            actorcast_scene::write_atomic(&path, &png).with_context(|| format!("writing {}", path.display()))?;
             println!("rendered {}", path.display());
         }
     }

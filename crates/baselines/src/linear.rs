@@ -1,4 +1,3 @@
-use std::io::Write;
 use std::path::Path;
 
 use actorcast_scene::{DVec2, PredictError, Prediction, Predictor, PredictorInput, Sample, Scene};
@@ -195,23 +194,10 @@ impl LinearBaseline {
         (0..self.horizon).map(|h| DVec2::new(out(2 * h), out(2 * h + 1))).collect()
     }
 
-    /// Saves as pretty JSON, atomically (temp file in the same directory, then rename).
+    /// Saves as pretty JSON, atomically ([`actorcast_scene::write_atomic`]).
     pub fn save(&self, path: &Path) -> Result<(), BaselineError> {
-        let io = |source| BaselineError::Io { path: path.to_path_buf(), source };
         let json = serde_json::to_vec_pretty(self).map_err(|source| BaselineError::Json { path: path.to_path_buf(), source })?;
-        let dir = path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
-        let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "linear.json".into());
-        let tmp = dir.join(format!(".{name}.tmp{}", std::process::id()));
-        let res = (|| {
-            let mut f = std::fs::File::create(&tmp)?;
-            f.write_all(&json)?;
-            f.sync_all()?;
-            std::fs::rename(&tmp, path)
-        })();
-        if res.is_err() {
-            let _ = std::fs::remove_file(&tmp);
-        }
-        res.map_err(io)
+        actorcast_scene::write_atomic(path, &json).map_err(|source| BaselineError::Io { path: path.to_path_buf(), source })
     }
 
     /// Loads a model saved by [`LinearBaseline::save`], checking its shape and numbers; errors name

@@ -572,25 +572,9 @@ impl SigmaCalibration {
     }
 }
 
-/// Writes `bytes` to `path` atomically: a temporary file in the same directory, then a rename.
+/// [`crate::write_atomic`], its error naming the file.
 fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), SceneError> {
-    let file = || path.display().to_string();
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d,
-        _ => Path::new("."),
-    };
-    let Some(name) = path.file_name() else {
-        return Err(invalid(file(), "file", "the path names no file"));
-    };
-    let tmp = dir.join(format!(".{}.tmp{}", name.to_string_lossy(), std::process::id()));
-    if let Err(e) = std::fs::write(&tmp, bytes) {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(invalid(file(), "file", format!("writing {}: {e}", tmp.display())));
-    }
-    std::fs::rename(&tmp, path).map_err(|e| {
-        let _ = std::fs::remove_file(&tmp);
-        invalid(file(), "file", format!("renaming {} into place: {e}", tmp.display()))
-    })
+    crate::io::write_atomic(path, bytes).map_err(|e| invalid(path.display().to_string(), "file", format!("writing atomically: {e}")))
 }
 
 /// Any [`Predictor`] with its σ̂ recalibrated: predictions are the inner predictor's with

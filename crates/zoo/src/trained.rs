@@ -342,13 +342,9 @@ impl Predictor for TrainedModel {
     }
 }
 
-/// Writes `bytes` to `path` atomically (a temporary file in the same directory, then a rename).
+/// Writes `bytes` to `path` atomically ([`actorcast_scene::write_atomic`]).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ZooError> {
-    let dir = path.parent().unwrap_or(Path::new("."));
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    let tmp = dir.join(format!(".{name}.tmp{}", std::process::id()));
-    std::fs::write(&tmp, bytes).map_err(|e| ZooError::io(&tmp, "writing", e))?;
-    std::fs::rename(&tmp, path).map_err(|e| ZooError::io(path, "renaming into place", e))
+    actorcast_scene::write_atomic(path, bytes).map_err(|e| ZooError::io(path, "writing atomically", e))
 }
 
 pub(crate) fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T, ZooError> {

@@ -303,13 +303,10 @@ pub fn list_sources(inputs: &[PathBuf], forced: Option<DataFormat>) -> anyhow::R
     Ok(out)
 }
 
-/// Writes `scene` (with `predictions`) as an actorcast log: beside the target, then renamed, so a
-/// kill never leaves half a log.
+/// Writes `scene` (with `predictions`) as an actorcast log (`logs::write_scene` writes beside the
+/// target and renames it into place, so a kill never leaves half a log).
 pub fn write_log(path: &Path, scene: &Scene, predictions: &[actorcast_logs::PredictionSet]) -> anyhow::Result<()> {
-    let tmp = path.with_extension("mcap.partial");
-    actorcast_logs::write_scene(&tmp, scene, predictions).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))?;
-    Ok(())
+    actorcast_logs::write_scene(path, scene, predictions).with_context(|| format!("writing {}", path.display()))
 }
 
 /// Shuffles scene files with the seed and cuts 3:1:1.
