@@ -7,7 +7,7 @@ use anyhow::{Context, bail};
 /// Options of `cargo xtask test`.
 #[derive(clap::Args)]
 pub struct Args {
-    /// Skip `cargo fmt --check` and clippy; run the tests only.
+    /// Skip `cargo fmt --check` and clippy (with and without the zoo's `wgpu` feature); run the tests only.
     #[arg(long)]
     pub tests_only: bool,
 }
@@ -27,6 +27,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     if !a.tests_only {
         cargo(&["fmt", "--all", "--check"])?;
         cargo(&["clippy", "--release", "--workspace", "--all-targets", "--", "-D", "warnings"])?;
+        // The GPU path (burn's wgpu backend, the rasterizer's wgpu device) compiled too, so it
+        // cannot rot on CPU-only CI machines (≈ 2 minutes on 2 cores: the CPU build's checks are reused).
+        cargo(&["clippy", "--release", "--workspace", "--all-targets", "--features", "actorcast-zoo/wgpu", "--", "-D", "warnings"])?;
     }
     cargo(&["test", "--release", "--workspace", "--no-fail-fast"])?;
     Ok(())
