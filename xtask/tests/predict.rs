@@ -1,6 +1,7 @@
-//! End-to-end tests of `cargo xtask predict`: an imported real WOMD log and a simulated one replayed
-//! frame by frame through the onboard forecaster; the written log's predictions equal the offline
-//! predictions of the same model at the same times, and the Python `mcap` reader decodes it.
+//! End-to-end tests of `cargo xtask predict`: an imported real WOMD log, an imported AV2 scenario and a
+//! simulated log replayed frame by frame through the onboard forecaster; the written log's
+//! predictions equal the offline predictions of the same model at the same times, and the Python
+//! `mcap` reader decodes it.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::collections::HashMap;
@@ -135,6 +136,21 @@ fn predict_runs_a_baseline_on_a_simulated_log_and_names_bad_inputs() {
     assert!(stdout.contains("Lane-assoc") && stdout.contains("latency p50"), "{stdout}");
     let logged = LogReader::open(&out.join(log.file_name().unwrap())).unwrap().predictions(None).unwrap();
     assert!(!logged.is_empty() && logged.iter().all(|p| p.points_world.len() == 30 && p.sigma.is_none()));
+
+    // An imported Argoverse 2 scenario, with the UKF.
+    let av2 = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/av2/0a1e6f0a-1817-4a98-b02e-db8c9327d151");
+    let av2_logs = tmp.path().join("av2");
+    let mut c = xtask();
+    c.args(["import", "--format", "av2", "--out"]).arg(&av2_logs).arg(&av2);
+    ok(c);
+    let av2_log =
+        std::fs::read_dir(&av2_logs).unwrap().map(|e| e.unwrap().path()).find(|p| p.extension().is_some_and(|e| e == "mcap")).unwrap();
+    let mut c = xtask();
+    c.arg("predict").arg(&av2_log).args(["--baseline", "ukf", "--out"]).arg(tmp.path().join("av2-out"));
+    let stdout = ok(c);
+    assert!(stdout.contains("UKF") && stdout.contains("against the log's future"), "{stdout}");
+    let logged = LogReader::open(&tmp.path().join("av2-out").join(av2_log.file_name().unwrap())).unwrap().predictions(None).unwrap();
+    assert!(logged.len() > 100, "{} AV2 forecasts", logged.len());
 
     // A missing log, a missing model directory, no predictor, and an output over the input.
     let mut c = xtask();
