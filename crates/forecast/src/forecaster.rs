@@ -350,12 +350,10 @@ impl<P: Predictor> Forecaster<P> {
         while self.window.front().is_some_and(|(s, _)| s + self.history <= step) {
             self.window.pop_front();
         }
-        let scene = self.scene(step).map_err(|source| ForecastError::Scene { t: frame.t, source })?;
+        let (scene, index) = self.scene(step).map_err(|source| ForecastError::Scene { t: frame.t, source })?;
         let mut inputs = Vec::new();
         let mut classes = Vec::new();
         let current = self.window.back().map(|(_, a)| a.as_slice()).unwrap_or_default();
-        // Track index of each id in `scene` (tracks are built in the window's first-seen order).
-        let index: HashMap<ActorId, usize> = scene.tracks.iter().enumerate().map(|(i, t)| (t.id, i)).collect();
         for a in current {
             if !self.config.classes.contains(&a.class) {
                 skipped.push(Skipped { actor: a.id, reason: SkipReason::Class(a.class) });
@@ -436,8 +434,8 @@ impl<P: Predictor> Forecaster<P> {
     }
 
     /// The window as a scene: one track per id (first-seen order), states at their steps, on a
-    /// grid of `step + 1` steps (only the last K hold states).
-    fn scene(&self, step: usize) -> Result<Scene, SceneError> {
+    /// grid of `step + 1` steps (only the last K hold states); and each id's track index in it.
+    fn scene(&self, step: usize) -> Result<(Scene, HashMap<ActorId, usize>), SceneError> {
         let mut tracks: Vec<Track> = Vec::new();
         let mut index: HashMap<ActorId, usize> = HashMap::new();
         for (s, actors) in &self.window {
@@ -455,13 +453,8 @@ impl<P: Predictor> Forecaster<P> {
             }
         }
         let grid = TimeGrid { t0: self.t0.unwrap_or(0.0), dt: self.config.dt, len: step + 1 };
-        Scene::new(
-            self.config.scene_id.clone(),
-            Arc::clone(&self.map),
-            tracks,
-            grid,
-            SceneMeta { source: "live".into(), ..SceneMeta::default() },
-        )
+        let meta = SceneMeta { source: "live".into(), ..SceneMeta::default() };
+        Ok((Scene::new(self.config.scene_id.clone(), Arc::clone(&self.map), tracks, grid, meta)?, index))
     }
 }
 

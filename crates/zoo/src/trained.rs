@@ -12,7 +12,7 @@
 //! calibration and it must be fitted again; [`TrainedModel::save`] (the same weights) keeps it.
 
 use std::path::{Path, PathBuf};
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Mutex, MutexGuard};
 
 use actorcast_raster::{CpuRasterizer, PreparedMap};
 use actorcast_scene::{
@@ -89,7 +89,8 @@ pub struct TrainedModel {
     pub batch_size: usize,
     maps: Mutex<Vec<(Arc<Map>, Arc<PreparedMap>)>>,
     /// Host batches kept between calls, so repeated predictions (one per tracker frame) render into
-    /// the same buffers instead of allocating a raster batch each time.
+    /// the same buffers instead of allocating a raster batch each time (the input tensor handed to
+    /// burn is still one copy of the batch per forward pass).
     batches: Mutex<Vec<HostBatch>>,
     calibration: Option<SigmaCalibration>,
 }
@@ -200,10 +201,7 @@ impl TrainedModel {
 
     /// The prepared map of `map` (cached by identity, the last 16 maps).
     pub fn prepared_map(&self, map: &Arc<Map>) -> Arc<PreparedMap> {
-        let mut cache = match self.maps.lock() {
-            Ok(c) => c,
-            Err(poisoned) => poisoned.into_inner(),
-        };
+        let mut cache = lock(&self.maps);
         if let Some((_, p)) = cache.iter().find(|(m, _)| Arc::ptr_eq(m, map)) {
             return Arc::clone(p);
         }
@@ -232,18 +230,11 @@ impl TrainedModel {
 
     /// A host batch from the pool (or a new one); give it back with [`TrainedModel::recycle`].
     fn pooled_batch(&self) -> HostBatch {
-        match self.batches.lock() {
-            Ok(mut pool) => pool.pop(),
-            Err(poisoned) => poisoned.into_inner().pop(),
-        }
-        .unwrap_or_default()
+        lock(&self.batches).pop().unwrap_or_default()
     }
 
     fn recycle(&self, hb: HostBatch) {
-        let mut pool = match self.batches.lock() {
-            Ok(p) => p,
-            Err(poisoned) => poisoned.into_inner(),
-        };
+        let mut pool = lock(&self.batches);
         // One buffer per thread that predicts at once is enough.
         if pool.len() < 4 {
             pool.push(hb);
@@ -340,6 +331,12 @@ impl Predictor for TrainedModel {
     fn history(&self) -> usize {
         self.config().raster.history.max(1)
     }
+}
+
+/// Locks a cache of a [`TrainedModel`]. A panic while it was held cannot leave it inconsistent (its
+/// entries are whole values), so a poisoned lock is used as it is.
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
 }
 
 /// Writes `bytes` to `path` atomically ([`actorcast_scene::write_atomic`]).
