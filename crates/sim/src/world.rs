@@ -140,21 +140,21 @@ impl World {
             }
             let mut stats = tr.stats;
             stats.lane_km = net.lane_km;
-            let ego = tr.vehs.iter().find(|v| v.ego).map(|v| v.id);
+            let ego = tr.vehicles.iter().find(|v| v.ego).map(|v| v.id);
             let vehicles: Vec<_> = tr
-                .vehs
+                .vehicles
                 .into_iter()
                 .filter_map(|v| {
                     // trace[k] is the state after step first_step + k, i.e. at grid step first_step + k + 1.
-                    let first = v.first_step + 1;
-                    let end = first + v.trace.len();
+                    let first = v.history.first_step + 1;
+                    let end = first + v.history.trace.len();
                     if end <= warm || first >= warm + steps {
                         return None;
                     }
                     let lo = warm.max(first);
                     let hi = (warm + steps).min(end);
-                    let tr: Vec<TrueRec> = v.trace[lo - first..hi - first].to_vec();
-                    Some((v.id, v.parked, v.ego, lo - warm, tr, v.len, v.wid))
+                    let tr: Vec<TrueRec> = v.history.trace[lo - first..hi - first].to_vec();
+                    Some((v.id, v.parked, v.ego, lo - warm, tr, v.body.length, v.body.width))
                 })
                 .collect();
             (vehicles, stats, ego)
