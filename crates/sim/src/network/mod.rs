@@ -63,20 +63,30 @@ pub(crate) enum EndControl {
     Exit,
 }
 
+/// One simulated lane (a street lane section, a connector, a driveway or a driveway link); its
+/// index is its id in the [`Map`].
 pub(crate) struct SimLane {
+    /// Centerline.
     pub path: Path,
     pub role: Role,
+    /// Successor lanes.
     pub succ: Vec<usize>,
+    /// Predecessor lanes.
     pub pred: Vec<usize>,
+    /// Neighbour to the left in the same section (same direction).
     pub left: Option<usize>,
+    /// Neighbour to the right in the same section (same direction).
     pub right: Option<usize>,
+    /// Speed limit, m/s.
     pub limit: f64,
     pub end: EndControl,
     /// Connectors at the same node whose paths come too close to share the intersection.
     pub conflicts: Vec<usize>,
     /// Connectors too close to share the intersection with a truck or bus (wider swept path).
     pub conflicts_wide: Vec<usize>,
+    /// Left lane boundary (one point per centerline point).
     pub left_boundary: Vec<DVec2>,
+    /// Right lane boundary (one point per centerline point).
     pub right_boundary: Vec<DVec2>,
 }
 
@@ -85,9 +95,11 @@ pub(crate) type Movement = (Turn, usize, Vec<(usize, usize)>);
 
 /// One direction of one street.
 pub(crate) struct DirRoad {
+    /// Lanes per section.
     pub n: usize,
     /// Lanes per section, by lane index.
     pub sections: Vec<Vec<usize>>,
+    /// The intersection at the end (none for an exit).
     pub end_node: Option<usize>,
     /// Leads off the map.
     pub exit: bool,
@@ -99,10 +111,15 @@ pub(crate) struct DirRoad {
     pub major: bool,
 }
 
+/// A fixed-time two-phase signal.
 pub(crate) struct Signal {
+    /// Green time of phase 0 and phase 1, s.
     pub green: [f64; 2],
+    /// Amber time after each green, s.
     pub amber: f64,
+    /// All-red time after each amber, s.
     pub all_red: f64,
+    /// Offset of the cycle, s.
     pub offset: f64,
 }
 
@@ -115,6 +132,7 @@ pub(crate) enum Aspect {
 }
 
 impl Signal {
+    /// Cycle length, s.
     pub fn cycle(&self) -> f64 {
         self.green[0] + self.green[1] + 2.0 * (self.amber + self.all_red)
     }
@@ -138,14 +156,18 @@ impl Signal {
     }
 }
 
+/// An intersection (or the border end of a stub).
 pub(crate) struct Node {
     pub pos: DVec2,
+    /// Signal control; `None`: all-way or two-way stop.
     pub signal: Option<Signal>,
     /// Two-way stop: approaches with `DirRoad::major` have priority.
     pub two_way: bool,
 }
 
+/// An off-street driveway.
 pub(crate) struct Driveway {
+    /// The driveway lane (ends at the curb).
     pub lane: usize,
     /// Link lanes and, per link, the street lanes it crosses or joins with the station of the crossing.
     pub links: Vec<(usize, Vec<(usize, f64)>)>,
@@ -158,6 +180,7 @@ pub(crate) struct ParkSpot {
     pub max_len: f64,
 }
 
+/// A generated street network: the lane graph the traffic drives on and the scene [`Map`].
 pub(crate) struct Network {
     pub lanes: Vec<SimLane>,
     pub dirs: Vec<DirRoad>,
@@ -169,7 +192,7 @@ pub(crate) struct Network {
     /// The central intersection's position (fixed observer).
     pub center: DVec2,
     pub map: Arc<Map>,
-    /// Total length of street lanes (not connectors), m.
+    /// Total length of street lanes (not connectors), km.
     pub lane_km: f64,
 }
 

@@ -19,8 +19,10 @@ const STRAIGHT_KAPPA: f64 = 1e-4;
 /// During a lane change the leader on the lane being left counts while the vehicle is still
 /// more than this far from the new centerline, m …
 const FROM_LANE_OFFSET: f64 = 0.9;
-/// … looking this far ahead on it, m.
+/// … looking this far ahead on it, m …
 const FROM_LANE_LOOK: f64 = 40.0;
+/// … over at most this many of its sections.
+const FROM_LANE_PATH_LANES: usize = 4;
 /// Vehicles stop this far short of an ungranted stop line (front bumper), m.
 const STOP_LINE_MARGIN: f64 = 0.7;
 /// At its temporary stop point a vehicle stops its standstill gap less this short, m.
@@ -120,7 +122,7 @@ impl Traffic<'_> {
         {
             let f = route.station * self.lane_len(lc.from_lane) / self.lane_len(route.lane).max(1e-6);
             let mut fpath = vec![lc.from_lane];
-            while fpath.len() < 4 {
+            while fpath.len() < FROM_LANE_PATH_LANES {
                 let last = fpath[fpath.len() - 1];
                 let Role::Road { dir, section, idx } = self.net.lanes[last].role else { break };
                 match self.net.next_section(dir, section, idx) {

@@ -33,6 +33,13 @@ const LOOKAHEAD_MIN: f64 = 3.5;
 const LOOKAHEAD_MAX: f64 = 12.0;
 /// Lateral-acceleration cap on steering (the realism bound is 4): v²·tanδ / wheelbase ≤ this, m/s².
 const MAX_LATERAL_ACCEL: f64 = 3.5;
+/// The lane-change profile is evaluated where the vehicle will be after the lookahead, at
+/// speeds floored at this, m/s.
+const PREVIEW_MIN_SPEED: f64 = 1.0;
+/// The pure-pursuit target distance is floored at this, m.
+const MIN_PURSUIT_DISTANCE: f64 = 1.0;
+/// The lateral-acceleration cap applies above this speed, m/s.
+const STEER_CAP_MIN_SPEED: f64 = 1.0;
 /// Window for tracking the station along the lane after a substep, m.
 const PROJECT_WINDOW: f64 = 3.0;
 /// A lane change ends (after its duration) once the vehicle is this close to the new centerline, m.
@@ -107,15 +114,16 @@ impl Traffic<'_> {
         let path: &[usize] = if me.route.path.is_empty() { std::slice::from_ref(&me.route.lane) } else { &me.route.path };
         let (mut tp, tan) = self.path_point(path, me.route.station, ahead);
         if let Some(lc) = me.lane_change {
-            let tau = (t + ld / kin.speed.max(1.0) - lc.start_time) / lc.duration;
+            let tau = (t + ld / kin.speed.max(PREVIEW_MIN_SPEED) - lc.start_time) / lc.duration;
             tp += tan.perp() * (lc.initial_offset * (1.0 - smoothstep(tau)));
         }
         let to = tp - kin.rear_axle;
         let alpha = normalize(to.y.atan2(to.x) - kin.heading);
-        let dist = to.length().max(1.0);
+        let dist = to.length().max(MIN_PURSUIT_DISTANCE);
         let want = (2.0 * wheelbase * alpha.sin() / dist).atan().clamp(-MAX_STEER, MAX_STEER);
         // Lateral-acceleration cap on steering (4 m/s² bound): v²·tanδ/wb ≤ 3.5.
-        let cap = if kin.speed > 1.0 { (MAX_LATERAL_ACCEL * wheelbase / (kin.speed * kin.speed)).atan() } else { MAX_STEER };
+        let cap =
+            if kin.speed > STEER_CAP_MIN_SPEED { (MAX_LATERAL_ACCEL * wheelbase / (kin.speed * kin.speed)).atan() } else { MAX_STEER };
         want.clamp(-cap, cap)
     }
 

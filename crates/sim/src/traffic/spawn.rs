@@ -62,6 +62,8 @@ const POPULATE_SPEED_SHARE: Range<f64> = 0.5..0.9;
 const POPULATE_STOP_MARGIN: f64 = 10.0;
 /// Minimum bumper gap between initial vehicles, m (the rest is exponential).
 const POPULATE_MIN_GAP: f64 = 8.0;
+/// Initial vehicles are at least this far apart beyond their lengths, m.
+const POPULATE_MIN_CLEARANCE: f64 = 3.0;
 /// A parked car too long for its spot becomes a car of this width, m.
 const PARKED_CAR_WIDTH: f64 = 1.85;
 
@@ -229,7 +231,7 @@ impl Traffic<'_> {
                         Exp::new(1.0 / (mean_gap - POPULATE_MIN_GAP).max(1.0)).map(|e| e.sample(rng)).unwrap_or(0.0) + POPULATE_MIN_GAP;
                     let step = gap + 2.0 * l_half;
                     gap_ahead = gap;
-                    back += step.max(2.0 * l_half + 3.0);
+                    back += step.max(2.0 * l_half + POPULATE_MIN_CLEARANCE);
                 }
             }
         }
