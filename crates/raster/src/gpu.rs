@@ -137,6 +137,32 @@ fn cs_pack(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
 }
 "#;
 
+/// The float repack: one `f32` per channel value, `byte · (1 / 255)` with the constant as the bits of
+/// Rust's `1.0f32 / 255.0` (`0x3b808081`), so the values equal the CPU input path's
+/// `b as f32 * (1.0 / 255.0)` exactly (Vulkan rounds `f32` multiplication correctly).
+const SHADER_F32: &str = r#"
+struct Info { n: u32, layers: u32, word_offset: u32, words: u32 };
+@group(0) @binding(0) var tex: texture_2d_array<f32>;
+@group(0) @binding(1) var<storage, read_write> out_f32: array<f32>;
+@group(0) @binding(2) var<uniform> I: Info;
+
+@compute @workgroup_size(64)
+fn cs_pack_f32(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nw: vec3<u32>) {
+    let i = gid.x + gid.y * nw.x * 64u;
+    if (i >= I.words) { return; }
+    let plane = I.n * I.n;
+    let layer = i / (3u * plane);
+    let rem = i % (3u * plane);
+    let ch = rem / plane;
+    let pix = rem % plane;
+    let v = textureLoad(tex, vec2<i32>(i32(pix % I.n), i32(pix / I.n)), i32(layer), 0);
+    var x = v.x;
+    if (ch == 1u) { x = v.y; }
+    if (ch == 2u) { x = v.z; }
+    out_f32[I.word_offset + i] = f32(u32(round(x * 255.0)) & 255u) * bitcast<f32>(0x3b808081u);
+}
+"#;
+
 /// Map geometry on the GPU: one vertex buffer, layers in drawing order. Made by [`GpuRasterizer::upload_map`].
 #[derive(Debug)]
 pub struct GpuMap {
@@ -186,12 +212,35 @@ pub struct GpuRasterizer {
     map_pipeline: wgpu::RenderPipeline,
     box_pipeline: wgpu::RenderPipeline,
     pack_pipeline: wgpu::ComputePipeline,
+    pack_f32_pipeline: wgpu::ComputePipeline,
     params_layout: wgpu::BindGroupLayout,
     pack_layout: wgpu::BindGroupLayout,
     texture: wgpu::Texture,
     layer_views: Vec<wgpu::TextureView>,
     array_view: wgpu::TextureView,
     adapter_name: String,
+}
+
+/// Where [`GpuRasterizer::encode`] writes each group of rasters.
+#[derive(Clone, Copy)]
+enum Output<'a> {
+    /// Planar `u8`, four values per word, from byte 0 ([`GpuRasterBatch`]).
+    Packed(&'a wgpu::Buffer),
+    /// Planar `f32` from byte `offset` ([`GpuRasterizer::render_to_f32`]).
+    Float { buffer: &'a wgpu::Buffer, offset: u64 },
+}
+
+/// What one submission draws: per raster a uniform block and a range of box instances.
+struct DrawList {
+    params: Vec<f32>,
+    boxes: Vec<[f32; 12]>,
+    ranges: Vec<std::ops::Range<u32>>,
+    stats: RasterStats,
+}
+
+/// An sRGB byte colour as the `[0, 1]` RGBA a colour target stores back as the same bytes.
+fn unit_rgba(c: [u8; 3]) -> [f32; 4] {
+    [c[0] as f32 / 255.0, c[1] as f32 / 255.0, c[2] as f32 / 255.0, 1.0]
 }
 
 fn gpu_err(e: impl std::fmt::Display) -> RasterError {
@@ -337,6 +386,18 @@ impl GpuRasterizer {
             compilation_options: Default::default(),
             cache: None,
         });
+        let module_f32 = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some("raster f32"),
+            source: wgpu::ShaderSource::Wgsl(SHADER_F32.into()),
+        });
+        let pack_f32_pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+            label: Some("cs_pack_f32"),
+            layout: Some(&pack_pl),
+            module: &module_f32,
+            entry_point: Some("cs_pack_f32"),
+            compilation_options: Default::default(),
+            cache: None,
+        });
         let texture = device.create_texture(&wgpu::TextureDescriptor {
             label: Some("raster layers"),
             size: wgpu::Extent3d { width: n, height: n, depth_or_array_layers: layers },
@@ -369,6 +430,7 @@ impl GpuRasterizer {
             map_pipeline,
             box_pipeline,
             pack_pipeline,
+            pack_f32_pipeline,
             params_layout,
             pack_layout,
             texture,
@@ -479,10 +541,8 @@ impl GpuRasterizer {
     /// Renders one raster per target into a new GPU buffer (planar N × 3 × n × n `u8`), one submission.
     pub fn render_to_buffer(&self, scene: &Scene, map: &GpuMap, targets: &[RasterTarget]) -> Result<GpuRasterBatch, RasterError> {
         self.check_map(map)?;
-        let cfg = &self.cfg;
-        let n = cfg.size;
-        let plane = n * n;
-        let total = targets.len() * 3 * plane;
+        let n = self.cfg.size;
+        let total = targets.len() * 3 * n * n;
         let buf_len = (total.div_ceil(4) * 4).max(4) as u64;
         let lim = self.device.limits();
         if buf_len > lim.max_buffer_size || buf_len > lim.max_storage_buffer_binding_size {
@@ -492,12 +552,71 @@ impl GpuRasterizer {
                 got: total,
             });
         }
-        // Per-raster parameters and box instances.
+        let list = self.draw_list(scene, map, targets)?;
+        let scope = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let out = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("raster batch"),
+            size: buf_len,
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
+            mapped_at_creation: false,
+        });
+        self.encode(map, &list, Output::Packed(&out));
+        if let Some(e) = pollster::block_on(scope.pop()) {
+            return Err(gpu_err(format!("rendering: {e}")));
+        }
+        Ok(GpuRasterBatch { buffer: out, len: targets.len(), size: n, stats: list.stats })
+    }
+
+    /// Renders one raster per target as the network's input: N × 3 × n × n `f32` (planar, each value
+    /// `byte / 255`, bit-identical to the host path's `b as f32 * (1.0 / 255.0)`), written into
+    /// `buffer` from byte `offset` on, one submission on this rasterizer's queue. `buffer` is any
+    /// `STORAGE` buffer on the same device, e.g. the storage of a tensor that a model on this device
+    /// reads next, so rasters reach the forward pass without leaving the GPU. Work submitted to the
+    /// same queue afterwards sees the values.
+    ///
+    /// Errors: `offset` not a multiple of 4, or the rasters not fitting in `buffer` after `offset`
+    /// ([`RasterError::Buffer`]); a map prepared for another line width; GPU validation errors.
+    pub fn render_to_f32(
+        &self,
+        scene: &Scene,
+        map: &GpuMap,
+        targets: &[RasterTarget],
+        buffer: &wgpu::Buffer,
+        offset: u64,
+    ) -> Result<RasterStats, RasterError> {
+        self.check_map(map)?;
+        let n = self.cfg.size;
+        let bytes = (targets.len() * 3 * n * n * 4) as u64;
+        if !offset.is_multiple_of(4) {
+            return Err(RasterError::Buffer { what: "f32 raster destination offset (a multiple of 4)", expected: 4, got: offset as usize });
+        }
+        if offset.checked_add(bytes).is_none_or(|end| end > buffer.size()) {
+            return Err(RasterError::Buffer {
+                what: "f32 raster destination (bytes after the offset)",
+                expected: bytes as usize,
+                got: buffer.size().saturating_sub(offset) as usize,
+            });
+        }
+        if !buffer.usage().contains(wgpu::BufferUsages::STORAGE) {
+            return Err(gpu_err("the f32 raster destination buffer has no STORAGE usage"));
+        }
+        let list = self.draw_list(scene, map, targets)?;
+        let scope = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
+        self.encode(map, &list, Output::Float { buffer, offset });
+        if let Some(e) = pollster::block_on(scope.pop()) {
+            return Err(gpu_err(format!("rendering f32 rasters: {e}")));
+        }
+        Ok(list.stats)
+    }
+
+    /// The per-raster uniform blocks and box instances of `targets` (what one submission draws).
+    fn draw_list(&self, scene: &Scene, map: &GpuMap, targets: &[RasterTarget]) -> Result<DrawList, RasterError> {
+        let cfg = &self.cfg;
+        let n = cfg.size;
         let mut params: Vec<f32> = Vec::with_capacity(targets.len() * PARAM_STRIDE / 4);
         let mut boxes: Vec<[f32; 12]> = Vec::new();
         let mut ranges = Vec::with_capacity(targets.len());
         let mut stats = RasterStats { skipped_geometry: map.skipped, ..Default::default() };
-        let col = |c: [u8; 3]| [c[0] as f32 / 255.0, c[1] as f32 / 255.0, c[2] as f32 / 255.0, 1.0];
         let o = map.origin;
         for (i, t) in targets.iter().enumerate() {
             let st = target_state(scene, i, *t)?;
@@ -508,9 +627,9 @@ impl GpuRasterizer {
             block[..4].copy_from_slice(&tf.m.map(|v| v as f32));
             block[4..8].copy_from_slice(&[anchor.x as f32, anchor.y as f32, tf.offset[0] as f32, tf.offset[1] as f32]);
             block[8..12].copy_from_slice(&[frame.heading as f32, n as f32, 0.0, 0.0]);
-            block[12..16].copy_from_slice(&col(cfg.colors.road));
-            block[16..20].copy_from_slice(&col(cfg.colors.crosswalk));
-            block[20..24].copy_from_slice(&col(cfg.colors.lane_boundary));
+            block[12..16].copy_from_slice(&unit_rgba(cfg.colors.road));
+            block[16..20].copy_from_slice(&unit_rgba(cfg.colors.crosswalk));
+            block[20..24].copy_from_slice(&unit_rgba(cfg.colors.lane_boundary));
             params.extend_from_slice(&block);
             let first = boxes.len();
             let k_max = cfg.history.min(t.step + 1);
@@ -522,7 +641,7 @@ impl GpuRasterizer {
                 }
                 let p = s.position - o;
                 let (sn, cs) = s.heading.sin_cos();
-                let cc = col(c);
+                let cc = unit_rgba(c);
                 boxes.push([
                     p.x as f32,
                     p.y as f32,
@@ -558,126 +677,148 @@ impl GpuRasterizer {
             stats.rasters += 1;
         }
         stats.boxes_drawn = boxes.len();
+        Ok(DrawList { params, boxes, ranges, stats })
+    }
 
+    /// Records and submits the render passes of `list` (one texture-array layer per raster, in groups
+    /// of the array's depth), each group followed by the repack into `out`.
+    fn encode(&self, map: &GpuMap, list: &DrawList, out: Output<'_>) {
+        let count_all = list.ranges.len();
+        if count_all == 0 {
+            return;
+        }
         let dev = &self.device;
-        let scope = dev.push_error_scope(wgpu::ErrorFilter::Validation);
-        let out = dev.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("raster batch"),
-            size: buf_len,
-            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
-            mapped_at_creation: false,
+        let n = self.cfg.size;
+        let plane = n * n;
+        let lim = dev.limits();
+        let mut params = list.params.clone();
+        if params.is_empty() {
+            params.resize(PARAM_STRIDE / 4, 0.0);
+        }
+        let param_buf = dev.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("raster params"),
+            contents: bytemuck::cast_slice(&params),
+            usage: wgpu::BufferUsages::UNIFORM,
         });
-        if !targets.is_empty() {
-            if params.is_empty() {
-                params.resize(PARAM_STRIDE / 4, 0.0);
-            }
-            let param_buf = dev.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-                label: Some("raster params"),
-                contents: bytemuck::cast_slice(&params),
-                usage: wgpu::BufferUsages::UNIFORM,
-            });
-            let params_bg = dev.create_bind_group(&wgpu::BindGroupDescriptor {
-                label: Some("raster params"),
-                layout: &self.params_layout,
-                entries: &[wgpu::BindGroupEntry {
-                    binding: 0,
-                    resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding {
-                        buffer: &param_buf,
-                        offset: 0,
-                        size: wgpu::BufferSize::new(96),
-                    }),
-                }],
-            });
-            let box_buf = (!boxes.is_empty()).then(|| {
-                dev.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-                    label: Some("raster boxes"),
-                    contents: bytemuck::cast_slice(&boxes),
-                    usage: wgpu::BufferUsages::VERTEX,
-                })
-            });
-            let layers = self.layer_views.len();
-            let chunks = targets.len().div_ceil(layers);
-            let mut info: Vec<u32> = vec![0; chunks * PARAM_STRIDE / 4];
-            for c in 0..chunks {
-                let count = (targets.len() - c * layers).min(layers);
-                let bytes = count * 3 * plane;
-                let base = c * PARAM_STRIDE / 4;
-                info[base] = n as u32;
-                info[base + 1] = count as u32;
-                info[base + 2] = ((c * layers * 3 * plane) / 4) as u32;
-                info[base + 3] = bytes.div_ceil(4) as u32;
-            }
-            let info_buf = dev.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-                label: Some("raster pack info"),
-                contents: bytemuck::cast_slice(&info),
-                usage: wgpu::BufferUsages::UNIFORM,
-            });
-            let bg = |c: usize| {
-                dev.create_bind_group(&wgpu::BindGroupDescriptor {
-                    label: Some("raster pack"),
-                    layout: &self.pack_layout,
-                    entries: &[
-                        wgpu::BindGroupEntry { binding: 0, resource: wgpu::BindingResource::TextureView(&self.array_view) },
-                        wgpu::BindGroupEntry { binding: 1, resource: out.as_entire_binding() },
-                        wgpu::BindGroupEntry {
-                            binding: 2,
-                            resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding {
-                                buffer: &info_buf,
-                                offset: (c * PARAM_STRIDE) as u64,
-                                size: wgpu::BufferSize::new(16),
-                            }),
-                        },
-                    ],
-                })
-            };
-            let bgc = cfg.colors.background;
-            let clear = wgpu::Color { r: bgc[0] as f64 / 255.0, g: bgc[1] as f64 / 255.0, b: bgc[2] as f64 / 255.0, a: 1.0 };
-            let mut enc = dev.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("raster") });
-            for c in 0..chunks {
-                let count = (targets.len() - c * layers).min(layers);
-                for l in 0..count {
-                    let i = c * layers + l;
-                    let mut pass = enc.begin_render_pass(&wgpu::RenderPassDescriptor {
-                        label: Some("raster"),
-                        color_attachments: &[Some(wgpu::RenderPassColorAttachment {
-                            view: &self.layer_views[l],
-                            depth_slice: None,
-                            resolve_target: None,
-                            ops: wgpu::Operations { load: wgpu::LoadOp::Clear(clear), store: wgpu::StoreOp::Store },
-                        })],
-                        depth_stencil_attachment: None,
-                        timestamp_writes: None,
-                        occlusion_query_set: None,
-                        multiview_mask: None,
-                    });
-                    pass.set_bind_group(0, &params_bg, &[(i * PARAM_STRIDE) as u32]);
-                    if let Some(vb) = &map.vertices {
-                        pass.set_pipeline(&self.map_pipeline);
-                        pass.set_vertex_buffer(0, vb.slice(..));
-                        pass.draw(0..map.vertex_count, 0..1);
-                    }
-                    if let Some(bb) = &box_buf
-                        && !ranges[i].is_empty()
-                    {
-                        pass.set_pipeline(&self.box_pipeline);
-                        pass.set_vertex_buffer(0, bb.slice(..));
-                        pass.draw(0..6, ranges[i].clone());
-                    }
+        let params_bg = dev.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("raster params"),
+            layout: &self.params_layout,
+            entries: &[wgpu::BindGroupEntry {
+                binding: 0,
+                resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+                    buffer: &param_buf,
+                    offset: 0,
+                    size: wgpu::BufferSize::new(96),
+                }),
+            }],
+        });
+        let box_buf = (!list.boxes.is_empty()).then(|| {
+            dev.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some("raster boxes"),
+                contents: bytemuck::cast_slice(&list.boxes),
+                usage: wgpu::BufferUsages::VERTEX,
+            })
+        });
+        let layers = self.layer_views.len();
+        let chunks = count_all.div_ceil(layers);
+        // Per group: the uniform `Info` and the binding of the destination it writes.
+        let mut info: Vec<u32> = vec![0; chunks * PARAM_STRIDE / 4];
+        let mut bindings = Vec::with_capacity(chunks);
+        for c in 0..chunks {
+            let count = (count_all - c * layers).min(layers);
+            let values = count * 3 * plane;
+            let base = c * PARAM_STRIDE / 4;
+            info[base] = n as u32;
+            info[base + 1] = count as u32;
+            match out {
+                Output::Packed(buffer) => {
+                    info[base + 2] = ((c * layers * 3 * plane) / 4) as u32;
+                    info[base + 3] = values.div_ceil(4) as u32;
+                    bindings.push((buffer, 0, None));
                 }
-                let bind = bg(c);
-                let mut cp = enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("raster pack"), timestamp_writes: None });
-                cp.set_pipeline(&self.pack_pipeline);
-                cp.set_bind_group(0, &bind, &[]);
-                let groups = (count * 3 * plane).div_ceil(4).div_ceil(64) as u32;
-                let gx = groups.min(lim.max_compute_workgroups_per_dimension);
-                cp.dispatch_workgroups(gx, groups.div_ceil(gx.max(1)), 1);
+                Output::Float { buffer, offset } => {
+                    // Bind only this group's values, from the nearest aligned offset below them
+                    // (storage bindings must start on the device's offset alignment).
+                    let start = offset + (c * layers * 3 * plane * 4) as u64;
+                    let align = u64::from(lim.min_storage_buffer_offset_alignment.max(4));
+                    let bound = start / align * align;
+                    let size = start - bound + (values * 4) as u64;
+                    info[base + 2] = ((start - bound) / 4) as u32;
+                    info[base + 3] = values as u32;
+                    bindings.push((buffer, bound, wgpu::BufferSize::new(size)));
+                }
             }
-            self.queue.submit([enc.finish()]);
         }
-        if let Some(e) = pollster::block_on(scope.pop()) {
-            return Err(gpu_err(format!("rendering: {e}")));
+        let info_buf = dev.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+            label: Some("raster pack info"),
+            contents: bytemuck::cast_slice(&info),
+            usage: wgpu::BufferUsages::UNIFORM,
+        });
+        let (pipeline, per_invocation) = match out {
+            Output::Packed(_) => (&self.pack_pipeline, 4),
+            Output::Float { .. } => (&self.pack_f32_pipeline, 1),
+        };
+        let bgc = self.cfg.colors.background;
+        let clear = wgpu::Color { r: bgc[0] as f64 / 255.0, g: bgc[1] as f64 / 255.0, b: bgc[2] as f64 / 255.0, a: 1.0 };
+        let mut enc = dev.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("raster") });
+        for (c, &(buffer, offset, size)) in bindings.iter().enumerate() {
+            let count = (count_all - c * layers).min(layers);
+            for l in 0..count {
+                let i = c * layers + l;
+                let mut pass = enc.begin_render_pass(&wgpu::RenderPassDescriptor {
+                    label: Some("raster"),
+                    color_attachments: &[Some(wgpu::RenderPassColorAttachment {
+                        view: &self.layer_views[l],
+                        depth_slice: None,
+                        resolve_target: None,
+                        ops: wgpu::Operations { load: wgpu::LoadOp::Clear(clear), store: wgpu::StoreOp::Store },
+                    })],
+                    depth_stencil_attachment: None,
+                    timestamp_writes: None,
+                    occlusion_query_set: None,
+                    multiview_mask: None,
+                });
+                pass.set_bind_group(0, &params_bg, &[(i * PARAM_STRIDE) as u32]);
+                if let Some(vb) = &map.vertices {
+                    pass.set_pipeline(&self.map_pipeline);
+                    pass.set_vertex_buffer(0, vb.slice(..));
+                    pass.draw(0..map.vertex_count, 0..1);
+                }
+                if let Some(bb) = &box_buf
+                    && !list.ranges[i].is_empty()
+                {
+                    pass.set_pipeline(&self.box_pipeline);
+                    pass.set_vertex_buffer(0, bb.slice(..));
+                    pass.draw(0..6, list.ranges[i].clone());
+                }
+            }
+            let bind = dev.create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some("raster pack"),
+                layout: &self.pack_layout,
+                entries: &[
+                    wgpu::BindGroupEntry { binding: 0, resource: wgpu::BindingResource::TextureView(&self.array_view) },
+                    wgpu::BindGroupEntry {
+                        binding: 1,
+                        resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding { buffer, offset, size }),
+                    },
+                    wgpu::BindGroupEntry {
+                        binding: 2,
+                        resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+                            buffer: &info_buf,
+                            offset: (c * PARAM_STRIDE) as u64,
+                            size: wgpu::BufferSize::new(16),
+                        }),
+                    },
+                ],
+            });
+            let mut cp = enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: Some("raster pack"), timestamp_writes: None });
+            cp.set_pipeline(pipeline);
+            cp.set_bind_group(0, &bind, &[]);
+            let groups = (count * 3 * plane).div_ceil(per_invocation).div_ceil(64) as u32;
+            let gx = groups.min(lim.max_compute_workgroups_per_dimension);
+            cp.dispatch_workgroups(gx, groups.div_ceil(gx.max(1)), 1);
         }
-        Ok(GpuRasterBatch { buffer: out, len: targets.len(), size: n, stats })
+        self.queue.submit([enc.finish()]);
     }
 
     /// Renders one raster per target and reads them back into `out` (resized to `targets.len()`).

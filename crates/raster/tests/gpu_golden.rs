@@ -91,3 +91,77 @@ fn gpu_batches_beyond_one_chunk_and_buffer_api() {
     let e = g.render_to_buffer(&s, &gm, &[]).unwrap();
     assert_eq!(e.len, 0);
 }
+
+/// Reads `len` bytes of `buffer` from `offset` (a multiple of 4) back to the host.
+fn read_buffer(g: &GpuRasterizer, buffer: &actorcast_raster::wgpu::Buffer, offset: u64, len: usize) -> Vec<u8> {
+    use actorcast_raster::wgpu;
+    let size = (len as u64).div_ceil(4) * 4;
+    let staging = g.device().create_buffer(&wgpu::BufferDescriptor {
+        label: Some("test read-back"),
+        size,
+        usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+        mapped_at_creation: false,
+    });
+    let mut enc = g.device().create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None });
+    enc.copy_buffer_to_buffer(buffer, offset, &staging, 0, size);
+    g.queue().submit([enc.finish()]);
+    let slice = staging.slice(..);
+    slice.map_async(wgpu::MapMode::Read, |r| r.unwrap());
+    g.device().poll(wgpu::PollType::wait_indefinitely()).unwrap();
+    slice.get_mapped_range().unwrap()[..len].to_vec()
+}
+
+#[test]
+fn gpu_f32_output_equals_the_packed_rasters_divided_by_255() {
+    // 70 rasters (two texture-array groups) written as f32 at an offset that is not a multiple of the
+    // storage alignment, into a buffer with a sentinel before and after: values = bytes / 255 exactly
+    // (the host input path's `b as f32 * (1.0 / 255.0)`), nothing outside the range touched.
+    let cfg = RasterConfig::with_size_same_view(24);
+    let Some(g) = gpu(&cfg) else { return };
+    let f = ActorFrame::new(DVec2::new(5.0, 5.0), 0.3);
+    let map = Map::new(vec![], vec![], vec![lane(1, &f, (-10.0, 5.02), (30.0, 5.02))], vec![]).unwrap();
+    let states = (0..70).map(|k| state(k, f.to_world(DVec2::new(k as f64 * 0.37, 0.0)), 0.3, 0.55, 0.55)).collect();
+    let s = scene(map, vec![track(1, ActorClass::Vehicle, states)], 70);
+    let pm = PreparedMap::new(&s.map, &cfg);
+    let targets: Vec<RasterTarget> = (0..70).map(|step| RasterTarget { track_index: 0, step }).collect();
+    let gm = g.upload_map(&pm).unwrap();
+    let mut packed = RasterBatch::new(&cfg);
+    g.render(&s, &gm, &targets, &mut packed).unwrap();
+
+    use actorcast_raster::wgpu;
+    let values = 70 * 3 * 24 * 24;
+    let offset = 260u64;
+    let total = offset + values as u64 * 4 + 64;
+    let sentinel: Vec<u8> = (0..total).map(|i| (i % 251) as u8).collect();
+    let buffer = wgpu::util::DeviceExt::create_buffer_init(
+        g.device(),
+        &wgpu::util::BufferInitDescriptor {
+            label: Some("test f32 rasters"),
+            contents: &sentinel,
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
+        },
+    );
+    let stats = g.render_to_f32(&s, &gm, &targets, &buffer, offset).unwrap();
+    assert_eq!(stats.rasters, 70);
+    let bytes = read_buffer(&g, &buffer, 0, total as usize);
+    assert_eq!(&bytes[..offset as usize], &sentinel[..offset as usize], "bytes before the offset changed");
+    let end = offset as usize + values * 4;
+    assert_eq!(&bytes[end..], &sentinel[end..], "bytes after the rasters changed");
+    let floats: Vec<f32> = bytes[offset as usize..end].chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+    let bad = floats.iter().zip(packed.as_slice()).filter(|(v, b)| v.to_bits() != (**b as f32 * (1.0 / 255.0)).to_bits()).count();
+    assert_eq!(bad, 0, "{bad} of {values} values differ from the packed rasters / 255");
+
+    // Misuse is a named error, never a write out of bounds.
+    let e = g.render_to_f32(&s, &gm, &targets, &buffer, 2).unwrap_err().to_string();
+    assert!(e.contains("multiple of 4"), "{e}");
+    let e = g.render_to_f32(&s, &gm, &targets, &buffer, total - 8).unwrap_err().to_string();
+    assert!(e.contains("bytes after the offset"), "{e}");
+    let small = g.device().create_buffer(&wgpu::BufferDescriptor {
+        label: None,
+        size: 1 << 20,
+        usage: wgpu::BufferUsages::COPY_SRC,
+        mapped_at_creation: false,
+    });
+    let e = g.render_to_f32(&s, &gm, &targets[..1], &small, 0).unwrap_err().to_string();
+    assert!(e.contains("STORAGE"), "{e}");
+}
