@@ -13,7 +13,8 @@ pub enum DeviceKind {
     /// `Device::flex()`: multi-threaded (rayon) SIMD CPU kernels.
     #[default]
     Cpu,
-    /// `Device::wgpu(default)`: the default wgpu adapter (Vulkan / Metal / DX12).
+    /// The default wgpu adapter (Vulkan / Metal / DX12), shared with the rasterizer
+    /// ([`crate::gpu::shared_wgpu_device`]).
     Wgpu,
     /// `Device::cuda(i)`.
     Cuda(usize),
@@ -25,7 +26,7 @@ impl DeviceKind {
         match self {
             DeviceKind::Cpu => Ok(Device::flex()),
             #[cfg(feature = "wgpu")]
-            DeviceKind::Wgpu => Ok(Device::wgpu(Default::default())),
+            DeviceKind::Wgpu => crate::gpu::shared_wgpu_device(),
             #[cfg(not(feature = "wgpu"))]
             DeviceKind::Wgpu => Err(ZooError::Device("wgpu requested but actorcast-zoo was built without the `wgpu` feature".into())),
             #[cfg(feature = "cuda")]

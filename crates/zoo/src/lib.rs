@@ -32,6 +32,8 @@ mod depthwise;
 mod device;
 mod error;
 mod flex_ext;
+#[cfg(feature = "wgpu")]
+pub mod gpu;
 pub mod loss;
 mod matmul;
 mod model;

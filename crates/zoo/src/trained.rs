@@ -19,7 +19,7 @@ use actorcast_scene::{
     AlongCrossSigma, DVec2, Map, PredictError, Prediction, Predictor, PredictorInput, Sample, Scene, SceneError, SigmaCalibration,
 };
 use burn::module::Module;
-use burn::tensor::Device;
+use burn::tensor::{Device, Tensor};
 use serde::de::DeserializeOwned;
 
 use crate::config::{LossKind, ModelConfig};
@@ -93,6 +93,11 @@ pub struct TrainedModel {
     /// burn is still one copy of the batch per forward pass).
     batches: Mutex<Vec<HostBatch>>,
     calibration: Option<SigmaCalibration>,
+    /// Whether batches on the shared wgpu device are rasterized there ([`TrainedModel::set_device_raster`]).
+    device_raster: bool,
+    /// The device rasterizer, made on first use (or why it could not be).
+    #[cfg(feature = "wgpu")]
+    gpu: std::sync::OnceLock<Result<crate::gpu::DeviceRaster, String>>,
 }
 
 /// How many prepared maps a model keeps.
@@ -140,6 +145,9 @@ impl TrainedModel {
             batch_size: 32,
             maps: Mutex::new(Vec::new()),
             batches: Mutex::new(Vec::new()),
+            device_raster: true,
+            #[cfg(feature = "wgpu")]
+            gpu: std::sync::OnceLock::new(),
             calibration: None,
         })
     }
@@ -245,6 +253,12 @@ impl TrainedModel {
     /// [`TrainedModel::predict_batch`]).
     pub fn forward_host(&self, hb: &HostBatch, mode: DropoutMode) -> Result<BatchPrediction, ZooError> {
         let (image, state, _) = to_tensors(hb, &self.device);
+        self.forward_tensors(image, state, hb.len, mode)
+    }
+
+    /// One forward pass over input tensors on the model's device (`image` `[N, 3, n, n]`, `state`
+    /// `[N, 3]`): the network's raw σ̂.
+    fn forward_tensors(&self, image: Tensor<4>, state: Tensor<2>, len: usize, mode: DropoutMode) -> Result<BatchPrediction, ZooError> {
         let net = &self.net;
         let (xy, sigma, sigma_along_cross) = on_cpu_pool(&self.device, || -> Result<_, ZooError> {
             let out = net.forward(image, state, mode);
@@ -260,15 +274,63 @@ impl TrainedModel {
             Ok((xy, sigma, ac))
         })?;
         let h = self.config().horizon;
-        if xy.len() != hb.len * h * 2 {
-            return Err(ZooError::Output(format!("{} position values for {} samples × H = {h}", xy.len(), hb.len)));
+        if xy.len() != len * h * 2 {
+            return Err(ZooError::Output(format!("{} position values for {len} samples × H = {h}", xy.len())));
         }
         if let Some(ac) = &sigma_along_cross
-            && ac.len() != hb.len * h * 2
+            && ac.len() != len * h * 2
         {
-            return Err(ZooError::Output(format!("{} along/cross σ values for {} samples × H = {h}", ac.len(), hb.len)));
+            return Err(ZooError::Output(format!("{} along/cross σ values for {len} samples × H = {h}", ac.len())));
         }
-        Ok(BatchPrediction { len: hb.len, horizon: h, xy, sigma, sigma_along_cross })
+        Ok(BatchPrediction { len, horizon: h, xy, sigma, sigma_along_cross })
+    }
+
+    /// Whether batches on the shared wgpu device ([`crate::DeviceKind::Wgpu`]) are rasterized on that
+    /// device straight into the input tensor (default `true`; without the `wgpu` feature, or on
+    /// another device, batches are rendered on the host by the CPU rasterizer). GPU rasters differ
+    /// from CPU rasters only in pixels whose centre lies on a shape's edge.
+    pub fn set_device_raster(&mut self, on: bool) {
+        self.device_raster = on;
+    }
+
+    /// Whether this model's batches are rasterized on its device (see [`TrainedModel::set_device_raster`]).
+    pub fn rasterizes_on_device(&self) -> bool {
+        #[cfg(feature = "wgpu")]
+        {
+            self.device_raster && crate::gpu::is_shared_wgpu(&self.device)
+        }
+        #[cfg(not(feature = "wgpu"))]
+        {
+            false
+        }
+    }
+
+    /// The device rasterizer, when this model uses one.
+    #[cfg(feature = "wgpu")]
+    fn device_rasterizer(&self) -> Result<Option<&crate::gpu::DeviceRaster>, ZooError> {
+        if !self.rasterizes_on_device() {
+            return Ok(None);
+        }
+        match self.gpu.get_or_init(|| crate::gpu::DeviceRaster::new(self.config().raster.clone()).map_err(|e| e.to_string())) {
+            Ok(g) => Ok(Some(g)),
+            Err(e) => Err(ZooError::Device(format!("{e} (TrainedModel::set_device_raster(false) renders on the host instead)"))),
+        }
+    }
+
+    /// One forward pass over `inputs` (all of `scene`) rasterized on the device: the raw σ̂.
+    #[cfg(feature = "wgpu")]
+    fn forward_on_device<I: AsRef<PredictorInput>>(
+        &self,
+        gpu: &crate::gpu::DeviceRaster,
+        scene: &Scene,
+        inputs: &[I],
+        mode: DropoutMode,
+    ) -> Result<BatchPrediction, ZooError> {
+        let prepared = self.prepared_map(&scene.map);
+        let image = gpu.images(scene, &prepared, inputs)?;
+        let states: Vec<f32> = inputs.iter().flat_map(|s| crate::data::scaled_state(s.as_ref(), &self.config().scales)).collect();
+        let state = Tensor::<2>::from_data(burn::tensor::TensorData::new(states, [inputs.len(), 3]), &self.device);
+        self.forward_tensors(image, state, inputs.len(), mode)
     }
 
     /// Predicts `inputs` of `scene` ([`Sample`]s or [`PredictorInput`]s) in batches of
@@ -292,6 +354,14 @@ impl TrainedModel {
     /// recalibrated comparison. The raster batch is rendered into a pooled buffer.
     pub fn predict_raw<I: AsRef<PredictorInput>>(&self, scene: &Scene, inputs: &[I]) -> Result<Vec<Prediction>, ZooError> {
         let mut out = Vec::with_capacity(inputs.len());
+        #[cfg(feature = "wgpu")]
+        if let Some(gpu) = self.device_rasterizer()? {
+            for chunk in inputs.chunks(self.batch_size.max(1)) {
+                let p = self.forward_on_device(gpu, scene, chunk, DropoutMode::Off)?;
+                out.extend((0..p.len).map(|i| p.prediction(i)));
+            }
+            return Ok(out);
+        }
         let mut hb = self.pooled_batch();
         for chunk in inputs.chunks(self.batch_size.max(1)) {
             self.render_into(scene, chunk, &mut hb)?;
@@ -335,7 +405,7 @@ impl Predictor for TrainedModel {
 
 /// Locks a cache of a [`TrainedModel`]. A panic while it was held cannot leave it inconsistent (its
 /// entries are whole values), so a poisoned lock is used as it is.
-fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+pub(crate) fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
 }
 
