@@ -20,68 +20,16 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use actorcast_baselines::{LaneAssoc, LaneAssocConfig, LaneAssocMode};
-use actorcast_forecast::{Forecaster, ForecasterConfig, TrackedActor, TrackerFrame};
+use actorcast_forecast::synthetic::{lane_frame, lane_spots};
+use actorcast_forecast::{Forecaster, ForecasterConfig};
 use actorcast_raster::RasterConfig;
-use actorcast_scene::{ActorClass, DVec2, Map, Predictor, TrackedState};
+use actorcast_scene::{Map, Predictor};
 use actorcast_zoo::burn::tensor::Device;
 use actorcast_zoo::{Backbone, Decoder, LossKind, ModelConfig, TrainedModel, TrajectoryNet};
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 
 const WOMD: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data/womd/motion_data_one_scenario.tfrecord");
 const SPEED: f64 = 8.0;
-
-/// Up to `n` lane points 8 m apart (position, heading), nearest the map's centre first.
-fn spots(map: &Map, n: usize) -> Vec<(DVec2, f64)> {
-    let mut cands = Vec::new();
-    for lane in map.lanes() {
-        let c = &lane.centerline;
-        for w in c.windows(2) {
-            let d = w[1] - w[0];
-            if d.length() > 1e-3 {
-                cands.push((w[0], d.y.atan2(d.x)));
-            }
-        }
-    }
-    let centre = cands.iter().map(|c| c.0).sum::<DVec2>() / cands.len().max(1) as f64;
-    cands.sort_by(|a, b| a.0.distance(centre).total_cmp(&b.0.distance(centre)));
-    let mut out: Vec<(DVec2, f64)> = Vec::new();
-    for c in cands {
-        if out.iter().all(|o| o.0.distance(c.0) >= 8.0) {
-            out.push(c);
-            if out.len() == n {
-                break;
-            }
-        }
-    }
-    out
-}
-
-fn frame(spots: &[(DVec2, f64)], step: usize) -> TrackerFrame {
-    let t = step as f64 * 0.1;
-    let actors = spots
-        .iter()
-        .enumerate()
-        .map(|(i, &(p, h))| {
-            let dir = DVec2::from_angle(h);
-            TrackedActor {
-                id: i as u64,
-                class: ActorClass::Vehicle,
-                state: TrackedState {
-                    t,
-                    position: p + dir * SPEED * t,
-                    velocity: dir * SPEED,
-                    acceleration: DVec2::ZERO,
-                    heading: h,
-                    yaw_rate: 0.0,
-                    length: 4.6,
-                    width: 1.9,
-                    covariance: None,
-                },
-            }
-        })
-        .collect();
-    TrackerFrame { t, actors }
-}
 
 fn model(width: f64, size: usize, head: usize) -> TrainedModel {
     let cfg = ModelConfig {
@@ -101,12 +49,12 @@ fn model(width: f64, size: usize, head: usize) -> TrainedModel {
 }
 
 fn bench_one(c: &mut Criterion, group: &str, map: &Arc<Map>, predictor: Arc<dyn Predictor>, n: usize, samples: usize) {
-    let spots = spots(map, n);
+    let spots = lane_spots(map, n, 8.0);
     assert_eq!(spots.len(), n, "the map has room for {} vehicles 8 m apart", spots.len());
     let mut f = Forecaster::new(Arc::clone(map), predictor, ForecasterConfig::default()).unwrap_or_else(|e| panic!("{e}"));
     let k = f.history();
     for step in 0..k - 1 {
-        f.push(&frame(&spots, step)).unwrap_or_else(|e| panic!("{e}"));
+        f.push(&lane_frame(&spots, step, SPEED)).unwrap_or_else(|e| panic!("{e}"));
     }
     let mut g = c.benchmark_group("forecast_frame");
     g.sample_size(samples).warm_up_time(Duration::from_secs(1)).measurement_time(Duration::from_secs(5));
@@ -114,7 +62,7 @@ fn bench_one(c: &mut Criterion, group: &str, map: &Arc<Map>, predictor: Arc<dyn 
     let mut step = k - 1;
     g.bench_function(BenchmarkId::new(group, n), |b| {
         b.iter(|| {
-            let out = f.push(black_box(&frame(&spots, step))).unwrap_or_else(|e| panic!("{e}"));
+            let out = f.push(black_box(&lane_frame(&spots, step, SPEED))).unwrap_or_else(|e| panic!("{e}"));
             assert_eq!(out.forecasts.len(), n);
             step += 1;
             black_box(out)

@@ -46,6 +46,7 @@
 
 mod forecaster;
 mod frame;
+pub mod synthetic;
 
 pub use forecaster::{Forecast, ForecastError, Forecaster, ForecasterConfig, FrameForecast, SkipReason, Skipped};
 pub use frame::{TrackedActor, TrackerFrame};
