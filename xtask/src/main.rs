@@ -4,6 +4,7 @@
 use clap::{Parser, Subcommand};
 
 mod bench;
+mod gpu_check;
 mod import;
 mod inspect;
 mod pipeline;
@@ -39,6 +40,8 @@ enum Command {
     Raster(raster::Args),
     /// Train one network of the zoo (backbone, decoder, loss) on simulated scenes; resumable checkpoints.
     Train(train::Args),
+    /// Check the GPU path on the adapter wgpu finds: adapter, rasters/s, training samples/s, loss vs CPU, frame latency.
+    GpuCheck(gpu_check::Args),
     /// Benchmark suite: figures + reference workload → target/bench/<sha>.json; --compare, --history, --peers.
     Bench(bench::Args),
 }
@@ -57,5 +60,6 @@ fn main() -> anyhow::Result<()> {
         Command::Train(a) => train::run(a),
         Command::Raster(a) => raster::run(a),
         Command::Bench(a) => bench::run(a),
+        Command::GpuCheck(a) => gpu_check::run(a),
     }
 }

@@ -63,7 +63,8 @@ pub struct Latency {
 }
 
 impl Latency {
-    fn of(mut d: Vec<Duration>) -> Option<Self> {
+    /// Percentiles of `d` (`None` when empty).
+    pub(crate) fn of(mut d: Vec<Duration>) -> Option<Self> {
         if d.is_empty() {
             return None;
         }

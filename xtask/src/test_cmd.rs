@@ -7,7 +7,7 @@ use anyhow::{Context, bail};
 /// Options of `cargo xtask test`.
 #[derive(clap::Args)]
 pub struct Args {
-    /// Skip `cargo fmt --check` and clippy (with and without the zoo's `wgpu` feature); run the tests only.
+    /// Skip `cargo fmt --check` and clippy (the workspace, and the zoo without its `wgpu` feature); run the tests only.
     #[arg(long)]
     pub tests_only: bool,
 }
@@ -26,10 +26,11 @@ fn cargo(args: &[&str]) -> anyhow::Result<()> {
 pub fn run(a: Args) -> anyhow::Result<()> {
     if !a.tests_only {
         cargo(&["fmt", "--all", "--check"])?;
+        // The workspace build includes the GPU path (xtask and the benches enable the zoo's `wgpu`
+        // feature), so burn's wgpu backend and the device-raster code are linted and tested here.
         cargo(&["clippy", "--release", "--workspace", "--all-targets", "--", "-D", "warnings"])?;
-        // The GPU path (burn's wgpu backend, the rasterizer's wgpu device) compiled too, so it
-        // cannot rot on CPU-only CI machines (≈ 2 minutes on 2 cores: the CPU build's checks are reused).
-        cargo(&["clippy", "--release", "--workspace", "--all-targets", "--features", "actorcast-zoo/wgpu", "--", "-D", "warnings"])?;
+        // A downstream crate's default build of the zoo (CPU only) still compiles cleanly.
+        cargo(&["clippy", "--release", "--package", "actorcast-zoo", "--lib", "--", "-D", "warnings"])?;
     }
     cargo(&["test", "--release", "--workspace", "--no-fail-fast"])?;
     Ok(())
