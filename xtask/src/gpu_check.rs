@@ -17,7 +17,8 @@
 //!
 //! `--size smoke` shrinks every part (32 px rasters, a ×0.25 network, 8 samples a batch, 10
 //! actors) so it runs in seconds on lavapipe: CI runs it. `--size full` is the check for a GPU
-//! machine (under 8 minutes on one). `--out FILE` writes the figures as JSON.
+//! machine (under 8 minutes on one). `--out FILE` writes the figures as JSON. `--prepare DIR` writes
+//! what a GPU machine without a Rust toolchain needs (this binary gzipped, the scene, `run.sh`).
 
 use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
@@ -77,6 +78,45 @@ pub struct Args {
     /// Fail when the adapter is not a real GPU (e.g. llvmpipe).
     #[arg(long)]
     pub require_gpu: bool,
+    /// Instead of checking here, write a folder to carry to a GPU machine: this binary gzipped
+    /// (`actorcast-xtask.gz`), the WOMD scene (`scene.tfrecord`) and `run.sh`, which unpacks the binary
+    /// and runs the check (`GPU_CHECK_SIZE` = full by default; JSON to `$OUT` or the folder).
+    #[arg(long, value_name = "DIR")]
+    pub prepare: Option<PathBuf>,
+}
+
+/// The script `--prepare` writes beside the binary.
+const RUN_SH: &str = r#"#!/bin/sh
+# Runs `cargo xtask gpu-check` from this folder (written by `cargo xtask gpu-check --prepare`):
+# unpacks the binary, checks the GPU wgpu finds, writes gpu-check.json to $OUT (or this folder).
+set -eu
+here="$(cd "$(dirname "$0")" && pwd)"
+out="${OUT:-$here}"
+gunzip -c "$here/actorcast-xtask.gz" > "$here/actorcast-xtask"
+chmod +x "$here/actorcast-xtask"
+"$here/actorcast-xtask" gpu-check --size "${GPU_CHECK_SIZE:-full}" --womd "$here/scene.tfrecord" --out "$out/gpu-check.json"
+"#;
+
+/// Writes the folder of `--prepare`.
+fn prepare(dir: &Path, womd: &Path) -> anyhow::Result<()> {
+    use std::io::Write;
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let exe = std::env::current_exe().context("locating this binary")?;
+    let bytes = std::fs::read(&exe).with_context(|| format!("reading {}", exe.display()))?;
+    let mut gz = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::default());
+    gz.write_all(&bytes)?;
+    let gz = gz.finish()?;
+    write_atomic(&dir.join("actorcast-xtask.gz"), &gz)?;
+    let scene = std::fs::read(womd).with_context(|| format!("reading {} (give another WOMD TFRecord with --womd)", womd.display()))?;
+    write_atomic(&dir.join("scene.tfrecord"), &scene)?;
+    write_atomic(&dir.join("run.sh"), RUN_SH.as_bytes())?;
+    println!(
+        "wrote {}: actorcast-xtask.gz ({:.1} MiB), scene.tfrecord, run.sh; on the GPU machine run `sh {}/run.sh`",
+        dir.display(),
+        gz.len() as f64 / (1 << 20) as f64,
+        dir.display()
+    );
+    Ok(())
 }
 
 /// The adapter wgpu chose.
@@ -246,6 +286,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let started = Instant::now();
     let plan = Plan::of(args.size);
     let womd = args.womd.clone().unwrap_or_else(default_womd);
+    if let Some(dir) = &args.prepare {
+        return prepare(dir, &womd);
+    }
     let scene = actorcast_logs::womd::read_tfrecord(&womd)
         .with_context(|| format!("reading {} (give another WOMD TFRecord with --womd)", womd.display()))?
         .into_iter()

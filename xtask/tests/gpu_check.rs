@@ -11,10 +11,22 @@ fn xtask() -> Command {
 }
 
 #[test]
-fn gpu_check_smoke_runs_every_part_and_writes_its_figures() {
+fn gpu_check_prepared_folder_runs_every_part_and_writes_its_figures() {
+    // As on a GPU machine: the prepared folder only (binary gzipped, scene, run.sh), at the smoke size.
     let dir = tempfile::tempdir().unwrap();
+    let carry = dir.path().join("gpu-check");
+    let prep = xtask().args(["gpu-check", "--prepare"]).arg(&carry).output().unwrap();
+    assert!(prep.status.success(), "{}", String::from_utf8_lossy(&prep.stderr));
+    let total: u64 = ["actorcast-xtask.gz", "scene.tfrecord", "run.sh"].iter().map(|f| std::fs::metadata(carry.join(f)).unwrap().len()).sum();
+    assert!(total < 64 << 20, "the prepared folder is {total} bytes, more than a GPU machine takes");
     let out = dir.path().join("gpu-check.json");
-    let run = xtask().args(["gpu-check", "--size", "smoke", "--out"]).arg(&out).output().unwrap();
+    let run = Command::new("sh")
+        .arg(carry.join("run.sh"))
+        .env("GPU_CHECK_SIZE", "smoke")
+        .env("OUT", dir.path())
+        .env("ACTORCAST_NO_PROGRESS", "1")
+        .output()
+        .unwrap();
     let stdout = String::from_utf8_lossy(&run.stdout).into_owned();
     let stderr = String::from_utf8_lossy(&run.stderr).into_owned();
     if !run.status.success() && std::env::var_os("CI").is_none() && stderr.contains("opening the shared wgpu device") {
