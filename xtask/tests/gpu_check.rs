@@ -17,7 +17,8 @@ fn gpu_check_prepared_folder_runs_every_part_and_writes_its_figures() {
     let carry = dir.path().join("gpu-check");
     let prep = xtask().args(["gpu-check", "--prepare"]).arg(&carry).output().unwrap();
     assert!(prep.status.success(), "{}", String::from_utf8_lossy(&prep.stderr));
-    let total: u64 = ["actorcast-xtask.gz", "scene.tfrecord", "run.sh"].iter().map(|f| std::fs::metadata(carry.join(f)).unwrap().len()).sum();
+    let total: u64 =
+        ["actorcast-xtask.gz", "scene.tfrecord", "run.sh"].iter().map(|f| std::fs::metadata(carry.join(f)).unwrap().len()).sum();
     assert!(total < 64 << 20, "the prepared folder is {total} bytes, more than a GPU machine takes");
     let out = dir.path().join("gpu-check.json");
     let run = Command::new("sh")
