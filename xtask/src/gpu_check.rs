@@ -52,6 +52,14 @@ pub const LOSS_TOLERANCE: f64 = 2e-2;
 /// Seeded steps of part (c).
 const LOSS_STEPS: u64 = 20;
 
+/// The `paper` preset's training iterations: 200,000 Eq. 2 + 100,000 Eq. 5 (batch 64).
+const PAPER_ITERATIONS: u64 = 300_000;
+
+/// Hours `iterations` steps of batch 64 take at `rate` samples/s.
+fn hours(iterations: u64, rate: f64) -> f64 {
+    iterations as f64 * 64.0 / rate / 3600.0
+}
+
 /// How much work each part does.
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -164,6 +172,12 @@ pub struct TrainingReport {
     pub steps: u64,
     /// Steady-state training throughput on the device, samples per second.
     pub samples_per_sec: f64,
+    /// For the paper's network: hours that 20,000 iterations of batch 64 (one learning-rate period
+    /// of §4 Training) take at this rate on one device.
+    pub hours_per_20k_iterations: Option<f64>,
+    /// For the paper's network: hours of the `paper` preset's whole schedule (200,000 Eq. 2 +
+    /// 100,000 Eq. 5 iterations of batch 64) at this rate on one device.
+    pub paper_preset_hours: Option<f64>,
 }
 
 /// Part (c).
@@ -328,7 +342,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let _ = std::fs::remove_dir_all(&work);
     let (training, loss) = result?;
     for t in &training {
-        println!("(b) training {} ({} px, batch {}): {:.1} samples/s on the device", t.network, t.size_px, t.batch, t.samples_per_sec);
+        let paper = match (t.hours_per_20k_iterations, t.paper_preset_hours) {
+            (Some(a), Some(b)) => format!("; 20,000 iterations of batch 64: {a:.1} h, the paper preset's 300,000: {b:.1} h"),
+            _ => String::new(),
+        };
+        println!(
+            "(b) training {} ({} px, batch {}): {:.1} samples/s on the device{paper}",
+            t.network, t.size_px, t.batch, t.samples_per_sec
+        );
     }
     println!(
         "(c) loss of the first step: CPU {:.6}, device {:.6} (relative difference {:.2e}, tolerance {:.0e}); after {} seeded steps: \
@@ -510,12 +531,15 @@ fn train_parts(scene: &Arc<Scene>, plan: &Plan, work: &Path) -> anyhow::Result<T
         let w = plan.warmup_steps as usize - 1;
         let timed = (steps as usize - 1 - w) as u64;
         let secs = ends[steps as usize - 1].duration_since(ends[w]).as_secs_f64().max(1e-9);
+        let rate = (timed as usize * plan.train_batch) as f64 / secs;
         training.push(TrainingReport {
             network: model.display_name(),
             size_px: model.raster.size,
             batch: plan.train_batch,
             steps: timed,
-            samples_per_sec: (timed as usize * plan.train_batch) as f64 / secs,
+            samples_per_sec: rate,
+            hours_per_20k_iterations: (key == "paper").then(|| hours(20_000, rate)),
+            paper_preset_hours: (key == "paper").then(|| hours(PAPER_ITERATIONS, rate)),
         });
         if key == "quick" {
             let (cpu, _) = run_steps(&data, model, &init, DeviceKind::Cpu, plan.train_batch, LOSS_STEPS, &work.join(key).join("cpu"))?;
