@@ -108,48 +108,16 @@ fn fs_main(i: VOut) -> @location(0) vec4<f32> {
     return i.color;
 }
 
-struct Info { n: u32, layers: u32, word_offset: u32, words: u32 };
-@group(0) @binding(0) var tex: texture_2d_array<f32>;
-@group(0) @binding(1) var<storage, read_write> out_words: array<u32>;
-@group(0) @binding(2) var<uniform> I: Info;
-
-@compute @workgroup_size(64)
-fn cs_pack(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nw: vec3<u32>) {
-    let w = gid.x + gid.y * nw.x * 64u;
-    if (w >= I.words) { return; }
-    let plane = I.n * I.n;
-    let total = 3u * plane * I.layers;
-    var word = 0u;
-    for (var b = 0u; b < 4u; b = b + 1u) {
-        let i = w * 4u + b;
-        if (i >= total) { break; }
-        let layer = i / (3u * plane);
-        let rem = i % (3u * plane);
-        let ch = rem / plane;
-        let pix = rem % plane;
-        let v = textureLoad(tex, vec2<i32>(i32(pix % I.n), i32(pix / I.n)), i32(layer), 0);
-        var x = v.x;
-        if (ch == 1u) { x = v.y; }
-        if (ch == 2u) { x = v.z; }
-        word = word | ((u32(round(x * 255.0)) & 255u) << (8u * b));
-    }
-    out_words[I.word_offset + w] = word;
-}
 "#;
 
-/// The float repack: one `f32` per channel value, `byte · (1 / 255)` with the constant as the bits of
-/// Rust's `1.0f32 / 255.0` (`0x3b808081`), so the values equal the CPU input path's
-/// `b as f32 * (1.0 / 255.0)` exactly (Vulkan rounds `f32` multiplication correctly).
-const SHADER_F32: &str = r#"
+/// The repack passes, texture array → planar storage: `value(i)` is channel value `i` of the group's
+/// layers (layer-major, then channel, then row-major pixel) as its byte.
+const PACK_COMMON: &str = r#"
 struct Info { n: u32, layers: u32, word_offset: u32, words: u32 };
 @group(0) @binding(0) var tex: texture_2d_array<f32>;
-@group(0) @binding(1) var<storage, read_write> out_f32: array<f32>;
 @group(0) @binding(2) var<uniform> I: Info;
 
-@compute @workgroup_size(64)
-fn cs_pack_f32(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nw: vec3<u32>) {
-    let i = gid.x + gid.y * nw.x * 64u;
-    if (i >= I.words) { return; }
+fn value(i: u32) -> u32 {
     let plane = I.n * I.n;
     let layer = i / (3u * plane);
     let rem = i % (3u * plane);
@@ -159,7 +127,40 @@ fn cs_pack_f32(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workg
     var x = v.x;
     if (ch == 1u) { x = v.y; }
     if (ch == 2u) { x = v.z; }
-    out_f32[I.word_offset + i] = f32(u32(round(x * 255.0)) & 255u) * bitcast<f32>(0x3b808081u);
+    return u32(round(x * 255.0)) & 255u;
+}
+"#;
+
+/// Four bytes per word ([`GpuRasterBatch`]).
+const PACK_U8: &str = r#"
+@group(0) @binding(1) var<storage, read_write> out_words: array<u32>;
+
+@compute @workgroup_size(64)
+fn cs_pack(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nw: vec3<u32>) {
+    let w = gid.x + gid.y * nw.x * 64u;
+    if (w >= I.words) { return; }
+    let total = 3u * I.n * I.n * I.layers;
+    var word = 0u;
+    for (var b = 0u; b < 4u; b = b + 1u) {
+        let i = w * 4u + b;
+        if (i >= total) { break; }
+        word = word | (value(i) << (8u * b));
+    }
+    out_words[I.word_offset + w] = word;
+}
+"#;
+
+/// One `f32` per channel value, `byte · (1 / 255)` with the constant as the bits of Rust's
+/// `1.0f32 / 255.0` (`0x3b808081`), so the values equal the CPU input path's `b as f32 * (1.0 / 255.0)`
+/// exactly (Vulkan rounds `f32` multiplication correctly).
+const PACK_F32: &str = r#"
+@group(0) @binding(1) var<storage, read_write> out_f32: array<f32>;
+
+@compute @workgroup_size(64)
+fn cs_pack_f32(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nw: vec3<u32>) {
+    let i = gid.x + gid.y * nw.x * 64u;
+    if (i >= I.words) { return; }
+    out_f32[I.word_offset + i] = f32(value(i)) * bitcast<f32>(0x3b808081u);
 }
 "#;
 
@@ -378,17 +379,21 @@ impl GpuRasterizer {
             bind_group_layouts: &[Some(&pack_layout)],
             immediate_size: 0,
         });
+        let module_u8 = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some("raster pack"),
+            source: wgpu::ShaderSource::Wgsl(format!("{PACK_COMMON}{PACK_U8}").into()),
+        });
         let pack_pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
             label: Some("cs_pack"),
             layout: Some(&pack_pl),
-            module: &module,
+            module: &module_u8,
             entry_point: Some("cs_pack"),
             compilation_options: Default::default(),
             cache: None,
         });
         let module_f32 = device.create_shader_module(wgpu::ShaderModuleDescriptor {
             label: Some("raster f32"),
-            source: wgpu::ShaderSource::Wgsl(SHADER_F32.into()),
+            source: wgpu::ShaderSource::Wgsl(format!("{PACK_COMMON}{PACK_F32}").into()),
         });
         let pack_f32_pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
             label: Some("cs_pack_f32"),
