@@ -122,6 +122,47 @@ fn predict_replays_a_real_log_as_the_offline_pipeline_predicts_it() {
 }
 
 #[test]
+fn predict_on_the_wgpu_device_equals_the_offline_predictions_there() {
+    // `--device wgpu`: the model on the shared wgpu device (lavapipe in CI), its rasters rendered on
+    // the device straight into the input tensor, online as offline.
+    let tmp = tempfile::tempdir().unwrap();
+    let (dir, _) = model_dir(tmp.path());
+    let model = match TrainedModel::load_with(&dir, actorcast_zoo::DeviceKind::Wgpu) {
+        Ok(m) => m,
+        Err(e) if std::env::var_os("CI").is_none() => {
+            eprintln!("skipping: no wgpu adapter ({e}); install mesa-vulkan-drivers for lavapipe");
+            return;
+        }
+        Err(e) => panic!("CI is set but the wgpu device is unusable: {e}"),
+    };
+    assert!(model.rasterizes_on_device());
+    let log = womd_log(tmp.path());
+    let out = tmp.path().join("out");
+    let mut c = xtask();
+    c.arg("predict").arg(&log).arg("--model").arg(&dir).args(["--device", "wgpu", "--out"]).arg(&out);
+    let stdout = ok(c);
+    assert!(stdout.contains("latency p50"), "{stdout}");
+    let scene = read_scene(&log).unwrap();
+    let samples = extract_samples(&scene, &SampleConfig { keep_static: true, ..SampleConfig::default() }).unwrap();
+    let offline = model.predict_samples(&scene, &samples).unwrap();
+    let by_key: HashMap<(u64, usize), usize> = samples.iter().enumerate().map(|(i, s)| ((s.actor, s.step), i)).collect();
+    let logged = LogReader::open(&out.join("48b0814dee9301a0.mcap")).unwrap().predictions(None).unwrap();
+    let mut compared = 0;
+    for p in &logged {
+        let Some(&i) = by_key.get(&(p.actor, p.step)) else { continue };
+        for (w, q) in p.points_world.iter().zip(&offline[i].points) {
+            assert!(w.distance(samples[i].frame.to_world(*q)) < 1e-4, "actor {} step {}", p.actor, p.step);
+        }
+        compared += 1;
+    }
+    assert!(compared >= 20, "{compared} of {} logged predictions have an offline sample", logged.len());
+    // A device the build does not have is a named error.
+    let mut c = xtask();
+    c.arg("predict").arg(&log).arg("--model").arg(&dir).args(["--device", "tpu", "--out"]).arg(tmp.path().join("o2"));
+    assert!(failure(c).contains("unknown device `tpu`"));
+}
+
+#[test]
 fn predict_runs_a_baseline_on_a_simulated_log_and_names_bad_inputs() {
     let tmp = tempfile::tempdir().unwrap();
     let sim = tmp.path().join("sim");
