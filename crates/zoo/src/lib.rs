@@ -20,42 +20,33 @@
 //! Everything runs on burn's pure-Rust CPU backend (`Device::flex()`) by default; features `wgpu`
 //! and `cuda` add those devices ([`DeviceKind`]).
 
-mod adam;
-mod alloc;
-pub mod analysis;
-pub mod backbone;
-mod batchnorm;
-mod config;
-mod data;
-mod dense;
-mod depthwise;
 mod device;
 mod error;
-mod flex_ext;
-#[cfg(feature = "wgpu")]
-pub mod gpu;
-pub mod loss;
-mod matmul;
-mod model;
-pub mod parallel;
-mod pointwise;
-mod stem;
+mod infer;
+mod kernels;
+mod models;
 mod train;
-mod trained;
 
-pub use adam::{FusedAdam, adam_optimizer};
-pub use alloc::tune_allocator_for_training;
-pub use analysis::{McDropout, OcclusionMap, mc_dropout, occlusion_sensitivity, predict_total_uncertainty, render_occlusion_png};
-pub use backbone::Features;
-pub use config::{Backbone, Decoder, LossKind, ModelConfig, Scales, SigmaKind};
-pub use data::{BatchSource, Dataset, HostBatch, Loader, epoch_batches, render_batch, render_inputs, scaled_state, sequential_batches};
+pub use infer::analysis;
+#[cfg(feature = "wgpu")]
+pub use infer::gpu;
+pub use models::backbone;
+pub use train::{loss, parallel};
+
 pub use device::DeviceKind;
 pub use error::ZooError;
-pub use flex_ext::on_cpu_pool;
-pub use model::{DecoderNet, DropoutMode, LstmDecoder, NetOutput, TrajectoryNet};
-pub use train::{SelectBy, SigmaInit, TrainConfig, TrainProgress, TrainReport, ValMetrics, train, train_source, validate};
-pub use trained::{
-    BatchPrediction, CALIBRATION_FILE, CONFIG_FILE, TrainedModel, WEIGHTS_FILE, save_calibration, save_model_dir, write_atomic,
+pub use infer::{
+    BatchPrediction, CALIBRATION_FILE, CONFIG_FILE, McDropout, OcclusionMap, TrainedModel, WEIGHTS_FILE, mc_dropout, occlusion_sensitivity,
+    predict_total_uncertainty, render_occlusion_png, save_calibration, save_model_dir, write_atomic,
+};
+pub use kernels::alloc::tune_allocator_for_training;
+pub use kernels::flex_ext::on_cpu_pool;
+pub use models::{
+    Backbone, Decoder, DecoderNet, DropoutMode, Features, LossKind, LstmDecoder, ModelConfig, NetOutput, Scales, SigmaKind, TrajectoryNet,
+};
+pub use train::{
+    BatchSource, Dataset, FusedAdam, HostBatch, Loader, SelectBy, SigmaInit, TrainConfig, TrainProgress, TrainReport, ValMetrics,
+    adam_optimizer, epoch_batches, render_batch, render_inputs, scaled_state, sequential_batches, train, train_source, validate,
 };
 
 /// Re-exported so callers name devices and tensors with the same burn version.

@@ -5,11 +5,11 @@ use actorcast_raster::rgb_to_png;
 use actorcast_scene::{DVec2, Prediction, Predictor, PredictorInput, Scene};
 use burn::tensor::Tensor;
 
-use crate::data::HostBatch;
 use crate::error::ZooError;
-use crate::model::DropoutMode;
-use crate::train::to_tensors;
-use crate::trained::TrainedModel;
+use crate::infer::trained::TrainedModel;
+use crate::models::trajectory::DropoutMode;
+use crate::train::data::HostBatch;
+use crate::train::trainer::to_tensors;
 
 /// MC-dropout statistics of one sample's trajectory.
 #[derive(Debug, Clone, PartialEq)]

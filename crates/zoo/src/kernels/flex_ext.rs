@@ -1,4 +1,4 @@
-//! Helpers shared by the CPU-backend extensions ([`crate::depthwise`], [`crate::batchnorm`]).
+//! Helpers shared by the CPU-backend extensions ([`crate::kernels::depthwise`], [`crate::kernels::batchnorm`]).
 
 use burn::backend::autodiff::NodeId;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;

@@ -23,7 +23,7 @@ use burn::tensor::wgpu::WgpuSetup;
 use burn::tensor::{DType, Device, Tensor};
 
 use crate::error::ZooError;
-use crate::trained::lock;
+use crate::infer::trained::lock;
 
 /// The process's wgpu device shared by burn and the rasterizer (or why it could not be opened).
 static SHARED: OnceLock<Result<(Device, WgpuSetup), String>> = OnceLock::new();

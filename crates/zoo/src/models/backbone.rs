@@ -11,8 +11,8 @@ use burn::nn::{BatchNorm, BatchNormConfig, PaddingConfig2d};
 use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor};
 
-use crate::batchnorm::{Activation, batch_norm, batch_norm_act};
-use crate::config::Backbone;
+use crate::kernels::batchnorm::{Activation, batch_norm, batch_norm_act};
+use crate::models::config::Backbone;
 
 /// Scales a channel count by a width multiplier (at least 1).
 fn scaled(c: usize, width: f64) -> usize {
@@ -39,19 +39,19 @@ fn conv(cin: usize, cout: usize, k: usize, stride: usize, pad: usize, groups: us
         .init(device)
 }
 
-/// A conv's forward pass. Depthwise convs go to [`crate::depthwise::depthwise_conv2d`]; 1 × 1, stride-1,
+/// A conv's forward pass. Depthwise convs go to [`crate::kernels::depthwise::depthwise_conv2d`]; 1 × 1, stride-1,
 /// ungrouped, unpadded convs (MobileNet-v2's expansions and projections, ResNet's bottleneck ends) to
-/// [`crate::pointwise::pointwise_conv2d`]: per-sample GEMMs on the same weight parameter; convs on
-/// the raster's few channels (the stems) to [`crate::stem::stem_conv2d`]. Same result as
+/// [`crate::kernels::pointwise::pointwise_conv2d`]: per-sample GEMMs on the same weight parameter; convs on
+/// the raster's few channels (the stems) to [`crate::kernels::stem::stem_conv2d`]. Same result as
 /// `Conv2d::forward`; on burn's CPU backend they avoid the generic conv backward's transposing copies
 /// (≈ 15 % of a MobileNet-v2 training step for the 1 × 1 convs alone).
 fn conv_fwd(c: &Conv2d, x: Tensor<4>) -> Tensor<4> {
-    if crate::pointwise::is_pointwise(c) {
-        crate::pointwise::pointwise_conv2d(c, x)
+    if crate::kernels::pointwise::is_pointwise(c) {
+        crate::kernels::pointwise::pointwise_conv2d(c, x)
     } else if c.groups > 1 {
-        crate::depthwise::depthwise_conv2d(c, x)
-    } else if crate::stem::is_stem(c) {
-        crate::stem::stem_conv2d(c, x)
+        crate::kernels::depthwise::depthwise_conv2d(c, x)
+    } else if crate::kernels::stem::is_stem(c) {
+        crate::kernels::stem::stem_conv2d(c, x)
     } else {
         c.forward(x)
     }
@@ -436,7 +436,7 @@ impl Features {
         let [n, _, h, w] = x.dims();
         let device = x.device();
         let micro = (INFER_MICRO_PIXELS / (h * w).max(1)).max(4);
-        if n > micro && !device.is_autodiff() && crate::flex_ext::is_flex(device.as_dispatch()) {
+        if n > micro && !device.is_autodiff() && crate::kernels::flex_ext::is_flex(device.as_dispatch()) {
             let parts = (0..n).step_by(micro).map(|i| self.forward_all(x.clone().narrow(0, i, micro.min(n - i))));
             return Tensor::cat(parts.collect(), 0);
         }

@@ -21,12 +21,12 @@ use burn::module::Module;
 use burn::optim::{GradientsAccumulator, GradientsParams};
 use burn::tensor::Device;
 
-use crate::data::HostBatch;
 use crate::error::ZooError;
-use crate::flex_ext::is_flex;
-use crate::loss;
-use crate::model::{DropoutMode, TrajectoryNet};
-use crate::train::{scalar, to_tensors};
+use crate::kernels::flex_ext::is_flex;
+use crate::models::trajectory::{DropoutMode, TrajectoryNet};
+use crate::train::data::HostBatch;
+use crate::train::loss;
+use crate::train::trainer::{scalar, to_tensors};
 
 /// One replica's share of a step: its (weighted) gradients, already on the master device, and its
 /// weighted loss.
@@ -92,7 +92,7 @@ pub(crate) fn data_parallel_grads(
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
-    use crate::config::{Backbone, Decoder, LossKind, ModelConfig};
+    use crate::models::config::{Backbone, Decoder, LossKind, ModelConfig};
     use actorcast_raster::RasterConfig;
     use burn::module::ParamGroup;
     use burn::tensor::Tensor;

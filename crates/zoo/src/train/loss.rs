@@ -4,7 +4,7 @@
 use actorcast_scene::TANGENT_MIN_STEP_M;
 use burn::tensor::{Tensor, TensorData};
 
-use crate::model::NetOutput;
+use crate::models::trajectory::NetOutput;
 
 /// Squared displacement errors d²_{i(j+h)}: `[N, H, 2]` predictions and targets → `[N, H]`.
 pub fn squared_displacement(pred: Tensor<3>, target: Tensor<3>) -> Tensor<2> {
@@ -103,7 +103,7 @@ pub fn mean_displacement(pred: Tensor<3>, target: Tensor<3>) -> Tensor<1> {
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
-    use crate::model::softplus_stable;
+    use crate::models::trajectory::softplus_stable;
     use burn::tensor::{Device, TensorData};
 
     fn t3(v: Vec<f32>, s: [usize; 3], d: &Device) -> Tensor<3> {

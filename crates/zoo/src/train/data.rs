@@ -13,8 +13,8 @@ use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
-use crate::config::{ModelConfig, Scales};
 use crate::error::ZooError;
+use crate::models::config::{ModelConfig, Scales};
 
 /// One batch in host memory, ready to become tensors.
 #[derive(Debug, Clone, Default, PartialEq)]

@@ -22,13 +22,13 @@ use burn::module::Module;
 use burn::tensor::{Device, Tensor};
 use serde::de::DeserializeOwned;
 
-use crate::config::{LossKind, ModelConfig};
-use crate::data::{HostBatch, render_inputs};
 use crate::device::DeviceKind;
 use crate::error::ZooError;
-use crate::flex_ext::on_cpu_pool;
-use crate::model::{DropoutMode, TrajectoryNet};
-use crate::train::{load_weights, to_tensors};
+use crate::kernels::flex_ext::on_cpu_pool;
+use crate::models::config::{LossKind, ModelConfig};
+use crate::models::trajectory::{DropoutMode, TrajectoryNet};
+use crate::train::data::{HostBatch, render_inputs};
+use crate::train::trainer::{load_weights, to_tensors};
 
 /// File name of the configuration inside a model directory.
 pub const CONFIG_FILE: &str = "model.json";
@@ -97,7 +97,7 @@ pub struct TrainedModel {
     device_raster: bool,
     /// The device rasterizer, made on first use (or why it could not be).
     #[cfg(feature = "wgpu")]
-    gpu: std::sync::OnceLock<Result<crate::gpu::DeviceRaster, String>>,
+    gpu: std::sync::OnceLock<Result<crate::infer::gpu::DeviceRaster, String>>,
 }
 
 /// How many prepared maps a model keeps.
@@ -297,7 +297,7 @@ impl TrainedModel {
     pub fn rasterizes_on_device(&self) -> bool {
         #[cfg(feature = "wgpu")]
         {
-            self.device_raster && crate::gpu::is_shared_wgpu(&self.device)
+            self.device_raster && crate::infer::gpu::is_shared_wgpu(&self.device)
         }
         #[cfg(not(feature = "wgpu"))]
         {
@@ -307,11 +307,11 @@ impl TrainedModel {
 
     /// The device rasterizer, when this model uses one.
     #[cfg(feature = "wgpu")]
-    fn device_rasterizer(&self) -> Result<Option<&crate::gpu::DeviceRaster>, ZooError> {
+    fn device_rasterizer(&self) -> Result<Option<&crate::infer::gpu::DeviceRaster>, ZooError> {
         if !self.rasterizes_on_device() {
             return Ok(None);
         }
-        match self.gpu.get_or_init(|| crate::gpu::DeviceRaster::new(self.config().raster.clone()).map_err(|e| e.to_string())) {
+        match self.gpu.get_or_init(|| crate::infer::gpu::DeviceRaster::new(self.config().raster.clone()).map_err(|e| e.to_string())) {
             Ok(g) => Ok(Some(g)),
             Err(e) => Err(ZooError::Device(format!("{e} (TrainedModel::set_device_raster(false) renders on the host instead)"))),
         }
@@ -321,14 +321,14 @@ impl TrainedModel {
     #[cfg(feature = "wgpu")]
     fn forward_on_device<I: AsRef<PredictorInput>>(
         &self,
-        gpu: &crate::gpu::DeviceRaster,
+        gpu: &crate::infer::gpu::DeviceRaster,
         scene: &Scene,
         inputs: &[I],
         mode: DropoutMode,
     ) -> Result<BatchPrediction, ZooError> {
         let prepared = self.prepared_map(&scene.map);
         let image = gpu.images(scene, &prepared, inputs)?;
-        let states: Vec<f32> = inputs.iter().flat_map(|s| crate::data::scaled_state(s.as_ref(), &self.config().scales)).collect();
+        let states: Vec<f32> = inputs.iter().flat_map(|s| crate::train::data::scaled_state(s.as_ref(), &self.config().scales)).collect();
         let state = Tensor::<2>::from_data(burn::tensor::TensorData::new(states, [inputs.len(), 3]), &self.device);
         self.forward_tensors(image, state, inputs.len(), mode)
     }

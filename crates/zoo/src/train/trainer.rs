@@ -12,16 +12,16 @@ use burn::optim::ModuleOptimizer;
 use burn::tensor::{Device, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 
-use crate::adam::adam_optimizer;
-use crate::config::{LossKind, ModelConfig};
-use crate::data::{BatchSource, HostBatch, Loader, epoch_batches, sequential_batches};
 use crate::device::DeviceKind;
 use crate::error::ZooError;
-use crate::flex_ext::on_cpu_pool;
-use crate::loss;
-use crate::model::{DecoderNet, DropoutMode, TrajectoryNet};
-use crate::parallel::data_parallel_grads;
-use crate::trained::{read_json, save_model_dir, write_atomic};
+use crate::infer::trained::{read_json, save_model_dir, write_atomic};
+use crate::kernels::flex_ext::on_cpu_pool;
+use crate::models::config::{LossKind, ModelConfig};
+use crate::models::trajectory::{DecoderNet, DropoutMode, TrajectoryNet};
+use crate::train::adam::adam_optimizer;
+use crate::train::data::{BatchSource, HostBatch, Loader, epoch_batches, sequential_batches};
+use crate::train::loss;
+use crate::train::parallel::data_parallel_grads;
 
 /// Training hyper-parameters and run control, all data (saved beside checkpoints).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -657,13 +657,13 @@ fn sigma_prior(model: &ModelConfig, cfg: &TrainConfig, set: &dyn BatchSource) ->
     if cfg.sigma_init != SigmaInit::FromErrors || model.loss != LossKind::Nll || model.sigma_prior.is_some() {
         return Ok(None);
     }
-    let source = ModelConfig::load(&dir.join(crate::trained::CONFIG_FILE))?;
+    let source = ModelConfig::load(&dir.join(crate::infer::trained::CONFIG_FILE))?;
     if source.loss != LossKind::Mse {
         return Ok(None);
     }
     let along_cross = model.along_cross();
     let device = cfg.device.device()?;
-    let net = load_weights(TrajectoryNet::new(&source, &device), &dir.join(crate::trained::WEIGHTS_FILE))?.valid();
+    let net = load_weights(TrajectoryNet::new(&source, &device), &dir.join(crate::infer::trained::WEIGHTS_FILE))?.valid();
     let n = cfg.val_max_samples.map_or(set.len(), |m| m.min(set.len()));
     let h = model.horizon;
     // Per step: Σ d² (isotropic), or Σ e_a² and Σ e_c² (along/cross).
@@ -710,7 +710,7 @@ fn sigma_prior(model: &ModelConfig, cfg: &TrainConfig, set: &dyn BatchSource) ->
 /// Builds the Eq. 5 network for `model` from a trained model at `dir` (§4: "initialized with a
 /// corresponding model without uncertainty and then fine-tuned").
 fn fine_tune_init(model: &ModelConfig, dir: &Path, device: &Device) -> Result<TrajectoryNet, ZooError> {
-    let sc = ModelConfig::load(&dir.join(crate::trained::CONFIG_FILE))?;
+    let sc = ModelConfig::load(&dir.join(crate::infer::trained::CONFIG_FILE))?;
     let rec = dir.display().to_string();
     let same = sc.backbone == model.backbone
         && sc.width == model.width
@@ -728,7 +728,7 @@ fn fine_tune_init(model: &ModelConfig, dir: &Path, device: &Device) -> Result<Tr
         ));
     }
     // Loaded straight onto the (autodiff) training device.
-    let mut net = load_weights(TrajectoryNet::new(&sc, device), &dir.join(crate::trained::WEIGHTS_FILE))?;
+    let mut net = load_weights(TrajectoryNet::new(&sc, device), &dir.join(crate::infer::trained::WEIGHTS_FILE))?;
     let fresh = TrajectoryNet::new(model, device);
     // softplus(raw) at the start: 0.1 (× the 10 m position scale = 1 m), or 1 (× the per-step prior);
     // one σ column (Eq. 5) or two (σ_along, σ_cross).

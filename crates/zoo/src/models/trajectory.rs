@@ -6,9 +6,9 @@ use burn::nn::{Linear, LinearConfig};
 use burn::tensor::activation::{relu, sigmoid};
 use burn::tensor::{Device, Distribution, Tensor, TensorData};
 
-use crate::backbone::Features;
-use crate::config::{Decoder, ModelConfig};
-use crate::dense::linear;
+use crate::kernels::dense::linear;
+use crate::models::backbone::Features;
+use crate::models::config::{Decoder, ModelConfig};
 
 /// How dropout behaves in one forward pass.
 #[derive(Debug, Clone, Copy, PartialEq)]

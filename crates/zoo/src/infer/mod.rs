@@ -1,0 +1,14 @@
+//! Inference: a saved model loaded without the training code ([`trained`]: `model.json` +
+//! `weights.bpk` + an optional σ̂ calibration, implementing `actorcast_scene::Predictor`), the §4 case
+//! studies ([`analysis`]: MC dropout, occlusion sensitivity), and with feature `wgpu` rasters written
+//! straight into the input tensor on the device ([`gpu`]).
+
+pub mod analysis;
+#[cfg(feature = "wgpu")]
+pub mod gpu;
+pub(crate) mod trained;
+
+pub use analysis::{McDropout, OcclusionMap, mc_dropout, occlusion_sensitivity, predict_total_uncertainty, render_occlusion_png};
+pub use trained::{
+    BatchPrediction, CALIBRATION_FILE, CONFIG_FILE, TrainedModel, WEIGHTS_FILE, save_calibration, save_model_dir, write_atomic,
+};
