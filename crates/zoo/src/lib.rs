@@ -27,10 +27,23 @@ mod kernels;
 mod models;
 mod train;
 
+pub mod backbone {
+    //! The four base CNNs of §4, faithful to their original layer tables (as torchvision implements
+    //! them), usable at any raster size: AlexNet and VGG-19 end in adaptive average pooling (6 × 6 and
+    //! 7 × 7, as torchvision) before flattening; ResNet-50 and MobileNet-v2 end in global average pooling.
+    //!
+    //! Every backbone maps `[N, 3, n, n]` (RGB in [0, 1]) to `[N, F]` features, `F` =
+    //! [`Features::out_features`]. Defined under `src/models/` (one file per network and per block).
+
+    pub use crate::kernels::relu6;
+    pub use crate::models::{
+        AlexNet, Bottleneck, ConvBn, Features, INFER_MICRO_PIXELS, InvertedResidual, MobileNetV2, ResNet50, Vgg19, make_divisible,
+        min_raster_size, trainable_params,
+    };
+}
 pub use infer::analysis;
 #[cfg(feature = "wgpu")]
 pub use infer::gpu;
-pub use models::backbone;
 pub use train::{loss, parallel};
 
 pub use device::DeviceKind;

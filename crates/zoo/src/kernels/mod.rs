@@ -3,6 +3,8 @@
 //! layers, training-mode batch norm with a fused activation), the `gemm` calls they share, helpers for
 //! reaching `Flex` tensors' buffers, and the glibc allocator settings for training. Every `unsafe`
 //! block of the crate lives here. On other devices each op falls back to burn's own layer.
+//!
+//! [`conv2d`] is the one dispatch from the models' convs to these kernels.
 
 pub(crate) mod alloc;
 pub(crate) mod batchnorm;
@@ -12,3 +14,59 @@ pub(crate) mod flex_ext;
 pub(crate) mod matmul;
 pub(crate) mod pointwise;
 pub(crate) mod stem;
+
+use burn::nn::conv::Conv2d;
+use burn::tensor::Tensor;
+
+pub use batchnorm::relu6;
+pub(crate) use batchnorm::{Activation, batch_norm, batch_norm_act};
+
+/// A conv's forward pass. Depthwise convs go to [`depthwise::depthwise_conv2d`]; 1 × 1, stride-1,
+/// ungrouped, unpadded convs (MobileNet-v2's expansions and projections, ResNet's bottleneck ends) to
+/// [`pointwise::pointwise_conv2d`]: per-sample GEMMs on the same weight parameter; convs on
+/// the raster's few channels (the stems) to [`stem::stem_conv2d`]. Same result as
+/// `Conv2d::forward`; on burn's CPU backend they avoid the generic conv backward's transposing copies
+/// (≈ 15 % of a MobileNet-v2 training step for the 1 × 1 convs alone).
+pub(crate) fn conv2d(c: &Conv2d, x: Tensor<4>) -> Tensor<4> {
+    if pointwise::is_pointwise(c) {
+        pointwise::pointwise_conv2d(c, x)
+    } else if c.groups > 1 {
+        depthwise::depthwise_conv2d(c, x)
+    } else if stem::is_stem(c) {
+        stem::stem_conv2d(c, x)
+    } else {
+        c.forward(x)
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use crate::models::layers::conv;
+    use burn::tensor::Device;
+
+    #[test]
+    fn conv2d_routes_1x1_convs_to_an_equal_op_with_equal_gradients() {
+        use burn::tensor::Distribution;
+        let dev = Device::flex().autodiff();
+        for bias in [false, true] {
+            let c = conv(6, 5, 1, 1, 0, 1, bias, &dev);
+            let x = Tensor::<4>::random([3, 6, 4, 7], Distribution::Uniform(-1.0, 1.0), &dev).require_grad();
+            let (a, b) = (conv2d(&c, x.clone()), c.forward(x.clone()));
+            assert_eq!(a.dims(), [3, 5, 4, 7]);
+            let diff: f32 = (a.clone() - b.clone()).abs().max().into_scalar();
+            assert!(diff < 1e-5, "forward differs by {diff}");
+            // Same gradients for the input and the weight.
+            let ga = a.sum().backward();
+            let gb = b.sum().backward();
+            let dx: f32 = (x.grad(&ga).unwrap() - x.grad(&gb).unwrap()).abs().max().into_scalar();
+            let dw: f32 = (c.weight.grad(&ga).unwrap() - c.weight.grad(&gb).unwrap()).abs().max().into_scalar();
+            assert!(dx < 1e-4 && dw < 1e-4, "gradients differ: x {dx}, w {dw}");
+        }
+        // Not pointwise (a strided, grouped 3 × 3 conv): routed elsewhere, same output shape.
+        let c = conv(4, 4, 3, 2, 1, 4, false, &dev);
+        let x = Tensor::<4>::random([1, 4, 6, 6], Distribution::Uniform(-1.0, 1.0), &dev);
+        assert_eq!(conv2d(&c, x.clone()).dims(), c.forward(x).dims());
+    }
+}

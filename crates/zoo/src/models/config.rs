@@ -315,7 +315,7 @@ impl ModelConfig {
             }
         }
         self.raster.validate().map_err(|e| ZooError::config(rec, "raster", e.to_string()))?;
-        let min = crate::models::backbone::min_raster_size(self.backbone);
+        let min = crate::models::min_raster_size(self.backbone);
         if self.raster.size < min {
             return bad(
                 "raster.size",

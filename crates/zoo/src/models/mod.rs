@@ -1,10 +1,31 @@
-//! The networks: the four base CNNs of §4 ([`backbone`]), the full [`TrajectoryNet`] (features ‖
-//! state → FC → output layer or LSTM decoder) and its serialisable [`ModelConfig`].
+//! The networks: the four base CNNs of §4 (one file each), the blocks they share, the [`Features`]
+//! enum that dispatches between them, and the full [`TrajectoryNet`] (features ‖ state → FC → output
+//! layer or LSTM decoder) with its serialisable [`ModelConfig`].
+//!
+//! Their convs, FC layers and batch norms run on the CPU kernels of [`crate::kernels`].
 
-pub mod backbone;
+pub(crate) mod alexnet;
+pub(crate) mod bottleneck;
 pub(crate) mod config;
+pub(crate) mod conv_bn;
+pub(crate) mod features;
+pub(crate) mod inverted_residual;
+pub(crate) mod layers;
+pub(crate) mod lstm;
+pub(crate) mod mobilenet_v2;
+pub(crate) mod resnet;
 pub(crate) mod trajectory;
+pub(crate) mod vgg;
 
-pub use backbone::Features;
+pub use alexnet::AlexNet;
+pub use bottleneck::Bottleneck;
 pub use config::{Backbone, Decoder, LossKind, ModelConfig, Scales, SigmaKind};
-pub use trajectory::{DecoderNet, DropoutMode, LstmDecoder, NetOutput, TrajectoryNet};
+pub use conv_bn::ConvBn;
+pub use features::{Features, INFER_MICRO_PIXELS, min_raster_size};
+pub use inverted_residual::InvertedResidual;
+pub use layers::trainable_params;
+pub use lstm::LstmDecoder;
+pub use mobilenet_v2::{MobileNetV2, make_divisible};
+pub use resnet::ResNet50;
+pub use trajectory::{DecoderNet, DropoutMode, NetOutput, TrajectoryNet};
+pub use vgg::Vgg19;

@@ -3,12 +3,13 @@
 
 use burn::module::Module;
 use burn::nn::{Linear, LinearConfig};
-use burn::tensor::activation::{relu, sigmoid};
+use burn::tensor::activation::relu;
 use burn::tensor::{Device, Distribution, Tensor, TensorData};
 
+use super::config::{Decoder, ModelConfig};
+use super::features::Features;
+use super::lstm::LstmDecoder;
 use crate::kernels::dense::linear;
-use crate::models::backbone::Features;
-use crate::models::config::{Decoder, ModelConfig};
 
 /// How dropout behaves in one forward pass.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -39,56 +40,6 @@ pub struct NetOutput {
     pub sigma_along_cross: Option<Tensor<3>>,
 }
 
-/// The LSTM decoder of Fig. 3, unrolled by hand: x₁ = FC(features) (size `hidden`), h₀ = c₀ = 0,
-/// x_t = h_{t−1} for t > 1, and one shared output FC per step.
-#[derive(Module, Debug)]
-pub struct LstmDecoder {
-    pub(crate) input: Linear,
-    pub(crate) gates_x: Linear,
-    pub(crate) gates_h: Linear,
-    pub(crate) output: Linear,
-    /// Outputs are per-step displacements (see [`Decoder::Lstm`]).
-    #[module(skip)]
-    pub(crate) increments: bool,
-}
-
-impl LstmDecoder {
-    fn new(head: usize, hidden: usize, per_step: usize, increments: bool, device: &Device) -> Self {
-        Self {
-            increments,
-            input: LinearConfig::new(head, hidden).init(device),
-            gates_x: LinearConfig::new(hidden, 4 * hidden).init(device),
-            gates_h: LinearConfig::new(hidden, 4 * hidden).with_bias(false).init(device),
-            output: LinearConfig::new(hidden, per_step).init(device),
-        }
-    }
-
-    fn forward(&self, f: Tensor<2>, horizon: usize, p: f64) -> Tensor<3> {
-        let [n, _] = f.dims();
-        let hidden = self.gates_h.weight.shape().dims::<2>()[0];
-        let mut x = dropout(linear(&self.input, f), p);
-        let mut h: Tensor<2> = Tensor::zeros([n, hidden], &x.device());
-        let mut c: Tensor<2> = Tensor::zeros([n, hidden], &x.device());
-        let mut hs = Vec::with_capacity(horizon);
-        for _ in 0..horizon {
-            let g = linear(&self.gates_x, x) + linear(&self.gates_h, h);
-            let gate = |k: usize| g.clone().narrow(1, k * hidden, hidden);
-            let (i, fg, gg, o) = (gate(0), gate(1), gate(2), gate(3));
-            c = sigmoid(fg) * c + sigmoid(i) * gg.tanh();
-            h = sigmoid(o) * c.clone().tanh();
-            hs.push(h.clone().reshape([n, 1, hidden]));
-            x = h.clone();
-        }
-        let out = linear(&self.output, Tensor::cat(hs, 1));
-        if !self.increments {
-            return out;
-        }
-        let [_, _, per] = out.dims();
-        let xy = out.clone().narrow(2, 0, 2).cumsum(1);
-        if per > 2 { Tensor::cat(vec![xy, out.narrow(2, 2, per - 2)], 2) } else { xy }
-    }
-}
-
 /// The decoder after the FC layer.
 // One value per network: the stack size of the variants does not matter (and burn derives
 // `Module` for plain variants, not boxed ones).
@@ -114,7 +65,8 @@ pub struct TrajectoryNet {
     cfg: ModelConfig,
 }
 
-fn dropout<const D: usize>(x: Tensor<D>, p: f64) -> Tensor<D> {
+/// Inverted dropout with probability `p` (identity for `p ≤ 0`).
+pub(crate) fn dropout<const D: usize>(x: Tensor<D>, p: f64) -> Tensor<D> {
     if p <= 0.0 {
         return x;
     }

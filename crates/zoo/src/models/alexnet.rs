@@ -1,0 +1,47 @@
+//! AlexNet (Krizhevsky et al. 2012) as torchvision's single-stream `alexnet().features` + `avgpool`.
+
+use burn::module::Module;
+use burn::nn::conv::Conv2d;
+use burn::nn::pool::{AdaptiveAvgPool2d, AdaptiveAvgPool2dConfig, MaxPool2d};
+use burn::tensor::activation::relu;
+use burn::tensor::{Device, Tensor};
+
+use super::layers::{conv, max_pool, scaled};
+
+/// AlexNet features (torchvision `alexnet().features` + `avgpool`): 2,469,696 parameters at width 1.
+#[derive(Module, Debug)]
+pub struct AlexNet {
+    convs: Vec<Conv2d>,
+    pool: MaxPool2d,
+    avg: AdaptiveAvgPool2d,
+}
+
+impl AlexNet {
+    /// Builds the network for a width multiplier.
+    pub fn new(width: f64, device: &Device) -> Self {
+        let c = [64, 192, 384, 256, 256].map(|c| scaled(c, width));
+        let convs = vec![
+            conv(3, c[0], 11, 4, 2, 1, true, device),
+            conv(c[0], c[1], 5, 1, 2, 1, true, device),
+            conv(c[1], c[2], 3, 1, 1, 1, true, device),
+            conv(c[2], c[3], 3, 1, 1, 1, true, device),
+            conv(c[3], c[4], 3, 1, 1, 1, true, device),
+        ];
+        Self { convs, pool: max_pool(3, 2, 0), avg: AdaptiveAvgPool2dConfig::new([6, 6]).init() }
+    }
+
+    pub(crate) fn out_features(&self) -> usize {
+        self.convs[4].weight.shape().dims::<4>()[0] * 36
+    }
+
+    pub(crate) fn forward(&self, x: Tensor<4>) -> Tensor<2> {
+        let mut x = x;
+        for (i, c) in self.convs.iter().enumerate() {
+            x = relu(c.forward(x));
+            if i == 0 || i == 1 || i == 4 {
+                x = self.pool.forward(x);
+            }
+        }
+        self.avg.forward(x).flatten(1, 3)
+    }
+}
