@@ -7,9 +7,9 @@ use burn::tensor::Tensor;
 
 use crate::error::ZooError;
 use crate::infer::trained::TrainedModel;
-use crate::models::trajectory::DropoutMode;
+use crate::models::DropoutMode;
 use crate::train::data::HostBatch;
-use crate::train::trainer::to_tensors;
+use crate::train::data::to_tensors;
 
 /// MC-dropout statistics of one sample's trajectory.
 #[derive(Debug, Clone, PartialEq)]

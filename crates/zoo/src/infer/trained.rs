@@ -26,9 +26,10 @@ use crate::device::DeviceKind;
 use crate::error::ZooError;
 use crate::kernels::flex_ext::on_cpu_pool;
 use crate::models::config::{LossKind, ModelConfig};
-use crate::models::trajectory::{DropoutMode, TrajectoryNet};
+use crate::models::{DropoutMode, TrajectoryNet};
+use crate::train::checkpoint::load_weights;
+use crate::train::data::to_tensors;
 use crate::train::data::{HostBatch, render_inputs};
-use crate::train::trainer::{load_weights, to_tensors};
 
 /// File name of the configuration inside a model directory.
 pub const CONFIG_FILE: &str = "model.json";

@@ -8,6 +8,7 @@ use std::sync::mpsc::{Receiver, sync_channel};
 
 use actorcast_raster::{CpuRasterizer, PreparedMap, RasterConfig, RasterTarget};
 use actorcast_scene::{PredictorInput, Sample, SampleConfig, Scene, extract_samples};
+use burn::tensor::{Device, Tensor, TensorData};
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
@@ -340,6 +341,15 @@ impl Iterator for Loader {
         self.next += 1;
         Some(self.rxs[w].recv().unwrap_or_else(|_| Err(ZooError::Interrupted("a data loader worker stopped".into()))))
     }
+}
+
+/// Host batch → (image `[N,3,n,n]`, state `[N,3]`, target `[N,H,2]`) tensors on `device`.
+pub(crate) fn to_tensors(hb: &HostBatch, device: &Device) -> (Tensor<4>, Tensor<2>, Tensor<3>) {
+    let (n, s, h) = (hb.len, hb.size, hb.horizon);
+    let image = Tensor::from_data(TensorData::new(hb.images.clone(), [n, 3, s, s]), device);
+    let state = Tensor::from_data(TensorData::new(hb.states.clone(), [n, 3]), device);
+    let target = Tensor::from_data(TensorData::new(hb.targets.clone(), [n, h, 2]), device);
+    (image, state, target)
 }
 
 #[cfg(test)]

@@ -4,7 +4,7 @@
 use actorcast_scene::TANGENT_MIN_STEP_M;
 use burn::tensor::{Tensor, TensorData};
 
-use crate::models::trajectory::NetOutput;
+use crate::models::NetOutput;
 
 /// Squared displacement errors d²_{i(j+h)}: `[N, H, 2]` predictions and targets → `[N, H]`.
 pub fn squared_displacement(pred: Tensor<3>, target: Tensor<3>) -> Tensor<2> {

@@ -23,10 +23,11 @@ use burn::tensor::Device;
 
 use crate::error::ZooError;
 use crate::kernels::flex_ext::is_flex;
-use crate::models::trajectory::{DropoutMode, TrajectoryNet};
+use crate::models::{DropoutMode, TrajectoryNet};
 use crate::train::data::HostBatch;
+use crate::train::data::to_tensors;
 use crate::train::loss;
-use crate::train::trainer::{scalar, to_tensors};
+use crate::train::trainer::scalar;
 
 /// One replica's share of a step: its (weighted) gradients, already on the master device, and its
 /// weighted loss.

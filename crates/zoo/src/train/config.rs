@@ -1,0 +1,258 @@
+//! The run's settings and what it reports: [`TrainConfig`] (hyper-parameters and run control, saved
+//! beside every checkpoint), [`SigmaInit`], [`SelectBy`], and the [`TrainProgress`] / [`ValMetrics`] /
+//! [`TrainReport`] a run hands back.
+
+use std::path::PathBuf;
+
+use serde::{Deserialize, Serialize};
+
+use crate::device::DeviceKind;
+use crate::error::ZooError;
+
+/// Training hyper-parameters and run control, all data (saved beside checkpoints).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct TrainConfig {
+    /// Total optimizer steps.
+    pub iterations: u64,
+    /// Samples per step (paper: 64 per GPU).
+    pub batch_size: usize,
+    /// Initial learning rate (paper: 10⁻⁴).
+    pub learning_rate: f64,
+    /// Multiplicative decay (paper: 0.9) …
+    pub lr_decay: f64,
+    /// … every this many iterations (paper: 20,000).
+    pub lr_decay_every: u64,
+    /// Adam's ε (the paper's framework, TensorFlow/Keras, defaults to 10⁻⁷).
+    pub adam_epsilon: f64,
+    /// Clip each step's gradients to this global L2 norm before Adam (`None`, the default and the
+    /// paper's setting: no clipping). Short CPU schedules at a high learning rate use it to survive the
+    /// few samples whose Eq. 2 error is tens of metres.
+    pub grad_clip_norm: Option<f64>,
+    /// Seed of the weight initialisation, the data order (per epoch) and dropout masks (per iteration).
+    pub seed: u64,
+    /// Write a checkpoint every this many iterations (and always at the end).
+    pub checkpoint_every: u64,
+    /// Validate every this many iterations (and at the end) when a validation set is given.
+    pub val_every: u64,
+    /// Validate on at most this many samples (the first ones, in order); `None` = all.
+    pub val_max_samples: Option<usize>,
+    /// Stop when this many validations in a row did not improve the selection criterion.
+    pub patience: Option<usize>,
+    /// Which validation figure picks the saved model (and drives `patience`).
+    #[serde(default)]
+    pub select_by: SelectBy,
+    /// Continue from the latest checkpoint in the output directory (same schedule, data order and
+    /// learning rate as an uninterrupted run).
+    pub resume: bool,
+    /// Initialise from a trained model directory: the paper's uncertainty model "was initialized with a
+    /// corresponding model without uncertainty and then fine-tuned". Every layer is copied; an Eq. 2
+    /// output layer's x, y weights become the Eq. 5 layer's x, y part (σ̂ starts at 1 m everywhere).
+    pub init_from: Option<PathBuf>,
+    /// Where the network runs (when `devices` is empty).
+    pub device: DeviceKind,
+    /// Data-parallel training over these devices, when not empty (`device` is then unused): each takes
+    /// `batch_size` samples of every step, so a step trains on `batch_size × devices` samples (the
+    /// paper's "batch 64 per device"); the first holds the master weights and the optimizer. See
+    /// [`crate::parallel`]'s module docs for the method and how it extends to several machines.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub devices: Vec<DeviceKind>,
+    /// How an Eq. 5 network fine-tuned from an Eq. 2 model (`init_from`) starts its σ̂.
+    #[serde(default, skip_serializing_if = "SigmaInit::is_constant")]
+    pub sigma_init: SigmaInit,
+    /// Data-loader worker threads (each renders whole batches; rasterization inside a batch also uses rayon).
+    pub loader_threads: usize,
+    /// Batches each worker may render ahead.
+    pub prefetch: usize,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            iterations: 100_000,
+            batch_size: 64,
+            learning_rate: 1e-4,
+            lr_decay: 0.9,
+            lr_decay_every: 20_000,
+            adam_epsilon: 1e-7,
+            grad_clip_norm: None,
+            seed: 0,
+            checkpoint_every: 1_000,
+            val_every: 1_000,
+            val_max_samples: None,
+            patience: None,
+            select_by: SelectBy::Loss,
+            resume: false,
+            init_from: None,
+            device: DeviceKind::Cpu,
+            devices: Vec::new(),
+            sigma_init: SigmaInit::Constant,
+            loader_threads: 1,
+            prefetch: 2,
+        }
+    }
+}
+
+impl TrainConfig {
+    /// The learning rate of step `iteration` (0-based): lr₀ · decay^⌊iteration / every⌋.
+    pub fn learning_rate_at(&self, iteration: u64) -> f64 {
+        self.learning_rate * self.lr_decay.powi((iteration / self.lr_decay_every.max(1)) as i32)
+    }
+
+    /// The devices a step runs on: `devices`, or `[device]` when that is empty.
+    pub fn device_list(&self) -> Vec<DeviceKind> {
+        if self.devices.is_empty() { vec![self.device] } else { self.devices.clone() }
+    }
+
+    /// Samples per optimizer step: `batch_size` per device.
+    pub fn global_batch(&self) -> usize {
+        self.batch_size * self.device_list().len()
+    }
+
+    /// Checks every field.
+    pub fn validate(&self) -> Result<(), ZooError> {
+        let bad = |field, reason: String| Err(ZooError::config("train config", field, reason));
+        if self.iterations == 0 {
+            return bad("iterations", "must be at least 1".into());
+        }
+        if self.batch_size == 0 {
+            return bad("batch_size", "must be at least 1".into());
+        }
+        if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
+            return bad("learning_rate", format!("{} is not positive", self.learning_rate));
+        }
+        if !(self.lr_decay.is_finite() && self.lr_decay > 0.0 && self.lr_decay <= 1.0) {
+            return bad("lr_decay", format!("{} is not in (0, 1]", self.lr_decay));
+        }
+        if self.lr_decay_every == 0 || self.checkpoint_every == 0 || self.val_every == 0 {
+            return bad("lr_decay_every / checkpoint_every / val_every", "must be at least 1".into());
+        }
+        if !(self.adam_epsilon.is_finite() && self.adam_epsilon > 0.0) {
+            return bad("adam_epsilon", format!("{} is not positive", self.adam_epsilon));
+        }
+        if let Some(c) = self.grad_clip_norm
+            && !(c.is_finite() && c > 0.0)
+        {
+            return bad("grad_clip_norm", format!("{c} is not positive"));
+        }
+        Ok(())
+    }
+
+    /// The fields that define the optimisation trajectory (a resumed run must match them).
+    pub(super) fn schedule_key(&self) -> (u64, usize, usize, u64, u64, u64, u64, u64, Option<u64>) {
+        (
+            self.iterations,
+            self.batch_size,
+            self.device_list().len(),
+            self.learning_rate.to_bits(),
+            self.lr_decay.to_bits(),
+            self.lr_decay_every,
+            self.adam_epsilon.to_bits(),
+            self.seed,
+            self.grad_clip_norm.map(f64::to_bits),
+        )
+    }
+}
+
+/// How the σ̂ of an Eq. 5 fine-tune starts (§4: the uncertainty model "was initialized with a
+/// corresponding model without uncertainty and then fine-tuned"; the paper does not say how σ̂ starts).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SigmaInit {
+    /// σ̂ = 1 m at every step: the σ column of the output layer is zero-weighted.
+    #[default]
+    Constant,
+    /// σ̂_h starts at the point model's RMS displacement error at step h (the half-normal
+    /// maximum-likelihood σ of its errors), measured on the validation set (the training set when
+    /// there is none; at most `val_max_samples`), and is kept as the model's per-step σ̂ scale
+    /// ([`ModelConfig::sigma_prior`]). Errors grow tenfold over 3 s, so a constant start leaves a short
+    /// fine-tune underconfident early and overconfident late.
+    FromErrors,
+}
+
+impl SigmaInit {
+    fn is_constant(&self) -> bool {
+        *self == SigmaInit::Constant
+    }
+}
+
+/// The validation figure that picks the saved model among the validated iterations.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SelectBy {
+    /// The training loss on the validation set (Eq. 2 or Eq. 5).
+    #[default]
+    Loss,
+    /// The mean displacement error on the validation set (Table 1's metric). A short Eq. 5 fine-tune
+    /// keeps lowering the NLL by sharpening σ̂ while its positions get worse; this keeps the iteration
+    /// with the best positions (σ̂ as trained by then).
+    Displacement,
+}
+
+impl SelectBy {
+    /// The figure to minimise.
+    pub fn key(self, m: &ValMetrics) -> f64 {
+        match self {
+            SelectBy::Loss => m.loss,
+            SelectBy::Displacement => m.displacement_m,
+        }
+    }
+}
+
+/// Validation figures at one iteration.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ValMetrics {
+    /// Iteration after which it was measured.
+    pub iteration: u64,
+    /// Mean loss (Eq. 2 in m², or Eq. 5) over the validation samples.
+    pub loss: f64,
+    /// Mean displacement error, metres, over all points of all validation samples.
+    pub displacement_m: f64,
+    /// Samples evaluated.
+    pub samples: usize,
+}
+
+/// What the progress callback sees after every step.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrainProgress {
+    /// Steps done.
+    pub iteration: u64,
+    /// Steps planned.
+    pub total: u64,
+    /// Current epoch (0-based).
+    pub epoch: u64,
+    /// This step's training loss.
+    pub loss: f64,
+    /// This step's learning rate.
+    pub learning_rate: f64,
+    /// Training throughput over this process's steps so far, samples per second.
+    pub samples_per_sec: f64,
+    /// Set on steps after which validation ran.
+    pub val: Option<ValMetrics>,
+    /// Set on steps after which a checkpoint was written.
+    pub checkpoint: Option<PathBuf>,
+}
+
+/// The outcome of [`train`](super::trainer::train).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainReport {
+    /// The saved model (`model.json` + `weights.bpk`): the weights with the best validation loss when
+    /// validation ran, else the last.
+    pub model_dir: PathBuf,
+    /// Steps done in total (including those before a resume).
+    pub iterations: u64,
+    /// Iteration the run resumed from, if it did.
+    pub resumed_from: Option<u64>,
+    /// Mean training loss over the last (up to) 100 steps.
+    pub final_train_loss: f64,
+    /// Best validation figures.
+    pub best_val: Option<ValMetrics>,
+    /// Every validation.
+    pub history: Vec<ValMetrics>,
+    /// Whether early stopping ended the run.
+    pub stopped_early: bool,
+    /// Training throughput of this process, samples per second.
+    pub samples_per_sec: f64,
+    /// Wall time of this process, seconds.
+    pub seconds: f64,
+}
