@@ -23,6 +23,8 @@ impl ResNet50 {
     /// Builds the network for a width multiplier (applied to the stem and every stage's planes).
     pub fn new(width: f64, device: &Device) -> Self {
         let stem = scaled(64, width);
+        // Parameters are drawn in evaluation order: every block first, the stem conv and its BN last (in
+        // the struct literal below; seeded weights depend on it, `tests/init_golden.rs` pins it).
         let mut blocks = Vec::new();
         let mut cin = stem;
         for (stage, (&n, &planes)) in [3usize, 4, 6, 3].iter().zip(&[64usize, 128, 256, 512]).enumerate() {
