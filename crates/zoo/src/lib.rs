@@ -20,42 +20,46 @@
 //! Everything runs on burn's pure-Rust CPU backend (`Device::flex()`) by default; features `wgpu`
 //! and `cuda` add those devices ([`DeviceKind`]).
 
-mod adam;
-mod alloc;
-pub mod analysis;
-pub mod backbone;
-mod batchnorm;
-mod config;
-mod data;
-mod dense;
-mod depthwise;
 mod device;
 mod error;
-mod flex_ext;
-#[cfg(feature = "wgpu")]
-pub mod gpu;
-pub mod loss;
-mod matmul;
-mod model;
-pub mod parallel;
-mod pointwise;
-mod stem;
+mod infer;
+mod kernels;
+mod models;
 mod train;
-mod trained;
 
-pub use adam::{FusedAdam, adam_optimizer};
-pub use alloc::tune_allocator_for_training;
-pub use analysis::{McDropout, OcclusionMap, mc_dropout, occlusion_sensitivity, predict_total_uncertainty, render_occlusion_png};
-pub use backbone::Features;
-pub use config::{Backbone, Decoder, LossKind, ModelConfig, Scales, SigmaKind};
-pub use data::{BatchSource, Dataset, HostBatch, Loader, epoch_batches, render_batch, render_inputs, scaled_state, sequential_batches};
+pub mod backbone {
+    //! The four base CNNs of §4, faithful to their original layer tables (as torchvision implements
+    //! them), usable at any raster size: AlexNet and VGG-19 end in adaptive average pooling (6 × 6 and
+    //! 7 × 7, as torchvision) before flattening; ResNet-50 and MobileNet-v2 end in global average pooling.
+    //!
+    //! Every backbone maps `[N, 3, n, n]` (RGB in [0, 1]) to `[N, F]` features, `F` =
+    //! [`Features::out_features`]. Defined under `src/models/` (one file per network and per block).
+
+    pub use crate::kernels::relu6;
+    pub use crate::models::{
+        AlexNet, Bottleneck, ConvBn, Features, INFER_MICRO_PIXELS, InvertedResidual, MobileNetV2, ResNet50, Vgg19, make_divisible,
+        min_raster_size, trainable_params,
+    };
+}
+pub use infer::analysis;
+#[cfg(feature = "wgpu")]
+pub use infer::gpu;
+pub use train::{loss, parallel};
+
 pub use device::DeviceKind;
 pub use error::ZooError;
-pub use flex_ext::on_cpu_pool;
-pub use model::{DecoderNet, DropoutMode, LstmDecoder, NetOutput, TrajectoryNet};
-pub use train::{SelectBy, SigmaInit, TrainConfig, TrainProgress, TrainReport, ValMetrics, train, train_source, validate};
-pub use trained::{
-    BatchPrediction, CALIBRATION_FILE, CONFIG_FILE, TrainedModel, WEIGHTS_FILE, save_calibration, save_model_dir, write_atomic,
+pub use infer::{
+    BatchPrediction, CALIBRATION_FILE, CONFIG_FILE, McDropout, OcclusionMap, TrainedModel, WEIGHTS_FILE, mc_dropout, occlusion_sensitivity,
+    predict_total_uncertainty, render_occlusion_png, save_calibration, save_model_dir, write_atomic,
+};
+pub use kernels::alloc::tune_allocator_for_training;
+pub use kernels::flex_ext::on_cpu_pool;
+pub use models::{
+    Backbone, Decoder, DecoderNet, DropoutMode, Features, LossKind, LstmDecoder, ModelConfig, NetOutput, Scales, SigmaKind, TrajectoryNet,
+};
+pub use train::{
+    BatchSource, Dataset, FusedAdam, HostBatch, Loader, SelectBy, SigmaInit, TrainConfig, TrainProgress, TrainReport, ValMetrics,
+    adam_optimizer, epoch_batches, render_batch, render_inputs, scaled_state, sequential_batches, train, train_source, validate,
 };
 
 /// Re-exported so callers name devices and tensors with the same burn version.

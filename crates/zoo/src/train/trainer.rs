@@ -1,0 +1,289 @@
+//! The training loop (§4 Training): Adam, learning rate 10⁻⁴ decayed ×0.9 every 20,000 iterations,
+//! batch 64; on-the-fly rasters from a prefetching loader; atomic checkpoints with exact resume;
+//! validation, early stopping; fine-tuning an Eq. 5 model from an Eq. 2 one.
+
+use std::ops::ControlFlow;
+use std::path::Path;
+use std::time::Instant;
+
+use burn::module::Module;
+use burn::optim::ModuleOptimizer;
+use burn::tensor::{Device, Tensor};
+
+use super::adam::adam_optimizer;
+use super::checkpoint::{RunState, latest_checkpoint, resume, write_checkpoint};
+use super::config::{TrainConfig, TrainProgress, TrainReport, ValMetrics};
+use super::data::{BatchSource, Loader, epoch_batches, sequential_batches, to_tensors};
+use super::fine_tune::{fine_tune_init, sigma_prior};
+use super::loss;
+use super::parallel::data_parallel_grads;
+use crate::error::ZooError;
+use crate::infer::trained::{save_model_dir, write_atomic};
+use crate::kernels::flex_ext::on_cpu_pool;
+use crate::models::{DropoutMode, ModelConfig, TrajectoryNet};
+
+/// Trains on a [`crate::Dataset`] (or any [`BatchSource`]); see [`train_source`].
+pub fn train(
+    model: &ModelConfig,
+    cfg: &TrainConfig,
+    train_set: &crate::Dataset,
+    val_set: Option<&crate::Dataset>,
+    out_dir: &Path,
+    progress: &mut dyn FnMut(&TrainProgress) -> ControlFlow<()>,
+) -> Result<TrainReport, ZooError> {
+    train_source(model, cfg, train_set, val_set.map(|v| v as &dyn BatchSource), out_dir, progress)
+}
+
+/// Trains `model` on `train_set`, writing checkpoints under `out_dir/checkpoints/` and the final model
+/// to `out_dir/model/`. The callback runs after every step; returning `ControlFlow::Break` stops the
+/// run at once (like a kill: the latest checkpoint stays, and `resume` continues from it), giving
+/// [`ZooError::Interrupted`].
+pub fn train_source(
+    model: &ModelConfig,
+    cfg: &TrainConfig,
+    train_set: &dyn BatchSource,
+    val_set: Option<&dyn BatchSource>,
+    out_dir: &Path,
+    progress: &mut dyn FnMut(&TrainProgress) -> ControlFlow<()>,
+) -> Result<TrainReport, ZooError> {
+    model.validate()?;
+    cfg.validate()?;
+    check_source("train", train_set, model)?;
+    if let Some(v) = val_set {
+        check_source("val", v, model)?;
+    }
+    let with_prior;
+    let model = match sigma_prior(model, cfg, val_set.unwrap_or(train_set))? {
+        Some((prior, cross)) => {
+            with_prior = ModelConfig { sigma_prior: Some(prior), sigma_prior_cross: cross, ..model.clone() };
+            &with_prior
+        }
+        None => model,
+    };
+    std::fs::create_dir_all(out_dir).map_err(|e| ZooError::io(out_dir, "creating", e))?;
+    let ckpt_root = out_dir.join("checkpoints");
+    let devices = cfg.device_list().into_iter().map(|k| k.device().map(|d| d.autodiff())).collect::<Result<Vec<_>, _>>()?;
+    let ad = devices[0].clone();
+
+    let optim: ModuleOptimizer = adam_optimizer(cfg.adam_epsilon as f32, cfg.grad_clip_norm.map(|c| c as f32));
+    let latest = if cfg.resume { latest_checkpoint(&ckpt_root)? } else { None };
+    let (net, mut st, mut optim, mut best_net, resumed_from) = match latest {
+        Some(dir) => {
+            let (net, st, optim, best) = resume(&dir, model, cfg, &ad, optim)?;
+            let from = Some(st.iteration);
+            (net, st, optim, best, from)
+        }
+        None => {
+            let (net, st) = fresh(model, cfg, &ad)?;
+            (net, st, optim, None, None)
+        }
+    };
+
+    let mut slot = Some(net);
+    let started = Instant::now();
+    let mut samples_done = 0usize;
+    let mut stopped_early = false;
+    'epochs: while st.iteration < cfg.iterations && !stopped_early {
+        let batches = epoch_batches(train_set.len(), cfg.global_batch(), cfg.seed, st.epoch);
+        let start = st.batch_in_epoch.min(batches.len());
+        let remaining = (cfg.iterations - st.iteration) as usize;
+        let todo: Vec<Vec<usize>> = batches[start..].iter().take(remaining).cloned().collect();
+        let mut interrupted = false;
+        let result: Result<(), ZooError> = std::thread::scope(|scope| {
+            let loader = Loader::spawn(scope, train_set, todo, cfg.loader_threads, cfg.prefetch);
+            for hb in loader {
+                let hb = hb?;
+                let iteration = st.iteration;
+                let lr = cfg.learning_rate_at(iteration);
+                let Some(cur) = slot.take() else {
+                    return Err(ZooError::Interrupted("network lost after a failed step".into()));
+                };
+                // Dropout masks depend only on (seed, iteration, device): a resumed run draws the same ones.
+                let seed = |i: usize| mix(cfg.seed.wrapping_add((i as u64).wrapping_mul(0xA076_1D64_78BD_642F)), iteration);
+                let optim_ref = &mut optim;
+                let (net, loss_value) = on_cpu_pool(&devices[0], || -> Result<(TrajectoryNet, f64), ZooError> {
+                    let (grads, loss_value) = data_parallel_grads(&cur, &hb, &devices, &seed)?;
+                    if !loss_value.is_finite() {
+                        return Err(ZooError::Output(format!("training loss is {loss_value} at iteration {iteration}")));
+                    }
+                    // The module moves into the step (no clone), so unshared tensors are updated in place.
+                    Ok((optim_ref.step(lr, cur, grads), loss_value))
+                })?;
+                st.iteration += 1;
+                st.batch_in_epoch += 1;
+                samples_done += hb.len;
+                st.recent_losses.push(loss_value);
+                if st.recent_losses.len() > 100 {
+                    st.recent_losses.remove(0);
+                }
+                let done = st.iteration >= cfg.iterations;
+                let mut val = None;
+                if let Some(v) = val_set
+                    && (st.iteration % cfg.val_every == 0 || done)
+                {
+                    let m = validate(&net.valid(), v, cfg, st.iteration)?;
+                    st.history.push(m);
+                    if st.best.is_none_or(|b| cfg.select_by.key(&m) < cfg.select_by.key(&b)) {
+                        st.best = Some(m);
+                        st.since_best = 0;
+                        // `valid()` snapshots the weights and batch-norm running statistics (a clone would share the
+                        // running statistics, which later steps keep updating).
+                        best_net = Some(net.valid());
+                    } else {
+                        st.since_best += 1;
+                    }
+                    if cfg.patience.is_some_and(|p| st.since_best >= p) {
+                        stopped_early = true;
+                    }
+                    val = Some(m);
+                }
+                let mut checkpoint = None;
+                if st.iteration % cfg.checkpoint_every == 0 || done || stopped_early {
+                    checkpoint = Some(write_checkpoint(&ckpt_root, &st, &net, &optim, best_net.as_ref())?);
+                }
+                let secs = started.elapsed().as_secs_f64();
+                let p = TrainProgress {
+                    iteration: st.iteration,
+                    total: cfg.iterations,
+                    epoch: st.epoch,
+                    loss: loss_value,
+                    learning_rate: lr,
+                    samples_per_sec: samples_done as f64 / secs.max(1e-9),
+                    val,
+                    checkpoint,
+                };
+                slot = Some(net);
+                if progress(&p).is_break() {
+                    interrupted = true;
+                    return Ok(());
+                }
+                if done || stopped_early {
+                    return Ok(());
+                }
+            }
+            Ok(())
+        });
+        result?;
+        if interrupted {
+            return Err(ZooError::Interrupted(format!("stopped by the caller after iteration {}", st.iteration)));
+        }
+        if st.iteration >= cfg.iterations || stopped_early {
+            break 'epochs;
+        }
+        st.epoch += 1;
+        st.batch_in_epoch = 0;
+    }
+    finish(out_dir, best_net, slot, st, resumed_from, stopped_early, samples_done, started)
+}
+
+/// A new run's network (seeded; fine-tuned from `cfg.init_from` when set) and state.
+fn fresh(model: &ModelConfig, cfg: &TrainConfig, device: &Device) -> Result<(TrajectoryNet, RunState), ZooError> {
+    device.seed(cfg.seed);
+    let net = match &cfg.init_from {
+        Some(dir) => fine_tune_init(model, dir, device)?,
+        None => TrajectoryNet::new(model, device),
+    };
+    let st = RunState {
+        iteration: 0,
+        epoch: 0,
+        batch_in_epoch: 0,
+        best: None,
+        since_best: 0,
+        history: Vec::new(),
+        recent_losses: Vec::new(),
+        model: model.clone(),
+        train: cfg.clone(),
+    };
+    Ok((net, st))
+}
+
+/// Saves the final model (the best validated weights, else the last) and writes `train_report.json`.
+fn finish(
+    out_dir: &Path,
+    best_net: Option<TrajectoryNet>,
+    slot: Option<TrajectoryNet>,
+    st: RunState,
+    resumed_from: Option<u64>,
+    stopped_early: bool,
+    samples_done: usize,
+    started: Instant,
+) -> Result<TrainReport, ZooError> {
+    let final_net = match (best_net, slot) {
+        (Some(b), _) => b,
+        (None, Some(n)) => n.valid(),
+        (None, None) => return Err(ZooError::Interrupted("network lost after a failed step".into())),
+    };
+    let model_dir = out_dir.join("model");
+    save_model_dir(&final_net, &model_dir)?;
+    let secs = started.elapsed().as_secs_f64();
+    let report = TrainReport {
+        model_dir,
+        iterations: st.iteration,
+        resumed_from,
+        final_train_loss: if st.recent_losses.is_empty() {
+            f64::NAN
+        } else {
+            st.recent_losses.iter().sum::<f64>() / st.recent_losses.len() as f64
+        },
+        best_val: st.best,
+        history: st.history,
+        stopped_early,
+        samples_per_sec: samples_done as f64 / secs.max(1e-9),
+        seconds: secs,
+    };
+    write_atomic(
+        &out_dir.join("train_report.json"),
+        &serde_json::to_vec_pretty(&report).map_err(|e| ZooError::Json { path: out_dir.join("train_report.json"), source: e })?,
+    )?;
+    Ok(report)
+}
+
+fn check_source(name: &str, s: &dyn BatchSource, model: &ModelConfig) -> Result<(), ZooError> {
+    if s.is_empty() {
+        return Err(ZooError::data(name, "no samples"));
+    }
+    if s.raster_size() != model.raster.size {
+        return Err(ZooError::data(name, format!("rasters are {} px, the model reads {} px", s.raster_size(), model.raster.size)));
+    }
+    if s.horizon() != model.horizon {
+        return Err(ZooError::data(name, format!("targets have H = {}, the model predicts H = {}", s.horizon(), model.horizon)));
+    }
+    Ok(())
+}
+
+/// SplitMix64 of (seed, iteration): the per-step RNG seed.
+fn mix(seed: u64, iteration: u64) -> u64 {
+    let mut z = seed ^ iteration.wrapping_add(1).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+pub(crate) fn scalar(t: Tensor<1>) -> Result<f64, ZooError> {
+    let v = t.into_data().try_to_vec::<f32>().map_err(|e| ZooError::Output(format!("{e:?}")))?;
+    v.first().map(|&x| x as f64).ok_or_else(|| ZooError::Output("empty loss tensor".into()))
+}
+
+/// Mean loss and displacement over (the first `val_max_samples` of) `set`, no dropout.
+pub fn validate(net: &TrajectoryNet, set: &dyn BatchSource, cfg: &TrainConfig, iteration: u64) -> Result<ValMetrics, ZooError> {
+    let n = cfg.val_max_samples.map_or(set.len(), |m| m.min(set.len()));
+    let batches = sequential_batches(n, cfg.batch_size);
+    let device = cfg.device.device()?;
+    let (mut loss_sum, mut de_sum, mut count) = (0.0, 0.0, 0usize);
+    std::thread::scope(|scope| {
+        for hb in Loader::spawn(scope, set, batches, cfg.loader_threads, cfg.prefetch) {
+            let hb = hb?;
+            let (image, state, target) = to_tensors(&hb, &device);
+            let (l, de) = on_cpu_pool(&device, || -> Result<(f64, f64), ZooError> {
+                let out = net.forward(image, state, DropoutMode::Off);
+                Ok((scalar(loss::loss(&out, target.clone()))?, scalar(loss::mean_displacement(out.xy, target))?))
+            })?;
+            loss_sum += l * hb.len as f64;
+            de_sum += de * hb.len as f64;
+            count += hb.len;
+        }
+        Ok::<(), ZooError>(())
+    })?;
+    let c = count.max(1) as f64;
+    Ok(ValMetrics { iteration, loss: loss_sum / c, displacement_m: de_sum / c, samples: count })
+}
