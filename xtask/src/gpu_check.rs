@@ -35,8 +35,8 @@ use actorcast_zoo::{Backbone, Dataset, Decoder, DeviceKind, LossKind, ModelConfi
 use anyhow::{Context, bail, ensure};
 use serde::Serialize;
 
-use crate::pipeline::cache::write_atomic;
 use crate::predict::Latency;
+use actorcast_experiment::write_atomic;
 
 /// Largest relative difference between the CPU's and the device's loss of the first step: the same
 /// weights and the same batch, so only the order of floating-point reductions differs (lavapipe:

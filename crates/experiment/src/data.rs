@@ -1,6 +1,5 @@
 //! Step 1: data. Simulated scenes (or imported logs) are written as actorcast MCAP logs under
-//! `data/`, split 3:1:1 into train / validation / test *by scene* (§4: "used 3:1:1 split"), never by
-//! sample, so no test actor's past is seen in training.
+//! `data/`, split 3:1:1 into train / validation / test *by scene* ([`crate::split_by_scene`]).
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -9,15 +8,14 @@ use std::sync::{Arc, Mutex};
 use actorcast_scene::{Sample, SampleConfig, Scene, extract_samples_with_stats};
 use anyhow::{Context, bail};
 use indicatif::{ProgressBar, ProgressStyle};
-use rand::SeedableRng;
-use rand::seq::SliceRandom;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use super::cache::write_atomic;
+use crate::split::{SceneSplit, split_by_scene};
+use crate::steps::write_atomic;
 
-/// Where the scenes come from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, clap::ValueEnum, Serialize, Deserialize)]
+/// Where the scenes come from (on the command line: `womd`, `av2`, `mcap`; see [`DataFormat::id`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
 pub enum DataFormat {
     /// Waymo Open Motion `Scenario` TFRecords (`*.tfrecord*`).
     Womd,
@@ -25,6 +23,28 @@ pub enum DataFormat {
     Av2,
     /// actorcast MCAP logs (`*.mcap`).
     Mcap,
+}
+
+impl DataFormat {
+    /// Every format.
+    pub const ALL: [DataFormat; 3] = [DataFormat::Womd, DataFormat::Av2, DataFormat::Mcap];
+
+    /// The stable lowercase id (`womd`, `av2`, `mcap`).
+    pub fn id(self) -> &'static str {
+        match self {
+            DataFormat::Womd => "womd",
+            DataFormat::Av2 => "av2",
+            DataFormat::Mcap => "mcap",
+        }
+    }
+}
+
+impl std::str::FromStr for DataFormat {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        Self::ALL.into_iter().find(|f| f.id() == s).ok_or_else(|| format!("unknown data format `{s}` (expected womd, av2 or mcap)"))
+    }
 }
 
 /// The split, as written to `data/split.json`.
@@ -41,8 +61,8 @@ pub struct Split {
     pub pretrain: Vec<String>,
 }
 
-/// Progress bar style shared by the pipeline's bars.
-pub fn bar(len: u64, what: &str) -> ProgressBar {
+/// Progress bar style shared by the pipeline's bars; hidden when `ACTORCAST_NO_PROGRESS` is set.
+pub(crate) fn bar(len: u64, what: &str) -> ProgressBar {
     let pb = if std::env::var_os("ACTORCAST_NO_PROGRESS").is_some() { ProgressBar::hidden() } else { ProgressBar::new(len) };
     if let Ok(style) = ProgressStyle::with_template("{prefix:>10} [{bar:30}] {pos}/{len} {msg} ({elapsed}, eta {eta})") {
         pb.set_style(style.progress_chars("=> "));
@@ -309,20 +329,10 @@ pub fn write_log(path: &Path, scene: &Scene, predictions: &[actorcast_logs::Pred
     actorcast_logs::write_scene(path, scene, predictions).with_context(|| format!("writing {}", path.display()))
 }
 
-/// Shuffles scene files with the seed and cuts 3:1:1.
-fn split(mut names: Vec<String>, seed: u64) -> anyhow::Result<Split> {
-    if names.len() < 5 {
-        bail!("{} scenes: a 3:1:1 split by scene needs at least 5", names.len());
-    }
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0x5117);
-    names.shuffle(&mut rng);
-    let n = names.len();
-    let n_val = (n / 5).max(1);
-    let n_test = (n / 5).max(1);
-    let n_train = n - n_val - n_test;
-    let test = names.split_off(n_train + n_val);
-    let val = names.split_off(n_train);
-    Ok(Split { train: names, val, test, pretrain: Vec::new() })
+/// Splits scene files 3:1:1 by scene ([`split_by_scene`]).
+fn split(names: Vec<String>, seed: u64) -> anyhow::Result<Split> {
+    let SceneSplit { train, val, test } = split_by_scene(names, seed)?;
+    Ok(Split { train, val, test, pretrain: Vec::new() })
 }
 
 /// Writes the split.
@@ -369,25 +379,4 @@ pub fn load_part(run_dir: &Path, files: &[String], cfg: &SampleConfig) -> anyhow
         samples.extend(v.into_iter().map(|x| (i, x)));
     }
     Ok(Part { scenes, samples, static_removed })
-}
-
-#[cfg(test)]
-#[allow(clippy::unwrap_used)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn split_is_by_scene_3_1_1_and_deterministic() {
-        let names: Vec<String> = (0..10).map(|i| format!("s{i}")).collect();
-        let a = split(names.clone(), 7).unwrap();
-        let b = split(names.clone(), 7).unwrap();
-        assert_eq!((a.train.len(), a.val.len(), a.test.len()), (6, 2, 2));
-        assert_eq!(a.train, b.train);
-        let mut all: Vec<String> = a.train.iter().chain(&a.val).chain(&a.test).cloned().collect();
-        all.sort();
-        let mut want = names;
-        want.sort();
-        assert_eq!(all, want);
-        assert!(split(vec!["a".into(); 4], 1).is_err());
-    }
 }

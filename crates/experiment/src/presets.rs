@@ -1,4 +1,4 @@
-//! Pipeline presets: data sizes, raster and model configurations, training schedules.
+//! Presets: data sizes, raster and model configurations, training schedules.
 //!
 //! * `quick` (default): fits a 2-core CPU in about 15 minutes. Keeps the paper's field of view
 //!   (25 m ahead, 5 m behind, 15 m each side) with coarser pixels, a width-reduced MobileNet-v2 with
@@ -15,8 +15,8 @@ use actorcast_sim::SimConfig;
 use actorcast_zoo::{Backbone, Decoder, LossKind, ModelConfig, SelectBy, SigmaInit, SigmaKind, TrainConfig};
 use serde::{Deserialize, Serialize};
 
-/// A preset's name, as given on the command line.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize, Deserialize)]
+/// A preset's name (on the command line: `quick`, `smoke`, `ablation`, `paper`; see [`PresetName::id`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum PresetName {
     /// About 15 minutes on a 2-core CPU; shows the paper's ordering of methods.
     Quick,
@@ -26,6 +26,32 @@ pub enum PresetName {
     Ablation,
     /// The paper's full configuration, for a GPU.
     Paper,
+}
+
+impl PresetName {
+    /// Every preset, in the order the command line lists them.
+    pub const ALL: [PresetName; 4] = [PresetName::Quick, PresetName::Smoke, PresetName::Ablation, PresetName::Paper];
+
+    /// The stable lowercase id (`quick`, `smoke`, `ablation`, `paper`).
+    pub fn id(self) -> &'static str {
+        match self {
+            PresetName::Quick => "quick",
+            PresetName::Smoke => "smoke",
+            PresetName::Ablation => "ablation",
+            PresetName::Paper => "paper",
+        }
+    }
+}
+
+impl std::str::FromStr for PresetName {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        Self::ALL
+            .into_iter()
+            .find(|p| p.id() == s)
+            .ok_or_else(|| format!("unknown preset `{s}` (expected quick, smoke, ablation or paper)"))
+    }
 }
 
 /// One learned model of a preset.

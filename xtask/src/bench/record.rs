@@ -214,7 +214,7 @@ impl BenchRun {
         }
         let mut bytes = serde_json::to_vec_pretty(self)?;
         bytes.push(b'\n');
-        crate::pipeline::write_atomic(path, &bytes).with_context(|| format!("writing {}", path.display()))
+        actorcast_experiment::write_atomic(path, &bytes).with_context(|| format!("writing {}", path.display()))
     }
 }
 

@@ -15,7 +15,7 @@ use actorcast_zoo::{Dataset, DeviceKind, DropoutMode, ModelConfig, SigmaKind, Tr
 use anyhow::{Context, bail};
 
 use super::record::{Better, Threads};
-use crate::pipeline::{Preset, PresetName};
+use actorcast_experiment::{Preset, PresetName};
 
 /// The real WOMD scene of the raster figures (`shared/data/womd`, scenario `637f20cafde22ff8`).
 pub const WOMD_SCENE: &str = "motion_data_one_scenario.tfrecord";

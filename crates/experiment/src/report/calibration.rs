@@ -1,0 +1,308 @@
+//! The report's σ sections: reliability diagrams (Fig. 4), raw vs recalibrated vs total
+//! calibration, and per-direction calibration of the along/cross-track σ models.
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use actorcast_metrics::{AlongCrossReport, AlongCrossStats, CalibrationReport, CalibrationStats, Evaluation, MetricsReport, SigmaSource};
+use actorcast_scene::Predictor;
+use anyhow::Context as _;
+
+use super::{Context, rel};
+use crate::eval::scene_samples;
+use crate::steps::write_atomic;
+
+/// Fig. 4: reliability diagrams at 1 s and 3 s of every method that predicts σ, and each one's
+/// calibration error over the horizon.
+pub(super) fn reliability_section(
+    ctx: &Context,
+    md: &mut String,
+    eval: &Evaluation,
+    metrics: &MetricsReport,
+    plots: &Path,
+) -> anyhow::Result<()> {
+    let dir = ctx.run_dir;
+    writeln!(md, "## Reliability of the predicted σ (Fig. 4)\n")?;
+    writeln!(
+        md,
+        "For each confidence level p, the share of observed displacement errors within the half-normal p-quantile of σ̂ (the diagonal is perfect calibration).\n"
+    )?;
+    let uncertain: Vec<&str> = metrics.methods.iter().filter(|m| m.calibration_error.is_some()).map(|m| m.name.as_str()).collect();
+    if uncertain.is_empty() {
+        writeln!(md, "No method of this preset predicts σ.\n")?;
+    }
+    for (h, label) in [(10usize, "1 s"), (30, "3 s")] {
+        let diagrams: Vec<(String, actorcast_metrics::ReliabilityDiagram)> =
+            uncertain.iter().filter_map(|n| eval.reliability(n, h).map(|d| (n.to_string(), d))).collect();
+        if diagrams.is_empty() {
+            continue;
+        }
+        let curves: Vec<(&str, &actorcast_metrics::ReliabilityDiagram)> = diagrams.iter().map(|(n, d)| (n.as_str(), d)).collect();
+        let files = actorcast_metrics::plot_reliability(
+            &curves,
+            &format!("Reliability at {label}"),
+            &plots.join(format!("reliability_{}s", h / 10)),
+        )?;
+        writeln!(md, "![reliability at {label}]({})\n", rel(dir, &files.png))?;
+        for (n, d) in &diagrams {
+            writeln!(md, "- {n} at {label}: calibration error {:.3}", d.calibration_error())?;
+        }
+        writeln!(md)?;
+    }
+    for m in &metrics.methods {
+        if let Some(c) = m.calibration_error {
+            writeln!(md, "- {}: calibration error averaged over all 30 horizons {c:.3}", m.name)?;
+        }
+    }
+    writeln!(md)?;
+    Ok(())
+}
+
+/// The raw-σ̂ calibration (before the model's recalibration) of every model that has a calibration:
+/// `(method name, raw report)`, on the test samples.
+pub(super) fn raw_calibration(ctx: &Context) -> anyhow::Result<Vec<(String, CalibrationStats, CalibrationReport)>> {
+    let mut out = Vec::new();
+    for m in ctx.models.iter().filter(|m| m.calibration().is_some()) {
+        let mut stats = CalibrationStats::with_defaults();
+        for (si, scene) in ctx.test.scenes.iter().enumerate() {
+            let samples = scene_samples(ctx.test, si);
+            if samples.is_empty() {
+                continue;
+            }
+            let p = m.predict_raw(scene, &samples).with_context(|| format!("{} (raw σ̂) on scene {}", m.name(), scene.id))?;
+            stats.add_all(&samples, &p)?;
+        }
+        let report = stats.report(0.95);
+        out.push((m.name().to_string(), stats, report));
+    }
+    Ok(out)
+}
+
+/// The raw per-direction calibration (before recalibration) of every model with along/cross-track σ
+/// and a calibration, on the test samples.
+pub(super) fn raw_along_cross(ctx: &Context) -> anyhow::Result<Vec<(String, AlongCrossReport)>> {
+    let mut out = Vec::new();
+    for m in ctx.models.iter().filter(|m| m.calibration().is_some() && m.config().along_cross()) {
+        let mut stats = AlongCrossStats::with_defaults();
+        for (si, scene) in ctx.test.scenes.iter().enumerate() {
+            let samples = scene_samples(ctx.test, si);
+            if samples.is_empty() {
+                continue;
+            }
+            let p = m.predict_raw(scene, &samples).with_context(|| format!("{} (raw σ) on scene {}", m.name(), scene.id))?;
+            stats.add_all(&samples, &p)?;
+        }
+        if let Some(r) = stats.report(0.95, &[10, 30]) {
+            out.push((m.name().to_string(), r));
+        }
+    }
+    Ok(out)
+}
+
+/// Adds each along/cross model's raw per-direction calibration to `metrics.json` as `along_cross_raw`.
+pub(super) fn add_along_cross_raw(path: &Path, raw: &[(String, AlongCrossReport)]) -> anyhow::Result<()> {
+    if raw.is_empty() {
+        return Ok(());
+    }
+    let mut v: serde_json::Value = serde_json::from_slice(&std::fs::read(path)?).with_context(|| format!("parsing {}", path.display()))?;
+    if let Some(methods) = v.get_mut("methods").and_then(|m| m.as_array_mut()) {
+        for m in methods {
+            let name = m.get("name").and_then(|n| n.as_str()).unwrap_or_default().to_string();
+            if let (Some(obj), Some((_, r))) = (m.as_object_mut(), raw.iter().find(|(n, _)| *n == name)) {
+                obj.insert("along_cross_raw".into(), serde_json::to_value(r)?);
+            }
+        }
+    }
+    write_atomic(path, &serde_json::to_vec_pretty(&v)?)
+}
+
+/// Along/cross-track σ (beyond the paper): per-direction calibration of the models that predict it
+/// (raw and recalibrated), beside the judged isotropic Eq. 5 model read as σ̂/√2 per direction, with
+/// their reliability diagrams at 1 s and 3 s.
+pub(super) fn along_cross_section(
+    ctx: &Context,
+    md: &mut String,
+    metrics: &MetricsReport,
+    raw: &[(String, AlongCrossReport)],
+    plots: &Path,
+) -> anyhow::Result<()> {
+    let predicted: Vec<&actorcast_metrics::MethodMetrics> =
+        metrics.methods.iter().filter(|m| m.along_cross.as_ref().is_some_and(|a| a.sigma_source == SigmaSource::Predicted)).collect();
+    if predicted.is_empty() {
+        return Ok(());
+    }
+    writeln!(
+        md,
+        "## Along/cross-track σ (beyond the paper)
+"
+    )?;
+    writeln!(
+        md,
+        "Eq. 5 gives one isotropic σ̂ per step, but errors are far from isotropic (the paper's Table 1: along-track \
+         0.60 m, cross-track 0.14 m for its best model). The *along/cross σ* model is the same point model fine-tuned \
+         with two σ per step, along and across its own predicted direction of travel (the tangent from point h − 1 to \
+         h), on the Gaussian NLL Σ_h e_a²/(2σ_a²) + e_c²/(2σ_c²) + log σ_a + log σ_c; its `sigma` everywhere above is \
+         the radial-equivalent √(σ_a² + σ_c²). Here each direction is judged on its own, in the prediction's own \
+         direction (what a planner has; Table 1's along/cross-track *errors* use the ground-truth heading), against \
+         the isotropic Eq. 5 model's σ̂/√2 per direction (the isotropic 2-D Gaussian with the same E[d²]). \
+         Recalibration scales both σ by the radial map (ratio kept).\n"
+    )?;
+    let best = ctx.models.get(ctx.best).map(|m| m.name().to_string()).unwrap_or_default();
+    let mut rows: Vec<(String, &AlongCrossReport)> = Vec::new();
+    for m in &predicted {
+        let Some(rec) = m.along_cross.as_ref() else { continue };
+        match raw.iter().find(|(n, _)| *n == m.name) {
+            Some((_, r)) => {
+                rows.push((format!("{} raw", m.name), r));
+                rows.push((format!("{} recalibrated", m.name), rec));
+            }
+            None => rows.push((m.name.clone(), rec)),
+        }
+    }
+    let iso = metrics.method(&best).and_then(|m| m.along_cross.as_ref()).filter(|a| a.sigma_source == SigmaSource::Isotropic);
+    if let Some(a) = iso {
+        rows.push((best.clone(), a));
+    }
+    let table: Vec<(&str, &AlongCrossReport)> = rows.iter().map(|(n, r)| (n.as_str(), *r)).collect();
+    writeln!(md, "{}", actorcast_metrics::along_cross_table_markdown(&table, &[1.0, 2.0, 3.0]))?;
+    let mut curves: Vec<(String, Vec<actorcast_metrics::ReliabilityDiagram>)> = Vec::new();
+    for m in &predicted {
+        if let Some(a) = &m.along_cross {
+            curves.push((format!("{} along", m.name), a.reliability_along.clone()));
+            curves.push((format!("{} cross", m.name), a.reliability_cross.clone()));
+        }
+    }
+    if let Some(a) = iso {
+        curves.push((format!("{best} along (σ̂/√2)"), a.reliability_along.clone()));
+        curves.push((format!("{best} cross (σ̂/√2)"), a.reliability_cross.clone()));
+    }
+    let refs: Vec<(&str, &[actorcast_metrics::ReliabilityDiagram])> = curves.iter().map(|(n, d)| (n.as_str(), d.as_slice())).collect();
+    let files = actorcast_metrics::plot_reliability_panels(
+        &refs,
+        &[10, 30],
+        "Reliability per direction (predicted direction of travel)",
+        &plots.join("reliability_along_cross"),
+    )?;
+    writeln!(md, "![reliability per direction]({})\n", rel(ctx.run_dir, &files.png))?;
+    Ok(())
+}
+
+/// MC-dropout passes of the total-uncertainty variant (fewer than the case studies' 100: it runs over
+/// every test sample) and their dropout probability (§4: 50 %).
+const TOTAL_PASSES: usize = 16;
+const TOTAL_DROPOUT: f64 = 0.5;
+
+/// The calibration of the judged model's total uncertainty σ_total² = σ̂² + var_MC
+/// (`zoo::predict_total_uncertainty`) on the test samples, when it predicts σ̂.
+pub(super) fn total_calibration(ctx: &Context) -> anyhow::Result<Option<(String, CalibrationStats, CalibrationReport)>> {
+    let Some(m) = ctx.models.get(ctx.best).filter(|m| m.config().loss == actorcast_zoo::LossKind::Nll) else { return Ok(None) };
+    let mut stats = CalibrationStats::with_defaults();
+    for (si, scene) in ctx.test.scenes.iter().enumerate() {
+        let samples = scene_samples(ctx.test, si);
+        if samples.is_empty() {
+            continue;
+        }
+        let p = actorcast_zoo::predict_total_uncertainty(m, scene, &samples, TOTAL_PASSES, TOTAL_DROPOUT)
+            .with_context(|| format!("{} (total uncertainty) on scene {}", m.name(), scene.id))?;
+        stats.add_all(&samples, &p)?;
+    }
+    let report = stats.report(0.95);
+    Ok(Some((m.name().to_string(), stats, report)))
+}
+
+/// Adds each recalibrated method's raw-σ̂ calibration to `metrics.json` as `calibration_raw`, and the
+/// judged model's total-uncertainty calibration as `calibration_total`.
+pub(super) fn add_calibration_variants(
+    path: &Path,
+    raw: &[(String, CalibrationStats, CalibrationReport)],
+    total: Option<&(String, CalibrationStats, CalibrationReport)>,
+) -> anyhow::Result<()> {
+    if raw.is_empty() && total.is_none() {
+        return Ok(());
+    }
+    let mut v: serde_json::Value = serde_json::from_slice(&std::fs::read(path)?).with_context(|| format!("parsing {}", path.display()))?;
+    if let Some(methods) = v.get_mut("methods").and_then(|m| m.as_array_mut()) {
+        for m in methods {
+            let name = m.get("name").and_then(|n| n.as_str()).unwrap_or_default().to_string();
+            let Some(obj) = m.as_object_mut() else { continue };
+            if let Some((_, _, r)) = raw.iter().find(|(n, ..)| *n == name) {
+                obj.insert("calibration_raw".into(), serde_json::to_value(r)?);
+            }
+            if let Some((_, _, r)) = total.filter(|(n, ..)| *n == name) {
+                obj.insert("calibration_total".into(), serde_json::to_value(r)?);
+            }
+        }
+    }
+    write_atomic(path, &serde_json::to_vec_pretty(&v)?)
+}
+
+pub(super) fn calibration_section(
+    ctx: &Context,
+    md: &mut String,
+    eval: &Evaluation,
+    metrics: &MetricsReport,
+    raw: &[(String, CalibrationStats, CalibrationReport)],
+    total: Option<&(String, CalibrationStats, CalibrationReport)>,
+    plots: &Path,
+) -> anyhow::Result<()> {
+    let with_sigma: Vec<&actorcast_metrics::MethodMetrics> = metrics.methods.iter().filter(|m| m.calibration.is_some()).collect();
+    if with_sigma.is_empty() {
+        return Ok(());
+    }
+    writeln!(
+        md,
+        "## Calibration of σ̂: raw and recalibrated
+"
+    )?;
+    writeln!(
+        md,
+        "Each Eq. 5 model's σ̂ is recalibrated per horizon step on the *validation* split (temperature scaling by \
+         half-normal maximum likelihood, an isotonic map where scaling is not enough; `models/<model>/model/calibration.json`), \
+         and every prediction above uses it. *Raw* is the network's own σ̂ on the same test samples. *Total* (beyond the \
+         paper) adds the epistemic spread of {TOTAL_PASSES} MC-dropout passes at p = {TOTAL_DROPOUT} to the recalibrated σ̂: \
+         σ_total² = σ̂² + var_MC.\n"
+    )?;
+    let mut rows: Vec<(String, &CalibrationReport)> = Vec::new();
+    for m in &with_sigma {
+        let Some(rec) = m.calibration.as_ref() else { continue };
+        match raw.iter().find(|(n, ..)| *n == m.name) {
+            Some((_, _, r)) => {
+                rows.push((format!("{} raw", m.name), r));
+                rows.push((format!("{} recalibrated", m.name), rec));
+            }
+            None => rows.push((m.name.clone(), rec)),
+        }
+        if let Some((_, _, t)) = total.filter(|(n, ..)| *n == m.name) {
+            rows.push((format!("{} total (σ̂ ⊕ MC dropout)", m.name), t));
+        }
+    }
+    let table: Vec<(&str, &CalibrationReport)> = rows.iter().map(|(n, r)| (n.as_str(), *r)).collect();
+    writeln!(md, "{}", actorcast_metrics::calibration_table_markdown(&table, &[1.0, 2.0, 3.0]))?;
+    let files =
+        actorcast_metrics::plot_calibration_vs_horizon(&table, "Calibration error vs horizon", &plots.join("calibration_vs_horizon"))?;
+    writeln!(md, "![calibration error vs horizon]({})\n", rel(ctx.run_dir, &files.png))?;
+    // Raw vs recalibrated reliability at 1 s and 3 s, for the model the run is judged by.
+    let best = ctx.models.get(ctx.best).map(|m| m.name().to_string()).unwrap_or_default();
+    let mut stats: Vec<(String, Vec<actorcast_metrics::ReliabilityDiagram>)> = Vec::new();
+    if let Some((_, r, _)) = raw.iter().find(|(n, ..)| *n == best) {
+        stats.push((format!("{best} raw"), r.diagrams(&[10, 30])));
+    }
+    if let Some(c) = eval.calibration(&best) {
+        let label = if stats.is_empty() { best.clone() } else { format!("{best} recalibrated") };
+        stats.push((label, c.diagrams(&[10, 30])));
+    }
+    if let Some((_, t, _)) = total.filter(|(n, ..)| *n == best) {
+        stats.push((format!("{best} total"), t.diagrams(&[10, 30])));
+    }
+    let curves: Vec<(&str, &[actorcast_metrics::ReliabilityDiagram])> = stats.iter().map(|(n, d)| (n.as_str(), d.as_slice())).collect();
+    if !curves.is_empty() {
+        let files = actorcast_metrics::plot_reliability_panels(
+            &curves,
+            &[10, 30],
+            &format!("{best}: raw vs recalibrated σ̂"),
+            &plots.join("reliability_raw_vs_recalibrated"),
+        )?;
+        writeln!(md, "![raw vs recalibrated reliability]({})\n", rel(ctx.run_dir, &files.png))?;
+    }
+    Ok(())
+}

@@ -1,0 +1,73 @@
+//! `cargo xtask pipeline`: the paper's §4 experiment end to end on our data. The experiment lives in
+//! `actorcast-experiment` (steps, presets, split, evaluation, report); this module parses the
+//! command line into its [`ExperimentConfig`] and runs it.
+
+use std::path::{Path, PathBuf};
+
+use actorcast_experiment::{DataFormat, ExperimentConfig, PresetName};
+use actorcast_zoo::DeviceKind;
+use anyhow::Context;
+use clap::builder::{PossibleValuesParser, TypedValueParser};
+
+/// Options of `cargo xtask pipeline`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct Args {
+    /// Sizes and models: quick (default, ~15 min on 2 CPU cores), smoke (< 3 min), ablation (Table 1's
+    /// twelve rows, reduced size) or paper (full size, for a GPU).
+    #[arg(long, default_value = "quick", value_parser = PossibleValuesParser::new(PresetName::ALL.map(PresetName::id)).try_map(|s| s.parse::<PresetName>()))]
+    pub preset: PresetName,
+    /// Where models train: cpu (burn flex), wgpu or cuda[:N] (needs the zoo's `wgpu` / `cuda` feature);
+    /// a comma-separated list (`cuda:0,cuda:1`) trains data-parallel, batch size per device.
+    #[arg(long, default_value = "cpu")]
+    pub device: String,
+    /// Seed of the simulated world, the split, initialisation and data order.
+    #[arg(long, default_value_t = 42)]
+    pub seed: u64,
+    /// Run folder (default `target/actorcast/<preset>-seed<seed>`). Rerunning with the same folder
+    /// resumes: finished steps are skipped, training continues from its last checkpoint.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Number of simulated scenes (overrides the preset).
+    #[arg(long)]
+    pub scenes: Option<usize>,
+    /// Training iterations of the point models (fine-tuning stages get a third; overrides the preset).
+    #[arg(long)]
+    pub iterations: Option<u64>,
+    /// Use real logs instead of the simulated world: one or more files or folders, formats mixed —
+    /// WOMD `Scenario` TFRecords (`*.tfrecord*`, any number of scenarios per shard), Argoverse 2
+    /// scenario folders (`scenario_*.parquet` + map JSON), actorcast MCAP logs (`*.mcap`); folders are
+    /// searched four levels deep. The run also pretrains a model on the built-in world and fine-tunes
+    /// it on the real training split (the sim-to-real rows of Table 1).
+    #[arg(long, num_args = 1..)]
+    pub data: Vec<PathBuf>,
+    /// Read every `--data` input as this format (default: told by each file's name).
+    #[arg(long, value_parser = PossibleValuesParser::new(DataFormat::ALL.map(DataFormat::id)).try_map(|s| s.parse::<DataFormat>()))]
+    pub format: Option<DataFormat>,
+}
+
+/// The experiment these options describe.
+pub fn config(a: Args) -> anyhow::Result<ExperimentConfig> {
+    let devices = DeviceKind::parse_list(&a.device).with_context(|| format!("--device {}", a.device))?;
+    let out = a.out.unwrap_or_else(|| {
+        let target = std::env::var_os("CARGO_TARGET_DIR")
+            .map(PathBuf::from)
+            .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join("target"));
+        actorcast_experiment::default_run_dir(&target, a.preset, a.seed)
+    });
+    Ok(ExperimentConfig {
+        preset: a.preset,
+        devices,
+        seed: a.seed,
+        out,
+        scenes: a.scenes,
+        iterations: a.iterations,
+        data: a.data,
+        format: a.format,
+    })
+}
+
+/// Runs the pipeline.
+pub fn run(a: Args) -> anyhow::Result<()> {
+    actorcast_experiment::run(&config(a)?)?;
+    Ok(())
+}
