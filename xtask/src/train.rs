@@ -5,6 +5,7 @@ use std::ops::ControlFlow;
 use std::path::PathBuf;
 use std::sync::Arc;
 
+use actorcast_experiment::{SceneSplit, split_by_scene};
 use actorcast_raster::RasterConfig;
 use actorcast_scene::{SampleConfig, Scene};
 use actorcast_sim::{SimConfig, World};
@@ -18,7 +19,9 @@ pub struct Args {
     /// Data source: `sim` (scenes of `actorcast_sim::World::generate`).
     #[arg(long, default_value = "sim")]
     data: String,
-    /// Simulated scenes to generate (the last 20 % are the validation set).
+    /// Simulated scenes to generate (at least 5), split 3:1:1 by scene like the pipeline's
+    /// (`actorcast_experiment::split_by_scene`, seeded with `--sim-seed`): the model trains on the
+    /// training part and validates on the validation part; the test part is held out.
     #[arg(long, default_value_t = 16)]
     sim_scenes: usize,
     /// Seed of the simulated world.
@@ -157,22 +160,21 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     if a.data != "sim" {
         bail!("--data {}: only `sim` is supported here (the pipeline reads logs through actorcast-logs)", a.data);
     }
-    let sim = SimConfig { scenes: a.sim_scenes.max(2), ..SimConfig::default() };
+    let sim = SimConfig { scenes: a.sim_scenes.max(5), ..SimConfig::default() };
     eprintln!("generating {} simulated scenes (seed {}) …", sim.scenes, a.sim_seed);
     let scenes: Vec<Arc<Scene>> =
         World::generate(&sim, a.sim_seed).context("simulating scenes")?.into_iter().map(|s| Arc::new(s.scene)).collect();
-    let n_val = (scenes.len() / 5).max(1);
-    let (train_scenes, val_scenes) = scenes.split_at(scenes.len() - n_val);
+    let SceneSplit { train: train_scenes, val: val_scenes, test: held_out } = split_by_scene(scenes, a.sim_seed)?;
     let sample_cfg = SampleConfig { history: model.raster.history, horizon: model.horizon, ..SampleConfig::default() };
-    let train_set = Dataset::from_scenes("train", train_scenes.to_vec(), &sample_cfg, &model)?;
-    let val_set = Dataset::from_scenes("val", val_scenes.to_vec(), &sample_cfg, &model)?;
+    let (n_train, n_val) = (train_scenes.len(), val_scenes.len());
+    let train_set = Dataset::from_scenes("train", train_scenes, &sample_cfg, &model)?;
+    let val_set = Dataset::from_scenes("val", val_scenes, &sample_cfg, &model)?;
     eprintln!(
-        "{}: {} training samples ({} scenes), {} validation samples ({} scenes)",
+        "{}: {} training samples ({n_train} scenes), {} validation samples ({n_val} scenes); {} test scenes held out",
         model.display_name(),
         train_set.samples().len(),
-        train_scenes.len(),
         val_set.samples().len(),
-        val_scenes.len()
+        held_out.len()
     );
     let devices = DeviceKind::parse_list(&a.device)?;
     let tc = TrainConfig {
