@@ -1,0 +1,432 @@
+//! The paper's §4 experiment (Djuric et al., WACV 2020) end to end on our data, as a library:
+//! `cargo xtask pipeline` parses its arguments into an [`ExperimentConfig`] and calls [`run`]; a
+//! downstream crate or a CI bench can do the same without the command line.
+//!
+//! Steps (each a library call, each resumable through [`Steps`], each skipped when its inputs are
+//! unchanged):
+//! 1. `data`: simulate scenes with `actorcast-sim` (or import [`ExperimentConfig::data`]), write them
+//!    as MCAP logs, split 3:1:1 by scene ([`split_by_scene`]); cut samples (static actors removed).
+//! 2. `linear`: fit the linear baseline on the training split (UKF and lane-assoc need no fitting).
+//! 3. `train-<model>`: train each model of the [`Preset`], rasters on the fly, with checkpoints (a
+//!    killed run resumes from its last checkpoint).
+//! 4. `calibrate-<model>`: fit each Eq. 5 model's σ̂ recalibration on the validation split.
+//! 5. `report`: evaluate every method on the same test samples, write `metrics.json`, plots, case
+//!    studies, the error heatmap, an MCAP log with predictions and `report.md`.
+//!
+//! Progress bars (`indicatif`, on stderr) are hidden when the environment variable
+//! `ACTORCAST_NO_PROGRESS` is set; step messages go to stderr either way.
+
+mod data;
+mod eval;
+mod presets;
+mod report;
+mod split;
+mod steps;
+mod training;
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+
+use actorcast_baselines::{LinearBaseline, LinearConfig};
+use actorcast_scene::SampleConfig;
+use actorcast_zoo::{DeviceKind, TrainReport, TrainedModel};
+use anyhow::{Context, bail};
+use serde::Serialize;
+
+pub use data::{DataFormat, ImportSummary, Part, SourceSummary, Split, list_sources, load_part, load_split, write_log};
+pub use eval::{AllPredictions, Method, MethodId, baseline_methods, evaluate_all, model_method, scene_samples};
+pub use presets::{ModelSpec, Preset, PresetName, TrainOn};
+pub use report::{PAPER_TABLE, PaperRow, paper_row};
+pub use split::{SceneSplit, split_by_scene};
+pub use steps::{Stamp, Steps, key_of, write_atomic};
+pub use training::{TrainedSpec, best_model, fit_calibration};
+
+/// Bumped when the report's contents change, so old runs regenerate their report.
+const REPORT_VERSION: u32 = 1;
+
+/// What one experiment runs: the plain form of `cargo xtask pipeline`'s options.
+#[derive(Debug, Clone)]
+pub struct ExperimentConfig {
+    /// Sizes and models.
+    pub preset: PresetName,
+    /// Where models train and predict; more than one trains data-parallel (batch size per device).
+    /// The first is the device of calibration and evaluation.
+    pub devices: Vec<DeviceKind>,
+    /// Seed of the simulated world, the split, initialisation and data order.
+    pub seed: u64,
+    /// Run folder. Rerunning with the same folder resumes: finished steps are skipped, training
+    /// continues from its last checkpoint.
+    pub out: PathBuf,
+    /// Number of simulated scenes (overrides the preset).
+    pub scenes: Option<usize>,
+    /// Training iterations of the point models (fine-tuning stages get a third; overrides the preset).
+    pub iterations: Option<u64>,
+    /// Real logs instead of the simulated world: files or folders, formats mixed (see
+    /// [`list_sources`]). The run then also pretrains a model on the built-in world and fine-tunes it
+    /// on the real training split (the sim-to-real rows of Table 1).
+    pub data: Vec<PathBuf>,
+    /// Read every `data` input as this format (default: told by each file's name).
+    pub format: Option<DataFormat>,
+}
+
+impl ExperimentConfig {
+    /// A run of `preset` into `out` on the CPU, seed 42, simulated data, no overrides.
+    pub fn new(preset: PresetName, out: impl Into<PathBuf>) -> Self {
+        Self {
+            preset,
+            devices: vec![DeviceKind::Cpu],
+            seed: 42,
+            out: out.into(),
+            scenes: None,
+            iterations: None,
+            data: Vec::new(),
+            format: None,
+        }
+    }
+
+    /// The preset with this configuration's overrides and devices applied.
+    pub fn resolved_preset(&self) -> anyhow::Result<Preset> {
+        let Some(&device) = self.devices.first() else { bail!("no device to train on") };
+        let mut preset = Preset::new(self.preset, self.seed);
+        if let Some(n) = self.scenes {
+            preset = preset.with_scenes(n);
+        }
+        if !self.data.is_empty() {
+            preset = preset.for_real_data();
+        }
+        if let Some(n) = self.iterations {
+            preset = preset.with_iterations(n);
+        }
+        for m in &mut preset.models {
+            m.train.device = device;
+            m.train.devices = if self.devices.len() > 1 { self.devices.clone() } else { Vec::new() };
+        }
+        Ok(preset)
+    }
+}
+
+/// Where a finished run left its results.
+#[derive(Debug, Clone)]
+pub struct RunOutput {
+    /// The run folder (canonical).
+    pub run_dir: PathBuf,
+    /// `report.md`.
+    pub report: PathBuf,
+    /// `metrics.json`.
+    pub metrics: PathBuf,
+}
+
+/// The state the steps of one run share.
+struct Run<'a> {
+    cfg: &'a ExperimentConfig,
+    preset: Preset,
+    device: DeviceKind,
+    run_dir: PathBuf,
+    steps: Steps,
+    started: Instant,
+}
+
+/// The loaded parts of the split, with their sample configurations and the data step's key.
+struct Loaded {
+    split: Split,
+    data_key: String,
+    train_cfg: SampleConfig,
+    eval_cfg: SampleConfig,
+    train: Part,
+    val: Part,
+    test: Part,
+    sim_train: Option<Part>,
+}
+
+/// `(name, input key)` of finished steps, in order: a model's key or `calibrate-<model>`.
+type StepKeys = Vec<(String, String)>;
+
+/// Runs the experiment (every step not already up to date in `cfg.out`).
+pub fn run(cfg: &ExperimentConfig) -> anyhow::Result<RunOutput> {
+    let started = Instant::now();
+    let preset = cfg.resolved_preset()?;
+    let device = cfg.devices[0];
+    let run_dir = &cfg.out;
+    std::fs::create_dir_all(run_dir).with_context(|| format!("creating {}", run_dir.display()))?;
+    let run_dir = run_dir.canonicalize().with_context(|| format!("resolving {}", run_dir.display()))?;
+    eprintln!("actorcast pipeline: preset {:?}, seed {}, run folder {}", cfg.preset, cfg.seed, run_dir.display());
+    write_atomic(&run_dir.join("preset.json"), &serde_json::to_vec_pretty(&preset)?)?;
+    let steps = Steps::new(&run_dir);
+    let mut r = Run { cfg, preset, device, run_dir, steps, started };
+
+    let data = r.data_step()?;
+    let linear_key = r.linear_step(&data)?;
+    let (trained, mut model_keys) = r.train_steps(&data)?;
+    let calibrate_keys = r.calibrate_steps(&data, &trained, &model_keys)?;
+    model_keys.extend(calibrate_keys);
+    r.report_step(&data, &linear_key, &model_keys, &trained)?;
+    let out = RunOutput { report: r.run_dir.join("report.md"), metrics: r.run_dir.join("metrics.json"), run_dir: r.run_dir };
+    eprintln!("report: {}", out.report.display());
+    eprintln!("pipeline finished in {:.1} s", started.elapsed().as_secs_f64());
+    Ok(out)
+}
+
+impl Run<'_> {
+    /// Step 1: the data, then every part's samples.
+    fn data_step(&mut self) -> anyhow::Result<Loaded> {
+        #[derive(Serialize)]
+        struct DataKey<'a> {
+            sim: &'a actorcast_sim::SimConfig,
+            seed: u64,
+            data: Option<&'a [PathBuf]>,
+            format: Option<DataFormat>,
+            #[serde(skip_serializing_if = "std::ops::Not::not")]
+            pretrain: bool,
+        }
+        let (cfg, preset, run_dir) = (self.cfg, &self.preset, &self.run_dir);
+        let pretrain = preset.models.iter().any(|m| m.train_on == TrainOn::Sim);
+        let data_key = key_of(&DataKey {
+            sim: &preset.sim,
+            seed: cfg.seed,
+            data: (!cfg.data.is_empty()).then_some(cfg.data.as_slice()),
+            format: cfg.format,
+            pretrain,
+        })?;
+        self.steps.run(
+            "data",
+            &data_key,
+            || data::split_ok(run_dir),
+            || {
+                let mut split = if cfg.data.is_empty() {
+                    data::simulate(run_dir, &preset.sim, cfg.seed)?
+                } else {
+                    data::import(run_dir, &cfg.data, cfg.format, cfg.seed)?
+                };
+                if pretrain {
+                    split.pretrain = data::simulate_logs(run_dir, &preset.sim, cfg.seed, "data/sim")?;
+                }
+                data::save_split(run_dir, &split)
+            },
+        )?;
+        let split = load_split(run_dir)?;
+        let history = preset.models.iter().map(|m| m.model.raster.history).max().unwrap_or(5);
+        let horizon = preset.models.first().map(|m| m.model.horizon).unwrap_or(30);
+        let train_cfg = SampleConfig { history, horizon, stride: preset.train_stride, ..SampleConfig::default() };
+        let eval_cfg = SampleConfig { stride: preset.eval_stride, ..train_cfg.clone() };
+        let t = Instant::now();
+        let train = load_part(run_dir, &split.train, &train_cfg)?;
+        let val = load_part(run_dir, &split.val, &eval_cfg)?;
+        let test = load_part(run_dir, &split.test, &eval_cfg)?;
+        let sim_train = if pretrain { Some(load_part(run_dir, &split.pretrain, &train_cfg)?) } else { None };
+        if let Some(p) = &sim_train {
+            eprintln!("[samples] pretraining {} (from {} simulated scenes)", p.samples.len(), p.scenes.len());
+        }
+        eprintln!(
+            "[samples] train {} (from {} scenes), val {} ({}), test {} ({}) in {:.1} s",
+            train.samples.len(),
+            train.scenes.len(),
+            val.samples.len(),
+            val.scenes.len(),
+            test.samples.len(),
+            test.scenes.len(),
+            t.elapsed().as_secs_f64()
+        );
+        if train.samples.is_empty() || test.samples.is_empty() {
+            bail!(
+                "no samples: the training split has {} and the test split {} (scenes too short or all actors static?)",
+                train.samples.len(),
+                test.samples.len()
+            );
+        }
+        Ok(Loaded { split, data_key, train_cfg, eval_cfg, train, val, test, sim_train })
+    }
+
+    /// Step 2: the linear baseline; returns the step's key.
+    fn linear_step(&mut self, d: &Loaded) -> anyhow::Result<String> {
+        let run_dir = &self.run_dir;
+        let linear_path = run_dir.join("baselines/linear.json");
+        let linear_key = key_of(&("linear", &d.data_key, &d.train_cfg))?;
+        self.steps.run(
+            "linear",
+            &linear_key,
+            || linear_path.is_file(),
+            || {
+                let lin = LinearBaseline::fit(d.train.samples.iter().map(|(_, s)| s), &LinearConfig::default())?;
+                std::fs::create_dir_all(run_dir.join("baselines"))?;
+                lin.save(&linear_path)?;
+                Ok(())
+            },
+        )?;
+        Ok(linear_key)
+    }
+
+    /// Step 3: every model of the preset, in order; returns the trained models and `(key, step key)`
+    /// of each.
+    fn train_steps(&mut self, d: &Loaded) -> anyhow::Result<(Vec<TrainedSpec>, StepKeys)> {
+        let run_dir = &self.run_dir;
+        let mut model_keys: StepKeys = Vec::new();
+        let mut trained = Vec::new();
+        for spec in &self.preset.models {
+            let parent_key = match &spec.init_from {
+                Some(p) => Some(
+                    model_keys
+                        .iter()
+                        .find(|(k, _)| k == p)
+                        .map(|(_, v)| v.clone())
+                        .with_context(|| format!("model {} starts from {p}, which the preset does not train first", spec.key))?,
+                ),
+                None => None,
+            };
+            let key = key_of(&("train", &d.data_key, &d.train_cfg, &d.eval_cfg, spec, &parent_key))?;
+            let dir = run_dir.join("models").join(&spec.key);
+            let report_path = dir.join("train_report.json");
+            self.steps.run(
+                &format!("train-{}", spec.key),
+                &key,
+                || report_path.is_file() && dir.join("model").join(actorcast_zoo::CONFIG_FILE).is_file(),
+                || {
+                    // Checkpoints of an interrupted run with the same inputs are resumed; those of a run
+                    // with other inputs (a changed preset or data) are stale and removed.
+                    let key_file = dir.join("inputs.key");
+                    if std::fs::read_to_string(&key_file).ok().as_deref() != Some(key.as_str()) {
+                        let ckpts = dir.join("checkpoints");
+                        if ckpts.exists() {
+                            std::fs::remove_dir_all(&ckpts).with_context(|| format!("removing stale {}", ckpts.display()))?;
+                        }
+                        write_atomic(&key_file, key.as_bytes())?;
+                    }
+                    let on = match (spec.train_on, &d.sim_train) {
+                        (TrainOn::Sim, Some(p)) => p,
+                        (TrainOn::Sim, None) => bail!("model {} trains on simulated scenes, which this run has none of", spec.key),
+                        (TrainOn::Split, _) => &d.train,
+                    };
+                    training::train_model(spec, run_dir, &dir, on, &d.val)
+                },
+            )?;
+            let report: TrainReport =
+                serde_json::from_slice(&std::fs::read(&report_path)?).with_context(|| format!("parsing {}", report_path.display()))?;
+            model_keys.push((spec.key.clone(), key));
+            trained.push(TrainedSpec { spec: spec.clone(), report });
+        }
+        Ok((trained, model_keys))
+    }
+
+    /// Step 4, σ̂ recalibration (beyond the paper): a per-step map fitted on the validation split's
+    /// raw predictions, saved as the model's `calibration.json`, which `TrainedModel` applies whenever
+    /// it predicts. Never fitted on test samples. Returns `(step, key)` of each calibration.
+    fn calibrate_steps(&mut self, d: &Loaded, trained: &[TrainedSpec], model_keys: &[(String, String)]) -> anyhow::Result<StepKeys> {
+        let mut calibrate_keys = Vec::new();
+        for (t, (_, train_key)) in trained.iter().zip(model_keys) {
+            if t.spec.model.loss != actorcast_zoo::LossKind::Nll {
+                continue;
+            }
+            let dir = self.run_dir.join("models").join(&t.spec.key).join("model");
+            let key = key_of(&("calibrate", train_key, &d.eval_cfg, actorcast_scene::CalibrationMethod::default()))?;
+            if d.val.samples.is_empty() {
+                eprintln!("[calibrate-{}] no validation samples: σ̂ stays raw", t.spec.key);
+                continue;
+            }
+            let device = self.device;
+            self.steps.run(
+                &format!("calibrate-{}", t.spec.key),
+                &key,
+                || dir.join(actorcast_zoo::CALIBRATION_FILE).is_file(),
+                || {
+                    let (raw, recalibrated) = fit_calibration(&dir, device, &d.val)?;
+                    eprintln!(
+                        "[calibrate-{}] fitted on {} validation samples: calibration error {:.3} raw → {:.3} recalibrated (on the fit data)",
+                        t.spec.key,
+                        d.val.samples.len(),
+                        raw,
+                        recalibrated
+                    );
+                    Ok(())
+                },
+            )?;
+            calibrate_keys.push((format!("calibrate-{}", t.spec.key), key));
+        }
+        Ok(calibrate_keys)
+    }
+
+    /// Step 5: evaluation and the report.
+    fn report_step(
+        &mut self,
+        d: &Loaded,
+        linear_key: &str,
+        model_keys: &[(String, String)],
+        trained: &[TrainedSpec],
+    ) -> anyhow::Result<()> {
+        let preset = &self.preset;
+        let report_key = key_of(&(
+            "report",
+            REPORT_VERSION,
+            &d.data_key,
+            linear_key,
+            model_keys,
+            &d.eval_cfg,
+            preset.mc_passes,
+            preset.occlusion_stride,
+            preset.bootstrap_resamples,
+        ))?;
+        let run_dir = &self.run_dir;
+        let report_path = run_dir.join("report.md");
+        let step_log = self.steps.log.clone();
+        let (cfg, device, started) = (self.cfg, self.device, self.started);
+        self.steps.run(
+            "report",
+            &report_key,
+            || report_path.is_file() && run_dir.join("metrics.json").is_file(),
+            || {
+                let linear = LinearBaseline::load(&run_dir.join("baselines/linear.json"))?;
+                // Lane-assoc follows the lane's shape for the distance the fitted linear model predicts;
+                // the constant-speed variant is shown beside it.
+                let mut methods = baseline_methods(&linear)?;
+                let mut models = Vec::new();
+                for t in trained {
+                    let m = TrainedModel::load_with(&run_dir.join("models").join(&t.spec.key).join("model"), device)?
+                        .with_name(t.spec.method_name());
+                    models.push(Arc::new(m));
+                }
+                for (t, m) in trained.iter().zip(&models) {
+                    methods.push(model_method(&t.spec.key, m));
+                }
+                let preds = evaluate_all(&methods, &d.test)?;
+                let ctx = report::Context {
+                    run_dir,
+                    preset,
+                    seed: cfg.seed,
+                    split: &d.split,
+                    source: describe_source(&[&d.train, &d.val, &d.test], !cfg.data.is_empty()),
+                    train: &d.train,
+                    val: &d.val,
+                    test: &d.test,
+                    methods: &methods,
+                    preds: &preds,
+                    models: &models,
+                    best: best_model(trained),
+                    trained,
+                    steps: &step_log,
+                    started,
+                };
+                report::write(&ctx)
+            },
+        )?;
+        Ok(())
+    }
+}
+
+/// `simulated`, or `real (12 womd, 1 av2)` counting the scenes' sources.
+fn describe_source(parts: &[&Part], real: bool) -> String {
+    if !real {
+        return "simulated".into();
+    }
+    let mut counts: std::collections::BTreeMap<&str, usize> = std::collections::BTreeMap::new();
+    for p in parts {
+        for s in &p.scenes {
+            *counts.entry(s.meta.source.as_str()).or_default() += 1;
+        }
+    }
+    let list: Vec<String> = counts.iter().map(|(k, v)| format!("{v} {k}")).collect();
+    format!("real ({})", list.join(", "))
+}
+
+/// The default run folder under a target folder: `<target>/actorcast/<preset>-seed<seed>`.
+pub fn default_run_dir(target: &Path, preset: PresetName, seed: u64) -> PathBuf {
+    target.join("actorcast").join(format!("{}-seed{seed}", preset.id()))
+}
