@@ -17,7 +17,8 @@
 //!
 //! `--size smoke` shrinks every part (32 px rasters, a ×0.25 network, 8 samples a batch, 10
 //! actors) so it runs in seconds on lavapipe: CI runs it. `--size full` is the check for a GPU
-//! machine (under 8 minutes on one). `--out FILE` writes the figures as JSON. `--prepare DIR` writes
+//! machine (under 8 minutes on one). The default `--size auto` picks `full` on a real GPU and `smoke`
+//! on a software adapter. `--out FILE` writes the figures as JSON. `--prepare DIR` writes
 //! what a GPU machine without a Rust toolchain needs (this binary gzipped, the scene, `run.sh`).
 
 use std::ops::ControlFlow;
@@ -64,6 +65,8 @@ fn hours(iterations: u64, rate: f64) -> f64 {
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Size {
+    /// `full` on a real GPU, `smoke` on a software adapter (the default).
+    Auto,
     /// Tiny rasters and a narrow network: seconds on a software adapter (what CI runs).
     Smoke,
     /// The paper's sizes: 300 px, MobileNet-v2 ×1.0, batch 64, 50 actors (a real GPU).
@@ -73,8 +76,9 @@ pub enum Size {
 /// Check the GPU path on the adapter wgpu finds: adapter, rasters/s, training samples/s, loss vs CPU, frame latency.
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// `smoke` (seconds on lavapipe; CI) or `full` (the paper's sizes; a GPU machine).
-    #[arg(long, value_enum, default_value = "full")]
+    /// `smoke` (seconds on lavapipe; CI), `full` (the paper's sizes; a GPU machine) or `auto`: full on
+    /// a real GPU, smoke on a software adapter.
+    #[arg(long, value_enum, default_value = "auto")]
     pub size: Size,
     /// WOMD TFRecord whose first scenario is rasterized and trained on
     /// (default: `../shared/data/womd/motion_data_one_scenario.tfrecord` beside the checkout).
@@ -88,7 +92,7 @@ pub struct Args {
     pub require_gpu: bool,
     /// Instead of checking here, write a folder to carry to a GPU machine: this binary gzipped
     /// (`actorcast-xtask.gz`), the WOMD scene (`scene.tfrecord`) and `run.sh`, which unpacks the binary
-    /// and runs the check (`GPU_CHECK_SIZE` = full by default; JSON to `$OUT` or the folder).
+    /// and runs the check (`GPU_CHECK_SIZE`, default `auto`; JSON to `$OUT` or the folder).
     #[arg(long, value_name = "DIR")]
     pub prepare: Option<PathBuf>,
 }
@@ -102,7 +106,7 @@ here="$(cd "$(dirname "$0")" && pwd)"
 out="${OUT:-$here}"
 gunzip -c "$here/actorcast-xtask.gz" > "$here/actorcast-xtask"
 chmod +x "$here/actorcast-xtask"
-"$here/actorcast-xtask" gpu-check --size "${GPU_CHECK_SIZE:-full}" --womd "$here/scene.tfrecord" --out "$out/gpu-check.json"
+"$here/actorcast-xtask" gpu-check --size "${GPU_CHECK_SIZE:-auto}" --womd "$here/scene.tfrecord" --out "$out/gpu-check.json"
 "#;
 
 /// Writes the folder of `--prepare`.
@@ -217,7 +221,7 @@ pub struct ForecastReport {
 /// Everything `gpu-check` measured.
 #[derive(Debug, Clone, Serialize)]
 pub struct GpuCheckReport {
-    /// The size run.
+    /// The size run (`smoke` or `full`; `auto` resolved by the adapter).
     pub size: Size,
     /// The adapter.
     pub adapter: AdapterReport,
@@ -263,7 +267,7 @@ fn mnv2(width: f64, size: usize, head: usize) -> ModelConfig {
 impl Plan {
     fn of(size: Size) -> Self {
         match size {
-            Size::Smoke => Self {
+            Size::Smoke | Size::Auto => Self {
                 raster_px: 32,
                 raster_batch: 16,
                 raster_secs: 0.3,
@@ -298,7 +302,6 @@ fn default_womd() -> PathBuf {
 /// Runs the check.
 pub fn run(args: Args) -> anyhow::Result<()> {
     let started = Instant::now();
-    let plan = Plan::of(args.size);
     let womd = args.womd.clone().unwrap_or_else(default_womd);
     if let Some(dir) = &args.prepare {
         return prepare(dir, &womd);
@@ -310,8 +313,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .with_context(|| format!("{} holds no scenario", womd.display()))?;
     let scene = Arc::new(scene);
 
-    let raster = DeviceRaster::new(RasterConfig::with_size_same_view(plan.raster_px)).context("opening the shared wgpu device")?;
-    let adapter = adapter_report(&raster);
+    let probe = DeviceRaster::new(RasterConfig::with_size_same_view(32)).context("opening the shared wgpu device")?;
+    let adapter = adapter_report(&probe);
+    drop(probe);
     println!(
         "adapter: {} ({}, {}, driver {}): {}",
         adapter.name,
@@ -323,6 +327,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if args.require_gpu && !adapter.real_gpu {
         bail!("--require-gpu: the adapter {} is not a real GPU", adapter.name);
     }
+    let size = match args.size {
+        Size::Auto if adapter.real_gpu => Size::Full,
+        Size::Auto => Size::Smoke,
+        s => s,
+    };
+    println!("size: {size:?}{}", if args.size == Size::Auto { " (auto: full on a real GPU, smoke on a software adapter)" } else { "" });
+    let plan = Plan::of(size);
+    let raster = DeviceRaster::new(RasterConfig::with_size_same_view(plan.raster_px)).context("opening the shared wgpu device")?;
 
     let raster_report = check_rasters(&raster, &scene, &plan)?;
     println!(
@@ -382,15 +394,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "(d) forecaster, {} vehicles, {}: p50 {:.2} ms, p99 {:.2} ms per frame ({} frames)",
         forecast.actors, forecast.network, forecast.latency.p50_ms, forecast.latency.p99_ms, forecast.latency.frames
     );
-    let report = GpuCheckReport {
-        size: args.size,
-        adapter,
-        raster: raster_report,
-        training,
-        loss,
-        forecast,
-        seconds: started.elapsed().as_secs_f64(),
-    };
+    let report =
+        GpuCheckReport { size, adapter, raster: raster_report, training, loss, forecast, seconds: started.elapsed().as_secs_f64() };
     println!("gpu-check done in {:.1} s", report.seconds);
     if let Some(out) = &args.out {
         write_atomic(out, &serde_json::to_vec_pretty(&report)?)?;
