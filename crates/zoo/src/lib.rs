@@ -23,7 +23,6 @@
 mod device;
 mod error;
 mod infer;
-mod kernels;
 mod models;
 mod train;
 
@@ -35,25 +34,24 @@ pub mod backbone {
     //! Every backbone maps `[N, 3, n, n]` (RGB in [0, 1]) to `[N, F]` features, `F` =
     //! [`Features::out_features`]. Defined under `src/models/` (one file per network and per block).
 
-    pub use crate::kernels::relu6;
     pub use crate::models::{
         AlexNet, Bottleneck, ConvBn, Features, INFER_MICRO_PIXELS, InvertedResidual, MobileNetV2, ResNet50, Vgg19, make_divisible,
         min_raster_size, trainable_params,
     };
+    pub use actorcast_kernels::relu6;
 }
 pub use infer::analysis;
 #[cfg(feature = "wgpu")]
 pub use infer::gpu;
 pub use train::{loss, parallel};
 
+pub use actorcast_kernels::{on_cpu_pool, tune_allocator_for_training};
 pub use device::DeviceKind;
 pub use error::ZooError;
 pub use infer::{
     BatchPrediction, CALIBRATION_FILE, CONFIG_FILE, McDropout, OcclusionMap, TrainedModel, WEIGHTS_FILE, mc_dropout, occlusion_sensitivity,
     predict_total_uncertainty, render_occlusion_png, save_calibration, save_model_dir, write_atomic,
 };
-pub use kernels::alloc::tune_allocator_for_training;
-pub use kernels::flex_ext::on_cpu_pool;
 pub use models::{
     Backbone, Decoder, DecoderNet, DropoutMode, Features, LossKind, LstmDecoder, ModelConfig, NetOutput, Scales, SigmaKind, TrajectoryNet,
 };

@@ -11,6 +11,7 @@
 //! from training) writes a directory without it, so re-saving or retraining a model drops its
 //! calibration and it must be fitted again; [`TrainedModel::save`] (the same weights) keeps it.
 
+use actorcast_kernels::on_cpu_pool;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex, MutexGuard};
 
@@ -24,7 +25,6 @@ use serde::de::DeserializeOwned;
 
 use crate::device::DeviceKind;
 use crate::error::ZooError;
-use crate::kernels::flex_ext::on_cpu_pool;
 use crate::models::config::{LossKind, ModelConfig};
 use crate::models::{DropoutMode, TrajectoryNet};
 use crate::train::checkpoint::load_weights;

@@ -1,5 +1,6 @@
 //! ResNet v1.5's bottleneck block (the stride on the 3 × 3 conv, as torchvision).
 
+use actorcast_kernels::{Activation, batch_norm, batch_norm_act, conv2d};
 use burn::module::Module;
 use burn::nn::BatchNorm;
 use burn::nn::conv::Conv2d;
@@ -8,7 +9,6 @@ use burn::tensor::{Device, Tensor};
 
 use super::conv_bn::ConvBn;
 use super::layers::{bn, conv};
-use crate::kernels::{Activation, batch_norm, batch_norm_act, conv2d};
 
 /// A ResNet v1.5 bottleneck: 1 × 1 → 3 × 3 (stride here) → 1 × 1 (×4), BN after each, projection
 /// shortcut where the shape changes.

@@ -1,12 +1,12 @@
 //! Conv + batch norm (+ a fused activation): MobileNet-v2's expansions, ResNet's projection shortcuts.
 
+use actorcast_kernels::{Activation, batch_norm_act, conv2d};
 use burn::module::Module;
 use burn::nn::BatchNorm;
 use burn::nn::conv::Conv2d;
 use burn::tensor::{Device, Tensor};
 
 use super::layers::{bn, conv};
-use crate::kernels::{Activation, batch_norm_act, conv2d};
 
 /// A conv followed by batch norm (no activation).
 #[derive(Module, Debug)]

@@ -4,6 +4,7 @@
 //!
 //! Every backbone maps `[N, 3, n, n]` (RGB in [0, 1]) to `[N, F]` features, `F` = [`Features::out_features`].
 
+use actorcast_kernels::is_flex;
 use burn::module::Module;
 use burn::tensor::{Device, Tensor};
 
@@ -12,7 +13,6 @@ use super::config::Backbone;
 use super::mobilenet_v2::MobileNetV2;
 use super::resnet::ResNet50;
 use super::vgg::Vgg19;
-use crate::kernels::flex_ext::is_flex;
 
 /// The smallest square raster whose feature map does not vanish.
 pub fn min_raster_size(backbone: Backbone) -> usize {

@@ -1,5 +1,6 @@
 //! MobileNet-v2's inverted residual block (Sandler et al. §3.3).
 
+use actorcast_kernels::{Activation, batch_norm, batch_norm_act, conv2d};
 use burn::module::Module;
 use burn::nn::BatchNorm;
 use burn::nn::conv::Conv2d;
@@ -7,7 +8,6 @@ use burn::tensor::{Device, Tensor};
 
 use super::conv_bn::ConvBn;
 use super::layers::{bn, conv};
-use crate::kernels::{Activation, batch_norm, batch_norm_act, conv2d};
 
 /// One MobileNet-v2 inverted residual: (1 × 1 expansion + BN + ReLU6, when t > 1) → 3 × 3 depthwise
 /// (stride here) + BN + ReLU6 → 1 × 1 linear projection + BN; residual when stride 1 and cin = cout.

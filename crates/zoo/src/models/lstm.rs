@@ -1,12 +1,12 @@
 //! The LSTM decoder of Fig. 3 (hidden size 128 in the paper), PyTorch's gate order i, f, g, o.
 
+use actorcast_kernels::linear;
 use burn::module::Module;
 use burn::nn::{Linear, LinearConfig};
 use burn::tensor::activation::sigmoid;
 use burn::tensor::{Device, Tensor};
 
 use super::trajectory::dropout;
-use crate::kernels::dense::linear;
 
 /// The LSTM decoder of Fig. 3, unrolled by hand: x₁ = FC(features) (size `hidden`), h₀ = c₀ = 0,
 /// x_t = h_{t−1} for t > 1, and one shared output FC per step.

@@ -1,6 +1,7 @@
 //! MobileNet-v2 (Sandler et al. 2018) as torchvision's `mobilenet_v2(width_mult)` without its
 //! classifier: inverted residuals, ReLU6, the width multiplier α with the round-to-8 rule.
 
+use actorcast_kernels::{Activation, batch_norm_act, conv2d};
 use burn::module::Module;
 use burn::nn::BatchNorm;
 use burn::nn::conv::Conv2d;
@@ -8,7 +9,6 @@ use burn::tensor::{Device, Tensor};
 
 use super::inverted_residual::InvertedResidual;
 use super::layers::{bn, conv, global_avg_pool};
-use crate::kernels::{Activation, batch_norm_act, conv2d};
 
 /// MobileNet-v2's `_make_divisible`: rounds to the nearest multiple of `divisor`, never below
 /// `divisor` and never more than 10 % below `v`.

@@ -2,7 +2,7 @@
 //! enum that dispatches between them, and the full [`TrajectoryNet`] (features ‖ state → FC → output
 //! layer or LSTM decoder) with its serialisable [`ModelConfig`].
 //!
-//! Their convs, FC layers and batch norms run on the CPU kernels of [`crate::kernels`].
+//! Their convs, FC layers and batch norms run on the CPU kernels of [`actorcast_kernels`].
 
 pub(crate) mod alexnet;
 pub(crate) mod bottleneck;

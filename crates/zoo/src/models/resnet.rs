@@ -1,5 +1,6 @@
 //! ResNet-50 (He et al. 2016, v1.5 bottlenecks) as torchvision's `resnet50()` without `fc`.
 
+use actorcast_kernels::{Activation, batch_norm_act, conv2d};
 use burn::module::Module;
 use burn::nn::BatchNorm;
 use burn::nn::conv::Conv2d;
@@ -8,7 +9,6 @@ use burn::tensor::{Device, Tensor};
 
 use super::bottleneck::Bottleneck;
 use super::layers::{bn, conv, global_avg_pool, max_pool, scaled};
-use crate::kernels::{Activation, batch_norm_act, conv2d};
 
 /// ResNet-50 without its classifier (torchvision `resnet50()` minus `fc`): 23,508,032 parameters at width 1.
 #[derive(Module, Debug)]

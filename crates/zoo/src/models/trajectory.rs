@@ -1,6 +1,7 @@
 //! The full network of §3.3 (Fig. 2 / Fig. 3): base CNN → [features ‖ state] → FC → output layer or
 //! LSTM decoder.
 
+use actorcast_kernels::linear;
 use burn::module::Module;
 use burn::nn::{Linear, LinearConfig};
 use burn::tensor::activation::relu;
@@ -9,7 +10,6 @@ use burn::tensor::{Device, Distribution, Tensor, TensorData};
 use super::config::{Decoder, ModelConfig};
 use super::features::Features;
 use super::lstm::LstmDecoder;
-use crate::kernels::dense::linear;
 
 /// How dropout behaves in one forward pass.
 #[derive(Debug, Clone, Copy, PartialEq)]

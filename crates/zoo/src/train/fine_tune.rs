@@ -2,6 +2,7 @@
 //! model's layers are copied, the output layer widened by zero-weighted σ columns, and σ̂ starts at
 //! 1 m or at the point model's RMS errors per step ([`SigmaInit::FromErrors`]).
 
+use actorcast_kernels::on_cpu_pool;
 use std::path::Path;
 
 use burn::module::{Module, Param};
@@ -13,7 +14,6 @@ use super::config::{SigmaInit, TrainConfig};
 use super::data::{BatchSource, Loader, sequential_batches, to_tensors};
 use super::loss;
 use crate::error::ZooError;
-use crate::kernels::flex_ext::on_cpu_pool;
 use crate::models::{DecoderNet, DropoutMode, LossKind, ModelConfig, TrajectoryNet};
 
 /// Per-step σ scales: σ̂ (or σ_along) and, for along/cross σ, σ_cross.

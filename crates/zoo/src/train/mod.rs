@@ -3,7 +3,6 @@
 //! host batches in prefetching workers), data-parallel steps over several devices, the losses, and the
 //! one-pass Adam.
 
-pub(crate) mod adam;
 pub(crate) mod checkpoint;
 pub(crate) mod config;
 pub(crate) mod data;
@@ -12,7 +11,7 @@ pub mod loss;
 pub mod parallel;
 pub(crate) mod trainer;
 
-pub use adam::{FusedAdam, adam_optimizer};
+pub use actorcast_kernels::{FusedAdam, adam_optimizer};
 pub use config::{SelectBy, SigmaInit, TrainConfig, TrainProgress, TrainReport, ValMetrics};
 pub use data::{BatchSource, Dataset, HostBatch, Loader, epoch_batches, render_batch, render_inputs, scaled_state, sequential_batches};
 pub use trainer::{train, train_source, validate};

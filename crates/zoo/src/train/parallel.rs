@@ -15,6 +15,7 @@
 //! own shard of the scenes with the batch slice of its rank and sums gradients over the network (a
 //! ring all-reduce, e.g. NCCL on CUDA clusters) where this module sums them over local devices.
 
+use actorcast_kernels::is_flex;
 use std::borrow::Cow;
 
 use burn::module::Module;
@@ -22,7 +23,6 @@ use burn::optim::{GradientsAccumulator, GradientsParams};
 use burn::tensor::Device;
 
 use crate::error::ZooError;
-use crate::kernels::flex_ext::is_flex;
 use crate::models::{DropoutMode, TrajectoryNet};
 use crate::train::data::HostBatch;
 use crate::train::data::to_tensors;

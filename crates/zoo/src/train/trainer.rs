@@ -2,6 +2,8 @@
 //! batch 64; on-the-fly rasters from a prefetching loader; atomic checkpoints with exact resume;
 //! validation, early stopping; fine-tuning an Eq. 5 model from an Eq. 2 one.
 
+use actorcast_kernels::adam_optimizer;
+use actorcast_kernels::on_cpu_pool;
 use std::ops::ControlFlow;
 use std::path::Path;
 use std::time::Instant;
@@ -10,7 +12,6 @@ use burn::module::Module;
 use burn::optim::ModuleOptimizer;
 use burn::tensor::{Device, Tensor};
 
-use super::adam::adam_optimizer;
 use super::checkpoint::{RunState, latest_checkpoint, resume, write_checkpoint};
 use super::config::{TrainConfig, TrainProgress, TrainReport, ValMetrics};
 use super::data::{BatchSource, Loader, epoch_batches, sequential_batches, to_tensors};
@@ -19,7 +20,6 @@ use super::loss;
 use super::parallel::data_parallel_grads;
 use crate::error::ZooError;
 use crate::infer::trained::{save_model_dir, write_atomic};
-use crate::kernels::flex_ext::on_cpu_pool;
 use crate::models::{DropoutMode, ModelConfig, TrajectoryNet};
 
 /// Trains on a [`crate::Dataset`] (or any [`BatchSource`]); see [`train_source`].

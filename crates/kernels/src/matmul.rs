@@ -1,4 +1,4 @@
-//! The `gemm` calls behind the CPU-backend extensions ([`crate::kernels::pointwise`], [`crate::kernels::dense`]): the
+//! The `gemm` calls behind the CPU-backend extensions ([`crate::pointwise`], [`crate::dense`]): the
 //! crate's one audited use of `unsafe` for matrix products.
 //!
 //! [`gemm_into`] writes (or accumulates) one product into an initialised slice; [`gemm_out`] builds a

@@ -23,7 +23,7 @@ use burn::nn::BatchNorm;
 use burn::tensor::{DType, Shape, Tensor};
 use rayon::prelude::*;
 
-use crate::kernels::flex_ext::{GRAIN, exact, f32_slice, f32_tensor, is_flex, par_fill};
+use crate::flex_ext::{GRAIN, exact, f32_slice, f32_tensor, is_flex, par_fill};
 
 /// Batch-norm kernels as backend operations.
 #[backend_extension(Flex, Autodiff)]

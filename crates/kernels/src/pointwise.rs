@@ -7,7 +7,7 @@
 //! allocation, serially on the calling thread: ≈ 9 % of a MobileNet-v2 step), plus a materialised
 //! `[N, Cout, Cin]` weight gradient summed afterwards. Here each sample's three products (forward,
 //! input gradient `Wᵀ·dy[n]`, weight gradient `dy[n]·x[n]ᵀ`) are single-threaded `gemm` calls run in
-//! parallel over samples, writing straight into new, unfilled outputs ([`crate::kernels::matmul`]), and the weight gradient is
+//! parallel over samples, writing straight into new, unfilled outputs ([`crate::matmul`]), and the weight gradient is
 //! accumulated over fixed chunks of samples and the chunks summed in order (deterministic).
 //!
 //! It is a burn backend extension for `Flex` and `Autodiff<Flex>`; on other devices (wgpu, CUDA)
@@ -27,8 +27,8 @@ use burn::nn::conv::Conv2d;
 use burn::tensor::{DType, Tensor};
 use rayon::prelude::*;
 
-use crate::kernels::flex_ext::{GRAIN, add_channel_bias, backward_inputs, f32_shapes, f32_slice, f32_tensor, is_flex, register_grads};
-use crate::kernels::matmul::{Mat, Parallelism, Product, gemm_into, gemm_out};
+use crate::flex_ext::{GRAIN, add_channel_bias, backward_inputs, f32_shapes, f32_slice, f32_tensor, is_flex, register_grads};
+use crate::matmul::{Mat, Parallelism, Product, gemm_into, gemm_out};
 
 /// The 1 × 1 convolution as a backend operation.
 #[backend_extension(Flex, Autodiff)]
@@ -208,7 +208,7 @@ pub fn pointwise_conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
-    use crate::kernels::flex_ext::testing::{bias_diff, grad_diff, max_abs, same_as_burn};
+    use crate::flex_ext::testing::{bias_diff, grad_diff, max_abs, same_as_burn};
     use burn::nn::conv::Conv2dConfig;
     use burn::tensor::{Device, Distribution};
 

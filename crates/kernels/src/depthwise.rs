@@ -28,9 +28,7 @@ use burn::nn::conv::Conv2d;
 use burn::tensor::{DType, Tensor};
 use rayon::prelude::*;
 
-use crate::kernels::flex_ext::{
-    Filler, GRAIN, backward_inputs, f32_shapes, f32_slice, f32_tensor, is_flex, par_fill, par_zeros, register_grads,
-};
+use crate::flex_ext::{Filler, GRAIN, backward_inputs, f32_shapes, f32_slice, f32_tensor, is_flex, par_fill, par_zeros, register_grads};
 
 /// The depthwise convolution as a backend operation.
 #[backend_extension(Flex, Autodiff)]
@@ -445,7 +443,7 @@ pub fn depthwise_conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
-    use crate::kernels::flex_ext::testing::{grad_diff, max_abs, same_as_burn};
+    use crate::flex_ext::testing::{grad_diff, max_abs, same_as_burn};
     use burn::nn::conv::Conv2dConfig;
     use burn::tensor::{Device, Distribution};
 

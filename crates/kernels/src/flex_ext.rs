@@ -1,4 +1,4 @@
-//! Helpers shared by the CPU-backend extensions ([`crate::kernels::depthwise`], [`crate::kernels::batchnorm`]).
+//! Helpers shared by the CPU-backend extensions ([`crate::depthwise`], [`crate::batchnorm`]).
 
 use burn::backend::autodiff::NodeId;
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
@@ -17,7 +17,7 @@ use burn::tensor::{Bytes, DType, Shape};
 pub(crate) const GRAIN: usize = 16_384;
 
 /// Whether tensors on `device` run on burn's CPU backend (with or without autodiff).
-pub(crate) fn is_flex(device: &DispatchDevice) -> bool {
+pub fn is_flex(device: &DispatchDevice) -> bool {
     matches!(device.clone().inner(), DispatchDevice::Flex(_))
 }
 

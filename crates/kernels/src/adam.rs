@@ -16,7 +16,7 @@ use burn::optim::{Adam, AdamConfig, AdamState, AdaptiveMomentumState, ModuleOpti
 use burn::tensor::{DType, Device, Tensor};
 use rayon::prelude::*;
 
-use crate::kernels::flex_ext::{GRAIN, exact, f32_slice, f32_tensor};
+use crate::flex_ext::{GRAIN, exact, f32_slice, f32_tensor};
 
 /// Adam with burn's defaults for β₁ = 0.9, β₂ = 0.999 and the given ε (the paper trains with Adam;
 /// TensorFlow's ε = 10⁻⁷ is our default), optional gradient-norm clipping; one pass per parameter on

@@ -5,7 +5,7 @@
 //! burn 0.22 runs it with a small-channel kernel that checks each tap's valid output range per row,
 //! and its backward through the generic conv backward's transposing copies: ≈ 5 % of a 64 px
 //! MobileNet-v2 training step for a layer with 1 % of its multiply-adds. Here each sample's input
-//! channels are copied once into the zero-padded phase planes of [`crate::kernels::depthwise`], and then
+//! channels are copied once into the zero-padded phase planes of [`crate::depthwise`], and then
 //! every (output channel, input channel, tap) is one contiguous multiply-add (forward) or one dot
 //! product (weight gradient) over a run of a phase plane, parallel over samples; the per-sample weight
 //! gradients are summed in sample order (deterministic). The input gradient, which no model here
@@ -28,8 +28,8 @@ use burn::nn::conv::Conv2d;
 use burn::tensor::{DType, Tensor};
 use rayon::prelude::*;
 
-use crate::kernels::depthwise::{Geometry, Phases, axpy, dot};
-use crate::kernels::flex_ext::{add_channel_bias, backward_inputs, f32_shapes, f32_slice, f32_tensor, is_flex, par_fill, register_grads};
+use crate::depthwise::{Geometry, Phases, axpy, dot};
+use crate::flex_ext::{add_channel_bias, backward_inputs, f32_shapes, f32_slice, f32_tensor, is_flex, par_fill, register_grads};
 
 /// Input channels up to which a conv counts as a stem conv (RGB rasters have 3).
 pub(crate) const MAX_STEM_CHANNELS: usize = 4;
@@ -242,7 +242,7 @@ pub fn stem_conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
-    use crate::kernels::flex_ext::testing::{bias_diff, grad_diff, max_abs, same_as_burn};
+    use crate::flex_ext::testing::{bias_diff, grad_diff, max_abs, same_as_burn};
     use burn::nn::conv::Conv2dConfig;
     use burn::tensor::{Device, Distribution};
 

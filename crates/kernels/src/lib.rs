@@ -1,25 +1,39 @@
-//! The CPU kernels behind the networks: burn backend extensions on `Flex` / `Autodiff<Flex>` for
-//! the layers where burn's generic CPU ops were slow (depthwise, stem and 1 × 1 convolutions, FC
-//! layers, training-mode batch norm with a fused activation), the `gemm` calls they share, helpers for
-//! reaching `Flex` tensors' buffers, and the glibc allocator settings for training. Every `unsafe`
-//! block of the crate lives here. On other devices each op falls back to burn's own layer.
+//! # actorcast-kernels
 //!
-//! [`conv2d`] is the one dispatch from the models' convs to these kernels.
+//! The CPU kernels behind actorcast's networks: burn backend extensions on `Flex` / `Autodiff<Flex>`
+//! for the layers where burn's generic CPU ops were slow (depthwise, stem and 1 × 1 convolutions, FC
+//! layers, training-mode batch norm with a fused activation), the `gemm` calls they share, helpers for
+//! reaching `Flex` tensors' buffers, a one-pass Adam, and the glibc allocator settings for training.
+//! Every `unsafe` block of the workspace lives here. On other devices each op falls back to burn's own
+//! layer or optimizer.
+//!
+//! The crate knows nothing about the models that use it; its API is one small ops seam:
+//!
+//! * [`conv2d`]: the one dispatch from a model's convs to these kernels;
+//! * [`linear`]: FC layers;
+//! * [`batch_norm`], [`batch_norm_act`] with an [`Activation`], and [`relu6`];
+//! * [`FusedAdam`] / [`adam_optimizer`]: Adam in one pass per parameter;
+//! * [`on_cpu_pool`], [`is_flex`]: running on (and recognising) burn's CPU backend;
+//! * [`tune_allocator_for_training`]: glibc `malloc` settings for training processes.
 
-pub(crate) mod alloc;
-pub(crate) mod batchnorm;
-pub(crate) mod dense;
-pub(crate) mod depthwise;
-pub(crate) mod flex_ext;
-pub(crate) mod matmul;
-pub(crate) mod pointwise;
-pub(crate) mod stem;
+mod adam;
+mod alloc;
+mod batchnorm;
+mod dense;
+mod depthwise;
+mod flex_ext;
+mod matmul;
+mod pointwise;
+mod stem;
 
 use burn::nn::conv::Conv2d;
 use burn::tensor::Tensor;
 
-pub use batchnorm::relu6;
-pub(crate) use batchnorm::{Activation, batch_norm, batch_norm_act};
+pub use adam::{FusedAdam, adam_optimizer};
+pub use alloc::tune_allocator_for_training;
+pub use batchnorm::{Activation, batch_norm, batch_norm_act, relu6};
+pub use dense::linear;
+pub use flex_ext::{is_flex, on_cpu_pool};
 
 /// A conv's forward pass. Depthwise convs go to [`depthwise::depthwise_conv2d`]; 1 × 1, stride-1,
 /// ungrouped, unpadded convs (MobileNet-v2's expansions and projections, ResNet's bottleneck ends) to
@@ -27,7 +41,7 @@ pub(crate) use batchnorm::{Activation, batch_norm, batch_norm_act};
 /// the raster's few channels (the stems) to [`stem::stem_conv2d`]. Same result as
 /// `Conv2d::forward`; on burn's CPU backend they avoid the generic conv backward's transposing copies
 /// (≈ 15 % of a MobileNet-v2 training step for the 1 × 1 convs alone).
-pub(crate) fn conv2d(c: &Conv2d, x: Tensor<4>) -> Tensor<4> {
+pub fn conv2d(c: &Conv2d, x: Tensor<4>) -> Tensor<4> {
     if pointwise::is_pointwise(c) {
         pointwise::pointwise_conv2d(c, x)
     } else if c.groups > 1 {
@@ -43,8 +57,19 @@ pub(crate) fn conv2d(c: &Conv2d, x: Tensor<4>) -> Tensor<4> {
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
-    use crate::models::layers::conv;
+    use burn::nn::PaddingConfig2d;
+    use burn::nn::conv::Conv2dConfig;
     use burn::tensor::Device;
+
+    /// A square conv with symmetric explicit padding (as the zoo's models build them).
+    fn conv(cin: usize, cout: usize, k: usize, stride: usize, pad: usize, groups: usize, bias: bool, device: &Device) -> Conv2d {
+        Conv2dConfig::new([cin, cout], [k, k])
+            .with_stride([stride, stride])
+            .with_padding(PaddingConfig2d::Explicit(pad, pad, pad, pad))
+            .with_groups(groups)
+            .with_bias(bias)
+            .init(device)
+    }
 
     #[test]
     fn conv2d_routes_1x1_convs_to_an_equal_op_with_equal_gradients() {

@@ -7,7 +7,7 @@
 //! copy per step while the other cores wait, ≈ 3 % of a 64 px training step. Here `x · W` and the
 //! input gradient `dy · Wᵀ` are one `gemm` each on rayon's pool, and the weight gradient `xᵀ · dy`
 //! is computed in blocks of its rows in parallel, all written into new, unfilled outputs
-//! ([`crate::kernels::matmul`]). Each output value is one product's sum in a fixed order, so results do not
+//! ([`crate::matmul`]). Each output value is one product's sum in a fixed order, so results do not
 //! depend on scheduling.
 //!
 //! It is a burn backend extension for `Flex` and `Autodiff<Flex>`; on other devices (wgpu, CUDA)
@@ -25,8 +25,8 @@ use burn::backend::{Autodiff, Backend, Flex, backend_extension};
 use burn::nn::Linear;
 use burn::tensor::{DType, Tensor};
 
-use crate::kernels::flex_ext::{backward_inputs, f32_shapes, f32_slice, f32_tensor, is_flex, register_grads};
-use crate::kernels::matmul::{Mat, Parallelism, Product, gemm_out};
+use crate::flex_ext::{backward_inputs, f32_shapes, f32_slice, f32_tensor, is_flex, register_grads};
+use crate::matmul::{Mat, Parallelism, Product, gemm_out};
 
 /// The matrix product of a fully connected layer as a backend operation.
 #[backend_extension(Flex, Autodiff)]
@@ -192,7 +192,7 @@ pub fn linear<const D: usize>(layer: &Linear, x: Tensor<D>) -> Tensor<D> {
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
-    use crate::kernels::flex_ext::testing::{bias_diff, grad_diff, max_abs, same_as_burn};
+    use crate::flex_ext::testing::{bias_diff, grad_diff, max_abs, same_as_burn};
     use burn::nn::LinearConfig;
     use burn::tensor::{Device, Distribution};
 
