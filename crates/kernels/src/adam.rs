@@ -42,7 +42,7 @@ impl FusedAdam {
     }
 }
 
-/// The optimizer `train` uses: [`FusedAdam`] with `epsilon`, gradients clipped to `clip_norm` when set.
+/// The optimizer the zoo's trainer uses: [`FusedAdam`] with `epsilon`, gradients clipped to `clip_norm` when set.
 pub fn adam_optimizer(epsilon: f32, clip_norm: Option<f32>) -> ModuleOptimizer {
     let optim = ModuleOptimizer::from(FusedAdam::new(epsilon));
     match clip_norm {

@@ -35,10 +35,10 @@ pub use batchnorm::{Activation, batch_norm, batch_norm_act, relu6};
 pub use dense::linear;
 pub use flex_ext::{is_flex, on_cpu_pool};
 
-/// A conv's forward pass. Depthwise convs go to [`depthwise::depthwise_conv2d`]; 1 × 1, stride-1,
+/// A conv's forward pass. Depthwise convs go to `depthwise::depthwise_conv2d`; 1 × 1, stride-1,
 /// ungrouped, unpadded convs (MobileNet-v2's expansions and projections, ResNet's bottleneck ends) to
-/// [`pointwise::pointwise_conv2d`]: per-sample GEMMs on the same weight parameter; convs on
-/// the raster's few channels (the stems) to [`stem::stem_conv2d`]. Same result as
+/// `pointwise::pointwise_conv2d`: per-sample GEMMs on the same weight parameter; convs on
+/// the raster's few channels (the stems) to `stem::stem_conv2d`. Same result as
 /// `Conv2d::forward`; on burn's CPU backend they avoid the generic conv backward's transposing copies
 /// (≈ 15 % of a MobileNet-v2 training step for the 1 × 1 convs alone).
 pub fn conv2d(c: &Conv2d, x: Tensor<4>) -> Tensor<4> {
