@@ -53,22 +53,34 @@ pub fn conv2d(c: &Conv2d, x: Tensor<4>) -> Tensor<4> {
     }
 }
 
+/// The convolutions the models build and [`conv2d`] routes: a square `k × k` kernel, a stride,
+/// symmetric explicit padding, groups and an optional bias (burn's initialisation).
+pub fn square_conv(
+    cin: usize,
+    cout: usize,
+    k: usize,
+    stride: usize,
+    pad: usize,
+    groups: usize,
+    bias: bool,
+    device: &burn::tensor::Device,
+) -> Conv2d {
+    burn::nn::conv::Conv2dConfig::new([cin, cout], [k, k])
+        .with_stride([stride, stride])
+        .with_padding(burn::nn::PaddingConfig2d::Explicit(pad, pad, pad, pad))
+        .with_groups(groups)
+        .with_bias(bias)
+        .init(device)
+}
+
 #[cfg(test)]
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
-    use burn::nn::PaddingConfig2d;
-    use burn::nn::conv::Conv2dConfig;
     use burn::tensor::Device;
 
-    /// A square conv with symmetric explicit padding (as the zoo's models build them).
     fn conv(cin: usize, cout: usize, k: usize, stride: usize, pad: usize, groups: usize, bias: bool, device: &Device) -> Conv2d {
-        Conv2dConfig::new([cin, cout], [k, k])
-            .with_stride([stride, stride])
-            .with_padding(PaddingConfig2d::Explicit(pad, pad, pad, pad))
-            .with_groups(groups)
-            .with_bias(bias)
-            .init(device)
+        square_conv(cin, cout, k, stride, pad, groups, bias, device)
     }
 
     #[test]

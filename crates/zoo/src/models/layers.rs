@@ -3,7 +3,6 @@
 //! and a parameter count that skips batch-norm buffers.
 
 use burn::module::{Module, ModuleVisitor, Param};
-use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::pool::{MaxPool2d, MaxPool2dConfig};
 use burn::nn::{BatchNorm, BatchNormConfig, PaddingConfig2d};
 use burn::tensor::{Device, Tensor};
@@ -14,14 +13,7 @@ pub(crate) fn scaled(c: usize, width: f64) -> usize {
 }
 
 /// A square conv: `k × k`, stride, symmetric explicit padding, groups, optional bias.
-pub(crate) fn conv(cin: usize, cout: usize, k: usize, stride: usize, pad: usize, groups: usize, bias: bool, device: &Device) -> Conv2d {
-    Conv2dConfig::new([cin, cout], [k, k])
-        .with_stride([stride, stride])
-        .with_padding(PaddingConfig2d::Explicit(pad, pad, pad, pad))
-        .with_groups(groups)
-        .with_bias(bias)
-        .init(device)
-}
+pub(crate) use actorcast_kernels::square_conv as conv;
 
 /// Batch norm over `c` channels with burn's defaults (torchvision's ε and momentum).
 pub(crate) fn bn(c: usize, device: &Device) -> BatchNorm {
