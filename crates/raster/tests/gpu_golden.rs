@@ -92,25 +92,6 @@ fn gpu_batches_beyond_one_chunk_and_buffer_api() {
     assert_eq!(e.len, 0);
 }
 
-/// Reads `len` bytes of `buffer` from `offset` (a multiple of 4) back to the host.
-fn read_buffer(g: &GpuRasterizer, buffer: &actorcast_raster::wgpu::Buffer, offset: u64, len: usize) -> Vec<u8> {
-    use actorcast_raster::wgpu;
-    let size = (len as u64).div_ceil(4) * 4;
-    let staging = g.device().create_buffer(&wgpu::BufferDescriptor {
-        label: Some("test read-back"),
-        size,
-        usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
-        mapped_at_creation: false,
-    });
-    let mut enc = g.device().create_command_encoder(&wgpu::CommandEncoderDescriptor { label: None });
-    enc.copy_buffer_to_buffer(buffer, offset, &staging, 0, size);
-    g.queue().submit([enc.finish()]);
-    let slice = staging.slice(..);
-    slice.map_async(wgpu::MapMode::Read, |r| r.unwrap());
-    g.device().poll(wgpu::PollType::wait_indefinitely()).unwrap();
-    slice.get_mapped_range().unwrap()[..len].to_vec()
-}
-
 #[test]
 fn gpu_f32_output_equals_the_packed_rasters_divided_by_255() {
     // 70 rasters (two texture-array groups) written as f32 at an offset that is not a multiple of the
@@ -143,7 +124,8 @@ fn gpu_f32_output_equals_the_packed_rasters_divided_by_255() {
     );
     let stats = g.render_to_f32(&s, &gm, &targets, &buffer, offset).unwrap();
     assert_eq!(stats.rasters, 70);
-    let bytes = read_buffer(&g, &buffer, 0, total as usize);
+    let mut bytes = vec![0u8; total as usize];
+    g.read_buffer(&buffer, 0, &mut bytes).unwrap();
     assert_eq!(&bytes[..offset as usize], &sentinel[..offset as usize], "bytes before the offset changed");
     let end = offset as usize + values * 4;
     assert_eq!(&bytes[end..], &sentinel[end..], "bytes after the rasters changed");

@@ -380,10 +380,27 @@ impl GpuRasterizer {
         if dst.len() != len {
             return Err(RasterError::Buffer { what: "read-back destination", expected: len, got: dst.len() });
         }
+        self.read_buffer(&g.buffer, 0, dst)
+    }
+
+    /// Copies `dst.len()` bytes of any `COPY_SRC` buffer on this device, from byte `offset` (a multiple
+    /// of 4), into host memory, waiting for the work queued before it (e.g. a [`render_to_f32`]
+    /// destination).
+    ///
+    /// [`render_to_f32`]: GpuRasterizer::render_to_f32
+    pub fn read_buffer(&self, buffer: &wgpu::Buffer, offset: u64, dst: &mut [u8]) -> Result<(), RasterError> {
+        let len = dst.len();
         if len == 0 {
             return Ok(());
         }
-        let size = g.buffer.size();
+        let size = (len as u64).div_ceil(4) * 4;
+        if !offset.is_multiple_of(4) || offset.checked_add(size).is_none_or(|end| end > buffer.size()) {
+            return Err(RasterError::Buffer {
+                what: "read-back source (offset a multiple of 4, range inside the buffer)",
+                expected: len,
+                got: buffer.size().saturating_sub(offset) as usize,
+            });
+        }
         let staging = self.device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("raster read-back"),
             size,
@@ -391,7 +408,7 @@ impl GpuRasterizer {
             mapped_at_creation: false,
         });
         let mut enc = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("raster read-back") });
-        enc.copy_buffer_to_buffer(&g.buffer, 0, &staging, 0, size);
+        enc.copy_buffer_to_buffer(buffer, offset, &staging, 0, size);
         self.queue.submit([enc.finish()]);
         let slice = staging.slice(..);
         let done: Arc<std::sync::Mutex<Option<Result<(), wgpu::BufferAsyncError>>>> = Arc::default();
