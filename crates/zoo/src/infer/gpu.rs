@@ -13,7 +13,7 @@
 //! GPU rasters equal the CPU rasterizer's except for pixels whose centre lies on a shape's edge
 //! (`actorcast_raster::gpu`'s module docs).
 
-use std::sync::{Arc, Mutex, OnceLock};
+use std::sync::{Arc, OnceLock};
 
 use actorcast_raster::{GpuMap, GpuRasterizer, PreparedMap, RasterConfig, RasterTarget};
 use actorcast_scene::{Map, PredictorInput, Scene};
@@ -23,7 +23,7 @@ use burn::tensor::wgpu::WgpuSetup;
 use burn::tensor::{DType, Device, Tensor};
 
 use crate::error::ZooError;
-use crate::infer::trained::lock;
+use crate::infer::map_cache::MapCache;
 
 /// The process's wgpu device shared by burn and the rasterizer (or why it could not be opened).
 static SHARED: OnceLock<Result<(Device, WgpuSetup), String>> = OnceLock::new();
@@ -52,15 +52,12 @@ pub(crate) fn is_shared_wgpu(device: &Device) -> bool {
         && SHARED.get().and_then(|r| r.as_ref().ok()).is_some_and(|(d, _)| d == device)
 }
 
-/// How many uploaded maps a [`DeviceRaster`] keeps.
-const MAP_CACHE: usize = 16;
-
 /// A [`GpuRasterizer`] on the shared wgpu device that renders batches into burn tensors there.
 #[derive(Debug)]
 pub struct DeviceRaster {
     device: Device,
     rasterizer: GpuRasterizer,
-    maps: Mutex<Vec<(Arc<Map>, Arc<GpuMap>)>>,
+    maps: MapCache<GpuMap>,
 }
 
 impl DeviceRaster {
@@ -69,7 +66,7 @@ impl DeviceRaster {
         let (device, setup) = shared()?;
         let rasterizer = GpuRasterizer::new_with_device(cfg, setup.device.clone(), setup.queue.clone())
             .map_err(|e| ZooError::Device(format!("the rasterizer on burn's wgpu device: {e}")))?;
-        Ok(Self { device: device.clone(), rasterizer, maps: Mutex::new(Vec::new()) })
+        Ok(Self { device: device.clone(), rasterizer, maps: MapCache::default() })
     }
 
     /// The burn device the tensors live on.
@@ -84,16 +81,8 @@ impl DeviceRaster {
 
     /// The uploaded map of `map` (`prepared` is its [`PreparedMap`]; cached by identity).
     fn gpu_map(&self, map: &Arc<Map>, prepared: &PreparedMap) -> Result<Arc<GpuMap>, ZooError> {
-        if let Some((_, g)) = lock(&self.maps).iter().find(|(m, _)| Arc::ptr_eq(m, map)) {
-            return Ok(Arc::clone(g));
-        }
-        let g = Arc::new(self.rasterizer.upload_map(prepared).map_err(|e| ZooError::Device(format!("uploading a map: {e}")))?);
-        let mut cache = lock(&self.maps);
-        if cache.len() >= MAP_CACHE {
-            cache.remove(0);
-        }
-        cache.push((Arc::clone(map), Arc::clone(&g)));
-        Ok(g)
+        self.maps
+            .get_or_try_insert(map, || self.rasterizer.upload_map(prepared).map_err(|e| ZooError::Device(format!("uploading a map: {e}"))))
     }
 
     /// The `[N, 3, n, n]` input images of `inputs` (all of `scene`, whose map `prepared` is), rendered

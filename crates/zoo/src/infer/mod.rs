@@ -6,6 +6,7 @@
 pub mod analysis;
 #[cfg(feature = "wgpu")]
 pub mod gpu;
+mod map_cache;
 pub(crate) mod trained;
 
 pub use analysis::{McDropout, OcclusionMap, mc_dropout, occlusion_sensitivity, predict_total_uncertainty, render_occlusion_png};

@@ -25,6 +25,7 @@ use serde::de::DeserializeOwned;
 
 use crate::device::DeviceKind;
 use crate::error::ZooError;
+use crate::infer::map_cache::MapCache;
 use crate::models::config::{LossKind, ModelConfig};
 use crate::models::{DropoutMode, TrajectoryNet};
 use crate::train::checkpoint::load_weights;
@@ -88,7 +89,7 @@ pub struct TrainedModel {
     name: String,
     /// Samples per forward pass in [`Predictor::predict`] (default 32).
     pub batch_size: usize,
-    maps: Mutex<Vec<(Arc<Map>, Arc<PreparedMap>)>>,
+    maps: MapCache<PreparedMap>,
     /// Host batches kept between calls, so repeated predictions (one per tracker frame) render into
     /// the same buffers instead of allocating a raster batch each time (the input tensor handed to
     /// burn is still one copy of the batch per forward pass).
@@ -100,9 +101,6 @@ pub struct TrainedModel {
     #[cfg(feature = "wgpu")]
     gpu: std::sync::OnceLock<Result<crate::infer::gpu::DeviceRaster, String>>,
 }
-
-/// How many prepared maps a model keeps.
-const MAP_CACHE: usize = 16;
 
 impl TrainedModel {
     /// Loads `dir/model.json` + `dir/weights.bpk` onto the CPU, and `dir/calibration.json` when the
@@ -144,7 +142,7 @@ impl TrainedModel {
             rasterizer,
             name: cfg.display_name(),
             batch_size: 32,
-            maps: Mutex::new(Vec::new()),
+            maps: MapCache::default(),
             batches: Mutex::new(Vec::new()),
             device_raster: true,
             #[cfg(feature = "wgpu")]
@@ -210,16 +208,7 @@ impl TrainedModel {
 
     /// The prepared map of `map` (cached by identity, the last 16 maps).
     pub fn prepared_map(&self, map: &Arc<Map>) -> Arc<PreparedMap> {
-        let mut cache = lock(&self.maps);
-        if let Some((_, p)) = cache.iter().find(|(m, _)| Arc::ptr_eq(m, map)) {
-            return Arc::clone(p);
-        }
-        let p = Arc::new(PreparedMap::new(map, &self.config().raster));
-        if cache.len() >= MAP_CACHE {
-            cache.remove(0);
-        }
-        cache.push((Arc::clone(map), Arc::clone(&p)));
-        p
+        self.maps.get_or_insert(map, || PreparedMap::new(map, &self.config().raster))
     }
 
     /// Renders the rasters and inputs of `inputs` (all of `scene`; [`Sample`]s or
