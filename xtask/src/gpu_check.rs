@@ -313,9 +313,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .with_context(|| format!("{} holds no scenario", womd.display()))?;
     let scene = Arc::new(scene);
 
-    let probe = DeviceRaster::new(RasterConfig::with_size_same_view(32)).context("opening the shared wgpu device")?;
-    let adapter = adapter_report(&probe);
-    drop(probe);
+    let adapter = adapter_report(&actorcast_zoo::gpu::shared_wgpu_adapter().context("opening the shared wgpu device")?);
     println!(
         "adapter: {} ({}, {}, driver {}): {}",
         adapter.name,
@@ -404,8 +402,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn adapter_report(raster: &DeviceRaster) -> AdapterReport {
-    let info = raster.rasterizer().device().adapter_info();
+fn adapter_report(info: &actorcast_raster::wgpu::AdapterInfo) -> AdapterReport {
     AdapterReport {
         name: info.name.clone(),
         backend: format!("{:?}", info.backend),

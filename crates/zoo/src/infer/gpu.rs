@@ -39,6 +39,11 @@ pub fn shared_wgpu_device() -> Result<Device, ZooError> {
     shared().map(|(d, _)| d.clone())
 }
 
+/// The adapter behind [`shared_wgpu_device`] (name, API, device type, driver), bringing it up if needed.
+pub fn shared_wgpu_adapter() -> Result<burn::tensor::wgpu::wgpu::AdapterInfo, ZooError> {
+    shared().map(|(_, setup)| setup.adapter.get_info())
+}
+
 fn shared() -> Result<&'static (Device, WgpuSetup), ZooError> {
     SHARED
         .get_or_init(|| Device::wgpu_options().init_with_setup().map_err(|e| format!("opening burn's wgpu runtime: {e}")))
