@@ -27,7 +27,7 @@ impl Bottleneck {
     pub(crate) fn new(cin: usize, planes: usize, stride: usize, device: &Device) -> Self {
         let cout = planes * 4;
         // Parameters are drawn in evaluation order: the shortcut first, then conv1 … bn3 as written
-        // below (seeded weights depend on it; `tests/init_golden.rs` pins it).
+        // below (seeded weights depend on it; `tests/it/init_golden.rs` pins it).
         let downsample = (stride != 1 || cin != cout).then(|| ConvBn::new(cin, cout, 1, stride, 0, 1, device));
         Self {
             conv1: conv(cin, planes, 1, 1, 0, 1, false, device),

@@ -25,7 +25,7 @@ impl InvertedResidual {
     pub(crate) fn new(cin: usize, cout: usize, stride: usize, t: usize, device: &Device) -> Self {
         let hidden = cin * t;
         // Parameters are drawn in evaluation order: the expansion first, then the literal's fields as
-        // written (seeded weights depend on it; `tests/init_golden.rs` pins it).
+        // written (seeded weights depend on it; `tests/it/init_golden.rs` pins it).
         let expand = (t != 1).then(|| ConvBn::new(cin, hidden, 1, 1, 0, 1, device));
         Self {
             expand,

@@ -43,7 +43,7 @@ impl MobileNetV2 {
         let stem_c = make_divisible(32.0 * width, 8);
         let last_c = make_divisible(1280.0 * width.max(1.0), 8);
         // Parameters are drawn in evaluation order: every block first, then the stem and the last conv in
-        // the struct literal below (seeded weights depend on it; `tests/init_golden.rs` pins it).
+        // the struct literal below (seeded weights depend on it; `tests/it/init_golden.rs` pins it).
         let mut blocks = Vec::new();
         let mut cin = stem_c;
         for &(t, c, n, s) in &MNV2_CFG {

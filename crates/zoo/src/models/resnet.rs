@@ -24,7 +24,7 @@ impl ResNet50 {
     pub fn new(width: f64, device: &Device) -> Self {
         let stem = scaled(64, width);
         // Parameters are drawn in evaluation order: every block first, the stem conv and its BN last (in
-        // the struct literal below; seeded weights depend on it, `tests/init_golden.rs` pins it).
+        // the struct literal below; seeded weights depend on it, `tests/it/init_golden.rs` pins it).
         let mut blocks = Vec::new();
         let mut cin = stem;
         for (stage, (&n, &planes)) in [3usize, 4, 6, 3].iter().zip(&[64usize, 128, 256, 512]).enumerate() {

@@ -3,13 +3,11 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 #![cfg(feature = "wgpu")]
 
-mod common;
-
+use crate::common::{straight_road, tiny};
 use actorcast_raster::{GpuRasterizer, PreparedMap, RasterBatch, RasterTarget};
 use actorcast_scene::{Lane, Predictor, PredictorInput, Scene};
 use actorcast_zoo::gpu::{DeviceRaster, shared_wgpu_device};
 use actorcast_zoo::{Backbone, Decoder, DeviceKind, DropoutMode, HostBatch, LossKind, TrainedModel, TrajectoryNet, scaled_state};
-use common::{straight_road, tiny};
 
 /// The shared device's rasterizer, or `None` (skip) where no adapter exists outside CI.
 fn device_raster(cfg: &actorcast_raster::RasterConfig) -> Option<DeviceRaster> {
@@ -44,6 +42,7 @@ fn inputs(scene: &Scene) -> Vec<PredictorInput> {
 
 #[test]
 fn device_images_equal_the_read_back_rasters_divided_by_255() {
+    let _guard = crate::common::serial();
     let model = tiny(Backbone::MobilenetV2, Decoder::Fc, LossKind::Nll, 32);
     let Some(dr) = device_raster(&model.raster) else { return };
     let scene = road();
@@ -71,6 +70,7 @@ fn device_images_equal_the_read_back_rasters_divided_by_255() {
 
 #[test]
 fn a_model_on_the_shared_device_predicts_from_device_rasters_as_from_the_same_rasters_on_the_host() {
+    let _guard = crate::common::serial();
     let model = tiny(Backbone::MobilenetV2, Decoder::Lstm { hidden: 16, increments: true }, LossKind::Nll, 32);
     let Some(dr) = device_raster(&model.raster) else { return };
     let dir = tempfile::tempdir().unwrap();
@@ -132,6 +132,7 @@ fn a_model_on_the_shared_device_predicts_from_device_rasters_as_from_the_same_ra
 
 #[test]
 fn a_model_off_the_shared_device_renders_on_the_host() {
+    let _guard = crate::common::serial();
     let model = tiny(Backbone::MobilenetV2, Decoder::Fc, LossKind::Mse, 32);
     let cpu = actorcast_zoo::burn::tensor::Device::flex();
     let m = TrainedModel::from_net(TrajectoryNet::new(&model, &cpu), &cpu).unwrap();

@@ -1,11 +1,9 @@
 //! Shapes of every backbone × decoder × loss, and save → load.
 #![allow(clippy::unwrap_used)]
 
-mod common;
-
+use crate::common::tiny;
 use actorcast_zoo::burn::tensor::{Device, Distribution, Tensor};
 use actorcast_zoo::{Backbone, Decoder, DropoutMode, LossKind, TrainedModel, TrajectoryNet, save_model_dir};
-use common::tiny;
 
 fn size_for(b: Backbone) -> usize {
     match b {
@@ -16,6 +14,7 @@ fn size_for(b: Backbone) -> usize {
 
 #[test]
 fn every_backbone_decoder_and_loss_gives_the_right_shapes() {
+    let _guard = crate::common::serial();
     let d = Device::flex();
     for b in [Backbone::Alexnet, Backbone::Vgg19, Backbone::Resnet50, Backbone::MobilenetV2] {
         for dec in [Decoder::Fc, Decoder::Lstm { hidden: 8, increments: true }] {
@@ -45,6 +44,7 @@ fn every_backbone_decoder_and_loss_gives_the_right_shapes() {
 
 #[test]
 fn state_input_can_be_turned_off_and_raster_size_is_free() {
+    let _guard = crate::common::serial();
     let d = Device::flex();
     for n in [32, 48, 100] {
         let cfg = actorcast_zoo::ModelConfig { use_state: false, ..tiny(Backbone::MobilenetV2, Decoder::Fc, LossKind::Mse, n) };
@@ -56,6 +56,7 @@ fn state_input_can_be_turned_off_and_raster_size_is_free() {
 
 #[test]
 fn save_then_load_gives_identical_outputs() {
+    let _guard = crate::common::serial();
     let d = Device::flex();
     let tmp = tempfile::tempdir().unwrap();
     for (b, dec, loss) in [
@@ -81,6 +82,7 @@ fn save_then_load_gives_identical_outputs() {
 
 #[test]
 fn loading_a_broken_model_names_the_file() {
+    let _guard = crate::common::serial();
     let tmp = tempfile::tempdir().unwrap();
     let e = TrainedModel::load(tmp.path()).unwrap_err().to_string();
     assert!(e.contains("model.json"), "{e}");
@@ -96,6 +98,7 @@ fn loading_a_broken_model_names_the_file() {
 
 #[test]
 fn an_along_cross_head_gives_two_floored_sigmas_per_step_and_survives_save_and_load() {
+    let _guard = crate::common::serial();
     let d = Device::flex();
     let tmp = tempfile::tempdir().unwrap();
     for dec in [Decoder::Fc, Decoder::Lstm { hidden: 8, increments: true }] {
@@ -124,7 +127,7 @@ fn an_along_cross_head_gives_two_floored_sigmas_per_step_and_survives_save_and_l
         assert_eq!(ac, again);
         // The host path fills BatchPrediction / Prediction::sigma_along_cross, which validates.
         let mut hb = actorcast_zoo::HostBatch::default();
-        actorcast_zoo::BatchSource::fill(&common::Synthetic::new(2, 32, 4, 1), &[0, 1], &mut hb).unwrap();
+        actorcast_zoo::BatchSource::fill(&crate::common::Synthetic::new(2, 32, 4, 1), &[0, 1], &mut hb).unwrap();
         let bp = loaded.forward_host(&hb, DropoutMode::Off).unwrap();
         assert_eq!(bp.sigma_along_cross.as_ref().map(Vec::len), Some(2 * 4 * 2));
         for i in 0..2 {

@@ -2,17 +2,15 @@
 //! `Predictor`, MC dropout and occlusion sensitivity.
 #![allow(clippy::unwrap_used)]
 
-mod common;
-
 use std::ops::ControlFlow;
 use std::sync::Arc;
 
+use crate::common::tiny;
 use actorcast_scene::{DVec2, Lane, Predictor, SampleConfig, Scene, extract_samples};
 use actorcast_zoo::{
     Backbone, BatchSource, Dataset, Decoder, HostBatch, LossKind, TrainConfig, TrainedModel, mc_dropout, occlusion_sensitivity,
     predict_total_uncertainty, render_occlusion_png, train,
 };
-use common::tiny;
 
 /// A straight two-lane road along +x with three vehicles at 4, 8 and 12 m/s.
 fn road_scene() -> Scene {
@@ -20,11 +18,12 @@ fn road_scene() -> Scene {
         Lane { id: 1, centerline: vec![DVec2::new(-50.0, -2.0), DVec2::new(300.0, -2.0)], ..Default::default() },
         Lane { id: 2, centerline: vec![DVec2::new(300.0, 2.0), DVec2::new(-50.0, 2.0)], ..Default::default() },
     ];
-    common::straight_road(lanes, &[(1, 4.0, -2.0, 0.0), (2, 8.0, -2.0, 20.0), (3, 12.0, 2.0, 5.0)], 40)
+    crate::common::straight_road(lanes, &[(1, 4.0, -2.0, 0.0), (2, 8.0, -2.0, 20.0), (3, 12.0, 2.0, 5.0)], 40)
 }
 
 #[test]
 fn trains_on_rendered_rasters_and_predicts_through_the_predictor_trait() {
+    let _guard = crate::common::serial();
     let scene = Arc::new(road_scene());
     let model = tiny(Backbone::MobilenetV2, Decoder::Fc, LossKind::Nll, 32);
     let sample_cfg = SampleConfig { horizon: model.horizon, ..SampleConfig::default() };
@@ -91,6 +90,7 @@ fn trains_on_rendered_rasters_and_predicts_through_the_predictor_trait() {
 
 #[test]
 fn a_dataset_rejects_samples_it_cannot_serve() {
+    let _guard = crate::common::serial();
     let scene = Arc::new(road_scene());
     let model = tiny(Backbone::MobilenetV2, Decoder::Fc, LossKind::Mse, 32);
     let samples = extract_samples(&scene, &SampleConfig { horizon: 30, ..SampleConfig::default() }).unwrap();

@@ -1,12 +1,22 @@
 #![allow(dead_code)]
 
-use std::sync::Arc;
+use std::sync::{Arc, Mutex, MutexGuard};
 
 use actorcast_raster::RasterConfig;
 use actorcast_scene::{ActorClass, DVec2, Lane, Map, Polygon, Scene, SceneMeta, TimeGrid, Track, TrackedState};
 use actorcast_zoo::{Backbone, BatchSource, Decoder, HostBatch, LossKind, ModelConfig, ZooError};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+
+/// burn's flex RNG is process-global and every test in this binary draws from it (initial weights,
+/// dropout masks, batches): each test holds this lock, or draws interleave across test threads and
+/// seeded runs stop being reproducible.
+static RNG: Mutex<()> = Mutex::new(());
+
+/// Takes the binary-wide RNG lock for the rest of the test.
+pub fn serial() -> MutexGuard<'static, ()> {
+    RNG.lock().unwrap_or_else(|p| p.into_inner())
+}
 
 /// A tiny configuration: `size` px rasters, narrow backbone, small head, H = 4.
 pub fn tiny(backbone: Backbone, decoder: Decoder, loss: LossKind, size: usize) -> ModelConfig {

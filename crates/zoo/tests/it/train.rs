@@ -1,24 +1,13 @@
 //! Training: overfitting, exact resume, fine-tuning, early stopping.
 #![allow(clippy::unwrap_used)]
 
-mod common;
-
 use std::ops::ControlFlow;
-use std::sync::Mutex;
 
+use crate::common::{Synthetic, serial, tiny};
 use actorcast_zoo::burn::tensor::{Device, Distribution, Tensor};
 use actorcast_zoo::{
     Backbone, Decoder, DecoderNet, DropoutMode, LossKind, TrainConfig, TrainProgress, TrainedModel, ZooError, train_source,
 };
-use common::{Synthetic, tiny};
-
-/// burn's flex RNG is process-global: tests that train (and so draw initial weights and dropout masks)
-/// take turns, or their draws interleave and seeded runs stop being reproducible.
-static RNG: Mutex<()> = Mutex::new(());
-
-fn serial() -> std::sync::MutexGuard<'static, ()> {
-    RNG.lock().unwrap_or_else(|p| p.into_inner())
-}
 
 fn quiet(_: &TrainProgress) -> ControlFlow<()> {
     ControlFlow::Continue(())

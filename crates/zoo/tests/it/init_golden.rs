@@ -3,12 +3,10 @@
 //! `models/` split. A change here means the order of parameter initialisation (RNG draws) changed.
 #![allow(clippy::unwrap_used)]
 
-mod common;
-
+use crate::common::tiny;
 use actorcast_zoo::burn::module::{Module, ModuleVisitor, Param};
 use actorcast_zoo::burn::tensor::{Device, Tensor};
 use actorcast_zoo::{Backbone, Decoder, LossKind, TrajectoryNet};
-use common::tiny;
 
 /// FNV-1a over every float parameter's shape and f32 bits, in visit order.
 struct Hash(u64);
@@ -49,6 +47,7 @@ fn init_hash(backbone: Backbone, decoder: Decoder, loss: LossKind, seed: u64) ->
 // One test function: the seeded RNG is shared, so the networks are built one after the other.
 #[test]
 fn seeded_initial_weights_are_bit_identical() {
+    let _guard = crate::common::serial();
     let lstm = Decoder::Lstm { hidden: 8, increments: true };
     let cases = [
         ("mobilenet_v2 x0.25, lstm, nll", Backbone::MobilenetV2, lstm, LossKind::Nll, 0xff33_25fd_baaa_7277),

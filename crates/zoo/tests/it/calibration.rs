@@ -2,22 +2,21 @@
 //! saving, and named errors.
 #![allow(clippy::unwrap_used)]
 
-mod common;
-
+use crate::common::tiny;
 use actorcast_scene::{Calibrated, CalibrationMethod, Predictor, SampleConfig, Scene, SigmaCalibration, extract_samples};
 use actorcast_zoo::burn::tensor::Device;
 use actorcast_zoo::{Backbone, CALIBRATION_FILE, Decoder, LossKind, TrainedModel, TrajectoryNet, save_calibration, save_model_dir};
-use common::tiny;
 
 /// A straight road along +x with two vehicles.
 fn road_scene() -> Scene {
-    common::straight_road(vec![], &[(1, 4.0, -2.0, 0.0), (2, 9.0, 2.0, 10.0)], 12)
+    crate::common::straight_road(vec![], &[(1, 4.0, -2.0, 0.0), (2, 9.0, 2.0, 10.0)], 12)
 }
 
 const SCALES: [f64; 4] = [0.5, 1.25, 2.0, 3.5];
 
 #[test]
 fn a_model_directory_with_and_without_calibration() {
+    let _guard = crate::common::serial();
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("model");
     let cfg = tiny(Backbone::MobilenetV2, Decoder::Fc, LossKind::Nll, 32);
@@ -78,6 +77,7 @@ fn a_model_directory_with_and_without_calibration() {
 
 #[test]
 fn a_bad_or_mismatched_calibration_is_a_named_error() {
+    let _guard = crate::common::serial();
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("model");
     let cfg = tiny(Backbone::MobilenetV2, Decoder::Fc, LossKind::Nll, 32);
