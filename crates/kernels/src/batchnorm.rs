@@ -31,18 +31,28 @@ pub trait BatchNormBackend: Backend {
     /// `x` `[N, C, …]` normalised per channel with the batch's mean and biased variance (`stats`, from
     /// [`channel_stats`](Self::channel_stats) of this `x`; a constant to autodiff), then scaled by
     /// `gamma` `[C]`, shifted by `beta` `[C]` and clamped to `[lo, hi]` (the activation: ±∞ for none,
-    /// `[0, ∞)` for ReLU, `[0, 6]` for ReLU6; gradient 1 strictly inside, 0 outside).
+    /// `[0, ∞)` for ReLU, `[0, 6]` for ReLU6; gradient 1 strictly inside, 0 outside): see [`Norm`].
     fn batch_norm_train_direct(
         x: FloatTensor<Self>,
         gamma: FloatTensor<Self>,
         beta: FloatTensor<Self>,
         stats: FloatTensor<Self>,
-        epsilon: f64,
-        lo: f64,
-        hi: f64,
+        p: Norm,
     ) -> FloatTensor<Self>;
     /// Per-channel batch mean and biased variance of `x` `[N, C, …]`, as `[2, C]` (not differentiated).
     fn channel_stats(x: FloatTensor<Self>) -> FloatTensor<Self>;
+}
+
+/// The scalars of one training-mode batch norm: `epsilon` in the variance, and the fused
+/// activation's clamp `[lo, hi]`.
+#[derive(Debug, Clone, Copy)]
+pub struct Norm {
+    /// Added to the variance (burn's default 1e-5).
+    pub epsilon: f64,
+    /// The activation's lower bound (−∞: none).
+    pub lo: f64,
+    /// The activation's upper bound (+∞: none).
+    pub hi: f64,
 }
 
 /// `x` viewed as `[N, C, M]`.
@@ -248,10 +258,9 @@ impl BatchNormBackend for Flex {
         gamma: FloatTensor<Self>,
         beta: FloatTensor<Self>,
         stats: FloatTensor<Self>,
-        epsilon: f64,
-        lo: f64,
-        hi: f64,
+        p: Norm,
     ) -> FloatTensor<Self> {
+        let Norm { epsilon, lo, hi } = p;
         let (mut x, gamma, beta, stats) = (exact(x), values(&gamma), values(&beta), values(&stats));
         let shape = x.layout().shape().clone();
         match Dims::of(&x).filter(|d| f32_slice(&stats).len() == 2 * d.c) {
@@ -287,13 +296,13 @@ impl BatchNormBackend for Flex {
 struct BatchNormDirectBackward;
 
 impl Backward<Flex, 3> for BatchNormDirectBackward {
-    /// (x, γ, β, the forward pass's `[2, C]` statistics, ε, the clamp bounds).
-    type State = (NodeId, NodeId, NodeId, FlexTensor, f64, f64, f64);
+    /// (x, γ, β, the forward pass's `[2, C]` statistics, ε and the clamp bounds).
+    type State = (NodeId, NodeId, NodeId, FlexTensor, Norm);
 
     fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, checkpointer: &mut Checkpointer) {
         let [node_x, node_gamma, node_beta] = ops.parents;
         let grad = grads.consume::<Flex>(&ops.node);
-        let (x_state, gamma_state, beta_state, stats, eps, lo, hi) = ops.state;
+        let (x_state, gamma_state, beta_state, stats, Norm { epsilon: eps, lo, hi }) = ops.state;
         let x = values(&checkpointer.retrieve_node_output::<FlexTensor>(x_state));
         let gamma = values(&checkpointer.retrieve_node_output::<FlexTensor>(gamma_state));
         let beta = values(&checkpointer.retrieve_node_output::<FlexTensor>(beta_state));
@@ -321,19 +330,17 @@ impl<C: CheckpointStrategy> BatchNormBackend for Autodiff<Flex, C> {
         gamma: FloatTensor<Self>,
         beta: FloatTensor<Self>,
         stats: FloatTensor<Self>,
-        epsilon: f64,
-        lo: f64,
-        hi: f64,
+        p: Norm,
     ) -> FloatTensor<Self> {
         let stats = stats.into_primitive();
         let run = |x: FloatTensor<Self>, gamma: FloatTensor<Self>, beta: FloatTensor<Self>| {
-            Flex::batch_norm_train_direct(x.into_primitive(), gamma.into_primitive(), beta.into_primitive(), stats.clone(), epsilon, lo, hi)
+            Flex::batch_norm_train_direct(x.into_primitive(), gamma.into_primitive(), beta.into_primitive(), stats.clone(), p)
         };
         match BatchNormDirectBackward.prepare::<C>([x.node(), gamma.node(), beta.node()]).compute_bound().stateful() {
             OpsKind::Tracked(mut prep) => {
                 let (xs, gs, bs) = (prep.checkpoint(&x), prep.checkpoint(&gamma), prep.checkpoint(&beta));
                 let out = run(x, gamma, beta);
-                prep.finish((xs, gs, bs, stats.clone(), epsilon, lo, hi), out)
+                prep.finish((xs, gs, bs, stats.clone(), p), out)
             }
             OpsKind::UnTracked(prep) => prep.finish(run(x, gamma, beta)),
         }
@@ -414,9 +421,7 @@ pub fn batch_norm_act(bn: &BatchNorm, x: Tensor<4>, act: Activation) -> Tensor<4
             bn.gamma.val().into_dispatch(),
             bn.beta.val().into_dispatch(),
             running.into_dispatch(),
-            bn.epsilon,
-            lo,
-            hi,
+            Norm { epsilon: bn.epsilon, lo, hi },
         ));
     }
     if !bn.training.is_enabled() {
@@ -432,9 +437,7 @@ pub fn batch_norm_act(bn: &BatchNorm, x: Tensor<4>, act: Activation) -> Tensor<4
         bn.gamma.val().into_dispatch(),
         bn.beta.val().into_dispatch(),
         st.clone().into_dispatch(),
-        bn.epsilon,
-        lo,
-        hi,
+        Norm { epsilon: bn.epsilon, lo, hi },
     );
     let mean = st.clone().narrow(0, 0, 1).reshape([c]);
     let var = st.narrow(0, 1, 1).reshape([c]);

@@ -13,19 +13,15 @@
 //! It is a burn backend extension for `Flex` and `Autodiff<Flex>`; on other devices (wgpu, CUDA)
 //! [`linear`] is burn's `Linear::forward`.
 
-use burn::backend::autodiff::NodeId;
-use burn::backend::autodiff::checkpoint::base::Checkpointer;
-use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
-use burn::backend::autodiff::grads::Gradients;
-use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::flex::FlexTensor;
 use burn::backend::ops::FloatTensorOps;
 use burn::backend::tensor::FloatTensor;
-use burn::backend::{Autodiff, Backend, Flex, backend_extension};
+use burn::backend::{Backend, Flex, backend_extension};
 use burn::nn::Linear;
 use burn::tensor::{DType, Tensor};
 
-use crate::flex_ext::{backward_inputs, f32_shapes, f32_slice, f32_tensor, is_flex, register_grads};
+use crate::flex_ext::{f32_shapes, f32_slice, f32_tensor, is_flex};
+use crate::graph::{KernelOp, flex_and_autodiff, wanted};
 use crate::matmul::{Mat, Parallelism, Product, gemm_out};
 
 /// The matrix product of a fully connected layer as a backend operation.
@@ -108,39 +104,29 @@ impl Dims {
     }
 }
 
-impl DenseBackend for Flex {
-    fn dense_matmul(x: FloatTensor<Self>, weight: FloatTensor<Self>) -> FloatTensor<Self> {
+/// The dense product as a [`KernelOp`].
+#[derive(Debug)]
+struct Dense;
+
+impl KernelOp for Dense {
+    type Params = ();
+
+    fn forward(x: FlexTensor, weight: FlexTensor, (): ()) -> FlexTensor {
         let (x, weight) = (x.to_contiguous(), weight.to_contiguous());
         match Dims::of(&x, &weight) {
             Some(d) => f32_tensor(d.forward(f32_slice(&x), f32_slice(&weight)), [d.n, d.dout]),
             None => Flex::float_matmul(x, weight),
         }
     }
-}
 
-#[derive(Debug)]
-struct DenseBackward;
-
-impl Backward<Flex, 2> for DenseBackward {
-    type State = (NodeId, NodeId);
-
-    fn backward(self, ops: Ops<Self::State, 2>, grads: &mut Gradients, checkpointer: &mut Checkpointer) {
-        let (x_state, w_state) = ops.state;
-        let (grad, x, w) = backward_inputs(&ops, x_state, w_state, grads, checkpointer);
-        let needs = ops.parents.map(|p| p.map(|n| n.id));
-        match Dims::of(&x, &w).filter(|_| grad.dtype() == DType::F32) {
+    fn backward(x: &FlexTensor, w: &FlexTensor, grad: &FlexTensor, (): (), want: [bool; 2]) -> [Option<FlexTensor>; 2] {
+        match Dims::of(x, w).filter(|_| grad.dtype() == DType::F32) {
             Some(d) => {
-                let (xs, ws, gs) = (f32_slice(&x), f32_slice(&w), f32_slice(&grad));
-                register_grads(
-                    grads,
-                    needs,
-                    || f32_tensor(d.grad_x(gs, ws), [d.n, d.din]),
-                    || f32_tensor(d.grad_w(xs, gs), [d.din, d.dout]),
-                );
+                let (xs, ws, gs) = (f32_slice(x), f32_slice(w), f32_slice(grad));
+                wanted(want, || f32_tensor(d.grad_x(gs, ws), [d.n, d.din]), || f32_tensor(d.grad_w(xs, gs), [d.din, d.dout]))
             }
-            None => register_grads(
-                grads,
-                needs,
+            None => wanted(
+                want,
                 || Flex::float_matmul(grad.clone(), Flex::float_swap_dims(w.clone(), 0, 1)),
                 || Flex::float_matmul(Flex::float_swap_dims(x.clone(), 0, 1), grad.clone()),
             ),
@@ -148,19 +134,7 @@ impl Backward<Flex, 2> for DenseBackward {
     }
 }
 
-impl<C: CheckpointStrategy> DenseBackend for Autodiff<Flex, C> {
-    fn dense_matmul(x: FloatTensor<Self>, weight: FloatTensor<Self>) -> FloatTensor<Self> {
-        match DenseBackward.prepare::<C>([x.node(), weight.node()]).compute_bound().stateful() {
-            OpsKind::Tracked(mut prep) => {
-                let xs = prep.checkpoint(&x);
-                let ws = prep.checkpoint(&weight);
-                let out = Flex::dense_matmul(x.into_primitive(), weight.into_primitive());
-                prep.finish((xs, ws), out)
-            }
-            OpsKind::UnTracked(prep) => prep.finish(Flex::dense_matmul(x.into_primitive(), weight.into_primitive())),
-        }
-    }
-}
+flex_and_autodiff!(DenseBackend::dense_matmul => Dense);
 
 /// Applies `layer` (`x · W + b`) to `x` `[..., in]`: the extension on the CPU backend (leading
 /// dimensions flattened into rows, the bias added after), `layer.forward` on other devices.

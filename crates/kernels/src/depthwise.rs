@@ -14,21 +14,17 @@
 //! `Autodiff<Flex>`; on other devices (wgpu, CUDA) [`depthwise_conv2d`] is burn's `conv2d` with
 //! `groups = channels`, so results do not depend on the device beyond rounding.
 
-use burn::backend::autodiff::NodeId;
-use burn::backend::autodiff::checkpoint::base::Checkpointer;
-use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
-use burn::backend::autodiff::grads::Gradients;
-use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::flex::FlexTensor;
 use burn::backend::ops::{ConvOptions, ModuleOps};
 use burn::backend::tensor::FloatTensor;
-use burn::backend::{Autodiff, Backend, Flex, backend_extension};
+use burn::backend::{Backend, Flex, backend_extension};
 use burn::nn::PaddingConfig2d;
 use burn::nn::conv::Conv2d;
 use burn::tensor::{DType, Tensor};
 use rayon::prelude::*;
 
-use crate::flex_ext::{Filler, GRAIN, backward_inputs, f32_shapes, f32_slice, f32_tensor, is_flex, par_fill, par_zeros, register_grads};
+use crate::flex_ext::{Filler, GRAIN, f32_shapes, f32_slice, f32_tensor, is_flex, par_fill, par_zeros};
+use crate::graph::{KernelOp, flex_and_autodiff, wanted};
 
 /// The depthwise convolution as a backend operation.
 #[backend_extension(Flex, Autodiff)]
@@ -42,8 +38,14 @@ fn options(channels: usize, stride: usize, padding: usize) -> ConvOptions<2> {
     ConvOptions::new([stride, stride], [padding, padding], [1, 1], channels)
 }
 
-impl DepthwiseBackend for Flex {
-    fn depthwise_conv2d(x: FloatTensor<Self>, weight: FloatTensor<Self>, stride: usize, padding: usize) -> FloatTensor<Self> {
+/// The depthwise convolution as a [`KernelOp`]; its parameters are the stride and the padding.
+#[derive(Debug)]
+struct Depthwise;
+
+impl KernelOp for Depthwise {
+    type Params = (usize, usize);
+
+    fn forward(x: FlexTensor, weight: FlexTensor, (stride, padding): (usize, usize)) -> FlexTensor {
         match Geometry::new(&x, &weight, stride, padding) {
             Some(g) => {
                 let (x, weight) = (x.to_contiguous(), weight.to_contiguous());
@@ -56,51 +58,33 @@ impl DepthwiseBackend for Flex {
             }
         }
     }
-}
 
-#[derive(Debug)]
-struct DepthwiseBackward;
-
-impl Backward<Flex, 2> for DepthwiseBackward {
-    type State = (NodeId, NodeId, usize, usize);
-
-    fn backward(self, ops: Ops<Self::State, 2>, grads: &mut Gradients, checkpointer: &mut Checkpointer) {
-        let (x_state, w_state, stride, padding) = ops.state;
-        let (grad, x, w) = backward_inputs(&ops, x_state, w_state, grads, checkpointer);
-        let needs = ops.parents.map(|p| p.map(|n| n.id));
-        match Geometry::of(&x, &w, &grad, stride, padding) {
+    fn backward(
+        x: &FlexTensor,
+        w: &FlexTensor,
+        grad: &FlexTensor,
+        (stride, padding): (usize, usize),
+        want: [bool; 2],
+    ) -> [Option<FlexTensor>; 2] {
+        match Geometry::of(x, w, grad, stride, padding) {
             Some(g) => {
-                let (xs, ws, gs) = (f32_slice(&x), f32_slice(&w), f32_slice(&grad));
-                let (dx, dw) = g.backward(xs, gs, ws, needs[0].is_some());
-                register_grads(grads, needs, || f32_tensor(dx, [g.n, g.c, g.h, g.w]), || f32_tensor(dw, [g.c, 1, g.kh, g.kw]));
+                let (dx, dw) = g.backward(f32_slice(x), f32_slice(grad), f32_slice(w), want[0]);
+                wanted(want, || f32_tensor(dx, [g.n, g.c, g.h, g.w]), || f32_tensor(dw, [g.c, 1, g.kh, g.kw]))
             }
             None => {
                 // Not f32 (or an unexpected shape): burn's generic backward.
                 let opt = options(w.layout().shape()[0], stride, padding);
-                register_grads(
-                    grads,
-                    needs,
+                wanted(
+                    want,
                     || Flex::conv2d_x_backward(x.clone(), w.clone(), grad.clone(), opt.clone()),
                     || Flex::conv2d_weight_backward(x.clone(), w.clone(), grad.clone(), opt.clone()),
-                );
+                )
             }
         }
     }
 }
 
-impl<C: CheckpointStrategy> DepthwiseBackend for Autodiff<Flex, C> {
-    fn depthwise_conv2d(x: FloatTensor<Self>, weight: FloatTensor<Self>, stride: usize, padding: usize) -> FloatTensor<Self> {
-        match DepthwiseBackward.prepare::<C>([x.node(), weight.node()]).compute_bound().stateful() {
-            OpsKind::Tracked(mut prep) => {
-                let xs = prep.checkpoint(&x);
-                let ws = prep.checkpoint(&weight);
-                let out = Flex::depthwise_conv2d(x.into_primitive(), weight.into_primitive(), stride, padding);
-                prep.finish((xs, ws, stride, padding), out)
-            }
-            OpsKind::UnTracked(prep) => prep.finish(Flex::depthwise_conv2d(x.into_primitive(), weight.into_primitive(), stride, padding)),
-        }
-    }
-}
+flex_and_autodiff!(DepthwiseBackend::depthwise_conv2d => Depthwise, stride: usize, padding: usize);
 
 /// Sizes of one depthwise layer.
 #[derive(Debug, Clone, Copy)]

@@ -1,11 +1,8 @@
-//! Helpers shared by the CPU-backend extensions ([`crate::depthwise`], [`crate::batchnorm`]).
+//! Helpers shared by the CPU-backend extensions: reaching `Flex` tensors' buffers, parallel fills,
+//! the bias add (the autodiff glue is [`crate::graph`]).
 
-use burn::backend::autodiff::NodeId;
-use burn::backend::autodiff::checkpoint::base::Checkpointer;
-use burn::backend::autodiff::grads::Gradients;
-use burn::backend::autodiff::ops::Ops;
+use burn::backend::DispatchDevice;
 use burn::backend::flex::{FlexTensor, Layout};
-use burn::backend::{DispatchDevice, Flex};
 use burn::module::Param;
 use burn::tensor::Tensor;
 use std::mem::MaybeUninit;
@@ -33,37 +30,6 @@ pub(crate) fn exact(t: FlexTensor) -> FlexTensor {
     let n = t.layout().num_elements();
     let whole = t.layout().contiguous_offsets() == Some((0, n)) && t.bytes().len() == n * t.dtype().size();
     if whole { t } else { t.to_contiguous() }
-}
-
-/// A two-input op's backward inputs: its output gradient and the checkpointed values of its inputs
-/// `x` and `w`, each contiguous.
-pub(crate) fn backward_inputs<S, const N: usize>(
-    ops: &Ops<S, N>,
-    x: NodeId,
-    w: NodeId,
-    grads: &mut Gradients,
-    checkpointer: &mut Checkpointer,
-) -> (FlexTensor, FlexTensor, FlexTensor) {
-    let grad = grads.consume::<Flex>(&ops.node).to_contiguous();
-    let x = checkpointer.retrieve_node_output::<FlexTensor>(x).to_contiguous();
-    let w = checkpointer.retrieve_node_output::<FlexTensor>(w).to_contiguous();
-    (grad, x, w)
-}
-
-/// Registers the input gradients a two-input backward pass was asked for: `dx()` for the first input
-/// when `needs[0]` names its node, `dw()` for the second likewise (each computed only then).
-pub(crate) fn register_grads(
-    grads: &mut Gradients,
-    needs: [Option<NodeId>; 2],
-    dx: impl FnOnce() -> FlexTensor,
-    dw: impl FnOnce() -> FlexTensor,
-) {
-    if let Some(id) = needs[0] {
-        grads.register::<Flex>(id, dx());
-    }
-    if let Some(id) = needs[1] {
-        grads.register::<Flex>(id, dw());
-    }
 }
 
 /// `y` plus a conv's per-channel `bias` (none: `y`).

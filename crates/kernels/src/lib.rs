@@ -22,6 +22,7 @@ mod batchnorm;
 mod dense;
 mod depthwise;
 mod flex_ext;
+mod graph;
 mod matmul;
 mod pointwise;
 mod stem;

@@ -13,21 +13,17 @@
 //! It is a burn backend extension for `Flex` and `Autodiff<Flex>`; on other devices (wgpu, CUDA)
 //! [`pointwise_conv2d`] is burn's `Conv2d::forward`.
 
-use burn::backend::autodiff::NodeId;
-use burn::backend::autodiff::checkpoint::base::Checkpointer;
-use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
-use burn::backend::autodiff::grads::Gradients;
-use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::flex::FlexTensor;
 use burn::backend::ops::{ConvOptions, ModuleOps};
 use burn::backend::tensor::FloatTensor;
-use burn::backend::{Autodiff, Backend, Flex, backend_extension};
+use burn::backend::{Backend, Flex, backend_extension};
 use burn::nn::PaddingConfig2d;
 use burn::nn::conv::Conv2d;
 use burn::tensor::{DType, Tensor};
 use rayon::prelude::*;
 
-use crate::flex_ext::{GRAIN, add_channel_bias, backward_inputs, f32_shapes, f32_slice, f32_tensor, is_flex, register_grads};
+use crate::flex_ext::{GRAIN, add_channel_bias, f32_shapes, f32_slice, f32_tensor, is_flex};
+use crate::graph::{KernelOp, flex_and_autodiff, sum_in_order, wanted};
 use crate::matmul::{Mat, Parallelism, Product, gemm_into, gemm_out};
 
 /// The 1 × 1 convolution as a backend operation.
@@ -115,13 +111,7 @@ impl Dims {
                     acc
                 })
                 .collect();
-            let mut dw = vec![0.0f32; wlen];
-            for part in &partials {
-                for (d, p) in dw.iter_mut().zip(part) {
-                    *d += p;
-                }
-            }
-            dw
+            sum_in_order(wlen, partials.iter().map(Vec::as_slice))
         } else {
             Vec::new()
         };
@@ -129,8 +119,14 @@ impl Dims {
     }
 }
 
-impl PointwiseBackend for Flex {
-    fn pointwise_conv2d(x: FloatTensor<Self>, weight: FloatTensor<Self>) -> FloatTensor<Self> {
+/// The 1 × 1 convolution as a [`KernelOp`].
+#[derive(Debug)]
+struct Pointwise;
+
+impl KernelOp for Pointwise {
+    type Params = ();
+
+    fn forward(x: FlexTensor, weight: FlexTensor, (): ()) -> FlexTensor {
         let (x, weight) = (x.to_contiguous(), weight.to_contiguous());
         match Dims::of(&x, &weight) {
             Some(d) => {
@@ -141,26 +137,15 @@ impl PointwiseBackend for Flex {
             None => Flex::conv2d(x, weight, None, options()),
         }
     }
-}
 
-#[derive(Debug)]
-struct PointwiseBackward;
-
-impl Backward<Flex, 2> for PointwiseBackward {
-    type State = (NodeId, NodeId);
-
-    fn backward(self, ops: Ops<Self::State, 2>, grads: &mut Gradients, checkpointer: &mut Checkpointer) {
-        let (x_state, w_state) = ops.state;
-        let (grad, x, w) = backward_inputs(&ops, x_state, w_state, grads, checkpointer);
-        let needs = ops.parents.map(|p| p.map(|n| n.id));
-        match Dims::of(&x, &w).filter(|_| grad.dtype() == DType::F32) {
+    fn backward(x: &FlexTensor, w: &FlexTensor, grad: &FlexTensor, (): (), want: [bool; 2]) -> [Option<FlexTensor>; 2] {
+        match Dims::of(x, w).filter(|_| grad.dtype() == DType::F32) {
             Some(d) => {
-                let (dx, dw) = d.backward(f32_slice(&x), f32_slice(&w), f32_slice(&grad), needs[0].is_some(), needs[1].is_some());
-                register_grads(grads, needs, || f32_tensor(dx, x.layout().shape().clone()), || f32_tensor(dw, w.layout().shape().clone()));
+                let (dx, dw) = d.backward(f32_slice(x), f32_slice(w), f32_slice(grad), want[0], want[1]);
+                wanted(want, || f32_tensor(dx, x.layout().shape().clone()), || f32_tensor(dw, w.layout().shape().clone()))
             }
-            None => register_grads(
-                grads,
-                needs,
+            None => wanted(
+                want,
                 || Flex::conv2d_x_backward(x.clone(), w.clone(), grad.clone(), options()),
                 || Flex::conv2d_weight_backward(x.clone(), w.clone(), grad.clone(), options()),
             ),
@@ -168,19 +153,7 @@ impl Backward<Flex, 2> for PointwiseBackward {
     }
 }
 
-impl<C: CheckpointStrategy> PointwiseBackend for Autodiff<Flex, C> {
-    fn pointwise_conv2d(x: FloatTensor<Self>, weight: FloatTensor<Self>) -> FloatTensor<Self> {
-        match PointwiseBackward.prepare::<C>([x.node(), weight.node()]).compute_bound().stateful() {
-            OpsKind::Tracked(mut prep) => {
-                let xs = prep.checkpoint(&x);
-                let ws = prep.checkpoint(&weight);
-                let out = Flex::pointwise_conv2d(x.into_primitive(), weight.into_primitive());
-                prep.finish((xs, ws), out)
-            }
-            OpsKind::UnTracked(prep) => prep.finish(Flex::pointwise_conv2d(x.into_primitive(), weight.into_primitive())),
-        }
-    }
-}
+flex_and_autodiff!(PointwiseBackend::pointwise_conv2d => Pointwise);
 
 /// Whether `conv` is a 1 × 1, stride-1, ungrouped, undilated, unpadded conv.
 pub(crate) fn is_pointwise(c: &Conv2d) -> bool {

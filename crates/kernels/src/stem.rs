@@ -14,22 +14,18 @@
 //! It is a burn backend extension for `Flex` and `Autodiff<Flex>`; on other devices (wgpu, CUDA)
 //! [`stem_conv2d`] is burn's `Conv2d::forward`.
 
-use burn::backend::autodiff::NodeId;
-use burn::backend::autodiff::checkpoint::base::Checkpointer;
-use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
-use burn::backend::autodiff::grads::Gradients;
-use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::flex::FlexTensor;
 use burn::backend::ops::{ConvOptions, ModuleOps};
 use burn::backend::tensor::FloatTensor;
-use burn::backend::{Autodiff, Backend, Flex, backend_extension};
+use burn::backend::{Backend, Flex, backend_extension};
 use burn::nn::PaddingConfig2d;
 use burn::nn::conv::Conv2d;
 use burn::tensor::{DType, Tensor};
 use rayon::prelude::*;
 
 use crate::depthwise::{Geometry, Phases, axpy, dot};
-use crate::flex_ext::{add_channel_bias, backward_inputs, f32_shapes, f32_slice, f32_tensor, is_flex, par_fill, register_grads};
+use crate::flex_ext::{add_channel_bias, f32_shapes, f32_slice, f32_tensor, is_flex, par_fill};
+use crate::graph::{KernelOp, flex_and_autodiff, sum_in_order, wanted};
 
 /// Input channels up to which a conv counts as a stem conv (RGB rasters have 3).
 pub(crate) const MAX_STEM_CHANNELS: usize = 4;
@@ -150,62 +146,48 @@ impl Dims {
                 },
             );
         });
-        let mut dw = vec![0.0f32; wlen];
-        for part in partial.chunks_exact(wlen) {
-            for (d, p) in dw.iter_mut().zip(part) {
-                *d += p;
-            }
-        }
-        dw
+        sum_in_order(wlen, partial.chunks_exact(wlen))
     }
 }
 
-impl StemBackend for Flex {
-    fn stem_conv2d(x: FloatTensor<Self>, weight: FloatTensor<Self>, stride: usize, padding: usize) -> FloatTensor<Self> {
+/// The stem convolution as a [`KernelOp`]; its parameters are the stride and the padding.
+#[derive(Debug)]
+struct Stem;
+
+impl KernelOp for Stem {
+    type Params = (usize, usize);
+
+    fn forward(x: FlexTensor, weight: FlexTensor, (stride, padding): (usize, usize)) -> FlexTensor {
         let (x, weight) = (x.to_contiguous(), weight.to_contiguous());
         match Dims::of(&x, &weight, stride, padding) {
             Some(d) => f32_tensor(d.forward(f32_slice(&x), f32_slice(&weight)), [d.geo.n, d.cout, d.geo.oh, d.geo.ow]),
             None => Flex::conv2d(x, weight, None, options(stride, padding)),
         }
     }
-}
 
-#[derive(Debug)]
-struct StemBackward;
-
-impl Backward<Flex, 2> for StemBackward {
-    type State = (NodeId, NodeId, usize, usize);
-
-    fn backward(self, ops: Ops<Self::State, 2>, grads: &mut Gradients, checkpointer: &mut Checkpointer) {
-        let (x_state, w_state, stride, padding) = ops.state;
-        let (grad, x, w) = backward_inputs(&ops, x_state, w_state, grads, checkpointer);
-        let needs = ops.parents.map(|p| p.map(|n| n.id));
+    /// The weight gradient is this crate's; the input gradient (the raster's, which nothing uses in
+    /// training) is burn's.
+    fn backward(
+        x: &FlexTensor,
+        w: &FlexTensor,
+        grad: &FlexTensor,
+        (stride, padding): (usize, usize),
+        want: [bool; 2],
+    ) -> [Option<FlexTensor>; 2] {
         let opt = options(stride, padding);
         let dw = || {
-            let ours = Dims::of(&x, &w, stride, padding)
-                .filter(|d| grad.dtype() == DType::F32 && f32_slice(&grad).len() == d.geo.n * d.cout * d.geo.oh * d.geo.ow);
+            let ours = Dims::of(x, w, stride, padding)
+                .filter(|d| grad.dtype() == DType::F32 && f32_slice(grad).len() == d.geo.n * d.cout * d.geo.oh * d.geo.ow);
             match ours {
-                Some(d) => f32_tensor(d.grad_w(f32_slice(&x), f32_slice(&grad)), w.layout().shape().clone()),
+                Some(d) => f32_tensor(d.grad_w(f32_slice(x), f32_slice(grad)), w.layout().shape().clone()),
                 None => Flex::conv2d_weight_backward(x.clone(), w.clone(), grad.clone(), opt.clone()),
             }
         };
-        register_grads(grads, needs, || Flex::conv2d_x_backward(x.clone(), w.clone(), grad.clone(), opt.clone()), dw);
+        wanted(want, || Flex::conv2d_x_backward(x.clone(), w.clone(), grad.clone(), opt.clone()), dw)
     }
 }
 
-impl<C: CheckpointStrategy> StemBackend for Autodiff<Flex, C> {
-    fn stem_conv2d(x: FloatTensor<Self>, weight: FloatTensor<Self>, stride: usize, padding: usize) -> FloatTensor<Self> {
-        match StemBackward.prepare::<C>([x.node(), weight.node()]).compute_bound().stateful() {
-            OpsKind::Tracked(mut prep) => {
-                let xs = prep.checkpoint(&x);
-                let ws = prep.checkpoint(&weight);
-                let out = Flex::stem_conv2d(x.into_primitive(), weight.into_primitive(), stride, padding);
-                prep.finish((xs, ws, stride, padding), out)
-            }
-            OpsKind::UnTracked(prep) => prep.finish(Flex::stem_conv2d(x.into_primitive(), weight.into_primitive(), stride, padding)),
-        }
-    }
-}
+flex_and_autodiff!(StemBackend::stem_conv2d => Stem, stride: usize, padding: usize);
 
 /// Whether `conv` is a stem conv: ungrouped, undilated, square stride, symmetric explicit padding,
 /// a kernel larger than 1 × 1 and at most [`MAX_STEM_CHANNELS`] input channels.
