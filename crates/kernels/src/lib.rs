@@ -54,24 +54,40 @@ pub fn conv2d(c: &Conv2d, x: Tensor<4>) -> Tensor<4> {
     }
 }
 
-/// The convolutions the models build and [`conv2d`] routes: a square `k × k` kernel, a stride,
-/// symmetric explicit padding, groups and an optional bias (burn's initialisation).
-pub fn square_conv(
-    cin: usize,
-    cout: usize,
-    k: usize,
-    stride: usize,
-    pad: usize,
-    groups: usize,
-    bias: bool,
-    device: &burn::tensor::Device,
-) -> Conv2d {
-    burn::nn::conv::Conv2dConfig::new([cin, cout], [k, k])
-        .with_stride([stride, stride])
-        .with_padding(burn::nn::PaddingConfig2d::Explicit(pad, pad, pad, pad))
-        .with_groups(groups)
-        .with_bias(bias)
-        .init(device)
+/// The convolutions the models build and [`conv2d`] routes: a square `kernel_size × kernel_size`
+/// kernel, one stride for both axes, the same zero padding on every side, groups and an optional
+/// bias; [`init`](Self::init) builds burn's `Conv2d` with burn's initialisation.
+#[derive(burn::config::Config, Debug)]
+pub struct SquareConvConfig {
+    /// `[input, output]` channels.
+    pub channels: [usize; 2],
+    /// The kernel's side (1 for a 1 × 1 conv).
+    pub kernel_size: usize,
+    /// The stride along both axes.
+    #[config(default = 1)]
+    pub stride: usize,
+    /// Zero padding on each of the four sides.
+    #[config(default = 0)]
+    pub padding: usize,
+    /// Channel groups (the channel count for a depthwise conv).
+    #[config(default = 1)]
+    pub groups: usize,
+    /// Whether the conv adds a per-channel bias.
+    #[config(default = false)]
+    pub bias: bool,
+}
+
+impl SquareConvConfig {
+    /// The conv on `device`, its weights (and bias) drawn from burn's RNG.
+    pub fn init(&self, device: &burn::tensor::Device) -> Conv2d {
+        let (k, s, p) = (self.kernel_size, self.stride, self.padding);
+        burn::nn::conv::Conv2dConfig::new(self.channels, [k, k])
+            .with_stride([s, s])
+            .with_padding(burn::nn::PaddingConfig2d::Explicit(p, p, p, p))
+            .with_groups(self.groups)
+            .with_bias(self.bias)
+            .init(device)
+    }
 }
 
 #[cfg(test)]
@@ -80,16 +96,12 @@ mod tests {
     use super::*;
     use burn::tensor::Device;
 
-    fn conv(cin: usize, cout: usize, k: usize, stride: usize, pad: usize, groups: usize, bias: bool, device: &Device) -> Conv2d {
-        square_conv(cin, cout, k, stride, pad, groups, bias, device)
-    }
-
     #[test]
     fn conv2d_routes_1x1_convs_to_an_equal_op_with_equal_gradients() {
         use burn::tensor::Distribution;
         let dev = Device::flex().autodiff();
         for bias in [false, true] {
-            let c = conv(6, 5, 1, 1, 0, 1, bias, &dev);
+            let c = SquareConvConfig::new([6, 5], 1).with_bias(bias).init(&dev);
             let x = Tensor::<4>::random([3, 6, 4, 7], Distribution::Uniform(-1.0, 1.0), &dev).require_grad();
             let (a, b) = (conv2d(&c, x.clone()), c.forward(x.clone()));
             assert_eq!(a.dims(), [3, 5, 4, 7]);
@@ -103,7 +115,7 @@ mod tests {
             assert!(dx < 1e-4 && dw < 1e-4, "gradients differ: x {dx}, w {dw}");
         }
         // Not pointwise (a strided, grouped 3 × 3 conv): routed elsewhere, same output shape.
-        let c = conv(4, 4, 3, 2, 1, 4, false, &dev);
+        let c = SquareConvConfig::new([4, 4], 3).with_stride(2).with_padding(1).with_groups(4).init(&dev);
         let x = Tensor::<4>::random([1, 4, 6, 6], Distribution::Uniform(-1.0, 1.0), &dev);
         assert_eq!(conv2d(&c, x.clone()).dims(), c.forward(x).dims());
     }

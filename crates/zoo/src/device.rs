@@ -14,7 +14,7 @@ pub enum DeviceKind {
     #[default]
     Cpu,
     /// The default wgpu adapter (Vulkan / Metal / DX12), shared with the rasterizer
-    /// ([`crate::gpu::shared_wgpu_device`]).
+    /// (`gpu::shared_wgpu_device`, feature `wgpu`).
     Wgpu,
     /// `Device::cuda(i)`.
     Cuda(usize),

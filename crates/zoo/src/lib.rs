@@ -34,11 +34,16 @@ pub mod backbone {
     //! Every backbone maps `[N, 3, n, n]` (RGB in [0, 1]) to `[N, F]` features, `F` =
     //! [`Features::out_features`]. Defined under `src/models/` (one file per network and per block).
 
+    //!
+    //! Blocks are built as burn's own layers are, from a config: [`BottleneckConfig`],
+    //! [`InvertedResidualConfig`], [`ConvBnConfig`] and the convs' [`SquareConvConfig`], each with
+    //! `init(device)`.
+
     pub use crate::models::{
-        AlexNet, Bottleneck, ConvBn, Features, INFER_MICRO_PIXELS, InvertedResidual, MobileNetV2, ResNet50, Vgg19, make_divisible,
-        min_raster_size, trainable_params,
+        AlexNet, Bottleneck, BottleneckConfig, ConvBn, ConvBnConfig, Features, INFER_MICRO_PIXELS, InvertedResidual,
+        InvertedResidualConfig, MobileNetV2, ResNet50, Vgg19, make_divisible, min_raster_size, trainable_params,
     };
-    pub use actorcast_kernels::relu6;
+    pub use actorcast_kernels::{SquareConvConfig, relu6};
 }
 pub use infer::analysis;
 #[cfg(feature = "wgpu")]
@@ -53,7 +58,8 @@ pub use infer::{
     predict_total_uncertainty, render_occlusion_png, save_calibration, save_model_dir, write_atomic,
 };
 pub use models::{
-    Backbone, Decoder, DecoderNet, DropoutMode, Features, LossKind, LstmDecoder, ModelConfig, NetOutput, Scales, SigmaKind, TrajectoryNet,
+    Backbone, Decoder, DecoderNet, DropoutMode, Features, LossKind, LstmDecoder, LstmDecoderConfig, ModelConfig, NetOutput, Scales,
+    SigmaKind, TrajectoryNet,
 };
 pub use train::{
     BatchSource, Dataset, FusedAdam, HostBatch, Loader, SelectBy, SigmaInit, TrainConfig, TrainProgress, TrainReport, ValMetrics,

@@ -1,12 +1,13 @@
 //! AlexNet (Krizhevsky et al. 2012) as torchvision's single-stream `alexnet().features` + `avgpool`.
 
+use actorcast_kernels::SquareConvConfig;
 use burn::module::Module;
 use burn::nn::conv::Conv2d;
 use burn::nn::pool::{AdaptiveAvgPool2d, AdaptiveAvgPool2dConfig, MaxPool2d};
 use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor};
 
-use super::layers::{conv, max_pool, scaled};
+use super::layers::{max_pool, scaled};
 
 /// AlexNet features (torchvision `alexnet().features` + `avgpool`): 2,469,696 parameters at width 1.
 #[derive(Module, Debug)]
@@ -21,11 +22,11 @@ impl AlexNet {
     pub fn new(width: f64, device: &Device) -> Self {
         let c = [64, 192, 384, 256, 256].map(|c| scaled(c, width));
         let convs = vec![
-            conv(3, c[0], 11, 4, 2, 1, true, device),
-            conv(c[0], c[1], 5, 1, 2, 1, true, device),
-            conv(c[1], c[2], 3, 1, 1, 1, true, device),
-            conv(c[2], c[3], 3, 1, 1, 1, true, device),
-            conv(c[3], c[4], 3, 1, 1, 1, true, device),
+            SquareConvConfig::new([3, c[0]], 11).with_stride(4).with_padding(2).with_bias(true).init(device),
+            SquareConvConfig::new([c[0], c[1]], 5).with_padding(2).with_bias(true).init(device),
+            SquareConvConfig::new([c[1], c[2]], 3).with_padding(1).with_bias(true).init(device),
+            SquareConvConfig::new([c[2], c[3]], 3).with_padding(1).with_bias(true).init(device),
+            SquareConvConfig::new([c[3], c[4]], 3).with_padding(1).with_bias(true).init(device),
         ];
         Self { convs, pool: max_pool(3, 2, 0), avg: AdaptiveAvgPool2dConfig::new([6, 6]).init() }
     }

@@ -1,5 +1,5 @@
 //! Building blocks shared by the four base CNNs: burn layers built with the torchvision settings
-//! ([`conv`], [`bn`], [`max_pool`]), global average pooling, the width multiplier's channel rounding,
+//! ([`bn`], [`max_pool`]; convs are `actorcast_kernels::SquareConvConfig`), global average pooling, the width multiplier's channel rounding,
 //! and a parameter count that skips batch-norm buffers.
 
 use burn::module::{Module, ModuleVisitor, Param};
@@ -11,9 +11,6 @@ use burn::tensor::{Device, Tensor};
 pub(crate) fn scaled(c: usize, width: f64) -> usize {
     ((c as f64 * width).round() as usize).max(1)
 }
-
-/// A square conv: `k × k`, stride, symmetric explicit padding, groups, optional bias.
-pub(crate) use actorcast_kernels::square_conv as conv;
 
 /// Batch norm over `c` channels with burn's defaults (torchvision's ε and momentum).
 pub(crate) fn bn(c: usize, device: &Device) -> BatchNorm {

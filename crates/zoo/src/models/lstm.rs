@@ -1,6 +1,7 @@
 //! The LSTM decoder of Fig. 3 (hidden size 128 in the paper), PyTorch's gate order i, f, g, o.
 
 use actorcast_kernels::linear;
+use burn::config::Config;
 use burn::module::Module;
 use burn::nn::{Linear, LinearConfig};
 use burn::tensor::activation::sigmoid;
@@ -21,17 +22,36 @@ pub struct LstmDecoder {
     pub(crate) increments: bool,
 }
 
-impl LstmDecoder {
-    pub(crate) fn new(head: usize, hidden: usize, per_step: usize, increments: bool, device: &Device) -> Self {
-        Self {
-            increments,
+/// An [`LstmDecoder`]: the head's feature size in, the LSTM's `hidden` size (128 in the paper), the
+/// outputs per step (2 positions + the σ outputs) and whether they are displacements.
+#[derive(Config, Debug)]
+pub struct LstmDecoderConfig {
+    /// The features it reads (the head's size).
+    pub head: usize,
+    /// The LSTM's hidden and cell size.
+    pub hidden: usize,
+    /// Outputs per time step.
+    pub per_step: usize,
+    /// Outputs are per-step displacements, summed into positions.
+    #[config(default = false)]
+    pub increments: bool,
+}
+
+impl LstmDecoderConfig {
+    /// The decoder on `device` (its layers' weights drawn in the order input, gates, output).
+    pub fn init(&self, device: &Device) -> LstmDecoder {
+        let (head, hidden) = (self.head, self.hidden);
+        LstmDecoder {
+            increments: self.increments,
             input: LinearConfig::new(head, hidden).init(device),
             gates_x: LinearConfig::new(hidden, 4 * hidden).init(device),
             gates_h: LinearConfig::new(hidden, 4 * hidden).with_bias(false).init(device),
-            output: LinearConfig::new(hidden, per_step).init(device),
+            output: LinearConfig::new(hidden, self.per_step).init(device),
         }
     }
+}
 
+impl LstmDecoder {
     pub(crate) fn forward(&self, f: Tensor<2>, horizon: usize, p: f64) -> Tensor<3> {
         let [n, _] = f.dims();
         let hidden = self.gates_h.weight.shape().dims::<2>()[0];

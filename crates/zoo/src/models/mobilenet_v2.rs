@@ -1,14 +1,14 @@
 //! MobileNet-v2 (Sandler et al. 2018) as torchvision's `mobilenet_v2(width_mult)` without its
 //! classifier: inverted residuals, ReLU6, the width multiplier α with the round-to-8 rule.
 
-use actorcast_kernels::{Activation, batch_norm_act, conv2d};
+use actorcast_kernels::{Activation, SquareConvConfig, batch_norm_act, conv2d};
 use burn::module::Module;
 use burn::nn::BatchNorm;
 use burn::nn::conv::Conv2d;
 use burn::tensor::{Device, Tensor};
 
-use super::inverted_residual::InvertedResidual;
-use super::layers::{bn, conv, global_avg_pool};
+use super::inverted_residual::{InvertedResidual, InvertedResidualConfig};
+use super::layers::{bn, global_avg_pool};
 
 /// MobileNet-v2's `_make_divisible`: rounds to the nearest multiple of `divisor`, never below
 /// `divisor` and never more than 10 % below `v`.
@@ -49,15 +49,15 @@ impl MobileNetV2 {
         for &(t, c, n, s) in &MNV2_CFG {
             let cout = make_divisible(c as f64 * width, 8);
             for i in 0..n {
-                blocks.push(InvertedResidual::new(cin, cout, if i == 0 { s } else { 1 }, t, device));
+                blocks.push(InvertedResidualConfig::new([cin, cout], t).with_stride(if i == 0 { s } else { 1 }).init(device));
                 cin = cout;
             }
         }
         Self {
-            stem: conv(3, stem_c, 3, 2, 1, 1, false, device),
+            stem: SquareConvConfig::new([3, stem_c], 3).with_stride(2).with_padding(1).init(device),
             stem_bn: bn(stem_c, device),
             blocks,
-            last: conv(cin, last_c, 1, 1, 0, 1, false, device),
+            last: SquareConvConfig::new([cin, last_c], 1).init(device),
             last_bn: bn(last_c, device),
         }
     }

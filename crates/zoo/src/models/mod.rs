@@ -18,13 +18,13 @@ pub(crate) mod trajectory;
 pub(crate) mod vgg;
 
 pub use alexnet::AlexNet;
-pub use bottleneck::Bottleneck;
+pub use bottleneck::{Bottleneck, BottleneckConfig};
 pub use config::{Backbone, Decoder, LossKind, ModelConfig, Scales, SigmaKind};
-pub use conv_bn::ConvBn;
+pub use conv_bn::{ConvBn, ConvBnConfig};
 pub use features::{Features, INFER_MICRO_PIXELS, min_raster_size};
-pub use inverted_residual::InvertedResidual;
+pub use inverted_residual::{InvertedResidual, InvertedResidualConfig};
 pub use layers::trainable_params;
-pub use lstm::LstmDecoder;
+pub use lstm::{LstmDecoder, LstmDecoderConfig};
 pub use mobilenet_v2::{MobileNetV2, make_divisible};
 pub use resnet::ResNet50;
 pub use trajectory::{DecoderNet, DropoutMode, NetOutput, TrajectoryNet};

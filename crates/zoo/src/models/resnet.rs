@@ -1,14 +1,14 @@
 //! ResNet-50 (He et al. 2016, v1.5 bottlenecks) as torchvision's `resnet50()` without `fc`.
 
-use actorcast_kernels::{Activation, batch_norm_act, conv2d};
+use actorcast_kernels::{Activation, SquareConvConfig, batch_norm_act, conv2d};
 use burn::module::Module;
 use burn::nn::BatchNorm;
 use burn::nn::conv::Conv2d;
 use burn::nn::pool::MaxPool2d;
 use burn::tensor::{Device, Tensor};
 
-use super::bottleneck::Bottleneck;
-use super::layers::{bn, conv, global_avg_pool, max_pool, scaled};
+use super::bottleneck::{Bottleneck, BottleneckConfig};
+use super::layers::{bn, global_avg_pool, max_pool, scaled};
 
 /// ResNet-50 without its classifier (torchvision `resnet50()` minus `fc`): 23,508,032 parameters at width 1.
 #[derive(Module, Debug)]
@@ -31,11 +31,16 @@ impl ResNet50 {
             let planes = scaled(planes, width);
             for b in 0..n {
                 let stride = if b == 0 && stage > 0 { 2 } else { 1 };
-                blocks.push(Bottleneck::new(cin, planes, stride, device));
+                blocks.push(BottleneckConfig::new(cin, planes).with_stride(stride).init(device));
                 cin = planes * 4;
             }
         }
-        Self { conv1: conv(3, stem, 7, 2, 3, 1, false, device), bn1: bn(stem, device), pool: max_pool(3, 2, 1), blocks }
+        Self {
+            conv1: SquareConvConfig::new([3, stem], 7).with_stride(2).with_padding(3).init(device),
+            bn1: bn(stem, device),
+            pool: max_pool(3, 2, 1),
+            blocks,
+        }
     }
 
     pub(crate) fn out_features(&self) -> usize {

@@ -9,7 +9,7 @@ use burn::tensor::{Device, Distribution, Tensor, TensorData};
 
 use super::config::{Decoder, ModelConfig};
 use super::features::Features;
-use super::lstm::LstmDecoder;
+use super::lstm::{LstmDecoder, LstmDecoderConfig};
 
 /// How dropout behaves in one forward pass.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -89,7 +89,9 @@ impl TrajectoryNet {
         let per = cfg.per_step();
         let decoder = match cfg.decoder {
             Decoder::Fc => DecoderNet::Fc(LinearConfig::new(cfg.head_size, cfg.horizon * per).init(device)),
-            Decoder::Lstm { hidden, increments } => DecoderNet::Lstm(LstmDecoder::new(cfg.head_size, hidden, per, increments, device)),
+            Decoder::Lstm { hidden, increments } => {
+                DecoderNet::Lstm(LstmDecoderConfig::new(cfg.head_size, hidden, per).with_increments(increments).init(device))
+            }
         };
         Self { features, fc, decoder, cfg: cfg.clone() }
     }

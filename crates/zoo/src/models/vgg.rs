@@ -1,12 +1,13 @@
 //! VGG-19 (Simonyan & Zisserman 2015, configuration E) as torchvision's `vgg19().features` + `avgpool`.
 
+use actorcast_kernels::SquareConvConfig;
 use burn::module::Module;
 use burn::nn::conv::Conv2d;
 use burn::nn::pool::{AdaptiveAvgPool2d, AdaptiveAvgPool2dConfig, MaxPool2d};
 use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor};
 
-use super::layers::{conv, max_pool, scaled};
+use super::layers::{max_pool, scaled};
 
 /// VGG-19 features (configuration E, torchvision `vgg19().features` + `avgpool`): 20,024,384
 /// parameters at width 1.
@@ -27,7 +28,7 @@ impl Vgg19 {
         let mut cin = 3;
         for &c in VGG19_CFG.iter().filter(|&&c| c != 0) {
             let cout = scaled(c, width);
-            convs.push(conv(cin, cout, 3, 1, 1, 1, true, device));
+            convs.push(SquareConvConfig::new([cin, cout], 3).with_padding(1).with_bias(true).init(device));
             cin = cout;
         }
         Self { convs, pool: max_pool(2, 2, 0), avg: AdaptiveAvgPool2dConfig::new([7, 7]).init() }

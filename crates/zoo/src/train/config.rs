@@ -165,7 +165,7 @@ pub enum SigmaInit {
     /// σ̂_h starts at the point model's RMS displacement error at step h (the half-normal
     /// maximum-likelihood σ of its errors), measured on the validation set (the training set when
     /// there is none; at most `val_max_samples`), and is kept as the model's per-step σ̂ scale
-    /// ([`ModelConfig::sigma_prior`]). Errors grow tenfold over 3 s, so a constant start leaves a short
+    /// ([`ModelConfig::sigma_prior`](crate::ModelConfig::sigma_prior)). Errors grow tenfold over 3 s, so a constant start leaves a short
     /// fine-tune underconfident early and overconfident late.
     FromErrors,
 }
