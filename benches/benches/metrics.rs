@@ -21,17 +21,7 @@ fn data() -> (Vec<Sample>, Vec<Prediction>) {
     let mut samples = Vec::with_capacity(CHUNK);
     let mut preds = Vec::with_capacity(CHUNK);
     for i in 0..CHUNK {
-        let cur = TrackedState {
-            t: 0.0,
-            position: DVec2::ZERO,
-            velocity: DVec2::new(10.0, 0.0),
-            acceleration: DVec2::ZERO,
-            heading: 0.0,
-            yaw_rate: 0.0,
-            length: 4.5,
-            width: 1.9,
-            covariance: None,
-        };
+        let cur = TrackedState::moving(0.0, DVec2::ZERO, DVec2::new(10.0, 0.0));
         let w = (i % 97) as f64 / 97.0 - 0.5;
         let future: Vec<DVec2> = (1..=30).map(|h| DVec2::new(h as f64, w * h as f64 * 0.05)).collect();
         let headings: Vec<f64> = (1..=30).map(|h| w * 0.01 * h as f64).collect();

@@ -25,13 +25,7 @@ fn load() -> Option<(Scene, Vec<RasterTarget>)> {
     };
     let scene = scenes.into_iter().next()?;
     let step = scene.meta.current_step.unwrap_or(10);
-    let targets: Vec<RasterTarget> = scene
-        .tracks
-        .iter()
-        .enumerate()
-        .filter(|(_, t)| t.class == ActorClass::Vehicle && t.state_at(step).is_some())
-        .map(|(i, _)| RasterTarget { track_index: i, step })
-        .collect();
+    let targets = RasterTarget::tracked_at(&scene, step, &[ActorClass::Vehicle]);
     Some((scene, targets))
 }
 

@@ -6,31 +6,14 @@
 use std::hint::black_box;
 use std::time::Duration;
 
-use actorcast_scene::{DVec2, Lane, Map, OrientedRect};
+use actorcast_scene::{DVec2, Map, OrientedRect, grid_city_lanes};
 use criterion::{Criterion, criterion_main};
 
 /// 50 × 50 blocks of 100 m, an eastbound and a northbound lane per block (5,000 lanes, 3-point
 /// centerlines with ±1.75 m boundaries).
 fn city() -> Map {
     let (n, b) = (50, 100.0);
-    let mut lanes = Vec::with_capacity(2 * n * n);
-    for i in 0..n {
-        for j in 0..n {
-            let o = DVec2::new(i as f64 * b, j as f64 * b);
-            let bend = ((i * 7 + j * 3) % 5) as f64 * 0.4;
-            for (k, (dir, side)) in [(DVec2::X, DVec2::Y), (DVec2::Y, -DVec2::X)].into_iter().enumerate() {
-                let c = vec![o, o + dir * (b / 2.0) + side * bend, o + dir * b];
-                let off = |s: f64| c.iter().map(|p| *p + side * s).collect::<Vec<_>>();
-                lanes.push(Lane {
-                    id: (2 * (i * n + j) + k) as u64,
-                    left_boundary: off(1.75),
-                    right_boundary: off(-1.75),
-                    centerline: c,
-                    ..Default::default()
-                });
-            }
-        }
-    }
+    let lanes = grid_city_lanes(n, b);
     Map::new(vec![], vec![], lanes, vec![]).unwrap_or_else(|e| panic!("{e}"))
 }
 

@@ -17,9 +17,8 @@ use std::time::Duration;
 
 use actorcast_raster::RasterConfig;
 use actorcast_zoo::burn::module::Module;
-use actorcast_zoo::burn::optim::GradientsParams;
 use actorcast_zoo::burn::tensor::{Device, Distribution, Tensor};
-use actorcast_zoo::{Backbone, Decoder, DropoutMode, LossKind, ModelConfig, TrajectoryNet, loss};
+use actorcast_zoo::{Backbone, Decoder, DropoutMode, LossKind, ModelConfig, TrajectoryNet};
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 
 fn config(size: usize, width: f64) -> ModelConfig {
@@ -58,16 +57,11 @@ fn train(c: &mut Criterion) {
         g.bench_function(BenchmarkId::from_parameter(format!("{size}px_w{width}_b{batch}")), |b| {
             // As `train` runs each step: on a thread of rayon's pool.
             b.iter(|| {
-                actorcast_zoo::on_cpu_pool(&device, || {
-                    let Some(m) = net.take() else { return };
-                    let out = m.forward(img.clone(), st.clone(), DropoutMode::Train);
-                    let l = loss::loss(&out, tgt.clone());
-                    let grads = GradientsParams::from_grads(l.backward(), &m);
-                    let m = optim.step(1e-4, m, grads);
-                    // Reading one weight back waits for the step to finish.
-                    black_box(m.fc.bias.as_ref().map(|b| b.val().into_data()));
-                    net = Some(m);
-                })
+                let Some(m) = net.take() else { return };
+                let m = actorcast_zoo::optimizer_step(m, &mut optim, 1e-4, img.clone(), st.clone(), tgt.clone());
+                // Reading one weight back waits for the step to finish.
+                black_box(m.fc.bias.as_ref().map(|b| b.val().into_data()));
+                net = Some(m);
             })
         });
     }

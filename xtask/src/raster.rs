@@ -102,13 +102,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
         vec![RasterTarget { track_index: i, step }]
     } else {
-        scene
-            .tracks
-            .iter()
-            .enumerate()
-            .filter(|(_, t)| classes.contains(&t.class) && t.state_at(step).is_some())
-            .map(|(i, _)| RasterTarget { track_index: i, step })
-            .collect()
+        RasterTarget::tracked_at(&scene, step, &classes)
     };
     if targets.is_empty() {
         bail!("no actor of classes {:?} at step {step}", args.classes);

@@ -79,17 +79,7 @@ fn a_trained_model_forecasts_live_as_offline_with_its_history() {
 }
 
 fn car(t: f64, x: f64, speed: f64) -> TrackedState {
-    TrackedState {
-        t,
-        position: DVec2::new(x, 0.0),
-        velocity: DVec2::new(speed, 0.0),
-        acceleration: DVec2::ZERO,
-        heading: 0.0,
-        yaw_rate: 0.0,
-        length: 4.5,
-        width: 1.9,
-        covariance: None,
-    }
+    TrackedState::moving(t, DVec2::new(x, 0.0), DVec2::new(speed, 0.0))
 }
 
 fn frame(t: f64, actors: &[(u64, ActorClass, TrackedState)]) -> TrackerFrame {

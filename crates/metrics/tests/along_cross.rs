@@ -11,17 +11,7 @@ use rand_distr::{Distribution, Normal};
 
 /// A sample of `actor` whose ground-truth future is `future` (headings 0).
 fn sample(actor: u64, future: Vec<DVec2>) -> Sample {
-    let cur = TrackedState {
-        t: 1.0,
-        position: DVec2::ZERO,
-        velocity: DVec2::new(10.0, 0.0),
-        acceleration: DVec2::ZERO,
-        heading: 0.0,
-        yaw_rate: 0.0,
-        length: 4.5,
-        width: 1.8,
-        covariance: None,
-    };
+    let cur = TrackedState { width: 1.8, ..TrackedState::moving(1.0, DVec2::ZERO, DVec2::new(10.0, 0.0)) };
     let h = future.len();
     Sample {
         input: PredictorInput { track_index: 0, actor, step: 10, t: cur.t, current: cur, frame: ActorFrame::of(&cur), history: vec![cur] },

@@ -9,17 +9,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 
 fn state(t: f64) -> TrackedState {
-    TrackedState {
-        t,
-        position: DVec2::ZERO,
-        velocity: DVec2::new(10.0, 0.0),
-        acceleration: DVec2::ZERO,
-        heading: 0.0,
-        yaw_rate: 0.0,
-        length: 4.5,
-        width: 1.8,
-        covariance: None,
-    }
+    TrackedState { width: 1.8, ..TrackedState::moving(t, DVec2::ZERO, DVec2::new(10.0, 0.0)) }
 }
 
 /// A sample of actor `actor` at step `step` driving +x at 10 m/s (1 m per 0.1 s step), horizon `h`.

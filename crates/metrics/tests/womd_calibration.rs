@@ -14,17 +14,7 @@ use rand_distr::{Distribution, Normal};
 /// A sample of `actor` at step `step` with current speed `speed` (velocity along +x), driving +x
 /// at 1 m per step, horizon `h`, every future heading `heading`.
 fn sample_at(actor: u64, step: usize, h: usize, speed: f64, heading: f64) -> Sample {
-    let cur = TrackedState {
-        t: step as f64 * 0.1,
-        position: DVec2::ZERO,
-        velocity: DVec2::new(speed, 0.0),
-        acceleration: DVec2::ZERO,
-        heading: 0.0,
-        yaw_rate: 0.0,
-        length: 4.5,
-        width: 1.8,
-        covariance: None,
-    };
+    let cur = TrackedState { width: 1.8, ..TrackedState::moving(step as f64 * 0.1, DVec2::ZERO, DVec2::new(speed, 0.0)) };
     Sample {
         input: PredictorInput { track_index: 0, actor, step, t: cur.t, current: cur, frame: ActorFrame::of(&cur), history: vec![cur] },
         future: (1..=h).map(|k| DVec2::new(k as f64, 0.0)).collect(),

@@ -1,6 +1,6 @@
 use std::cell::RefCell;
 
-use actorcast_scene::{ActorFrame, DVec2, PredictorInput, Sample, Scene, TrackedState};
+use actorcast_scene::{ActorClass, ActorFrame, DVec2, PredictorInput, Sample, Scene, TrackedState};
 use rayon::prelude::*;
 
 use crate::batch::RasterBatch;
@@ -17,6 +17,20 @@ pub struct RasterTarget {
     pub track_index: usize,
     /// Grid step j.
     pub step: usize,
+}
+
+impl RasterTarget {
+    /// One target for every actor of `classes` that `scene` tracks at grid step `step`, in track
+    /// order (the actors a frame at `step` rasterizes).
+    pub fn tracked_at(scene: &Scene, step: usize, classes: &[ActorClass]) -> Vec<Self> {
+        scene
+            .tracks
+            .iter()
+            .enumerate()
+            .filter(|(_, t)| classes.contains(&t.class) && t.state_at(step).is_some())
+            .map(|(track_index, _)| Self { track_index, step })
+            .collect()
+    }
 }
 
 impl From<&PredictorInput> for RasterTarget {

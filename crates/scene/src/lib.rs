@@ -38,7 +38,7 @@ pub use error::SceneError;
 pub use frame::ActorFrame;
 pub use geometry::{OrientedRect, Polygon, Polyline, normalize_angle, point_segment_distance, polyline_length};
 pub use io::write_atomic;
-pub use map::{Lane, LaneId, LineKind, Map, MapElement, MapLine};
+pub use map::{Lane, LaneId, LineKind, Map, MapElement, MapLine, grid_city_lanes};
 pub use predict::{AlongCrossSigma, PredictError, Prediction, Predictor, TANGENT_MIN_STEP_M, along_cross_error, travel_directions};
 pub use sample::{PredictorInput, Sample, SampleConfig, SampleStats, extract_samples, extract_samples_with_stats};
 pub use scene::{Scene, SceneMeta, TimeGrid};

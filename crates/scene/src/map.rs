@@ -323,6 +323,33 @@ fn polygon_near(poly: &Polygon, p: DVec2, r: f64) -> bool {
     (0..n).any(|i| point_segment_distance(p, poly.points[i], poly.points[(i + 1) % n]) <= r)
 }
 
+/// The lanes of a synthetic grid city, for benchmarks and tests of the spatial index at city scale:
+/// `n × n` square blocks of `block_m` metres, an eastbound lane along each block's south edge and a
+/// northbound one along its west edge (`2 n²` lanes, ids `0..2 n²`), each a 3-point centerline bent
+/// by up to 1.6 m at its middle with boundaries ±1.75 m.
+pub fn grid_city_lanes(n: usize, block_m: f64) -> Vec<Lane> {
+    let b = block_m;
+    let mut lanes = Vec::with_capacity(2 * n * n);
+    for i in 0..n {
+        for j in 0..n {
+            let o = DVec2::new(i as f64 * b, j as f64 * b);
+            let bend = ((i * 7 + j * 3) % 5) as f64 * 0.4;
+            for (k, (dir, side)) in [(DVec2::X, DVec2::Y), (DVec2::Y, -DVec2::X)].into_iter().enumerate() {
+                let c = vec![o, o + dir * (b / 2.0) + side * bend, o + dir * b];
+                let off = |s: f64| c.iter().map(|p| *p + side * s).collect::<Vec<_>>();
+                lanes.push(Lane {
+                    id: (2 * (i * n + j) + k) as u64,
+                    left_boundary: off(1.75),
+                    right_boundary: off(-1.75),
+                    centerline: c,
+                    ..Default::default()
+                });
+            }
+        }
+    }
+    lanes
+}
+
 #[cfg(test)]
 #[allow(clippy::unwrap_used)]
 mod tests {

@@ -61,6 +61,25 @@ pub struct TrackedState {
 }
 
 impl TrackedState {
+    /// A passenger car's box, length × width in metres: what [`moving`](Self::moving) gives.
+    pub const CAR_BOX: (f64, f64) = (4.5, 1.9);
+
+    /// An actor at `position` at time `t` s moving at the constant `velocity`: no acceleration, no
+    /// yaw rate, heading along the velocity (0 when it stands still), a car's box
+    /// ([`CAR_BOX`](Self::CAR_BOX)) and no covariance. Change any field with struct update syntax:
+    ///
+    /// ```
+    /// use actorcast_scene::{DVec2, TrackedState};
+    /// let truck = TrackedState { length: 12.0, ..TrackedState::moving(0.0, DVec2::ZERO, DVec2::new(0.0, 8.0)) };
+    /// assert!((truck.heading - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
+    /// assert_eq!(truck.speed(), 8.0);
+    /// ```
+    pub fn moving(t: f64, position: DVec2, velocity: DVec2) -> Self {
+        let heading = if velocity == DVec2::ZERO { 0.0 } else { velocity.y.atan2(velocity.x) };
+        let (length, width) = Self::CAR_BOX;
+        Self { t, position, velocity, acceleration: DVec2::ZERO, heading, yaw_rate: 0.0, length, width, covariance: None }
+    }
+
     /// Signed speed along the heading, m/s (the paper's "velocity" state input, §3.3).
     pub fn speed(&self) -> f64 {
         self.velocity.dot(DVec2::from_angle(self.heading))

@@ -10,17 +10,7 @@ use actorcast_scene::{
 use proptest::prelude::*;
 
 fn st(t: f64, x: f64) -> TrackedState {
-    TrackedState {
-        t,
-        position: DVec2::new(x, 0.0),
-        velocity: DVec2::new(10.0, 0.0),
-        acceleration: DVec2::ZERO,
-        heading: 0.0,
-        yaw_rate: 0.0,
-        length: 4.5,
-        width: 1.9,
-        covariance: None,
-    }
+    TrackedState::moving(t, DVec2::new(x, 0.0), DVec2::new(10.0, 0.0))
 }
 
 fn track(id: u64, grid: &TimeGrid, n: usize) -> Track {

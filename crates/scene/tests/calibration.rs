@@ -49,17 +49,7 @@ fn heteroscedastic(_h: usize, s: f64) -> f64 {
 }
 
 fn state(t: f64) -> TrackedState {
-    TrackedState {
-        t,
-        position: DVec2::ZERO,
-        velocity: DVec2::new(5.0, 0.0),
-        acceleration: DVec2::ZERO,
-        heading: 0.0,
-        yaw_rate: 0.0,
-        length: 4.5,
-        width: 1.8,
-        covariance: None,
-    }
+    TrackedState { width: 1.8, ..TrackedState::moving(t, DVec2::ZERO, DVec2::new(5.0, 0.0)) }
 }
 
 fn sample(step: usize, future: Vec<DVec2>) -> Sample {

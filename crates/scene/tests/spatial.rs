@@ -3,7 +3,7 @@
 
 use std::collections::BTreeSet;
 
-use actorcast_scene::{DVec2, Lane, LineKind, Map, MapElement, MapLine, OrientedRect, Polygon, point_segment_distance};
+use actorcast_scene::{DVec2, LineKind, Map, MapElement, MapLine, OrientedRect, Polygon, grid_city_lanes, point_segment_distance};
 
 /// A 50 × 50 grid of 100 m blocks: one eastbound lane along each block's south edge and one
 /// northbound along its west edge (5,000 lanes, each a slightly bent 3-point centerline with
@@ -11,24 +11,7 @@ use actorcast_scene::{DVec2, Lane, LineKind, Map, MapElement, MapLine, OrientedR
 fn city() -> Map {
     let n = 50;
     let b = 100.0;
-    let mut lanes = Vec::with_capacity(2 * n * n);
-    for i in 0..n {
-        for j in 0..n {
-            let o = DVec2::new(i as f64 * b, j as f64 * b);
-            let bend = ((i * 7 + j * 3) % 5) as f64 * 0.4;
-            for (k, (dir, side)) in [(DVec2::X, DVec2::Y), (DVec2::Y, -DVec2::X)].into_iter().enumerate() {
-                let c = vec![o, o + dir * (b / 2.0) + side * bend, o + dir * b];
-                let off = |s: f64| c.iter().map(|p| *p + side * s).collect::<Vec<_>>();
-                lanes.push(Lane {
-                    id: (2 * (i * n + j) + k) as u64,
-                    left_boundary: off(1.75),
-                    right_boundary: off(-1.75),
-                    centerline: c,
-                    ..Default::default()
-                });
-            }
-        }
-    }
+    let lanes = grid_city_lanes(n, b);
     let mut roads = Vec::new();
     let mut crosswalks = Vec::new();
     for i in 0..n / 5 {

@@ -63,7 +63,8 @@ pub use models::{
 };
 pub use train::{
     BatchSource, Dataset, FusedAdam, HostBatch, Loader, SelectBy, SigmaInit, TrainConfig, TrainProgress, TrainReport, ValMetrics,
-    adam_optimizer, epoch_batches, render_batch, render_inputs, scaled_state, sequential_batches, train, train_source, validate,
+    adam_optimizer, epoch_batches, optimizer_step, render_batch, render_inputs, scaled_state, sequential_batches, train, train_source,
+    validate,
 };
 
 /// Re-exported so callers name devices and tensors with the same burn version.

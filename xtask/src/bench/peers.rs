@@ -10,9 +10,8 @@ use std::time::Instant;
 
 use actorcast_raster::RasterConfig;
 use actorcast_zoo::burn::module::Module;
-use actorcast_zoo::burn::optim::GradientsParams;
 use actorcast_zoo::burn::tensor::{Device, Distribution, Tensor};
-use actorcast_zoo::{Backbone, Decoder, DropoutMode, LossKind, ModelConfig, TrajectoryNet, loss};
+use actorcast_zoo::{Backbone, Decoder, DropoutMode, LossKind, ModelConfig, TrajectoryNet};
 use anyhow::{Context, bail};
 
 use super::record::{Better, Peer};
@@ -54,15 +53,10 @@ fn ours() -> anyhow::Result<(f64, f64, f64)> {
     let st = Tensor::<2>::random([BATCH, 3], Distribution::Uniform(-1.0, 1.0), &device);
     let tgt = Tensor::<3>::random([BATCH, cfg.horizon, 2], Distribution::Uniform(-5.0, 20.0), &device);
     let mut step = || {
-        actorcast_zoo::on_cpu_pool(&device, || {
-            let Some(m) = net.take() else { return };
-            let out = m.forward(img.clone(), st.clone(), DropoutMode::Train);
-            let l = loss::loss(&out, tgt.clone());
-            let grads = GradientsParams::from_grads(l.backward(), &m);
-            let m = optim.step(1e-4, m, grads);
-            black_box(m.fc.bias.as_ref().map(|b| b.val().into_data()));
-            net = Some(m);
-        })
+        let Some(m) = net.take() else { return };
+        let m = actorcast_zoo::optimizer_step(m, &mut optim, 1e-4, img.clone(), st.clone(), tgt.clone());
+        black_box(m.fc.bias.as_ref().map(|b| b.val().into_data()));
+        net = Some(m);
     };
     step();
     let t = Instant::now();

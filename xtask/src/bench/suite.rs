@@ -95,13 +95,7 @@ fn womd_targets() -> anyhow::Result<(Scene, Vec<RasterTarget>)> {
         .next()
         .with_context(|| format!("{} holds no scenario", path.display()))?;
     let step = scene.meta.current_step.unwrap_or(10);
-    let targets: Vec<RasterTarget> = scene
-        .tracks
-        .iter()
-        .enumerate()
-        .filter(|(_, t)| t.class == ActorClass::Vehicle && t.state_at(step).is_some())
-        .map(|(i, _)| RasterTarget { track_index: i, step })
-        .collect();
+    let targets = RasterTarget::tracked_at(&scene, step, &[ActorClass::Vehicle]);
     Ok((scene, targets))
 }
 

@@ -14,4 +14,4 @@ pub(crate) mod trainer;
 pub use actorcast_kernels::{FusedAdam, adam_optimizer};
 pub use config::{SelectBy, SigmaInit, TrainConfig, TrainProgress, TrainReport, ValMetrics};
 pub use data::{BatchSource, Dataset, HostBatch, Loader, epoch_batches, render_batch, render_inputs, scaled_state, sequential_batches};
-pub use trainer::{train, train_source, validate};
+pub use trainer::{optimizer_step, train, train_source, validate};

@@ -9,7 +9,7 @@ use std::path::Path;
 use std::time::Instant;
 
 use burn::module::Module;
-use burn::optim::ModuleOptimizer;
+use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor};
 
 use super::checkpoint::{RunState, latest_checkpoint, resume, write_checkpoint};
@@ -286,4 +286,27 @@ pub fn validate(net: &TrajectoryNet, set: &dyn BatchSource, cfg: &TrainConfig, i
     })?;
     let c = count.max(1) as f64;
     Ok(ValMetrics { iteration, loss: loss_sum / c, displacement_m: de_sum / c, samples: count })
+}
+
+/// One optimisation step on a batch already on `net`'s device, as a training step runs it: forward
+/// with dropout on, the loss of the net's configuration ([`loss::loss`]), backward and
+/// `optim.step(lr)`, on rayon's pool for the CPU backend ([`on_cpu_pool`](crate::on_cpu_pool)).
+/// Returns the updated net; an asynchronous device may still be computing it (read a value back to
+/// wait). For benchmarks and custom loops: [`train`] adds batching, data parallelism, validation and
+/// checkpoints.
+pub fn optimizer_step(
+    net: TrajectoryNet,
+    optim: &mut ModuleOptimizer,
+    lr: f64,
+    image: Tensor<4>,
+    state: Tensor<2>,
+    target: Tensor<3>,
+) -> TrajectoryNet {
+    let device = image.device();
+    on_cpu_pool(&device, || {
+        let out = net.forward(image, state, DropoutMode::Train);
+        let l = loss::loss(&out, target);
+        let grads = GradientsParams::from_grads(l.backward(), &net);
+        optim.step(lr, net, grads)
+    })
 }

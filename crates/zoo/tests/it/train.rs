@@ -408,3 +408,26 @@ fn an_along_cross_model_starts_at_the_point_models_rms_errors_per_direction_and_
     let e = train_source(&ac, &tc4, &data, None, &tmp.path().join("bad"), &mut quiet).unwrap_err().to_string();
     assert!(e.contains("loss") && e.contains("σ kind"), "{e}");
 }
+
+#[test]
+fn optimizer_step_fits_one_batch_as_a_training_step_does() {
+    let _guard = serial();
+    let cfg = tiny(Backbone::MobilenetV2, Decoder::Fc, LossKind::Mse, 32);
+    let device = Device::flex().autodiff();
+    device.seed(5);
+    let mut net = actorcast_zoo::TrajectoryNet::new(&cfg, &device);
+    let mut optim = actorcast_zoo::adam_optimizer(1e-8, None);
+    let img = Tensor::<4>::random([4, 3, 32, 32], Distribution::Uniform(0.0, 1.0), &device);
+    let st = Tensor::<2>::random([4, 3], Distribution::Uniform(-1.0, 1.0), &device);
+    let tgt = Tensor::<3>::random([4, cfg.horizon, 2], Distribution::Uniform(-5.0, 5.0), &device);
+    let loss_of = |net: &actorcast_zoo::TrajectoryNet| -> f32 {
+        let out = net.forward(img.clone(), st.clone(), DropoutMode::Off);
+        actorcast_zoo::loss::loss(&out, tgt.clone()).into_scalar()
+    };
+    let before = loss_of(&net);
+    for _ in 0..30 {
+        net = actorcast_zoo::optimizer_step(net, &mut optim, 1e-3, img.clone(), st.clone(), tgt.clone());
+    }
+    let after = loss_of(&net);
+    assert!(after.is_finite() && after < before / 2.0, "loss {before} → {after} after 30 steps on one batch");
+}

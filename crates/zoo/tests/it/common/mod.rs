@@ -98,17 +98,7 @@ pub fn straight_road(lanes: Vec<Lane>, vehicles: &[(u64, f64, f64, f64)], steps:
             states: (0..steps)
                 .map(|k| {
                     let t = k as f64 * 0.1;
-                    Some(TrackedState {
-                        t,
-                        position: DVec2::new(x0 + v * t, y),
-                        velocity: DVec2::new(v, 0.0),
-                        acceleration: DVec2::ZERO,
-                        heading: 0.0,
-                        yaw_rate: 0.0,
-                        length: 4.5,
-                        width: 1.8,
-                        covariance: None,
-                    })
+                    Some(TrackedState { width: 1.8, ..TrackedState::moving(t, DVec2::new(x0 + v * t, y), DVec2::new(v, 0.0)) })
                 })
                 .collect(),
         })
