@@ -21,7 +21,7 @@ use burn::nn::Linear;
 use burn::tensor::{DType, Tensor};
 
 use crate::flex_ext::{f32_shapes, f32_slice, f32_tensor, is_flex};
-use crate::graph::{KernelOp, flex_and_autodiff, wanted};
+use crate::graph::{Grads, KernelOp, flex_and_autodiff, wanted};
 use crate::matmul::{Mat, Parallelism, Product, gemm_out};
 
 /// The matrix product of a fully connected layer as a backend operation.
@@ -119,7 +119,7 @@ impl KernelOp for Dense {
         }
     }
 
-    fn backward(x: &FlexTensor, w: &FlexTensor, grad: &FlexTensor, (): (), want: [bool; 2]) -> [Option<FlexTensor>; 2] {
+    fn backward(x: &FlexTensor, w: &FlexTensor, grad: &FlexTensor, (): (), want: [bool; 2]) -> Grads {
         match Dims::of(x, w).filter(|_| grad.dtype() == DType::F32) {
             Some(d) => {
                 let (xs, ws, gs) = (f32_slice(x), f32_slice(w), f32_slice(grad));

@@ -24,7 +24,7 @@ use burn::tensor::{DType, Tensor};
 use rayon::prelude::*;
 
 use crate::flex_ext::{Filler, GRAIN, f32_shapes, f32_slice, f32_tensor, is_flex, par_fill, par_zeros};
-use crate::graph::{KernelOp, flex_and_autodiff, wanted};
+use crate::graph::{Grads, KernelOp, flex_and_autodiff, wanted};
 
 /// The depthwise convolution as a backend operation.
 #[backend_extension(Flex, Autodiff)]
@@ -59,13 +59,7 @@ impl KernelOp for Depthwise {
         }
     }
 
-    fn backward(
-        x: &FlexTensor,
-        w: &FlexTensor,
-        grad: &FlexTensor,
-        (stride, padding): (usize, usize),
-        want: [bool; 2],
-    ) -> [Option<FlexTensor>; 2] {
+    fn backward(x: &FlexTensor, w: &FlexTensor, grad: &FlexTensor, (stride, padding): (usize, usize), want: [bool; 2]) -> Grads {
         match Geometry::of(x, w, grad, stride, padding) {
             Some(g) => {
                 let (dx, dw) = g.backward(f32_slice(x), f32_slice(grad), f32_slice(w), want[0]);

@@ -17,6 +17,9 @@ use burn::backend::flex::FlexTensor;
 use burn::backend::tensor::FloatTensor;
 use burn::backend::{Autodiff, Flex};
 
+/// The gradients of a kernel's `x` and `w`, each `None` when the graph did not ask for it.
+pub(crate) type Grads = [Option<FlexTensor>; 2];
+
 /// A CPU kernel of an input `x` and a weight `w` on burn's `Flex` backend.
 pub(crate) trait KernelOp: Debug + Send + Sync + 'static {
     /// What the op needs besides its two inputs (stride and padding; `()` for none), kept on the
@@ -28,7 +31,7 @@ pub(crate) trait KernelOp: Debug + Send + Sync + 'static {
 
     /// The gradients of `x` and `w` from the output gradient `grad` (all three contiguous): entry
     /// `i` is `Some` exactly when `want[i]` (see [`wanted`]).
-    fn backward(x: &FlexTensor, w: &FlexTensor, grad: &FlexTensor, p: Self::Params, want: [bool; 2]) -> [Option<FlexTensor>; 2];
+    fn backward(x: &FlexTensor, w: &FlexTensor, grad: &FlexTensor, p: Self::Params, want: [bool; 2]) -> Grads;
 }
 
 /// The backward step [`record`] puts on the graph for `O`.
@@ -72,7 +75,7 @@ pub(crate) fn record<O: KernelOp, C: CheckpointStrategy>(
 }
 
 /// `[dx(), dw()]`, each computed only when `want` asks for it.
-pub(crate) fn wanted(want: [bool; 2], dx: impl FnOnce() -> FlexTensor, dw: impl FnOnce() -> FlexTensor) -> [Option<FlexTensor>; 2] {
+pub(crate) fn wanted(want: [bool; 2], dx: impl FnOnce() -> FlexTensor, dw: impl FnOnce() -> FlexTensor) -> Grads {
     [want[0].then(dx), want[1].then(dw)]
 }
 

@@ -23,7 +23,7 @@ use burn::tensor::{DType, Tensor};
 use rayon::prelude::*;
 
 use crate::flex_ext::{GRAIN, add_channel_bias, f32_shapes, f32_slice, f32_tensor, is_flex};
-use crate::graph::{KernelOp, flex_and_autodiff, sum_in_order, wanted};
+use crate::graph::{Grads, KernelOp, flex_and_autodiff, sum_in_order, wanted};
 use crate::matmul::{Mat, Parallelism, Product, gemm_into, gemm_out};
 
 /// The 1 × 1 convolution as a backend operation.
@@ -138,7 +138,7 @@ impl KernelOp for Pointwise {
         }
     }
 
-    fn backward(x: &FlexTensor, w: &FlexTensor, grad: &FlexTensor, (): (), want: [bool; 2]) -> [Option<FlexTensor>; 2] {
+    fn backward(x: &FlexTensor, w: &FlexTensor, grad: &FlexTensor, (): (), want: [bool; 2]) -> Grads {
         match Dims::of(x, w).filter(|_| grad.dtype() == DType::F32) {
             Some(d) => {
                 let (dx, dw) = d.backward(f32_slice(x), f32_slice(w), f32_slice(grad), want[0], want[1]);

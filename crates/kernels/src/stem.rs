@@ -25,7 +25,7 @@ use rayon::prelude::*;
 
 use crate::depthwise::{Geometry, Phases, axpy, dot};
 use crate::flex_ext::{add_channel_bias, f32_shapes, f32_slice, f32_tensor, is_flex, par_fill};
-use crate::graph::{KernelOp, flex_and_autodiff, sum_in_order, wanted};
+use crate::graph::{Grads, KernelOp, flex_and_autodiff, sum_in_order, wanted};
 
 /// Input channels up to which a conv counts as a stem conv (RGB rasters have 3).
 pub(crate) const MAX_STEM_CHANNELS: usize = 4;
@@ -167,13 +167,7 @@ impl KernelOp for Stem {
 
     /// The weight gradient is this crate's; the input gradient (the raster's, which nothing uses in
     /// training) is burn's.
-    fn backward(
-        x: &FlexTensor,
-        w: &FlexTensor,
-        grad: &FlexTensor,
-        (stride, padding): (usize, usize),
-        want: [bool; 2],
-    ) -> [Option<FlexTensor>; 2] {
+    fn backward(x: &FlexTensor, w: &FlexTensor, grad: &FlexTensor, (stride, padding): (usize, usize), want: [bool; 2]) -> Grads {
         let opt = options(stride, padding);
         let dw = || {
             let ours = Dims::of(x, w, stride, padding)
