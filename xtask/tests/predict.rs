@@ -46,15 +46,7 @@ fn womd_log(dir: &Path) -> PathBuf {
 /// A narrow Eq. 5 network with random weights and K = 5 (the history the forecaster must keep),
 /// saved with a calibration so the forecasts' σ are the calibrated ones.
 fn model_dir(dir: &Path) -> (PathBuf, TrainedModel) {
-    let cfg = ModelConfig {
-        backbone: Backbone::MobilenetV2,
-        width: 0.25,
-        head_size: 32,
-        decoder: Decoder::Fc,
-        loss: LossKind::Nll,
-        raster: RasterConfig::with_size_same_view(32),
-        ..ModelConfig::default()
-    };
+    let cfg = ModelConfig { head_size: 32, ..ModelConfig::mobilenet_v2_nll(0.25, 32) };
     let path = dir.join("model");
     save_model_dir(&TrajectoryNet::new(&cfg, &Device::flex()), &path).unwrap();
     let scales: Vec<f64> = (0..cfg.horizon).map(|h| 0.8 + 0.05 * h as f64).collect();

@@ -63,15 +63,7 @@ fn baselines_forecast_live_exactly_as_offline() {
 #[test]
 fn a_trained_model_forecasts_live_as_offline_with_its_history() {
     let scene = sim_scene();
-    let cfg = ModelConfig {
-        backbone: Backbone::MobilenetV2,
-        width: 0.25,
-        head_size: 32,
-        decoder: Decoder::Fc,
-        loss: LossKind::Nll,
-        raster: RasterConfig::with_size_same_view(32),
-        ..ModelConfig::default()
-    };
+    let cfg = ModelConfig { head_size: 32, ..ModelConfig::mobilenet_v2_nll(0.25, 32) };
     let device = Device::flex();
     let model = TrainedModel::from_net(TrajectoryNet::new(&cfg, &device), &device).unwrap();
     assert_eq!(model.history(), 5);

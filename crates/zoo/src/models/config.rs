@@ -232,6 +232,21 @@ impl Default for ModelConfig {
 }
 
 impl ModelConfig {
+    /// An Eq. 5 (NLL) MobileNet-v2 ×`width` with the FC decoder on `size` px rasters of the paper's
+    /// 30 m view (300 px at 0.1 m/px, [`RasterConfig::with_size_same_view`]); every other field at its
+    /// default (head 4,096, H = 30). Narrow and small, it is the quick model for examples and tests:
+    /// `ModelConfig { head_size: 32, ..ModelConfig::mobilenet_v2_nll(0.25, 32) }`.
+    pub fn mobilenet_v2_nll(width: f64, size: usize) -> Self {
+        Self {
+            backbone: Backbone::MobilenetV2,
+            width,
+            decoder: Decoder::Fc,
+            loss: LossKind::Nll,
+            raster: RasterConfig::with_size_same_view(size),
+            ..Self::default()
+        }
+    }
+
     /// Display name, e.g. `MobileNet-v2 LSTM (Eq. 5)` or `MobileNet-v2 ×0.5 LSTM (Eq. 5, along/cross σ)`.
     pub fn display_name(&self) -> String {
         let dec = match self.decoder {
