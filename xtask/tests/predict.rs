@@ -9,10 +9,9 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use actorcast_logs::{LogReader, read_scene};
-use actorcast_raster::RasterConfig;
 use actorcast_scene::{Predictor, SampleConfig, SigmaCalibration, extract_samples};
 use actorcast_zoo::burn::tensor::Device;
-use actorcast_zoo::{Backbone, Decoder, LossKind, ModelConfig, TrainedModel, TrajectoryNet, save_calibration, save_model_dir};
+use actorcast_zoo::{ModelConfig, TrainedModel, TrajectoryNet, save_calibration, save_model_dir};
 
 fn xtask() -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_actorcast-xtask"));

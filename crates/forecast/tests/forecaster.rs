@@ -7,11 +7,10 @@ use std::sync::Arc;
 
 use actorcast_baselines::{LaneAssoc, LaneAssocConfig, LaneAssocMode, UkfBaseline};
 use actorcast_forecast::{ForecastError, Forecaster, ForecasterConfig, SkipReason, TrackedActor, TrackerFrame};
-use actorcast_raster::RasterConfig;
 use actorcast_scene::{ActorClass, DVec2, Map, Predictor, SampleConfig, Scene, TrackedState, extract_samples};
 use actorcast_sim::{SimConfig, World};
 use actorcast_zoo::burn::tensor::Device;
-use actorcast_zoo::{Backbone, Decoder, LossKind, ModelConfig, TrainedModel, TrajectoryNet};
+use actorcast_zoo::{ModelConfig, TrainedModel, TrajectoryNet};
 
 fn sim_scene() -> Scene {
     let cfg = SimConfig { scenes: 1, seconds: 6.0, ..SimConfig::default() };
