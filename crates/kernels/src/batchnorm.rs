@@ -374,7 +374,7 @@ pub enum Activation {
 
 impl Activation {
     /// The clamp bounds `[lo, hi]`.
-    fn bounds(self) -> (f64, f64) {
+    pub(crate) fn bounds(self) -> (f64, f64) {
         match self {
             Self::Identity => (f64::NEG_INFINITY, f64::INFINITY),
             Self::Relu => (0.0, f64::INFINITY),

@@ -93,6 +93,23 @@ pub(crate) fn gemm_into(dst: &mut [f32], p: Product<'_>, accumulate: bool) {
     unsafe { p.run(dst.as_mut_ptr(), accumulate, Parallelism::None) }
 }
 
+/// `dst = p` into uninitialised `dst` (row-major `rows × cols`, exactly its length); one thread.
+/// Returns `dst`, now initialised.
+///
+/// # Panics
+/// When `dst` is not `rows · cols` long or a view is too short (a bug in the caller, checked before
+/// any memory is touched).
+#[allow(unsafe_code)]
+pub(crate) fn gemm_uninit<'d>(dst: &'d mut [MaybeUninit<f32>], p: Product<'_>) -> &'d mut [f32] {
+    p.check();
+    assert_eq!(dst.len(), p.rows * p.cols, "output view is not the product's size");
+    // SAFETY: `dst` is exclusively borrowed, exactly rows·cols slots, aliasing no operand (shared
+    // borrows), written in full without being read (`accumulate = false`).
+    unsafe { p.run(dst.as_mut_ptr().cast::<f32>(), false, Parallelism::None) };
+    // SAFETY: every slot was just written; `MaybeUninit<f32>` and `f32` have the same layout.
+    unsafe { &mut *(std::ptr::from_mut::<[MaybeUninit<f32>]>(dst) as *mut [f32]) }
+}
+
 /// A vector of `len` values made of row-major products, chunk `k` (values `k·chunk_len ..`, the last
 /// chunk possibly shorter) being `product(k)` (whose `rows · cols` must be the chunk's length),
 /// computed in parallel over chunks (at least `min_len` chunks per rayon task) with `par` threads

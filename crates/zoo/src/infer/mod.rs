@@ -4,6 +4,7 @@
 //! straight into the input tensor on the device ([`gpu`]).
 
 pub mod analysis;
+mod fused;
 #[cfg(feature = "wgpu")]
 pub mod gpu;
 mod map_cache;

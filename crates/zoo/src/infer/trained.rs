@@ -20,14 +20,15 @@ use actorcast_scene::{
     AlongCrossSigma, DVec2, Map, PredictError, Prediction, Predictor, PredictorInput, Sample, Scene, SceneError, SigmaCalibration,
 };
 use burn::module::Module;
-use burn::tensor::{Device, Tensor};
+use burn::tensor::{Device, Tensor, TensorData};
 use serde::de::DeserializeOwned;
 
 use crate::device::DeviceKind;
 use crate::error::ZooError;
+use crate::infer::fused::FusedMobileNet;
 use crate::infer::map_cache::MapCache;
 use crate::models::config::{LossKind, ModelConfig};
-use crate::models::{DropoutMode, TrajectoryNet};
+use crate::models::{DropoutMode, Features, NetOutput, TrajectoryNet};
 use crate::train::checkpoint::load_weights;
 use crate::train::data::to_tensors;
 use crate::train::data::{HostBatch, render_inputs};
@@ -100,6 +101,11 @@ pub struct TrainedModel {
     /// The device rasterizer, made on first use (or why it could not be).
     #[cfg(feature = "wgpu")]
     gpu: std::sync::OnceLock<Result<crate::infer::gpu::DeviceRaster, String>>,
+    /// Whether a MobileNet-v2 on burn's CPU backend runs its CNN through the folded channels-last
+    /// kernels ([`TrainedModel::set_fused_cnn`]).
+    fused_cnn: bool,
+    /// Those kernels' folded network, made on first use (`None`: this model does not use them).
+    fused: std::sync::OnceLock<Option<FusedMobileNet>>,
 }
 
 impl TrainedModel {
@@ -147,6 +153,8 @@ impl TrainedModel {
             device_raster: true,
             #[cfg(feature = "wgpu")]
             gpu: std::sync::OnceLock::new(),
+            fused_cnn: true,
+            fused: std::sync::OnceLock::new(),
             calibration: None,
         })
     }
@@ -239,9 +247,47 @@ impl TrainedModel {
         }
     }
 
+    /// Whether a MobileNet-v2 on burn's CPU backend computes its CNN features with the channels-last
+    /// kernels that fold batch norm into the convolutions (`actorcast_kernels::FoldedConv`; default
+    /// `true`): the same features to rounding (≤ 1e-4 relative, tested), one pass over memory per
+    /// layer instead of three. `false` runs burn's layers. Other backbones and devices always run
+    /// burn's layers.
+    pub fn set_fused_cnn(&mut self, on: bool) {
+        self.fused_cnn = on;
+    }
+
+    /// Whether this model's CNN runs through the folded channels-last kernels (see
+    /// [`TrainedModel::set_fused_cnn`]).
+    pub fn uses_fused_cnn(&self) -> bool {
+        self.fused_engine().is_some()
+    }
+
+    /// The folded MobileNet-v2, when this model uses it.
+    fn fused_engine(&self) -> Option<&FusedMobileNet> {
+        if !self.fused_cnn || self.device.is_autodiff() || !actorcast_kernels::is_flex(self.device.as_dispatch()) {
+            return None;
+        }
+        self.fused
+            .get_or_init(|| match &self.net.features {
+                Features::MobilenetV2(m) => FusedMobileNet::new(m).ok(),
+                _ => None,
+            })
+            .as_ref()
+    }
+
     /// One forward pass over a host batch: the network's raw σ̂ (no calibration; see
     /// [`TrainedModel::predict_batch`]).
     pub fn forward_host(&self, hb: &HostBatch, mode: DropoutMode) -> Result<BatchPrediction, ZooError> {
+        if let Some(engine) = self.fused_engine() {
+            let n = hb.len;
+            let features = on_cpu_pool(&self.device, || engine.features(&hb.images, n, hb.size))?;
+            let device = &self.device;
+            let f = Tensor::<2>::from_data(TensorData::new(features, [n, engine.out_features()]), device);
+            let states =
+                hb.states.get(..n * 3).ok_or_else(|| ZooError::Output(format!("{} state values for {n} samples", hb.states.len())))?;
+            let state = Tensor::<2>::from_data(TensorData::new(states.to_vec(), [n, 3]), device);
+            return self.run_net(n, move |net| net.forward_features(f, state, mode));
+        }
         let (image, state, _) = to_tensors(hb, &self.device);
         self.forward_tensors(image, state, hb.len, mode)
     }
@@ -249,9 +295,14 @@ impl TrainedModel {
     /// One forward pass over input tensors on the model's device (`image` `[N, 3, n, n]`, `state`
     /// `[N, 3]`): the network's raw σ̂.
     fn forward_tensors(&self, image: Tensor<4>, state: Tensor<2>, len: usize, mode: DropoutMode) -> Result<BatchPrediction, ZooError> {
+        self.run_net(len, move |net| net.forward(image, state, mode))
+    }
+
+    /// Runs `forward` (the network's output for `len` samples) on the CPU pool and reads it back.
+    fn run_net(&self, len: usize, forward: impl FnOnce(&TrajectoryNet) -> NetOutput + Send) -> Result<BatchPrediction, ZooError> {
         let net = &self.net;
         let (xy, sigma, sigma_along_cross) = on_cpu_pool(&self.device, || -> Result<_, ZooError> {
-            let out = net.forward(image, state, mode);
+            let out = forward(net);
             let xy = out.xy.into_data().try_to_vec::<f32>().map_err(|e| ZooError::Output(format!("{e:?}")))?;
             let sigma = match out.sigma {
                 Some(s) => Some(s.into_data().try_to_vec::<f32>().map_err(|e| ZooError::Output(format!("{e:?}")))?),

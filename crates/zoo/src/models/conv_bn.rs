@@ -12,8 +12,8 @@ use super::layers::bn;
 /// A conv followed by batch norm (no activation).
 #[derive(Module, Debug)]
 pub struct ConvBn {
-    conv: Conv2d,
-    bn: BatchNorm,
+    pub(crate) conv: Conv2d,
+    pub(crate) bn: BatchNorm,
 }
 
 /// A [`ConvBn`]: its conv (no bias; batch norm follows) over `conv.channels[1]` outputs.

@@ -14,12 +14,12 @@ use super::layers::bn;
 /// (stride here) + BN + ReLU6 → 1 × 1 linear projection + BN; residual when stride 1 and cin = cout.
 #[derive(Module, Debug)]
 pub struct InvertedResidual {
-    expand: Option<ConvBn>,
-    dw: Conv2d,
-    dw_bn: BatchNorm,
-    project: Conv2d,
-    project_bn: BatchNorm,
-    residual: bool,
+    pub(crate) expand: Option<ConvBn>,
+    pub(crate) dw: Conv2d,
+    pub(crate) dw_bn: BatchNorm,
+    pub(crate) project: Conv2d,
+    pub(crate) project_bn: BatchNorm,
+    pub(crate) residual: bool,
 }
 
 /// An [`InvertedResidual`]: `channels` `[in, out]`, the expansion factor `t` (hidden width `in × t`;

@@ -25,11 +25,11 @@ pub fn make_divisible(v: f64, divisor: usize) -> usize {
 /// parameters at width 1.
 #[derive(Module, Debug)]
 pub struct MobileNetV2 {
-    stem: Conv2d,
-    stem_bn: BatchNorm,
-    blocks: Vec<InvertedResidual>,
-    last: Conv2d,
-    last_bn: BatchNorm,
+    pub(crate) stem: Conv2d,
+    pub(crate) stem_bn: BatchNorm,
+    pub(crate) blocks: Vec<InvertedResidual>,
+    pub(crate) last: Conv2d,
+    pub(crate) last_bn: BatchNorm,
 }
 
 /// The paper's table 2 of Sandler et al.: (expansion t, channels c, repeats n, first stride s).

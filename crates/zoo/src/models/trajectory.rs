@@ -104,14 +104,21 @@ impl TrajectoryNet {
     /// Forward pass. `image`: `[N, 3, n, n]` in [0, 1]; `state`: `[N, 3]` scaled state (ignored
     /// when the config has `use_state = false`).
     pub fn forward(&self, image: Tensor<4>, state: Tensor<2>, mode: DropoutMode) -> NetOutput {
+        self.forward_features(self.features.forward(image), state, mode)
+    }
+
+    /// [`forward`](Self::forward) from the base CNN's features `[N, F]` (computed elsewhere, e.g. by
+    /// the CPU inference path of [`TrainedModel`](crate::TrainedModel)).
+    pub fn forward_features(&self, features: Tensor<2>, state: Tensor<2>, mode: DropoutMode) -> NetOutput {
         let p = match mode {
             DropoutMode::Off => 0.0,
-            DropoutMode::Train if image.device().is_autodiff() => self.cfg.dropout,
+            DropoutMode::Train if features.device().is_autodiff() => self.cfg.dropout,
             DropoutMode::Train => 0.0,
             DropoutMode::MonteCarlo(p) => p,
         };
         let prior = self.kinematic_prior(&state);
-        let mut out = self.decode(self.encode(image, state), p);
+        let f = if self.cfg.use_state { Tensor::cat(vec![features, state], 1) } else { features };
+        let mut out = self.decode(f, p);
         if let Some(offset) = prior {
             out.xy = out.xy + offset;
         }

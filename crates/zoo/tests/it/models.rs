@@ -138,3 +138,38 @@ fn an_along_cross_head_gives_two_floored_sigmas_per_step_and_survives_save_and_l
         }
     }
 }
+
+/// The folded channels-last CNN (the CPU inference default for MobileNet-v2) against burn's layers,
+/// with batch-norm statistics moved away from 0 and 1 by training passes, at two widths and sizes,
+/// stride-2 layers on odd sizes included, for both decoders and an Eq. 5 head.
+#[test]
+fn the_folded_channels_last_cnn_predicts_as_burns_layers() {
+    let _guard = crate::common::serial();
+    for &(width, size, decoder) in &[(0.25, 32, Decoder::Fc), (0.5, 45, Decoder::Lstm { hidden: 16, increments: true })] {
+        let cfg = tiny(Backbone::MobilenetV2, decoder, LossKind::Nll, size);
+        let ad = Device::flex().autodiff();
+        ad.seed(11);
+        let net = TrajectoryNet::new(&cfg, &ad);
+        let data = crate::common::Synthetic::new(6, size, cfg.horizon, 2);
+        let mut hb = actorcast_zoo::HostBatch::default();
+        actorcast_zoo::BatchSource::fill(&data, &[0, 1, 2, 3, 4, 5], &mut hb).unwrap();
+        let img = Tensor::<4>::from_data(actorcast_zoo::burn::tensor::TensorData::new(hb.images.clone(), [6, 3, size, size]), &ad);
+        let st = Tensor::<2>::from_data(actorcast_zoo::burn::tensor::TensorData::new(hb.states.clone(), [6, 3]), &ad);
+        for _ in 0..3 {
+            let _ = net.forward(img.clone(), st.clone(), DropoutMode::Off);
+        }
+        let mut model = TrainedModel::from_net(net, &Device::flex()).unwrap();
+        assert!(model.uses_fused_cnn());
+        let fused = model.forward_host(&hb, DropoutMode::Off).unwrap();
+        model.set_fused_cnn(false);
+        assert!(!model.uses_fused_cnn());
+        let burn_layers = model.forward_host(&hb, DropoutMode::Off).unwrap();
+        let rel = |a: &[f32], b: &[f32]| {
+            let scale = b.iter().map(|v| v.abs()).fold(1e-3f32, f32::max);
+            a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max) / scale
+        };
+        let dxy = rel(&fused.xy, &burn_layers.xy);
+        let ds = rel(fused.sigma.as_deref().unwrap(), burn_layers.sigma.as_deref().unwrap());
+        assert!(dxy < 1e-4 && ds < 1e-4, "×{width} {size} px: positions differ by {dxy}, σ by {ds} (relative)");
+    }
+}
