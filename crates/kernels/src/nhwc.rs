@@ -283,15 +283,45 @@ impl FoldedConv {
         (ox * self.stride + kx).checked_sub(self.pad).filter(|&ix| ix < w)
     }
 
-    /// Adds tap `t` (kernel column `kx`) of a depthwise conv over input row `in_row` to the output row.
+    /// One output row of a depthwise conv from its `k` input rows (`None`: in the padding): per
+    /// pixel and block of [`DW_LANES`] channels, every tap summed in registers and the block stored
+    /// once (a tap-by-tap sweep reads and writes the output row once per tap).
     #[inline(always)]
-    fn depthwise_tap(&self, in_row: &[f32], w: usize, t: usize, kx: usize, dst: &mut [f32]) {
-        let c = self.cout;
-        let wt = &self.weight[t * c..(t + 1) * c];
+    fn depthwise_row(&self, in_rows: &[Option<&[f32]>], w: usize, dst: &mut [f32]) {
+        let (c, k, s, p) = (self.cout, self.k, self.stride, self.pad);
+        let rows: Vec<(usize, &[f32])> = in_rows.iter().enumerate().filter_map(|(ky, r)| Some((ky, (*r)?))).collect();
         for (ox, o) in dst.chunks_exact_mut(c).enumerate() {
-            let Some(ix) = self.column(ox, kx, w) else { continue };
-            for ((o, xv), wv) in o.iter_mut().zip(&in_row[ix * c..(ix + 1) * c]).zip(wt) {
-                *o += xv * wv;
+            // Kernel columns inside the image: ox·s + kx − p in [0, w).
+            let kx_lo = p.saturating_sub(ox * s);
+            let kx_hi = (w + p).saturating_sub(ox * s).min(k);
+            let x0 = (ox * s + kx_lo - p) * c;
+            let mut cb = 0;
+            while cb + DW_LANES <= c {
+                let mut acc = [0.0f32; DW_LANES];
+                for &(ky, r) in &rows {
+                    for (j, kx) in (kx_lo..kx_hi).enumerate() {
+                        let xs: &[f32; DW_LANES] = lanes(r, x0 + j * c + cb);
+                        let ws: &[f32; DW_LANES] = lanes(&self.weight, (ky * k + kx) * c + cb);
+                        for ((a, xv), wv) in acc.iter_mut().zip(xs).zip(ws) {
+                            *a += xv * wv;
+                        }
+                    }
+                }
+                o[cb..cb + DW_LANES].copy_from_slice(&acc);
+                cb += DW_LANES;
+            }
+            if cb < c {
+                let o = &mut o[cb..];
+                o.fill(0.0);
+                for &(ky, r) in &rows {
+                    for (j, kx) in (kx_lo..kx_hi).enumerate() {
+                        let xs = &r[x0 + j * c + cb..x0 + j * c + c];
+                        let ws = &self.weight[(ky * k + kx) * c + cb..(ky * k + kx + 1) * c];
+                        for ((a, xv), wv) in o.iter_mut().zip(xs).zip(ws) {
+                            *a += xv * wv;
+                        }
+                    }
+                }
             }
         }
     }
@@ -312,6 +342,19 @@ impl FoldedConv {
     }
 }
 
+/// Channels per register block of the depthwise kernel (one AVX-512 vector, two AVX2 ones);
+/// MobileNet-v2's channel counts are multiples of 8, so a remainder block is rare and short.
+const DW_LANES: usize = 16;
+
+/// The [`DW_LANES`] values of `v` from `at` (a fixed-size view the compiler keeps in registers).
+#[inline(always)]
+fn lanes(v: &[f32], at: usize) -> &[f32; DW_LANES] {
+    match v[at..at + DW_LANES].try_into() {
+        Ok(a) => a,
+        Err(_) => unreachable!("a slice of DW_LANES values"),
+    }
+}
+
 /// `slots` filled with zeros, as initialised values.
 #[allow(unsafe_code)]
 fn zeroed(slots: &mut [MaybeUninit<f32>]) -> &mut [f32] {
@@ -329,13 +372,17 @@ fn zeroed(slots: &mut [MaybeUninit<f32>]) -> &mut [f32] {
 /// closure was not inlined into its target-feature function.)
 #[multiversion::multiversion(targets("x86_64+avx512f+avx512vl+avx2+fma", "x86_64+avx2+fma", "aarch64+neon"))]
 fn spatial_row(conv: &FoldedConv, x: &Nhwc, b: usize, oy: usize, dst: &mut [f32], residual: Option<&[f32]>) {
-    for ky in 0..conv.k {
-        let Some(iy) = (oy * conv.stride + ky).checked_sub(conv.pad).filter(|&iy| iy < x.h) else { continue };
-        let in_row = &x.data[(b * x.h + iy) * x.w * x.c..(b * x.h + iy + 1) * x.w * x.c];
-        for kx in 0..conv.k {
-            match conv.kind {
-                Kind::Depthwise => conv.depthwise_tap(in_row, x.w, ky * conv.k + kx, kx, dst),
-                _ => conv.dense_tap(in_row, x.w, ky * conv.k + kx, kx, dst),
+    let row = |ky: usize| {
+        let iy = (oy * conv.stride + ky).checked_sub(conv.pad).filter(|&iy| iy < x.h)?;
+        Some(&x.data[(b * x.h + iy) * x.w * x.c..(b * x.h + iy + 1) * x.w * x.c])
+    };
+    if conv.kind == Kind::Depthwise {
+        conv.depthwise_row(&(0..conv.k).map(row).collect::<Vec<_>>(), x.w, dst);
+    } else {
+        for ky in 0..conv.k {
+            let Some(in_row) = row(ky) else { continue };
+            for kx in 0..conv.k {
+                conv.dense_tap(in_row, x.w, ky * conv.k + kx, kx, dst);
             }
         }
     }
@@ -374,11 +421,14 @@ mod tests {
     #[test]
     fn folded_convs_equal_burns_conv_then_batch_norm_then_activation() {
         let dev = Device::flex();
-        // 1 × 1, depthwise 3 × 3 / 1 and / 2, a 3-channel stem 3 × 3 / 2 with bias, an odd 5 × 5 / 1.
+        // 1 × 1, depthwise 3 × 3 / 1 and / 2 (channels below, above and at multiples of the register
+        // block), a 3-channel stem 3 × 3 / 2 with bias, an odd 5 × 5 / 1.
         for &(cin, cout, k, s, p, g, bias, act) in &[
             (8, 12, 1, 1, 0, 1, false, Activation::Relu6),
             (6, 6, 3, 1, 1, 6, false, Activation::Relu6),
             (6, 6, 3, 2, 1, 6, false, Activation::Identity),
+            (24, 24, 3, 2, 1, 24, false, Activation::Relu6),
+            (32, 32, 3, 1, 1, 32, false, Activation::Relu6),
             (3, 16, 3, 2, 1, 1, true, Activation::Relu),
             (4, 5, 5, 1, 2, 1, false, Activation::Identity),
         ] {

@@ -9,9 +9,8 @@ use std::process::Command;
 use std::time::Instant;
 
 use actorcast_raster::RasterConfig;
-use actorcast_zoo::burn::module::Module;
 use actorcast_zoo::burn::tensor::{Device, Distribution, Tensor};
-use actorcast_zoo::{Backbone, Decoder, DropoutMode, LossKind, ModelConfig, TrajectoryNet};
+use actorcast_zoo::{Backbone, Decoder, DropoutMode, HostBatch, LossKind, ModelConfig, TrainedModel, TrajectoryNet};
 use anyhow::{Context, bail};
 
 use super::record::{Better, Peer};
@@ -64,17 +63,22 @@ fn ours() -> anyhow::Result<(f64, f64, f64)> {
         step();
     }
     let train = (STEPS * BATCH) as f64 / t.elapsed().as_secs_f64();
+    // Inference as a user runs it: a host batch through `TrainedModel` (on the CPU, MobileNet-v2's
+    // CNN in the folded channels-last kernels).
     let plain = Device::flex();
-    let inf = TrajectoryNet::new(&cfg, &plain).valid();
+    let inf = TrainedModel::from_net(TrajectoryNet::new(&cfg, &plain), &plain)?;
     let mut lat = [0.0; 2];
     for (slot, b) in lat.iter_mut().zip([1usize, 32]) {
-        let x = Tensor::<4>::random([b, 3, SIZE, SIZE], Distribution::Uniform(0.0, 1.0), &plain);
-        let s = Tensor::<2>::random([b, 3], Distribution::Uniform(-1.0, 1.0), &plain);
-        let run = || actorcast_zoo::on_cpu_pool(&plain, || black_box(inf.forward(x.clone(), s.clone(), DropoutMode::Off).xy.into_data()));
-        run();
+        let mut hb = HostBatch::default();
+        hb.reset(b, SIZE, cfg.horizon);
+        for (i, v) in hb.images.iter_mut().enumerate() {
+            *v = ((i * 7919) % 1000) as f32 / 1000.0;
+        }
+        let run = || inf.forward_host(&hb, DropoutMode::Off).map(|p| black_box(p.xy.len()));
+        run()?;
         let t = Instant::now();
         for _ in 0..10 {
-            run();
+            run()?;
         }
         *slot = 1e3 * t.elapsed().as_secs_f64() / 10.0;
     }
