@@ -4,13 +4,15 @@
 //! batch's pixels. [`TrainedModel`](crate::TrainedModel) uses it on burn's CPU backend; the head and
 //! decoder stay burn's.
 
+use std::sync::Mutex;
+
 use actorcast_kernels::{Activation, FoldedConv, Nhwc};
 
 use crate::error::ZooError;
 use crate::models::{INFER_MICRO_PIXELS, MobileNetV2};
 
 /// One inverted residual, folded.
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 struct Block {
     expand: Option<FoldedConv>,
     dw: FoldedConv,
@@ -20,11 +22,18 @@ struct Block {
 
 /// A MobileNet-v2 with its batch norms folded into its convolutions (weights copied at build time:
 /// build it again after the network's weights change).
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 pub(crate) struct FusedMobileNet {
     stem: FoldedConv,
     blocks: Vec<Block>,
     last: FoldedConv,
+    /// Activation buffers kept between calls (one set per thread predicting at once), so a tracker
+    /// frame reuses the last frame's memory instead of mapping fresh pages.
+    buffers: Mutex<Vec<[Nhwc; 3]>>,
+}
+
+fn empty() -> Nhwc {
+    Nhwc { n: 0, h: 0, w: 0, c: 0, data: Vec::new() }
 }
 
 fn fold(what: &str, conv: &burn::nn::conv::Conv2d, bn: &burn::nn::BatchNorm, act: Activation) -> Result<FoldedConv, ZooError> {
@@ -54,6 +63,7 @@ impl FusedMobileNet {
             stem: fold("stem", &m.stem, &m.stem_bn, Activation::Relu6)?,
             blocks,
             last: fold("last conv", &m.last, &m.last_bn, Activation::Relu6)?,
+            buffers: Mutex::new(Vec::new()),
         })
     }
 
@@ -73,8 +83,8 @@ impl FusedMobileNet {
             return Err(err(format!("{} image values for {n} rasters of 3 × {size} × {size}", images.len())));
         }
         let micro = (INFER_MICRO_PIXELS / (size * size).max(1)).max(1);
-        let empty = || Nhwc { n: 0, h: 0, w: 0, c: 0, data: Vec::new() };
-        let (mut x, mut e, mut y) = (empty(), empty(), empty());
+        let pooled = self.buffers.lock().unwrap_or_else(|p| p.into_inner()).pop();
+        let [mut x, mut e, mut y] = pooled.unwrap_or_else(|| [empty(), empty(), empty()]);
         let mut out = Vec::with_capacity(n * self.out_features());
         for start in (0..n).step_by(micro) {
             let m = micro.min(n - start);
@@ -97,6 +107,10 @@ impl FusedMobileNet {
             }
             self.last.forward_into(&x, None, &mut y).map_err(err)?;
             out.extend(y.mean_over_pixels());
+        }
+        let mut pool = self.buffers.lock().unwrap_or_else(|p| p.into_inner());
+        if pool.len() < 4 {
+            pool.push([x, e, y]);
         }
         Ok(out)
     }
