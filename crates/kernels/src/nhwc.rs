@@ -22,7 +22,7 @@ use rayon::prelude::*;
 
 use crate::batchnorm::Activation;
 use crate::flex_ext::GRAIN;
-use crate::matmul::{Mat, Product, gemm_uninit};
+use crate::matmul::{Mat, Product, gemm_into, gemm_uninit};
 
 /// A batch of feature maps in channels-last order: value `(b, y, x, ch)` at `((b·h + y)·w + x)·c + ch`.
 #[derive(Debug, Clone, PartialEq)]
@@ -130,7 +130,7 @@ impl FoldedConv {
         let kind = match conv.groups {
             1 if k == 1 && stride == 1 && pad == 0 => Kind::Pointwise,
             1 => Kind::Dense,
-            g if g == cout && cin_g == 1 => Kind::Depthwise,
+            g if g == cout && cin_g == 1 && k <= MAX_DEPTHWISE_K => Kind::Depthwise,
             g => return Err(format!("{g} groups over {cout} outputs: neither ungrouped nor depthwise")),
         };
         let cin = if kind == Kind::Depthwise { cout } else { cin_g };
@@ -283,13 +283,13 @@ impl FoldedConv {
         (ox * self.stride + kx).checked_sub(self.pad).filter(|&ix| ix < w)
     }
 
-    /// One output row of a depthwise conv from its `k` input rows (`None`: in the padding): per
+    /// One output row of a depthwise conv from its input rows inside the image (with their kernel
+    /// rows): per
     /// pixel and block of [`DW_LANES`] channels, every tap summed in registers and the block stored
     /// once (a tap-by-tap sweep reads and writes the output row once per tap).
     #[inline(always)]
-    fn depthwise_row(&self, in_rows: &[Option<&[f32]>], w: usize, dst: &mut [f32]) {
+    fn depthwise_row(&self, rows: &[(usize, &[f32])], w: usize, dst: &mut [f32]) {
         let (c, k, s, p) = (self.cout, self.k, self.stride, self.pad);
-        let rows: Vec<(usize, &[f32])> = in_rows.iter().enumerate().filter_map(|(ky, r)| Some((ky, (*r)?))).collect();
         for (ox, o) in dst.chunks_exact_mut(c).enumerate() {
             // Kernel columns inside the image: ox·s + kx − p in [0, w).
             let kx_lo = p.saturating_sub(ox * s);
@@ -298,7 +298,7 @@ impl FoldedConv {
             let mut cb = 0;
             while cb + DW_LANES <= c {
                 let mut acc = [0.0f32; DW_LANES];
-                for &(ky, r) in &rows {
+                for &(ky, r) in rows {
                     for (j, kx) in (kx_lo..kx_hi).enumerate() {
                         let xs: &[f32; DW_LANES] = lanes(r, x0 + j * c + cb);
                         let ws: &[f32; DW_LANES] = lanes(&self.weight, (ky * k + kx) * c + cb);
@@ -313,7 +313,7 @@ impl FoldedConv {
             if cb < c {
                 let o = &mut o[cb..];
                 o.fill(0.0);
-                for &(ky, r) in &rows {
+                for &(ky, r) in rows {
                     for (j, kx) in (kx_lo..kx_hi).enumerate() {
                         let xs = &r[x0 + j * c + cb..x0 + j * c + c];
                         let ws = &self.weight[(ky * k + kx) * c + cb..(ky * k + kx + 1) * c];
@@ -326,21 +326,40 @@ impl FoldedConv {
         }
     }
 
-    /// Adds tap `t` (kernel column `kx`) of a dense conv over input row `in_row` to the output row.
+    /// One output row of a dense conv as one GEMM: the row's input patches (`k · k · C_in` values
+    /// per output pixel, zeros in the padding, in the weight's `(ky, kx, c)` order) times the
+    /// `[k · k · C_in, C_out]` weight.
     #[inline(always)]
-    fn dense_tap(&self, in_row: &[f32], w: usize, t: usize, kx: usize, dst: &mut [f32]) {
-        let (cin, cout) = (self.cin, self.cout);
-        let wt = &self.weight[t * cin * cout..(t + 1) * cin * cout];
-        for (ox, o) in dst.chunks_exact_mut(cout).enumerate() {
-            let Some(ix) = self.column(ox, kx, w) else { continue };
-            for (&xv, wrow) in in_row[ix * cin..(ix + 1) * cin].iter().zip(wt.chunks_exact(cout)) {
-                for (o, wv) in o.iter_mut().zip(wrow) {
-                    *o += xv * wv;
+    fn dense_row<'a>(&self, row: &impl Fn(usize) -> Option<&'a [f32]>, w: usize, dst: &mut [f32]) {
+        let (k, cin, cout) = (self.k, self.cin, self.cout);
+        let (patch, ow) = (k * k * cin, dst.len() / cout);
+        PATCHES.with_borrow_mut(|buf| {
+            buf.clear();
+            buf.resize(ow * patch, 0.0);
+            for ky in 0..k {
+                let Some(in_row) = row(ky) else { continue };
+                for (ox, p) in buf.chunks_exact_mut(patch).enumerate() {
+                    for kx in 0..k {
+                        let Some(ix) = self.column(ox, kx, w) else { continue };
+                        let at = (ky * k + kx) * cin;
+                        p[at..at + cin].copy_from_slice(&in_row[ix * cin..(ix + 1) * cin]);
+                    }
                 }
             }
-        }
+            let lhs = Mat { data: buf, rs: patch, cs: 1 };
+            let rhs = Mat { data: &self.weight, rs: cout, cs: 1 };
+            gemm_into(dst, Product { lhs, rhs, rows: ow, inner: patch, cols: cout }, false);
+        });
     }
 }
+
+std::thread_local! {
+    /// The input patches of one dense-conv output row ([`FoldedConv::dense_row`]), reused per thread.
+    static PATCHES: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// The largest depthwise kernel side [`FoldedConv`] takes (MobileNet-v2's is 3).
+const MAX_DEPTHWISE_K: usize = 16;
 
 /// Channels per register block of the depthwise kernel (one AVX-512 vector, two AVX2 ones);
 /// MobileNet-v2's channel counts are multiples of 8, so a remainder block is rare and short.
@@ -377,14 +396,18 @@ fn spatial_row(conv: &FoldedConv, x: &Nhwc, b: usize, oy: usize, dst: &mut [f32]
         Some(&x.data[(b * x.h + iy) * x.w * x.c..(b * x.h + iy + 1) * x.w * x.c])
     };
     if conv.kind == Kind::Depthwise {
-        conv.depthwise_row(&(0..conv.k).map(row).collect::<Vec<_>>(), x.w, dst);
-    } else {
+        // The input rows inside the image, with their kernel row (no allocation per output row).
+        let mut rows: [(usize, &[f32]); MAX_DEPTHWISE_K] = [(0, &[]); MAX_DEPTHWISE_K];
+        let mut n = 0;
         for ky in 0..conv.k {
-            let Some(in_row) = row(ky) else { continue };
-            for kx in 0..conv.k {
-                conv.dense_tap(in_row, x.w, ky * conv.k + kx, kx, dst);
+            if let Some(r) = row(ky) {
+                rows[n] = (ky, r);
+                n += 1;
             }
         }
+        conv.depthwise_row(&rows[..n], x.w, dst);
+    } else {
+        conv.dense_row(&row, x.w, dst);
     }
     conv.finish(dst, residual);
 }
