@@ -290,33 +290,63 @@ impl FoldedConv {
     #[inline(always)]
     fn depthwise_row(&self, rows: &[(usize, &[f32])], w: usize, dst: &mut [f32]) {
         let (c, k, s, p) = (self.cout, self.k, self.stride, self.pad);
-        for (ox, o) in dst.chunks_exact_mut(c).enumerate() {
-            // Kernel columns inside the image: ox·s + kx − p in [0, w).
-            let kx_lo = p.saturating_sub(ox * s);
-            let kx_hi = (w + p).saturating_sub(ox * s).min(k);
-            let x0 = (ox * s + kx_lo - p) * c;
-            let mut cb = 0;
-            while cb + DW_LANES <= c {
-                let mut acc = [0.0f32; DW_LANES];
-                for &(ky, r) in rows {
-                    for (j, kx) in (kx_lo..kx_hi).enumerate() {
-                        let xs: &[f32; DW_LANES] = lanes(r, x0 + j * c + cb);
-                        let ws: &[f32; DW_LANES] = lanes(&self.weight, (ky * k + kx) * c + cb);
-                        for ((a, xv), wv) in acc.iter_mut().zip(xs).zip(ws) {
-                            *a += xv * wv;
+        let ow = dst.len() / c;
+        // Kernel columns inside the image for output column ox: ox·s + kx − p in [0, w).
+        let span = |ox: usize| (p.saturating_sub(ox * s), (w + p).saturating_sub(ox * s).min(k));
+        let full = c - c % DW_LANES;
+        if k == 3 {
+            // MobileNet-v2's 3 × 3: per block of channels, the nine weight vectors stay in registers
+            // while the row is swept.
+            for cb in (0..full).step_by(DW_LANES) {
+                let mut wk = [[0.0f32; DW_LANES]; 9];
+                for (t, wt) in wk.iter_mut().enumerate() {
+                    *wt = *lanes(&self.weight, t * c + cb);
+                }
+                for ox in 0..ow {
+                    let (lo, hi) = span(ox);
+                    let x0 = (ox * s + lo).saturating_sub(p) * c + cb;
+                    let mut acc = [0.0f32; DW_LANES];
+                    for &(ky, r) in rows {
+                        for (j, kx) in (lo..hi).enumerate() {
+                            let xs = lanes(r, x0 + j * c);
+                            for ((a, xv), wv) in acc.iter_mut().zip(xs).zip(&wk[ky * 3 + kx]) {
+                                *a += xv * wv;
+                            }
                         }
                     }
+                    dst[ox * c + cb..ox * c + cb + DW_LANES].copy_from_slice(&acc);
                 }
-                o[cb..cb + DW_LANES].copy_from_slice(&acc);
-                cb += DW_LANES;
             }
-            if cb < c {
-                let o = &mut o[cb..];
+        } else {
+            for ox in 0..ow {
+                let (lo, hi) = span(ox);
+                let x0 = (ox * s + lo).saturating_sub(p) * c;
+                for cb in (0..full).step_by(DW_LANES) {
+                    let mut acc = [0.0f32; DW_LANES];
+                    for &(ky, r) in rows {
+                        for (j, kx) in (lo..hi).enumerate() {
+                            let xs = lanes(r, x0 + j * c + cb);
+                            let ws = lanes(&self.weight, (ky * k + kx) * c + cb);
+                            for ((a, xv), wv) in acc.iter_mut().zip(xs).zip(ws) {
+                                *a += xv * wv;
+                            }
+                        }
+                    }
+                    dst[ox * c + cb..ox * c + cb + DW_LANES].copy_from_slice(&acc);
+                }
+            }
+        }
+        if full < c {
+            // The channels after the last full block (MobileNet-v2's counts are multiples of 8).
+            for ox in 0..ow {
+                let (lo, hi) = span(ox);
+                let x0 = (ox * s + lo).saturating_sub(p) * c;
+                let o = &mut dst[ox * c + full..(ox + 1) * c];
                 o.fill(0.0);
                 for &(ky, r) in rows {
-                    for (j, kx) in (kx_lo..kx_hi).enumerate() {
-                        let xs = &r[x0 + j * c + cb..x0 + j * c + c];
-                        let ws = &self.weight[(ky * k + kx) * c + cb..(ky * k + kx + 1) * c];
+                    for (j, kx) in (lo..hi).enumerate() {
+                        let xs = &r[x0 + j * c + full..x0 + (j + 1) * c];
+                        let ws = &self.weight[(ky * k + kx) * c + full..(ky * k + kx + 1) * c];
                         for ((a, xv), wv) in o.iter_mut().zip(xs).zip(ws) {
                             *a += xv * wv;
                         }
@@ -445,13 +475,14 @@ mod tests {
     fn folded_convs_equal_burns_conv_then_batch_norm_then_activation() {
         let dev = Device::flex();
         // 1 × 1, depthwise 3 × 3 / 1 and / 2 (channels below, above and at multiples of the register
-        // block), a 3-channel stem 3 × 3 / 2 with bias, an odd 5 × 5 / 1.
+        // block; a 5 × 5 / 2 one), a 3-channel stem 3 × 3 / 2 with bias, an odd 5 × 5 / 1.
         for &(cin, cout, k, s, p, g, bias, act) in &[
             (8, 12, 1, 1, 0, 1, false, Activation::Relu6),
             (6, 6, 3, 1, 1, 6, false, Activation::Relu6),
             (6, 6, 3, 2, 1, 6, false, Activation::Identity),
             (24, 24, 3, 2, 1, 24, false, Activation::Relu6),
             (32, 32, 3, 1, 1, 32, false, Activation::Relu6),
+            (20, 20, 5, 2, 2, 20, false, Activation::Relu),
             (3, 16, 3, 2, 1, 1, true, Activation::Relu),
             (4, 5, 5, 1, 2, 1, false, Activation::Identity),
         ] {

@@ -31,7 +31,7 @@ fn main() {
             *v = ((i * 37) % 101) as f32 / 101.0;
         }
         let only = std::env::var("ONLY").ok();
-        if only.as_deref().is_some_and(|o| o != format!("{size}")) {
+        if only.as_deref().is_some_and(|o| o != format!("{size}-{n}")) {
             continue;
         }
         let modes: &[bool] = if only.is_some() { &[true] } else { &[true, false, true, false] };
