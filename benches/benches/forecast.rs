@@ -7,6 +7,9 @@
 //!   decoder, FC 512, Eq. 5), N = 10, 50, 100.
 //! * `forecast_frame/paper/50`: the paper's network at its raster (MobileNet-v2 ×1.0, 300 px,
 //!   LSTM decoder, FC 4096, Eq. 5); skipped with `FORECAST_BENCH_QUICK=1`.
+//! * `forecast_frame/quick-burn-layers/50`, `…/paper-burn-layers/50`: the same networks with their
+//!   CNN on burn's layers (`TrainedModel::set_fused_cnn(false)`) instead of the folded
+//!   channels-last kernels, the default.
 //! * `forecast_frame/lane-assoc/50`: the lane follower, for scale.
 //!
 //! Weights are random (latency does not depend on them). `cargo bench -p actorcast-benches --bench forecast`.
@@ -31,7 +34,7 @@ use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_m
 const WOMD: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data/womd/motion_data_one_scenario.tfrecord");
 const SPEED: f64 = 8.0;
 
-fn model(width: f64, size: usize, head: usize) -> TrainedModel {
+fn model(width: f64, size: usize, head: usize, fused_cnn: bool) -> TrainedModel {
     let cfg = ModelConfig {
         backbone: Backbone::MobilenetV2,
         width,
@@ -45,6 +48,7 @@ fn model(width: f64, size: usize, head: usize) -> TrainedModel {
     let device = Device::flex();
     let mut m = TrainedModel::from_net(TrajectoryNet::new(&cfg, &device), &device).unwrap_or_else(|e| panic!("{e}"));
     m.batch_size = 1024;
+    m.set_fused_cnn(fused_cnn);
     m
 }
 
@@ -80,15 +84,17 @@ fn bench(c: &mut Criterion) {
         }
     };
     let map = Arc::clone(&scene.map);
-    let quick: Arc<dyn Predictor> = Arc::new(model(0.5, 64, 512));
+    let quick: Arc<dyn Predictor> = Arc::new(model(0.5, 64, 512, true));
     for n in [10, 50, 100] {
         bench_one(c, "quick", &map, Arc::clone(&quick), n, 20);
     }
+    bench_one(c, "quick-burn-layers", &map, Arc::new(model(0.5, 64, 512, false)), 50, 20);
     let la: Arc<dyn Predictor> =
         Arc::new(LaneAssoc::new(LaneAssocConfig::default(), LaneAssocMode::BestAligned).unwrap_or_else(|e| panic!("{e}")));
     bench_one(c, "lane-assoc", &map, la, 50, 20);
     if std::env::var_os("FORECAST_BENCH_QUICK").is_none() {
-        bench_one(c, "paper", &map, Arc::new(model(1.0, 300, 4096)), 50, 10);
+        bench_one(c, "paper", &map, Arc::new(model(1.0, 300, 4096, true)), 50, 10);
+        bench_one(c, "paper-burn-layers", &map, Arc::new(model(1.0, 300, 4096, false)), 50, 10);
     }
 }
 
