@@ -9,7 +9,6 @@ use crate::error::ZooError;
 use crate::infer::trained::TrainedModel;
 use crate::models::DropoutMode;
 use crate::train::data::HostBatch;
-use crate::train::data::to_tensors;
 
 /// MC-dropout statistics of one sample's trajectory.
 #[derive(Debug, Clone, PartialEq)]
@@ -49,9 +48,8 @@ pub fn mc_dropout<I: AsRef<PredictorInput>>(
     let mut out = Vec::with_capacity(samples.len());
     for chunk in samples.chunks(model.batch_size.max(1)) {
         let hb = model.host_batch(scene, chunk)?;
-        let (image, state, _) = to_tensors(&hb, model.device());
+        let (f, state) = model.encode_host(&hb)?;
         let prior = model.net().kinematic_prior(&state);
-        let f = model.net().encode(image, state);
         let [n, d] = f.dims();
         // [passes · n, d]: pass-major copies of the features.
         let rep: Tensor<2> = f.reshape([1, n, d]).repeat_dim(0, passes).reshape([passes * n, d]);

@@ -278,18 +278,43 @@ impl TrainedModel {
     /// One forward pass over a host batch: the network's raw σ̂ (no calibration; see
     /// [`TrainedModel::predict_batch`]).
     pub fn forward_host(&self, hb: &HostBatch, mode: DropoutMode) -> Result<BatchPrediction, ZooError> {
-        if let Some(engine) = self.fused_engine() {
-            let n = hb.len;
-            let features = on_cpu_pool(&self.device, || engine.features(&hb.images, n, hb.size))?;
-            let device = &self.device;
-            let f = Tensor::<2>::from_data(TensorData::new(features, [n, engine.out_features()]), device);
-            let states =
-                hb.states.get(..n * 3).ok_or_else(|| ZooError::Output(format!("{} state values for {n} samples", hb.states.len())))?;
-            let state = Tensor::<2>::from_data(TensorData::new(states.to_vec(), [n, 3]), device);
-            return self.run_net(n, move |net| net.forward_features(f, state, mode));
+        if let Some(f) = self.fused_features(hb) {
+            let (f, state) = (f?, self.state_tensor(hb)?);
+            return self.run_net(hb.len, move |net| net.forward_features(f, state, mode));
         }
         let (image, state, _) = to_tensors(hb, &self.device);
         self.forward_tensors(image, state, hb.len, mode)
+    }
+
+    /// A host batch encoded as [`TrajectoryNet::encode`] does (the base CNN's features `[N, F]`,
+    /// then the state when the config uses it), with the state tensor `[N, 3]`: the CNN through the
+    /// folded kernels when this model uses them ([`TrainedModel::set_fused_cnn`]).
+    pub fn encode_host(&self, hb: &HostBatch) -> Result<(Tensor<2>, Tensor<2>), ZooError> {
+        if let Some(f) = self.fused_features(hb) {
+            let (f, state) = (f?, self.state_tensor(hb)?);
+            let encoded = if self.config().use_state { Tensor::cat(vec![f, state.clone()], 1) } else { f };
+            return Ok((encoded, state));
+        }
+        let (image, state, _) = to_tensors(hb, &self.device);
+        Ok((on_cpu_pool(&self.device, || self.net.encode(image, state.clone())), state))
+    }
+
+    /// The base CNN's features `[N, F]` of a host batch through the folded kernels, when this model
+    /// uses them (`None`: it runs burn's layers).
+    fn fused_features(&self, hb: &HostBatch) -> Option<Result<Tensor<2>, ZooError>> {
+        let engine = self.fused_engine()?;
+        let n = hb.len;
+        Some(
+            on_cpu_pool(&self.device, || engine.features(&hb.images, n, hb.size))
+                .map(|features| Tensor::<2>::from_data(TensorData::new(features, [n, engine.out_features()]), &self.device)),
+        )
+    }
+
+    /// A host batch's scaled states as a `[N, 3]` tensor on the model's device.
+    fn state_tensor(&self, hb: &HostBatch) -> Result<Tensor<2>, ZooError> {
+        let n = hb.len;
+        let states = hb.states.get(..n * 3).ok_or_else(|| ZooError::Output(format!("{} state values for {n} samples", hb.states.len())))?;
+        Ok(Tensor::<2>::from_data(TensorData::new(states.to_vec(), [n, 3]), &self.device))
     }
 
     /// One forward pass over input tensors on the model's device (`image` `[N, 3, n, n]`, `state`

@@ -161,9 +161,13 @@ fn the_folded_channels_last_cnn_predicts_as_burns_layers() {
         let mut model = TrainedModel::from_net(net, &Device::flex()).unwrap();
         assert!(model.uses_fused_cnn());
         let fused = model.forward_host(&hb, DropoutMode::Off).unwrap();
+        let (fused_enc, _) = model.encode_host(&hb).unwrap();
         model.set_fused_cnn(false);
         assert!(!model.uses_fused_cnn());
         let burn_layers = model.forward_host(&hb, DropoutMode::Off).unwrap();
+        let (burn_enc, _) = model.encode_host(&hb).unwrap();
+        let (a, b) = (fused_enc.into_data().try_to_vec::<f32>().unwrap(), burn_enc.into_data().try_to_vec::<f32>().unwrap());
+        assert_eq!(a.len(), b.len());
         let rel = |a: &[f32], b: &[f32]| {
             let scale = b.iter().map(|v| v.abs()).fold(1e-3f32, f32::max);
             a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max) / scale
@@ -171,5 +175,7 @@ fn the_folded_channels_last_cnn_predicts_as_burns_layers() {
         let dxy = rel(&fused.xy, &burn_layers.xy);
         let ds = rel(fused.sigma.as_deref().unwrap(), burn_layers.sigma.as_deref().unwrap());
         assert!(dxy < 1e-4 && ds < 1e-4, "×{width} {size} px: positions differ by {dxy}, σ by {ds} (relative)");
+        let denc = rel(&a, &b);
+        assert!(denc < 1e-4, "×{width} {size} px: encoded features differ by {denc} (relative)");
     }
 }
