@@ -181,3 +181,24 @@ fn history_plots_one_png_per_figure() {
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("cannot read the folder"));
 }
+
+#[test]
+fn peers_only_runs_the_side_by_side_or_names_what_is_missing() {
+    let o = xtask().args(["bench", "--peers-only", "--peer-size", "8"]).output().unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--peer-size 8 is outside"), "{}", text(&o));
+
+    let o = xtask().args(["bench", "--peers-only", "--peer-size", "32", "--peer-alpha", "0.35"]).output().unwrap();
+    let tf = Command::new("python3").args(["-c", "import tensorflow"]).output().is_ok_and(|o| o.status.success());
+    if tf {
+        assert!(o.status.success(), "{}", text(&o));
+        let out = String::from_utf8_lossy(&o.stdout);
+        for label in ["train MobileNet-v2 x0.35 + FC 4096, Eq. 5, 32 px, batch 32", "batch 1", "batch 32: ours"] {
+            assert!(out.contains(label), "{label} missing:\n{out}");
+        }
+        assert_eq!(out.lines().filter(|l| l.starts_with("peer: ") && l.contains("× TensorFlow's speed")).count(), 3, "{out}");
+    } else {
+        assert!(!o.status.success());
+        assert!(String::from_utf8_lossy(&o.stderr).contains("TensorFlow is not available"), "{}", text(&o));
+    }
+}

@@ -50,12 +50,28 @@ pub struct Args {
     /// Also run the TensorFlow anchor (`../shared/anchors/tf_mnv2.py`) when `tensorflow` imports.
     #[arg(long)]
     pub peers: bool,
+    /// Run only the TensorFlow side-by-side (no suite, no run file) and print it; fails when
+    /// TensorFlow does not import.
+    #[arg(long, conflicts_with_all = ["compare", "quick", "out", "repeats"])]
+    pub peers_only: bool,
+    /// Raster side of the side-by-side, pixels (`--peer-size 300 --peer-alpha 1.0`: the paper's network).
+    #[arg(long, value_name = "PX", default_value_t = peers::PeerConfig::default().size)]
+    pub peer_size: usize,
+    /// MobileNet-v2 width of the side-by-side.
+    #[arg(long, value_name = "ALPHA", default_value_t = peers::PeerConfig::default().alpha)]
+    pub peer_alpha: f64,
     /// Plot the stored runs (`*.json`) of a folder, one PNG per figure, and exit.
-    #[arg(long, value_name = "DIR", conflicts_with_all = ["compare", "quick", "peers"])]
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["compare", "quick", "peers", "peers_only"])]
     pub history: Option<PathBuf>,
     /// With --history: where the plots go (default `DIR/history`).
     #[arg(long, value_name = "DIR", requires = "history")]
     pub plots: Option<PathBuf>,
+}
+
+impl Args {
+    fn peer_config(&self) -> peers::PeerConfig {
+        peers::PeerConfig { size: self.peer_size, alpha: self.peer_alpha }
+    }
 }
 
 /// A number with about four significant digits.
@@ -214,7 +230,7 @@ fn measure(a: &Args) -> anyhow::Result<BenchRun> {
         measured.push(suite::smoke_pipeline(repeats.min(3), tmp.path())?);
         refs.measure();
     }
-    let peers = if a.peers { peers::run()?.unwrap_or_default() } else { Vec::new() };
+    let peers = if a.peers { peers::run(a.peer_config())?.unwrap_or_default() } else { Vec::new() };
     let reference =
         Reference { description: reference::DESCRIPTION.into(), single_thread: Stats::of(refs.single)?, all_cores: Stats::of(refs.all)? };
     let figures = measured
@@ -303,7 +319,19 @@ fn table(run: &BenchRun) -> String {
     for k in &run.skipped {
         let _ = writeln!(s, "{:<20} skipped: {}", k.key, k.reason);
     }
-    for p in &run.peers {
+    s.push_str(&peer_lines(&run.peers));
+    let _ = writeln!(
+        s,
+        "spread = (max − min) / median over {} repeats; normalised = rate / reference (throughputs) or time × reference (times); suite {:.0} s",
+        run.repeats, run.wall_s
+    );
+    s
+}
+
+/// One line per peer comparison: ours, TensorFlow's, and our speed as a multiple of theirs.
+fn peer_lines(peers: &[record::Peer]) -> String {
+    let mut s = String::new();
+    for p in peers {
         let ratio = match p.better {
             Better::Higher => p.ours / p.theirs,
             Better::Lower => p.theirs / p.ours,
@@ -317,11 +345,6 @@ fn table(run: &BenchRun) -> String {
             p.unit
         );
     }
-    let _ = writeln!(
-        s,
-        "spread = (max − min) / median over {} repeats; normalised = rate / reference (throughputs) or time × reference (times); suite {:.0} s",
-        run.repeats, run.wall_s
-    );
     s
 }
 
@@ -335,6 +358,17 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             println!("  {}", f.display());
         }
         return Ok(());
+    }
+    if a.peers_only {
+        let Some(peers) = peers::run(a.peer_config())? else {
+            bail!("--peers-only: TensorFlow is not available (see the line above)");
+        };
+        print!("{}", peer_lines(&peers));
+        return Ok(());
+    }
+    if a.peers {
+        // A bad size fails before minutes of measuring.
+        a.peer_config().validate()?;
     }
     // Read the baseline first, so a bad file fails before minutes of measuring.
     let baseline = a.compare.as_deref().map(BenchRun::load).transpose()?;
