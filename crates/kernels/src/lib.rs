@@ -14,7 +14,8 @@
 //! * [`batch_norm`], [`batch_norm_act`] with an [`Activation`], and [`relu6`];
 //! * [`FusedAdam`] / [`adam_optimizer`]: Adam in one pass per parameter;
 //! * [`on_cpu_pool`], [`is_flex`]: running on (and recognising) burn's CPU backend;
-//! * [`FoldedConv`] on [`Nhwc`] maps: channels-last inference with batch norm folded in;
+//! * [`FoldedConv`] on [`Nhwc`] maps: channels-last inference with batch norm folded in, and
+//!   [`InvertedResidual`]: MobileNet-v2's block of three such convs fused band by band;
 //! * [`tune_allocator_for_training`]: glibc `malloc` settings for training processes.
 
 mod adam;
@@ -24,6 +25,7 @@ mod dense;
 mod depthwise;
 mod flex_ext;
 mod graph;
+mod inverted;
 mod matmul;
 mod nhwc;
 mod pointwise;
@@ -37,6 +39,7 @@ pub use alloc::tune_allocator_for_training;
 pub use batchnorm::{Activation, batch_norm, batch_norm_act, relu6};
 pub use dense::linear;
 pub use flex_ext::{is_flex, on_cpu_pool};
+pub use inverted::InvertedResidual;
 pub use nhwc::{FoldedConv, Nhwc};
 
 /// A conv's forward pass. Depthwise convs go to `depthwise::depthwise_conv2d`; 1 × 1, stride-1,

@@ -82,7 +82,7 @@ impl Nhwc {
 
 /// How a [`FoldedConv`] is computed, with its weight layout.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Kind {
+pub(crate) enum Kind {
     /// 1 × 1, stride 1, no padding: one GEMM; weight `[C_in, C_out]`.
     Pointwise,
     /// Depthwise (groups = channels): weight `[k·k, C]`.
@@ -94,13 +94,13 @@ enum Kind {
 /// An inference convolution with its batch norm folded in, then an activation: `act(conv(x) + bias)`.
 #[derive(Debug, Clone)]
 pub struct FoldedConv {
-    kind: Kind,
-    cin: usize,
-    cout: usize,
-    k: usize,
-    stride: usize,
-    pad: usize,
-    weight: Vec<f32>,
+    pub(crate) kind: Kind,
+    pub(crate) cin: usize,
+    pub(crate) cout: usize,
+    pub(crate) k: usize,
+    pub(crate) stride: usize,
+    pub(crate) pad: usize,
+    pub(crate) weight: Vec<f32>,
     bias: Vec<f32>,
     lo: f32,
     hi: f32,
@@ -233,7 +233,7 @@ impl FoldedConv {
     /// Bias, activation and residual (the same block of the residual map) on a block of output
     /// pixels, in place.
     #[inline(always)]
-    fn finish(&self, out: &mut [f32], residual: Option<&[f32]>) {
+    pub(crate) fn finish(&self, out: &mut [f32], residual: Option<&[f32]>) {
         let (lo, hi) = (self.lo, self.hi);
         match residual {
             Some(r) => {
@@ -288,7 +288,7 @@ impl FoldedConv {
     /// pixel and block of [`DW_LANES`] channels, every tap summed in registers and the block stored
     /// once (a tap-by-tap sweep reads and writes the output row once per tap).
     #[inline(always)]
-    fn depthwise_row(&self, rows: &[(usize, &[f32])], w: usize, dst: &mut [f32]) {
+    pub(crate) fn depthwise_row(&self, rows: &[(usize, &[f32])], w: usize, dst: &mut [f32]) {
         let (c, k, s, p) = (self.cout, self.k, self.stride, self.pad);
         let ow = dst.len() / c;
         // Kernel columns inside the image for output column ox: ox·s + kx − p in [0, w).
@@ -389,7 +389,7 @@ std::thread_local! {
 }
 
 /// The largest depthwise kernel side [`FoldedConv`] takes (MobileNet-v2's is 3).
-const MAX_DEPTHWISE_K: usize = 16;
+pub(crate) const MAX_DEPTHWISE_K: usize = 16;
 
 /// Channels per register block of the depthwise kernel (one AVX-512 vector, two AVX2 ones);
 /// MobileNet-v2's channel counts are multiples of 8, so a remainder block is rare and short.
@@ -445,13 +445,13 @@ fn spatial_row(conv: &FoldedConv, x: &Nhwc, b: usize, oy: usize, dst: &mut [f32]
 /// Bias, activation and residual on a block of a 1 × 1 conv's output (see [`spatial_row`] for the
 /// targets).
 #[multiversion::multiversion(targets("x86_64+avx512f+avx512vl+avx2+fma", "x86_64+avx2+fma", "aarch64+neon"))]
-fn finish_block(conv: &FoldedConv, dst: &mut [f32], residual: Option<&[f32]>) {
+pub(crate) fn finish_block(conv: &FoldedConv, dst: &mut [f32], residual: Option<&[f32]>) {
     conv.finish(dst, residual);
 }
 
 #[cfg(test)]
 #[allow(clippy::unwrap_used)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::SquareConvConfig;
     use burn::nn::BatchNormConfig;
@@ -462,7 +462,7 @@ mod tests {
     }
 
     /// A batch norm whose running statistics are those of a random batch (not 0 and 1).
-    fn trained_bn(c: usize) -> BatchNorm {
+    pub(crate) fn trained_bn(c: usize) -> BatchNorm {
         let ad = Device::flex().autodiff();
         let bn = BatchNormConfig::new(c).with_momentum(1.0).init(&ad);
         let z = Tensor::<4>::random([3, c, 4, 5], Distribution::Uniform(-2.0, 3.0), &ad);
