@@ -275,7 +275,9 @@ mod tests {
         let strided = folded(48, 48, 3, 2, 48, Activation::Relu6, &device);
         let wrong = folded(40, 40, 3, 1, 40, Activation::Relu6, &device);
         let e_of = |r: Result<InvertedResidual, String>| r.expect_err("refused");
-        assert!(e_of(InvertedResidual::new(Some(e.clone()), wrong, pj.clone(), false)).contains("48 channels, the depthwise conv takes 40"));
+        assert!(
+            e_of(InvertedResidual::new(Some(e.clone()), wrong, pj.clone(), false)).contains("48 channels, the depthwise conv takes 40")
+        );
         assert!(e_of(InvertedResidual::new(Some(e.clone()), pj.clone(), pj.clone(), false)).contains("not depthwise"));
         assert!(e_of(InvertedResidual::new(Some(e.clone()), strided, pj.clone(), true)).contains("a residual needs"));
         let block = InvertedResidual::new(Some(e), dw, pj, true).unwrap();
