@@ -139,31 +139,22 @@ flex_and_autodiff!(DenseBackend::dense_matmul => Dense);
 /// Applies `layer` (`x · W + b`) to `x` `[..., in]`: the extension on the CPU backend (leading
 /// dimensions flattened into rows, the bias added after), `layer.forward` on other devices.
 pub fn linear<const D: usize>(layer: &Linear, x: Tensor<D>) -> Tensor<D> {
-    let [din, _] = layer.weight.dims();
-    if x.dims()[D - 1] != din {
+    if !is_flex(x.device().as_dispatch()) {
+        return layer.forward(x);
+    }
+    let dims = x.dims();
+    let [din, dout] = layer.weight.dims();
+    if dims[D - 1] != din {
         // burn's layer reports the shape mismatch.
         return layer.forward(x);
     }
-    dense(x, layer.weight.val(), layer.bias.as_ref().map(|b| b.val()))
-}
-
-/// [`linear`] with the layer's parameters as tensors: `x · weight + bias` over the last axis
-/// (`weight` `[in, out]`, as burn's `Linear` stores it), e.g. for a weight that is the sum of two
-/// layers' (the LSTM decoder's input and recurrent gates when its input is its last hidden state).
-/// On other devices, burn's `module::linear`. `x`'s last axis must be `weight`'s first.
-pub fn dense<const D: usize>(x: Tensor<D>, weight: Tensor<2>, bias: Option<Tensor<1>>) -> Tensor<D> {
-    if !is_flex(x.device().as_dispatch()) {
-        return burn::tensor::module::linear(x, weight, bias);
-    }
-    let dims = x.dims();
-    let [din, dout] = weight.dims();
     let rows = dims[..D - 1].iter().product::<usize>();
     let y = Tensor::<2>::from_dispatch(<burn::backend::Dispatch as DenseBackend>::dense_matmul(
         x.reshape([rows, din]).into_dispatch(),
-        weight.into_dispatch(),
+        layer.weight.val().into_dispatch(),
     ));
-    let y = match bias {
-        Some(b) => y + b.reshape([1, dout]),
+    let y = match &layer.bias {
+        Some(b) => y + b.val().reshape([1, dout]),
         None => y,
     };
     let mut out = dims;
@@ -192,16 +183,6 @@ mod tests {
             let (dw, db) = (grad_diff(&layer.weight, &g), bias_diff(layer.bias.as_ref(), &g));
             assert!(dw < 1e-4 && db < 1e-4, "{what}: parameter gradients differ (w {dw}, b {db})");
         }
-    }
-
-    #[test]
-    fn a_summed_weight_gives_the_sum_of_both_layers_and_both_gradients() {
-        let dev = Device::flex().autodiff();
-        let (a, b) = (LinearConfig::new(12, 20).init(&dev), LinearConfig::new(12, 20).with_bias(false).init(&dev));
-        let x = Tensor::<2>::random([5, 12], Distribution::Uniform(-1.0, 1.0), &dev).require_grad();
-        let sum = dense(x.clone(), a.weight.val() + b.weight.val(), a.bias.as_ref().map(|v| v.val()));
-        let g = same_as_burn("summed weights", &x, sum, a.forward(x.clone()) + b.forward(x.clone()), 1e-4);
-        assert!(grad_diff(&a.weight, &g) < 1e-4 && grad_diff(&b.weight, &g) < 1e-4 && bias_diff(a.bias.as_ref(), &g) < 1e-4);
     }
 
     #[test]

@@ -10,7 +10,7 @@
 //! The crate knows nothing about the models that use it; its API is one small ops seam:
 //!
 //! * [`conv2d`]: the one dispatch from a model's convs to these kernels;
-//! * [`linear`]: FC layers ([`dense`]: the same with the weight and bias as tensors);
+//! * [`linear`]: FC layers;
 //! * [`batch_norm`], [`batch_norm_act`] with an [`Activation`], and [`relu6`];
 //! * [`FusedAdam`] / [`adam_optimizer`]: Adam in one pass per parameter;
 //! * [`on_cpu_pool`], [`is_flex`]: running on (and recognising) burn's CPU backend;
@@ -37,7 +37,7 @@ use burn::tensor::Tensor;
 pub use adam::{FusedAdam, adam_optimizer};
 pub use alloc::tune_allocator_for_training;
 pub use batchnorm::{Activation, batch_norm, batch_norm_act, relu6};
-pub use dense::{dense, linear};
+pub use dense::linear;
 pub use flex_ext::{is_flex, on_cpu_pool};
 pub use inverted::InvertedResidual;
 pub use nhwc::{FoldedConv, Nhwc};

@@ -1,6 +1,6 @@
 //! The LSTM decoder of Fig. 3 (hidden size 128 in the paper), PyTorch's gate order i, f, g, o.
 
-use actorcast_kernels::{dense, linear};
+use actorcast_kernels::linear;
 use burn::config::Config;
 use burn::module::Module;
 use burn::nn::{Linear, LinearConfig};
@@ -55,24 +55,18 @@ impl LstmDecoder {
     pub(crate) fn forward(&self, f: Tensor<2>, horizon: usize, p: f64) -> Tensor<3> {
         let [n, _] = f.dims();
         let hidden = self.gates_h.weight.shape().dims::<2>()[0];
-        let x = dropout(linear(&self.input, f), p);
+        let mut x = dropout(linear(&self.input, f), p);
+        let mut h: Tensor<2> = Tensor::zeros([n, hidden], &x.device());
         let mut c: Tensor<2> = Tensor::zeros([n, hidden], &x.device());
-        // Step 1: h₀ = 0, so the gates are x₁·W_x + b. Later steps read x_t = h_{t−1}, so
-        // x_t·W_x + h_{t−1}·W_h = h_{t−1}·(W_x + W_h): one product per step instead of two (the
-        // same function and gradients, one rounding less).
-        let mut g = linear(&self.gates_x, x);
-        let w = self.gates_x.weight.val() + self.gates_h.weight.val();
-        let b = self.gates_x.bias.as_ref().map(|b| b.val());
         let mut hs = Vec::with_capacity(horizon);
-        for t in 0..horizon {
+        for _ in 0..horizon {
+            let g = linear(&self.gates_x, x) + linear(&self.gates_h, h);
             let gate = |k: usize| g.clone().narrow(1, k * hidden, hidden);
             let (i, fg, gg, o) = (gate(0), gate(1), gate(2), gate(3));
             c = sigmoid(fg) * c + sigmoid(i) * gg.tanh();
-            let h = sigmoid(o) * c.clone().tanh();
+            h = sigmoid(o) * c.clone().tanh();
             hs.push(h.clone().reshape([n, 1, hidden]));
-            if t + 1 < horizon {
-                g = dense(h, w.clone(), b.clone());
-            }
+            x = h.clone();
         }
         let out = linear(&self.output, Tensor::cat(hs, 1));
         if !self.increments {
