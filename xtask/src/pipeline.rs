@@ -4,7 +4,7 @@
 
 use std::path::{Path, PathBuf};
 
-use actorcast_experiment::{DataFormat, ExperimentConfig, PresetName};
+use actorcast_experiment::{CalibrationFit, DataFormat, ExperimentConfig, PresetName};
 use actorcast_zoo::DeviceKind;
 use anyhow::Context;
 use clap::builder::{PossibleValuesParser, TypedValueParser};
@@ -43,6 +43,13 @@ pub struct Args {
     /// Read every `--data` input as this format (default: told by each file's name).
     #[arg(long, value_parser = PossibleValuesParser::new(DataFormat::ALL.map(DataFormat::id)).try_map(|s| s.parse::<DataFormat>()))]
     pub format: Option<DataFormat>,
+    /// Where each Eq. 5 model's σ̂ recalibration is fitted: `validation` (its raw predictions on the
+    /// validation split; the default on simulated data and for the paper preset) or `cross-fit`
+    /// (the default with `--data`: the Eq. 5 chains are trained again on three more folds of the
+    /// training scenes, and the map is fitted on out-of-fold predictions over the training and
+    /// validation scenes, four times as many; about 2× the training time of a real run).
+    #[arg(long, value_parser = PossibleValuesParser::new(CalibrationFit::ALL.map(CalibrationFit::id)).try_map(|s| s.parse::<CalibrationFit>()))]
+    pub calibration: Option<CalibrationFit>,
 }
 
 /// The experiment these options describe.
@@ -63,6 +70,7 @@ pub fn config(a: Args) -> anyhow::Result<ExperimentConfig> {
         iterations: a.iterations,
         data: a.data,
         format: a.format,
+        calibration: a.calibration,
     })
 }
 

@@ -83,6 +83,41 @@ fn smoke_preset_writes_a_complete_report() {
     for step in ["[data] up to date", "[linear] up to date", "[report] up to date"] {
         assert!(log.contains(step), "rerun did not skip: {step}\n{log}");
     }
+    let fit = |model: &str| -> serde_json::Value {
+        serde_json::from_slice(&std::fs::read(out.join("models").join(model).join("calibration_fit.json")).unwrap()).unwrap()
+    };
+    let v = fit("mnv2-lstm-eq5");
+    assert_eq!((v["fit"].as_str(), v["folds"].as_array().unwrap().len()), (Some("validation"), 1), "{v:#}");
+    assert!(v["held_out_calibration_error"].is_null(), "one fold has no held-out estimate: {v:#}");
+    assert!(!out.join("models/folds").exists(), "simulated runs fit on the validation split alone");
+
+    // `--calibration cross-fit` on the same run folder: the models are kept, each fold's Eq. 5 chains
+    // are trained, the maps refitted on four folds, and the report redone.
+    let cross =
+        xtask().args(["pipeline", "--preset", "smoke", "--seed", "3", "--calibration", "cross-fit", "--out"]).arg(&out).output().unwrap();
+    let log = String::from_utf8_lossy(&cross.stderr);
+    assert!(cross.status.success(), "{log}");
+    for step in ["[data] up to date", "[train-mnv2-lstm-eq2] up to date", "[fold3-train-mnv2-lstm-eq5-ac] running", "[report] running"] {
+        assert!(log.contains(step), "{step}\n{log}");
+    }
+    let split: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("data/split.json")).unwrap()).unwrap();
+    let n = |k: &str| split[k].as_array().unwrap().len() as u64;
+    for model in ["mnv2-lstm-eq5", "mnv2-lstm-eq5-ac"] {
+        let v = fit(model);
+        assert_eq!(v["fit"], "cross_fit", "{v:#}");
+        let folds = v["folds"].as_array().unwrap();
+        assert_eq!(folds.len(), 4, "{v:#}");
+        assert_eq!(folds.iter().map(|f| f["scenes"].as_u64().unwrap()).sum::<u64>(), n("train") + n("val"), "{v:#}");
+        assert_eq!(folds[0]["model"], format!("models/{model}/model"));
+        assert_eq!(folds[3]["model"], format!("models/folds/fold3/{model}/model"));
+        let held = v["held_out_calibration_error"].as_f64().unwrap();
+        assert!((0.0..=1.0).contains(&held), "{v:#}");
+        assert!(out.join(format!("models/folds/fold1/{model}/model/weights.bpk")).is_file());
+    }
+    // Fold models only predict; they are never calibrated themselves.
+    assert!(!out.join("models/folds/fold1/mnv2-lstm-eq5/model/calibration.json").exists());
+    let report = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(report.contains("*cross-fitted* over the training and validation scenes") && report.contains("| cross-fit | 4 |"), "{report}");
 }
 
 #[test]
@@ -204,7 +239,14 @@ fn smoke_pipeline_runs_on_real_logs_of_every_format_and_keeps_the_good_ones() {
     for model in ["mnv2-lstm-eq5", "s2r-mnv2-lstm-eq5"] {
         let cal = out.join("models").join(model).join("model/calibration.json");
         assert!(cal.is_file(), "{} missing", cal.display());
+        // Real runs cross-fit the map over the training and validation scenes by default.
+        let fit: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(out.join("models").join(model).join("calibration_fit.json")).unwrap()).unwrap();
+        assert_eq!((fit["fit"].as_str(), fit["folds"].as_array().unwrap().len()), (Some("cross_fit"), 4), "{fit:#}");
     }
+    // The sim-to-real chain's fold models start from the one shared simulated pretraining.
+    assert!(log.contains("[fold1-train-s2r-mnv2-lstm-eq2] running") && !log.contains("fold1-train-sim-"), "{log}");
+    assert!(report.contains("*cross-fitted*"), "{report}");
     let diag: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("lane_assoc_diagnostics.json")).unwrap()).unwrap();
     assert!(diag["samples"].as_u64().unwrap() > 0);
     let metrics: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("metrics.json")).unwrap()).unwrap();

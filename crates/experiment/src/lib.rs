@@ -9,13 +9,16 @@
 //! 2. `linear`: fit the linear baseline on the training split (UKF and lane-assoc need no fitting).
 //! 3. `train-<model>`: train each model of the [`Preset`], rasters on the fly, with checkpoints (a
 //!    killed run resumes from its last checkpoint).
-//! 4. `calibrate-<model>`: fit each Eq. 5 model's σ̂ recalibration on the validation split.
+//! 4. `calibrate-<model>`: fit each Eq. 5 model's σ̂ recalibration on the validation split, or with
+//!    [`CalibrationFit::CrossFit`] (real runs) on out-of-fold predictions over the training and
+//!    validation scenes, after `fold<k>-train-<model>` steps train the Eq. 5 chains again per fold.
 //! 5. `report`: evaluate every method on the same test samples, write `metrics.json`, plots, case
 //!    studies, the error heatmap, an MCAP log with predictions and `report.md`.
 //!
 //! Progress bars (`indicatif`, on stderr) are hidden when the environment variable
 //! `ACTORCAST_NO_PROGRESS` is set; step messages go to stderr either way.
 
+mod crossfit;
 mod data;
 mod eval;
 mod presets;
@@ -34,9 +37,10 @@ use actorcast_zoo::{DeviceKind, TrainReport, TrainedModel};
 use anyhow::{Context, bail};
 use serde::Serialize;
 
+pub use crossfit::{CALIBRATION_FIT_FILE, CalibrationFitReport, CrossFitFold, FoldFit, cross_fit_folds, fit_calibration_pooled};
 pub use data::{DataFormat, ImportSummary, Part, SourceSummary, Split, list_sources, load_part, load_split, write_log};
 pub use eval::{AllPredictions, Method, MethodId, baseline_methods, evaluate_all, model_method, scene_samples};
-pub use presets::{ModelSpec, Preset, PresetName, TrainOn};
+pub use presets::{CROSS_FIT_FOLDS, CalibrationFit, ModelSpec, Preset, PresetName, TrainOn};
 pub use report::{PAPER_TABLE, PaperRow, paper_row};
 pub use split::{SceneSplit, split_by_scene};
 pub use steps::{Stamp, Steps, key_of, write_atomic};
@@ -68,6 +72,8 @@ pub struct ExperimentConfig {
     pub data: Vec<PathBuf>,
     /// Read every `data` input as this format (default: told by each file's name).
     pub format: Option<DataFormat>,
+    /// Where σ̂ recalibrations are fitted (overrides the preset: [`Preset::calibration`]).
+    pub calibration: Option<CalibrationFit>,
 }
 
 impl ExperimentConfig {
@@ -82,6 +88,7 @@ impl ExperimentConfig {
             iterations: None,
             data: Vec::new(),
             format: None,
+            calibration: None,
         }
     }
 
@@ -97,6 +104,9 @@ impl ExperimentConfig {
         }
         if let Some(n) = self.iterations {
             preset = preset.with_iterations(n);
+        }
+        if let Some(c) = self.calibration {
+            preset.calibration = c;
         }
         for m in &mut preset.models {
             m.train.device = device;
@@ -158,7 +168,8 @@ pub fn run(cfg: &ExperimentConfig) -> anyhow::Result<RunOutput> {
     let data = r.data_step()?;
     let linear_key = r.linear_step(&data)?;
     let (trained, mut model_keys) = r.train_steps(&data)?;
-    let calibrate_keys = r.calibrate_steps(&data, &trained, &model_keys)?;
+    let folds = r.cross_fit_steps(&data, &model_keys)?;
+    let calibrate_keys = r.calibrate_steps(&data, &trained, &model_keys, &folds)?;
     model_keys.extend(calibrate_keys);
     r.report_step(&data, &linear_key, &model_keys, &trained)?;
     let out = RunOutput { report: r.run_dir.join("report.md"), metrics: r.run_dir.join("metrics.json"), run_dir: r.run_dir };
@@ -276,28 +287,18 @@ impl Run<'_> {
             let key = key_of(&("train", &d.data_key, &d.train_cfg, &d.eval_cfg, spec, &parent_key))?;
             let dir = run_dir.join("models").join(&spec.key);
             let report_path = dir.join("train_report.json");
+            let on = match (spec.train_on, &d.sim_train) {
+                (TrainOn::Sim, Some(p)) => p,
+                (TrainOn::Sim, None) => bail!("model {} trains on simulated scenes, which this run has none of", spec.key),
+                (TrainOn::Split, _) => &d.train,
+            };
+            let init = spec.init_from.as_ref().map(|p| run_dir.join("models").join(p).join("model"));
+            let label = format!("train-{}", spec.key);
             self.steps.run(
-                &format!("train-{}", spec.key),
+                &label,
                 &key,
-                || report_path.is_file() && dir.join("model").join(actorcast_zoo::CONFIG_FILE).is_file(),
-                || {
-                    // Checkpoints of an interrupted run with the same inputs are resumed; those of a run
-                    // with other inputs (a changed preset or data) are stale and removed.
-                    let key_file = dir.join("inputs.key");
-                    if std::fs::read_to_string(&key_file).ok().as_deref() != Some(key.as_str()) {
-                        let ckpts = dir.join("checkpoints");
-                        if ckpts.exists() {
-                            std::fs::remove_dir_all(&ckpts).with_context(|| format!("removing stale {}", ckpts.display()))?;
-                        }
-                        write_atomic(&key_file, key.as_bytes())?;
-                    }
-                    let on = match (spec.train_on, &d.sim_train) {
-                        (TrainOn::Sim, Some(p)) => p,
-                        (TrainOn::Sim, None) => bail!("model {} trains on simulated scenes, which this run has none of", spec.key),
-                        (TrainOn::Split, _) => &d.train,
-                    };
-                    training::train_model(spec, run_dir, &dir, on, &d.val)
-                },
+                || training::is_trained(&dir),
+                || training::train_resumable(spec, &label, init, &dir, &key, on, &d.val),
             )?;
             let report: TrainReport =
                 serde_json::from_slice(&std::fs::read(&report_path)?).with_context(|| format!("parsing {}", report_path.display()))?;
@@ -307,36 +308,60 @@ impl Run<'_> {
         Ok((trained, model_keys))
     }
 
-    /// Step 4, σ̂ recalibration (beyond the paper): a per-step map fitted on the validation split's
-    /// raw predictions, saved as the model's `calibration.json`, which `TrainedModel` applies whenever
-    /// it predicts. Never fitted on test samples. Returns `(step, key)` of each calibration.
-    fn calibrate_steps(&mut self, d: &Loaded, trained: &[TrainedSpec], model_keys: &[(String, String)]) -> anyhow::Result<StepKeys> {
+    /// Step 4, σ̂ recalibration (beyond the paper): a per-step map fitted on raw predictions of the
+    /// validation split, and with [`CalibrationFit::CrossFit`] also on each fold model's predictions
+    /// of its held-out training scenes; saved as the model's `calibration.json`, which `TrainedModel`
+    /// applies whenever it predicts, with its [`CalibrationFitReport`] beside the model. Never fitted
+    /// on test samples. Returns `(step, key)` of each calibration.
+    fn calibrate_steps(
+        &mut self,
+        d: &Loaded,
+        trained: &[TrainedSpec],
+        model_keys: &[(String, String)],
+        folds: &[crossfit::FoldModels],
+    ) -> anyhow::Result<StepKeys> {
         let mut calibrate_keys = Vec::new();
         for (t, (_, train_key)) in trained.iter().zip(model_keys) {
             if t.spec.model.loss != actorcast_zoo::LossKind::Nll {
                 continue;
             }
-            let dir = self.run_dir.join("models").join(&t.spec.key).join("model");
-            let key = key_of(&("calibrate", train_key, &d.eval_cfg, actorcast_scene::CalibrationMethod::default()))?;
+            let model_root = self.run_dir.join("models").join(&t.spec.key);
+            let dir = model_root.join("model");
             if d.val.samples.is_empty() {
                 eprintln!("[calibrate-{}] no validation samples: σ̂ stays raw", t.spec.key);
                 continue;
             }
-            let device = self.device;
+            // Fold 0 is the validation split, predicted by the model itself; then each fold model.
+            let mut sources: Vec<(PathBuf, &Part)> = vec![(dir.clone(), &d.val)];
+            let mut fold_keys: Vec<&str> = Vec::new();
+            for f in folds {
+                let Some((_, k)) = f.keys.iter().find(|(m, _)| *m == t.spec.key) else {
+                    bail!("cross-fit fold {} has no model {}", f.fold.index, t.spec.key)
+                };
+                sources.push((crossfit::fold_root(&self.run_dir, f.fold.index).join(&t.spec.key).join("model"), &f.held_out));
+                fold_keys.push(k);
+            }
+            let fit = if folds.is_empty() { CalibrationFit::Validation } else { CalibrationFit::CrossFit };
+            let key = key_of(&("calibrate", train_key, &d.eval_cfg, actorcast_scene::CalibrationMethod::default(), fit, &fold_keys))?;
+            let (device, run_dir) = (self.device, &self.run_dir);
+            let report_path = model_root.join(CALIBRATION_FIT_FILE);
             self.steps.run(
                 &format!("calibrate-{}", t.spec.key),
                 &key,
-                || dir.join(actorcast_zoo::CALIBRATION_FILE).is_file(),
+                || dir.join(actorcast_zoo::CALIBRATION_FILE).is_file() && report_path.is_file(),
                 || {
-                    let (raw, recalibrated) = fit_calibration(&dir, device, &d.val)?;
+                    let r = fit_calibration_pooled(&dir, device, &sources, fit, run_dir)?;
+                    let (scenes, samples) = r.totals();
+                    let held = r.held_out_calibration_error.map(|e| format!("; {e:.3} on held-out folds")).unwrap_or_default();
                     eprintln!(
-                        "[calibrate-{}] fitted on {} validation samples: calibration error {:.3} raw → {:.3} recalibrated (on the fit data)",
+                        "[calibrate-{}] fitted on {samples} samples of {scenes} scenes ({}, {} fold(s)): calibration error {:.3} raw → {:.3} recalibrated on the fit data{held}",
                         t.spec.key,
-                        d.val.samples.len(),
-                        raw,
-                        recalibrated
+                        fit.id(),
+                        r.folds.len(),
+                        r.raw_calibration_error,
+                        r.recalibrated_calibration_error,
                     );
-                    Ok(())
+                    write_atomic(&report_path, &serde_json::to_vec_pretty(&r)?)
                 },
             )?;
             calibrate_keys.push((format!("calibrate-{}", t.spec.key), key));

@@ -135,6 +135,56 @@ pub struct Preset {
     pub occlusion_stride: usize,
     /// Bootstrap resamples for the intervals.
     pub bootstrap_resamples: usize,
+    /// Where each Eq. 5 model's σ̂ recalibration is fitted (beyond the paper).
+    #[serde(default)]
+    pub calibration: CalibrationFit,
+}
+
+/// The number of folds of [`CalibrationFit::CrossFit`]: the 3:1:1 split's training and validation
+/// scenes are four fifths, so four folds of one fifth each, and every fold model trains on three
+/// fifths, as many scenes as the run's own model.
+pub const CROSS_FIT_FOLDS: usize = 4;
+
+/// Where the σ̂ recalibration of each Eq. 5 model is fitted (beyond the paper; never on test scenes).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CalibrationFit {
+    /// On the model's own raw predictions on the validation split (one fifth of the scenes). Enough
+    /// where the split has many scenes (the simulated presets: 48).
+    #[default]
+    Validation,
+    /// Cross-fitted over the training and validation scenes, for small real splits: the validation
+    /// split is fold 0 (predicted by the run's model) and the training split is cut into
+    /// [`CROSS_FIT_FOLDS`]` − 1` more folds; for each, the Eq. 5 chains (every model the Eq. 5 models
+    /// start from that trains on the split; simulated pretraining is shared) are trained again on the
+    /// other training scenes plus the validation scenes, with the same schedules, validated on the
+    /// held-out fold, and predict it. The map is fitted on all four folds' out-of-fold predictions:
+    /// four times the validation split's scenes, and no prediction of a scene by a model trained on it.
+    CrossFit,
+}
+
+impl CalibrationFit {
+    /// Every choice, in the order the command line lists them.
+    pub const ALL: [CalibrationFit; 2] = [CalibrationFit::Validation, CalibrationFit::CrossFit];
+
+    /// The command line's name (`validation`, `cross-fit`).
+    pub fn id(self) -> &'static str {
+        match self {
+            CalibrationFit::Validation => "validation",
+            CalibrationFit::CrossFit => "cross-fit",
+        }
+    }
+}
+
+impl std::str::FromStr for CalibrationFit {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        Self::ALL
+            .into_iter()
+            .find(|c| c.id() == s)
+            .ok_or_else(|| format!("unknown calibration fit `{s}` (expected validation or cross-fit)"))
+    }
 }
 
 fn mnv2(width: f64, raster: &RasterConfig, decoder: Decoder, loss: LossKind, head: usize) -> ModelConfig {
@@ -283,6 +333,7 @@ impl Preset {
                     mc_passes: 8,
                     occlusion_stride: 8,
                     bootstrap_resamples: 200,
+                    calibration: CalibrationFit::Validation,
                 }
             }
             PresetName::Quick => {
@@ -308,6 +359,7 @@ impl Preset {
                     mc_passes: 100,
                     occlusion_stride: 4,
                     bootstrap_resamples: 1_000,
+                    calibration: CalibrationFit::Validation,
                 }
             }
             PresetName::Ablation => {
@@ -360,6 +412,7 @@ impl Preset {
                     mc_passes: 100,
                     occlusion_stride: 4,
                     bootstrap_resamples: 1_000,
+                    calibration: CalibrationFit::Validation,
                 }
             }
             PresetName::Paper => {
@@ -379,6 +432,7 @@ impl Preset {
                     mc_passes: 100,
                     occlusion_stride: 5,
                     bootstrap_resamples: 1_000,
+                    calibration: CalibrationFit::Validation,
                 }
             }
         }
@@ -395,7 +449,14 @@ impl Preset {
     /// An along/cross-track σ stage of the preset (the last model, fine-tuned from the same point
     /// model) is kept for the real-split chain, with the kinematic prior too; the sim-to-real chain
     /// gets none (one beyond-the-paper row is enough to compare, and the budget stays the preset's).
+    ///
+    /// The σ̂ recalibration is cross-fitted ([`CalibrationFit::CrossFit`]) except in the paper preset
+    /// (whose 200,000-step chains would train three more times): a real validation split of a few
+    /// dozen scenes is too few to fit per-step maps that carry over to other scenes.
     pub fn for_real_data(mut self) -> Self {
+        if self.name != PresetName::Paper {
+            self.calibration = CalibrationFit::CrossFit;
+        }
         let along_cross = match self.models.last() {
             Some(m) if m.model.along_cross() => self.models.pop(),
             _ => None,
@@ -445,6 +506,26 @@ impl Preset {
         self.models.extend([real_point, unc, pre, ft, ft_unc]);
         self.models.extend(real_ac);
         self
+    }
+
+    /// The models [`CalibrationFit::CrossFit`] trains again per fold, in preset order: every Eq. 5
+    /// (NLL) model and the models it starts from, transitively, that train on the split (models
+    /// pretrained on simulated scenes never see a real scene, so every fold shares them).
+    pub fn cross_fit_models(&self) -> Vec<&ModelSpec> {
+        let mut needed = vec![false; self.models.len()];
+        for i in (0..self.models.len()).rev() {
+            let m = &self.models[i];
+            if m.model.loss == LossKind::Nll {
+                needed[i] = true;
+            }
+            if needed[i]
+                && let Some(p) = &m.init_from
+                && let Some(j) = self.models[..i].iter().position(|x| &x.key == p)
+            {
+                needed[j] = true;
+            }
+        }
+        self.models.iter().zip(needed).filter(|(m, n)| *n && m.train_on == TrainOn::Split).map(|(m, _)| m).collect()
     }
 
     /// Overrides the number of scenes.
@@ -499,5 +580,29 @@ mod tests {
         let ac = smoke.models.iter().find(|m| m.model.along_cross()).unwrap();
         assert_eq!((ac.key.as_str(), ac.train.iterations), ("mnv2-lstm-eq5-ac", 20), "the smoke row stays tiny");
         assert_eq!(ac.method_name(), "MobileNet-v2 ×0.25 LSTM (Eq. 5, along/cross σ)");
+    }
+
+    #[test]
+    fn real_runs_cross_fit_their_calibration_and_retrain_only_the_eq5_chains() {
+        for name in PresetName::ALL {
+            assert_eq!(Preset::new(name, 0).calibration, CalibrationFit::Validation, "{name:?}");
+            let want = if name == PresetName::Paper { CalibrationFit::Validation } else { CalibrationFit::CrossFit };
+            assert_eq!(Preset::new(name, 0).for_real_data().calibration, want, "{name:?}");
+        }
+        let keys = |p: &Preset| p.cross_fit_models().iter().map(|m| m.key.clone()).collect::<Vec<_>>();
+        // The real chains: both point models and the three σ stages; the simulated pretraining is shared.
+        assert_eq!(
+            keys(&Preset::new(PresetName::Quick, 0).for_real_data()),
+            ["mnv2-lstm-eq2", "mnv2-lstm-eq5", "s2r-mnv2-lstm-eq2", "s2r-mnv2-lstm-eq5", "mnv2-lstm-eq5-ac"]
+        );
+        // The ablation's point-only rows calibrate nothing, so no fold retrains them.
+        assert_eq!(
+            keys(&Preset::new(PresetName::Ablation, 0)),
+            ["mnv2-eq2", "mnv2-eq5", "mnv2-lstm-eq2", "mnv2-lstm-eq5", "mnv2-lstm-eq5-ac"]
+        );
+        for c in CalibrationFit::ALL {
+            assert_eq!(c.id().parse::<CalibrationFit>(), Ok(c));
+        }
+        assert!("crossfit".parse::<CalibrationFit>().unwrap_err().contains("expected validation or cross-fit"));
     }
 }

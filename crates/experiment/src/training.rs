@@ -2,15 +2,13 @@
 //! and the choice of the model a run is judged by.
 
 use std::ops::ControlFlow;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
-use actorcast_scene::{CalibrationMethod, Prediction, Sample, SigmaCalibration};
-use actorcast_zoo::{Dataset, DeviceKind, TrainReport, TrainedModel};
+use actorcast_zoo::{Dataset, DeviceKind, TrainReport};
 use anyhow::Context;
 
 use crate::data::{Part, bar};
-use crate::eval::scene_samples;
-use crate::presets::ModelSpec;
+use crate::presets::{CalibrationFit, ModelSpec};
 use crate::steps::write_atomic;
 
 /// Facts about one finished model for the report.
@@ -38,41 +36,47 @@ pub fn best_model(trained: &[TrainedSpec]) -> usize {
 }
 
 /// Fits a model's σ̂ calibration on `val` (its raw predictions) and saves it into the model
-/// directory; returns the mean calibration error over the horizon before and after, on `val`.
+/// directory; returns the mean calibration error over the horizon before and after, on `val`
+/// ([`crate::fit_calibration_pooled`] fits on several folds and reports more).
 pub fn fit_calibration(dir: &Path, device: DeviceKind, val: &Part) -> anyhow::Result<(f64, f64)> {
-    let model = TrainedModel::load_with(dir, device)?;
-    let pb = bar(val.samples.len() as u64, "calibrate");
-    let mut preds = Vec::with_capacity(val.samples.len());
-    for si in 0..val.scenes.len() {
-        let samples = scene_samples(val, si);
-        if samples.is_empty() {
-            continue;
-        }
-        let p = model.predict_raw(&val.scenes[si], &samples).with_context(|| format!("predicting scene {}", val.scenes[si].id))?;
-        pb.inc(samples.len() as u64);
-        preds.extend(samples.into_iter().zip(p));
-    }
-    pb.finish_and_clear();
-    let cal = SigmaCalibration::fit(preds.iter().map(|(s, p)| (s, p)), CalibrationMethod::default())
-        .with_context(|| format!("fitting the σ̂ calibration of {}", dir.display()))?;
-    let mean_ce = |ps: &[(Sample, Prediction)]| -> anyhow::Result<f64> {
-        let steps = actorcast_scene::step_errors(ps.iter().map(|(s, p)| (s, p)))?;
-        Ok(steps.iter().map(|e| actorcast_scene::calibration_error(e)).sum::<f64>() / steps.len().max(1) as f64)
-    };
-    let before = mean_ce(&preds)?;
-    let mut after = preds.clone();
-    for (_, p) in &mut after {
-        cal.apply(p)?;
-    }
-    let after_ce = mean_ce(&after)?;
-    actorcast_zoo::save_calibration(dir, &cal)?;
-    Ok((before, after_ce))
+    let r =
+        crate::fit_calibration_pooled(dir, device, &[(dir.to_path_buf(), val)], CalibrationFit::Validation, dir.parent().unwrap_or(dir))?;
+    Ok((r.raw_calibration_error, r.recalibrated_calibration_error))
 }
 
-/// Trains `spec` into `dir` on `train`, validated on `val`; writes `train_report.json`.
-pub(crate) fn train_model(spec: &ModelSpec, run_dir: &Path, dir: &Path, train: &Part, val: &Part) -> anyhow::Result<()> {
+/// Whether `dir` holds a finished training run (its report and its model).
+pub(crate) fn is_trained(dir: &Path) -> bool {
+    dir.join("train_report.json").is_file() && dir.join("model").join(actorcast_zoo::CONFIG_FILE).is_file()
+}
+
+/// Trains `spec` into `dir` (see [`train_model`]), resuming the checkpoints of an interrupted run
+/// with the same inputs `key`; those of a run with other inputs (a changed preset or data) are stale
+/// and removed first.
+pub(crate) fn train_resumable(
+    spec: &ModelSpec,
+    label: &str,
+    init: Option<PathBuf>,
+    dir: &Path,
+    key: &str,
+    train: &Part,
+    val: &Part,
+) -> anyhow::Result<()> {
+    let key_file = dir.join("inputs.key");
+    if std::fs::read_to_string(&key_file).ok().as_deref() != Some(key) {
+        let ckpts = dir.join("checkpoints");
+        if ckpts.exists() {
+            std::fs::remove_dir_all(&ckpts).with_context(|| format!("removing stale {}", ckpts.display()))?;
+        }
+        write_atomic(&key_file, key.as_bytes())?;
+    }
+    train_model(spec, label, init, dir, train, val)
+}
+
+/// Trains `spec` into `dir` on `train`, validated on `val`, starting from the model folder `init`
+/// (the model `spec.init_from` names); writes `train_report.json`. `label` names the step in messages.
+fn train_model(spec: &ModelSpec, label: &str, init: Option<PathBuf>, dir: &Path, train: &Part, val: &Part) -> anyhow::Result<()> {
     let mut cfg = spec.train.clone();
-    cfg.init_from = spec.init_from.as_ref().map(|p| run_dir.join("models").join(p).join("model"));
+    cfg.init_from = init;
     let train_set = Dataset::new("train", train.scenes.clone(), train.samples.clone(), &spec.model)?;
     let val_set = Dataset::new("val", val.scenes.clone(), val.samples.clone(), &spec.model)?;
     let val_opt = (!val.samples.is_empty()).then_some(&val_set);
@@ -84,8 +88,8 @@ pub(crate) fn train_model(spec: &ModelSpec, run_dir: &Path, dir: &Path, train: &
             last_val = format!(", val ADE {:.2} m", v.displacement_m);
             if pb.is_hidden() {
                 eprintln!(
-                    "[train-{}] iteration {}/{}: loss {:.3}, {:.0} samples/s, validation loss {:.3}, ADE {:.3} m",
-                    spec.key, p.iteration, p.total, p.loss, p.samples_per_sec, v.loss, v.displacement_m
+                    "[{label}] iteration {}/{}: loss {:.3}, {:.0} samples/s, validation loss {:.3}, ADE {:.3} m",
+                    p.iteration, p.total, p.loss, p.samples_per_sec, v.loss, v.displacement_m
                 );
             }
         }
@@ -96,11 +100,11 @@ pub(crate) fn train_model(spec: &ModelSpec, run_dir: &Path, dir: &Path, train: &
     let report = actorcast_zoo::train(&spec.model, &cfg, &train_set, val_opt, dir, &mut progress)?;
     pb.finish_and_clear();
     if let Some(from) = report.resumed_from {
-        eprintln!("[train-{}] resumed from iteration {from}", spec.key);
+        eprintln!("[{label}] resumed from iteration {from}");
     }
     eprintln!(
-        "[train-{}] {} iterations, {:.0} samples/s, final loss {:.3}",
-        spec.key, report.iterations, report.samples_per_sec, report.final_train_loss
+        "[{label}] {} iterations, {:.0} samples/s, final loss {:.3}",
+        report.iterations, report.samples_per_sec, report.final_train_loss
     );
     write_atomic(&dir.join("train_report.json"), &serde_json::to_vec_pretty(&report)?)?;
     Ok(())

@@ -254,14 +254,24 @@ pub(super) fn calibration_section(
         "## Calibration of σ̂: raw and recalibrated
 "
     )?;
+    let fitted_on = match ctx.preset.calibration {
+        crate::CalibrationFit::Validation => "on the *validation* split".to_string(),
+        crate::CalibrationFit::CrossFit => format!(
+            "*cross-fitted* over the training and validation scenes (never the test scenes): the validation split is \
+             fold 0, the training scenes are cut into {} more folds, each fold's Eq. 5 chain is trained again without it \
+             (`models/folds/`), and the map is fitted on every fold's out-of-fold predictions",
+            crate::CROSS_FIT_FOLDS - 1
+        ),
+    };
     writeln!(
         md,
-        "Each Eq. 5 model's σ̂ is recalibrated per horizon step on the *validation* split (temperature scaling by \
+        "Each Eq. 5 model's σ̂ is recalibrated per horizon step {fitted_on} (temperature scaling by \
          half-normal maximum likelihood, an isotonic map where scaling is not enough; `models/<model>/model/calibration.json`), \
          and every prediction above uses it. *Raw* is the network's own σ̂ on the same test samples. *Total* (beyond the \
          paper) adds the epistemic spread of {TOTAL_PASSES} MC-dropout passes at p = {TOTAL_DROPOUT} to the recalibrated σ̂: \
          σ_total² = σ̂² + var_MC.\n"
     )?;
+    fit_table(ctx, md)?;
     let mut rows: Vec<(String, &CalibrationReport)> = Vec::new();
     for m in &with_sigma {
         let Some(rec) = m.calibration.as_ref() else { continue };
@@ -304,5 +314,43 @@ pub(super) fn calibration_section(
         )?;
         writeln!(md, "![raw vs recalibrated reliability]({})\n", rel(ctx.run_dir, &files.png))?;
     }
+    Ok(())
+}
+
+/// How each σ̂ map was fitted (`models/<model>/calibration_fit.json`): its data, its error on that
+/// data, and (with several folds) its error on folds it was not fitted on.
+fn fit_table(ctx: &Context, md: &mut String) -> anyhow::Result<()> {
+    let mut rows = Vec::new();
+    for t in ctx.trained {
+        let path = ctx.run_dir.join("models").join(&t.spec.key).join(crate::CALIBRATION_FIT_FILE);
+        if let Some(r) = crate::CalibrationFitReport::load(&path)? {
+            rows.push((t.spec.method_name(), r));
+        }
+    }
+    if rows.is_empty() {
+        return Ok(());
+    }
+    writeln!(
+        md,
+        "| model | fitted on | folds | scenes | samples | CE raw (fit data) | CE recalibrated (fit data) | CE on held-out folds |\n\
+         |---|---|---:|---:|---:|---:|---:|---:|"
+    )?;
+    for (name, r) in &rows {
+        let (scenes, samples) = r.totals();
+        let held = r.held_out_calibration_error.map(|e| format!("{e:.3}")).unwrap_or_else(|| "—".into());
+        writeln!(
+            md,
+            "| {name} | {} | {} | {scenes} | {samples} | {:.3} | {:.3} | {held} |",
+            r.fit.id(),
+            r.folds.len(),
+            r.raw_calibration_error,
+            r.recalibrated_calibration_error
+        )?;
+    }
+    writeln!(
+        md,
+        "\nCE is the mean calibration error over the horizon. The held-out column fits the map on all folds but one and \
+         scores it on that one, fold by fold: what to expect on scenes the map has not seen.\n"
+    )?;
     Ok(())
 }

@@ -1,0 +1,355 @@
+//! Step 4's data: where each Eq. 5 model's σ̂ recalibration is fitted (beyond the paper).
+//!
+//! With [`CalibrationFit::Validation`] the map is fitted on the model's raw predictions on the
+//! validation split. With [`CalibrationFit::CrossFit`] (real runs) the validation split is fold 0 and
+//! the training split is cut into [`CROSS_FIT_FOLDS`]` − 1` more folds ([`cross_fit_folds`]); for each,
+//! the Eq. 5 chains are trained again without it ([`Preset::cross_fit_models`]) and predict it. The map
+//! is fitted on the out-of-fold predictions of all folds pooled, and each fold's *held-out* calibration
+//! error (the map fitted on the other folds, applied to it) estimates what the map does on scenes it
+//! has not seen, without touching the test split. Both are in [`CalibrationFitReport`], written beside
+//! the model as [`CALIBRATION_FIT_FILE`].
+
+use std::path::{Path, PathBuf};
+
+use actorcast_scene::{CalibrationMethod, Sample, SigmaCalibration, calibration_error, step_errors};
+use actorcast_zoo::{DeviceKind, TrainedModel};
+use anyhow::{Context, bail};
+use serde::{Deserialize, Serialize};
+
+use crate::data::{Part, Split, bar, load_part};
+use crate::eval::scene_samples;
+use crate::presets::{CROSS_FIT_FOLDS, CalibrationFit, ModelSpec};
+use crate::steps::key_of;
+use crate::{Loaded, Run, StepKeys, training};
+
+/// The report of one model's σ̂ calibration fit, saved as `models/<model>/`[`CALIBRATION_FIT_FILE`].
+pub const CALIBRATION_FIT_FILE: &str = "calibration_fit.json";
+
+/// One fold of [`CalibrationFit::CrossFit`] beyond the validation split (fold 0).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct CrossFitFold {
+    /// 1 … [`CROSS_FIT_FOLDS`]` − 1`.
+    pub index: usize,
+    /// Log files (relative to the run folder) its models train on: the other training folds and the
+    /// validation split.
+    pub train: Vec<String>,
+    /// The training scenes it holds out, which its models predict.
+    pub held_out: Vec<String>,
+}
+
+/// Folds 1 … [`CROSS_FIT_FOLDS`]` − 1` of a split: the training scenes (already shuffled by
+/// [`crate::split_by_scene`]) cut into that many contiguous, near-equal chunks; each fold trains on
+/// the rest of the training scenes plus the validation scenes, so on as many scenes as the run's own
+/// model when the split is 3:1:1. Needs at least one validation scene and
+/// [`CROSS_FIT_FOLDS`]` − 1` training scenes.
+pub fn cross_fit_folds(split: &Split) -> anyhow::Result<Vec<CrossFitFold>> {
+    let k = CROSS_FIT_FOLDS - 1;
+    if split.val.is_empty() {
+        bail!("cross-fitted calibration needs validation scenes (fold 0); the split has none");
+    }
+    let n = split.train.len();
+    if n < k {
+        bail!("cross-fitted calibration cuts the training scenes into {k} folds; the split has {n} training scenes");
+    }
+    Ok((0..k)
+        .map(|f| {
+            let (lo, hi) = (f * n / k, (f + 1) * n / k);
+            let train = split.train[..lo].iter().chain(&split.train[hi..]).chain(&split.val).cloned().collect();
+            CrossFitFold { index: f + 1, train, held_out: split.train[lo..hi].to_vec() }
+        })
+        .collect())
+}
+
+/// One fold's part in a [`CalibrationFitReport`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FoldFit {
+    /// 0 for the validation split (the run's own model), 1 … for the cross-fit folds.
+    pub fold: usize,
+    /// The model that predicted the fold, relative to the run folder.
+    pub model: String,
+    /// Scenes of the fold.
+    pub scenes: usize,
+    /// Samples of the fold.
+    pub samples: usize,
+    /// Mean calibration error over the horizon of the raw σ̂ on the fold.
+    pub raw_calibration_error: f64,
+    /// … of σ̂ mapped by the calibration fitted on the *other* folds (`None` with one fold).
+    pub held_out_calibration_error: Option<f64>,
+}
+
+/// How one model's σ̂ recalibration was fitted, and how well it does.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CalibrationFitReport {
+    /// Validation split or cross-fit.
+    pub fit: CalibrationFit,
+    /// The per-step map family.
+    pub method: CalibrationMethod,
+    /// The folds pooled for the fit.
+    pub folds: Vec<FoldFit>,
+    /// Mean calibration error over the horizon of the raw σ̂, on the pooled fit data.
+    pub raw_calibration_error: f64,
+    /// … after the fitted map, on the same data (optimistic: the map saw it).
+    pub recalibrated_calibration_error: f64,
+    /// The mean over folds of [`FoldFit::held_out_calibration_error`]: the map's error on scenes it
+    /// was not fitted on (`None` with one fold).
+    pub held_out_calibration_error: Option<f64>,
+}
+
+impl CalibrationFitReport {
+    /// Scenes and samples of the fit data.
+    pub fn totals(&self) -> (usize, usize) {
+        (self.folds.iter().map(|f| f.scenes).sum(), self.folds.iter().map(|f| f.samples).sum())
+    }
+
+    /// Reads a report written by the pipeline (`None` when the file does not exist).
+    pub fn load(path: &Path) -> anyhow::Result<Option<Self>> {
+        match std::fs::read(path) {
+            Ok(b) => Ok(Some(serde_json::from_slice(&b).with_context(|| format!("parsing {}", path.display()))?)),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+            Err(e) => Err(e).with_context(|| format!("reading {}", path.display())),
+        }
+    }
+}
+
+/// Mean calibration error over the horizon of per-step (d, σ) pairs.
+fn mean_ce(steps: &[Vec<(f64, f64)>]) -> f64 {
+    steps.iter().map(|e| calibration_error(e)).sum::<f64>() / steps.len().max(1) as f64
+}
+
+/// The raw (uncalibrated) per-step errors of the model in `dir` on every sample of `part`.
+fn raw_step_errors(dir: &Path, device: DeviceKind, part: &Part) -> anyhow::Result<Vec<Vec<(f64, f64)>>> {
+    let model = TrainedModel::load_with(dir, device)?;
+    let pb = bar(part.samples.len() as u64, "calibrate");
+    let mut pairs: Vec<(Sample, actorcast_scene::Prediction)> = Vec::with_capacity(part.samples.len());
+    for si in 0..part.scenes.len() {
+        let samples = scene_samples(part, si);
+        if samples.is_empty() {
+            continue;
+        }
+        let p = model
+            .predict_raw(&part.scenes[si], &samples)
+            .with_context(|| format!("{} predicting scene {}", dir.display(), part.scenes[si].id))?;
+        pb.inc(samples.len() as u64);
+        pairs.extend(samples.into_iter().zip(p));
+    }
+    pb.finish_and_clear();
+    step_errors(pairs.iter().map(|(s, p)| (s, p))).with_context(|| format!("errors of {}", dir.display()))
+}
+
+/// Concatenates per-step pairs of several folds.
+fn pooled<'a>(folds: impl Iterator<Item = &'a Vec<Vec<(f64, f64)>>>) -> Vec<Vec<(f64, f64)>> {
+    let mut out: Vec<Vec<(f64, f64)>> = Vec::new();
+    for f in folds {
+        if out.is_empty() {
+            out = vec![Vec::new(); f.len()];
+        }
+        for (o, s) in out.iter_mut().zip(f) {
+            o.extend_from_slice(s);
+        }
+    }
+    out
+}
+
+/// Maps every σ of `steps` through `cal`.
+fn mapped(cal: &SigmaCalibration, steps: &[Vec<(f64, f64)>]) -> anyhow::Result<Vec<Vec<(f64, f64)>>> {
+    steps
+        .iter()
+        .enumerate()
+        .map(|(h, pairs)| pairs.iter().map(|&(d, s)| Ok((d, cal.sigma(h, s)?))).collect::<anyhow::Result<Vec<_>>>())
+        .collect()
+}
+
+/// Fits the σ̂ calibration of the model in `dir` on the pooled raw predictions of `sources` (each a
+/// model folder and the part it predicts: the model's own validation split, and with a cross-fit each
+/// fold model's held-out fold), saves it into `dir` (`calibration.json`, applied by `TrainedModel`
+/// from then on) and returns the report. Paths in the report are relative to `run_dir`.
+pub fn fit_calibration_pooled(
+    dir: &Path,
+    device: DeviceKind,
+    sources: &[(PathBuf, &Part)],
+    fit: CalibrationFit,
+    run_dir: &Path,
+) -> anyhow::Result<CalibrationFitReport> {
+    let method = CalibrationMethod::default();
+    let mut errors = Vec::with_capacity(sources.len());
+    for (model_dir, part) in sources {
+        let e = raw_step_errors(model_dir, device, part)?;
+        if e.iter().all(|s| s.is_empty()) {
+            bail!("{} has no samples to fit the calibration of {} on", model_dir.display(), dir.display());
+        }
+        errors.push(e);
+    }
+    let all = pooled(errors.iter());
+    let cal = SigmaCalibration::fit_errors(&all, method).with_context(|| format!("fitting the σ̂ calibration of {}", dir.display()))?;
+    let mut folds = Vec::with_capacity(sources.len());
+    for (i, ((model_dir, part), e)) in sources.iter().zip(&errors).enumerate() {
+        let held_out = if sources.len() > 1 {
+            let others = pooled(errors.iter().enumerate().filter(|(j, _)| *j != i).map(|(_, e)| e));
+            let c = SigmaCalibration::fit_errors(&others, method)
+                .with_context(|| format!("fitting the σ̂ calibration of {} without fold {i}", dir.display()))?;
+            Some(mean_ce(&mapped(&c, e)?))
+        } else {
+            None
+        };
+        folds.push(FoldFit {
+            fold: i,
+            model: model_dir.strip_prefix(run_dir).unwrap_or(model_dir).display().to_string(),
+            scenes: part.scenes.len(),
+            samples: part.samples.len(),
+            raw_calibration_error: mean_ce(e),
+            held_out_calibration_error: held_out,
+        });
+    }
+    let held: Vec<f64> = folds.iter().filter_map(|f| f.held_out_calibration_error).collect();
+    let report = CalibrationFitReport {
+        fit,
+        method,
+        raw_calibration_error: mean_ce(&all),
+        recalibrated_calibration_error: mean_ce(&mapped(&cal, &all)?),
+        held_out_calibration_error: (!held.is_empty()).then(|| held.iter().sum::<f64>() / held.len() as f64),
+        folds,
+    };
+    actorcast_zoo::save_calibration(dir, &cal)?;
+    Ok(report)
+}
+
+/// The models of one cross-fit fold, trained.
+pub(crate) struct FoldModels {
+    /// The fold.
+    pub fold: CrossFitFold,
+    /// Its held-out scenes, cut with the evaluation's sample configuration.
+    pub held_out: Part,
+    /// `(model key, step key)` of each of its models.
+    pub keys: StepKeys,
+}
+
+/// Where fold `index`'s models live: `models/folds/fold<index>/<model>/`.
+pub(crate) fn fold_root(run_dir: &Path, index: usize) -> PathBuf {
+    run_dir.join("models").join("folds").join(format!("fold{index}"))
+}
+
+impl Run<'_> {
+    /// Step 3b (with [`CalibrationFit::CrossFit`] only): trains each fold's Eq. 5 chains
+    /// ([`crate::Preset::cross_fit_models`]) on the fold's training scenes, validated on its held-out
+    /// scenes, with the preset's schedules. Each model is a resumable step `fold<k>-train-<model>`.
+    pub(crate) fn cross_fit_steps(&mut self, d: &Loaded, model_keys: &StepKeys) -> anyhow::Result<Vec<FoldModels>> {
+        if self.preset.calibration != CalibrationFit::CrossFit || d.val.samples.is_empty() {
+            return Ok(Vec::new());
+        }
+        let specs: Vec<ModelSpec> = self.preset.cross_fit_models().into_iter().cloned().collect();
+        if specs.is_empty() {
+            return Ok(Vec::new());
+        }
+        let mut out = Vec::new();
+        for fold in cross_fit_folds(&d.split)? {
+            let train = load_part(&self.run_dir, &fold.train, &d.train_cfg)?;
+            let held_out = load_part(&self.run_dir, &fold.held_out, &d.eval_cfg)?;
+            eprintln!(
+                "[cross-fit] fold {}: training on {} scenes ({} samples), holding out {} ({} samples)",
+                fold.index,
+                train.scenes.len(),
+                train.samples.len(),
+                held_out.scenes.len(),
+                held_out.samples.len()
+            );
+            if held_out.samples.is_empty() {
+                eprintln!("[cross-fit] fold {}: its held-out scenes have no samples; the fold is left out", fold.index);
+                continue;
+            }
+            let root = fold_root(&self.run_dir, fold.index);
+            let mut keys: StepKeys = Vec::new();
+            for spec in &specs {
+                // A parent trained in this fold, or one every fold shares (pretrained on simulated scenes).
+                let (init, parent_key) = match &spec.init_from {
+                    None => (None, None),
+                    Some(p) => match keys.iter().find(|(k, _)| k == p) {
+                        Some((_, key)) => (Some(root.join(p).join("model")), Some(key.clone())),
+                        None => {
+                            let key = model_keys
+                                .iter()
+                                .find(|(k, _)| k == p)
+                                .map(|(_, v)| v.clone())
+                                .with_context(|| format!("model {} starts from {p}, which the run did not train", spec.key))?;
+                            (Some(self.run_dir.join("models").join(p).join("model")), Some(key))
+                        }
+                    },
+                };
+                let key = key_of(&(
+                    "train-fold",
+                    fold.index,
+                    &fold.train,
+                    &fold.held_out,
+                    &d.data_key,
+                    &d.train_cfg,
+                    &d.eval_cfg,
+                    spec,
+                    &parent_key,
+                ))?;
+                let dir = root.join(&spec.key);
+                let label = format!("fold{}-train-{}", fold.index, spec.key);
+                self.steps.run(
+                    &label,
+                    &key,
+                    || training::is_trained(&dir),
+                    || training::train_resumable(spec, &label, init, &dir, &key, &train, &held_out),
+                )?;
+                keys.push((spec.key.clone(), key));
+            }
+            out.push(FoldModels { fold, held_out, keys });
+        }
+        Ok(out)
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    fn split(train: usize, val: usize) -> Split {
+        let names = |p: &str, n: usize| (0..n).map(|i| format!("{p}{i}")).collect::<Vec<_>>();
+        Split { train: names("t", train), val: names("v", val), test: names("x", 2), pretrain: Vec::new() }
+    }
+
+    #[test]
+    fn folds_cover_the_training_scenes_once_and_train_on_as_many_scenes_as_the_run() {
+        let s = split(33, 11);
+        let folds = cross_fit_folds(&s).unwrap();
+        assert_eq!(folds.len(), CROSS_FIT_FOLDS - 1);
+        let mut held: Vec<String> = folds.iter().flat_map(|f| f.held_out.clone()).collect();
+        held.sort();
+        let mut want = s.train.clone();
+        want.sort();
+        assert_eq!(held, want, "every training scene is held out exactly once");
+        for f in &folds {
+            assert_eq!((f.held_out.len(), f.train.len()), (11, 33), "fold {}", f.index);
+            assert!(f.held_out.iter().all(|h| !f.train.contains(h)), "a fold never trains on what it predicts");
+            assert!(s.val.iter().all(|v| f.train.contains(v)), "the validation scenes train every fold");
+            assert!(f.train.iter().all(|t| !s.test.contains(t)), "no test scene anywhere");
+        }
+        assert_eq!(folds.iter().map(|f| f.index).collect::<Vec<_>>(), [1, 2, 3]);
+        // Uneven counts stay near-equal.
+        let sizes: Vec<usize> = cross_fit_folds(&split(11, 3)).unwrap().iter().map(|f| f.held_out.len()).collect();
+        assert_eq!(sizes, [3, 4, 4]);
+        assert!(cross_fit_folds(&split(2, 1)).unwrap_err().to_string().contains("2 training scenes"));
+        assert!(cross_fit_folds(&split(5, 0)).unwrap_err().to_string().contains("validation"));
+    }
+
+    #[test]
+    fn held_out_error_sees_a_fold_the_pooled_fit_hides() {
+        // Three folds calibrated alike and one whose errors are twice as large: the pooled fit looks
+        // fine on its own data, but the held-out error of the odd fold shows the shift.
+        let fold = |scale: f64| -> Vec<Vec<(f64, f64)>> {
+            (0..2).map(|_| (1..=400).map(|i| (scale * (i as f64 / 400.0 * 2.5), 1.0)).collect()).collect()
+        };
+        let errors = [fold(1.0), fold(1.0), fold(1.0), fold(2.0)];
+        let all = pooled(errors.iter());
+        assert_eq!((all.len(), all[0].len()), (2, 1600));
+        let cal = SigmaCalibration::fit_errors(&all, CalibrationMethod::default()).unwrap();
+        let odd = pooled(errors[..3].iter());
+        let c = SigmaCalibration::fit_errors(&odd, CalibrationMethod::default()).unwrap();
+        let held = mean_ce(&mapped(&c, &errors[3]).unwrap());
+        let own = mean_ce(&mapped(&cal, &all).unwrap());
+        assert!(held > own + 0.1, "held-out {held} vs on the fit data {own}");
+    }
+}
