@@ -184,6 +184,13 @@ fn history_plots_one_png_per_figure() {
 
 #[test]
 fn peers_only_runs_the_side_by_side_or_names_what_is_missing() {
+    // The side-by-side's sizes mean nothing without it: refused before anything is measured.
+    for flag in ["--peer-size", "--peer-alpha"] {
+        let o = xtask().args(["bench", flag, "1"]).output().unwrap();
+        assert!(!o.status.success(), "{flag} alone: {}", text(&o));
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(err.contains("--peers") && err.contains(flag), "{flag}: {err}");
+    }
     let o = xtask().args(["bench", "--peers-only", "--peer-size", "8"]).output().unwrap();
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("--peer-size 8 is outside"), "{}", text(&o));

@@ -26,6 +26,7 @@ use record::{BenchRun, Better, Figure, Machine, Reference, SCHEMA, Skipped, Stat
 
 /// Options of `cargo xtask bench`.
 #[derive(clap::Args, Debug, Clone)]
+#[command(group(clap::ArgGroup::new("peer_modes").args(["peers", "peers_only"]).multiple(true)))]
 pub struct Args {
     /// Tiny workloads and 2 repeats, no smoke pipeline (seconds; for tests). Not comparable with a full run.
     #[arg(long)]
@@ -54,11 +55,12 @@ pub struct Args {
     /// TensorFlow does not import.
     #[arg(long, conflicts_with_all = ["compare", "quick", "out", "repeats"])]
     pub peers_only: bool,
-    /// Raster side of the side-by-side, pixels (`--peer-size 300 --peer-alpha 1.0`: the paper's network).
-    #[arg(long, value_name = "PX", default_value_t = peers::PeerConfig::default().size)]
+    /// Raster side of the side-by-side, pixels (`--peer-size 300 --peer-alpha 1.0`: the paper's network);
+    /// with --peers or --peers-only.
+    #[arg(long, value_name = "PX", default_value_t = peers::PeerConfig::default().size, requires = "peer_modes")]
     pub peer_size: usize,
-    /// MobileNet-v2 width of the side-by-side.
-    #[arg(long, value_name = "ALPHA", default_value_t = peers::PeerConfig::default().alpha)]
+    /// MobileNet-v2 width of the side-by-side; with --peers or --peers-only.
+    #[arg(long, value_name = "ALPHA", default_value_t = peers::PeerConfig::default().alpha, requires = "peer_modes")]
     pub peer_alpha: f64,
     /// Plot the stored runs (`*.json`) of a folder, one PNG per figure, and exit.
     #[arg(long, value_name = "DIR", conflicts_with_all = ["compare", "quick", "peers", "peers_only"])]
