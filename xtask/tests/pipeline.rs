@@ -112,12 +112,26 @@ fn smoke_preset_writes_a_complete_report() {
         assert_eq!(folds[3]["model"], format!("models/folds/fold3/{model}/model"));
         let held = v["held_out_calibration_error"].as_f64().unwrap();
         assert!((0.0..=1.0).contains(&held), "{v:#}");
+        // The family fitted is the candidate with the lowest held-out error.
+        let cands = v["candidates"].as_array().unwrap();
+        assert_eq!(cands.len(), 3, "{v:#}");
+        let best = cands
+            .iter()
+            .min_by(|a, b| a["held_out_calibration_error"].as_f64().unwrap().total_cmp(&b["held_out_calibration_error"].as_f64().unwrap()))
+            .unwrap();
+        assert_eq!(best["method"], v["method"], "{v:#}");
+        assert!((best["held_out_calibration_error"].as_f64().unwrap() - held).abs() < 1e-9, "{v:#}");
         assert!(out.join(format!("models/folds/fold1/{model}/model/weights.bpk")).is_file());
     }
     // Fold models only predict; they are never calibrated themselves.
     assert!(!out.join("models/folds/fold1/mnv2-lstm-eq5/model/calibration.json").exists());
     let report = std::fs::read_to_string(out.join("report.md")).unwrap();
-    assert!(report.contains("*cross-fitted* over the training and validation scenes") && report.contains("| cross-fit | 4 |"), "{report}");
+    assert!(
+        report.contains("*cross-fitted* over the training and validation scenes")
+            && report.contains("| cross-fit |")
+            && report.contains("| 4 |"),
+        "{report}"
+    );
 }
 
 #[test]

@@ -77,13 +77,25 @@ pub struct FoldFit {
     pub held_out_calibration_error: Option<f64>,
 }
 
+/// A map family scored by its held-out-fold error (see [`fit_calibration_pooled`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CandidateFit {
+    /// The family.
+    pub method: CalibrationMethod,
+    /// Its mean held-out-fold calibration error.
+    pub held_out_calibration_error: f64,
+}
+
 /// How one model's σ̂ recalibration was fitted, and how well it does.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CalibrationFitReport {
     /// Validation split or cross-fit.
     pub fit: CalibrationFit,
-    /// The per-step map family.
+    /// The per-step map family fitted (with several folds, the candidate with the lowest held-out error).
     pub method: CalibrationMethod,
+    /// With several folds: every candidate family and its mean held-out-fold error.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub candidates: Vec<CandidateFit>,
     /// The folds pooled for the fit.
     pub folds: Vec<FoldFit>,
     /// Mean calibration error over the horizon of the raw σ̂, on the pooled fit data.
@@ -159,10 +171,52 @@ fn mapped(cal: &SigmaCalibration, steps: &[Vec<(f64, f64)>]) -> anyhow::Result<V
         .collect()
 }
 
+/// The map families [`fit_calibration_pooled`] chooses among with several folds, the default first
+/// (it is kept on ties).
+pub const CALIBRATION_CANDIDATES: [CalibrationMethod; 3] = [
+    CalibrationMethod::Auto { threshold: actorcast_scene::DEFAULT_CALIBRATION_THRESHOLD },
+    CalibrationMethod::Scaling,
+    CalibrationMethod::Isotonic,
+];
+
+/// Per-fold calibration error of `method` fitted on every other fold.
+fn held_out_errors(dir: &Path, errors: &[Vec<Vec<(f64, f64)>>], method: CalibrationMethod) -> anyhow::Result<Vec<f64>> {
+    (0..errors.len())
+        .map(|i| {
+            let others = pooled(errors.iter().enumerate().filter(|(j, _)| *j != i).map(|(_, e)| e));
+            let c = SigmaCalibration::fit_errors(&others, method)
+                .with_context(|| format!("fitting the σ̂ calibration of {} without fold {i}", dir.display()))?;
+            Ok(mean_ce(&mapped(&c, &errors[i])?))
+        })
+        .collect()
+}
+
+/// The candidate with the lowest mean held-out-fold error (the first on ties), its per-fold errors,
+/// and every candidate's score.
+fn choose_method(dir: &Path, errors: &[Vec<Vec<(f64, f64)>>]) -> anyhow::Result<(CalibrationMethod, Vec<f64>, Vec<CandidateFit>)> {
+    let mut candidates = Vec::new();
+    let mut best: Option<(CalibrationMethod, Vec<f64>, f64)> = None;
+    for m in CALIBRATION_CANDIDATES {
+        let h = held_out_errors(dir, errors, m)?;
+        let mean = h.iter().sum::<f64>() / h.len().max(1) as f64;
+        candidates.push(CandidateFit { method: m, held_out_calibration_error: mean });
+        if best.as_ref().is_none_or(|(_, _, b)| mean < *b) {
+            best = Some((m, h, mean));
+        }
+    }
+    let Some((m, h, _)) = best else { bail!("no calibration candidates") };
+    Ok((m, h, candidates))
+}
+
 /// Fits the σ̂ calibration of the model in `dir` on the pooled raw predictions of `sources` (each a
 /// model folder and the part it predicts: the model's own validation split, and with a cross-fit each
 /// fold model's held-out fold), saves it into `dir` (`calibration.json`, applied by `TrainedModel`
 /// from then on) and returns the report. Paths in the report are relative to `run_dir`.
+///
+/// With one source the map is [`CalibrationMethod::default`]. With several, each of the
+/// [`CALIBRATION_CANDIDATES`] is scored by its mean held-out-fold error (fitted on all folds but one,
+/// scored on that one) and the lowest is fitted on all folds: the choice of map family never sees the
+/// scenes it is scored on, and never a test scene.
 pub fn fit_calibration_pooled(
     dir: &Path,
     device: DeviceKind,
@@ -170,7 +224,6 @@ pub fn fit_calibration_pooled(
     fit: CalibrationFit,
     run_dir: &Path,
 ) -> anyhow::Result<CalibrationFitReport> {
-    let method = CalibrationMethod::default();
     let mut errors = Vec::with_capacity(sources.len());
     for (model_dir, part) in sources {
         let e = raw_step_errors(model_dir, device, part)?;
@@ -179,31 +232,33 @@ pub fn fit_calibration_pooled(
         }
         errors.push(e);
     }
+    let (method, held, candidates) = if sources.len() > 1 {
+        let (m, h, c) = choose_method(dir, &errors)?;
+        (m, h.into_iter().map(Some).collect::<Vec<_>>(), c)
+    } else {
+        (CalibrationMethod::default(), vec![None; sources.len()], Vec::new())
+    };
     let all = pooled(errors.iter());
     let cal = SigmaCalibration::fit_errors(&all, method).with_context(|| format!("fitting the σ̂ calibration of {}", dir.display()))?;
-    let mut folds = Vec::with_capacity(sources.len());
-    for (i, ((model_dir, part), e)) in sources.iter().zip(&errors).enumerate() {
-        let held_out = if sources.len() > 1 {
-            let others = pooled(errors.iter().enumerate().filter(|(j, _)| *j != i).map(|(_, e)| e));
-            let c = SigmaCalibration::fit_errors(&others, method)
-                .with_context(|| format!("fitting the σ̂ calibration of {} without fold {i}", dir.display()))?;
-            Some(mean_ce(&mapped(&c, e)?))
-        } else {
-            None
-        };
-        folds.push(FoldFit {
+    let folds: Vec<FoldFit> = sources
+        .iter()
+        .zip(&errors)
+        .zip(held)
+        .enumerate()
+        .map(|(i, (((model_dir, part), e), held_out))| FoldFit {
             fold: i,
             model: model_dir.strip_prefix(run_dir).unwrap_or(model_dir).display().to_string(),
             scenes: part.scenes.len(),
             samples: part.samples.len(),
             raw_calibration_error: mean_ce(e),
             held_out_calibration_error: held_out,
-        });
-    }
+        })
+        .collect();
     let held: Vec<f64> = folds.iter().filter_map(|f| f.held_out_calibration_error).collect();
     let report = CalibrationFitReport {
         fit,
         method,
+        candidates,
         raw_calibration_error: mean_ce(&all),
         recalibrated_calibration_error: mean_ce(&mapped(&cal, &all)?),
         held_out_calibration_error: (!held.is_empty()).then(|| held.iter().sum::<f64>() / held.len() as f64),
@@ -351,5 +406,45 @@ mod tests {
         let held = mean_ce(&mapped(&c, &errors[3]).unwrap());
         let own = mean_ce(&mapped(&cal, &all).unwrap());
         assert!(held > own + 0.1, "held-out {held} vs on the fit data {own}");
+    }
+
+    #[test]
+    fn the_map_family_is_the_one_with_the_lowest_held_out_error() {
+        // Four folds of half-normal errors whose σ̂ is 1.5× too small, drawn from a fixed sequence.
+        let mut state = 0x2545_f491_4f6c_dd1du64;
+        let mut uniform = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let errors: Vec<Vec<Vec<(f64, f64)>>> = (0..4)
+            .map(|_| {
+                (0..3)
+                    .map(|_| {
+                        (0..300)
+                            .map(|_| {
+                                // |N(0, 1.5²)| by Box–Muller; σ̂ = 1.
+                                let (u, v) = (uniform().max(1e-12), uniform());
+                                ((-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos() * 1.5).abs().max(1e-9)
+                            })
+                            .map(|d| (d, 1.0))
+                            .collect()
+                    })
+                    .collect()
+            })
+            .collect();
+        let dir = Path::new("model");
+        let (method, held, candidates) = choose_method(dir, &errors).unwrap();
+        assert_eq!(candidates.len(), CALIBRATION_CANDIDATES.len());
+        let min = candidates.iter().map(|c| c.held_out_calibration_error).fold(f64::INFINITY, f64::min);
+        let chosen = candidates.iter().find(|c| c.method == method).unwrap();
+        assert_eq!(chosen.held_out_calibration_error, min, "{candidates:?}");
+        assert_eq!(held.len(), 4);
+        assert!((held.iter().sum::<f64>() / 4.0 - min).abs() < 1e-12);
+        // A pure scale error is what scaling fixes: its held-out error is small, the raw one is not.
+        let scaling = candidates.iter().find(|c| c.method == CalibrationMethod::Scaling).unwrap();
+        assert!(scaling.held_out_calibration_error < 0.05, "{candidates:?}");
+        assert!(mean_ce(&errors[0]) > 0.15, "raw {}", mean_ce(&errors[0]));
     }
 }

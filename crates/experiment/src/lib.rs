@@ -37,7 +37,10 @@ use actorcast_zoo::{DeviceKind, TrainReport, TrainedModel};
 use anyhow::{Context, bail};
 use serde::Serialize;
 
-pub use crossfit::{CALIBRATION_FIT_FILE, CalibrationFitReport, CrossFitFold, FoldFit, cross_fit_folds, fit_calibration_pooled};
+pub use crossfit::{
+    CALIBRATION_CANDIDATES, CALIBRATION_FIT_FILE, CalibrationFitReport, CandidateFit, CrossFitFold, FoldFit, cross_fit_folds,
+    fit_calibration_pooled,
+};
 pub use data::{DataFormat, ImportSummary, Part, SourceSummary, Split, list_sources, load_part, load_split, write_log};
 pub use eval::{AllPredictions, Method, MethodId, baseline_methods, evaluate_all, model_method, scene_samples};
 pub use presets::{CROSS_FIT_FOLDS, CalibrationFit, ModelSpec, Preset, PresetName, TrainOn};
@@ -342,7 +345,7 @@ impl Run<'_> {
                 fold_keys.push(k);
             }
             let fit = if folds.is_empty() { CalibrationFit::Validation } else { CalibrationFit::CrossFit };
-            let key = key_of(&("calibrate", train_key, &d.eval_cfg, actorcast_scene::CalibrationMethod::default(), fit, &fold_keys))?;
+            let key = key_of(&("calibrate", train_key, &d.eval_cfg, CALIBRATION_CANDIDATES, fit, &fold_keys))?;
             let (device, run_dir) = (self.device, &self.run_dir);
             let report_path = model_root.join(CALIBRATION_FIT_FILE);
             self.steps.run(
@@ -354,8 +357,9 @@ impl Run<'_> {
                     let (scenes, samples) = r.totals();
                     let held = r.held_out_calibration_error.map(|e| format!("; {e:.3} on held-out folds")).unwrap_or_default();
                     eprintln!(
-                        "[calibrate-{}] fitted on {samples} samples of {scenes} scenes ({}, {} fold(s)): calibration error {:.3} raw → {:.3} recalibrated on the fit data{held}",
+                        "[calibrate-{}] {:?} fitted on {samples} samples of {scenes} scenes ({}, {} fold(s)): calibration error {:.3} raw → {:.3} recalibrated on the fit data{held}",
                         t.spec.key,
+                        r.method,
                         fit.id(),
                         r.folds.len(),
                         r.raw_calibration_error,

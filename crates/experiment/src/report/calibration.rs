@@ -332,16 +332,21 @@ fn fit_table(ctx: &Context, md: &mut String) -> anyhow::Result<()> {
     }
     writeln!(
         md,
-        "| model | fitted on | folds | scenes | samples | CE raw (fit data) | CE recalibrated (fit data) | CE on held-out folds |\n\
-         |---|---|---:|---:|---:|---:|---:|---:|"
+        "| model | fitted on | map | folds | scenes | samples | CE raw (fit data) | CE recalibrated (fit data) | CE on held-out folds |\n\
+         |---|---|---|---:|---:|---:|---:|---:|---:|"
     )?;
     for (name, r) in &rows {
         let (scenes, samples) = r.totals();
         let held = r.held_out_calibration_error.map(|e| format!("{e:.3}")).unwrap_or_else(|| "—".into());
         writeln!(
             md,
-            "| {name} | {} | {} | {scenes} | {samples} | {:.3} | {:.3} | {held} |",
+            "| {name} | {} | {} | {} | {scenes} | {samples} | {:.3} | {:.3} | {held} |",
             r.fit.id(),
+            match r.method {
+                actorcast_scene::CalibrationMethod::Scaling => "scaling",
+                actorcast_scene::CalibrationMethod::Isotonic => "isotonic",
+                actorcast_scene::CalibrationMethod::Auto { .. } => "auto",
+            },
             r.folds.len(),
             r.raw_calibration_error,
             r.recalibrated_calibration_error
@@ -350,7 +355,9 @@ fn fit_table(ctx: &Context, md: &mut String) -> anyhow::Result<()> {
     writeln!(
         md,
         "\nCE is the mean calibration error over the horizon. The held-out column fits the map on all folds but one and \
-         scores it on that one, fold by fold: what to expect on scenes the map has not seen.\n"
+         scores it on that one, fold by fold: what to expect on scenes the map has not seen. With several folds the map \
+         family (auto: scaling, isotonic where scaling leaves the error above 0.02; scaling; isotonic) is the one with the \
+         lowest held-out error.\n"
     )?;
     Ok(())
 }
