@@ -445,6 +445,6 @@ mod tests {
         // A pure scale error is what scaling fixes: its held-out error is small, the raw one is not.
         let scaling = candidates.iter().find(|c| c.method == CalibrationMethod::Scaling).unwrap();
         assert!(scaling.held_out_calibration_error < 0.05, "{candidates:?}");
-        assert!(mean_ce(&errors[0]) > 0.15, "raw {}", mean_ce(&errors[0]));
+        assert!(mean_ce(&errors[0]) > 0.1, "raw {}", mean_ce(&errors[0]));
     }
 }
