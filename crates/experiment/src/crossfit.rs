@@ -179,6 +179,15 @@ pub const CALIBRATION_CANDIDATES: [CalibrationMethod; 3] = [
     CalibrationMethod::Isotonic,
 ];
 
+/// The short name of a map family in messages and the report (`auto`, `scaling`, `isotonic`).
+pub fn method_label(method: CalibrationMethod) -> &'static str {
+    match method {
+        CalibrationMethod::Scaling => "scaling",
+        CalibrationMethod::Isotonic => "isotonic",
+        CalibrationMethod::Auto { .. } => "auto",
+    }
+}
+
 /// Per-fold calibration error of `method` fitted on every other fold.
 fn held_out_errors(dir: &Path, errors: &[Vec<Vec<(f64, f64)>>], method: CalibrationMethod) -> anyhow::Result<Vec<f64>> {
     (0..errors.len())

@@ -357,9 +357,9 @@ impl Run<'_> {
                     let (scenes, samples) = r.totals();
                     let held = r.held_out_calibration_error.map(|e| format!("; {e:.3} on held-out folds")).unwrap_or_default();
                     eprintln!(
-                        "[calibrate-{}] {:?} fitted on {samples} samples of {scenes} scenes ({}, {} fold(s)): calibration error {:.3} raw → {:.3} recalibrated on the fit data{held}",
+                        "[calibrate-{}] {} map fitted on {samples} samples of {scenes} scenes ({}, {} fold(s)): calibration error {:.3} raw → {:.3} recalibrated on the fit data{held}",
                         t.spec.key,
-                        r.method,
+                        crossfit::method_label(r.method),
                         fit.id(),
                         r.folds.len(),
                         r.raw_calibration_error,

@@ -342,11 +342,7 @@ fn fit_table(ctx: &Context, md: &mut String) -> anyhow::Result<()> {
             md,
             "| {name} | {} | {} | {} | {scenes} | {samples} | {:.3} | {:.3} | {held} |",
             r.fit.id(),
-            match r.method {
-                actorcast_scene::CalibrationMethod::Scaling => "scaling",
-                actorcast_scene::CalibrationMethod::Isotonic => "isotonic",
-                actorcast_scene::CalibrationMethod::Auto { .. } => "auto",
-            },
+            crate::crossfit::method_label(r.method),
             r.folds.len(),
             r.raw_calibration_error,
             r.recalibrated_calibration_error
