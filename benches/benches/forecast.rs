@@ -7,9 +7,12 @@
 //!   decoder, FC 512, Eq. 5), N = 10, 50, 100.
 //! * `forecast_frame/paper/50`: the paper's network at its raster (MobileNet-v2 ×1.0, 300 px,
 //!   LSTM decoder, FC 4096, Eq. 5); skipped with `FORECAST_BENCH_QUICK=1`.
+//! * `forecast_frame/quick-burn-head/50`: the quick network with its CNN folded but its head and
+//!   LSTM decoder on burn's ops (`TrainedModel::set_fused_head(false)`) instead of host slices,
+//!   the default.
 //! * `forecast_frame/quick-burn-layers/50`, `…/paper-burn-layers/50`: the same networks with their
-//!   CNN on burn's layers (`TrainedModel::set_fused_cnn(false)`) instead of the folded
-//!   channels-last kernels, the default.
+//!   whole network on burn's layers (`TrainedModel::set_fused_cnn(false)`) instead of the folded
+//!   channels-last kernels and the host head, the default.
 //! * `forecast_frame/lane-assoc/50`: the lane follower, for scale.
 //!
 //! Weights are random (latency does not depend on them). `cargo bench -p actorcast-benches --bench forecast`.
@@ -35,6 +38,10 @@ const WOMD: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data/womd/
 const SPEED: f64 = 8.0;
 
 fn model(width: f64, size: usize, head: usize, fused_cnn: bool) -> TrainedModel {
+    model_with(width, size, head, fused_cnn, true)
+}
+
+fn model_with(width: f64, size: usize, head: usize, fused_cnn: bool, fused_head: bool) -> TrainedModel {
     let cfg = ModelConfig {
         backbone: Backbone::MobilenetV2,
         width,
@@ -49,6 +56,7 @@ fn model(width: f64, size: usize, head: usize, fused_cnn: bool) -> TrainedModel 
     let mut m = TrainedModel::from_net(TrajectoryNet::new(&cfg, &device), &device).unwrap_or_else(|e| panic!("{e}"));
     m.batch_size = 1024;
     m.set_fused_cnn(fused_cnn);
+    m.set_fused_head(fused_head);
     m
 }
 
@@ -88,6 +96,7 @@ fn bench(c: &mut Criterion) {
     for n in [10, 50, 100] {
         bench_one(c, "quick", &map, Arc::clone(&quick), n, 20);
     }
+    bench_one(c, "quick-burn-head", &map, Arc::new(model_with(0.5, 64, 512, true, false)), 50, 20);
     bench_one(c, "quick-burn-layers", &map, Arc::new(model(0.5, 64, 512, false)), 50, 20);
     let la: Arc<dyn Predictor> =
         Arc::new(LaneAssoc::new(LaneAssocConfig::default(), LaneAssocMode::BestAligned).unwrap_or_else(|e| panic!("{e}")));

@@ -11,6 +11,8 @@
 //!
 //! * [`conv2d`]: the one dispatch from a model's convs to these kernels;
 //! * [`linear`]: FC layers;
+//! * [`HostDense`], [`lstm_cell`]: an FC layer and an LSTM step's gates on host slices, for
+//!   inference (the head and decoder of a forecast);
 //! * [`batch_norm`], [`batch_norm_act`] with an [`Activation`], and [`relu6`];
 //! * [`FusedAdam`] / [`adam_optimizer`]: Adam in one pass per parameter;
 //! * [`on_cpu_pool`], [`is_flex`]: running on (and recognising) burn's CPU backend;
@@ -25,6 +27,7 @@ mod dense;
 mod depthwise;
 mod flex_ext;
 mod graph;
+mod host_dense;
 mod inverted;
 mod matmul;
 mod nhwc;
@@ -39,6 +42,7 @@ pub use alloc::tune_allocator_for_training;
 pub use batchnorm::{Activation, batch_norm, batch_norm_act, relu6};
 pub use dense::linear;
 pub use flex_ext::{is_flex, on_cpu_pool};
+pub use host_dense::{HostDense, lstm_cell};
 pub use inverted::InvertedResidual;
 pub use nhwc::{FoldedConv, Nhwc};
 

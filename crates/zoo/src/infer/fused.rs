@@ -2,8 +2,8 @@
 //! folded in (`actorcast_kernels::FoldedConv`): one pass over memory per layer where burn's NCHW
 //! layers take three (conv, batch norm + ReLU6, residual add), and each inverted residual block
 //! fused band by band (`actorcast_kernels::InvertedResidual`: its expanded rows never leave the
-//! cache). [`TrainedModel`](crate::TrainedModel) uses it on burn's CPU backend; the head and
-//! decoder stay burn's.
+//! cache). [`TrainedModel`](crate::TrainedModel) uses it on burn's CPU backend, with the head and
+//! decoder on host slices as well when no dropout is asked for (`crate::infer::fused_head`).
 
 use std::sync::Mutex;
 

@@ -5,6 +5,7 @@
 
 pub mod analysis;
 mod fused;
+mod fused_head;
 #[cfg(feature = "wgpu")]
 pub mod gpu;
 mod map_cache;

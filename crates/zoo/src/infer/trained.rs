@@ -26,6 +26,7 @@ use serde::de::DeserializeOwned;
 use crate::device::DeviceKind;
 use crate::error::ZooError;
 use crate::infer::fused::FusedMobileNet;
+use crate::infer::fused_head::FusedHead;
 use crate::infer::map_cache::MapCache;
 use crate::models::config::{LossKind, ModelConfig};
 use crate::models::{DropoutMode, Features, NetOutput, TrajectoryNet};
@@ -106,6 +107,11 @@ pub struct TrainedModel {
     fused_cnn: bool,
     /// Those kernels' folded network, made on first use (`None`: this model does not use them).
     fused: std::sync::OnceLock<Option<FusedMobileNet>>,
+    /// The head and decoder on host slices, made on first use beside the folded CNN (`None`: they
+    /// could not be copied, and burn's layers run them).
+    fused_head: std::sync::OnceLock<Option<FusedHead>>,
+    /// Whether the head and decoder run on host slices beside the folded CNN ([`TrainedModel::set_fused_head`]).
+    fused_head_on: bool,
 }
 
 impl TrainedModel {
@@ -155,6 +161,8 @@ impl TrainedModel {
             gpu: std::sync::OnceLock::new(),
             fused_cnn: true,
             fused: std::sync::OnceLock::new(),
+            fused_head: std::sync::OnceLock::new(),
+            fused_head_on: true,
             calibration: None,
         })
     }
@@ -250,10 +258,19 @@ impl TrainedModel {
     /// Whether a MobileNet-v2 on burn's CPU backend computes its CNN features with the channels-last
     /// kernels that fold batch norm into the convolutions (`actorcast_kernels::FoldedConv`; default
     /// `true`): the same features to rounding (≤ 1e-4 relative, tested), one pass over memory per
-    /// layer instead of three. `false` runs burn's layers. Other backbones and devices always run
-    /// burn's layers.
+    /// layer instead of three. With it, a forward pass without dropout also runs the head and
+    /// decoder on host slices (the FC layer, the LSTM decoder's steps; same values to rounding,
+    /// tested) instead of burn's ops. `false` runs burn's layers throughout. Other backbones and
+    /// devices always run burn's layers.
     pub fn set_fused_cnn(&mut self, on: bool) {
         self.fused_cnn = on;
+    }
+
+    /// Whether, beside the folded CNN ([`TrainedModel::set_fused_cnn`]), a forward pass without
+    /// dropout runs the head and decoder on host slices (default `true`; same values to rounding,
+    /// tested) or through burn's ops (`false`, e.g. to measure the difference).
+    pub fn set_fused_head(&mut self, on: bool) {
+        self.fused_head_on = on;
     }
 
     /// Whether this model's CNN runs through the folded channels-last kernels (see
@@ -278,12 +295,46 @@ impl TrainedModel {
     /// One forward pass over a host batch: the network's raw σ̂ (no calibration; see
     /// [`TrainedModel::predict_batch`]).
     pub fn forward_host(&self, hb: &HostBatch, mode: DropoutMode) -> Result<BatchPrediction, ZooError> {
+        if mode == DropoutMode::Off
+            && let Some(engine) = self.fused_engine()
+            && let Some(head) = self.fused_head()
+        {
+            return self.forward_on_host(engine, head, hb);
+        }
         if let Some(f) = self.fused_features(hb) {
             let (f, state) = (f?, self.state_tensor(hb)?);
             return self.run_net(hb.len, move |net| net.forward_features(f, state, mode));
         }
         let (image, state, _) = to_tensors(hb, &self.device);
         self.forward_tensors(image, state, hb.len, mode)
+    }
+
+    /// The head and decoder on host slices, beside the folded CNN (see [`FusedHead`]).
+    fn fused_head(&self) -> Option<&FusedHead> {
+        if !self.fused_head_on {
+            return None;
+        }
+        self.fused_head.get_or_init(|| FusedHead::new(&self.net).ok()).as_ref()
+    }
+
+    /// A forward pass without dropout wholly on host slices: the folded CNN, then the head and
+    /// decoder ([`FusedHead`]), each splitting its rows over the CPU pool once, with no burn op on
+    /// the way (a tracker frame's batch is a few dozen rows, where burn's per-op dispatch and rayon
+    /// wake-ups cost more than the decoder's arithmetic).
+    fn forward_on_host(&self, engine: &FusedMobileNet, head: &FusedHead, hb: &HostBatch) -> Result<BatchPrediction, ZooError> {
+        let n = hb.len;
+        let states = hb.states.get(..n * 3).ok_or_else(|| ZooError::Output(format!("{} state values for {n} samples", hb.states.len())))?;
+        let out = on_cpu_pool(&self.device, || -> Result<_, ZooError> {
+            let features = engine.features(&hb.images, n, hb.size)?;
+            head.forward(&features, states, n)
+        })?;
+        Ok(BatchPrediction {
+            len: n,
+            horizon: self.config().horizon,
+            xy: out.xy,
+            sigma: out.sigma,
+            sigma_along_cross: out.sigma_along_cross,
+        })
     }
 
     /// A host batch encoded as [`TrajectoryNet::encode`] does (the base CNN's features `[N, F]`,

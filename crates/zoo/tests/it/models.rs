@@ -141,7 +141,8 @@ fn an_along_cross_head_gives_two_floored_sigmas_per_step_and_survives_save_and_l
 
 /// The folded channels-last CNN (the CPU inference default for MobileNet-v2) against burn's layers,
 /// with batch-norm statistics moved away from 0 and 1 by training passes, at two widths and sizes,
-/// stride-2 layers on odd sizes included, for both decoders and an Eq. 5 head.
+/// stride-2 layers on odd sizes included, for both decoders and an Eq. 5 head; and the head and
+/// decoder on host slices (the default beside the folded CNN) against burn's ops.
 #[test]
 fn the_folded_channels_last_cnn_predicts_as_burns_layers() {
     let _guard = crate::common::serial();
@@ -162,6 +163,10 @@ fn the_folded_channels_last_cnn_predicts_as_burns_layers() {
         assert!(model.uses_fused_cnn());
         let fused = model.forward_host(&hb, DropoutMode::Off).unwrap();
         let (fused_enc, _) = model.encode_host(&hb).unwrap();
+        // The folded CNN with the head and decoder on burn's ops instead of host slices.
+        model.set_fused_head(false);
+        let burn_head = model.forward_host(&hb, DropoutMode::Off).unwrap();
+        model.set_fused_head(true);
         model.set_fused_cnn(false);
         assert!(!model.uses_fused_cnn());
         let burn_layers = model.forward_host(&hb, DropoutMode::Off).unwrap();
@@ -175,6 +180,8 @@ fn the_folded_channels_last_cnn_predicts_as_burns_layers() {
         let dxy = rel(&fused.xy, &burn_layers.xy);
         let ds = rel(fused.sigma.as_deref().unwrap(), burn_layers.sigma.as_deref().unwrap());
         assert!(dxy < 1e-4 && ds < 1e-4, "×{width} {size} px: positions differ by {dxy}, σ by {ds} (relative)");
+        let dh = rel(&fused.xy, &burn_head.xy).max(rel(fused.sigma.as_deref().unwrap(), burn_head.sigma.as_deref().unwrap()));
+        assert!(dh < 1e-5, "×{width} {size} px: the host head differs from burn's by {dh} (relative)");
         let denc = rel(&a, &b);
         assert!(denc < 1e-4, "×{width} {size} px: encoded features differ by {denc} (relative)");
     }

@@ -1,0 +1,307 @@
+//! The network's head and decoder (§3.3: [features ‖ state] → FC + ReLU → output layer or the LSTM
+//! decoder of Fig. 3) for inference on host slices ([`actorcast_kernels::HostDense`]), the same
+//! arithmetic as [`TrajectoryNet::decode`] without dropout.
+//!
+//! Through burn's ops the LSTM decoder is ≈ 12 ops per step for 30 steps, each a dispatch, an
+//! allocation and a rayon wake-up on a few dozen rows; here the rows (actors) are split over the CPU
+//! pool's threads once, and each thread runs the FC layer, all 30 steps and the output layer on its
+//! rows with its gate values in the cache. Rows are independent, so the split does not change a
+//! value.
+
+use actorcast_kernels::{HostDense, lstm_cell};
+use rayon::prelude::*;
+
+use crate::error::ZooError;
+use crate::models::trajectory::STEP_S;
+use crate::models::{Decoder, DecoderNet, TrajectoryNet};
+
+/// Rows per thread below which a batch is not split (a task's start costs more than its rows).
+const MIN_ROWS_PER_TASK: usize = 4;
+
+/// How the head's FC output becomes the per-step outputs.
+// One value per model: the variants' sizes do not matter.
+#[allow(clippy::large_enum_variant)]
+#[derive(Debug)]
+enum HostDecoder {
+    /// One output layer of `H · per` values.
+    Fc(HostDense),
+    /// The LSTM decoder: `input` (FC → x₁), `first` (the gates of step 1, from x₁ with h₀ = 0),
+    /// `recurrent` (the gates of the later steps, whose input x_t = h_{t−1}: both gate layers
+    /// summed), and the per-step `output` layer.
+    Lstm { input: HostDense, first: HostDense, recurrent: HostDense, output: HostDense, hidden: usize, increments: bool },
+}
+
+/// A network's head and decoder on the host (weights copied at build time: build it again after the
+/// network's weights change).
+#[derive(Debug)]
+pub(crate) struct FusedHead {
+    fc: HostDense,
+    decoder: HostDecoder,
+    horizon: usize,
+    per: usize,
+    use_state: bool,
+    position_m: f32,
+    sigma_min: f32,
+    /// The per-step σ scales (the σ prior, or the position scale at every step).
+    sigma_scale: Vec<f32>,
+    sigma_scale_cross: Vec<f32>,
+    /// The speed scale of a network with the constant-velocity prior (`None`: no prior).
+    prior_speed: Option<f32>,
+}
+
+/// The head's outputs for a batch, as [`crate::BatchPrediction`] holds them.
+pub(crate) struct HeadOutput {
+    pub(crate) xy: Vec<f32>,
+    pub(crate) sigma: Option<Vec<f32>>,
+    pub(crate) sigma_along_cross: Option<Vec<f32>>,
+}
+
+fn host(what: &str, l: &burn::nn::Linear) -> Result<HostDense, ZooError> {
+    HostDense::new(l).map_err(|e| ZooError::Output(format!("copying the {what}: {e}")))
+}
+
+/// Numerically stable softplus, as `softplus_stable` computes it.
+#[inline]
+fn softplus(s: f32) -> f32 {
+    s.max(0.0) + (-s.abs()).exp().ln_1p()
+}
+
+impl FusedHead {
+    /// Copies `net`'s head and decoder.
+    pub(crate) fn new(net: &TrajectoryNet) -> Result<Self, ZooError> {
+        let cfg = net.config();
+        let per = cfg.per_step();
+        let decoder = match (&net.decoder, cfg.decoder) {
+            (DecoderNet::Fc(l), _) => HostDecoder::Fc(host("output layer", l)?),
+            (DecoderNet::Lstm(d), Decoder::Lstm { hidden, increments }) => {
+                let gates_x = host("LSTM input gates", &d.gates_x)?;
+                HostDecoder::Lstm {
+                    input: host("LSTM input layer", &d.input)?,
+                    recurrent: gates_x.plus(&host("LSTM recurrent gates", &d.gates_h)?).map_err(ZooError::Output)?,
+                    first: gates_x,
+                    output: host("LSTM output layer", &d.output)?,
+                    hidden,
+                    increments,
+                }
+            }
+            (DecoderNet::Lstm(_), Decoder::Fc) => {
+                return Err(ZooError::Output("an LSTM decoder in a network configured with an FC one".into()));
+            }
+        };
+        let scale = |prior: Option<&Vec<f64>>| match prior {
+            Some(p) => p.iter().map(|&v| v as f32).collect(),
+            None => vec![cfg.scales.position_m as f32; cfg.horizon],
+        };
+        let head = Self {
+            fc: host("head FC layer", &net.fc)?,
+            decoder,
+            horizon: cfg.horizon,
+            per,
+            use_state: cfg.use_state,
+            position_m: cfg.scales.position_m as f32,
+            sigma_min: cfg.sigma_min as f32,
+            sigma_scale: scale(cfg.sigma_prior.as_ref()),
+            sigma_scale_cross: scale(cfg.sigma_prior_cross.as_ref()),
+            prior_speed: cfg.kinematic_prior.then_some(cfg.scales.speed as f32),
+        };
+        let outputs = match &head.decoder {
+            HostDecoder::Fc(l) => l.outputs(),
+            HostDecoder::Lstm { output, .. } => output.outputs() * head.horizon,
+        };
+        if outputs != head.horizon * per || head.sigma_scale.len() != head.horizon || head.sigma_scale_cross.len() != head.horizon {
+            return Err(ZooError::Output(format!("a decoder of {outputs} outputs for H = {} × {per}", head.horizon)));
+        }
+        Ok(head)
+    }
+
+    /// The head's input width: the CNN's features plus the state when the network reads it.
+    pub(crate) fn inputs(&self) -> usize {
+        self.fc.inputs()
+    }
+
+    /// The predictions of `n` rows: `features` `[n, F]` (the base CNN's), `states` `[n, 3]` scaled.
+    pub(crate) fn forward(&self, features: &[f32], states: &[f32], n: usize) -> Result<HeadOutput, ZooError> {
+        let err = |e: String| ZooError::Output(format!("head and decoder: {e}"));
+        let f = self.inputs() - if self.use_state { 3 } else { 0 };
+        if features.len() != n * f || states.len() < n * 3 {
+            return Err(err(format!("{} feature and {} state values for {n} rows of {f} features", features.len(), states.len())));
+        }
+        let (h, per) = (self.horizon, self.per);
+        let mut raw = vec![0.0f32; n * h * per];
+        let threads = rayon::current_num_threads().max(1);
+        let rows = n.div_ceil(threads).max(MIN_ROWS_PER_TASK);
+        raw.par_chunks_mut(rows * h * per).enumerate().try_for_each(|(k, out)| {
+            let (r0, m) = (k * rows, out.len() / (h * per));
+            self.decode_rows(&features[r0 * f..(r0 + m) * f], &states[r0 * 3..(r0 + m) * 3], m, out)
+        })?;
+        Ok(self.finish(raw, states, n))
+    }
+
+    /// The raw per-step outputs `[m, H, per]` of `m` rows, on this thread.
+    fn decode_rows(&self, features: &[f32], states: &[f32], m: usize, out: &mut [f32]) -> Result<(), ZooError> {
+        let err = |e: String| ZooError::Output(format!("head and decoder: {e}"));
+        let input = if self.use_state {
+            let f = features.len() / m.max(1);
+            let mut x = Vec::with_capacity(m * (f + 3));
+            for (row, s) in features.chunks_exact(f).zip(states.chunks_exact(3)) {
+                x.extend_from_slice(row);
+                x.extend_from_slice(s);
+            }
+            x
+        } else {
+            features.to_vec()
+        };
+        let mut head = vec![0.0f32; m * self.fc.outputs()];
+        self.fc.forward_into(&input, m, &mut head).map_err(err)?;
+        for v in &mut head {
+            *v = v.max(0.0);
+        }
+        match &self.decoder {
+            HostDecoder::Fc(l) => l.forward_into(&head, m, out).map_err(err),
+            HostDecoder::Lstm { input, first, recurrent, output, hidden, increments } => {
+                let (hd, h, per) = (*hidden, self.horizon, self.per);
+                let mut x = vec![0.0f32; m * hd];
+                input.forward_into(&head, m, &mut x).map_err(err)?;
+                let mut gates = vec![0.0f32; m * 4 * hd];
+                let mut c = vec![0.0f32; m * hd];
+                let mut step_out = vec![0.0f32; m * per];
+                for t in 0..h {
+                    // Step 1 reads x₁ with h₀ = 0; later steps read x_t = h_{t−1} through both layers.
+                    let layer = if t == 0 { first } else { recurrent };
+                    layer.forward_into(&x, m, &mut gates).map_err(err)?;
+                    lstm_cell(&gates, hd, &mut c, &mut x).map_err(err)?;
+                    output.forward_into(&x, m, &mut step_out).map_err(err)?;
+                    for (r, v) in step_out.chunks_exact(per).enumerate() {
+                        out[(r * h + t) * per..(r * h + t + 1) * per].copy_from_slice(v);
+                    }
+                }
+                if *increments {
+                    for row in out.chunks_exact_mut(h * per) {
+                        for t in 1..h {
+                            for k in 0..2 {
+                                row[t * per + k] += row[(t - 1) * per + k];
+                            }
+                        }
+                    }
+                }
+                Ok(())
+            }
+        }
+    }
+
+    /// Positions in metres (plus the constant-velocity prior) and σ from the raw outputs, as
+    /// [`TrajectoryNet::decode`] computes them.
+    fn finish(&self, raw: Vec<f32>, states: &[f32], n: usize) -> HeadOutput {
+        let (h, per) = (self.horizon, self.per);
+        let mut xy = Vec::with_capacity(n * h * 2);
+        for (r, row) in raw.chunks_exact(h * per).enumerate() {
+            let speed = self.prior_speed.map(|s| states[r * 3] * s);
+            for t in 0..h {
+                let (mut x, y) = (row[t * per] * self.position_m, row[t * per + 1] * self.position_m);
+                if let Some(v) = speed {
+                    x += v * ((t + 1) as f32 * STEP_S as f32);
+                }
+                xy.extend([x, y]);
+            }
+        }
+        let sigma_of = |raw: f32, scale: f32| self.sigma_min + scale * softplus(raw);
+        let column = |k: usize, scales: &[f32]| -> Vec<f32> {
+            raw.chunks_exact(per).enumerate().map(|(i, v)| sigma_of(v[k], scales[i % h])).collect()
+        };
+        match per {
+            3 => HeadOutput { xy, sigma: Some(column(2, &self.sigma_scale)), sigma_along_cross: None },
+            4 => {
+                let (along, cross) = (column(2, &self.sigma_scale), column(3, &self.sigma_scale_cross));
+                let radial = along.iter().zip(&cross).map(|(a, c)| (a * a + c * c).sqrt()).collect();
+                let ac = along.iter().zip(&cross).flat_map(|(&a, &c)| [a, c]).collect();
+                HeadOutput { xy, sigma: Some(radial), sigma_along_cross: Some(ac) }
+            }
+            _ => HeadOutput { xy, sigma: None, sigma_along_cross: None },
+        }
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use crate::models::{Backbone, DropoutMode, LossKind, ModelConfig, SigmaKind};
+    use actorcast_raster::RasterConfig;
+    use burn::tensor::{Device, Distribution, Tensor};
+
+    fn values(t: Tensor<2>) -> Vec<f32> {
+        t.into_data().try_to_vec::<f32>().unwrap()
+    }
+
+    /// The host head's outputs against `TrajectoryNet::forward_features` for one configuration.
+    fn check(cfg: ModelConfig) {
+        let device = Device::flex();
+        let net = TrajectoryNet::new(&cfg, &device);
+        let head = FusedHead::new(&net).unwrap();
+        let n = 9;
+        let f = net.features.out_features();
+        let features = Tensor::<2>::random([n, f], Distribution::Uniform(0.0, 2.0), &device);
+        let states = Tensor::<2>::random([n, 3], Distribution::Uniform(-1.0, 1.5), &device);
+        let want = net.forward_features(features.clone(), states.clone(), DropoutMode::Off);
+        let got = head.forward(&values(features), &values(states), n).unwrap();
+        let close = |what: &str, g: &[f32], w: Vec<f32>| {
+            assert_eq!(g.len(), w.len(), "{what}");
+            for (i, (g, w)) in g.iter().zip(&w).enumerate() {
+                assert!((g - w).abs() <= 1e-4 * (1.0 + w.abs()), "{what}[{i}]: {g} vs {w} ({cfg:?})");
+            }
+        };
+        close("xy", &got.xy, want.xy.into_data().try_to_vec::<f32>().unwrap());
+        match (got.sigma, want.sigma) {
+            (Some(g), Some(w)) => close("σ", &g, values(w)),
+            (None, None) => {}
+            (g, w) => panic!("σ present: host {} burn {}", g.is_some(), w.is_some()),
+        }
+        match (got.sigma_along_cross, want.sigma_along_cross) {
+            (Some(g), Some(w)) => close("along/cross σ", &g, w.into_data().try_to_vec::<f32>().unwrap()),
+            (None, None) => {}
+            (g, w) => panic!("along/cross σ present: host {} burn {}", g.is_some(), w.is_some()),
+        }
+    }
+
+    fn base() -> ModelConfig {
+        ModelConfig {
+            backbone: Backbone::MobilenetV2,
+            width: 0.25,
+            head_size: 16,
+            horizon: 6,
+            raster: RasterConfig::with_size_same_view(32),
+            ..ModelConfig::default()
+        }
+    }
+
+    #[test]
+    fn equals_burns_head_for_every_decoder_and_output() {
+        for decoder in [Decoder::Fc, Decoder::Lstm { hidden: 8, increments: true }, Decoder::Lstm { hidden: 8, increments: false }] {
+            for loss in [LossKind::Mse, LossKind::Nll] {
+                check(ModelConfig { decoder, loss, ..base() });
+            }
+            check(ModelConfig { decoder, loss: LossKind::Nll, sigma: SigmaKind::AlongCross, ..base() });
+        }
+        check(ModelConfig { use_state: false, ..base() });
+        check(ModelConfig { kinematic_prior: true, loss: LossKind::Nll, ..base() });
+        let prior = Some((1..=6).map(|k| 0.2 * k as f64).collect());
+        check(ModelConfig {
+            loss: LossKind::Nll,
+            sigma: SigmaKind::AlongCross,
+            sigma_prior: prior.clone(),
+            sigma_prior_cross: prior.map(|p: Vec<f64>| p.iter().map(|v| v / 2.0).collect()),
+            decoder: Decoder::Lstm { hidden: 8, increments: true },
+            ..base()
+        });
+    }
+
+    #[test]
+    fn short_inputs_are_errors() {
+        let device = Device::flex();
+        let net = TrajectoryNet::new(&base(), &device);
+        let head = FusedHead::new(&net).unwrap();
+        let f = net.features.out_features();
+        let e = head.forward(&vec![0.0; 2 * f - 1], &[0.0; 6], 2).err().unwrap();
+        assert!(e.to_string().contains("for 2 rows"), "{e}");
+    }
+}
