@@ -12,6 +12,7 @@ use actorcast_kernels::{HostDense, lstm_cell};
 use rayon::prelude::*;
 
 use crate::error::ZooError;
+use crate::infer::trained::BatchPrediction;
 use crate::models::trajectory::STEP_S;
 use crate::models::{Decoder, DecoderNet, TrajectoryNet};
 
@@ -47,13 +48,6 @@ pub(crate) struct FusedHead {
     sigma_scale_cross: Vec<f32>,
     /// The speed scale of a network with the constant-velocity prior (`None`: no prior).
     prior_speed: Option<f32>,
-}
-
-/// The head's outputs for a batch, as [`crate::BatchPrediction`] holds them.
-pub(crate) struct HeadOutput {
-    pub(crate) xy: Vec<f32>,
-    pub(crate) sigma: Option<Vec<f32>>,
-    pub(crate) sigma_along_cross: Option<Vec<f32>>,
 }
 
 fn host(what: &str, l: &burn::nn::Linear) -> Result<HostDense, ZooError> {
@@ -120,7 +114,7 @@ impl FusedHead {
     }
 
     /// The predictions of `n` rows: `features` `[n, F]` (the base CNN's), `states` `[n, 3]` scaled.
-    pub(crate) fn forward(&self, features: &[f32], states: &[f32], n: usize) -> Result<HeadOutput, ZooError> {
+    pub(crate) fn forward(&self, features: &[f32], states: &[f32], n: usize) -> Result<BatchPrediction, ZooError> {
         let err = |e: String| ZooError::Output(format!("head and decoder: {e}"));
         let f = self.inputs() - if self.use_state { 3 } else { 0 };
         if features.len() != n * f || states.len() < n * 3 {
@@ -191,7 +185,7 @@ impl FusedHead {
 
     /// Positions in metres (plus the constant-velocity prior) and σ from the raw outputs, as
     /// [`TrajectoryNet::decode`] computes them.
-    fn finish(&self, raw: Vec<f32>, states: &[f32], n: usize) -> HeadOutput {
+    fn finish(&self, raw: Vec<f32>, states: &[f32], n: usize) -> BatchPrediction {
         let (h, per) = (self.horizon, self.per);
         let mut xy = Vec::with_capacity(n * h * 2);
         for (r, row) in raw.chunks_exact(h * per).enumerate() {
@@ -208,16 +202,17 @@ impl FusedHead {
         let column = |k: usize, scales: &[f32]| -> Vec<f32> {
             raw.chunks_exact(per).enumerate().map(|(i, v)| sigma_of(v[k], scales[i % h])).collect()
         };
-        match per {
-            3 => HeadOutput { xy, sigma: Some(column(2, &self.sigma_scale)), sigma_along_cross: None },
+        let (sigma, sigma_along_cross) = match per {
+            3 => (Some(column(2, &self.sigma_scale)), None),
             4 => {
                 let (along, cross) = (column(2, &self.sigma_scale), column(3, &self.sigma_scale_cross));
                 let radial = along.iter().zip(&cross).map(|(a, c)| (a * a + c * c).sqrt()).collect();
                 let ac = along.iter().zip(&cross).flat_map(|(&a, &c)| [a, c]).collect();
-                HeadOutput { xy, sigma: Some(radial), sigma_along_cross: Some(ac) }
+                (Some(radial), Some(ac))
             }
-            _ => HeadOutput { xy, sigma: None, sigma_along_cross: None },
-        }
+            _ => (None, None),
+        };
+        BatchPrediction { len: n, horizon: h, xy, sigma, sigma_along_cross }
     }
 }
 

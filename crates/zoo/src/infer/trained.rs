@@ -324,16 +324,9 @@ impl TrainedModel {
     fn forward_on_host(&self, engine: &FusedMobileNet, head: &FusedHead, hb: &HostBatch) -> Result<BatchPrediction, ZooError> {
         let n = hb.len;
         let states = hb.states.get(..n * 3).ok_or_else(|| ZooError::Output(format!("{} state values for {n} samples", hb.states.len())))?;
-        let out = on_cpu_pool(&self.device, || -> Result<_, ZooError> {
+        on_cpu_pool(&self.device, || {
             let features = engine.features(&hb.images, n, hb.size)?;
             head.forward(&features, states, n)
-        })?;
-        Ok(BatchPrediction {
-            len: n,
-            horizon: self.config().horizon,
-            xy: out.xy,
-            sigma: out.sigma,
-            sigma_along_cross: out.sigma_along_cross,
         })
     }
 
