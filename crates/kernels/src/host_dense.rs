@@ -12,6 +12,7 @@
 use burn::nn::Linear;
 
 use crate::matmul::{Mat, Product, gemm_into};
+use crate::nhwc::host;
 
 /// A fully connected layer's weights on the host: `W` `[inputs, outputs]` row-major (burn's
 /// `Linear` layout) and the bias (zeros when the layer has none).
@@ -27,9 +28,9 @@ impl HostDense {
     /// Copies `layer`'s weight and bias to the host.
     pub fn new(layer: &Linear) -> Result<Self, String> {
         let [inputs, outputs] = layer.weight.dims();
-        let weight = layer.weight.val().into_data().convert::<f32>().try_to_vec::<f32>().map_err(|e| format!("FC weight: {e:?}"))?;
+        let weight = host(layer.weight.val(), "FC weight")?;
         let bias = match &layer.bias {
-            Some(b) => b.val().into_data().convert::<f32>().try_to_vec::<f32>().map_err(|e| format!("FC bias: {e:?}"))?,
+            Some(b) => host(b.val(), "FC bias")?,
             None => vec![0.0; outputs],
         };
         Self::from_parts(inputs, outputs, weight, bias)

@@ -106,8 +106,9 @@ pub struct FoldedConv {
     hi: f32,
 }
 
-/// Values of a float tensor on the host.
-fn host(t: burn::tensor::Tensor<1>, what: &str) -> Result<Vec<f32>, String> {
+/// Values of a float tensor on the host, as f32 (a layer's weights copied once for inference);
+/// `what` names the tensor in the error.
+pub(crate) fn host<const D: usize>(t: burn::tensor::Tensor<D>, what: &str) -> Result<Vec<f32>, String> {
     t.into_data().convert::<f32>().try_to_vec::<f32>().map_err(|e| format!("{what}: {e:?}"))
 }
 
@@ -134,7 +135,7 @@ impl FoldedConv {
             g => return Err(format!("{g} groups over {cout} outputs: neither ungrouped nor depthwise")),
         };
         let cin = if kind == Kind::Depthwise { cout } else { cin_g };
-        let w = conv.weight.val().into_data().convert::<f32>().try_to_vec::<f32>().map_err(|e| format!("conv weight: {e:?}"))?;
+        let w = host(conv.weight.val(), "conv weight")?;
         let b0 = match &conv.bias {
             Some(b) => host(b.val(), "conv bias")?,
             None => vec![0.0; cout],

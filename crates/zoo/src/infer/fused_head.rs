@@ -50,6 +50,11 @@ pub(crate) struct FusedHead {
     prior_speed: Option<f32>,
 }
 
+/// A host-slice error of the head, as a [`ZooError`].
+fn err(e: String) -> ZooError {
+    ZooError::Output(format!("head and decoder: {e}"))
+}
+
 fn host(what: &str, l: &burn::nn::Linear) -> Result<HostDense, ZooError> {
     HostDense::new(l).map_err(|e| ZooError::Output(format!("copying the {what}: {e}")))
 }
@@ -115,7 +120,6 @@ impl FusedHead {
 
     /// The predictions of `n` rows: `features` `[n, F]` (the base CNN's), `states` `[n, 3]` scaled.
     pub(crate) fn forward(&self, features: &[f32], states: &[f32], n: usize) -> Result<BatchPrediction, ZooError> {
-        let err = |e: String| ZooError::Output(format!("head and decoder: {e}"));
         let f = self.inputs() - if self.use_state { 3 } else { 0 };
         if features.len() != n * f || states.len() < n * 3 {
             return Err(err(format!("{} feature and {} state values for {n} rows of {f} features", features.len(), states.len())));
@@ -133,7 +137,6 @@ impl FusedHead {
 
     /// The raw per-step outputs `[m, H, per]` of `m` rows, on this thread.
     fn decode_rows(&self, features: &[f32], states: &[f32], m: usize, out: &mut [f32]) -> Result<(), ZooError> {
-        let err = |e: String| ZooError::Output(format!("head and decoder: {e}"));
         let input = if self.use_state {
             let f = features.len() / m.max(1);
             let mut x = Vec::with_capacity(m * (f + 3));

@@ -322,8 +322,7 @@ impl TrainedModel {
     /// the way (a tracker frame's batch is a few dozen rows, where burn's per-op dispatch and rayon
     /// wake-ups cost more than the decoder's arithmetic).
     fn forward_on_host(&self, engine: &FusedMobileNet, head: &FusedHead, hb: &HostBatch) -> Result<BatchPrediction, ZooError> {
-        let n = hb.len;
-        let states = hb.states.get(..n * 3).ok_or_else(|| ZooError::Output(format!("{} state values for {n} samples", hb.states.len())))?;
+        let (n, states) = (hb.len, batch_states(hb)?);
         on_cpu_pool(&self.device, || {
             let features = engine.features(&hb.images, n, hb.size)?;
             head.forward(&features, states, n)
@@ -356,9 +355,7 @@ impl TrainedModel {
 
     /// A host batch's scaled states as a `[N, 3]` tensor on the model's device.
     fn state_tensor(&self, hb: &HostBatch) -> Result<Tensor<2>, ZooError> {
-        let n = hb.len;
-        let states = hb.states.get(..n * 3).ok_or_else(|| ZooError::Output(format!("{} state values for {n} samples", hb.states.len())))?;
-        Ok(Tensor::<2>::from_data(TensorData::new(states.to_vec(), [n, 3]), &self.device))
+        Ok(Tensor::<2>::from_data(TensorData::new(batch_states(hb)?.to_vec(), [hb.len, 3]), &self.device))
     }
 
     /// One forward pass over input tensors on the model's device (`image` `[N, 3, n, n]`, `state`
@@ -511,6 +508,12 @@ impl Predictor for TrainedModel {
     fn history(&self) -> usize {
         self.config().raster.history.max(1)
     }
+}
+
+/// A host batch's scaled states `[N, 3]` (an error when the batch holds fewer).
+fn batch_states(hb: &HostBatch) -> Result<&[f32], ZooError> {
+    let n = hb.len;
+    hb.states.get(..n * 3).ok_or_else(|| ZooError::Output(format!("{} state values for {n} samples", hb.states.len())))
 }
 
 /// Locks a cache of a [`TrainedModel`]. A panic while it was held cannot leave it inconsistent (its
