@@ -114,7 +114,7 @@ fn smoke_preset_writes_a_complete_report() {
         assert!((0.0..=1.0).contains(&held), "{v:#}");
         // The family fitted is the candidate with the lowest held-out error.
         let cands = v["candidates"].as_array().unwrap();
-        assert_eq!(cands.len(), 3, "{v:#}");
+        assert_eq!(cands.len(), 4, "{v:#}");
         let best = cands
             .iter()
             .min_by(|a, b| a["held_out_calibration_error"].as_f64().unwrap().total_cmp(&b["held_out_calibration_error"].as_f64().unwrap()))

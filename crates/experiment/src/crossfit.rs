@@ -11,7 +11,7 @@
 
 use std::path::{Path, PathBuf};
 
-use actorcast_scene::{CalibrationMethod, Sample, SigmaCalibration, calibration_error, step_errors};
+use actorcast_scene::{CalibrationMethod, SigmaCalibration, calibration_error, step_errors};
 use actorcast_zoo::{DeviceKind, TrainedModel};
 use anyhow::{Context, bail};
 use serde::{Deserialize, Serialize};
@@ -63,7 +63,8 @@ pub fn cross_fit_folds(split: &Split) -> anyhow::Result<Vec<CrossFitFold>> {
 /// One fold's part in a [`CalibrationFitReport`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FoldFit {
-    /// 0 for the validation split (the run's own model), 1 … for the cross-fit folds.
+    /// 0 for the validation split (the run's own model), 1 … for the cross-fit folds; with a
+    /// validation-only fit, 0 … for the folds of the validation split's scenes.
     pub fold: usize,
     /// The model that predicted the fold, relative to the run folder.
     pub model: String,
@@ -128,24 +129,49 @@ fn mean_ce(steps: &[Vec<(f64, f64)>]) -> f64 {
     steps.iter().map(|e| calibration_error(e)).sum::<f64>() / steps.len().max(1) as f64
 }
 
-/// The raw (uncalibrated) per-step errors of the model in `dir` on every sample of `part`.
-fn raw_step_errors(dir: &Path, device: DeviceKind, part: &Part) -> anyhow::Result<Vec<Vec<(f64, f64)>>> {
+/// The raw (uncalibrated) per-step errors of the model in `dir` on the samples of `part`, one set per
+/// scene (in scene order; a scene without samples gives empty steps).
+fn raw_scene_errors(dir: &Path, device: DeviceKind, part: &Part) -> anyhow::Result<Vec<Vec<Vec<(f64, f64)>>>> {
     let model = TrainedModel::load_with(dir, device)?;
     let pb = bar(part.samples.len() as u64, "calibrate");
-    let mut pairs: Vec<(Sample, actorcast_scene::Prediction)> = Vec::with_capacity(part.samples.len());
+    let mut out = Vec::with_capacity(part.scenes.len());
     for si in 0..part.scenes.len() {
         let samples = scene_samples(part, si);
         if samples.is_empty() {
+            out.push(Vec::new());
             continue;
         }
         let p = model
             .predict_raw(&part.scenes[si], &samples)
             .with_context(|| format!("{} predicting scene {}", dir.display(), part.scenes[si].id))?;
         pb.inc(samples.len() as u64);
-        pairs.extend(samples.into_iter().zip(p));
+        out.push(
+            step_errors(samples.iter().zip(&p)).with_context(|| format!("errors of {} on scene {}", dir.display(), part.scenes[si].id))?,
+        );
     }
     pb.finish_and_clear();
-    step_errors(pairs.iter().map(|(s, p)| (s, p))).with_context(|| format!("errors of {}", dir.display()))
+    Ok(out)
+}
+
+/// The folds of a calibration fit from each source's per-scene errors (`per_source[i][scene][step]`):
+/// one fold per source; a single source (the validation split) with at least [`CROSS_FIT_FOLDS`]
+/// scenes with samples is cut into that many folds of whole scenes (every k-th scene), so the map
+/// family is still chosen on scenes it was not fitted on. Each fold: (source index, scenes, per-step
+/// errors); a source's scenes without samples count in its scenes when it is one fold, and are left
+/// out of a cut.
+fn fit_folds(per_source: Vec<Vec<Vec<Vec<(f64, f64)>>>>) -> Vec<(usize, usize, Vec<Vec<(f64, f64)>>)> {
+    let single = per_source.len() == 1;
+    let mut out = Vec::new();
+    for (src, scenes) in per_source.into_iter().enumerate() {
+        let all = scenes.len();
+        let with_samples: Vec<Vec<Vec<(f64, f64)>>> = scenes.into_iter().filter(|s| s.iter().any(|e| !e.is_empty())).collect();
+        let k = if single && with_samples.len() >= CROSS_FIT_FOLDS { CROSS_FIT_FOLDS } else { 1 };
+        for f in 0..k {
+            let group: Vec<&Vec<Vec<(f64, f64)>>> = with_samples.iter().skip(f).step_by(k).collect();
+            out.push((src, if k == 1 { all } else { group.len() }, pooled(group.into_iter())));
+        }
+    }
+    out
 }
 
 /// Concatenates per-step pairs of several folds.
@@ -173,16 +199,19 @@ fn mapped(cal: &SigmaCalibration, steps: &[Vec<(f64, f64)>]) -> anyhow::Result<V
 
 /// The map families [`fit_calibration_pooled`] chooses among with several folds, the default first
 /// (it is kept on ties).
-pub const CALIBRATION_CANDIDATES: [CalibrationMethod; 3] = [
+pub const CALIBRATION_CANDIDATES: [CalibrationMethod; 4] = [
     CalibrationMethod::Auto { threshold: actorcast_scene::DEFAULT_CALIBRATION_THRESHOLD },
     CalibrationMethod::Scaling,
+    CalibrationMethod::Quantile,
     CalibrationMethod::Isotonic,
 ];
 
-/// The short name of a map family in messages and the report (`auto`, `scaling`, `isotonic`).
+/// The short name of a map family in messages and the report (`auto`, `scaling`, `quantile`,
+/// `isotonic`).
 pub fn method_label(method: CalibrationMethod) -> &'static str {
     match method {
         CalibrationMethod::Scaling => "scaling",
+        CalibrationMethod::Quantile => "quantile",
         CalibrationMethod::Isotonic => "isotonic",
         CalibrationMethod::Auto { .. } => "auto",
     }
@@ -222,10 +251,12 @@ fn choose_method(dir: &Path, errors: &[Vec<Vec<(f64, f64)>>]) -> anyhow::Result<
 /// fold model's held-out fold), saves it into `dir` (`calibration.json`, applied by `TrainedModel`
 /// from then on) and returns the report. Paths in the report are relative to `run_dir`.
 ///
-/// With one source the map is [`CalibrationMethod::default`]. With several, each of the
-/// [`CALIBRATION_CANDIDATES`] is scored by its mean held-out-fold error (fitted on all folds but one,
-/// scored on that one) and the lowest is fitted on all folds: the choice of map family never sees the
-/// scenes it is scored on, and never a test scene.
+/// Each source is a fold; a single source with at least [`CROSS_FIT_FOLDS`] scenes with samples is
+/// cut into that many folds of whole scenes (every k-th scene). Each of the [`CALIBRATION_CANDIDATES`]
+/// is scored by its mean held-out-fold error (fitted on all folds but one, scored on that one) and the
+/// lowest is fitted on all folds: the choice of map family never sees the scenes it is scored on, and
+/// never a test scene. With one fold (a source of fewer scenes) the map is
+/// [`CalibrationMethod::default`].
 pub fn fit_calibration_pooled(
     dir: &Path,
     device: DeviceKind,
@@ -233,32 +264,35 @@ pub fn fit_calibration_pooled(
     fit: CalibrationFit,
     run_dir: &Path,
 ) -> anyhow::Result<CalibrationFitReport> {
-    let mut errors = Vec::with_capacity(sources.len());
+    let mut per_source = Vec::with_capacity(sources.len());
     for (model_dir, part) in sources {
-        let e = raw_step_errors(model_dir, device, part)?;
-        if e.iter().all(|s| s.is_empty()) {
+        let scenes = raw_scene_errors(model_dir, device, part)?;
+        if scenes.iter().all(|s| s.iter().all(|e| e.is_empty())) {
             bail!("{} has no samples to fit the calibration of {} on", model_dir.display(), dir.display());
         }
-        errors.push(e);
+        per_source.push(scenes);
     }
-    let (method, held, candidates) = if sources.len() > 1 {
+    // (model folder, scenes, samples, per-step errors) per fold.
+    let units: Vec<(&PathBuf, usize, usize, Vec<Vec<(f64, f64)>>)> =
+        fit_folds(per_source).into_iter().map(|(src, scenes, e)| (&sources[src].0, scenes, e.first().map_or(0, Vec::len), e)).collect();
+    let errors: Vec<Vec<Vec<(f64, f64)>>> = units.iter().map(|u| u.3.clone()).collect();
+    let (method, held, candidates) = if errors.len() > 1 {
         let (m, h, c) = choose_method(dir, &errors)?;
         (m, h.into_iter().map(Some).collect::<Vec<_>>(), c)
     } else {
-        (CalibrationMethod::default(), vec![None; sources.len()], Vec::new())
+        (CalibrationMethod::default(), vec![None; errors.len()], Vec::new())
     };
     let all = pooled(errors.iter());
     let cal = SigmaCalibration::fit_errors(&all, method).with_context(|| format!("fitting the σ̂ calibration of {}", dir.display()))?;
-    let folds: Vec<FoldFit> = sources
+    let folds: Vec<FoldFit> = units
         .iter()
-        .zip(&errors)
         .zip(held)
         .enumerate()
-        .map(|(i, (((model_dir, part), e), held_out))| FoldFit {
+        .map(|(i, ((model_dir, scenes, samples, e), held_out))| FoldFit {
             fold: i,
             model: model_dir.strip_prefix(run_dir).unwrap_or(model_dir).display().to_string(),
-            scenes: part.scenes.len(),
-            samples: part.samples.len(),
+            scenes: *scenes,
+            samples: *samples,
             raw_calibration_error: mean_ce(e),
             held_out_calibration_error: held_out,
         })
@@ -397,6 +431,32 @@ mod tests {
         assert_eq!(sizes, [3, 4, 4]);
         assert!(cross_fit_folds(&split(2, 1)).unwrap_err().to_string().contains("2 training scenes"));
         assert!(cross_fit_folds(&split(5, 0)).unwrap_err().to_string().contains("validation"));
+    }
+
+    #[test]
+    fn a_single_source_is_cut_into_folds_of_whole_scenes() {
+        // Scene i has i + 1 errors per step, all equal to i, over two steps.
+        let scene = |i: usize| -> Vec<Vec<(f64, f64)>> { (0..2).map(|_| vec![(i as f64, 1.0); i + 1]).collect() };
+        let empty = || -> Vec<Vec<(f64, f64)>> { vec![Vec::new(); 2] };
+        // Nine scenes with samples and one without: four folds, every fourth scene.
+        let mut one: Vec<_> = (0..9).map(scene).collect();
+        one.insert(4, empty());
+        let folds = fit_folds(vec![one]);
+        assert_eq!(folds.len(), CROSS_FIT_FOLDS);
+        let scenes_of = |e: &Vec<Vec<(f64, f64)>>| {
+            let mut v: Vec<u64> = e[0].iter().map(|p| p.0 as u64).collect();
+            v.dedup();
+            v
+        };
+        let got: Vec<(usize, usize, Vec<u64>)> = folds.iter().map(|(s, n, e)| (*s, *n, scenes_of(e))).collect();
+        assert_eq!(got, vec![(0, 3, vec![0, 4, 8]), (0, 2, vec![1, 5]), (0, 2, vec![2, 6]), (0, 2, vec![3, 7])]);
+        assert!(folds.iter().all(|(_, _, e)| e.len() == 2 && e[0] == e[1]));
+        // Fewer scenes than folds: one fold.
+        let few = fit_folds(vec![vec![scene(0), empty(), scene(1), scene(2)]]);
+        assert_eq!(few.iter().map(|(s, n, e)| (*s, *n, e[0].len())).collect::<Vec<_>>(), vec![(0, 4, 6)]);
+        // Several sources (a cross-fit): one fold each, whatever their scene counts.
+        let cross = fit_folds(vec![(0..5).map(scene).collect(), (0..2).map(scene).collect()]);
+        assert_eq!(cross.iter().map(|(s, n, _)| (*s, *n)).collect::<Vec<_>>(), vec![(0, 5), (1, 2)]);
     }
 
     #[test]

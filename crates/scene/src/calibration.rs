@@ -28,6 +28,14 @@ const ISOTONIC_MAX_BINS: usize = 20;
 pub enum CalibrationMethod {
     /// Temperature scaling σ' = s_h·σ̂ at every step, s_h by maximum half-normal likelihood.
     Scaling,
+    /// Quantile scaling σ' = q_h·σ̂ at every step, q_h matched to the calibration error's own
+    /// quantiles: the least-squares slope through the origin of the half-normal Q–Q plot of
+    /// r = d/σ̂ at the diagram's levels p = 0.05 … 0.95, q_h = Σ_p z_p r̂_p / Σ_p z_p² (r̂_p the
+    /// empirical p-quantile of r, z_p = √2·erfinv(p)). The likelihood scale of
+    /// [`CalibrationMethod::Scaling`] is the root mean square of r, which the largest errors pull up
+    /// when r is heavier-tailed than half-normal (as real traffic's are); the quantile scale fits the
+    /// coverage the diagram measures instead.
+    Quantile,
     /// The isotonic map σ̂ → σ' ([`StepMap::Isotonic`]) at every step.
     Isotonic,
     /// Scaling, and the isotonic map at the steps where scaling leaves the calibration error
@@ -165,6 +173,9 @@ pub struct StepCalibration {
 /// * **Temperature scaling** ([`CalibrationMethod::Scaling`]): σ' = s_h·σ̂, with s_h the maximum
 ///   half-normal likelihood scale. The negative log-likelihood Σ_i d_i²/(2 s² σ̂_i²) + log(s σ̂_i) is
 ///   minimised at the closed form s_h² = mean(d²/σ̂²).
+/// * **Quantile scaling** ([`CalibrationMethod::Quantile`]): σ' = q_h·σ̂, with q_h fitted to the
+///   quantiles of d/σ̂ at the diagram's levels, robust to the heavy tails that pull the likelihood
+///   scale up.
 /// * **Isotonic** ([`CalibrationMethod::Isotonic`]): a monotone piecewise-linear map σ̂ → σ'
 ///   (see [`StepMap::Isotonic`] for the construction) for a step whose miscalibration depends on σ̂
 ///   itself, which one scale cannot fix.
@@ -334,15 +345,22 @@ fn quantile(sorted: &[f64], p: f64) -> f64 {
     sorted[lo] + (sorted[hi] - sorted[lo]) * (pos - lo as f64)
 }
 
+/// The least-squares slope through the origin of the half-normal Q–Q plot of r = d/σ̂ at the
+/// [`calibration_levels`] (see [`CalibrationMethod::Quantile`]); `pairs` non-empty and valid.
+fn qq_scale(pairs: &[(f64, f64)]) -> f64 {
+    let z = level_quantiles();
+    let zz: f64 = z.iter().map(|v| v * v).sum();
+    let mut r: Vec<f64> = pairs.iter().map(|(d, s)| d / s).collect();
+    r.sort_by(f64::total_cmp);
+    calibration_levels().iter().zip(&z).map(|(&p, &zp)| zp * quantile(&r, p)).sum::<f64>() / zz
+}
+
 /// The isotonic map of one step (see [`StepMap::Isotonic`]); `pairs` non-empty and valid.
 fn fit_isotonic(step: usize, pairs: &[(f64, f64)]) -> Result<StepMap, SceneError> {
     let mut sorted = pairs.to_vec();
     sorted.sort_by(|a, b| a.1.total_cmp(&b.1));
     let n = sorted.len();
     let bins = (n / ISOTONIC_MIN_PER_BIN).clamp(1, ISOTONIC_MAX_BINS);
-    let z = level_quantiles();
-    let zz: f64 = z.iter().map(|v| v * v).sum();
-    let levels = calibration_levels();
     // (weight, σ̂ knot, σ' knot) per bin, in σ̂ order.
     let mut blocks: Vec<(f64, f64, f64)> = Vec::with_capacity(bins);
     let mut start = 0;
@@ -356,9 +374,7 @@ fn fit_isotonic(step: usize, pairs: &[(f64, f64)]) -> Result<StepMap, SceneError
             continue;
         }
         let bin = &sorted[start..end];
-        let mut r: Vec<f64> = bin.iter().map(|(d, s)| d / s).collect();
-        r.sort_by(f64::total_cmp);
-        let scale = levels.iter().zip(&z).map(|(&p, &zp)| zp * quantile(&r, p)).sum::<f64>() / zz;
+        let scale = qq_scale(bin);
         let median = bin[bin.len() / 2].1;
         blocks.push((bin.len() as f64, median, scale * median));
         start = end;
@@ -439,6 +455,11 @@ impl SigmaCalibration {
             };
             let map = match method {
                 CalibrationMethod::Scaling => scaled()?,
+                CalibrationMethod::Quantile => {
+                    let map = StepMap::Scale(qq_scale(pairs));
+                    map.validate(&|| format!("calibration fit: horizon step {h} (are most errors zero?)"))?;
+                    map
+                }
                 CalibrationMethod::Isotonic => fit_isotonic(h, pairs)?,
                 CalibrationMethod::Auto { threshold } => {
                     let s = scaled()?;

@@ -73,7 +73,7 @@ fn sample(step: usize, future: Vec<DVec2>) -> Sample {
 #[test]
 fn the_map_is_monotone_for_every_method() {
     let data = synthetic(3000, 1, |h, s| heteroscedastic(h, s) * scale_error(h));
-    for method in [CalibrationMethod::Scaling, CalibrationMethod::Isotonic, CalibrationMethod::default()] {
+    for method in [CalibrationMethod::Scaling, CalibrationMethod::Quantile, CalibrationMethod::Isotonic, CalibrationMethod::default()] {
         let cal = SigmaCalibration::fit_errors(&data, method).unwrap();
         assert_eq!(cal.horizon(), H);
         for h in 0..H {
@@ -99,6 +99,13 @@ fn a_calibrated_set_gets_the_identity() {
         let fit = st.fit.unwrap();
         assert_eq!(fit.samples, 20_000);
         assert!(fit.raw_error < 0.02 && fit.error < 0.02, "step {h}: {fit:?}");
+    }
+    // The quantile scale too (its standard error is larger than the likelihood scale's: ≈ 1 %).
+    let q = SigmaCalibration::fit_errors(&data, CalibrationMethod::Quantile).unwrap();
+    for (h, st) in q.steps().iter().enumerate() {
+        let StepMap::Scale(k) = st.map else { panic!("step {h}: {:?}", st.map) };
+        assert!((k - 1.0).abs() < 0.03, "step {h}: quantile scale {k}");
+        assert!(st.fit.unwrap().error < 0.02, "step {h}: {:?}", st.fit);
     }
     // Calibrated already: auto keeps scaling everywhere.
     let auto = SigmaCalibration::fit_errors(&data, CalibrationMethod::default()).unwrap();
@@ -169,6 +176,46 @@ fn a_known_scale_error_is_fixed_on_held_out_data() {
     for (h, (a, b)) in p.sigma.unwrap().iter().zip(raw_sigma).enumerate() {
         assert_eq!(*a, cal.sigma(h, *b).unwrap());
     }
+}
+
+#[test]
+fn quantile_scaling_keeps_coverage_where_heavy_tails_pull_the_likelihood_scale() {
+    // σ̂ = 1, and d half-normal with σ = 1 for 90 % of the errors and σ = 4 for the rest (manoeuvres):
+    // the likelihood scale √(0.9 + 0.1·16) ≈ 1.58 is pulled up by the tail and covers the bulk too
+    // generously; the quantile scale (≈ 1.2) follows the coverage the calibration error measures.
+    let draw = |seed: u64| -> Vec<Vec<(f64, f64)>> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let normal = Normal::new(0.0, 1.0).unwrap();
+        (0..3)
+            .map(|_| {
+                (0..5000)
+                    .map(|_| {
+                        let tail: f64 = if rng.random_range(0.0..1.0) < 0.1 { 4.0 } else { 1.0 };
+                        (normal.sample(&mut rng) * tail).abs().max(1e-9)
+                    })
+                    .map(|d: f64| (d, 1.0))
+                    .collect()
+            })
+            .collect()
+    };
+    let (fit_on, held_out) = (draw(8), draw(9));
+    let ml = SigmaCalibration::fit_errors(&fit_on, CalibrationMethod::Scaling).unwrap();
+    let q = SigmaCalibration::fit_errors(&fit_on, CalibrationMethod::Quantile).unwrap();
+    for h in 0..3 {
+        let (kml, kq) = (ml.sigma(h, 1.0).unwrap(), q.sigma(h, 1.0).unwrap());
+        assert!((kml - 1.58).abs() < 0.06, "step {h}: likelihood scale {kml}");
+        assert!((1.1..1.3).contains(&kq), "step {h}: quantile scale {kq}");
+    }
+    let (e_ml, e_q) = (errors_after(&ml, &held_out), errors_after(&q, &held_out));
+    for h in 0..3 {
+        assert!(e_ml[h] > 0.08 && e_q[h] < 0.045 && e_q[h] < e_ml[h] - 0.05, "step {h}: likelihood {} vs quantile {}", e_ml[h], e_q[h]);
+    }
+    // Saved with its family's name, and read back the same.
+    let tmp = tempfile::tempdir().unwrap();
+    let path = tmp.path().join("calibration.json");
+    q.save(&path).unwrap();
+    assert!(std::fs::read_to_string(&path).unwrap().contains(r#""method": "quantile""#));
+    assert_eq!(SigmaCalibration::load(&path).unwrap(), q);
 }
 
 #[test]
@@ -301,7 +348,7 @@ fn fits_reject_empty_input_and_bad_numbers() {
     assert_eq!(field_of(fit(vec![vec![(1.0, 0.0)]])), "sigma_hat");
     let e = fit(vec![vec![(1.0, 1.0)], vec![(0.0, 1.0), (0.0, 2.0)]]);
     assert!(e.to_string().contains("step 1") && e.to_string().contains("zero"), "{e}");
-    for method in [CalibrationMethod::Scaling, CalibrationMethod::Isotonic] {
+    for method in [CalibrationMethod::Scaling, CalibrationMethod::Quantile, CalibrationMethod::Isotonic] {
         let e = SigmaCalibration::fit_errors(&[vec![(0.0, 1.0)]], method).unwrap_err();
         assert!(e.to_string().contains("zero"), "{method:?}: {e}");
     }

@@ -255,7 +255,10 @@ pub(super) fn calibration_section(
 "
     )?;
     let fitted_on = match ctx.preset.calibration {
-        crate::CalibrationFit::Validation => "on the *validation* split".to_string(),
+        crate::CalibrationFit::Validation => format!(
+            "on the *validation* split (the map family chosen on {} folds of its scenes when it has that many)",
+            crate::CROSS_FIT_FOLDS
+        ),
         crate::CalibrationFit::CrossFit => format!(
             "*cross-fitted* over the training and validation scenes (never the test scenes): the validation split is \
              fold 0, the training scenes are cut into {} more folds, each fold's Eq. 5 chain is trained again without it \
@@ -266,7 +269,8 @@ pub(super) fn calibration_section(
     writeln!(
         md,
         "Each Eq. 5 model's σ̂ is recalibrated per horizon step {fitted_on} (temperature scaling by \
-         half-normal maximum likelihood, an isotonic map where scaling is not enough; `models/<model>/model/calibration.json`), \
+         half-normal maximum likelihood, quantile scaling fitted to the diagram's levels, or an isotonic map of σ̂; \
+         `models/<model>/model/calibration.json`), \
          and every prediction above uses it. *Raw* is the network's own σ̂ on the same test samples. *Total* (beyond the \
          paper) adds the epistemic spread of {TOTAL_PASSES} MC-dropout passes at p = {TOTAL_DROPOUT} to the recalibrated σ̂: \
          σ_total² = σ̂² + var_MC.\n"
@@ -352,8 +356,8 @@ fn fit_table(ctx: &Context, md: &mut String) -> anyhow::Result<()> {
         md,
         "\nCE is the mean calibration error over the horizon. The held-out column fits the map on all folds but one and \
          scores it on that one, fold by fold: what to expect on scenes the map has not seen. With several folds the map \
-         family (auto: scaling, isotonic where scaling leaves the error above 0.02; scaling; isotonic) is the one with the \
-         lowest held-out error.\n"
+         family (auto: likelihood scaling, isotonic where scaling leaves the error above 0.02; scaling: likelihood \
+         scaling; quantile: quantile scaling; isotonic) is the one with the lowest held-out error.\n"
     )?;
     Ok(())
 }
