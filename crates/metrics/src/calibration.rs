@@ -34,6 +34,42 @@ struct StepAccum {
     sigma_sq: f64,
     within_68: u64,
     within_95: u64,
+    /// Σ d, Σ d², Σ d·σ̂ (resolution: the correlation of the error with σ̂).
+    #[serde(default)]
+    d: f64,
+    #[serde(default)]
+    d_sq: f64,
+    #[serde(default)]
+    d_sigma: f64,
+}
+
+impl StepAccum {
+    /// Coefficient of variation of σ̂ over the step's errors (standard deviation / mean; 0 when every
+    /// actor gets the same σ̂).
+    fn sigma_spread(&self) -> f64 {
+        if self.n == 0 {
+            return f64::NAN;
+        }
+        let n = self.n as f64;
+        let mean = self.sigma / n;
+        (self.sigma_sq / n - mean * mean).max(0.0).sqrt() / mean
+    }
+
+    /// Pearson correlation of d and σ̂ over the step's errors; `None` with fewer than two errors or
+    /// when d or σ̂ does not vary (relative spread below 10⁻⁹).
+    fn error_sigma_correlation(&self) -> Option<f64> {
+        if self.n < 2 {
+            return None;
+        }
+        let n = self.n as f64;
+        let (md, ms) = (self.d / n, self.sigma / n);
+        let vd = (self.d_sq / n - md * md).max(0.0);
+        let vs = (self.sigma_sq / n - ms * ms).max(0.0);
+        if vd.sqrt() <= 1e-9 * md.abs().max(f64::MIN_POSITIVE) || vs.sqrt() <= 1e-9 * ms.abs() {
+            return None;
+        }
+        Some(((self.d_sigma / n - md * ms) / (vd.sqrt() * vs.sqrt())).clamp(-1.0, 1.0))
+    }
 }
 
 /// Streaming, mergeable calibration statistics over (sample, prediction) pairs with σ̂: per
@@ -149,6 +185,9 @@ impl CalibrationStats {
                 sigma_sq: 0.0,
                 within_68: 0,
                 within_95: 0,
+                d: 0.0,
+                d_sq: 0.0,
+                d_sigma: 0.0,
             });
         }
         let a = &mut self.steps[h];
@@ -159,6 +198,9 @@ impl CalibrationStats {
         a.nll_sq += nll * nll;
         a.sigma += sigma;
         a.sigma_sq += sigma * sigma;
+        a.d += d;
+        a.d_sq += d * d;
+        a.d_sigma += d * sigma;
         // As in ReliabilityCounts::add: the boundary d = q_p(σ) counts as within.
         let r = d / sigma * (1.0 - 4.0 * f64::EPSILON);
         a.within_68 += u64::from(r <= self.z68);
@@ -181,6 +223,9 @@ impl CalibrationStats {
                 a.sigma_sq += o.sigma_sq;
                 a.within_68 += o.within_68;
                 a.within_95 += o.within_95;
+                a.d += o.d;
+                a.d_sq += o.d_sq;
+                a.d_sigma += o.d_sigma;
             } else {
                 self.steps.push(o.clone());
             }
@@ -220,6 +265,8 @@ impl CalibrationStats {
                     // 0/1 values: the sum of squares equals the sum.
                     coverage_68: iv(w68, w68),
                     coverage_95: iv(w95, w95),
+                    sigma_spread: a.sigma_spread(),
+                    error_sigma_correlation: a.error_sigma_correlation(),
                 }
             })
             .collect();
@@ -234,6 +281,11 @@ impl CalibrationStats {
             sharpness: mean(&|s| s.sharpness.mean),
             coverage_68: mean(&|s| s.coverage_68.mean),
             coverage_95: mean(&|s| s.coverage_95.mean),
+            sigma_spread: mean(&|s| s.sigma_spread),
+            error_sigma_correlation: {
+                let c: Vec<f64> = used.iter().filter_map(|s| s.error_sigma_correlation).collect();
+                (!c.is_empty()).then(|| c.iter().sum::<f64>() / c.len() as f64)
+            },
         };
         CalibrationReport { dt: self.dt, confidence, per_step, mean_over_horizon }
     }
@@ -258,6 +310,15 @@ pub struct CalibrationStepStats {
     pub coverage_68: Interval,
     /// Fraction of errors with d ≤ 1.96·σ̂ (the 95 % half-normal interval).
     pub coverage_95: Interval,
+    /// Resolution (beyond the paper): the coefficient of variation of σ̂ over the errors, sd(σ̂) /
+    /// mean(σ̂). 0 means one σ̂ for every actor: calibrated on average, but no actor is told apart as
+    /// harder than another.
+    #[serde(default)]
+    pub sigma_spread: f64,
+    /// Resolution: the Pearson correlation of the error d with σ̂ (> 0: larger σ̂ where errors are
+    /// larger); `None` when σ̂ or d does not vary.
+    #[serde(default)]
+    pub error_sigma_correlation: Option<f64>,
 }
 
 /// Per-step statistics averaged over the horizon steps that have errors.
@@ -275,6 +336,12 @@ pub struct CalibrationSummary {
     pub coverage_68: f64,
     /// Mean 95 % coverage (nominal 0.95).
     pub coverage_95: f64,
+    /// Mean [`CalibrationStepStats::sigma_spread`].
+    #[serde(default)]
+    pub sigma_spread: f64,
+    /// Mean [`CalibrationStepStats::error_sigma_correlation`] over the steps that have one.
+    #[serde(default)]
+    pub error_sigma_correlation: Option<f64>,
 }
 
 /// [`CalibrationStats::report`]'s result; in `metrics.json` as a method's `calibration`.
@@ -303,28 +370,48 @@ pub fn calibration_table_markdown(methods: &[(&str, &CalibrationReport)], times_
     let mut s = String::from(
         "Calibration of σ̂ under the half-normal model (Eq. 4): calibration error = mean |observed − expected| over the \
          reliability levels; NLL = −log f(d | σ̂), nats; sharpness = mean σ̂; coverage = fraction of errors within the \
-         68.27 % (d ≤ σ̂) and 95 % (d ≤ 1.96 σ̂) intervals.\n\n\
-         | Method | Horizon | Errors | Cal. error | NLL | Sharpness [m] | 68 % coverage | 95 % coverage |\n\
-         |---|---:|---:|---:|---:|---:|---:|---:|\n",
+         68.27 % (d ≤ σ̂) and 95 % (d ≤ 1.96 σ̂) intervals; σ̂ spread = sd(σ̂)/mean(σ̂) over the actors and corr(d, σ̂) \
+         = the correlation of the error with σ̂ (resolution, beyond the paper: a σ̂ that is one number per horizon step \
+         has spread 0 and tells no actor apart, however well calibrated).\n\n\
+         | Method | Horizon | Errors | Cal. error | NLL | Sharpness [m] | 68 % coverage | 95 % coverage | σ̂ spread | corr(d, σ̂) |\n\
+         |---|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n",
     );
     for (name, r) in methods {
         for &t in times_s {
             if let Some(st) = r.at(t).filter(|st| st.samples > 0) {
                 s.push_str(&format!(
-                    "| {name} | {t} s | {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} |\n",
-                    st.samples, st.calibration_error, st.nll.mean, st.sharpness.mean, st.coverage_68.mean, st.coverage_95.mean
+                    "| {name} | {t} s | {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {} |\n",
+                    st.samples,
+                    st.calibration_error,
+                    st.nll.mean,
+                    st.sharpness.mean,
+                    st.coverage_68.mean,
+                    st.coverage_95.mean,
+                    st.sigma_spread,
+                    correlation(st.error_sigma_correlation)
                 ));
             }
         }
         let m = &r.mean_over_horizon;
         if m.steps > 0 {
             s.push_str(&format!(
-                "| {name} | mean over horizon | | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} |\n",
-                m.calibration_error, m.nll, m.sharpness, m.coverage_68, m.coverage_95
+                "| {name} | mean over horizon | | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {} |\n",
+                m.calibration_error,
+                m.nll,
+                m.sharpness,
+                m.coverage_68,
+                m.coverage_95,
+                m.sigma_spread,
+                correlation(m.error_sigma_correlation)
             ));
         }
     }
     s
+}
+
+/// A correlation for a table cell (— when there is none).
+fn correlation(c: Option<f64>) -> String {
+    c.map_or_else(|| "—".into(), |v| format!("{v:.3}"))
 }
 
 #[cfg(test)]
@@ -366,6 +453,37 @@ mod tests {
         assert_eq!(s2.samples, 1);
         assert_eq!(r.mean_over_horizon.steps, 2);
         assert!((r.mean_over_horizon.sharpness - (1.2 + 2.0) / 2.0).abs() < 1e-12);
+        // Resolution: σ̂ = (1, 1, 1, 1, 2), d = (0.5, 1, 1.5, 3, 0): sd(σ̂) = 0.4, mean 1.2; the one
+        // larger σ̂ has the smallest error, so d and σ̂ are anti-correlated.
+        assert!((s1.sigma_spread - 0.4 / 1.2).abs() < 1e-12, "{}", s1.sigma_spread);
+        let (dm, sm) = (6.0 / 5.0, 1.2);
+        let d = [0.5, 1.0, 1.5, 3.0, 0.0];
+        let sg = [1.0, 1.0, 1.0, 1.0, 2.0];
+        let cov: f64 = d.iter().zip(&sg).map(|(a, b)| (a - dm) * (b - sm)).sum::<f64>() / 5.0;
+        let sd = |v: &[f64], m: f64| (v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / 5.0).sqrt();
+        let want = cov / (sd(&d, dm) * sd(&sg, sm));
+        assert!((s1.error_sigma_correlation.unwrap() - want).abs() < 1e-9 && want < -0.5, "{:?} vs {want}", s1.error_sigma_correlation);
+        // One error at step 2: no spread, no correlation; the summary averages the steps that have one.
+        assert_eq!((s2.sigma_spread, s2.error_sigma_correlation), (0.0, None));
+        assert!((r.mean_over_horizon.sigma_spread - s1.sigma_spread / 2.0).abs() < 1e-12);
+        assert_eq!(r.mean_over_horizon.error_sigma_correlation, s1.error_sigma_correlation);
+        // Merged halves give the same figures.
+        let mut a = CalibrationStats::new(&[0.5], 0.1).unwrap();
+        let mut b = CalibrationStats::new(&[0.5], 0.1).unwrap();
+        for (i, (dv, sv)) in d.iter().zip(&sg).enumerate() {
+            if i % 2 == 0 { a.add_errors(&[*dv], &[*sv]).unwrap() } else { b.add_errors(&[*dv], &[*sv]).unwrap() }
+        }
+        a.merge(&b).unwrap();
+        let m = a.report(0.95);
+        assert!((m.per_step[0].sigma_spread - s1.sigma_spread).abs() < 1e-12);
+        assert!((m.per_step[0].error_sigma_correlation.unwrap() - want).abs() < 1e-9);
+        // A constant σ̂ has spread 0 and no correlation.
+        let mut k = CalibrationStats::new(&[0.5], 0.1).unwrap();
+        for dv in d {
+            k.add_errors(&[dv], &[1.5]).unwrap();
+        }
+        let kr = k.report(0.95);
+        assert_eq!((kr.per_step[0].sigma_spread, kr.per_step[0].error_sigma_correlation), (0.0, None));
         // Bad input.
         assert!(c.add_errors(&[1.0], &[0.0]).is_err());
         assert!(c.add_errors(&[f64::NAN], &[1.0]).is_err());
