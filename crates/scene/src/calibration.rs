@@ -348,9 +348,13 @@ fn quantile(sorted: &[f64], p: f64) -> f64 {
 /// The least-squares slope through the origin of the half-normal Q–Q plot of r = d/σ̂ at the
 /// [`calibration_levels`] (see [`CalibrationMethod::Quantile`]); `pairs` non-empty and valid.
 fn qq_scale(pairs: &[(f64, f64)]) -> f64 {
+    qq_slope(pairs.iter().map(|(d, s)| d / s).collect())
+}
+
+/// [`qq_scale`] of ratios r = d/σ already divided (non-empty, finite, ≥ 0).
+pub(crate) fn qq_slope(mut r: Vec<f64>) -> f64 {
     let z = level_quantiles();
     let zz: f64 = z.iter().map(|v| v * v).sum();
-    let mut r: Vec<f64> = pairs.iter().map(|(d, s)| d / s).collect();
     r.sort_by(f64::total_cmp);
     calibration_levels().iter().zip(&z).map(|(&p, &zp)| zp * quantile(&r, p)).sum::<f64>() / zz
 }

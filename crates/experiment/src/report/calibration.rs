@@ -5,7 +5,7 @@ use std::fmt::Write as _;
 use std::path::Path;
 
 use actorcast_metrics::{AlongCrossReport, AlongCrossStats, CalibrationReport, CalibrationStats, Evaluation, MetricsReport, SigmaSource};
-use actorcast_scene::Predictor;
+use actorcast_scene::{OnlineSigma, OnlineSigmaConfig, Predictor};
 use anyhow::Context as _;
 
 use super::{Context, rel};
@@ -210,14 +210,40 @@ pub(super) fn total_calibration(ctx: &Context) -> anyhow::Result<Option<(String,
     Ok(Some((m.name().to_string(), stats, report)))
 }
 
-/// Adds each recalibrated method's raw-σ̂ calibration to `metrics.json` as `calibration_raw`, and the
-/// judged model's total-uncertainty calibration as `calibration_total`.
+/// The calibration of every recalibrated model's σ made scene-adaptive online
+/// ([`OnlineSigma::replay`] with the default [`OnlineSigmaConfig`]) on the test samples: each test
+/// scene replayed in time order, each prediction's recalibrated σ scaled by the errors of the model's
+/// own earlier predictions in that scene that were known by then.
+pub(super) fn online_calibration(ctx: &Context) -> anyhow::Result<Vec<(String, CalibrationStats, CalibrationReport)>> {
+    let mut out = Vec::new();
+    for m in ctx.models.iter().filter(|m| m.calibration().is_some()) {
+        let mut stats = CalibrationStats::with_defaults();
+        for (si, scene) in ctx.test.scenes.iter().enumerate() {
+            let samples = scene_samples(ctx.test, si);
+            if samples.is_empty() {
+                continue;
+            }
+            let p = m.predict_batch(scene, &samples).with_context(|| format!("{} on scene {}", m.name(), scene.id))?;
+            let p = OnlineSigma::replay(&samples, &p, OnlineSigmaConfig::default())
+                .with_context(|| format!("{} (online σ) on scene {}", m.name(), scene.id))?;
+            stats.add_all(&samples, &p)?;
+        }
+        let report = stats.report(0.95);
+        out.push((m.name().to_string(), stats, report));
+    }
+    Ok(out)
+}
+
+/// Adds each recalibrated method's raw-σ̂ calibration to `metrics.json` as `calibration_raw` and its
+/// scene-adaptive one as `calibration_online`, and the judged model's total-uncertainty calibration
+/// as `calibration_total`.
 pub(super) fn add_calibration_variants(
     path: &Path,
     raw: &[(String, CalibrationStats, CalibrationReport)],
     total: Option<&(String, CalibrationStats, CalibrationReport)>,
+    online: &[(String, CalibrationStats, CalibrationReport)],
 ) -> anyhow::Result<()> {
-    if raw.is_empty() && total.is_none() {
+    if raw.is_empty() && total.is_none() && online.is_empty() {
         return Ok(());
     }
     let mut v: serde_json::Value = serde_json::from_slice(&std::fs::read(path)?).with_context(|| format!("parsing {}", path.display()))?;
@@ -231,6 +257,9 @@ pub(super) fn add_calibration_variants(
             if let Some((_, _, r)) = total.filter(|(n, ..)| *n == name) {
                 obj.insert("calibration_total".into(), serde_json::to_value(r)?);
             }
+            if let Some((_, _, r)) = online.iter().find(|(n, ..)| *n == name) {
+                obj.insert("calibration_online".into(), serde_json::to_value(r)?);
+            }
         }
     }
     write_atomic(path, &serde_json::to_vec_pretty(&v)?)
@@ -243,6 +272,7 @@ pub(super) fn calibration_section(
     metrics: &MetricsReport,
     raw: &[(String, CalibrationStats, CalibrationReport)],
     total: Option<&(String, CalibrationStats, CalibrationReport)>,
+    online: &[(String, CalibrationStats, CalibrationReport)],
     plots: &Path,
 ) -> anyhow::Result<()> {
     let with_sigma: Vec<&actorcast_metrics::MethodMetrics> = metrics.methods.iter().filter(|m| m.calibration.is_some()).collect();
@@ -266,6 +296,7 @@ pub(super) fn calibration_section(
             crate::CROSS_FIT_FOLDS - 1
         ),
     };
+    let n0 = OnlineSigmaConfig::default().prior_weight;
     writeln!(
         md,
         "Each Eq. 5 model's σ̂ is recalibrated per horizon step {fitted_on} (temperature scaling by \
@@ -273,7 +304,11 @@ pub(super) fn calibration_section(
          `models/<model>/model/calibration.json`), \
          and every prediction above uses it. *Raw* is the network's own σ̂ on the same test samples. *Total* (beyond the \
          paper) adds the epistemic spread of {TOTAL_PASSES} MC-dropout passes at p = {TOTAL_DROPOUT} to the recalibrated σ̂: \
-         σ_total² = σ̂² + var_MC.\n"
+         σ_total² = σ̂² + var_MC. *Online* (beyond the paper; `scene::OnlineSigma`) is what a vehicle can do on top: \
+         each test scene is replayed in time order, and each prediction's recalibrated σ at step h is scaled by the \
+         quantile scale of the model's own step-h errors in that scene known by then (a prediction made at t_j is scored \
+         at t_j + h·0.1 s), raised to the power n/(n + {n0}) for n such errors; it follows the scene-to-scene changes \
+         of the error scale that one map fitted on other scenes cannot.\n"
     )?;
     fit_table(ctx, md)?;
     let mut rows: Vec<(String, &CalibrationReport)> = Vec::new();
@@ -285,6 +320,9 @@ pub(super) fn calibration_section(
                 rows.push((format!("{} recalibrated", m.name), rec));
             }
             None => rows.push((m.name.clone(), rec)),
+        }
+        if let Some((_, _, o)) = online.iter().find(|(n, ..)| *n == m.name) {
+            rows.push((format!("{} recalibrated + online", m.name), o));
         }
         if let Some((_, _, t)) = total.filter(|(n, ..)| *n == m.name) {
             rows.push((format!("{} total (σ̂ ⊕ MC dropout)", m.name), t));
@@ -304,6 +342,9 @@ pub(super) fn calibration_section(
     if let Some(c) = eval.calibration(&best) {
         let label = if stats.is_empty() { best.clone() } else { format!("{best} recalibrated") };
         stats.push((label, c.diagrams(&[10, 30])));
+    }
+    if let Some((_, o, _)) = online.iter().find(|(n, ..)| *n == best) {
+        stats.push((format!("{best} online"), o.diagrams(&[10, 30])));
     }
     if let Some((_, t, _)) = total.filter(|(n, ..)| *n == best) {
         stats.push((format!("{best} total"), t.diagrams(&[10, 30])));

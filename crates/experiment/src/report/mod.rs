@@ -88,7 +88,8 @@ pub fn write(ctx: &Context) -> anyhow::Result<()> {
     metrics.write_json(&dir.join("metrics.json"))?;
     let raw = calibration::raw_calibration(ctx)?;
     let total = calibration::total_calibration(ctx)?;
-    calibration::add_calibration_variants(&dir.join("metrics.json"), &raw, total.as_ref())?;
+    let online = calibration::online_calibration(ctx)?;
+    calibration::add_calibration_variants(&dir.join("metrics.json"), &raw, total.as_ref(), &online)?;
     let raw_ac = calibration::raw_along_cross(ctx)?;
     calibration::add_along_cross_raw(&dir.join("metrics.json"), &raw_ac)?;
 
@@ -116,7 +117,7 @@ pub fn write(ctx: &Context) -> anyhow::Result<()> {
     }
     writeln!(md)?;
     calibration::reliability_section(ctx, &mut md, &eval, &metrics, &plots)?;
-    calibration::calibration_section(ctx, &mut md, &eval, &metrics, &raw, total.as_ref(), &plots)?;
+    calibration::calibration_section(ctx, &mut md, &eval, &metrics, &raw, total.as_ref(), &online, &plots)?;
     calibration::along_cross_section(ctx, &mut md, &metrics, &raw_ac, &plots)?;
     tables::womd_section(ctx, &mut md, &metrics)?;
     lane_section(ctx, &mut md)?;

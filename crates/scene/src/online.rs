@@ -1,0 +1,224 @@
+//! Scene-adaptive σ (beyond the paper): [`OnlineSigma`] rescales a model's (recalibrated) σ by the
+//! errors its own earlier predictions turned out to have in the same scene.
+
+use std::collections::VecDeque;
+
+use serde::{Deserialize, Serialize};
+
+use crate::calibration::qq_slope;
+use crate::error::SceneError;
+use crate::predict::Prediction;
+use crate::sample::Sample;
+
+fn invalid(record: impl Into<String>, field: &'static str, reason: impl Into<String>) -> SceneError {
+    SceneError::Invalid { record: record.into(), field, reason: reason.into() }
+}
+
+/// Settings of [`OnlineSigma`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OnlineSigmaConfig {
+    /// Prior weight n₀: with n realised errors at a step, the factor is the scene's quantile scale
+    /// raised to w = n / (n + n₀), so the first few errors move σ little. Default 5, chosen among
+    /// 5 / 10 / 20 on the held-out cross-fit folds of a real WOMD run (never its test scenes).
+    pub prior_weight: f64,
+    /// No adaptation at a step before this many of its errors are known (default 5).
+    pub min_errors: usize,
+    /// Only the most recent this many errors per step count (default 1,000): the scene can change.
+    pub window: usize,
+}
+
+impl Default for OnlineSigmaConfig {
+    fn default() -> Self {
+        Self { prior_weight: 5.0, min_errors: 5, window: 1000 }
+    }
+}
+
+impl OnlineSigmaConfig {
+    /// Checks the numbers: n₀ finite and ≥ 0, at least one error before adapting, a window of at
+    /// least `min_errors`.
+    pub fn validate(&self) -> Result<(), SceneError> {
+        if !(self.prior_weight.is_finite() && self.prior_weight >= 0.0) {
+            return Err(invalid("online sigma config", "prior_weight", format!("{} is not a finite weight ≥ 0", self.prior_weight)));
+        }
+        if self.min_errors == 0 {
+            return Err(invalid("online sigma config", "min_errors", "must be at least 1"));
+        }
+        if self.window < self.min_errors {
+            return Err(invalid(
+                "online sigma config",
+                "window",
+                format!("{} errors cannot hold the {} needed to adapt", self.window, self.min_errors),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// The factor is kept within [1/`FACTOR_LIMIT`, `FACTOR_LIMIT`]: a scene whose errors are all zero so
+/// far (parked traffic) must not shrink σ to nothing.
+const FACTOR_LIMIT: f64 = 4.0;
+
+/// Scene-adaptive σ (beyond the paper). A σ̂ recalibration ([`crate::SigmaCalibration`]) is fitted
+/// once, on other scenes; on real traffic the scale of the errors changes from one scene to the next
+/// (on the 44 cross-fitted WOMD scenes the per-scene quantile scale at 3 s spans 0.64–1.37 between
+/// the 10th and 90th percentile), and a network whose σ̂ is almost one number per horizon step cannot
+/// follow it. Onboard, the errors of the predictor's own earlier predictions become known as the scene
+/// unfolds: the prediction made at t_j for step h is scored at t_j + h·Δt. `OnlineSigma` keeps those
+/// realised ratios r = d/σ per step and multiplies each new σ at step h by
+/// f_h = q_h^{n/(n + n₀)}, where q_h is the least-squares slope of the half-normal Q–Q plot of the
+/// step's recent ratios at the calibration levels (the quantile scale of
+/// [`crate::CalibrationMethod::Quantile`]), n their count and n₀ the prior weight
+/// ([`OnlineSigmaConfig`]); f_h = 1 until `min_errors` are known, and is clamped to [¼, 4]. It uses
+/// nothing a vehicle would not know at t_j: one `OnlineSigma` per scene (drive), fed with
+/// [`OnlineSigma::observe`] as futures arrive ([`OnlineSigma::replay`] does both over a scene's
+/// samples in time order).
+///
+/// Ratios are of the σ the adapter is fed, so feed the σ *before* its own factor (the recalibrated
+/// σ), and apply the factor to that σ again.
+#[derive(Debug, Clone)]
+pub struct OnlineSigma {
+    cfg: OnlineSigmaConfig,
+    ratios: Vec<VecDeque<f64>>,
+    /// Each step's factor since its last new error (`None`: to be computed).
+    cache: Vec<Option<f64>>,
+}
+
+impl OnlineSigma {
+    /// An adapter for `horizon` steps with no errors yet.
+    pub fn new(horizon: usize, cfg: OnlineSigmaConfig) -> Result<Self, SceneError> {
+        cfg.validate()?;
+        if horizon == 0 {
+            return Err(invalid("online sigma", "horizon", "must be at least 1 step"));
+        }
+        Ok(Self { cfg, ratios: vec![VecDeque::new(); horizon], cache: vec![None; horizon] })
+    }
+
+    /// Horizon H (steps).
+    pub fn horizon(&self) -> usize {
+        self.ratios.len()
+    }
+
+    /// Errors known at horizon step `step` (0-based), within the window.
+    pub fn count(&self, step: usize) -> usize {
+        self.ratios.get(step).map_or(0, VecDeque::len)
+    }
+
+    /// Forgets every error (a new scene).
+    pub fn reset(&mut self) {
+        self.ratios.iter_mut().for_each(VecDeque::clear);
+        self.cache.iter_mut().for_each(|c| *c = None);
+    }
+
+    /// Records a realised error: `d` metres at horizon step `step` (0-based) of a prediction whose σ
+    /// there was `sigma` (before this adapter's factor). `d` finite ≥ 0, σ finite > 0.
+    pub fn observe(&mut self, step: usize, d: f64, sigma: f64) -> Result<(), SceneError> {
+        let record = || format!("online sigma: horizon step {step}");
+        let h = self.horizon();
+        let Some(q) = self.ratios.get_mut(step) else {
+            return Err(invalid(record(), "step", format!("the adapter covers H = {h} steps")));
+        };
+        if !(d.is_finite() && d >= 0.0) {
+            return Err(invalid(record(), "d", format!("{d} is not a finite distance ≥ 0")));
+        }
+        if !(sigma.is_finite() && sigma > 0.0) {
+            return Err(invalid(record(), "sigma", format!("{sigma} is not a positive finite σ")));
+        }
+        if q.len() == self.cfg.window {
+            q.pop_front();
+        }
+        q.push_back(d / sigma);
+        self.cache[step] = None;
+        Ok(())
+    }
+
+    /// The factor f_h at horizon step `step` (0-based; 1 beyond the horizon or before `min_errors`),
+    /// computed once per new error.
+    pub fn factor(&mut self, step: usize) -> f64 {
+        let Some(slot) = self.cache.get(step).copied() else { return 1.0 };
+        if let Some(f) = slot {
+            return f;
+        }
+        let f = self.compute_factor(step);
+        self.cache[step] = Some(f);
+        f
+    }
+
+    fn compute_factor(&self, step: usize) -> f64 {
+        let Some(q) = self.ratios.get(step).filter(|q| q.len() >= self.cfg.min_errors) else { return 1.0 };
+        let slope = qq_slope(q.iter().copied().collect());
+        let n = q.len() as f64;
+        let w = n / (n + self.cfg.prior_weight);
+        let f = (w * slope.max(f64::MIN_POSITIVE).ln()).exp();
+        f.clamp(1.0 / FACTOR_LIMIT, FACTOR_LIMIT)
+    }
+
+    /// Multiplies the prediction's σ (and along/cross σ, keeping their ratio) by each step's factor.
+    /// A prediction without σ is left as it is; one with σ must have at most H of them.
+    pub fn apply(&mut self, prediction: &mut Prediction) -> Result<(), SceneError> {
+        let Some(sigma) = &mut prediction.sigma else { return Ok(()) };
+        if sigma.len() > self.horizon() {
+            return Err(invalid("prediction", "sigma", format!("{} σ for an adapter of H = {} steps", sigma.len(), self.horizon())));
+        }
+        for (h, s) in sigma.iter_mut().enumerate() {
+            let f = self.factor(h);
+            *s *= f;
+            if let Some(ac) = prediction.sigma_along_cross.as_mut().and_then(|a| a.get_mut(h)) {
+                *ac = ac.scaled(f);
+            }
+        }
+        Ok(())
+    }
+
+    /// One scene's predictions made online: `predictions[i]` (with σ, e.g. recalibrated) is for
+    /// `samples[i]`; samples are taken in time order (`step`, then input order), and before each, every
+    /// error already known at its time — step h of a prediction made at grid step j is known from grid
+    /// step j + h + 1 on — is observed with that prediction's σ as given. Returns the predictions with
+    /// σ multiplied by the factors of that moment, in input order. A fresh adapter per scene.
+    pub fn replay(samples: &[Sample], predictions: &[Prediction], cfg: OnlineSigmaConfig) -> Result<Vec<Prediction>, SceneError> {
+        if samples.len() != predictions.len() {
+            return Err(invalid(
+                "online replay",
+                "predictions",
+                format!("{} predictions for {} samples", predictions.len(), samples.len()),
+            ));
+        }
+        let horizon = predictions.iter().filter_map(|p| p.sigma.as_ref().map(Vec::len)).max().unwrap_or(0);
+        let mut out = predictions.to_vec();
+        if horizon == 0 {
+            return Ok(out);
+        }
+        let mut adapter = Self::new(horizon, cfg)?;
+        let mut order: Vec<usize> = (0..samples.len()).collect();
+        order.sort_by_key(|&i| samples[i].step);
+        // Every (time known, sample, step) of the scene, in time order.
+        let mut events: Vec<(usize, usize, usize)> = Vec::new();
+        for (i, (s, p)) in samples.iter().zip(predictions).enumerate() {
+            let n = p.sigma.as_ref().map_or(0, Vec::len).min(s.future.len()).min(p.points.len());
+            events.extend((0..n).map(|h| (s.step.saturating_add(h + 1), i, h)));
+        }
+        events.sort_unstable();
+        let mut next = 0;
+        for &i in &order {
+            let t = samples[i].step;
+            while let Some(&(_, j, h)) = events.get(next).filter(|e| e.0 <= t) {
+                let p = &predictions[j];
+                let (Some(sigma), Some(point), Some(truth)) = (p.sigma.as_ref(), p.points.get(h), samples[j].future.get(h)) else {
+                    next += 1;
+                    continue;
+                };
+                adapter.observe(h, point.distance(*truth), sigma[h]).map_err(|e| match e {
+                    SceneError::Invalid { record, field, reason } => SceneError::Invalid {
+                        record: format!("{record} (track {} step {})", samples[j].track_index, samples[j].step),
+                        field,
+                        reason,
+                    },
+                    other => other,
+                })?;
+                next += 1;
+            }
+            adapter.apply(&mut out[i])?;
+        }
+        Ok(out)
+    }
+}
