@@ -8,7 +8,7 @@ use std::time::Duration;
 use actorcast_baselines::{LaneAssoc, LaneAssocConfig, LaneAssocMode, UkfBaseline};
 use actorcast_forecast::{Forecaster, ForecasterConfig, TrackerFrame};
 use actorcast_logs::{PredictionSet, read_scene, write_scene};
-use actorcast_scene::{Predictor, Scene};
+use actorcast_scene::{OnlineSigmaConfig, Predictor, Scene, calibration_error};
 use actorcast_zoo::{DeviceKind, TrainedModel};
 use anyhow::{Context, bail};
 use serde::Serialize;
@@ -47,6 +47,10 @@ pub struct Args {
     /// Forecast static actors too (by default they are skipped, as offline).
     #[arg(long)]
     pub keep_static: bool,
+    /// Scene-adaptive σ (beyond the paper): scale each forecast's σ by the errors of the earlier
+    /// forecasts in the same log that are known by its frame (`scene::OnlineSigma`, its defaults).
+    #[arg(long)]
+    pub online_sigma: bool,
 }
 
 /// Latency percentiles of one set of frames, milliseconds.
@@ -83,6 +87,9 @@ pub struct ForecastErrors {
     pub ade_m: f64,
     /// Displacement error at the last point (3 s for H = 30), metres.
     pub fde_m: f64,
+    /// Calibration error of the scored forecasts' σ (the reliability diagrams' mean |observed −
+    /// expected|, averaged over the horizon steps), for predictors with σ.
+    pub calibration_error: Option<f64>,
 }
 
 /// What one log gave.
@@ -138,7 +145,11 @@ fn predictor(args: &Args) -> anyhow::Result<Arc<dyn Predictor>> {
 pub fn run(args: Args) -> anyhow::Result<()> {
     let predictor = predictor(&args)?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
-    let cfg = ForecasterConfig { keep_static: args.keep_static, ..ForecasterConfig::default() };
+    let cfg = ForecasterConfig {
+        keep_static: args.keep_static,
+        online_sigma: args.online_sigma.then(OnlineSigmaConfig::default),
+        ..ForecasterConfig::default()
+    };
     let mut logs = Vec::new();
     let mut all = Vec::new();
     let mut history = predictor.history();
@@ -182,8 +193,9 @@ fn print_log(s: &LogSummary) {
         .map_or("no forecasts".into(), |l| format!("latency p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms", l.p50_ms, l.p99_ms, l.max_ms));
     println!("{} → {}: {} frames, {} forecasts (≤ {} actors a frame); {lat}", s.log, s.out, s.frames, s.forecasts, s.max_actors_per_frame);
     if let Some(e) = s.errors {
+        let ce = e.calibration_error.map(|c| format!(", σ calibration error {c:.3}")).unwrap_or_default();
         println!(
-            "  against the log's future: {} forecasts, displacement {:.3} m averaged, {:.3} m at the last point",
+            "  against the log's future: {} forecasts, displacement {:.3} m averaged, {:.3} m at the last point{ce}",
             e.forecasts, e.ade_m, e.fde_m
         );
     }
@@ -213,6 +225,8 @@ pub fn replay(scene: &Scene, predictor: Arc<dyn Predictor>, cfg: ForecasterConfi
         errors: None,
     };
     let (mut errors, mut de_sum, mut points) = (ForecastErrors::default(), 0.0, 0usize);
+    // (d, σ) per horizon step of the scored forecasts with σ.
+    let mut pairs: Vec<Vec<(f64, f64)>> = Vec::new();
     for frame in TrackerFrame::replay(scene) {
         let out = f.push(&frame)?;
         summary.frames += 1;
@@ -235,6 +249,14 @@ pub fn replay(scene: &Scene, predictor: Arc<dyn Predictor>, cfg: ForecasterConfi
                     points += d.len();
                     errors.fde_m += d[d.len() - 1];
                     errors.forecasts += 1;
+                    if let Some(sigma) = &fc.sigma {
+                        if pairs.len() < d.len() {
+                            pairs.resize(d.len(), Vec::new());
+                        }
+                        for (h, (e, s)) in d.iter().zip(sigma).enumerate() {
+                            pairs[h].push((*e, *s));
+                        }
+                    }
                 }
             }
             sets.push(PredictionSet { model: name.clone(), step, actor: fc.actor, points_world: fc.points_world, sigma: fc.sigma });
@@ -243,6 +265,8 @@ pub fn replay(scene: &Scene, predictor: Arc<dyn Predictor>, cfg: ForecasterConfi
     if errors.forecasts > 0 {
         errors.ade_m = de_sum / points as f64;
         errors.fde_m /= errors.forecasts as f64;
+        let steps: Vec<f64> = pairs.iter().filter(|p| !p.is_empty()).map(|p| calibration_error(p)).collect();
+        errors.calibration_error = (!steps.is_empty()).then(|| steps.iter().sum::<f64>() / steps.len() as f64);
         summary.errors = Some(errors);
     }
     summary.latency = Latency::of(latencies.clone());

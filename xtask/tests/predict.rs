@@ -113,6 +113,40 @@ fn predict_replays_a_real_log_as_the_offline_pipeline_predicts_it() {
 }
 
 #[test]
+fn predict_with_online_sigma_adapts_sigma_to_the_log_and_keeps_the_positions() {
+    // The random-weight model's σ is far from its errors on this real log; the scene-adaptive σ
+    // learns the log's error scale from the forecasts already scored, frame by frame.
+    let tmp = tempfile::tempdir().unwrap();
+    let log = womd_log(tmp.path());
+    let (dir, _) = model_dir(tmp.path());
+    let run = |online: bool| -> (serde_json::Value, Vec<actorcast_logs::PredictionSet>) {
+        let out = tmp.path().join(if online { "online" } else { "plain" });
+        let mut c = xtask();
+        c.arg("predict").arg(&log).arg("--model").arg(&dir).arg("--out").arg(&out);
+        if online {
+            c.arg("--online-sigma");
+        }
+        let stdout = ok(c);
+        assert!(stdout.contains("σ calibration error"), "{stdout}");
+        let summary = serde_json::from_slice(&std::fs::read(out.join("predict.json")).unwrap()).unwrap();
+        (summary, LogReader::open(&out.join("48b0814dee9301a0.mcap")).unwrap().predictions(None).unwrap())
+    };
+    let (plain, a) = run(false);
+    let (online, b) = run(true);
+    let ce = |v: &serde_json::Value| v["logs"][0]["errors"]["calibration_error"].as_f64().unwrap();
+    assert!(ce(&online) < 0.8 * ce(&plain), "online {} vs plain {}", ce(&online), ce(&plain));
+    assert_eq!(a.len(), b.len());
+    let mut changed = 0;
+    for (p, q) in a.iter().zip(&b) {
+        assert_eq!((p.actor, p.step, &p.points_world), (q.actor, q.step, &q.points_world), "positions are never changed");
+        changed += usize::from(p.sigma != q.sigma);
+    }
+    // The first frames have no scored forecast yet: their σ is the model's.
+    assert_eq!(a[0].sigma, b[0].sigma);
+    assert!(changed > a.len() / 2, "{changed} of {} forecasts adapted", a.len());
+}
+
+#[test]
 fn predict_on_the_wgpu_device_equals_the_offline_predictions_there() {
     // `--device wgpu`: the model on the shared wgpu device (lavapipe in CI), its rasters rendered on
     // the device straight into the input tensor, online as offline.

@@ -155,3 +155,79 @@ fn an_oracle_or_a_bad_config_is_refused() {
         assert!(matches!(e, ForecastError::Config { .. }) && e.to_string().contains("field `"), "{e}");
     }
 }
+
+/// Predicts that every actor stays where it is, with σ = 1 m at every step.
+struct StandStill;
+
+impl Predictor for StandStill {
+    fn name(&self) -> &str {
+        "stand still"
+    }
+
+    fn predict(
+        &self,
+        _scene: &Scene,
+        inputs: &[actorcast_scene::PredictorInput],
+    ) -> Result<Vec<actorcast_scene::Prediction>, actorcast_scene::PredictError> {
+        Ok(inputs
+            .iter()
+            .map(|_| actorcast_scene::Prediction { points: vec![DVec2::ZERO; 30], sigma: Some(vec![1.0; 30]), sigma_along_cross: None })
+            .collect())
+    }
+}
+
+#[test]
+fn online_sigma_scales_each_forecast_by_the_errors_known_at_its_frame() {
+    use actorcast_scene::{OnlineSigma, OnlineSigmaConfig};
+    // Three cars at 2 m/s: the stand-still forecast made at frame j misses step h by 0.2 (h + 1) m,
+    // known at frame j + h + 1. An adapter fed exactly those errors gives the expected factors.
+    let cfg = OnlineSigmaConfig::default();
+    let mut online =
+        Forecaster::new(Arc::new(Map::empty()), StandStill, ForecasterConfig { online_sigma: Some(cfg), ..ForecasterConfig::default() })
+            .unwrap();
+    let mut plain = Forecaster::new(Arc::new(Map::empty()), StandStill, ForecasterConfig::default()).unwrap();
+    let mut want = OnlineSigma::new(30, cfg).unwrap();
+    let mut adapted = 0;
+    for s in 0..60usize {
+        let t = s as f64 * 0.1;
+        let f = frame(
+            t,
+            &[
+                (1, ActorClass::Vehicle, car(t, 2.0 * t, 2.0)),
+                (2, ActorClass::Vehicle, car(t, 50.0 + 2.0 * t, 2.0)),
+                (3, ActorClass::Vehicle, car(t, -40.0 + 2.0 * t, 2.0)),
+            ],
+        );
+        // The errors due at frame s: step h of the forecasts made at frame s − h − 1, one per car.
+        for h in 0..30 {
+            if s > h {
+                for _ in 0..3 {
+                    want.observe(h, 0.2 * (h + 1) as f64, 1.0).unwrap();
+                }
+            }
+        }
+        let a = online.push(&f).unwrap();
+        let b = plain.push(&f).unwrap();
+        assert_eq!(a.forecasts.len(), 3);
+        for (x, y) in a.forecasts.iter().zip(&b.forecasts) {
+            assert_eq!(x.points_world, y.points_world, "positions are never changed");
+            assert_eq!(y.sigma.as_deref(), Some(&[1.0; 30][..]), "no adaptation without the option");
+            let sx = x.sigma.as_ref().unwrap();
+            for h in 0..30 {
+                let f = want.factor(h);
+                assert!((sx[h] - f).abs() < 1e-12, "frame {s} step {h}: σ {} vs expected {f}", sx[h]);
+                assert_eq!(x.prediction.sigma.as_ref().unwrap()[h], sx[h]);
+            }
+            adapted += usize::from(sx[0] != 1.0);
+        }
+    }
+    assert!(adapted > 100, "{adapted}");
+    // Step 0's factor after 59 frames: the errors are 0.2 m for σ 1, so it has shrunk well below 1.
+    assert!(online.online_sigma().unwrap().count(0) == 177 && want.factor(0) < 0.3);
+    // reset forgets the scene.
+    online.reset();
+    assert_eq!(online.online_sigma().unwrap().count(0), 0);
+    let bad = ForecasterConfig { online_sigma: Some(OnlineSigmaConfig { min_errors: 0, ..cfg }), ..ForecasterConfig::default() };
+    let e = Forecaster::new(Arc::new(Map::empty()), StandStill, bad).unwrap_err();
+    assert!(e.to_string().contains("online_sigma") && e.to_string().contains("min_errors"), "{e}");
+}
