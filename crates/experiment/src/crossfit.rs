@@ -22,6 +22,9 @@ use crate::presets::{CROSS_FIT_FOLDS, CalibrationFit, ModelSpec};
 use crate::steps::key_of;
 use crate::{Loaded, Run, StepKeys, training};
 
+/// Per-step (d, σ̂) pairs: `errors[h]` holds those of horizon step h.
+type StepErrors = Vec<Vec<(f64, f64)>>;
+
 /// The report of one model's σ̂ calibration fit, saved as `models/<model>/`[`CALIBRATION_FIT_FILE`].
 pub const CALIBRATION_FIT_FILE: &str = "calibration_fit.json";
 
@@ -131,7 +134,7 @@ fn mean_ce(steps: &[Vec<(f64, f64)>]) -> f64 {
 
 /// The raw (uncalibrated) per-step errors of the model in `dir` on the samples of `part`, one set per
 /// scene (in scene order; a scene without samples gives empty steps).
-fn raw_scene_errors(dir: &Path, device: DeviceKind, part: &Part) -> anyhow::Result<Vec<Vec<Vec<(f64, f64)>>>> {
+fn raw_scene_errors(dir: &Path, device: DeviceKind, part: &Part) -> anyhow::Result<Vec<StepErrors>> {
     let model = TrainedModel::load_with(dir, device)?;
     let pb = bar(part.samples.len() as u64, "calibrate");
     let mut out = Vec::with_capacity(part.scenes.len());
@@ -159,15 +162,15 @@ fn raw_scene_errors(dir: &Path, device: DeviceKind, part: &Part) -> anyhow::Resu
 /// family is still chosen on scenes it was not fitted on. Each fold: (source index, scenes, per-step
 /// errors); a source's scenes without samples count in its scenes when it is one fold, and are left
 /// out of a cut.
-fn fit_folds(per_source: Vec<Vec<Vec<Vec<(f64, f64)>>>>) -> Vec<(usize, usize, Vec<Vec<(f64, f64)>>)> {
+fn fit_folds(per_source: Vec<Vec<StepErrors>>) -> Vec<(usize, usize, StepErrors)> {
     let single = per_source.len() == 1;
     let mut out = Vec::new();
     for (src, scenes) in per_source.into_iter().enumerate() {
         let all = scenes.len();
-        let with_samples: Vec<Vec<Vec<(f64, f64)>>> = scenes.into_iter().filter(|s| s.iter().any(|e| !e.is_empty())).collect();
+        let with_samples: Vec<StepErrors> = scenes.into_iter().filter(|s| s.iter().any(|e| !e.is_empty())).collect();
         let k = if single && with_samples.len() >= CROSS_FIT_FOLDS { CROSS_FIT_FOLDS } else { 1 };
         for f in 0..k {
-            let group: Vec<&Vec<Vec<(f64, f64)>>> = with_samples.iter().skip(f).step_by(k).collect();
+            let group: Vec<&StepErrors> = with_samples.iter().skip(f).step_by(k).collect();
             out.push((src, if k == 1 { all } else { group.len() }, pooled(group.into_iter())));
         }
     }
@@ -273,9 +276,9 @@ pub fn fit_calibration_pooled(
         per_source.push(scenes);
     }
     // (model folder, scenes, samples, per-step errors) per fold.
-    let units: Vec<(&PathBuf, usize, usize, Vec<Vec<(f64, f64)>>)> =
+    let units: Vec<(&PathBuf, usize, usize, StepErrors)> =
         fit_folds(per_source).into_iter().map(|(src, scenes, e)| (&sources[src].0, scenes, e.first().map_or(0, Vec::len), e)).collect();
-    let errors: Vec<Vec<Vec<(f64, f64)>>> = units.iter().map(|u| u.3.clone()).collect();
+    let errors: Vec<StepErrors> = units.iter().map(|u| u.3.clone()).collect();
     let (method, held, candidates) = if errors.len() > 1 {
         let (m, h, c) = choose_method(dir, &errors)?;
         (m, h.into_iter().map(Some).collect::<Vec<_>>(), c)
@@ -443,7 +446,7 @@ mod tests {
         one.insert(4, empty());
         let folds = fit_folds(vec![one]);
         assert_eq!(folds.len(), CROSS_FIT_FOLDS);
-        let scenes_of = |e: &Vec<Vec<(f64, f64)>>| {
+        let scenes_of = |e: &StepErrors| {
             let mut v: Vec<u64> = e[0].iter().map(|p| p.0 as u64).collect();
             v.dedup();
             v
@@ -487,7 +490,7 @@ mod tests {
             state ^= state << 17;
             (state >> 11) as f64 / (1u64 << 53) as f64
         };
-        let errors: Vec<Vec<Vec<(f64, f64)>>> = (0..4)
+        let errors: Vec<StepErrors> = (0..4)
             .map(|_| {
                 (0..3)
                     .map(|_| {

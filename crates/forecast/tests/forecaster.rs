@@ -213,10 +213,10 @@ fn online_sigma_scales_each_forecast_by_the_errors_known_at_its_frame() {
             assert_eq!(x.points_world, y.points_world, "positions are never changed");
             assert_eq!(y.sigma.as_deref(), Some(&[1.0; 30][..]), "no adaptation without the option");
             let sx = x.sigma.as_ref().unwrap();
-            for h in 0..30 {
+            assert_eq!(x.prediction.sigma.as_ref(), Some(sx));
+            for (h, v) in sx.iter().enumerate() {
                 let f = want.factor(h);
-                assert!((sx[h] - f).abs() < 1e-12, "frame {s} step {h}: σ {} vs expected {f}", sx[h]);
-                assert_eq!(x.prediction.sigma.as_ref().unwrap()[h], sx[h]);
+                assert!((v - f).abs() < 1e-12, "frame {s} step {h}: σ {v} vs expected {f}");
             }
             adapted += usize::from(sx[0] != 1.0);
         }

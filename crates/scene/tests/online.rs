@@ -27,7 +27,7 @@ fn sample(track: usize, step: usize, future: Vec<DVec2>) -> Sample {
             actor: track as u64,
             step,
             t: step as f64 * 0.1,
-            current: state.clone(),
+            current: state,
             frame: ActorFrame::new(DVec2::ZERO, 0.0),
             history: vec![state],
         },
