@@ -5,7 +5,8 @@ use std::fmt::Write as _;
 use std::path::Path;
 
 use actorcast_metrics::{AlongCrossReport, AlongCrossStats, CalibrationReport, CalibrationStats, Evaluation, MetricsReport, SigmaSource};
-use actorcast_scene::{OnlineSigma, OnlineSigmaConfig, Predictor};
+use actorcast_scene::{OnlineSigma, OnlineSigmaConfig, Prediction, Predictor, Sample};
+use actorcast_zoo::TrainedModel;
 use anyhow::Context as _;
 
 use super::{Context, rel};
@@ -58,9 +59,16 @@ pub(super) fn reliability_section(
     Ok(())
 }
 
-/// The raw-σ̂ calibration (before the model's recalibration) of every model that has a calibration:
-/// `(method name, raw report)`, on the test samples.
-pub(super) fn raw_calibration(ctx: &Context) -> anyhow::Result<Vec<(String, CalibrationStats, CalibrationReport)>> {
+/// One calibration variant per model: `(method name, statistics, report)`.
+type Variants = Vec<(String, CalibrationStats, CalibrationReport)>;
+
+/// A calibration variant of every model with a calibration, over the test samples, predicted scene by
+/// scene with `predict` (`what` names the variant in errors).
+fn per_model_calibration(
+    ctx: &Context,
+    what: &str,
+    predict: impl Fn(&TrainedModel, &actorcast_scene::Scene, &[Sample]) -> anyhow::Result<Vec<Prediction>>,
+) -> anyhow::Result<Variants> {
     let mut out = Vec::new();
     for m in ctx.models.iter().filter(|m| m.calibration().is_some()) {
         let mut stats = CalibrationStats::with_defaults();
@@ -69,13 +77,19 @@ pub(super) fn raw_calibration(ctx: &Context) -> anyhow::Result<Vec<(String, Cali
             if samples.is_empty() {
                 continue;
             }
-            let p = m.predict_raw(scene, &samples).with_context(|| format!("{} (raw σ̂) on scene {}", m.name(), scene.id))?;
+            let p = predict(m, scene, &samples).with_context(|| format!("{} ({what}) on scene {}", m.name(), scene.id))?;
             stats.add_all(&samples, &p)?;
         }
         let report = stats.report(0.95);
         out.push((m.name().to_string(), stats, report));
     }
     Ok(out)
+}
+
+/// The raw-σ̂ calibration (before the model's recalibration) of every model that has a calibration,
+/// on the test samples.
+pub(super) fn raw_calibration(ctx: &Context) -> anyhow::Result<Variants> {
+    per_model_calibration(ctx, "raw σ̂", |m, scene, samples| Ok(m.predict_raw(scene, samples)?))
 }
 
 /// The raw per-direction calibration (before recalibration) of every model with along/cross-track σ
@@ -214,24 +228,11 @@ pub(super) fn total_calibration(ctx: &Context) -> anyhow::Result<Option<(String,
 /// ([`OnlineSigma::replay`] with the default [`OnlineSigmaConfig`]) on the test samples: each test
 /// scene replayed in time order, each prediction's recalibrated σ scaled by the errors of the model's
 /// own earlier predictions in that scene that were known by then.
-pub(super) fn online_calibration(ctx: &Context) -> anyhow::Result<Vec<(String, CalibrationStats, CalibrationReport)>> {
-    let mut out = Vec::new();
-    for m in ctx.models.iter().filter(|m| m.calibration().is_some()) {
-        let mut stats = CalibrationStats::with_defaults();
-        for (si, scene) in ctx.test.scenes.iter().enumerate() {
-            let samples = scene_samples(ctx.test, si);
-            if samples.is_empty() {
-                continue;
-            }
-            let p = m.predict_batch(scene, &samples).with_context(|| format!("{} on scene {}", m.name(), scene.id))?;
-            let p = OnlineSigma::replay(&samples, &p, OnlineSigmaConfig::default())
-                .with_context(|| format!("{} (online σ) on scene {}", m.name(), scene.id))?;
-            stats.add_all(&samples, &p)?;
-        }
-        let report = stats.report(0.95);
-        out.push((m.name().to_string(), stats, report));
-    }
-    Ok(out)
+pub(super) fn online_calibration(ctx: &Context) -> anyhow::Result<Variants> {
+    per_model_calibration(ctx, "online σ", |m, scene, samples| {
+        let p = m.predict_batch(scene, samples)?;
+        Ok(OnlineSigma::replay(samples, &p, OnlineSigmaConfig::default())?)
+    })
 }
 
 /// Adds each recalibrated method's raw-σ̂ calibration to `metrics.json` as `calibration_raw` and its
