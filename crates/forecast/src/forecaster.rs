@@ -450,20 +450,20 @@ impl<P: Predictor> Forecaster<P> {
                 t: frame.t,
                 source: PredictError::new(format!("{}: actor {}: {e}", self.predictor.name(), input.actor)),
             })?;
+            let points_world: Vec<DVec2> = prediction.points.iter().map(|p| input.frame.to_world(*p)).collect();
             if let (Some(cfg), Some(sigma)) = (self.config.online_sigma, prediction.sigma.clone()) {
                 let online = match &mut self.online {
                     Some(o) if o.horizon() >= sigma.len() => o,
                     slot => slot.insert(OnlineSigma::new(sigma.len(), cfg).map_err(|source| ForecastError::Scene { t: frame.t, source })?),
                 };
                 online.apply(&mut prediction).map_err(|source| ForecastError::Scene { t: frame.t, source })?;
-                let points_world = prediction.points.iter().map(|p| input.frame.to_world(*p)).collect();
-                self.pending.entry(input.actor).or_default().push(Pending { step, points_world, sigma });
+                self.pending.entry(input.actor).or_default().push(Pending { step, points_world: points_world.clone(), sigma });
             }
             forecasts.push(Forecast {
                 actor: input.actor,
                 class,
                 frame: input.frame,
-                points_world: prediction.points.iter().map(|p| input.frame.to_world(*p)).collect(),
+                points_world,
                 sigma: prediction.sigma.clone(),
                 prediction,
             });
