@@ -228,7 +228,7 @@ struct RawCalibration {
     steps: Vec<StepCalibration>,
 }
 
-fn invalid(record: impl Into<String>, field: &'static str, reason: impl Into<String>) -> SceneError {
+pub(crate) fn invalid(record: impl Into<String>, field: &'static str, reason: impl Into<String>) -> SceneError {
     SceneError::Invalid { record: record.into(), field, reason: reason.into() }
 }
 

@@ -5,14 +5,10 @@ use std::collections::VecDeque;
 
 use serde::{Deserialize, Serialize};
 
-use crate::calibration::qq_slope;
+use crate::calibration::{invalid, qq_slope};
 use crate::error::SceneError;
 use crate::predict::Prediction;
 use crate::sample::Sample;
-
-fn invalid(record: impl Into<String>, field: &'static str, reason: impl Into<String>) -> SceneError {
-    SceneError::Invalid { record: record.into(), field, reason: reason.into() }
-}
 
 /// Settings of [`OnlineSigma`].
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

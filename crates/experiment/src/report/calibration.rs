@@ -63,11 +63,11 @@ pub(super) fn reliability_section(
 type Variants = Vec<(String, CalibrationStats, CalibrationReport)>;
 
 /// A calibration variant of every model with a calibration, over the test samples, predicted scene by
-/// scene with `predict` (`what` names the variant in errors).
+/// scene with `predict(model, scene index, scene, samples)` (`what` names the variant in errors).
 fn per_model_calibration(
     ctx: &Context,
     what: &str,
-    predict: impl Fn(&TrainedModel, &actorcast_scene::Scene, &[Sample]) -> anyhow::Result<Vec<Prediction>>,
+    predict: impl Fn(&TrainedModel, usize, &actorcast_scene::Scene, &[Sample]) -> anyhow::Result<Vec<Prediction>>,
 ) -> anyhow::Result<Variants> {
     let mut out = Vec::new();
     for m in ctx.models.iter().filter(|m| m.calibration().is_some()) {
@@ -77,7 +77,7 @@ fn per_model_calibration(
             if samples.is_empty() {
                 continue;
             }
-            let p = predict(m, scene, &samples).with_context(|| format!("{} ({what}) on scene {}", m.name(), scene.id))?;
+            let p = predict(m, si, scene, &samples).with_context(|| format!("{} ({what}) on scene {}", m.name(), scene.id))?;
             stats.add_all(&samples, &p)?;
         }
         let report = stats.report(0.95);
@@ -89,7 +89,7 @@ fn per_model_calibration(
 /// The raw-σ̂ calibration (before the model's recalibration) of every model that has a calibration,
 /// on the test samples.
 pub(super) fn raw_calibration(ctx: &Context) -> anyhow::Result<Variants> {
-    per_model_calibration(ctx, "raw σ̂", |m, scene, samples| Ok(m.predict_raw(scene, samples)?))
+    per_model_calibration(ctx, "raw σ̂", |m, _, scene, samples| Ok(m.predict_raw(scene, samples)?))
 }
 
 /// The raw per-direction calibration (before recalibration) of every model with along/cross-track σ
@@ -229,9 +229,14 @@ pub(super) fn total_calibration(ctx: &Context) -> anyhow::Result<Option<(String,
 /// scene replayed in time order, each prediction's recalibrated σ scaled by the errors of the model's
 /// own earlier predictions in that scene that were known by then.
 pub(super) fn online_calibration(ctx: &Context) -> anyhow::Result<Variants> {
-    per_model_calibration(ctx, "online σ", |m, scene, samples| {
-        let p = m.predict_batch(scene, samples)?;
-        Ok(OnlineSigma::replay(samples, &p, OnlineSigmaConfig::default())?)
+    // The recalibrated predictions are the evaluation's own (`ctx.preds`), replayed, not predicted again.
+    per_model_calibration(ctx, "online σ", |m, si, _, samples| {
+        let mi = ctx
+            .methods
+            .iter()
+            .position(|x| x.predictor.name() == m.name())
+            .with_context(|| format!("{} is not among the evaluated methods", m.name()))?;
+        Ok(OnlineSigma::replay(samples, &ctx.preds[mi][si], OnlineSigmaConfig::default())?)
     })
 }
 
