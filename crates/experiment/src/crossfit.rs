@@ -276,9 +276,9 @@ pub fn fit_calibration_pooled(
         per_source.push(scenes);
     }
     // (model folder, scenes, samples, per-step errors) per fold.
-    let units: Vec<(&PathBuf, usize, usize, StepErrors)> =
-        fit_folds(per_source).into_iter().map(|(src, scenes, e)| (&sources[src].0, scenes, e.first().map_or(0, Vec::len), e)).collect();
-    let errors: Vec<StepErrors> = units.iter().map(|u| u.3.clone()).collect();
+    // (source, scenes) and the errors of each fold.
+    let (units, errors): (Vec<(usize, usize)>, Vec<StepErrors>) =
+        fit_folds(per_source).into_iter().map(|(src, scenes, e)| ((src, scenes), e)).unzip();
     let (method, held, candidates) = if errors.len() > 1 {
         let (m, h, c) = choose_method(dir, &errors)?;
         (m, h.into_iter().map(Some).collect::<Vec<_>>(), c)
@@ -289,15 +289,19 @@ pub fn fit_calibration_pooled(
     let cal = SigmaCalibration::fit_errors(&all, method).with_context(|| format!("fitting the σ̂ calibration of {}", dir.display()))?;
     let folds: Vec<FoldFit> = units
         .iter()
+        .zip(&errors)
         .zip(held)
         .enumerate()
-        .map(|(i, ((model_dir, scenes, samples, e), held_out))| FoldFit {
-            fold: i,
-            model: model_dir.strip_prefix(run_dir).unwrap_or(model_dir).display().to_string(),
-            scenes: *scenes,
-            samples: *samples,
-            raw_calibration_error: mean_ce(e),
-            held_out_calibration_error: held_out,
+        .map(|(i, ((&(src, scenes), e), held_out))| {
+            let model_dir = &sources[src].0;
+            FoldFit {
+                fold: i,
+                model: model_dir.strip_prefix(run_dir).unwrap_or(model_dir).display().to_string(),
+                scenes,
+                samples: e.first().map_or(0, Vec::len),
+                raw_calibration_error: mean_ce(e),
+                held_out_calibration_error: held_out,
+            }
         })
         .collect();
     let held: Vec<f64> = folds.iter().filter_map(|f| f.held_out_calibration_error).collect();
