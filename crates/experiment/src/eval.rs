@@ -125,18 +125,50 @@ pub fn scene_samples(part: &Part, si: usize) -> Vec<Sample> {
 
 /// Every method's predictions on every sample of `test`, scene by scene.
 pub fn evaluate_all(methods: &[Method], test: &Part) -> anyhow::Result<AllPredictions> {
+    Ok(evaluate_with_raw(methods, &[], test)?.preds)
+}
+
+/// [`evaluate_with_raw`]'s result.
+pub struct Evaluated {
+    /// `[method][test scene]` predictions, as [`evaluate_all`] gives them.
+    pub preds: AllPredictions,
+    /// Per model (aligned with the `models` passed in): its `[test scene]` predictions with the
+    /// network's raw σ̂, for a model with a σ̂ calibration that is one of the methods; else `None`.
+    pub raw: Vec<Option<Vec<Vec<Prediction>>>>,
+}
+
+/// Every method's predictions on every sample of `test` (as [`evaluate_all`]), and the raw-σ̂
+/// predictions of each model of `models` that has a σ̂ calibration and is one of the methods (same
+/// name): such a model predicts each scene once, with [`TrainedModel::predict_raw`], and its
+/// method's predictions are those mapped by [`TrainedModel::calibrate`], which is exactly what its
+/// own [`Predictor`] gives (`predict_batch`), at half the cost of predicting both.
+pub fn evaluate_with_raw(methods: &[Method], models: &[Arc<TrainedModel>], test: &Part) -> anyhow::Result<Evaluated> {
     let by_scene: Vec<Vec<Sample>> = (0..test.scenes.len()).map(|si| scene_samples(test, si)).collect();
-    let mut out = Vec::with_capacity(methods.len());
+    let mut preds = Vec::with_capacity(methods.len());
+    let mut raw: Vec<Option<Vec<Vec<Prediction>>>> = vec![None; models.len()];
     for m in methods.iter().map(|m| &m.predictor) {
         let pb = bar(test.samples.len() as u64, "evaluate");
         pb.set_message(m.name().to_string());
         let t = Instant::now();
+        let calibrated = models.iter().position(|x| x.calibration().is_some() && x.name() == m.name());
         let mut per_scene = Vec::with_capacity(by_scene.len());
+        let mut raw_per_scene = Vec::new();
         for (si, samples) in by_scene.iter().enumerate() {
+            let scene = &test.scenes[si];
+            let what = || format!("{} on scene {}", m.name(), scene.id);
             let p = if samples.is_empty() {
+                if calibrated.is_some() {
+                    raw_per_scene.push(Vec::new());
+                }
                 Vec::new()
+            } else if let Some(k) = calibrated {
+                let r = models[k].predict_raw(scene, samples).with_context(what)?;
+                let mut p = r.clone();
+                models[k].calibrate(scene, samples, &mut p).with_context(what)?;
+                raw_per_scene.push(r);
+                p
             } else {
-                m.predict_samples(&test.scenes[si], samples).with_context(|| format!("{} on scene {}", m.name(), test.scenes[si].id))?
+                m.predict_samples(scene, samples).with_context(what)?
             };
             if p.len() != samples.len() {
                 bail!("{} returned {} predictions for {} samples", m.name(), p.len(), samples.len());
@@ -146,15 +178,63 @@ pub fn evaluate_all(methods: &[Method], test: &Part) -> anyhow::Result<AllPredic
         }
         pb.finish_and_clear();
         eprintln!("[evaluate] {}: {} samples in {:.1} s", m.name(), test.samples.len(), t.elapsed().as_secs_f64());
-        out.push(per_scene);
+        preds.push(per_scene);
+        if let Some(k) = calibrated {
+            raw[k] = Some(raw_per_scene);
+        }
     }
-    Ok(out)
+    Ok(Evaluated { preds, raw })
 }
 
 #[cfg(test)]
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
+    use actorcast_scene::{SampleConfig, SigmaCalibration, extract_samples};
+    use actorcast_sim::{SimConfig, World};
+    use actorcast_zoo::{Backbone, Decoder, DeviceKind, LossKind, ModelConfig, TrajectoryNet};
+
+    #[test]
+    fn a_calibrated_model_predicts_once_and_gives_its_predictors_values_and_the_raw_ones() {
+        let sims = World::generate(&SimConfig { scenes: 2, seconds: 6.0, ..SimConfig::default() }, 5).unwrap();
+        let cfg = ModelConfig {
+            backbone: Backbone::MobilenetV2,
+            width: 0.25,
+            head_size: 16,
+            horizon: 4,
+            decoder: Decoder::Lstm { hidden: 8, increments: true },
+            loss: LossKind::Nll,
+            raster: actorcast_raster::RasterConfig::with_size_same_view(32),
+            ..ModelConfig::default()
+        };
+        let sample_cfg = SampleConfig { horizon: cfg.horizon, ..SampleConfig::default() };
+        let mut test = Part { scenes: Vec::new(), samples: Vec::new(), static_removed: 0 };
+        for (si, sim) in sims.into_iter().enumerate() {
+            let samples = extract_samples(&sim.scene, &sample_cfg).unwrap();
+            test.samples.extend(samples.into_iter().take(5).map(|s| (si, s)));
+            test.scenes.push(Arc::new(sim.scene));
+        }
+        let device = DeviceKind::Cpu.device().unwrap();
+        let net = TrajectoryNet::new(&cfg, &device);
+        let calibrated = TrainedModel::from_net(net.clone(), &device)
+            .unwrap()
+            .with_name("calibrated")
+            .with_calibration(SigmaCalibration::from_scales(&[2.0, 2.0, 3.0, 4.0]).unwrap())
+            .unwrap();
+        let plain = TrainedModel::from_net(net, &device).unwrap().with_name("plain");
+        let models = vec![Arc::new(calibrated), Arc::new(plain)];
+        let methods: Vec<Method> = models.iter().map(|m| model_method(m.name(), m)).collect();
+        let got = evaluate_with_raw(&methods, &models, &test).unwrap();
+        assert_eq!(got.preds, evaluate_all(&methods, &test).unwrap(), "the predictors' own values");
+        assert!(got.raw[1].is_none(), "a model without a calibration has no raw copy");
+        let raw = got.raw[0].as_ref().unwrap();
+        for (si, scene) in test.scenes.iter().enumerate() {
+            let samples = scene_samples(&test, si);
+            assert_eq!(raw[si], models[0].predict_raw(scene, &samples).unwrap());
+            let (r, c) = (raw[si][0].sigma.as_ref().unwrap(), got.preds[0][si][0].sigma.as_ref().unwrap());
+            assert!((c[3] / r[3] - 4.0).abs() < 1e-9, "step 4 scaled ×4: {} vs {}", c[3], r[3]);
+        }
+    }
 
     #[test]
     fn method_ids_round_trip_through_strings() {

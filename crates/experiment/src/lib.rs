@@ -42,7 +42,9 @@ pub use crossfit::{
     fit_calibration_pooled,
 };
 pub use data::{DataFormat, ImportSummary, Part, SourceSummary, Split, list_sources, load_part, load_split, write_log};
-pub use eval::{AllPredictions, Method, MethodId, baseline_methods, evaluate_all, model_method, scene_samples};
+pub use eval::{
+    AllPredictions, Evaluated, Method, MethodId, baseline_methods, evaluate_all, evaluate_with_raw, model_method, scene_samples,
+};
 pub use presets::{CROSS_FIT_FOLDS, CalibrationFit, ModelSpec, Preset, PresetName, TrainOn};
 pub use report::{PAPER_TABLE, PaperRow, paper_row};
 pub use split::{SceneSplit, split_by_scene};
@@ -50,7 +52,7 @@ pub use steps::{Stamp, Steps, key_of, write_atomic};
 pub use training::{TrainedSpec, best_model, fit_calibration};
 
 /// Bumped when the report's contents change, so old runs regenerate their report.
-const REPORT_VERSION: u32 = 1;
+const REPORT_VERSION: u32 = 2;
 
 /// What one experiment runs: the plain form of `cargo xtask pipeline`'s options.
 #[derive(Debug, Clone)]
@@ -415,7 +417,7 @@ impl Run<'_> {
                 for (t, m) in trained.iter().zip(&models) {
                     methods.push(model_method(&t.spec.key, m));
                 }
-                let preds = evaluate_all(&methods, &d.test)?;
+                let Evaluated { preds, raw } = evaluate_with_raw(&methods, &models, &d.test)?;
                 let ctx = report::Context {
                     run_dir,
                     preset,
@@ -427,6 +429,7 @@ impl Run<'_> {
                     test: &d.test,
                     methods: &methods,
                     preds: &preds,
+                    raw_preds: &raw,
                     models: &models,
                     best: best_model(trained),
                     trained,

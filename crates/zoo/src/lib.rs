@@ -54,8 +54,9 @@ pub use actorcast_kernels::{on_cpu_pool, tune_allocator_for_training};
 pub use device::DeviceKind;
 pub use error::ZooError;
 pub use infer::{
-    BatchPrediction, CALIBRATION_FILE, CONFIG_FILE, McDropout, OcclusionMap, TrainedModel, WEIGHTS_FILE, mc_dropout, occlusion_sensitivity,
-    predict_total_uncertainty, render_occlusion_png, save_calibration, save_model_dir, write_atomic,
+    BatchPrediction, CALIBRATION_FILE, CONFIG_FILE, MC_DROPOUT_SEED, McDropout, OcclusionMap, TrainedModel, WEIGHTS_FILE, add_epistemic,
+    mc_dropout, mc_dropout_seeded, occlusion_sensitivity, predict_total_uncertainty, render_occlusion_png, save_calibration,
+    save_model_dir, write_atomic,
 };
 pub use models::{
     Backbone, Decoder, DecoderNet, DropoutMode, Features, LossKind, LstmDecoder, LstmDecoderConfig, ModelConfig, NetOutput, Scales,

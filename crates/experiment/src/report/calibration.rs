@@ -67,17 +67,17 @@ type Variants = Vec<(String, CalibrationStats, CalibrationReport)>;
 fn per_model_calibration(
     ctx: &Context,
     what: &str,
-    predict: impl Fn(&TrainedModel, usize, &actorcast_scene::Scene, &[Sample]) -> anyhow::Result<Vec<Prediction>>,
+    predict: impl Fn(usize, &TrainedModel, usize, &[Sample]) -> anyhow::Result<Vec<Prediction>>,
 ) -> anyhow::Result<Variants> {
     let mut out = Vec::new();
-    for m in ctx.models.iter().filter(|m| m.calibration().is_some()) {
+    for (k, m) in ctx.models.iter().enumerate().filter(|(_, m)| m.calibration().is_some()) {
         let mut stats = CalibrationStats::with_defaults();
         for (si, scene) in ctx.test.scenes.iter().enumerate() {
             let samples = scene_samples(ctx.test, si);
             if samples.is_empty() {
                 continue;
             }
-            let p = predict(m, si, scene, &samples).with_context(|| format!("{} ({what}) on scene {}", m.name(), scene.id))?;
+            let p = predict(k, m, si, &samples).with_context(|| format!("{} ({what}) on scene {}", m.name(), scene.id))?;
             stats.add_all(&samples, &p)?;
         }
         let report = stats.report(0.95);
@@ -89,22 +89,42 @@ fn per_model_calibration(
 /// The raw-σ̂ calibration (before the model's recalibration) of every model that has a calibration,
 /// on the test samples.
 pub(super) fn raw_calibration(ctx: &Context) -> anyhow::Result<Variants> {
-    per_model_calibration(ctx, "raw σ̂", |m, _, scene, samples| Ok(m.predict_raw(scene, samples)?))
+    // The evaluation's own raw predictions (`ctx.raw_preds`), not predicted again.
+    per_model_calibration(ctx, "raw σ̂", |k, _, si, _| Ok(raw_preds(ctx, k, si)?.to_vec()))
+}
+
+/// Model `k`'s raw-σ̂ predictions of test scene `si`, kept by the evaluation
+/// ([`crate::evaluate_with_raw`]) for every model with a calibration.
+fn raw_preds<'a>(ctx: &'a Context, k: usize, si: usize) -> anyhow::Result<&'a [Prediction]> {
+    let name = ctx.models.get(k).map(|m| m.name()).unwrap_or_default();
+    ctx.raw_preds
+        .get(k)
+        .and_then(|r| r.as_ref())
+        .and_then(|r| r.get(si))
+        .map(|p| p.as_slice())
+        .with_context(|| format!("the evaluation kept no raw-σ̂ predictions of {name} on test scene {si}"))
+}
+
+/// The index into `ctx.methods` (and `ctx.preds`) of trained model `m`.
+fn method_of(ctx: &Context, m: &TrainedModel) -> anyhow::Result<usize> {
+    ctx.methods
+        .iter()
+        .position(|x| x.predictor.name() == m.name())
+        .with_context(|| format!("{} is not among the evaluated methods", m.name()))
 }
 
 /// The raw per-direction calibration (before recalibration) of every model with along/cross-track σ
 /// and a calibration, on the test samples.
 pub(super) fn raw_along_cross(ctx: &Context) -> anyhow::Result<Vec<(String, AlongCrossReport)>> {
     let mut out = Vec::new();
-    for m in ctx.models.iter().filter(|m| m.calibration().is_some() && m.config().along_cross()) {
+    for (k, m) in ctx.models.iter().enumerate().filter(|(_, m)| m.calibration().is_some() && m.config().along_cross()) {
         let mut stats = AlongCrossStats::with_defaults();
-        for (si, scene) in ctx.test.scenes.iter().enumerate() {
+        for si in 0..ctx.test.scenes.len() {
             let samples = scene_samples(ctx.test, si);
             if samples.is_empty() {
                 continue;
             }
-            let p = m.predict_raw(scene, &samples).with_context(|| format!("{} (raw σ) on scene {}", m.name(), scene.id))?;
-            stats.add_all(&samples, &p)?;
+            stats.add_all(&samples, raw_preds(ctx, k, si)?)?;
         }
         if let Some(r) = stats.report(0.95, &[10, 30]) {
             out.push((m.name().to_string(), r));
@@ -207,17 +227,23 @@ const TOTAL_PASSES: usize = 16;
 const TOTAL_DROPOUT: f64 = 0.5;
 
 /// The calibration of the judged model's total uncertainty σ_total² = σ̂² + var_MC
-/// (`zoo::predict_total_uncertainty`) on the test samples, when it predicts σ̂.
+/// (`zoo::predict_total_uncertainty`) on the test samples, when it predicts σ̂: the evaluation's own
+/// (recalibrated, dropout-off) predictions combined with the dropout passes (`zoo::add_epistemic`).
 pub(super) fn total_calibration(ctx: &Context) -> anyhow::Result<Option<(String, CalibrationStats, CalibrationReport)>> {
     let Some(m) = ctx.models.get(ctx.best).filter(|m| m.config().loss == actorcast_zoo::LossKind::Nll) else { return Ok(None) };
+    let mi = method_of(ctx, m)?;
     let mut stats = CalibrationStats::with_defaults();
     for (si, scene) in ctx.test.scenes.iter().enumerate() {
         let samples = scene_samples(ctx.test, si);
         if samples.is_empty() {
             continue;
         }
-        let p = actorcast_zoo::predict_total_uncertainty(m, scene, &samples, TOTAL_PASSES, TOTAL_DROPOUT)
-            .with_context(|| format!("{} (total uncertainty) on scene {}", m.name(), scene.id))?;
+        let what = || format!("{} (total uncertainty) on scene {}", m.name(), scene.id);
+        // Masks seeded per scene from the run's seed: the figures do not depend on what ran before.
+        let seed = ctx.seed ^ (si as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        let mc = actorcast_zoo::mc_dropout_seeded(m, scene, &samples, TOTAL_PASSES, TOTAL_DROPOUT, seed).with_context(what)?;
+        let mut p = ctx.preds[mi][si].clone();
+        actorcast_zoo::add_epistemic(&mut p, &mc).map_err(anyhow::Error::msg).with_context(what)?;
         stats.add_all(&samples, &p)?;
     }
     let report = stats.report(0.95);
@@ -230,13 +256,8 @@ pub(super) fn total_calibration(ctx: &Context) -> anyhow::Result<Option<(String,
 /// own earlier predictions in that scene that were known by then.
 pub(super) fn online_calibration(ctx: &Context) -> anyhow::Result<Variants> {
     // The recalibrated predictions are the evaluation's own (`ctx.preds`), replayed, not predicted again.
-    per_model_calibration(ctx, "online σ", |m, si, _, samples| {
-        let mi = ctx
-            .methods
-            .iter()
-            .position(|x| x.predictor.name() == m.name())
-            .with_context(|| format!("{} is not among the evaluated methods", m.name()))?;
-        Ok(OnlineSigma::replay(samples, &ctx.preds[mi][si], OnlineSigmaConfig::default())?)
+    per_model_calibration(ctx, "online σ", |_, m, si, samples| {
+        Ok(OnlineSigma::replay(samples, &ctx.preds[method_of(ctx, m)?][si], OnlineSigmaConfig::default())?)
     })
 }
 

@@ -155,7 +155,8 @@ pub(super) fn case_studies(ctx: &Context, model: &TrainedModel, md: &mut String)
         }
 
         let mut c3 = base.clone();
-        let mc = actorcast_zoo::mc_dropout(model, scene, std::slice::from_ref(&case.sample), ctx.preset.mc_passes.max(2), 0.5)?;
+        let mc =
+            actorcast_zoo::mc_dropout_seeded(model, scene, std::slice::from_ref(&case.sample), ctx.preset.mc_passes.max(2), 0.5, ctx.seed)?;
         if let Some(mc) = mc.first() {
             draw_trajectory(&mut c3, &dcfg, &mc.mean, MAGENTA, true)?;
             for h in (4..mc.mean.len()).step_by(5) {

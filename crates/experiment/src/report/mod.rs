@@ -48,6 +48,9 @@ pub struct Context<'a> {
     pub methods: &'a [Method],
     /// `[method][test scene]` predictions.
     pub preds: &'a AllPredictions,
+    /// Per trained model (aligned with `models`): its `[test scene]` predictions with the raw σ̂
+    /// when it has a σ̂ calibration ([`crate::evaluate_with_raw`]), else `None`.
+    pub raw_preds: &'a [Option<Vec<Vec<Prediction>>>],
     /// The trained models, in preset order.
     pub models: &'a [Arc<TrainedModel>],
     /// Index (into `models`) of the model the ordering line and case studies use: see [`crate::best_model`].

@@ -6,6 +6,7 @@ use actorcast_scene::{DVec2, Prediction, Predictor, PredictorInput, Scene};
 use burn::tensor::Tensor;
 
 use crate::error::ZooError;
+use crate::infer::fused_head::mix;
 use crate::infer::trained::TrainedModel;
 use crate::models::DropoutMode;
 use crate::train::data::HostBatch;
@@ -27,16 +28,38 @@ pub struct McDropout {
     pub passes: usize,
 }
 
+/// The seed of [`mc_dropout`]'s masks.
+pub const MC_DROPOUT_SEED: u64 = 0x6D63_5F64_726F_706F;
+
 /// §4: "dropping out 50 % of randomly selected nodes in the fully-connected layers …, repeating the
 /// process 100 times, and visualizing variance of the resulting trajectory points". Dropout with
 /// probability `p` on the head's hidden FC outputs, `passes` times; the base CNN runs once (it has no
 /// dropout), and the passes run as one batch through the head. Samples must all be of `scene`.
+///
+/// The masks are drawn from [`MC_DROPOUT_SEED`]: the same inputs give the same statistics, whatever
+/// ran before in the process ([`mc_dropout_seeded`] draws others).
 pub fn mc_dropout<I: AsRef<PredictorInput>>(
     model: &TrainedModel,
     scene: &Scene,
     samples: &[I],
     passes: usize,
     p: f64,
+) -> Result<Vec<McDropout>, ZooError> {
+    mc_dropout_seeded(model, scene, samples, passes, p, MC_DROPOUT_SEED)
+}
+
+/// [`mc_dropout`] with the masks drawn from `seed`. On the CPU with the folded MobileNet-v2 and
+/// the host head (the default there) the passes run on host slices, each (pass, sample) with its
+/// own mask stream from `seed` and the sample's index in `samples`, so the result does not depend
+/// on the batch size or the threads; otherwise through burn's layers, the device's generator
+/// seeded from `seed` per batch.
+pub fn mc_dropout_seeded<I: AsRef<PredictorInput>>(
+    model: &TrainedModel,
+    scene: &Scene,
+    samples: &[I],
+    passes: usize,
+    p: f64,
+    seed: u64,
 ) -> Result<Vec<McDropout>, ZooError> {
     if passes < 2 {
         return Err(ZooError::config("mc_dropout", "passes", format!("{passes}: need at least 2 passes for a variance")));
@@ -45,22 +68,34 @@ pub fn mc_dropout<I: AsRef<PredictorInput>>(
         return Err(ZooError::config("mc_dropout", "p", format!("{p} is not in [0, 1)")));
     }
     let h = model.config().horizon;
+    let bs = model.batch_size.max(1);
     let mut out = Vec::with_capacity(samples.len());
-    for chunk in samples.chunks(model.batch_size.max(1)) {
+    for (ci, chunk) in samples.chunks(bs).enumerate() {
         let hb = model.host_batch(scene, chunk)?;
-        let (f, state) = model.encode_host(&hb)?;
-        let prior = model.net().kinematic_prior(&state);
-        let [n, d] = f.dims();
-        // [passes · n, d]: pass-major copies of the features.
-        let rep: Tensor<2> = f.reshape([1, n, d]).repeat_dim(0, passes).reshape([passes * n, d]);
-        let mut o = model.net().decode(rep, p);
-        if let Some(offset) = prior {
-            o.xy = o.xy + offset.reshape([1, n, h, 2]).repeat_dim(0, passes).reshape([passes * n, h, 2]);
-        }
-        let xy = o.xy.into_data().try_to_vec::<f32>().map_err(|e| ZooError::Output(format!("{e:?}")))?;
-        let sig = match o.sigma {
-            Some(s) => Some(s.into_data().try_to_vec::<f32>().map_err(|e| ZooError::Output(format!("{e:?}")))?),
-            None => None,
+        let n = hb.len;
+        let (xy, sig) = match model.mc_on_host(&hb, passes, p, seed, ci * bs) {
+            Some(b) => {
+                let b = b?;
+                (b.xy, b.sigma)
+            }
+            None => {
+                model.device().seed(mix(seed, (ci * bs) as u64));
+                let (f, state) = model.encode_host(&hb)?;
+                let prior = model.net().kinematic_prior(&state);
+                let d = f.dims()[1];
+                // [passes · n, d]: pass-major copies of the features.
+                let rep: Tensor<2> = f.reshape([1, n, d]).repeat_dim(0, passes).reshape([passes * n, d]);
+                let mut o = model.net().decode(rep, p);
+                if let Some(offset) = prior {
+                    o.xy = o.xy + offset.reshape([1, n, h, 2]).repeat_dim(0, passes).reshape([passes * n, h, 2]);
+                }
+                let xy = o.xy.into_data().try_to_vec::<f32>().map_err(|e| ZooError::Output(format!("{e:?}")))?;
+                let sig = match o.sigma {
+                    Some(s) => Some(s.into_data().try_to_vec::<f32>().map_err(|e| ZooError::Output(format!("{e:?}")))?),
+                    None => None,
+                };
+                (xy, sig)
+            }
         };
         for i in 0..n {
             let mut r = McDropout {
@@ -119,10 +154,27 @@ pub fn predict_total_uncertainty<I: AsRef<PredictorInput>>(
 ) -> Result<Vec<Prediction>, ZooError> {
     let mut preds = model.predict_batch(scene, samples)?;
     let mc = mc_dropout(model, scene, samples, passes, p)?;
-    for (pred, m) in preds.iter_mut().zip(&mc) {
+    add_epistemic(&mut preds, &mc).map_err(|e| ZooError::Output(format!("{}: {e}", model.name())))?;
+    Ok(preds)
+}
+
+/// Combines deterministic predictions (a model's [`TrainedModel::predict_batch`], dropout off) with
+/// the [`mc_dropout`] statistics of the same samples, in place: σ_total² = σ̂² + var_MC per step (see
+/// [`predict_total_uncertainty`], which is this after predicting both). A caller that already has
+/// the deterministic predictions (an evaluation) runs only the dropout passes. The along/cross-track
+/// σ are removed (the total is isotropic). Errors name the first sample without σ̂ or whose
+/// statistics do not match.
+pub fn add_epistemic(preds: &mut [Prediction], mc: &[McDropout]) -> Result<(), String> {
+    if preds.len() != mc.len() {
+        return Err(format!("{} predictions but MC-dropout statistics of {} samples", preds.len(), mc.len()));
+    }
+    for (i, (pred, m)) in preds.iter_mut().zip(mc).enumerate() {
         let Some(sigma) = pred.sigma.as_mut() else {
-            return Err(ZooError::Output(format!("{}: total uncertainty needs an Eq. 5 model (σ̂)", model.name())));
+            return Err(format!("sample {i}: total uncertainty needs an Eq. 5 model (σ̂)"));
         };
+        if sigma.len() != m.variance.len() {
+            return Err(format!("sample {i}: {} σ̂ steps but {} MC-dropout variances", sigma.len(), m.variance.len()));
+        }
         for (s, v) in sigma.iter_mut().zip(&m.variance) {
             *s = (*s * *s + v).sqrt();
         }
@@ -130,7 +182,7 @@ pub fn predict_total_uncertainty<I: AsRef<PredictorInput>>(
         // along/cross-track σ would no longer match it.
         pred.sigma_along_cross = None;
     }
-    Ok(preds)
+    Ok(())
 }
 
 /// An occlusion-sensitivity map over one raster.

@@ -9,6 +9,8 @@
 //! value.
 
 use actorcast_kernels::{HostDense, lstm_cell};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
 use crate::error::ZooError;
@@ -48,6 +50,43 @@ pub(crate) struct FusedHead {
     sigma_scale_cross: Vec<f32>,
     /// The speed scale of a network with the constant-velocity prior (`None`: no prior).
     prior_speed: Option<f32>,
+}
+
+/// The dropout of a [`FusedHead::forward_mc`] batch: probability `p`; `n` rows per pass, the first
+/// of which is row `first` of the caller's set; masks seeded by `seed`.
+struct Dropout {
+    p: f32,
+    seed: u64,
+    n: usize,
+    first: usize,
+}
+
+impl Dropout {
+    /// The mask stream of batch row `j` (pass `j / n` of row `first + j % n`).
+    fn stream(&self, j: usize) -> ChaCha8Rng {
+        let (pass, row) = ((j / self.n.max(1)) as u64, (self.first + j % self.n.max(1)) as u64);
+        ChaCha8Rng::seed_from_u64(mix(mix(self.seed, pass), row))
+    }
+
+    /// Drops each value of `values` (`rngs.len()` rows) with probability `p` (its row's stream) and
+    /// scales the kept ones by 1/(1 − p).
+    fn apply(&self, values: &mut [f32], rngs: &mut [ChaCha8Rng]) {
+        let width = values.len() / rngs.len().max(1);
+        let keep = 1.0 - self.p;
+        for (row, rng) in values.chunks_exact_mut(width.max(1)).zip(rngs.iter_mut()) {
+            for v in row {
+                *v = if rng.random::<f32>() < keep { *v / keep } else { 0.0 };
+            }
+        }
+    }
+}
+
+/// SplitMix64's finaliser of `seed` and `k`: independent seeds for a family of streams.
+pub(crate) fn mix(seed: u64, k: u64) -> u64 {
+    let mut z = seed ^ k.wrapping_add(1).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
 }
 
 /// A host-slice error of the head, as a [`ZooError`].
@@ -120,23 +159,70 @@ impl FusedHead {
 
     /// The predictions of `n` rows: `features` `[n, F]` (the base CNN's), `states` `[n, 3]` scaled.
     pub(crate) fn forward(&self, features: &[f32], states: &[f32], n: usize) -> Result<BatchPrediction, ZooError> {
+        self.check_rows(features, states, n)?;
+        Ok(self.finish(self.decode_all(features, states, n, None)?, states, n))
+    }
+
+    /// Monte-Carlo dropout passes over `n` rows ([`crate::mc_dropout`]): `passes · n` predictions,
+    /// pass-major (row `k·n + i` is pass k of row i), with dropout at probability `p` where
+    /// [`TrajectoryNet::decode`] applies it (the head FC layer's outputs; the LSTM decoder's input
+    /// x₁) and kept values scaled by 1/(1 − p), as burn's dropout does. The masks are drawn from a
+    /// ChaCha8 stream per (pass, row) seeded by `seed` and `first + i`, the row's index in the
+    /// caller's whole set, so they do not depend on how the caller batches rows or on the threads.
+    pub(crate) fn forward_mc(
+        &self,
+        features: &[f32],
+        states: &[f32],
+        n: usize,
+        passes: usize,
+        p: f32,
+        seed: u64,
+        first: usize,
+    ) -> Result<BatchPrediction, ZooError> {
+        self.check_rows(features, states, n)?;
+        let f = features.len() / n.max(1);
+        let mut rep_f = Vec::with_capacity(passes * n * f);
+        let mut rep_s = Vec::with_capacity(passes * n * 3);
+        for _ in 0..passes {
+            rep_f.extend_from_slice(features);
+            rep_s.extend_from_slice(&states[..n * 3]);
+        }
+        let drop = Dropout { p, seed, n, first };
+        Ok(self.finish(self.decode_all(&rep_f, &rep_s, passes * n, Some(&drop))?, &rep_s, passes * n))
+    }
+
+    fn check_rows(&self, features: &[f32], states: &[f32], n: usize) -> Result<(), ZooError> {
         let f = self.inputs() - if self.use_state { 3 } else { 0 };
         if features.len() != n * f || states.len() < n * 3 {
             return Err(err(format!("{} feature and {} state values for {n} rows of {f} features", features.len(), states.len())));
         }
+        Ok(())
+    }
+
+    /// The raw outputs `[n, H, per]` of `n` checked rows, split over the CPU pool.
+    fn decode_all(&self, features: &[f32], states: &[f32], n: usize, drop: Option<&Dropout>) -> Result<Vec<f32>, ZooError> {
+        let f = features.len() / n.max(1);
         let (h, per) = (self.horizon, self.per);
         let mut raw = vec![0.0f32; n * h * per];
         let threads = rayon::current_num_threads().max(1);
         let rows = n.div_ceil(threads).max(MIN_ROWS_PER_TASK);
         raw.par_chunks_mut(rows * h * per).enumerate().try_for_each(|(k, out)| {
             let (r0, m) = (k * rows, out.len() / (h * per));
-            self.decode_rows(&features[r0 * f..(r0 + m) * f], &states[r0 * 3..(r0 + m) * 3], m, out)
+            self.decode_rows(&features[r0 * f..(r0 + m) * f], &states[r0 * 3..(r0 + m) * 3], m, out, drop.map(|d| (d, r0)))
         })?;
-        Ok(self.finish(raw, states, n))
+        Ok(raw)
     }
 
-    /// The raw per-step outputs `[m, H, per]` of `m` rows, on this thread.
-    fn decode_rows(&self, features: &[f32], states: &[f32], m: usize, out: &mut [f32]) -> Result<(), ZooError> {
+    /// The raw per-step outputs `[m, H, per]` of `m` rows, on this thread; with `drop`, the rows
+    /// are rows `r0..r0 + m` of a [`FusedHead::forward_mc`] batch.
+    fn decode_rows(
+        &self,
+        features: &[f32],
+        states: &[f32],
+        m: usize,
+        out: &mut [f32],
+        drop: Option<(&Dropout, usize)>,
+    ) -> Result<(), ZooError> {
         let input = if self.use_state {
             let f = features.len() / m.max(1);
             let mut x = Vec::with_capacity(m * (f + 3));
@@ -153,12 +239,23 @@ impl FusedHead {
         for v in &mut head {
             *v = v.max(0.0);
         }
+        // One mask stream per row: the head's outputs, then (LSTM) the decoder's input x₁.
+        let mut rngs: Vec<ChaCha8Rng> = match drop {
+            Some((d, r0)) => (r0..r0 + m).map(|j| d.stream(j)).collect(),
+            None => Vec::new(),
+        };
+        if let Some((d, _)) = drop {
+            d.apply(&mut head, &mut rngs);
+        }
         match &self.decoder {
             HostDecoder::Fc(l) => l.forward_into(&head, m, out).map_err(err),
             HostDecoder::Lstm { input, first, recurrent, output, hidden, increments } => {
                 let (hd, h, per) = (*hidden, self.horizon, self.per);
                 let mut x = vec![0.0f32; m * hd];
                 input.forward_into(&head, m, &mut x).map_err(err)?;
+                if let Some((d, _)) = drop {
+                    d.apply(&mut x, &mut rngs);
+                }
                 let mut gates = vec![0.0f32; m * 4 * hd];
                 let mut c = vec![0.0f32; m * hd];
                 let mut step_out = vec![0.0f32; m * per];
@@ -291,6 +388,36 @@ mod tests {
             decoder: Decoder::Lstm { hidden: 8, increments: true },
             ..base()
         });
+    }
+
+    #[test]
+    fn dropout_passes_are_independent_of_batching_and_none_at_p_zero() {
+        let cfg = ModelConfig { decoder: Decoder::Lstm { hidden: 8, increments: true }, loss: LossKind::Nll, ..base() };
+        let device = Device::flex();
+        let net = TrajectoryNet::new(&cfg, &device);
+        let head = FusedHead::new(&net).unwrap();
+        let (n, passes, f) = (6, 3, net.features.out_features());
+        let features = values(Tensor::<2>::random([n, f], Distribution::Uniform(0.0, 2.0), &device));
+        let states = values(Tensor::<2>::random([n, 3], Distribution::Uniform(-1.0, 1.5), &device));
+        // p = 0: every pass is the deterministic forward pass.
+        let det = head.forward(&features, &states, n).unwrap();
+        let mc0 = head.forward_mc(&features, &states, n, passes, 0.0, 1, 0).unwrap();
+        assert_eq!(mc0.len, passes * n);
+        for k in 0..passes {
+            assert_eq!(&mc0.xy[k * det.xy.len()..(k + 1) * det.xy.len()], &det.xy[..]);
+        }
+        // p = 0.5: the passes differ, and rows 4..6 of the whole set as a batch of their own (first = 4)
+        // get the masks they get in the whole set.
+        let all = head.forward_mc(&features, &states, n, passes, 0.5, 9, 0).unwrap();
+        assert_ne!(&all.xy[..det.xy.len()], &all.xy[det.xy.len()..2 * det.xy.len()]);
+        let per_row = cfg.horizon * 2;
+        let tail = head.forward_mc(&features[4 * f..], &states[4 * 3..], 2, passes, 0.5, 9, 4).unwrap();
+        for k in 0..passes {
+            for r in 0..2 {
+                let whole = &all.xy[(k * n + 4 + r) * per_row..(k * n + 5 + r) * per_row];
+                assert_eq!(&tail.xy[(k * 2 + r) * per_row..(k * 2 + r + 1) * per_row], whole, "pass {k} row {r}");
+            }
+        }
     }
 
     #[test]

@@ -11,7 +11,10 @@ pub mod gpu;
 mod map_cache;
 pub(crate) mod trained;
 
-pub use analysis::{McDropout, OcclusionMap, mc_dropout, occlusion_sensitivity, predict_total_uncertainty, render_occlusion_png};
+pub use analysis::{
+    MC_DROPOUT_SEED, McDropout, OcclusionMap, add_epistemic, mc_dropout, mc_dropout_seeded, occlusion_sensitivity,
+    predict_total_uncertainty, render_occlusion_png,
+};
 pub use trained::{
     BatchPrediction, CALIBRATION_FILE, CONFIG_FILE, TrainedModel, WEIGHTS_FILE, save_calibration, save_model_dir, write_atomic,
 };

@@ -258,17 +258,18 @@ impl TrainedModel {
     /// Whether a MobileNet-v2 on burn's CPU backend computes its CNN features with the channels-last
     /// kernels that fold batch norm into the convolutions (`actorcast_kernels::FoldedConv`; default
     /// `true`): the same features to rounding (≤ 1e-4 relative, tested), one pass over memory per
-    /// layer instead of three. With it, a forward pass without dropout also runs the head and
-    /// decoder on host slices (the FC layer, the LSTM decoder's steps; same values to rounding,
-    /// tested) instead of burn's ops. `false` runs burn's layers throughout. Other backbones and
+    /// layer instead of three. With it, a forward pass without dropout, and the passes of
+    /// [`crate::mc_dropout`], also run the head and decoder on host slices (the FC layer, the LSTM
+    /// decoder's steps; same values to rounding, tested) instead of burn's ops. `false` runs burn's layers throughout. Other backbones and
     /// devices always run burn's layers.
     pub fn set_fused_cnn(&mut self, on: bool) {
         self.fused_cnn = on;
     }
 
     /// Whether, beside the folded CNN ([`TrainedModel::set_fused_cnn`]), a forward pass without
-    /// dropout runs the head and decoder on host slices (default `true`; same values to rounding,
-    /// tested) or through burn's ops (`false`, e.g. to measure the difference).
+    /// dropout and the passes of [`crate::mc_dropout`] run the head and decoder on host slices
+    /// (default `true`; same values to rounding, and MC-dropout statistics of the same law, tested)
+    /// or through burn's ops (`false`, e.g. to measure the difference).
     pub fn set_fused_head(&mut self, on: bool) {
         self.fused_head_on = on;
     }
@@ -307,6 +308,28 @@ impl TrainedModel {
         }
         let (image, state, _) = to_tensors(hb, &self.device);
         self.forward_tensors(image, state, hb.len, mode)
+    }
+
+    /// Monte-Carlo dropout passes over a host batch on host slices (the folded CNN once, then
+    /// [`FusedHead::forward_mc`]) when this model runs both the folded CNN and the host head;
+    /// `None`: it runs burn's layers.
+    pub(crate) fn mc_on_host(
+        &self,
+        hb: &HostBatch,
+        passes: usize,
+        p: f64,
+        seed: u64,
+        first: usize,
+    ) -> Option<Result<BatchPrediction, ZooError>> {
+        let engine = self.fused_engine()?;
+        let head = self.fused_head()?;
+        let n = hb.len;
+        Some(batch_states(hb).and_then(|states| {
+            on_cpu_pool(&self.device, || {
+                let features = engine.features(&hb.images, n, hb.size)?;
+                head.forward_mc(&features, states, n, passes, p as f32, seed, first)
+            })
+        }))
     }
 
     /// The head and decoder on host slices, beside the folded CNN (see [`FusedHead`]).
@@ -445,15 +468,30 @@ impl TrainedModel {
     /// ([`TrainedModel::calibration`]).
     pub fn predict_batch<I: AsRef<PredictorInput>>(&self, scene: &Scene, inputs: &[I]) -> Result<Vec<Prediction>, ZooError> {
         let mut out = self.predict_raw(scene, inputs)?;
-        if let Some(cal) = &self.calibration {
-            for (p, s) in out.iter_mut().zip(inputs) {
-                let s = s.as_ref();
-                cal.apply(p).map_err(|e| {
-                    ZooError::Output(format!("calibrating scene {} track {} step {}: {e}", scene.id, s.track_index, s.step))
-                })?;
-            }
-        }
+        self.calibrate(scene, inputs, &mut out)?;
         Ok(out)
+    }
+
+    /// Maps the raw σ̂ of `preds` (this model's [`TrainedModel::predict_raw`] of `inputs` of `scene`,
+    /// aligned with them) by the model's calibration, in place; without a calibration it leaves them
+    /// as they are. `predict_raw` then `calibrate` is [`TrainedModel::predict_batch`], so a caller
+    /// that needs both the raw and the calibrated σ predicts once.
+    pub fn calibrate<I: AsRef<PredictorInput>>(&self, scene: &Scene, inputs: &[I], preds: &mut [Prediction]) -> Result<(), ZooError> {
+        let Some(cal) = &self.calibration else { return Ok(()) };
+        if preds.len() != inputs.len() {
+            return Err(ZooError::Output(format!(
+                "calibrating scene {}: {} predictions for {} inputs",
+                scene.id,
+                preds.len(),
+                inputs.len()
+            )));
+        }
+        for (p, s) in preds.iter_mut().zip(inputs) {
+            let s = s.as_ref();
+            cal.apply(p)
+                .map_err(|e| ZooError::Output(format!("calibrating scene {} track {} step {}: {e}", scene.id, s.track_index, s.step)))?;
+        }
+        Ok(())
     }
 
     /// Predicts `inputs` of `scene` with the network's raw σ̂ (no calibration), in batches of

@@ -8,8 +8,8 @@ use std::sync::Arc;
 use crate::common::tiny;
 use actorcast_scene::{DVec2, Lane, Predictor, SampleConfig, Scene, extract_samples};
 use actorcast_zoo::{
-    Backbone, BatchSource, Dataset, Decoder, HostBatch, LossKind, TrainConfig, TrainedModel, mc_dropout, occlusion_sensitivity,
-    predict_total_uncertainty, render_occlusion_png, train,
+    Backbone, BatchSource, Dataset, Decoder, HostBatch, LossKind, McDropout, TrainConfig, TrainedModel, TrajectoryNet, add_epistemic,
+    mc_dropout, mc_dropout_seeded, occlusion_sensitivity, predict_total_uncertainty, render_occlusion_png, train,
 };
 
 /// A straight two-lane road along +x with three vehicles at 4, 8 and 12 m/s.
@@ -98,4 +98,85 @@ fn a_dataset_rejects_samples_it_cannot_serve() {
     assert!(e.contains("val") && e.contains("H = 4"), "{e}");
     let e = Dataset::new("val", vec![scene], vec![(3, samples[0].clone())], &model).unwrap_err().to_string();
     assert!(e.contains("scene 3"), "{e}");
+}
+
+/// Mean over samples and steps of one MC-dropout statistic.
+fn mean_of(r: &[McDropout], f: impl Fn(&McDropout) -> &[f64]) -> f64 {
+    let v: Vec<f64> = r.iter().flat_map(|m| f(m).iter().copied()).collect();
+    v.iter().sum::<f64>() / v.len() as f64
+}
+
+#[test]
+fn mc_dropout_on_host_slices_has_burns_law_and_is_reproducible() {
+    let _guard = crate::common::serial();
+    let scene = road_scene();
+    let cfg = actorcast_zoo::ModelConfig {
+        dropout: 0.5,
+        ..tiny(Backbone::MobilenetV2, Decoder::Lstm { hidden: 16, increments: true }, LossKind::Nll, 32)
+    };
+    let device = burn::tensor::Device::flex();
+    device.seed(7);
+    let mut m = TrainedModel::from_net(TrajectoryNet::new(&cfg, &device), &device).unwrap();
+    assert!(m.uses_fused_cnn(), "the host path needs the folded CNN");
+    let sample_cfg = actorcast_scene::SampleConfig { horizon: cfg.horizon, ..actorcast_scene::SampleConfig::default() };
+    let samples = extract_samples(&scene, &sample_cfg).unwrap();
+    let samples = &samples[..6];
+
+    // Reproducible: the same seed gives the same statistics, whatever ran in between; another
+    // seed other masks; the batch size does not change a value.
+    let a = mc_dropout_seeded(&m, &scene, samples, 40, 0.5, 11).unwrap();
+    let _ = mc_dropout_seeded(&m, &scene, samples, 40, 0.5, 99).unwrap();
+    assert_eq!(a, mc_dropout_seeded(&m, &scene, samples, 40, 0.5, 11).unwrap());
+    assert_ne!(a, mc_dropout_seeded(&m, &scene, samples, 40, 0.5, 12).unwrap());
+    assert_eq!(mc_dropout(&m, &scene, samples, 40, 0.5).unwrap(), mc_dropout(&m, &scene, samples, 40, 0.5).unwrap());
+    let bs = m.batch_size;
+    m.batch_size = 4;
+    let rebatched = mc_dropout_seeded(&m, &scene, samples, 40, 0.5, 11).unwrap();
+    for (x, y) in a.iter().zip(&rebatched) {
+        for (u, v) in x.variance.iter().zip(&y.variance) {
+            assert!((u - v).abs() <= 1e-5 * (1.0 + v.abs()), "batch 4 vs {bs}: {u} vs {v}");
+        }
+    }
+    m.batch_size = bs;
+
+    // p = 0 on host slices: no spread, and the mean is the deterministic prediction.
+    let det = m.predict_raw(&scene, samples).unwrap();
+    for (r, p) in mc_dropout(&m, &scene, samples, 4, 0.0).unwrap().iter().zip(&det) {
+        assert!(r.variance.iter().all(|&v| v < 1e-9));
+        for (a, b) in r.mean.iter().zip(&p.points) {
+            assert!((*a - *b).length() < 1e-4, "{a} vs {b}");
+        }
+    }
+
+    // The same law as burn's dropout (`set_fused_head(false)`): with 400 passes the mean spread
+    // and the mean σ̂ agree to a few per cent (sampling error of the variance ≈ 7 % per value).
+    let host = mc_dropout_seeded(&m, &scene, samples, 400, 0.5, 3).unwrap();
+    m.set_fused_head(false);
+    let burn = mc_dropout_seeded(&m, &scene, samples, 400, 0.5, 3).unwrap();
+    let (vh, vb) = (mean_of(&host, |r| &r.variance), mean_of(&burn, |r| &r.variance));
+    assert!(vb > 0.0 && (vh / vb - 1.0).abs() < 0.15, "mean MC variance: host {vh} vs burn {vb}");
+    let (sh, sb) = (mean_of(&host, |r| r.mean_sigma.as_deref().unwrap()), mean_of(&burn, |r| r.mean_sigma.as_deref().unwrap()));
+    assert!((sh / sb - 1.0).abs() < 0.05, "mean σ̂: host {sh} vs burn {sb}");
+    // Burn's path is reproducible from the seed too.
+    assert_eq!(burn, mc_dropout_seeded(&m, &scene, samples, 400, 0.5, 3).unwrap());
+}
+
+#[test]
+fn add_epistemic_names_a_mismatch() {
+    let p = actorcast_scene::Prediction { points: vec![DVec2::ZERO; 2], sigma: None, sigma_along_cross: None };
+    let mc = McDropout {
+        mean: vec![DVec2::ZERO; 2],
+        var_x: vec![0.5; 2],
+        var_y: vec![0.5; 2],
+        variance: vec![1.0; 2],
+        mean_sigma: None,
+        passes: 2,
+    };
+    let e = add_epistemic(&mut [p.clone()], &[mc.clone(), mc.clone()]).unwrap_err();
+    assert!(e.contains("1 predictions") && e.contains("2 samples"), "{e}");
+    let e = add_epistemic(&mut [p.clone()], std::slice::from_ref(&mc)).unwrap_err();
+    assert!(e.contains("sample 0") && e.contains("σ̂"), "{e}");
+    let mut with = actorcast_scene::Prediction { sigma: Some(vec![1.0; 2]), ..p };
+    add_epistemic(std::slice::from_mut(&mut with), &[mc]).unwrap();
+    assert!(with.sigma.unwrap().iter().all(|&s| (s - 2f64.sqrt()).abs() < 1e-12), "σ_total² = 1 + 1");
 }
