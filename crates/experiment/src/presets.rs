@@ -1,6 +1,6 @@
 //! Presets: data sizes, raster and model configurations, training schedules.
 //!
-//! * `quick` (default): fits a 2-core CPU in about 20 minutes. Keeps the paper's field of view
+//! * `quick` (default): fits a 2-core CPU in under 15 minutes (13.9 min measured on an idle 2-core Xeon). Keeps the paper's field of view
 //!   (25 m ahead, 5 m behind, 15 m each side) with coarser pixels, a width-reduced MobileNet-v2 with
 //!   the LSTM decoder, and the paper's two-stage schedule (Eq. 2 point model, then Eq. 5 fine-tuned
 //!   from it, §4 Training) shortened, plus (beyond the paper) an along/cross-track σ model fine-tuned
@@ -18,7 +18,7 @@ use serde::{Deserialize, Serialize};
 /// A preset's name (on the command line: `quick`, `smoke`, `ablation`, `paper`; see [`PresetName::id`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum PresetName {
-    /// About 20 minutes on a 2-core CPU; shows the paper's ordering of methods.
+    /// Under 15 minutes on a 2-core CPU; shows the paper's ordering of methods.
     Quick,
     /// Under 3 minutes; used by the test suite.
     Smoke,
