@@ -52,6 +52,11 @@ pub struct Args {
     /// predicted direction of travel, beyond the paper).
     #[arg(long, value_enum, default_value_t = SigmaArg::Isotropic)]
     sigma: SigmaArg,
+    /// σ of an nll model as a probe of the decoder, with this pre-activation gain (beyond the
+    /// paper; `ModelConfig::sigma_probe`): σ's loss trains only the σ rows of the output layer,
+    /// `GAIN` times as fast, and never the positions' weights.
+    #[arg(long, value_name = "GAIN")]
+    sigma_probe: Option<f64>,
     /// Size of the FC layer.
     #[arg(long, default_value_t = 4096)]
     head_size: usize,
@@ -138,6 +143,7 @@ fn model_config(a: &Args) -> anyhow::Result<ModelConfig> {
         decoder,
         loss,
         sigma,
+        sigma_probe: a.sigma_probe,
         raster,
         ..ModelConfig::default()
     };

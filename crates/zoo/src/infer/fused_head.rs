@@ -48,6 +48,8 @@ pub(crate) struct FusedHead {
     /// The per-step σ scales (the σ prior, or the position scale at every step).
     sigma_scale: Vec<f32>,
     sigma_scale_cross: Vec<f32>,
+    /// The σ pre-activation gain ([`crate::ModelConfig::sigma_probe`]; 1 without a probe).
+    sigma_gain: f32,
     /// The speed scale of a network with the constant-velocity prior (`None`: no prior).
     prior_speed: Option<f32>,
 }
@@ -140,6 +142,7 @@ impl FusedHead {
             sigma_min: cfg.sigma_min as f32,
             sigma_scale: scale(cfg.sigma_prior.as_ref()),
             sigma_scale_cross: scale(cfg.sigma_prior_cross.as_ref()),
+            sigma_gain: cfg.sigma_probe.unwrap_or(1.0) as f32,
             prior_speed: cfg.kinematic_prior.then_some(cfg.scales.speed as f32),
         };
         let outputs = match &head.decoder {
@@ -298,7 +301,8 @@ impl FusedHead {
                 xy.extend([x, y]);
             }
         }
-        let sigma_of = |raw: f32, scale: f32| self.sigma_min + scale * softplus(raw);
+        let gain = self.sigma_gain;
+        let sigma_of = |raw: f32, scale: f32| self.sigma_min + scale * softplus(gain * raw);
         let column = |k: usize, scales: &[f32]| -> Vec<f32> {
             raw.chunks_exact(per).enumerate().map(|(i, v)| sigma_of(v[k], scales[i % h])).collect()
         };
@@ -379,6 +383,14 @@ mod tests {
         }
         check(ModelConfig { use_state: false, ..base() });
         check(ModelConfig { kinematic_prior: true, loss: LossKind::Nll, ..base() });
+        check(ModelConfig { loss: LossKind::Nll, sigma_probe: Some(30.0), ..base() });
+        check(ModelConfig {
+            decoder: Decoder::Lstm { hidden: 8, increments: true },
+            loss: LossKind::Nll,
+            sigma: SigmaKind::AlongCross,
+            sigma_probe: Some(10.0),
+            ..base()
+        });
         let prior = Some((1..=6).map(|k| 0.2 * k as f64).collect());
         check(ModelConfig {
             loss: LossKind::Nll,

@@ -203,6 +203,17 @@ pub struct ModelConfig {
     /// real training sets cannot otherwise teach it in a short schedule. Needs `use_state`.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub kinematic_prior: bool,
+    /// The σ outputs as a *probe* of the decoder (beyond the paper; Eq. 5 models only): `Some(g)`
+    /// computes them from a stop-gradient copy of the decoder's input to its output layer (the LSTM
+    /// states h_t, or the FC decoder's features) with their pre-activation multiplied by g, so
+    /// σ̂_h = σ_min + scale_h · softplus(g · raw_h). The σ loss then trains only the σ rows of the
+    /// output layer, never the CNN, the head or the positions, and the gain lets Adam move those rows
+    /// g times as fast. A short Eq. 5 fine-tune through the shared decoder learns one σ̂ per step
+    /// (its per-actor spread stays under 1 %); a faster σ through the shared decoder memorises small
+    /// real training sets and costs displacement. The forward values equal an ordinary head with
+    /// those rows scaled by g. `None` (absent in `model.json`): the paper's shared head.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sigma_probe: Option<f64>,
     /// Input/target scaling constants.
     pub scales: Scales,
     /// The raster the network reads (size, resolution, history, fading …).
@@ -225,6 +236,7 @@ impl Default for ModelConfig {
             sigma_prior: None,
             sigma_prior_cross: None,
             kinematic_prior: false,
+            sigma_probe: None,
             scales: Scales::default(),
             raster: RasterConfig::default(),
         }
@@ -299,6 +311,14 @@ impl ModelConfig {
         }
         if self.sigma == SigmaKind::AlongCross && self.loss != LossKind::Nll {
             return bad("sigma", "along_cross needs loss = nll (an Eq. 2 model predicts no σ)".into());
+        }
+        if let Some(g) = self.sigma_probe {
+            if self.loss != LossKind::Nll {
+                return bad("sigma_probe", "needs loss = nll (an Eq. 2 model predicts no σ)".into());
+            }
+            if !(g.is_finite() && g > 0.0 && g <= 1000.0) {
+                return bad("sigma_probe", format!("gain {g} is not in (0, 1000]"));
+            }
         }
         if self.sigma_prior_cross.is_some() && !self.along_cross() {
             return bad("sigma_prior_cross", "only a model with sigma = along_cross has a cross-track σ".into());

@@ -52,7 +52,9 @@ impl LstmDecoderConfig {
 }
 
 impl LstmDecoder {
-    pub(crate) fn forward(&self, f: Tensor<2>, horizon: usize, p: f64) -> Tensor<3> {
+    /// The per-step outputs `[n, horizon, per]`; with `probe`, the columns after x, y (the σ) are
+    /// computed from a stop-gradient copy of the states (see [`crate::ModelConfig::sigma_probe`]).
+    pub(crate) fn forward(&self, f: Tensor<2>, horizon: usize, p: f64, probe: bool) -> Tensor<3> {
         let [n, _] = f.dims();
         let hidden = self.gates_h.weight.shape().dims::<2>()[0];
         let mut x = dropout(linear(&self.input, f), p);
@@ -68,7 +70,8 @@ impl LstmDecoder {
             hs.push(h.clone().reshape([n, 1, hidden]));
             x = h.clone();
         }
-        let out = linear(&self.output, Tensor::cat(hs, 1));
+        let states = Tensor::cat(hs, 1);
+        let out = if probe { probe_columns(&self.output, states) } else { linear(&self.output, states) };
         if !self.increments {
             return out;
         }
@@ -76,4 +79,16 @@ impl LstmDecoder {
         let xy = out.clone().narrow(2, 0, 2).cumsum(1);
         if per > 2 { Tensor::cat(vec![xy, out.narrow(2, 2, per - 2)], 2) } else { xy }
     }
+}
+
+/// `layer(x)` `[.., per]` with its columns after the first two (the σ outputs) computed from
+/// `x.detach()`: the same values, but the σ loss reaches only the layer's σ rows.
+pub(crate) fn probe_columns<const D: usize>(layer: &Linear, x: Tensor<D>) -> Tensor<D> {
+    let full = linear(layer, x.clone());
+    let per = full.dims()[D - 1];
+    if per <= 2 {
+        return full;
+    }
+    let sigma = linear(layer, x.detach()).narrow(D - 1, 2, per - 2);
+    Tensor::cat(vec![full.narrow(D - 1, 0, 2), sigma], D - 1)
 }

@@ -153,16 +153,27 @@ impl TrajectoryNet {
         let f = dropout(relu(linear(&self.fc, f)), p);
         let h = self.cfg.horizon;
         let per = self.cfg.per_step();
+        let probe = self.cfg.sigma_probe.is_some();
         let out: Tensor<3> = match &self.decoder {
+            DecoderNet::Fc(l) if probe && per > 2 => {
+                // σ columns from a stop-gradient copy of the features (`ModelConfig::sigma_probe`).
+                let full = linear(l, f.clone()).reshape([n, h, per]);
+                let sigma = linear(l, f.detach()).reshape([n, h, per]).narrow(2, 2, per - 2);
+                Tensor::cat(vec![full.narrow(2, 0, 2), sigma], 2)
+            }
             DecoderNet::Fc(l) => linear(l, f).reshape([n, h, per]),
-            DecoderNet::Lstm(d) => d.forward(f, h, p),
+            DecoderNet::Lstm(d) => d.forward(f, h, p, probe),
         };
         let scale = self.cfg.scales.position_m;
         let xy = out.clone().narrow(2, 0, 2).mul_scalar(scale);
         let device = xy.device();
         // σ = σ_min + scale_h · softplus(raw), scale_h = the per-step prior or the position scale.
+        let gain = self.cfg.sigma_probe;
         let sigma_of = |raw: Tensor<2>, prior: Option<&Vec<f64>>| {
-            let raw = softplus_stable(raw);
+            let raw = softplus_stable(match gain {
+                Some(g) => raw.mul_scalar(g),
+                None => raw,
+            });
             let scaled = match prior {
                 Some(prior) => {
                     let p: Vec<f32> = prior.iter().map(|&v| v as f32).collect();
@@ -189,5 +200,69 @@ impl TrajectoryNet {
     /// Replaces the configuration's dropout p (used when fine-tuning with other settings).
     pub(crate) fn set_config(&mut self, cfg: ModelConfig) {
         self.cfg = cfg;
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use crate::models::{Backbone, LossKind};
+    use actorcast_raster::RasterConfig;
+
+    fn cfg(decoder: Decoder, probe: Option<f64>) -> ModelConfig {
+        ModelConfig {
+            backbone: Backbone::MobilenetV2,
+            width: 0.25,
+            head_size: 16,
+            horizon: 5,
+            decoder,
+            loss: LossKind::Nll,
+            sigma_probe: probe,
+            raster: RasterConfig::with_size_same_view(32),
+            ..ModelConfig::default()
+        }
+    }
+
+    fn abs_sum(t: Option<Tensor<2>>) -> Option<f32> {
+        t.map(|t| t.abs().sum().into_data().try_to_vec::<f32>().unwrap()[0])
+    }
+
+    /// ∂(Σσ̂)/∂ of the head FC layer's weights and of the output layer's.
+    fn sigma_grads(net: &TrajectoryNet, device: &Device) -> (Option<f32>, Option<f32>) {
+        let img = Tensor::<4>::random([3, 3, 32, 32], Distribution::Uniform(0.0, 1.0), device);
+        let st = Tensor::<2>::random([3, 3], Distribution::Uniform(-1.0, 1.0), device);
+        let g = net.forward(img, st, DropoutMode::Off).sigma.unwrap().sum().backward();
+        let out = match &net.decoder {
+            DecoderNet::Fc(l) => l.weight.grad(&g),
+            DecoderNet::Lstm(d) => d.output.weight.grad(&g),
+        };
+        (abs_sum(net.fc.weight.grad(&g)), abs_sum(out))
+    }
+
+    #[test]
+    fn a_sigma_probe_trains_only_the_output_rows_and_keeps_the_values() {
+        let device = Device::flex().autodiff();
+        for decoder in [Decoder::Fc, Decoder::Lstm { hidden: 8, increments: true }] {
+            device.seed(3);
+            let shared = TrajectoryNet::new(&cfg(decoder, None), &device);
+            let (fc, out) = sigma_grads(&shared, &device);
+            assert!(fc.is_some_and(|g| g > 0.0) && out.is_some_and(|g| g > 0.0), "{decoder:?}: the shared head trains all");
+            // The same weights as a probe with gain 1: the same values, and σ̂'s gradient stops at the output layer.
+            let mut probe = shared.clone();
+            probe.set_config(cfg(decoder, Some(1.0)));
+            let (fc, out) = sigma_grads(&probe, &device);
+            assert!(fc.is_none_or(|g| g == 0.0), "{decoder:?}: the probe's σ̂ reaches the head FC layer ({fc:?})");
+            assert!(out.is_some_and(|g| g > 0.0), "{decoder:?}: the probe's σ rows get no gradient");
+            let img = Tensor::<4>::random([2, 3, 32, 32], Distribution::Uniform(0.0, 1.0), &device);
+            let st = Tensor::<2>::random([2, 3], Distribution::Uniform(-1.0, 1.0), &device);
+            let a = shared.forward(img.clone(), st.clone(), DropoutMode::Off);
+            let b = probe.forward(img, st, DropoutMode::Off);
+            assert_eq!(a.xy.into_data().try_to_vec::<f32>().unwrap(), b.xy.into_data().try_to_vec::<f32>().unwrap());
+            assert_eq!(
+                a.sigma.unwrap().into_data().try_to_vec::<f32>().unwrap(),
+                b.sigma.unwrap().into_data().try_to_vec::<f32>().unwrap()
+            );
+        }
     }
 }

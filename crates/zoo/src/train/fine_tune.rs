@@ -114,11 +114,15 @@ pub(super) fn fine_tune_init(model: &ModelConfig, dir: &Path, device: &Device) -
     } else {
         vec![start(&model.sigma_prior)]
     };
+    // A σ probe's pre-activation is g · raw: its bias starts at softplus⁻¹(start) / g.
+    let gain = model.sigma_probe.unwrap_or(1.0);
     net.decoder = match (net.decoder, fresh.decoder, sc.loss, model.loss) {
         (d, _, a, b) if a == b && sc.per_step() == model.per_step() => d,
-        (DecoderNet::Fc(old), DecoderNet::Fc(_), LossKind::Mse, LossKind::Nll) => DecoderNet::Fc(widen_output(old, model.horizon, &starts)),
+        (DecoderNet::Fc(old), DecoderNet::Fc(_), LossKind::Mse, LossKind::Nll) => {
+            DecoderNet::Fc(widen_output(old, model.horizon, &starts, gain))
+        }
         (DecoderNet::Lstm(mut old), DecoderNet::Lstm(_), LossKind::Mse, LossKind::Nll) => {
-            old.output = widen_output(old.output, 1, &starts);
+            old.output = widen_output(old.output, 1, &starts, gain);
             DecoderNet::Lstm(old)
         }
         _ => {
@@ -135,16 +139,16 @@ pub(super) fn fine_tune_init(model: &ModelConfig, dir: &Path, device: &Device) -
 
 /// An output layer of `steps × 2` (x, y per step) → `steps × (2 + k)` (x, y, then k = `starts.len()`
 /// raw σ: one for Eq. 5, σ_along and σ_cross for along/cross σ): x, y copied, each σ column
-/// zero-weighted with bias softplus⁻¹(`start`), so σ starts at `start` × its scale (0.1 × the 10 m
-/// position scale ≈ 1 m, or 1 × the per-step prior).
-fn widen_output(old: Linear, steps: usize, starts: &[f64]) -> Linear {
+/// zero-weighted with bias softplus⁻¹(`start`) / `gain`, so σ starts at `start` × its scale (0.1 × the
+/// 10 m position scale ≈ 1 m, or 1 × the per-step prior) whatever the σ probe's gain.
+fn widen_output(old: Linear, steps: usize, starts: &[f64], gain: f64) -> Linear {
     let w = old.weight.val();
     let [d, _] = w.dims();
     let k = starts.len();
     let device = w.device();
     let w3 = Tensor::cat(vec![w.reshape([d, steps, 2]), Tensor::zeros([d, steps, k], &device)], 2).reshape([d, steps * (2 + k)]);
     let b = old.bias.map(|b| b.val()).unwrap_or_else(|| Tensor::zeros([steps * 2], &device));
-    let raw: Vec<f32> = (0..steps).flat_map(|_| starts.iter().map(|s| (s.exp() - 1.0).ln() as f32)).collect();
+    let raw: Vec<f32> = (0..steps).flat_map(|_| starts.iter().map(|s| ((s.exp() - 1.0).ln() / gain) as f32)).collect();
     let raw = Tensor::<2>::from_data(TensorData::new(raw, [steps, k]), &device);
     let b3 = Tensor::cat(vec![b.reshape([steps, 2]), raw], 1).reshape([steps * (2 + k)]);
     // `detach()`: parameters must be leaves of the autodiff graph.

@@ -225,9 +225,24 @@ fn sigma_from_errors_starts_the_fine_tune_at_the_point_models_rms_error_per_step
             assert!((sig[i * 4 + h] as f64 - want).abs() < 1e-3 * want.max(1.0), "σ̂ {} vs {want}", sig[i * 4 + h]);
         }
     }
-    // A wrong-length prior is refused by name.
-    let bad = actorcast_zoo::ModelConfig { sigma_prior: Some(vec![1.0; 3]), ..unc };
+    // A σ probe with gain 100 starts at the same σ̂: its bias is divided by the gain.
+    let probe = actorcast_zoo::ModelConfig { sigma_probe: Some(100.0), ..unc.clone() };
+    let r3 = train_source(&probe, &tc2, &data, None, &tmp.path().join("probe"), &mut quiet).unwrap();
+    let mp = TrainedModel::load(&r3.model_dir).unwrap();
+    assert_eq!(mp.config().sigma_probe, Some(100.0), "model.json keeps the probe");
+    let sp = mp.forward_host(&hb, DropoutMode::Off).unwrap().sigma.unwrap();
+    for (a, b) in sp.iter().zip(&sig) {
+        assert!((a - b).abs() < 1e-3 * b.max(1.0), "probe σ̂ {a} vs {b}");
+    }
+    // A wrong-length prior is refused by name, and so is a probe of an Eq. 2 model or a bad gain.
+    let bad = actorcast_zoo::ModelConfig { sigma_prior: Some(vec![1.0; 3]), ..unc.clone() };
     assert!(bad.validate().unwrap_err().to_string().contains("sigma_prior"));
+    let e = actorcast_zoo::ModelConfig { sigma_probe: Some(10.0), ..point.clone() }.validate().unwrap_err().to_string();
+    assert!(e.contains("sigma_probe") && e.contains("nll"), "{e}");
+    for g in [0.0, -1.0, f64::NAN, 1e4] {
+        let e = actorcast_zoo::ModelConfig { sigma_probe: Some(g), ..unc.clone() }.validate().unwrap_err().to_string();
+        assert!(e.contains("sigma_probe"), "gain {g}: {e}");
+    }
 }
 
 #[test]

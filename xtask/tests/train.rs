@@ -1,0 +1,90 @@
+//! End-to-end tests of `cargo xtask train`: a point model (Eq. 2) on simulated scenes, then an
+//! Eq. 5 fine-tune from it with a σ probe; resuming; bad flags named.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::path::Path;
+use std::process::Command;
+
+use actorcast_zoo::{LossKind, ModelConfig, TrainedModel};
+
+fn xtask() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_actorcast-xtask"));
+    c.env("ACTORCAST_NO_PROGRESS", "1");
+    c
+}
+
+/// `xtask train` with a tiny network and schedule, writing to `out`.
+fn train(out: &Path, extra: &[&str]) -> std::process::Output {
+    let mut c = xtask();
+    c.args([
+        "train",
+        "--sim-scenes",
+        "5",
+        "--size",
+        "32",
+        "--width",
+        "0.25",
+        "--head-size",
+        "16",
+        "--decoder",
+        "lstm",
+        "--iterations",
+        "4",
+        "--batch",
+        "4",
+        "--val-every",
+        "2",
+        "--val-max",
+        "8",
+        "--checkpoint-every",
+        "2",
+        "--out",
+    ])
+    .arg(out)
+    .args(extra);
+    c.output().unwrap()
+}
+
+fn report(dir: &Path) -> serde_json::Value {
+    serde_json::from_slice(&std::fs::read(dir.join("train_report.json")).unwrap()).unwrap()
+}
+
+#[test]
+fn trains_a_point_model_then_fine_tunes_an_eq5_sigma_probe_from_it() {
+    let tmp = tempfile::tempdir().unwrap();
+    let point = tmp.path().join("point");
+    let o = train(&point, &[]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let r = report(&point);
+    assert_eq!(r["iterations"], 4, "{r:#}");
+    assert_eq!(r["history"].as_array().unwrap().len(), 2, "validated at 2 and 4: {r:#}");
+    assert_eq!(TrainedModel::load(&point.join("model")).unwrap().config().loss, LossKind::Mse);
+
+    // Eq. 5 from it, σ as a probe with gain 50: the model directory records the probe and predicts σ̂.
+    let eq5 = tmp.path().join("eq5");
+    let o = train(&eq5, &["--loss", "nll", "--sigma-probe", "50", "--init-from", point.join("model").to_str().unwrap()]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let cfg = ModelConfig::load(&eq5.join("model").join("model.json")).unwrap();
+    assert_eq!((cfg.loss, cfg.sigma_probe), (LossKind::Nll, Some(50.0)));
+    let m = TrainedModel::load(&eq5.join("model")).unwrap();
+    assert!(m.config().sigma_probe.is_some());
+
+    // Rerun with --resume: the run is complete, nothing is trained again.
+    let o = train(&eq5, &["--loss", "nll", "--sigma-probe", "50", "--resume", "--init-from", point.join("model").to_str().unwrap()]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(report(&eq5)["resumed_from"], 4, "{:#}", report(&eq5));
+}
+
+#[test]
+fn bad_model_flags_are_named() {
+    let tmp = tempfile::tempdir().unwrap();
+    for (flags, want) in [
+        (&["--sigma-probe", "10"][..], "sigma_probe"),
+        (&["--loss", "nll", "--sigma-probe", "0"][..], "sigma_probe"),
+        (&["--backbone", "lenet"][..], "--backbone lenet"),
+    ] {
+        let o = train(&tmp.path().join("bad"), flags);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success() && err.contains(want), "{flags:?}: {err}");
+    }
+}
