@@ -243,7 +243,7 @@ pub(super) fn total_calibration(ctx: &Context) -> anyhow::Result<Option<(String,
         let seed = ctx.seed ^ (si as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15);
         let mc = actorcast_zoo::mc_dropout_seeded(m, scene, &samples, TOTAL_PASSES, TOTAL_DROPOUT, seed).with_context(what)?;
         let mut p = ctx.preds[mi][si].clone();
-        actorcast_zoo::add_epistemic(&mut p, &mc).map_err(anyhow::Error::msg).with_context(what)?;
+        actorcast_zoo::add_epistemic(&mut p, &mc).with_context(what)?;
         stats.add_all(&samples, &p)?;
     }
     let report = stats.report(0.95);

@@ -154,7 +154,10 @@ pub fn predict_total_uncertainty<I: AsRef<PredictorInput>>(
 ) -> Result<Vec<Prediction>, ZooError> {
     let mut preds = model.predict_batch(scene, samples)?;
     let mc = mc_dropout(model, scene, samples, passes, p)?;
-    add_epistemic(&mut preds, &mc).map_err(|e| ZooError::Output(format!("{}: {e}", model.name())))?;
+    add_epistemic(&mut preds, &mc).map_err(|e| match e {
+        ZooError::Output(m) => ZooError::Output(format!("{}: {m}", model.name())),
+        other => other,
+    })?;
     Ok(preds)
 }
 
@@ -164,16 +167,16 @@ pub fn predict_total_uncertainty<I: AsRef<PredictorInput>>(
 /// the deterministic predictions (an evaluation) runs only the dropout passes. The along/cross-track
 /// σ are removed (the total is isotropic). Errors name the first sample without σ̂ or whose
 /// statistics do not match.
-pub fn add_epistemic(preds: &mut [Prediction], mc: &[McDropout]) -> Result<(), String> {
+pub fn add_epistemic(preds: &mut [Prediction], mc: &[McDropout]) -> Result<(), ZooError> {
     if preds.len() != mc.len() {
-        return Err(format!("{} predictions but MC-dropout statistics of {} samples", preds.len(), mc.len()));
+        return Err(ZooError::Output(format!("{} predictions but MC-dropout statistics of {} samples", preds.len(), mc.len())));
     }
     for (i, (pred, m)) in preds.iter_mut().zip(mc).enumerate() {
         let Some(sigma) = pred.sigma.as_mut() else {
-            return Err(format!("sample {i}: total uncertainty needs an Eq. 5 model (σ̂)"));
+            return Err(ZooError::Output(format!("sample {i}: total uncertainty needs an Eq. 5 model (σ̂)")));
         };
         if sigma.len() != m.variance.len() {
-            return Err(format!("sample {i}: {} σ̂ steps but {} MC-dropout variances", sigma.len(), m.variance.len()));
+            return Err(ZooError::Output(format!("sample {i}: {} σ̂ steps but {} MC-dropout variances", sigma.len(), m.variance.len())));
         }
         for (s, v) in sigma.iter_mut().zip(&m.variance) {
             *s = (*s * *s + v).sqrt();

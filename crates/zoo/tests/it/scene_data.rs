@@ -172,9 +172,9 @@ fn add_epistemic_names_a_mismatch() {
         mean_sigma: None,
         passes: 2,
     };
-    let e = add_epistemic(&mut [p.clone()], &[mc.clone(), mc.clone()]).unwrap_err();
+    let e = add_epistemic(&mut [p.clone()], &[mc.clone(), mc.clone()]).unwrap_err().to_string();
     assert!(e.contains("1 predictions") && e.contains("2 samples"), "{e}");
-    let e = add_epistemic(&mut [p.clone()], std::slice::from_ref(&mc)).unwrap_err();
+    let e = add_epistemic(&mut [p.clone()], std::slice::from_ref(&mc)).unwrap_err().to_string();
     assert!(e.contains("sample 0") && e.contains("σ̂"), "{e}");
     let mut with = actorcast_scene::Prediction { sigma: Some(vec![1.0; 2]), ..p };
     add_epistemic(std::slice::from_mut(&mut with), &[mc]).unwrap();
