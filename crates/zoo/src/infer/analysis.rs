@@ -6,10 +6,10 @@ use actorcast_scene::{DVec2, Prediction, Predictor, PredictorInput, Scene};
 use burn::tensor::Tensor;
 
 use crate::error::ZooError;
-use crate::infer::fused_head::mix;
 use crate::infer::trained::TrainedModel;
 use crate::models::DropoutMode;
 use crate::train::data::HostBatch;
+use crate::train::trainer::mix;
 
 /// MC-dropout statistics of one sample's trajectory.
 #[derive(Debug, Clone, PartialEq)]

@@ -17,6 +17,7 @@ use crate::error::ZooError;
 use crate::infer::trained::BatchPrediction;
 use crate::models::trajectory::STEP_S;
 use crate::models::{Decoder, DecoderNet, TrajectoryNet};
+use crate::train::trainer::mix;
 
 /// Rows per thread below which a batch is not split (a task's start costs more than its rows).
 const MIN_ROWS_PER_TASK: usize = 4;
@@ -81,14 +82,6 @@ impl Dropout {
             }
         }
     }
-}
-
-/// SplitMix64's finaliser of `seed` and `k`: independent seeds for a family of streams.
-pub(crate) fn mix(seed: u64, k: u64) -> u64 {
-    let mut z = seed ^ k.wrapping_add(1).wrapping_mul(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
 }
 
 /// A host-slice error of the head, as a [`ZooError`].
