@@ -1,6 +1,7 @@
 //! The report's σ sections: reliability diagrams (Fig. 4), raw vs recalibrated vs total
 //! calibration, and per-direction calibration of the along/cross-track σ models.
 
+use std::borrow::Cow;
 use std::fmt::Write as _;
 use std::path::Path;
 
@@ -62,12 +63,13 @@ pub(super) fn reliability_section(
 /// One calibration variant per model: `(method name, statistics, report)`.
 type Variants = Vec<(String, CalibrationStats, CalibrationReport)>;
 
-/// A calibration variant of every model with a calibration, over the test samples, predicted scene by
-/// scene with `predict(model, scene index, scene, samples)` (`what` names the variant in errors).
-fn per_model_calibration(
-    ctx: &Context,
+/// A calibration variant of every model with a calibration, over the test samples, scene by scene
+/// with the predictions `predict(model index, model, scene index, samples)` (borrowed when the
+/// evaluation kept them; `what` names the variant in errors).
+fn per_model_calibration<'a>(
+    ctx: &'a Context,
     what: &str,
-    predict: impl Fn(usize, &TrainedModel, usize, &[Sample]) -> anyhow::Result<Vec<Prediction>>,
+    predict: impl Fn(usize, &TrainedModel, usize, &[Sample]) -> anyhow::Result<Cow<'a, [Prediction]>>,
 ) -> anyhow::Result<Variants> {
     let mut out = Vec::new();
     for (k, m) in ctx.models.iter().enumerate().filter(|(_, m)| m.calibration().is_some()) {
@@ -90,7 +92,7 @@ fn per_model_calibration(
 /// on the test samples.
 pub(super) fn raw_calibration(ctx: &Context) -> anyhow::Result<Variants> {
     // The evaluation's own raw predictions (`ctx.raw_preds`), not predicted again.
-    per_model_calibration(ctx, "raw σ̂", |k, _, si, _| Ok(raw_preds(ctx, k, si)?.to_vec()))
+    per_model_calibration(ctx, "raw σ̂", |k, _, si, _| Ok(Cow::Borrowed(raw_preds(ctx, k, si)?)))
 }
 
 /// Model `k`'s raw-σ̂ predictions of test scene `si`, kept by the evaluation
@@ -257,7 +259,7 @@ pub(super) fn total_calibration(ctx: &Context) -> anyhow::Result<Option<(String,
 pub(super) fn online_calibration(ctx: &Context) -> anyhow::Result<Variants> {
     // The recalibrated predictions are the evaluation's own (`ctx.preds`), replayed, not predicted again.
     per_model_calibration(ctx, "online σ", |_, m, si, samples| {
-        Ok(OnlineSigma::replay(samples, &ctx.preds[method_of(ctx, m)?][si], OnlineSigmaConfig::default())?)
+        Ok(Cow::Owned(OnlineSigma::replay(samples, &ctx.preds[method_of(ctx, m)?][si], OnlineSigmaConfig::default())?))
     })
 }
 
