@@ -12,7 +12,7 @@ use clap::builder::{PossibleValuesParser, TypedValueParser};
 /// Options of `cargo xtask pipeline`.
 #[derive(clap::Args, Debug, Clone)]
 pub struct Args {
-    /// Sizes and models: quick (default, ~20 min on 2 CPU cores), smoke (< 3 min), ablation (Table 1's
+    /// Sizes and models: quick (default, ~14 min on 2 CPU cores), smoke (< 3 min), ablation (Table 1's
     /// twelve rows, reduced size) or paper (full size, for a GPU).
     #[arg(long, default_value = "quick", value_parser = PossibleValuesParser::new(PresetName::ALL.map(PresetName::id)).try_map(|s| s.parse::<PresetName>()))]
     pub preset: PresetName,

@@ -112,15 +112,22 @@ fn smoke_preset_writes_a_complete_report() {
         assert_eq!(folds[3]["model"], format!("models/folds/fold3/{model}/model"));
         let held = v["held_out_calibration_error"].as_f64().unwrap();
         assert!((0.0..=1.0).contains(&held), "{v:#}");
-        // The family fitted is the candidate with the lowest held-out error.
+        // The family fitted is the candidate with the lowest held-out error among those with (or
+        // without) covariates, and covariates only where they pass the NLL rule.
         let cands = v["candidates"].as_array().unwrap();
-        assert_eq!(cands.len(), 4, "{v:#}");
-        let best = cands
-            .iter()
-            .min_by(|a, b| a["held_out_calibration_error"].as_f64().unwrap().total_cmp(&b["held_out_calibration_error"].as_f64().unwrap()))
-            .unwrap();
+        assert_eq!(cands.len(), 8, "{v:#}");
+        let ce = |c: &serde_json::Value| c["held_out_calibration_error"].as_f64().unwrap();
+        let nll = |c: &serde_json::Value| c["held_out_nll"].as_f64().unwrap();
+        let best_of = |cov: bool| cands.iter().filter(|c| c["covariates"] == cov).min_by(|a, b| ce(a).total_cmp(&ce(b))).unwrap();
+        let (plain, with) = (best_of(false), best_of(true));
+        let covariates = v["covariates"].as_bool().unwrap();
+        let takes = nll(with) <= nll(plain) - actorcast_experiment::COVARIATE_MIN_NLL_GAIN
+            && ce(with) <= ce(plain) + actorcast_experiment::COVARIATE_MAX_CE_LOSS;
+        assert_eq!(covariates, takes, "{v:#}");
+        let best = if covariates { with } else { plain };
         assert_eq!(best["method"], v["method"], "{v:#}");
-        assert!((best["held_out_calibration_error"].as_f64().unwrap() - held).abs() < 1e-9, "{v:#}");
+        assert!((ce(best) - held).abs() < 1e-9, "{v:#}");
+        assert!((nll(best) - v["held_out_nll"].as_f64().unwrap()).abs() < 1e-9, "{v:#}");
         assert!(out.join(format!("models/folds/fold1/{model}/model/weights.bpk")).is_file());
     }
     // Fold models only predict; they are never calibrated themselves.

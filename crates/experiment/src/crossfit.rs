@@ -11,7 +11,7 @@
 
 use std::path::{Path, PathBuf};
 
-use actorcast_scene::{CalibrationMethod, SigmaCalibration, calibration_error, step_errors};
+use actorcast_scene::{ActorCovariates, CalibrationMethod, SigmaCalibration, calibration_error, step_errors};
 use actorcast_zoo::{DeviceKind, TrainedModel};
 use anyhow::{Context, bail};
 use serde::{Deserialize, Serialize};
@@ -22,8 +22,19 @@ use crate::presets::{CROSS_FIT_FOLDS, CalibrationFit, ModelSpec};
 use crate::steps::key_of;
 use crate::{Loaded, Run, StepKeys, training};
 
-/// Per-step (d, σ̂) pairs: `errors[h]` holds those of horizon step h.
-type StepErrors = Vec<Vec<(f64, f64)>>;
+/// One fold's fit data: per-step (d, σ̂) pairs (`steps[h]` holds those of horizon step h) and the
+/// actor covariates of each pair's sample (`steps[h][i]` belongs to `covariates[i]`).
+#[derive(Debug, Clone, Default, PartialEq)]
+struct StepErrors {
+    steps: Vec<Vec<(f64, f64)>>,
+    covariates: Vec<ActorCovariates>,
+}
+
+impl StepErrors {
+    fn is_empty(&self) -> bool {
+        self.covariates.is_empty()
+    }
+}
 
 /// The report of one model's σ̂ calibration fit, saved as `models/<model>/`[`CALIBRATION_FIT_FILE`].
 pub const CALIBRATION_FIT_FILE: &str = "calibration_fit.json";
@@ -86,8 +97,14 @@ pub struct FoldFit {
 pub struct CandidateFit {
     /// The family.
     pub method: CalibrationMethod,
+    /// Whether σ̂ is first scaled by the actor covariates ([`actorcast_scene::CovariateModel`]).
+    #[serde(default)]
+    pub covariates: bool,
     /// Its mean held-out-fold calibration error.
     pub held_out_calibration_error: f64,
+    /// Its mean held-out-fold negative log-likelihood per error (half-normal, nats).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub held_out_nll: Option<f64>,
 }
 
 /// How one model's σ̂ recalibration was fitted, and how well it does.
@@ -95,8 +112,11 @@ pub struct CandidateFit {
 pub struct CalibrationFitReport {
     /// Validation split or cross-fit.
     pub fit: CalibrationFit,
-    /// The per-step map family fitted (with several folds, the candidate with the lowest held-out error).
+    /// The per-step map family fitted (with several folds, chosen as [`fit_calibration_pooled`] says).
     pub method: CalibrationMethod,
+    /// Whether the map scales σ̂ by the actor covariates first.
+    #[serde(default)]
+    pub covariates: bool,
     /// With several folds: every candidate family and its mean held-out-fold error.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub candidates: Vec<CandidateFit>,
@@ -109,6 +129,9 @@ pub struct CalibrationFitReport {
     /// The mean over folds of [`FoldFit::held_out_calibration_error`]: the map's error on scenes it
     /// was not fitted on (`None` with one fold).
     pub held_out_calibration_error: Option<f64>,
+    /// The chosen candidate's mean held-out-fold negative log-likelihood (`None` with one fold).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub held_out_nll: Option<f64>,
 }
 
 impl CalibrationFitReport {
@@ -132,42 +155,48 @@ fn mean_ce(steps: &[Vec<(f64, f64)>]) -> f64 {
     steps.iter().map(|e| calibration_error(e)).sum::<f64>() / steps.len().max(1) as f64
 }
 
-/// The raw (uncalibrated) per-step errors of the model in `dir` on the samples of `part`, one set per
-/// scene (in scene order; a scene without samples gives empty steps).
+/// Mean half-normal negative log-likelihood −log f(d | σ) = log σ + d²/(2σ²) + ½·log(π/2) over every
+/// (d, σ) pair of every step, nats (each step weighted by its pairs).
+fn mean_nll(steps: &[Vec<(f64, f64)>]) -> f64 {
+    let c = 0.5 * (std::f64::consts::PI / 2.0).ln();
+    let (sum, n) = steps.iter().flatten().fold((0.0, 0usize), |(acc, n), &(d, s)| (acc + s.ln() + d * d / (2.0 * s * s) + c, n + 1));
+    sum / n.max(1) as f64
+}
+
+/// The raw (uncalibrated) per-step errors of the model in `dir` on the samples of `part`, with their
+/// actor covariates, one set per scene (in scene order; a scene without samples gives an empty set).
 fn raw_scene_errors(dir: &Path, device: DeviceKind, part: &Part) -> anyhow::Result<Vec<StepErrors>> {
     let model = TrainedModel::load_with(dir, device)?;
     let pb = bar(part.samples.len() as u64, "calibrate");
     let mut out = Vec::with_capacity(part.scenes.len());
-    for si in 0..part.scenes.len() {
+    for (si, scene) in part.scenes.iter().enumerate() {
         let samples = scene_samples(part, si);
         if samples.is_empty() {
-            out.push(Vec::new());
+            out.push(StepErrors::default());
             continue;
         }
-        let p = model
-            .predict_raw(&part.scenes[si], &samples)
-            .with_context(|| format!("{} predicting scene {}", dir.display(), part.scenes[si].id))?;
+        let p = model.predict_raw(scene, &samples).with_context(|| format!("{} predicting scene {}", dir.display(), scene.id))?;
         pb.inc(samples.len() as u64);
-        out.push(
-            step_errors(samples.iter().zip(&p)).with_context(|| format!("errors of {} on scene {}", dir.display(), part.scenes[si].id))?,
-        );
+        let steps = step_errors(samples.iter().zip(&p)).with_context(|| format!("errors of {} on scene {}", dir.display(), scene.id))?;
+        let covariates = samples.iter().map(|s| ActorCovariates::of(scene, &s.input)).collect();
+        out.push(StepErrors { steps, covariates });
     }
     pb.finish_and_clear();
     Ok(out)
 }
 
-/// The folds of a calibration fit from each source's per-scene errors (`per_source[i][scene][step]`):
+/// The folds of a calibration fit from each source's per-scene errors (`per_source[i][scene]`):
 /// one fold per source; a single source (the validation split) with at least [`CROSS_FIT_FOLDS`]
 /// scenes with samples is cut into that many folds of whole scenes (every k-th scene), so the map
-/// family is still chosen on scenes it was not fitted on. Each fold: (source index, scenes, per-step
-/// errors); a source's scenes without samples count in its scenes when it is one fold, and are left
-/// out of a cut.
+/// family is still chosen on scenes it was not fitted on. Each fold: (source index, scenes, errors);
+/// a source's scenes without samples count in its scenes when it is one fold, and are left out of a
+/// cut.
 fn fit_folds(per_source: Vec<Vec<StepErrors>>) -> Vec<(usize, usize, StepErrors)> {
     let single = per_source.len() == 1;
     let mut out = Vec::new();
     for (src, scenes) in per_source.into_iter().enumerate() {
         let all = scenes.len();
-        let with_samples: Vec<StepErrors> = scenes.into_iter().filter(|s| s.iter().any(|e| !e.is_empty())).collect();
+        let with_samples: Vec<StepErrors> = scenes.into_iter().filter(|s| !s.is_empty()).collect();
         let k = if single && with_samples.len() >= CROSS_FIT_FOLDS { CROSS_FIT_FOLDS } else { 1 };
         for f in 0..k {
             let group: Vec<&StepErrors> = with_samples.iter().skip(f).step_by(k).collect();
@@ -177,37 +206,46 @@ fn fit_folds(per_source: Vec<Vec<StepErrors>>) -> Vec<(usize, usize, StepErrors)
     out
 }
 
-/// Concatenates per-step pairs of several folds.
-fn pooled<'a>(folds: impl Iterator<Item = &'a Vec<Vec<(f64, f64)>>>) -> Vec<Vec<(f64, f64)>> {
-    let mut out: Vec<Vec<(f64, f64)>> = Vec::new();
+/// Concatenates the errors (and covariates) of several folds.
+fn pooled<'a>(folds: impl Iterator<Item = &'a StepErrors>) -> StepErrors {
+    let mut out = StepErrors::default();
     for f in folds {
-        if out.is_empty() {
-            out = vec![Vec::new(); f.len()];
+        if out.steps.is_empty() {
+            out.steps = vec![Vec::new(); f.steps.len()];
         }
-        for (o, s) in out.iter_mut().zip(f) {
+        for (o, s) in out.steps.iter_mut().zip(&f.steps) {
             o.extend_from_slice(s);
         }
+        out.covariates.extend_from_slice(&f.covariates);
     }
     out
 }
 
-/// Maps every σ of `steps` through `cal`.
-fn mapped(cal: &SigmaCalibration, steps: &[Vec<(f64, f64)>]) -> anyhow::Result<Vec<Vec<(f64, f64)>>> {
-    steps
+/// Maps every σ of `e` through `cal` (with each pair's covariates).
+fn mapped(cal: &SigmaCalibration, e: &StepErrors) -> anyhow::Result<Vec<Vec<(f64, f64)>>> {
+    e.steps
         .iter()
         .enumerate()
-        .map(|(h, pairs)| pairs.iter().map(|&(d, s)| Ok((d, cal.sigma(h, s)?))).collect::<anyhow::Result<Vec<_>>>())
+        .map(|(h, pairs)| pairs.iter().zip(&e.covariates).map(|(&(d, s), x)| Ok((d, cal.sigma_for(h, s, Some(x))?))).collect())
         .collect()
 }
 
 /// The map families [`fit_calibration_pooled`] chooses among with several folds, the default first
-/// (it is kept on ties).
+/// (it is kept on ties). Each is tried without and with the actor covariates.
 pub const CALIBRATION_CANDIDATES: [CalibrationMethod; 4] = [
     CalibrationMethod::Auto { threshold: actorcast_scene::DEFAULT_CALIBRATION_THRESHOLD },
     CalibrationMethod::Scaling,
     CalibrationMethod::Quantile,
     CalibrationMethod::Isotonic,
 ];
+
+/// The covariate map is chosen over the best map without covariates when its held-out negative
+/// log-likelihood is lower by at least this much (nats per error) …
+pub const COVARIATE_MIN_NLL_GAIN: f64 = 0.02;
+
+/// … and its held-out calibration error is at most this much higher (the fold-to-fold spread of the
+/// held-out error on real runs is about 0.01, so 0.005 is within its noise).
+pub const COVARIATE_MAX_CE_LOSS: f64 = 0.005;
 
 /// The short name of a map family in messages and the report (`auto`, `scaling`, `quantile`,
 /// `isotonic`).
@@ -220,33 +258,74 @@ pub fn method_label(method: CalibrationMethod) -> &'static str {
     }
 }
 
-/// Per-fold calibration error of `method` fitted on every other fold.
-fn held_out_errors(dir: &Path, errors: &[Vec<Vec<(f64, f64)>>], method: CalibrationMethod) -> anyhow::Result<Vec<f64>> {
+/// The label of a fitted map: its family, and `+ covariates` when it has them.
+pub fn map_label(method: CalibrationMethod, covariates: bool) -> String {
+    if covariates { format!("{} + covariates", method_label(method)) } else { method_label(method).to_string() }
+}
+
+/// Fits `method` (with or without covariates) on `e`.
+fn fit_map(e: &StepErrors, method: CalibrationMethod, covariates: bool) -> Result<SigmaCalibration, actorcast_scene::SceneError> {
+    if covariates {
+        SigmaCalibration::fit_errors_with_covariates(&e.steps, &e.covariates, method)
+    } else {
+        SigmaCalibration::fit_errors(&e.steps, method)
+    }
+}
+
+/// Per-fold (calibration error, NLL) of `method` fitted on every other fold.
+fn held_out_errors(dir: &Path, errors: &[StepErrors], method: CalibrationMethod, covariates: bool) -> anyhow::Result<Vec<(f64, f64)>> {
     (0..errors.len())
         .map(|i| {
             let others = pooled(errors.iter().enumerate().filter(|(j, _)| *j != i).map(|(_, e)| e));
-            let c = SigmaCalibration::fit_errors(&others, method)
+            let c = fit_map(&others, method, covariates)
                 .with_context(|| format!("fitting the σ̂ calibration of {} without fold {i}", dir.display()))?;
-            Ok(mean_ce(&mapped(&c, &errors[i])?))
+            let m = mapped(&c, &errors[i])?;
+            Ok((mean_ce(&m), mean_nll(&m)))
         })
         .collect()
 }
 
-/// The candidate with the lowest mean held-out-fold error (the first on ties), its per-fold errors,
-/// and every candidate's score.
-fn choose_method(dir: &Path, errors: &[Vec<Vec<(f64, f64)>>]) -> anyhow::Result<(CalibrationMethod, Vec<f64>, Vec<CandidateFit>)> {
+/// A candidate map and its held-out scores.
+#[derive(Debug, Clone, PartialEq)]
+struct Choice {
+    method: CalibrationMethod,
+    covariates: bool,
+    /// Per-fold held-out calibration errors.
+    held: Vec<f64>,
+    /// Their mean.
+    ce: f64,
+    /// The mean held-out NLL.
+    nll: f64,
+}
+
+/// The chosen candidate with its held-out scores, and every candidate's score. Without covariates:
+/// the lowest mean held-out calibration error (the first on ties). The best covariate candidate (by
+/// the same rule) replaces it when its held-out NLL is lower by at least [`COVARIATE_MIN_NLL_GAIN`]
+/// and its calibration error is at most [`COVARIATE_MAX_CE_LOSS`] higher: the covariates must buy
+/// resolution (a sharper σ where the actor is predictable, a wider one where not) without giving up
+/// calibration.
+fn choose_method(dir: &Path, errors: &[StepErrors]) -> anyhow::Result<(Choice, Vec<CandidateFit>)> {
     let mut candidates = Vec::new();
-    let mut best: Option<(CalibrationMethod, Vec<f64>, f64)> = None;
-    for m in CALIBRATION_CANDIDATES {
-        let h = held_out_errors(dir, errors, m)?;
-        let mean = h.iter().sum::<f64>() / h.len().max(1) as f64;
-        candidates.push(CandidateFit { method: m, held_out_calibration_error: mean });
-        if best.as_ref().is_none_or(|(_, _, b)| mean < *b) {
-            best = Some((m, h, mean));
+    let mut best: [Option<Choice>; 2] = [None, None];
+    for covariates in [false, true] {
+        for method in CALIBRATION_CANDIDATES {
+            let h = held_out_errors(dir, errors, method, covariates)?;
+            let n = h.len().max(1) as f64;
+            let ce = h.iter().map(|v| v.0).sum::<f64>() / n;
+            let nll = h.iter().map(|v| v.1).sum::<f64>() / n;
+            candidates.push(CandidateFit { method, covariates, held_out_calibration_error: ce, held_out_nll: Some(nll) });
+            let slot = &mut best[usize::from(covariates)];
+            if slot.as_ref().is_none_or(|b| ce < b.ce) {
+                *slot = Some(Choice { method, covariates, held: h.iter().map(|v| v.0).collect(), ce, nll });
+            }
         }
     }
-    let Some((m, h, _)) = best else { bail!("no calibration candidates") };
-    Ok((m, h, candidates))
+    let [Some(plain), with] = best else { bail!("no calibration candidates") };
+    let chosen = match with {
+        Some(c) if c.nll <= plain.nll - COVARIATE_MIN_NLL_GAIN && c.ce <= plain.ce + COVARIATE_MAX_CE_LOSS => c,
+        _ => plain,
+    };
+    Ok((chosen, candidates))
 }
 
 /// Fits the σ̂ calibration of the model in `dir` on the pooled raw predictions of `sources` (each a
@@ -255,11 +334,13 @@ fn choose_method(dir: &Path, errors: &[Vec<Vec<(f64, f64)>>]) -> anyhow::Result<
 /// from then on) and returns the report. Paths in the report are relative to `run_dir`.
 ///
 /// Each source is a fold; a single source with at least [`CROSS_FIT_FOLDS`] scenes with samples is
-/// cut into that many folds of whole scenes (every k-th scene). Each of the [`CALIBRATION_CANDIDATES`]
-/// is scored by its mean held-out-fold error (fitted on all folds but one, scored on that one) and the
-/// lowest is fitted on all folds: the choice of map family never sees the scenes it is scored on, and
-/// never a test scene. With one fold (a source of fewer scenes) the map is
-/// [`CalibrationMethod::default`].
+/// cut into that many folds of whole scenes (every k-th scene). Each of the [`CALIBRATION_CANDIDATES`],
+/// without and with the actor covariates, is scored by its mean held-out-fold calibration error and
+/// negative log-likelihood (fitted on all folds but one, scored on that one); the choice
+/// (`choose_method`: the lowest error, with covariates when they lower the NLL by
+/// [`COVARIATE_MIN_NLL_GAIN`] for at most [`COVARIATE_MAX_CE_LOSS`] more error) is fitted on all
+/// folds: it never sees the scenes it is scored on, and never a test scene. With one fold (a source of
+/// fewer scenes) the map is [`CalibrationMethod::default`] without covariates.
 pub fn fit_calibration_pooled(
     dir: &Path,
     device: DeviceKind,
@@ -270,23 +351,22 @@ pub fn fit_calibration_pooled(
     let mut per_source = Vec::with_capacity(sources.len());
     for (model_dir, part) in sources {
         let scenes = raw_scene_errors(model_dir, device, part)?;
-        if scenes.iter().all(|s| s.iter().all(|e| e.is_empty())) {
+        if scenes.iter().all(StepErrors::is_empty) {
             bail!("{} has no samples to fit the calibration of {} on", model_dir.display(), dir.display());
         }
         per_source.push(scenes);
     }
-    // (model folder, scenes, samples, per-step errors) per fold.
     // (source, scenes) and the errors of each fold.
     let (units, errors): (Vec<(usize, usize)>, Vec<StepErrors>) =
         fit_folds(per_source).into_iter().map(|(src, scenes, e)| ((src, scenes), e)).unzip();
-    let (method, held, candidates) = if errors.len() > 1 {
-        let (m, h, c) = choose_method(dir, &errors)?;
-        (m, h.into_iter().map(Some).collect::<Vec<_>>(), c)
+    let ((method, covariates), held, held_nll, candidates) = if errors.len() > 1 {
+        let (c, all) = choose_method(dir, &errors)?;
+        ((c.method, c.covariates), c.held.into_iter().map(Some).collect::<Vec<_>>(), Some(c.nll), all)
     } else {
-        (CalibrationMethod::default(), vec![None; errors.len()], Vec::new())
+        ((CalibrationMethod::default(), false), vec![None; errors.len()], None, Vec::new())
     };
     let all = pooled(errors.iter());
-    let cal = SigmaCalibration::fit_errors(&all, method).with_context(|| format!("fitting the σ̂ calibration of {}", dir.display()))?;
+    let cal = fit_map(&all, method, covariates).with_context(|| format!("fitting the σ̂ calibration of {}", dir.display()))?;
     let folds: Vec<FoldFit> = units
         .iter()
         .zip(&errors)
@@ -298,8 +378,8 @@ pub fn fit_calibration_pooled(
                 fold: i,
                 model: model_dir.strip_prefix(run_dir).unwrap_or(model_dir).display().to_string(),
                 scenes,
-                samples: e.first().map_or(0, Vec::len),
-                raw_calibration_error: mean_ce(e),
+                samples: e.covariates.len(),
+                raw_calibration_error: mean_ce(&e.steps),
                 held_out_calibration_error: held_out,
             }
         })
@@ -308,10 +388,12 @@ pub fn fit_calibration_pooled(
     let report = CalibrationFitReport {
         fit,
         method,
+        covariates,
         candidates,
-        raw_calibration_error: mean_ce(&all),
+        raw_calibration_error: mean_ce(&all.steps),
         recalibrated_calibration_error: mean_ce(&mapped(&cal, &all)?),
         held_out_calibration_error: (!held.is_empty()).then(|| held.iter().sum::<f64>() / held.len() as f64),
+        held_out_nll: held_nll,
         folds,
     };
     actorcast_zoo::save_calibration(dir, &cal)?;
@@ -411,6 +493,29 @@ impl Run<'_> {
 mod tests {
     use super::*;
 
+    /// Fit data of per-step pairs whose actors all have the same covariates.
+    fn errs(steps: Vec<Vec<(f64, f64)>>) -> StepErrors {
+        let n = steps.first().map_or(0, Vec::len);
+        StepErrors { steps, covariates: vec![ActorCovariates::from_values([1.0, 0.5, 0.2, 1.0]).unwrap(); n] }
+    }
+
+    /// A fixed pseudo-random sequence in [0, 1) (xorshift).
+    fn uniforms(seed: u64) -> impl FnMut() -> f64 {
+        let mut state = seed;
+        move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        }
+    }
+
+    /// |N(0, 1)| by Box–Muller.
+    fn half_normal(u: &mut impl FnMut() -> f64) -> f64 {
+        let (a, b) = (u().max(1e-12), u());
+        ((-2.0 * a.ln()).sqrt() * (std::f64::consts::TAU * b).cos()).abs().max(1e-9)
+    }
+
     fn split(train: usize, val: usize) -> Split {
         let names = |p: &str, n: usize| (0..n).map(|i| format!("{p}{i}")).collect::<Vec<_>>();
         Split { train: names("t", train), val: names("v", val), test: names("x", 2), pretrain: Vec::new() }
@@ -443,24 +548,24 @@ mod tests {
     #[test]
     fn a_single_source_is_cut_into_folds_of_whole_scenes() {
         // Scene i has i + 1 errors per step, all equal to i, over two steps.
-        let scene = |i: usize| -> Vec<Vec<(f64, f64)>> { (0..2).map(|_| vec![(i as f64, 1.0); i + 1]).collect() };
-        let empty = || -> Vec<Vec<(f64, f64)>> { vec![Vec::new(); 2] };
+        let scene = |i: usize| errs((0..2).map(|_| vec![(i as f64, 1.0); i + 1]).collect());
+        let empty = StepErrors::default;
         // Nine scenes with samples and one without: four folds, every fourth scene.
         let mut one: Vec<_> = (0..9).map(scene).collect();
         one.insert(4, empty());
         let folds = fit_folds(vec![one]);
         assert_eq!(folds.len(), CROSS_FIT_FOLDS);
         let scenes_of = |e: &StepErrors| {
-            let mut v: Vec<u64> = e[0].iter().map(|p| p.0 as u64).collect();
+            let mut v: Vec<u64> = e.steps[0].iter().map(|p| p.0 as u64).collect();
             v.dedup();
             v
         };
         let got: Vec<(usize, usize, Vec<u64>)> = folds.iter().map(|(s, n, e)| (*s, *n, scenes_of(e))).collect();
         assert_eq!(got, vec![(0, 3, vec![0, 4, 8]), (0, 2, vec![1, 5]), (0, 2, vec![2, 6]), (0, 2, vec![3, 7])]);
-        assert!(folds.iter().all(|(_, _, e)| e.len() == 2 && e[0] == e[1]));
+        assert!(folds.iter().all(|(_, _, e)| e.steps.len() == 2 && e.steps[0] == e.steps[1] && e.covariates.len() == e.steps[0].len()));
         // Fewer scenes than folds: one fold.
         let few = fit_folds(vec![vec![scene(0), empty(), scene(1), scene(2)]]);
-        assert_eq!(few.iter().map(|(s, n, e)| (*s, *n, e[0].len())).collect::<Vec<_>>(), vec![(0, 4, 6)]);
+        assert_eq!(few.iter().map(|(s, n, e)| (*s, *n, e.steps[0].len())).collect::<Vec<_>>(), vec![(0, 4, 6)]);
         // Several sources (a cross-fit): one fold each, whatever their scene counts.
         let cross = fit_folds(vec![(0..5).map(scene).collect(), (0..2).map(scene).collect()]);
         assert_eq!(cross.iter().map(|(s, n, _)| (*s, *n)).collect::<Vec<_>>(), vec![(0, 5), (1, 2)]);
@@ -470,15 +575,13 @@ mod tests {
     fn held_out_error_sees_a_fold_the_pooled_fit_hides() {
         // Three folds calibrated alike and one whose errors are twice as large: the pooled fit looks
         // fine on its own data, but the held-out error of the odd fold shows the shift.
-        let fold = |scale: f64| -> Vec<Vec<(f64, f64)>> {
-            (0..2).map(|_| (1..=400).map(|i| (scale * (i as f64 / 400.0 * 2.5), 1.0)).collect()).collect()
-        };
+        let fold = |scale: f64| errs((0..2).map(|_| (1..=400).map(|i| (scale * (i as f64 / 400.0 * 2.5), 1.0)).collect()).collect());
         let errors = [fold(1.0), fold(1.0), fold(1.0), fold(2.0)];
         let all = pooled(errors.iter());
-        assert_eq!((all.len(), all[0].len()), (2, 1600));
-        let cal = SigmaCalibration::fit_errors(&all, CalibrationMethod::default()).unwrap();
+        assert_eq!((all.steps.len(), all.steps[0].len(), all.covariates.len()), (2, 1600, 1600));
+        let cal = SigmaCalibration::fit_errors(&all.steps, CalibrationMethod::default()).unwrap();
         let odd = pooled(errors[..3].iter());
-        let c = SigmaCalibration::fit_errors(&odd, CalibrationMethod::default()).unwrap();
+        let c = SigmaCalibration::fit_errors(&odd.steps, CalibrationMethod::default()).unwrap();
         let held = mean_ce(&mapped(&c, &errors[3]).unwrap());
         let own = mean_ce(&mapped(&cal, &all).unwrap());
         assert!(held > own + 0.1, "held-out {held} vs on the fit data {own}");
@@ -486,41 +589,64 @@ mod tests {
 
     #[test]
     fn the_map_family_is_the_one_with_the_lowest_held_out_error() {
-        // Four folds of half-normal errors whose σ̂ is 1.5× too small, drawn from a fixed sequence.
-        let mut state = 0x2545_f491_4f6c_dd1du64;
-        let mut uniform = || {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            (state >> 11) as f64 / (1u64 << 53) as f64
-        };
-        let errors: Vec<StepErrors> = (0..4)
-            .map(|_| {
-                (0..3)
-                    .map(|_| {
-                        (0..300)
-                            .map(|_| {
-                                // |N(0, 1.5²)| by Box–Muller; σ̂ = 1.
-                                let (u, v) = (uniform().max(1e-12), uniform());
-                                ((-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos() * 1.5).abs().max(1e-9)
-                            })
-                            .map(|d| (d, 1.0))
-                            .collect()
-                    })
-                    .collect()
-            })
-            .collect();
+        // Four folds of half-normal errors whose σ̂ is 1.5× too small; every actor alike.
+        let mut u = uniforms(0x2545_f491_4f6c_dd1d);
+        let errors: Vec<StepErrors> =
+            (0..4).map(|_| errs((0..3).map(|_| (0..300).map(|_| (1.5 * half_normal(&mut u), 1.0)).collect()).collect())).collect();
         let dir = Path::new("model");
-        let (method, held, candidates) = choose_method(dir, &errors).unwrap();
-        assert_eq!(candidates.len(), CALIBRATION_CANDIDATES.len());
-        let min = candidates.iter().map(|c| c.held_out_calibration_error).fold(f64::INFINITY, f64::min);
-        let chosen = candidates.iter().find(|c| c.method == method).unwrap();
+        let (Choice { method, covariates, held, nll, .. }, candidates) = choose_method(dir, &errors).unwrap();
+        assert_eq!(candidates.len(), 2 * CALIBRATION_CANDIDATES.len());
+        assert!(!covariates, "identical actors: the covariates add nothing");
+        let plain: Vec<&CandidateFit> = candidates.iter().filter(|c| !c.covariates).collect();
+        let min = plain.iter().map(|c| c.held_out_calibration_error).fold(f64::INFINITY, f64::min);
+        let chosen = plain.iter().find(|c| c.method == method).unwrap();
         assert_eq!(chosen.held_out_calibration_error, min, "{candidates:?}");
+        assert_eq!(chosen.held_out_nll, Some(nll));
         assert_eq!(held.len(), 4);
         assert!((held.iter().sum::<f64>() / 4.0 - min).abs() < 1e-12);
         // A pure scale error is what scaling fixes: its held-out error is small, the raw one is not.
-        let scaling = candidates.iter().find(|c| c.method == CalibrationMethod::Scaling).unwrap();
+        let scaling = plain.iter().find(|c| c.method == CalibrationMethod::Scaling).unwrap();
         assert!(scaling.held_out_calibration_error < 0.05, "{candidates:?}");
-        assert!(mean_ce(&errors[0]) > 0.1, "raw {}", mean_ce(&errors[0]));
+        assert!(mean_ce(&errors[0].steps) > 0.1, "raw {}", mean_ce(&errors[0].steps));
+    }
+
+    #[test]
+    fn covariates_are_chosen_when_the_error_scale_follows_them() {
+        // The error scale grows with speed (σ_true = 0.5·e^{speed/4}) while σ̂ is one number: one map
+        // per step is calibrated on the pool but tells no actor apart; the covariate map is sharper.
+        let fold = |seed: u64, depends: bool| {
+            let mut u = uniforms(seed);
+            let mut steps = vec![Vec::new(); 2];
+            let mut covariates = Vec::new();
+            for _ in 0..400 {
+                let speed = 12.0 * u();
+                let x = ActorCovariates::from_values([speed.ln_1p(), 0.2, 0.1, (3.0 * u()).floor().ln_1p()]).unwrap();
+                let scale = if depends { 0.5 * (speed / 4.0).exp() } else { 1.5 };
+                for st in &mut steps {
+                    st.push((scale * half_normal(&mut u), 2.0));
+                }
+                covariates.push(x);
+            }
+            StepErrors { steps, covariates }
+        };
+        let dir = Path::new("model");
+        let errors: Vec<StepErrors> = (1..=4).map(|k| fold(0x9e37_79b9_7f4a_7c15 ^ k, true)).collect();
+        let (Choice { covariates, nll, .. }, candidates) = choose_method(dir, &errors).unwrap();
+        assert!(covariates, "{candidates:?}");
+        let best_plain = candidates.iter().filter(|c| !c.covariates).filter_map(|c| c.held_out_nll).fold(f64::INFINITY, f64::min);
+        assert!(nll < best_plain - 0.2, "NLL {nll} vs {best_plain} without covariates");
+        // The fitted map widens σ for fast actors and keeps its calibration on the pool.
+        let all = pooled(errors.iter());
+        let cal = fit_map(&all, CalibrationMethod::Quantile, true).unwrap();
+        let slow = ActorCovariates::from_values([1.0f64.ln_1p(), 0.2, 0.1, 1.0f64.ln_1p()]).unwrap();
+        let fast = ActorCovariates::from_values([11.0f64.ln_1p(), 0.2, 0.1, 1.0f64.ln_1p()]).unwrap();
+        let (s_slow, s_fast) = (cal.sigma_for(0, 2.0, Some(&slow)).unwrap(), cal.sigma_for(0, 2.0, Some(&fast)).unwrap());
+        assert!(s_fast > 4.0 * s_slow, "σ slow {s_slow}, fast {s_fast}");
+        assert!(mean_ce(&mapped(&cal, &all).unwrap()) < 0.03);
+        assert!(cal.sigma(0, 2.0).unwrap_err().to_string().contains("covariates"), "a covariate map needs them");
+        // The same folds without the dependence: no covariates.
+        let flat: Vec<StepErrors> = (1..=4).map(|k| fold(0x9e37_79b9_7f4a_7c15 ^ k, false)).collect();
+        let (chosen, _) = choose_method(dir, &flat).unwrap();
+        assert!(!chosen.covariates);
     }
 }

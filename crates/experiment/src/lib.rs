@@ -38,8 +38,8 @@ use anyhow::{Context, bail};
 use serde::Serialize;
 
 pub use crossfit::{
-    CALIBRATION_CANDIDATES, CALIBRATION_FIT_FILE, CalibrationFitReport, CandidateFit, CrossFitFold, FoldFit, cross_fit_folds,
-    fit_calibration_pooled,
+    CALIBRATION_CANDIDATES, CALIBRATION_FIT_FILE, COVARIATE_MAX_CE_LOSS, COVARIATE_MIN_NLL_GAIN, CalibrationFitReport, CandidateFit,
+    CrossFitFold, FoldFit, cross_fit_folds, fit_calibration_pooled,
 };
 pub use data::{DataFormat, ImportSummary, Part, SourceSummary, Split, list_sources, load_part, load_split, write_log};
 pub use eval::{
@@ -347,7 +347,8 @@ impl Run<'_> {
                 fold_keys.push(k);
             }
             let fit = if folds.is_empty() { CalibrationFit::Validation } else { CalibrationFit::CrossFit };
-            let key = key_of(&("calibrate", train_key, &d.eval_cfg, CALIBRATION_CANDIDATES, fit, &fold_keys))?;
+            let covariates = (actorcast_scene::COVARIATE_NAMES, crossfit::COVARIATE_MIN_NLL_GAIN, crossfit::COVARIATE_MAX_CE_LOSS);
+            let key = key_of(&("calibrate", train_key, &d.eval_cfg, CALIBRATION_CANDIDATES, covariates, fit, &fold_keys))?;
             let (device, run_dir) = (self.device, &self.run_dir);
             let report_path = model_root.join(CALIBRATION_FIT_FILE);
             self.steps.run(
@@ -361,7 +362,7 @@ impl Run<'_> {
                     eprintln!(
                         "[calibrate-{}] {} map fitted on {samples} samples of {scenes} scenes ({}, {} fold(s)): calibration error {:.3} raw → {:.3} recalibrated on the fit data{held}",
                         t.spec.key,
-                        crossfit::method_label(r.method),
+                        crossfit::map_label(r.method, r.covariates),
                         fit.id(),
                         r.folds.len(),
                         r.raw_calibration_error,

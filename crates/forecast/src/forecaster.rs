@@ -44,7 +44,8 @@ pub struct ForecasterConfig {
     /// frame scores the earlier forecasts whose time has come against the actors' tracked positions,
     /// and every new σ at step h is scaled by [`OnlineSigma`]'s factor from those step-h errors
     /// (on real WOMD test scenes this took a recalibrated model's calibration error from 0.044 to
-    /// 0.025). [`Forecaster::reset`] forgets them.
+    /// 0.025 with a per-step map, and from 0.034 to 0.030 with a covariate map). [`Forecaster::reset`]
+    /// forgets them.
     pub online_sigma: Option<OnlineSigmaConfig>,
 }
 

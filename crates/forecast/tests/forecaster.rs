@@ -7,7 +7,10 @@ use std::sync::Arc;
 
 use actorcast_baselines::{LaneAssoc, LaneAssocConfig, LaneAssocMode, UkfBaseline};
 use actorcast_forecast::{ForecastError, Forecaster, ForecasterConfig, SkipReason, TrackedActor, TrackerFrame};
-use actorcast_scene::{ActorClass, DVec2, Map, Predictor, SampleConfig, Scene, TrackedState, extract_samples};
+use actorcast_scene::{
+    ActorClass, ActorCovariates, CalibrationMethod, DVec2, Map, Predictor, SampleConfig, Scene, SigmaCalibration, TrackedState,
+    extract_samples, step_errors,
+};
 use actorcast_sim::{SimConfig, World};
 use actorcast_zoo::burn::tensor::Device;
 use actorcast_zoo::{ModelConfig, TrainedModel, TrajectoryNet};
@@ -66,6 +69,24 @@ fn a_trained_model_forecasts_live_as_offline_with_its_history() {
     let device = Device::flex();
     let model = TrainedModel::from_net(TrajectoryNet::new(&cfg, &device), &device).unwrap();
     assert_eq!(model.history(), 5);
+    assert!(replay_matches_offline(&scene, model, 1e-4) > 50);
+}
+
+#[test]
+fn a_covariate_calibration_sees_the_same_neighbours_live_as_offline() {
+    // The covariates (speed, acceleration, yaw rate, neighbours within 20 m) come from the scene the
+    // forecaster assembles from its frames: they must equal the offline scene's.
+    let scene = sim_scene();
+    let cfg = ModelConfig { head_size: 32, ..ModelConfig::mobilenet_v2_nll(0.25, 32) };
+    let device = Device::flex();
+    let model = TrainedModel::from_net(TrajectoryNet::new(&cfg, &device), &device).unwrap();
+    let samples = extract_samples(&scene, &SampleConfig { history: 5, horizon: cfg.horizon, ..SampleConfig::default() }).unwrap();
+    let raw = model.predict_raw(&scene, &samples).unwrap();
+    let steps = step_errors(samples.iter().zip(&raw)).unwrap();
+    let cov: Vec<ActorCovariates> = samples.iter().map(|s| ActorCovariates::of(&scene, &s.input)).collect();
+    assert!(cov.iter().any(|c| c.values()[3] != cov[0].values()[3]), "the neighbour counts differ between actors");
+    let cal = SigmaCalibration::fit_errors_with_covariates(&steps, &cov, CalibrationMethod::Scaling).unwrap();
+    let model = model.with_calibration(cal).unwrap();
     assert!(replay_matches_offline(&scene, model, 1e-4) > 50);
 }
 

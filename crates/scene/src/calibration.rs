@@ -5,13 +5,15 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 use statrs::function::erf::erf_inv;
 
+use crate::covariates::{ActorCovariates, CovariateModel};
 use crate::error::SceneError;
 use crate::predict::{PredictError, Prediction, Predictor};
 use crate::sample::{PredictorInput, Sample};
 use crate::scene::Scene;
 
-/// The file format version [`SigmaCalibration::save`] writes and [`SigmaCalibration::load`] accepts.
-pub const CALIBRATION_VERSION: u32 = 1;
+/// The file format version [`SigmaCalibration::save`] writes. [`SigmaCalibration::load`] accepts it
+/// and version 1 (the same file without `covariates`).
+pub const CALIBRATION_VERSION: u32 = 2;
 
 /// Default threshold of [`CalibrationMethod::Auto`]: a step whose scaled calibration error stays above
 /// 0.02 (2 percentage points of coverage, on average over the levels) gets the isotonic map.
@@ -188,6 +190,13 @@ pub struct StepCalibration {
 /// the fraction of errors within the half-normal p-quantile q_p = σ·√2·erfinv(p), and the mean absolute
 /// gap to p ([`calibration_error`]).
 ///
+/// **Actor covariates** (beyond the paper; [`SigmaCalibration::fit_errors_with_covariates`]): the map
+/// can carry a [`CovariateModel`] that first multiplies σ̂ by exp(β_h·z) of the actor's
+/// [`ActorCovariates`] (speed, acceleration, yaw rate, neighbours), so σ' = map_h(σ̂·f_h(x)). It
+/// gives the σ of a network whose σ̂ is one number per step a per-actor resolution; such a map needs
+/// the covariates to apply ([`SigmaCalibration::apply_for`]), which [`Calibrated`] and the zoo's
+/// `TrainedModel` compute from the scene.
+///
 /// A calibration is saved as JSON ([`SigmaCalibration::save`], atomically) and loaded with every
 /// number validated ([`SigmaCalibration::load`]); [`Calibrated`] wraps any [`Predictor`].
 ///
@@ -195,7 +204,7 @@ pub struct StepCalibration {
 ///
 /// ```json
 /// {
-///   "version": 1,
+///   "version": 2,
 ///   "method": { "auto": { "threshold": 0.02 } },
 ///   "steps": [
 ///     { "map": { "scale": 0.83 }, "fit": { "samples": 5120, "raw_error": 0.11, "error": 0.006 } },
@@ -205,8 +214,10 @@ pub struct StepCalibration {
 /// }
 /// ```
 ///
-/// `method` is `"scaling"`, `"isotonic"`, `{"auto": {"threshold": t}}`, or absent for a hand-made
-/// calibration ([`SigmaCalibration::from_scales`]); `fit` is absent there too.
+/// `method` is `"scaling"`, `"quantile"`, `"isotonic"`, `{"auto": {"threshold": t}}`, or absent for a
+/// hand-made calibration ([`SigmaCalibration::from_scales`]); `fit` is absent there too. A map with
+/// covariates adds `"covariates": {"names": [...], "mean": [...], "sd": [...], "beta": [[...], ...]}`
+/// ([`CovariateModel`]; the step maps then apply to σ̂·f_h(x)).
 ///
 /// Every instance is valid: built by [`SigmaCalibration::fit`], [`SigmaCalibration::new`],
 /// [`SigmaCalibration::from_scales`] or [`SigmaCalibration::load`], all of which validate.
@@ -216,6 +227,8 @@ pub struct SigmaCalibration {
     #[serde(skip_serializing_if = "Option::is_none")]
     method: Option<CalibrationMethod>,
     steps: Vec<StepCalibration>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    covariates: Option<CovariateModel>,
 }
 
 /// The unvalidated file contents.
@@ -226,6 +239,8 @@ struct RawCalibration {
     #[serde(default)]
     method: Option<CalibrationMethod>,
     steps: Vec<StepCalibration>,
+    #[serde(default)]
+    covariates: Option<CovariateModel>,
 }
 
 pub(crate) fn invalid(record: impl Into<String>, field: &'static str, reason: impl Into<String>) -> SceneError {
@@ -402,6 +417,27 @@ fn fit_isotonic(step: usize, pairs: &[(f64, f64)]) -> Result<StepMap, SceneError
     Ok(map)
 }
 
+/// Checks fit data: at least one step, each with pairs, every d ≥ 0 and σ̂ > 0 finite.
+fn validate_pairs(steps: &[Vec<(f64, f64)>]) -> Result<(), SceneError> {
+    if steps.is_empty() {
+        return Err(invalid("calibration data", "steps", "no horizon steps to fit"));
+    }
+    for (h, pairs) in steps.iter().enumerate() {
+        if pairs.is_empty() {
+            return Err(invalid(format!("calibration data: horizon step {h}"), "pairs", "no errors to fit on"));
+        }
+        for (i, &(d, s)) in pairs.iter().enumerate() {
+            let record = || format!("calibration data: horizon step {h} pair {i}");
+            crate::error::finite(record, "d", d)?;
+            if d < 0.0 {
+                return Err(invalid(record(), "d", format!("{d} is negative (a displacement error is a distance)")));
+            }
+            check_sigma(&record, s)?;
+        }
+    }
+    Ok(())
+}
+
 fn mapped_error(map: &StepMap, pairs: &[(f64, f64)]) -> f64 {
     let mapped: Vec<(f64, f64)> = pairs.iter().map(|&(d, s)| (d, map.map(s))).collect();
     calibration_error(&mapped)
@@ -410,9 +446,46 @@ fn mapped_error(map: &StepMap, pairs: &[(f64, f64)]) -> f64 {
 impl SigmaCalibration {
     /// A calibration from its steps (step h = index h, 0-based), validated.
     pub fn new(method: Option<CalibrationMethod>, steps: Vec<StepCalibration>) -> Result<Self, SceneError> {
-        let cal = Self { version: CALIBRATION_VERSION, method, steps };
+        let cal = Self { version: CALIBRATION_VERSION, method, steps, covariates: None };
         cal.validate("sigma calibration")?;
         Ok(cal)
+    }
+
+    /// Fits a [`CovariateModel`] and then the step maps of `method` on σ̂·f_h(x)
+    /// ([`SigmaCalibration::fit_errors`] of the adjusted pairs): `steps[h][i]` is the (d, σ̂) of actor
+    /// `covariates[i]` at step h, as [`step_errors`] lays them out. Each step's
+    /// [`FitStats::raw_error`] is of the unadjusted σ̂.
+    pub fn fit_errors_with_covariates(
+        steps: &[Vec<(f64, f64)>],
+        covariates: &[ActorCovariates],
+        method: CalibrationMethod,
+    ) -> Result<Self, SceneError> {
+        validate_pairs(steps)?;
+        let model = CovariateModel::fit(steps, covariates)?;
+        let adjusted: Vec<Vec<(f64, f64)>> = steps
+            .iter()
+            .enumerate()
+            .map(|(h, pairs)| pairs.iter().zip(covariates).map(|(&(d, s), x)| (d, s * model.factor(h, x))).collect())
+            .collect();
+        let mut cal = Self::fit_errors(&adjusted, method)?;
+        for (st, pairs) in cal.steps.iter_mut().zip(steps) {
+            if let Some(f) = &mut st.fit {
+                f.raw_error = calibration_error(pairs);
+            }
+        }
+        cal.covariates = Some(model);
+        cal.validate("sigma calibration")?;
+        Ok(cal)
+    }
+
+    /// The covariate model applied before the step maps, if any.
+    pub fn covariates(&self) -> Option<&CovariateModel> {
+        self.covariates.as_ref()
+    }
+
+    /// Whether applying it needs the actor's [`ActorCovariates`] (it carries a [`CovariateModel`]).
+    pub fn needs_covariates(&self) -> bool {
+        self.covariates.is_some()
     }
 
     /// Temperature scaling with given scales, one per horizon step (σ' = `scales[h]`·σ̂).
@@ -435,22 +508,9 @@ impl SigmaCalibration {
         {
             return Err(invalid("calibration method", "threshold", format!("{threshold} is not in [0, 1]")));
         }
-        if steps.is_empty() {
-            return Err(invalid("calibration data", "steps", "no horizon steps to fit"));
-        }
+        validate_pairs(steps)?;
         let mut out = Vec::with_capacity(steps.len());
         for (h, pairs) in steps.iter().enumerate() {
-            if pairs.is_empty() {
-                return Err(invalid(format!("calibration data: horizon step {h}"), "pairs", "no errors to fit on"));
-            }
-            for (i, &(d, s)) in pairs.iter().enumerate() {
-                let record = || format!("calibration data: horizon step {h} pair {i}");
-                crate::error::finite(record, "d", d)?;
-                if d < 0.0 {
-                    return Err(invalid(record(), "d", format!("{d} is negative (a displacement error is a distance)")));
-                }
-                check_sigma(&record, s)?;
-            }
             let raw_error = calibration_error(pairs);
             let scaled = || -> Result<StepMap, SceneError> {
                 let map = StepMap::Scale(ml_scale(pairs));
@@ -499,13 +559,34 @@ impl SigmaCalibration {
         &self.steps
     }
 
-    /// σ' for σ̂ = `sigma_hat` at horizon step `step` (0-based). Strictly increasing in σ̂.
+    /// σ' for σ̂ = `sigma_hat` at horizon step `step` (0-based). Strictly increasing in σ̂. A map
+    /// with covariates needs them: see [`SigmaCalibration::sigma_for`].
     pub fn sigma(&self, step: usize, sigma_hat: f64) -> Result<f64, SceneError> {
+        self.sigma_for(step, sigma_hat, None)
+    }
+
+    /// σ' for σ̂ = `sigma_hat` at horizon step `step` (0-based) of an actor with `covariates`
+    /// (required when [`SigmaCalibration::needs_covariates`], ignored otherwise). Strictly
+    /// increasing in σ̂.
+    pub fn sigma_for(&self, step: usize, sigma_hat: f64, covariates: Option<&ActorCovariates>) -> Result<f64, SceneError> {
         let Some(st) = self.steps.get(step) else {
             return Err(invalid(format!("horizon step {step}"), "step", format!("the calibration covers H = {} steps", self.horizon())));
         };
         check_sigma(&|| format!("horizon step {step}"), sigma_hat)?;
-        Ok(st.map.map(sigma_hat))
+        Ok(st.map.map(sigma_hat * self.factor(step, covariates)?))
+    }
+
+    /// The covariate factor f_h(x) of step `step` (1 without a covariate model).
+    fn factor(&self, step: usize, covariates: Option<&ActorCovariates>) -> Result<f64, SceneError> {
+        match (&self.covariates, covariates) {
+            (None, _) => Ok(1.0),
+            (Some(m), Some(x)) => Ok(m.factor(step, x)),
+            (Some(_), None) => Err(invalid(
+                "sigma calibration",
+                "covariates",
+                "this map scales σ̂ by the actor's covariates, and none were given (ActorCovariates::of)",
+            )),
+        }
     }
 
     /// Replaces the prediction's σ̂ by the calibrated σ', point by point (positions unchanged). A
@@ -514,6 +595,15 @@ impl SigmaCalibration {
     /// ([`Prediction::sigma_along_cross`]) are scaled by each step's σ'/σ̂, so they keep their ratio
     /// and stay equivalent to the calibrated radial σ'.
     pub fn apply(&self, prediction: &mut Prediction) -> Result<(), SceneError> {
+        self.apply_for(prediction, None)
+    }
+
+    /// [`SigmaCalibration::apply`] for the actor with `covariates` (required when
+    /// [`SigmaCalibration::needs_covariates`], ignored otherwise).
+    pub fn apply_for(&self, prediction: &mut Prediction, covariates: Option<&ActorCovariates>) -> Result<(), SceneError> {
+        if prediction.sigma.is_some() {
+            self.factor(0, covariates)?;
+        }
         let Some(sigma) = &mut prediction.sigma else {
             return Ok(());
         };
@@ -529,7 +619,7 @@ impl SigmaCalibration {
             return Err(invalid("prediction", "sigma_along_cross", format!("{} pairs for {} σ̂", ac.len(), sigma.len())));
         }
         for (h, (s, st)) in sigma.iter_mut().zip(&self.steps).enumerate() {
-            let mapped = st.map.map(*s);
+            let mapped = st.map.map(*s * self.factor(h, covariates)?);
             // Along/cross-track σ keep their ratio: both scale with the radial σ̂ they are equivalent to.
             if let Some(ac) = &mut prediction.sigma_along_cross {
                 ac[h] = ac[h].scaled(mapped / *s);
@@ -562,14 +652,20 @@ impl SigmaCalibration {
     /// Parses and validates the JSON of [`SigmaCalibration::save`].
     pub fn from_json(text: &str) -> Result<Self, SceneError> {
         let raw: RawCalibration = serde_json::from_str(text).map_err(|e| invalid("sigma calibration", "json", e.to_string()))?;
-        let cal = Self { version: raw.version, method: raw.method, steps: raw.steps };
+        let cal = Self { version: raw.version, method: raw.method, steps: raw.steps, covariates: raw.covariates };
         cal.validate("sigma calibration")?;
         Ok(cal)
     }
 
     fn validate(&self, record: &str) -> Result<(), SceneError> {
-        if self.version != CALIBRATION_VERSION {
-            return Err(invalid(record, "version", format!("{} is not the supported version {CALIBRATION_VERSION}", self.version)));
+        if !(1..=CALIBRATION_VERSION).contains(&self.version) {
+            return Err(invalid(record, "version", format!("{} is not a supported version (1 … {CALIBRATION_VERSION})", self.version)));
+        }
+        if let Some(m) = &self.covariates {
+            if self.version < 2 {
+                return Err(invalid(record, "covariates", "version 1 files have no covariates"));
+            }
+            m.validate(&format!("{record}: covariates"), self.steps.len())?;
         }
         if let Some(CalibrationMethod::Auto { threshold }) = self.method
             && !(threshold.is_finite() && (0.0..=1.0).contains(&threshold))
@@ -648,8 +744,10 @@ impl<P: Predictor> Calibrated<P> {
         mut preds: Vec<Prediction>,
         inputs: impl Iterator<Item = &'a PredictorInput>,
     ) -> Result<Vec<Prediction>, PredictError> {
+        let covariates = self.calibration.needs_covariates();
         for (p, s) in preds.iter_mut().zip(inputs) {
-            self.calibration.apply(p).map_err(|e| {
+            let x = covariates.then(|| ActorCovariates::of(scene, s));
+            self.calibration.apply_for(p, x.as_ref()).map_err(|e| {
                 PredictError::new(format!("{}: scene {} track {} step {}: {e}", self.name, scene.id, s.track_index, s.step))
             })?;
         }

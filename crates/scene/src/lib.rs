@@ -20,6 +20,7 @@
 //! naming the offending record and field.
 
 mod calibration;
+mod covariates;
 mod error;
 mod frame;
 mod geometry;
@@ -35,6 +36,7 @@ pub use calibration::{
     CALIBRATION_VERSION, Calibrated, CalibrationMethod, DEFAULT_CALIBRATION_THRESHOLD, FitStats, SigmaCalibration, StepCalibration,
     StepMap, calibration_error, calibration_levels, step_errors,
 };
+pub use covariates::{ActorCovariates, COVARIATE_COUNT, COVARIATE_NAMES, CovariateModel, NEIGHBOUR_RADIUS_M};
 pub use error::SceneError;
 pub use frame::ActorFrame;
 pub use geometry::{OrientedRect, Polygon, Polyline, normalize_angle, point_segment_distance, polyline_length};

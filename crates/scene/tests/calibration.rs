@@ -298,7 +298,7 @@ fn bad_files_are_rejected_with_named_errors() {
     assert!(e.contains("extra"), "{e}");
     let e = load_text(r#"{"version": 1, "steps": [{"map": {"scael": 1.0}}]}"#);
     assert!(e.contains("scael"), "{e}");
-    let e = load_text(r#"{"version": 2, "steps": [{"map": {"scale": 1.0}}]}"#);
+    let e = load_text(r#"{"version": 3, "steps": [{"map": {"scale": 1.0}}]}"#);
     assert!(e.contains("`version`"), "{e}");
     let e = load_text(r#"{"version": 1, "steps": []}"#);
     assert!(e.contains("`steps`"), "{e}");

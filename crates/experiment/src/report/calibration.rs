@@ -406,17 +406,18 @@ fn fit_table(ctx: &Context, md: &mut String) -> anyhow::Result<()> {
     }
     writeln!(
         md,
-        "| model | fitted on | map | folds | scenes | samples | CE raw (fit data) | CE recalibrated (fit data) | CE on held-out folds |\n\
-         |---|---|---|---:|---:|---:|---:|---:|---:|"
+        "| model | fitted on | map | folds | scenes | samples | CE raw (fit data) | CE recalibrated (fit data) | CE on held-out folds | NLL on held-out folds |\n\
+         |---|---|---|---:|---:|---:|---:|---:|---:|---:|"
     )?;
     for (name, r) in &rows {
         let (scenes, samples) = r.totals();
         let held = r.held_out_calibration_error.map(|e| format!("{e:.3}")).unwrap_or_else(|| "—".into());
+        let held_nll = r.held_out_nll.map(|e| format!("{e:.3}")).unwrap_or_else(|| "—".into());
         writeln!(
             md,
-            "| {name} | {} | {} | {} | {scenes} | {samples} | {:.3} | {:.3} | {held} |",
+            "| {name} | {} | {} | {} | {scenes} | {samples} | {:.3} | {:.3} | {held} | {held_nll} |",
             r.fit.id(),
-            crate::crossfit::method_label(r.method),
+            crate::crossfit::map_label(r.method, r.covariates),
             r.folds.len(),
             r.raw_calibration_error,
             r.recalibrated_calibration_error
@@ -427,7 +428,13 @@ fn fit_table(ctx: &Context, md: &mut String) -> anyhow::Result<()> {
         "\nCE is the mean calibration error over the horizon. The held-out column fits the map on all folds but one and \
          scores it on that one, fold by fold: what to expect on scenes the map has not seen. With several folds the map \
          family (auto: likelihood scaling, isotonic where scaling leaves the error above 0.02; scaling: likelihood \
-         scaling; quantile: quantile scaling; isotonic) is the one with the lowest held-out error.\n"
+         scaling; quantile: quantile scaling; isotonic) is the one with the lowest held-out error. Each family is also \
+         tried with *covariates* (beyond the paper): σ̂ is first scaled by a per-step log-linear model of the actor's \
+         speed, acceleration, yaw rate and neighbours within 20 m (`scene::ActorCovariates`), fitted by half-normal \
+         likelihood, which gives σ a per-actor resolution the network's σ̂ lacks; it is chosen when it lowers the \
+         held-out NLL (nats per error) by at least {:.2} for at most {:.3} more held-out error.\n",
+        crate::COVARIATE_MIN_NLL_GAIN,
+        crate::COVARIATE_MAX_CE_LOSS
     )?;
     Ok(())
 }

@@ -3,7 +3,9 @@
 #![allow(clippy::unwrap_used)]
 
 use crate::common::tiny;
-use actorcast_scene::{Calibrated, CalibrationMethod, Predictor, SampleConfig, Scene, SigmaCalibration, extract_samples};
+use actorcast_scene::{
+    ActorCovariates, Calibrated, CalibrationMethod, Predictor, SampleConfig, Scene, SigmaCalibration, extract_samples, step_errors,
+};
 use actorcast_zoo::burn::tensor::Device;
 use actorcast_zoo::{Backbone, CALIBRATION_FILE, Decoder, LossKind, TrainedModel, TrajectoryNet, save_calibration, save_model_dir};
 
@@ -73,6 +75,35 @@ fn a_model_directory_with_and_without_calibration() {
     let fitted = SigmaCalibration::fit(samples.iter().zip(&raw), CalibrationMethod::Scaling).unwrap();
     let m = m.with_calibration(fitted.clone()).unwrap();
     assert_eq!(m.calibration(), Some(&fitted));
+}
+
+#[test]
+fn a_covariate_calibration_is_applied_with_each_actors_covariates() {
+    let _guard = crate::common::serial();
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("model");
+    let cfg = tiny(Backbone::MobilenetV2, Decoder::Fc, LossKind::Nll, 32);
+    save_model_dir(&TrajectoryNet::new(&cfg, &Device::flex()), &dir).unwrap();
+    let scene = road_scene();
+    let samples = extract_samples(&scene, &SampleConfig { horizon: cfg.horizon, ..SampleConfig::default() }).unwrap();
+    let plain = TrainedModel::load(&dir).unwrap();
+    let raw = plain.predict_raw(&scene, &samples).unwrap();
+    // Fit on the raw predictions with the samples' own covariates (the two actors differ in speed).
+    let steps = step_errors(samples.iter().zip(&raw)).unwrap();
+    let cov: Vec<ActorCovariates> = samples.iter().map(|s| ActorCovariates::of(&scene, &s.input)).collect();
+    let cal = SigmaCalibration::fit_errors_with_covariates(&steps, &cov, CalibrationMethod::Scaling).unwrap();
+    assert!(cal.needs_covariates());
+    save_calibration(&dir, &cal).unwrap();
+    let m = TrainedModel::load(&dir).unwrap();
+    assert_eq!(m.calibration(), Some(&cal));
+    let got = m.predict_samples(&scene, &samples).unwrap();
+    for ((p, r), x) in got.iter().zip(&raw).zip(&cov) {
+        assert_eq!(p.points, r.points);
+        for (h, (s, s0)) in p.sigma.as_ref().unwrap().iter().zip(r.sigma.as_ref().unwrap()).enumerate() {
+            let want = cal.sigma_for(h, *s0, Some(x)).unwrap();
+            assert!((s - want).abs() <= 1e-6 * want, "step {h}: {s} vs {want}");
+        }
+    }
 }
 
 #[test]
