@@ -2,11 +2,15 @@
 //! error, the isotonic map where scaling is not enough, save / load, and named errors.
 #![allow(clippy::unwrap_used)]
 
+mod common;
+
+use common::{Fixed, field_of};
+
 use std::sync::Arc;
 
 use actorcast_scene::{
-    ActorFrame, AlongCrossSigma, Calibrated, CalibrationMethod, DVec2, Map, PredictError, Prediction, Predictor, PredictorInput, Sample,
-    Scene, SceneError, SceneMeta, SigmaCalibration, StepMap, TimeGrid, TrackedState, calibration_error, step_errors,
+    ActorFrame, AlongCrossSigma, Calibrated, CalibrationMethod, DVec2, Map, Prediction, Predictor, PredictorInput, Sample, Scene,
+    SceneMeta, SigmaCalibration, StepMap, TimeGrid, TrackedState, calibration_error, step_errors,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -329,13 +333,6 @@ fn bad_files_are_rejected_with_named_errors() {
     assert!(e.contains("c.json"), "{e}");
 }
 
-fn field_of(e: SceneError) -> &'static str {
-    match e {
-        SceneError::Invalid { field, .. } | SceneError::NonFinite { field, .. } => field,
-        other => panic!("{other}"),
-    }
-}
-
 #[test]
 fn fits_reject_empty_input_and_bad_numbers() {
     let fit = |steps: Vec<Vec<(f64, f64)>>| SigmaCalibration::fit_errors(&steps, CalibrationMethod::default()).map(|_| ()).unwrap_err();
@@ -409,21 +406,6 @@ fn apply_checks_the_prediction() {
     let mut short = Prediction::with_along_cross(vec![DVec2::ZERO; 2], vec![AlongCrossSigma { along: 3.0, cross: 4.0 }; 2]);
     short.sigma_along_cross.as_mut().unwrap().pop();
     assert_eq!(field_of(cal.apply(&mut short).unwrap_err()), "sigma_along_cross");
-}
-
-/// Predicts zeros with σ̂ = 1 at every step.
-struct Fixed;
-
-impl Predictor for Fixed {
-    fn name(&self) -> &str {
-        "Fixed"
-    }
-    fn predict(&self, _scene: &Scene, inputs: &[PredictorInput]) -> Result<Vec<Prediction>, PredictError> {
-        Ok(inputs
-            .iter()
-            .map(|_| Prediction { points: vec![DVec2::ZERO; 2], sigma: Some(vec![1.0, 1.0]), sigma_along_cross: None })
-            .collect())
-    }
 }
 
 #[test]

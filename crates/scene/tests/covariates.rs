@@ -2,11 +2,15 @@
 //! finds a known dependence, application through `Calibrated`, save / load and named errors.
 #![allow(clippy::unwrap_used)]
 
+mod common;
+
+use common::{Fixed, field_of};
+
 use std::sync::Arc;
 
 use actorcast_scene::{
-    ActorClass, ActorCovariates, COVARIATE_NAMES, Calibrated, CalibrationMethod, DVec2, Map, PredictError, Prediction, Predictor,
-    PredictorInput, Scene, SceneError, SceneMeta, SigmaCalibration, TimeGrid, Track, TrackedState, calibration_error,
+    ActorClass, ActorCovariates, COVARIATE_NAMES, Calibrated, CalibrationMethod, DVec2, Map, Predictor, PredictorInput, Scene, SceneMeta,
+    SigmaCalibration, TimeGrid, Track, TrackedState, calibration_error,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -139,13 +143,6 @@ fn a_covariate_map_round_trips_and_old_files_still_load() {
     assert_eq!(field_of(SigmaCalibration::from_json(&json.to_string()).unwrap_err()), "sd");
 }
 
-fn field_of(e: SceneError) -> &'static str {
-    match e {
-        SceneError::Invalid { field, .. } | SceneError::NonFinite { field, .. } => field,
-        other => panic!("unexpected {other}"),
-    }
-}
-
 #[test]
 fn fits_reject_covariates_that_do_not_match_the_errors() {
     let (steps, cov) = speed_dependent(50, 4, 2);
@@ -153,20 +150,6 @@ fn fits_reject_covariates_that_do_not_match_the_errors() {
     assert!(e.to_string().contains("50 errors for 49 covariate rows"), "{e}");
     let e = SigmaCalibration::fit_errors_with_covariates(&steps, &[], CalibrationMethod::Scaling).unwrap_err();
     assert!(e.to_string().contains("no actors"), "{e}");
-}
-
-struct Fixed;
-
-impl Predictor for Fixed {
-    fn name(&self) -> &str {
-        "Fixed"
-    }
-    fn predict(&self, _scene: &Scene, inputs: &[PredictorInput]) -> Result<Vec<Prediction>, PredictError> {
-        Ok(inputs
-            .iter()
-            .map(|_| Prediction { points: vec![DVec2::ZERO; 2], sigma: Some(vec![1.0, 2.0]), sigma_along_cross: None })
-            .collect())
-    }
 }
 
 #[test]
@@ -177,11 +160,11 @@ fn calibrated_computes_the_covariates_from_the_scene() {
     let inp = input(&s);
     let got = Calibrated::new(Fixed, cal.clone()).predict(&s, std::slice::from_ref(&inp)).unwrap();
     let x = ActorCovariates::of(&s, &inp);
-    let want = [cal.sigma_for(0, 1.0, Some(&x)).unwrap(), cal.sigma_for(1, 2.0, Some(&x)).unwrap()];
+    let want = [cal.sigma_for(0, 1.0, Some(&x)).unwrap(), cal.sigma_for(1, 1.0, Some(&x)).unwrap()];
     assert_eq!(got[0].sigma.as_deref(), Some(&want[..]));
     // Without covariates the map refuses to guess, naming what is missing (and leaves σ̂ alone).
     let mut p = Fixed.predict(&s, &[inp]).unwrap().remove(0);
     let e = cal.apply(&mut p).unwrap_err();
     assert_eq!(field_of(e), "covariates");
-    assert_eq!(p.sigma, Some(vec![1.0, 2.0]));
+    assert_eq!(p.sigma, Some(vec![1.0, 1.0]));
 }

@@ -16,15 +16,21 @@ fn road_scene() -> Scene {
 
 const SCALES: [f64; 4] = [0.5, 1.25, 2.0, 3.5];
 
-#[test]
-fn a_model_directory_with_and_without_calibration() {
-    let _guard = crate::common::serial();
-    let tmp = tempfile::tempdir().unwrap();
-    let dir = tmp.path().join("model");
+/// An untrained tiny Eq. 5 model saved as `root/model`, the road scene and its samples.
+fn tiny_model_dir(root: &std::path::Path) -> (std::path::PathBuf, Scene, Vec<actorcast_scene::Sample>) {
+    let dir = root.join("model");
     let cfg = tiny(Backbone::MobilenetV2, Decoder::Fc, LossKind::Nll, 32);
     save_model_dir(&TrajectoryNet::new(&cfg, &Device::flex()), &dir).unwrap();
     let scene = road_scene();
     let samples = extract_samples(&scene, &SampleConfig { horizon: cfg.horizon, ..SampleConfig::default() }).unwrap();
+    (dir, scene, samples)
+}
+
+#[test]
+fn a_model_directory_with_and_without_calibration() {
+    let _guard = crate::common::serial();
+    let tmp = tempfile::tempdir().unwrap();
+    let (dir, scene, samples) = tiny_model_dir(tmp.path());
     assert!(samples.len() >= 4);
 
     // Without calibration.json: loads, and predictions are the raw ones.
@@ -81,11 +87,7 @@ fn a_model_directory_with_and_without_calibration() {
 fn a_covariate_calibration_is_applied_with_each_actors_covariates() {
     let _guard = crate::common::serial();
     let tmp = tempfile::tempdir().unwrap();
-    let dir = tmp.path().join("model");
-    let cfg = tiny(Backbone::MobilenetV2, Decoder::Fc, LossKind::Nll, 32);
-    save_model_dir(&TrajectoryNet::new(&cfg, &Device::flex()), &dir).unwrap();
-    let scene = road_scene();
-    let samples = extract_samples(&scene, &SampleConfig { horizon: cfg.horizon, ..SampleConfig::default() }).unwrap();
+    let (dir, scene, samples) = tiny_model_dir(tmp.path());
     let plain = TrainedModel::load(&dir).unwrap();
     let raw = plain.predict_raw(&scene, &samples).unwrap();
     // Fit on the raw predictions with the samples' own covariates (the two actors differ in speed).
