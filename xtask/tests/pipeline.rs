@@ -277,6 +277,10 @@ fn smoke_pipeline_runs_on_real_logs_of_every_format_and_keeps_the_good_ones() {
         if m["name"].as_str().unwrap().contains("Eq. 5") {
             assert!(m["calibration"]["mean_over_horizon"]["calibration_error"].as_f64().is_some(), "{}", m["name"]);
             assert!(m["calibration_raw"]["mean_over_horizon"]["calibration_error"].as_f64().is_some(), "{}", m["name"]);
+            // How the map was fitted, as in the model's calibration_fit.json.
+            let map = &m["calibration_map"];
+            assert_eq!(map["fit"], "cross_fit", "{}: {map:#}", m["name"]);
+            assert!(map["covariates"].is_boolean() && map["held_out_nll"].as_f64().is_some(), "{}: {map:#}", m["name"]);
         }
     }
     let methods: Vec<&str> = metrics["methods"].as_array().unwrap().iter().map(|m| m["name"].as_str().unwrap()).collect();

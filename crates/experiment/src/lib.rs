@@ -52,7 +52,7 @@ pub use steps::{Stamp, Steps, key_of, write_atomic};
 pub use training::{TrainedSpec, best_model, fit_calibration};
 
 /// Bumped when the report's contents change, so old runs regenerate their report.
-const REPORT_VERSION: u32 = 2;
+const REPORT_VERSION: u32 = 3;
 
 /// What one experiment runs: the plain form of `cargo xtask pipeline`'s options.
 #[derive(Debug, Clone)]

@@ -263,16 +263,41 @@ pub(super) fn online_calibration(ctx: &Context) -> anyhow::Result<Variants> {
     })
 }
 
-/// Adds each recalibrated method's raw-σ̂ calibration to `metrics.json` as `calibration_raw` and its
-/// scene-adaptive one as `calibration_online`, and the judged model's total-uncertainty calibration
-/// as `calibration_total`.
+/// How each recalibrated model's map was fitted (`models/<model>/calibration_fit.json`), by method
+/// name.
+pub(super) fn calibration_fits(ctx: &Context) -> anyhow::Result<Vec<(String, crate::CalibrationFitReport)>> {
+    let mut out = Vec::new();
+    for t in ctx.trained {
+        let path = ctx.run_dir.join("models").join(&t.spec.key).join(crate::CALIBRATION_FIT_FILE);
+        if let Some(r) = crate::CalibrationFitReport::load(&path)? {
+            out.push((t.spec.method_name(), r));
+        }
+    }
+    Ok(out)
+}
+
+/// The map of a method in `metrics.json` (`calibration_map`): where and how it was fitted and what
+/// the held-out folds measured.
+#[derive(serde::Serialize)]
+struct MapSummary<'a> {
+    fit: crate::CalibrationFit,
+    method: &'a str,
+    covariates: bool,
+    held_out_calibration_error: Option<f64>,
+    held_out_nll: Option<f64>,
+}
+
+/// Adds each recalibrated method's raw-σ̂ calibration to `metrics.json` as `calibration_raw`, its
+/// scene-adaptive one as `calibration_online`, the judged model's total-uncertainty calibration as
+/// `calibration_total`, and how each map was fitted as `calibration_map`.
 pub(super) fn add_calibration_variants(
     path: &Path,
     raw: &[(String, CalibrationStats, CalibrationReport)],
     total: Option<&(String, CalibrationStats, CalibrationReport)>,
     online: &[(String, CalibrationStats, CalibrationReport)],
+    fits: &[(String, crate::CalibrationFitReport)],
 ) -> anyhow::Result<()> {
-    if raw.is_empty() && total.is_none() && online.is_empty() {
+    if raw.is_empty() && total.is_none() && online.is_empty() && fits.is_empty() {
         return Ok(());
     }
     let mut v: serde_json::Value = serde_json::from_slice(&std::fs::read(path)?).with_context(|| format!("parsing {}", path.display()))?;
@@ -288,6 +313,16 @@ pub(super) fn add_calibration_variants(
             }
             if let Some((_, _, r)) = online.iter().find(|(n, ..)| *n == name) {
                 obj.insert("calibration_online".into(), serde_json::to_value(r)?);
+            }
+            if let Some((_, r)) = fits.iter().find(|(n, _)| *n == name) {
+                let map = MapSummary {
+                    fit: r.fit,
+                    method: crate::crossfit::method_label(r.method),
+                    covariates: r.covariates,
+                    held_out_calibration_error: r.held_out_calibration_error,
+                    held_out_nll: r.held_out_nll,
+                };
+                obj.insert("calibration_map".into(), serde_json::to_value(map)?);
             }
         }
     }
@@ -394,13 +429,7 @@ pub(super) fn calibration_section(
 /// How each σ̂ map was fitted (`models/<model>/calibration_fit.json`): its data, its error on that
 /// data, and (with several folds) its error on folds it was not fitted on.
 fn fit_table(ctx: &Context, md: &mut String) -> anyhow::Result<()> {
-    let mut rows = Vec::new();
-    for t in ctx.trained {
-        let path = ctx.run_dir.join("models").join(&t.spec.key).join(crate::CALIBRATION_FIT_FILE);
-        if let Some(r) = crate::CalibrationFitReport::load(&path)? {
-            rows.push((t.spec.method_name(), r));
-        }
-    }
+    let rows = calibration_fits(ctx)?;
     if rows.is_empty() {
         return Ok(());
     }

@@ -92,7 +92,8 @@ pub fn write(ctx: &Context) -> anyhow::Result<()> {
     let raw = calibration::raw_calibration(ctx)?;
     let total = calibration::total_calibration(ctx)?;
     let online = calibration::online_calibration(ctx)?;
-    calibration::add_calibration_variants(&dir.join("metrics.json"), &raw, total.as_ref(), &online)?;
+    let fits = calibration::calibration_fits(ctx)?;
+    calibration::add_calibration_variants(&dir.join("metrics.json"), &raw, total.as_ref(), &online, &fits)?;
     let raw_ac = calibration::raw_along_cross(ctx)?;
     calibration::add_along_cross_raw(&dir.join("metrics.json"), &raw_ac)?;
 
