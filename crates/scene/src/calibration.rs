@@ -194,8 +194,8 @@ pub struct StepCalibration {
 /// can carry a [`CovariateModel`] that first multiplies σ̂ by exp(β_h·z) of the actor's
 /// [`ActorCovariates`] (speed, acceleration, yaw rate, neighbours), so σ' = map_h(σ̂·f_h(x)). It
 /// gives the σ of a network whose σ̂ is one number per step a per-actor resolution; such a map needs
-/// the covariates to apply ([`SigmaCalibration::apply_for`]), which [`Calibrated`] and the zoo's
-/// `TrainedModel` compute from the scene.
+/// the covariates to apply ([`SigmaCalibration::apply_for`]); [`SigmaCalibration::apply_in`]
+/// computes them from the scene, as [`Calibrated`] and the zoo's `TrainedModel` do.
 ///
 /// A calibration is saved as JSON ([`SigmaCalibration::save`], atomically) and loaded with every
 /// number validated ([`SigmaCalibration::load`]); [`Calibrated`] wraps any [`Predictor`].
@@ -598,6 +598,14 @@ impl SigmaCalibration {
         self.apply_for(prediction, None)
     }
 
+    /// [`SigmaCalibration::apply`] to the prediction of `input` in `scene`, with the actor's
+    /// [`ActorCovariates`] computed from the scene when the map needs them: what every predictor
+    /// wrapper calls.
+    pub fn apply_in(&self, scene: &Scene, input: &PredictorInput, prediction: &mut Prediction) -> Result<(), SceneError> {
+        let x = self.needs_covariates().then(|| ActorCovariates::of(scene, input));
+        self.apply_for(prediction, x.as_ref())
+    }
+
     /// [`SigmaCalibration::apply`] for the actor with `covariates` (required when
     /// [`SigmaCalibration::needs_covariates`], ignored otherwise).
     pub fn apply_for(&self, prediction: &mut Prediction, covariates: Option<&ActorCovariates>) -> Result<(), SceneError> {
@@ -744,10 +752,8 @@ impl<P: Predictor> Calibrated<P> {
         mut preds: Vec<Prediction>,
         inputs: impl Iterator<Item = &'a PredictorInput>,
     ) -> Result<Vec<Prediction>, PredictError> {
-        let covariates = self.calibration.needs_covariates();
         for (p, s) in preds.iter_mut().zip(inputs) {
-            let x = covariates.then(|| ActorCovariates::of(scene, s));
-            self.calibration.apply_for(p, x.as_ref()).map_err(|e| {
+            self.calibration.apply_in(scene, s, p).map_err(|e| {
                 PredictError::new(format!("{}: scene {} track {} step {}: {e}", self.name, scene.id, s.track_index, s.step))
             })?;
         }

@@ -486,11 +486,9 @@ impl TrainedModel {
                 inputs.len()
             )));
         }
-        let covariates = cal.needs_covariates();
         for (p, s) in preds.iter_mut().zip(inputs) {
             let s = s.as_ref();
-            let x = covariates.then(|| actorcast_scene::ActorCovariates::of(scene, s));
-            cal.apply_for(p, x.as_ref())
+            cal.apply_in(scene, s, p)
                 .map_err(|e| ZooError::Output(format!("calibrating scene {} track {} step {}: {e}", scene.id, s.track_index, s.step)))?;
         }
         Ok(())
