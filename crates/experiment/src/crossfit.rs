@@ -11,7 +11,7 @@
 
 use std::path::{Path, PathBuf};
 
-use actorcast_scene::{ActorCovariates, CalibrationMethod, SigmaCalibration, calibration_error, step_errors};
+use actorcast_scene::{ActorCovariates, CalibrationMethod, CovariateModel, SigmaCalibration, calibration_error, step_errors};
 use actorcast_zoo::{DeviceKind, TrainedModel};
 use anyhow::{Context, bail};
 use serde::{Deserialize, Serialize};
@@ -155,11 +155,10 @@ fn mean_ce(steps: &[Vec<(f64, f64)>]) -> f64 {
     steps.iter().map(|e| calibration_error(e)).sum::<f64>() / steps.len().max(1) as f64
 }
 
-/// Mean half-normal negative log-likelihood −log f(d | σ) = log σ + d²/(2σ²) + ½·log(π/2) over every
+/// Mean half-normal negative log-likelihood ([`actorcast_metrics::half_normal_nll`]) over every
 /// (d, σ) pair of every step, nats (each step weighted by its pairs).
 fn mean_nll(steps: &[Vec<(f64, f64)>]) -> f64 {
-    let c = 0.5 * (std::f64::consts::PI / 2.0).ln();
-    let (sum, n) = steps.iter().flatten().fold((0.0, 0usize), |(acc, n), &(d, s)| (acc + s.ln() + d * d / (2.0 * s * s) + c, n + 1));
+    let (sum, n) = steps.iter().flatten().fold((0.0, 0usize), |(acc, n), &(d, s)| (acc + actorcast_metrics::half_normal_nll(d, s), n + 1));
     sum / n.max(1) as f64
 }
 
@@ -272,17 +271,29 @@ fn fit_map(e: &StepErrors, method: CalibrationMethod, covariates: bool) -> Resul
     }
 }
 
-/// Per-fold (calibration error, NLL) of `method` fitted on every other fold.
-fn held_out_errors(dir: &Path, errors: &[StepErrors], method: CalibrationMethod, covariates: bool) -> anyhow::Result<Vec<(f64, f64)>> {
-    (0..errors.len())
-        .map(|i| {
-            let others = pooled(errors.iter().enumerate().filter(|(j, _)| *j != i).map(|(_, e)| e));
-            let c = fit_map(&others, method, covariates)
-                .with_context(|| format!("fitting the σ̂ calibration of {} without fold {i}", dir.display()))?;
-            let m = mapped(&c, &errors[i])?;
-            Ok((mean_ce(&m), mean_nll(&m)))
-        })
-        .collect()
+/// (calibration error, NLL) of every candidate (the [`CALIBRATION_CANDIDATES`] without, then with
+/// covariates) on every fold, fitted on the other folds: `out[c][i]` for candidate c, fold i. Each
+/// fold's complement is pooled, and its covariate model fitted, once for all candidates.
+fn held_out_scores(dir: &Path, errors: &[StepErrors]) -> anyhow::Result<Vec<Vec<(f64, f64)>>> {
+    let n = CALIBRATION_CANDIDATES.len();
+    let mut out = vec![Vec::with_capacity(errors.len()); 2 * n];
+    for i in 0..errors.len() {
+        let what = || format!("fitting the σ̂ calibration of {} without fold {i}", dir.display());
+        let others = pooled(errors.iter().enumerate().filter(|(j, _)| *j != i).map(|(_, e)| e));
+        let model = CovariateModel::fit(&others.steps, &others.covariates).with_context(what)?;
+        for (c, scores) in out.iter_mut().enumerate() {
+            let method = CALIBRATION_CANDIDATES[c % n];
+            let cal = if c < n {
+                SigmaCalibration::fit_errors(&others.steps, method)
+            } else {
+                SigmaCalibration::fit_errors_with_covariate_model(&others.steps, &others.covariates, &model, method)
+            }
+            .with_context(what)?;
+            let m = mapped(&cal, &errors[i])?;
+            scores.push((mean_ce(&m), mean_nll(&m)));
+        }
+    }
+    Ok(out)
 }
 
 /// A candidate map and its held-out scores.
@@ -307,17 +318,16 @@ struct Choice {
 fn choose_method(dir: &Path, errors: &[StepErrors]) -> anyhow::Result<(Choice, Vec<CandidateFit>)> {
     let mut candidates = Vec::new();
     let mut best: [Option<Choice>; 2] = [None, None];
-    for covariates in [false, true] {
-        for method in CALIBRATION_CANDIDATES {
-            let h = held_out_errors(dir, errors, method, covariates)?;
-            let n = h.len().max(1) as f64;
-            let ce = h.iter().map(|v| v.0).sum::<f64>() / n;
-            let nll = h.iter().map(|v| v.1).sum::<f64>() / n;
-            candidates.push(CandidateFit { method, covariates, held_out_calibration_error: ce, held_out_nll: Some(nll) });
-            let slot = &mut best[usize::from(covariates)];
-            if slot.as_ref().is_none_or(|b| ce < b.ce) {
-                *slot = Some(Choice { method, covariates, held: h.iter().map(|v| v.0).collect(), ce, nll });
-            }
+    let scores = held_out_scores(dir, errors)?;
+    for (c, h) in scores.iter().enumerate() {
+        let (method, covariates) = (CALIBRATION_CANDIDATES[c % CALIBRATION_CANDIDATES.len()], c >= CALIBRATION_CANDIDATES.len());
+        let n = h.len().max(1) as f64;
+        let ce = h.iter().map(|v| v.0).sum::<f64>() / n;
+        let nll = h.iter().map(|v| v.1).sum::<f64>() / n;
+        candidates.push(CandidateFit { method, covariates, held_out_calibration_error: ce, held_out_nll: Some(nll) });
+        let slot = &mut best[usize::from(covariates)];
+        if slot.as_ref().is_none_or(|b| ce < b.ce) {
+            *slot = Some(Choice { method, covariates, held: h.iter().map(|v| v.0).collect(), ce, nll });
         }
     }
     let [Some(plain), with] = best else { bail!("no calibration candidates") };

@@ -452,7 +452,7 @@ impl SigmaCalibration {
     }
 
     /// Fits a [`CovariateModel`] and then the step maps of `method` on σ̂·f_h(x)
-    /// ([`SigmaCalibration::fit_errors`] of the adjusted pairs): `steps[h][i]` is the (d, σ̂) of actor
+    /// ([`SigmaCalibration::fit_errors_with_covariate_model`]): `steps[h][i]` is the (d, σ̂) of actor
     /// `covariates[i]` at step h, as [`step_errors`] lays them out. Each step's
     /// [`FitStats::raw_error`] is of the unadjusted σ̂.
     pub fn fit_errors_with_covariates(
@@ -462,6 +462,28 @@ impl SigmaCalibration {
     ) -> Result<Self, SceneError> {
         validate_pairs(steps)?;
         let model = CovariateModel::fit(steps, covariates)?;
+        Self::fit_errors_with_covariate_model(steps, covariates, &model, method)
+    }
+
+    /// The step maps of `method` fitted on σ̂·f_h(x) of an already fitted `model`
+    /// ([`SigmaCalibration::fit_errors`] of the adjusted pairs), carrying that model: for a model
+    /// fitted once and shared by several map families. The layout is that of
+    /// [`SigmaCalibration::fit_errors_with_covariates`]; `model` must cover every step.
+    pub fn fit_errors_with_covariate_model(
+        steps: &[Vec<(f64, f64)>],
+        covariates: &[ActorCovariates],
+        model: &CovariateModel,
+        method: CalibrationMethod,
+    ) -> Result<Self, SceneError> {
+        validate_pairs(steps)?;
+        model.validate("covariate model", steps.len())?;
+        if let Some(h) = steps.iter().position(|s| s.len() != covariates.len()) {
+            return Err(invalid(
+                format!("calibration data: horizon step {h}"),
+                "pairs",
+                format!("{} errors for {} covariate rows", steps[h].len(), covariates.len()),
+            ));
+        }
         let adjusted: Vec<Vec<(f64, f64)>> = steps
             .iter()
             .enumerate()
@@ -473,7 +495,7 @@ impl SigmaCalibration {
                 f.raw_error = calibration_error(pairs);
             }
         }
-        cal.covariates = Some(model);
+        cal.covariates = Some(model.clone());
         cal.validate("sigma calibration")?;
         Ok(cal)
     }
