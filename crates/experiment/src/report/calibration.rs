@@ -90,7 +90,7 @@ fn per_model_calibration<'a>(
 
 /// The raw-σ̂ calibration (before the model's recalibration) of every model that has a calibration,
 /// on the test samples.
-pub(super) fn raw_calibration(ctx: &Context) -> anyhow::Result<Variants> {
+fn raw_calibration(ctx: &Context) -> anyhow::Result<Variants> {
     // The evaluation's own raw predictions (`ctx.raw_preds`), not predicted again.
     per_model_calibration(ctx, "raw σ̂", |k, _, si, _| Ok(Cow::Borrowed(raw_preds(ctx, k, si)?)))
 }
@@ -231,7 +231,7 @@ const TOTAL_DROPOUT: f64 = 0.5;
 /// The calibration of the judged model's total uncertainty σ_total² = σ̂² + var_MC
 /// (`zoo::predict_total_uncertainty`) on the test samples, when it predicts σ̂: the evaluation's own
 /// (recalibrated, dropout-off) predictions combined with the dropout passes (`zoo::add_epistemic`).
-pub(super) fn total_calibration(ctx: &Context) -> anyhow::Result<Option<(String, CalibrationStats, CalibrationReport)>> {
+fn total_calibration(ctx: &Context) -> anyhow::Result<Option<(String, CalibrationStats, CalibrationReport)>> {
     let Some(m) = ctx.models.get(ctx.best).filter(|m| m.config().loss == actorcast_zoo::LossKind::Nll) else { return Ok(None) };
     let mi = method_of(ctx, m)?;
     let mut stats = CalibrationStats::with_defaults();
@@ -256,16 +256,41 @@ pub(super) fn total_calibration(ctx: &Context) -> anyhow::Result<Option<(String,
 /// ([`OnlineSigma::replay`] with the default [`OnlineSigmaConfig`]) on the test samples: each test
 /// scene replayed in time order, each prediction's recalibrated σ scaled by the errors of the model's
 /// own earlier predictions in that scene that were known by then.
-pub(super) fn online_calibration(ctx: &Context) -> anyhow::Result<Variants> {
+fn online_calibration(ctx: &Context) -> anyhow::Result<Variants> {
     // The recalibrated predictions are the evaluation's own (`ctx.preds`), replayed, not predicted again.
     per_model_calibration(ctx, "online σ", |_, m, si, samples| {
         Ok(Cow::Owned(OnlineSigma::replay(samples, &ctx.preds[method_of(ctx, m)?][si], OnlineSigmaConfig::default())?))
     })
 }
 
+/// The calibrations beside each model's recalibrated σ, computed once for `metrics.json` and
+/// `report.md`.
+pub(super) struct CalibrationVariants {
+    /// Each recalibrated model's raw σ̂.
+    pub raw: Variants,
+    /// The judged model's total uncertainty (σ̂ ⊕ MC dropout).
+    pub total: Option<(String, CalibrationStats, CalibrationReport)>,
+    /// Each recalibrated model's scene-adaptive σ.
+    pub online: Variants,
+    /// How each model's map was fitted, by method name.
+    pub fits: Vec<(String, crate::CalibrationFitReport)>,
+}
+
+impl CalibrationVariants {
+    /// Computes (and reads) all of them.
+    pub fn of(ctx: &Context) -> anyhow::Result<Self> {
+        Ok(Self {
+            raw: raw_calibration(ctx)?,
+            total: total_calibration(ctx)?,
+            online: online_calibration(ctx)?,
+            fits: calibration_fits(ctx)?,
+        })
+    }
+}
+
 /// How each recalibrated model's map was fitted (`models/<model>/calibration_fit.json`), by method
 /// name.
-pub(super) fn calibration_fits(ctx: &Context) -> anyhow::Result<Vec<(String, crate::CalibrationFitReport)>> {
+fn calibration_fits(ctx: &Context) -> anyhow::Result<Vec<(String, crate::CalibrationFitReport)>> {
     let mut out = Vec::new();
     for t in ctx.trained {
         let path = ctx.run_dir.join("models").join(&t.spec.key).join(crate::CALIBRATION_FIT_FILE);
@@ -290,13 +315,9 @@ struct MapSummary<'a> {
 /// Adds each recalibrated method's raw-σ̂ calibration to `metrics.json` as `calibration_raw`, its
 /// scene-adaptive one as `calibration_online`, the judged model's total-uncertainty calibration as
 /// `calibration_total`, and how each map was fitted as `calibration_map`.
-pub(super) fn add_calibration_variants(
-    path: &Path,
-    raw: &[(String, CalibrationStats, CalibrationReport)],
-    total: Option<&(String, CalibrationStats, CalibrationReport)>,
-    online: &[(String, CalibrationStats, CalibrationReport)],
-    fits: &[(String, crate::CalibrationFitReport)],
-) -> anyhow::Result<()> {
+pub(super) fn add_calibration_variants(path: &Path, v: &CalibrationVariants) -> anyhow::Result<()> {
+    let CalibrationVariants { raw, total, online, fits } = v;
+    let total = total.as_ref();
     if raw.is_empty() && total.is_none() && online.is_empty() && fits.is_empty() {
         return Ok(());
     }
@@ -334,11 +355,11 @@ pub(super) fn calibration_section(
     md: &mut String,
     eval: &Evaluation,
     metrics: &MetricsReport,
-    raw: &[(String, CalibrationStats, CalibrationReport)],
-    total: Option<&(String, CalibrationStats, CalibrationReport)>,
-    online: &[(String, CalibrationStats, CalibrationReport)],
+    variants: &CalibrationVariants,
     plots: &Path,
 ) -> anyhow::Result<()> {
+    let CalibrationVariants { raw, total, online, fits } = variants;
+    let total = total.as_ref();
     let with_sigma: Vec<&actorcast_metrics::MethodMetrics> = metrics.methods.iter().filter(|m| m.calibration.is_some()).collect();
     if with_sigma.is_empty() {
         return Ok(());
@@ -374,7 +395,7 @@ pub(super) fn calibration_section(
          at t_j + h·0.1 s), raised to the power n/(n + {n0}) for n such errors; it follows the scene-to-scene changes \
          of the error scale that one map fitted on other scenes cannot.\n"
     )?;
-    fit_table(ctx, md)?;
+    fit_table(fits, md)?;
     let mut rows: Vec<(String, &CalibrationReport)> = Vec::new();
     for m in &with_sigma {
         let Some(rec) = m.calibration.as_ref() else { continue };
@@ -428,8 +449,7 @@ pub(super) fn calibration_section(
 
 /// How each σ̂ map was fitted (`models/<model>/calibration_fit.json`): its data, its error on that
 /// data, and (with several folds) its error on folds it was not fitted on.
-fn fit_table(ctx: &Context, md: &mut String) -> anyhow::Result<()> {
-    let rows = calibration_fits(ctx)?;
+fn fit_table(rows: &[(String, crate::CalibrationFitReport)], md: &mut String) -> anyhow::Result<()> {
     if rows.is_empty() {
         return Ok(());
     }
@@ -438,7 +458,7 @@ fn fit_table(ctx: &Context, md: &mut String) -> anyhow::Result<()> {
         "| model | fitted on | map | folds | scenes | samples | CE raw (fit data) | CE recalibrated (fit data) | CE on held-out folds | NLL on held-out folds |\n\
          |---|---|---|---:|---:|---:|---:|---:|---:|---:|"
     )?;
-    for (name, r) in &rows {
+    for (name, r) in rows {
         let (scenes, samples) = r.totals();
         let held = r.held_out_calibration_error.map(|e| format!("{e:.3}")).unwrap_or_else(|| "—".into());
         let held_nll = r.held_out_nll.map(|e| format!("{e:.3}")).unwrap_or_else(|| "—".into());

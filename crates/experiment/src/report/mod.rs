@@ -89,11 +89,8 @@ pub fn write(ctx: &Context) -> anyhow::Result<()> {
     }
     let metrics = eval.report()?;
     metrics.write_json(&dir.join("metrics.json"))?;
-    let raw = calibration::raw_calibration(ctx)?;
-    let total = calibration::total_calibration(ctx)?;
-    let online = calibration::online_calibration(ctx)?;
-    let fits = calibration::calibration_fits(ctx)?;
-    calibration::add_calibration_variants(&dir.join("metrics.json"), &raw, total.as_ref(), &online, &fits)?;
+    let variants = calibration::CalibrationVariants::of(ctx)?;
+    calibration::add_calibration_variants(&dir.join("metrics.json"), &variants)?;
     let raw_ac = calibration::raw_along_cross(ctx)?;
     calibration::add_along_cross_raw(&dir.join("metrics.json"), &raw_ac)?;
 
@@ -121,7 +118,7 @@ pub fn write(ctx: &Context) -> anyhow::Result<()> {
     }
     writeln!(md)?;
     calibration::reliability_section(ctx, &mut md, &eval, &metrics, &plots)?;
-    calibration::calibration_section(ctx, &mut md, &eval, &metrics, &raw, total.as_ref(), &online, &plots)?;
+    calibration::calibration_section(ctx, &mut md, &eval, &metrics, &variants, &plots)?;
     calibration::along_cross_section(ctx, &mut md, &metrics, &raw_ac, &plots)?;
     tables::womd_section(ctx, &mut md, &metrics)?;
     lane_section(ctx, &mut md)?;
