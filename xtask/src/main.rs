@@ -4,6 +4,7 @@
 use clap::{Parser, Subcommand};
 
 mod bench;
+mod evaluate;
 mod gpu_check;
 mod import;
 mod inspect;
@@ -28,6 +29,8 @@ enum Command {
     Test(test_cmd::Args),
     /// The paper's experiment end to end: simulate, train, evaluate, report (default preset: quick).
     Pipeline(pipeline::Args),
+    /// Score trained models and every baseline on any logs, with no training (scenes a model has seen are refused).
+    Evaluate(evaluate::Args),
     /// Replay logs frame by frame through the onboard forecaster (a model or a baseline); write them with `/predictions`.
     Predict(predict::Args),
     /// Import WOMD TFRecords or AV2 scenario directories into actorcast MCAP logs (one per scenario).
@@ -53,6 +56,7 @@ fn main() -> anyhow::Result<()> {
     match cli.command {
         Command::Test(a) => test_cmd::run(a),
         Command::Pipeline(a) => pipeline::run(a),
+        Command::Evaluate(a) => evaluate::run(a),
         Command::Predict(a) => predict::run(a),
         Command::Import(a) => import::run(a),
         Command::Inspect(a) => inspect::run(a),

@@ -40,6 +40,11 @@ pub struct Args {
     /// it on the real training split (the sim-to-real rows of Table 1).
     #[arg(long, num_args = 1..)]
     pub data: Vec<PathBuf>,
+    /// The cross-set protocol: test on these logs (files or folders, as `--data`) and train and
+    /// validate on every scene of `--data` (3:1 by scene) instead of holding out a fifth of it. Train
+    /// on one dataset, test on another (e.g. `--data womd/val15 --test-data womd/val40`).
+    #[arg(long, num_args = 1.., requires = "data")]
+    pub test_data: Vec<PathBuf>,
     /// Read every `--data` input as this format (default: told by each file's name).
     #[arg(long, value_parser = PossibleValuesParser::new(DataFormat::ALL.map(DataFormat::id)).try_map(|s| s.parse::<DataFormat>()))]
     pub format: Option<DataFormat>,
@@ -69,6 +74,7 @@ pub fn config(a: Args) -> anyhow::Result<ExperimentConfig> {
         scenes: a.scenes,
         iterations: a.iterations,
         data: a.data,
+        test_data: a.test_data,
         format: a.format,
         calibration: a.calibration,
     })

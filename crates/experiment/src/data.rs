@@ -101,48 +101,83 @@ pub fn simulate_logs(run_dir: &Path, sim: &actorcast_sim::SimConfig, seed: u64, 
 /// writes each scenario as an actorcast log under `data/` as soon as it is decoded. A WOMD shard is
 /// streamed record by record (as many records in flight as rayon has threads), so memory stays
 /// bounded by the threads, not by the number of scenarios. Bad scenarios are reported on stderr and in
-/// `data/import.json` and skipped; the good ones are kept. Returns the split.
-pub fn import(run_dir: &Path, inputs: &[PathBuf], format: Option<DataFormat>, seed: u64) -> anyhow::Result<Split> {
-    let sources = list_sources(inputs, format)?;
+/// `data/import.json` and skipped; the good ones are kept. Returns the split: 3:1:1 by scene, or with
+/// `test_inputs` (the cross-set protocol) every scene of `inputs` in training and validation (3:1,
+/// [`crate::split_train_val`]) and every scene of `test_inputs` in the test split. A test scenario
+/// with the id of a training one is kept in training only (reported as a duplicate).
+pub fn import(run_dir: &Path, inputs: &[PathBuf], test_inputs: &[PathBuf], format: Option<DataFormat>, seed: u64) -> anyhow::Result<Split> {
+    let sets: Vec<&[PathBuf]> = if test_inputs.is_empty() { vec![inputs] } else { vec![inputs, test_inputs] };
+    let mut names = import_sets(run_dir, &sets, format)?;
+    if test_inputs.is_empty() {
+        return split(names.remove(0), seed);
+    }
+    let test = names.pop().unwrap_or_default();
+    let fit = names.pop().unwrap_or_default();
+    if fit.is_empty() || test.is_empty() {
+        bail!("the cross-set split needs scenes on both sides: {} from --data, {} from --test-data", fit.len(), test.len());
+    }
+    let (train, val) = crate::split::split_train_val(fit, seed)?;
+    Ok(Split { train, val, test, pretrain: Vec::new() })
+}
+
+/// Imports real logs (as [`import`] does) and returns every log written, sorted: the data of
+/// `cargo xtask evaluate`, which splits nothing.
+pub fn import_logs(run_dir: &Path, inputs: &[PathBuf], format: Option<DataFormat>) -> anyhow::Result<Vec<String>> {
+    Ok(import_sets(run_dir, &[inputs], format)?.remove(0))
+}
+
+/// Imports each set of inputs in turn into `run_dir/data/` (one id is imported once across all sets)
+/// and writes `data/import.json`; returns each set's logs, sorted.
+fn import_sets(run_dir: &Path, sets: &[&[PathBuf]], format: Option<DataFormat>) -> anyhow::Result<Vec<Vec<String>>> {
     let data_dir = run_dir.join("data");
     std::fs::create_dir_all(&data_dir).with_context(|| format!("creating {}", data_dir.display()))?;
-    let pb = bar(sources.len() as u64, "import");
     let claimed: Mutex<HashMap<String, String>> = Mutex::new(HashMap::new());
     let mut summary = ImportSummary::default();
-    for (path, fmt) in &sources {
-        pb.set_message(path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default());
-        let outcomes = import_source(run_dir, path, *fmt, &claimed)?;
-        let mut src = SourceSummary { path: path.display().to_string(), format: *fmt, scenes: 0, errors: Vec::new() };
-        for o in outcomes {
-            match o {
-                Outcome::Written(name) => {
-                    src.scenes += 1;
-                    summary.names.push(name);
+    let mut per_set = Vec::with_capacity(sets.len());
+    let mut n_sources = 0;
+    for inputs in sets {
+        let sources = list_sources(inputs, format)?;
+        n_sources += sources.len();
+        let pb = bar(sources.len() as u64, "import");
+        let mut names = Vec::new();
+        for (path, fmt) in &sources {
+            pb.set_message(path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default());
+            let outcomes = import_source(run_dir, path, *fmt, &claimed)?;
+            let mut src = SourceSummary { path: path.display().to_string(), format: *fmt, scenes: 0, errors: Vec::new() };
+            for o in outcomes {
+                match o {
+                    Outcome::Written(name) => {
+                        src.scenes += 1;
+                        names.push(name);
+                    }
+                    Outcome::Duplicate(msg) => summary.duplicates.push(msg),
+                    Outcome::Bad(msg) => src.errors.push(msg),
                 }
-                Outcome::Duplicate(msg) => summary.duplicates.push(msg),
-                Outcome::Bad(msg) => src.errors.push(msg),
             }
+            src.errors.sort();
+            for e in &src.errors {
+                pb.suspend(|| eprintln!("warning: skipped a bad scenario: {e}"));
+            }
+            summary.sources.push(src);
+            pb.inc(1);
         }
-        src.errors.sort();
-        for e in &src.errors {
-            pb.suspend(|| eprintln!("warning: skipped a bad scenario: {e}"));
-        }
-        summary.sources.push(src);
-        pb.inc(1);
+        pb.finish_and_clear();
+        names.sort();
+        summary.names.extend(names.iter().cloned());
+        per_set.push(names);
     }
-    pb.finish_and_clear();
     summary.names.sort();
     summary.duplicates.sort();
     for d in &summary.duplicates {
         eprintln!("warning: {d}");
     }
     let bad: usize = summary.sources.iter().map(|s| s.errors.len()).sum();
-    eprintln!("[import] {} scenes from {} sources ({bad} bad scenarios skipped)", summary.names.len(), sources.len());
+    eprintln!("[import] {} scenes from {n_sources} sources ({bad} bad scenarios skipped)", summary.names.len());
     write_atomic(&data_dir.join("import.json"), &serde_json::to_vec_pretty(&summary)?)?;
     if summary.names.is_empty() {
-        bail!("no scenario could be imported from {} source(s); see the warnings above", sources.len());
+        bail!("no scenario could be imported from {n_sources} source(s); see the warnings above");
     }
-    split(summary.names, seed)
+    Ok(per_set)
 }
 
 /// What the import step read, written to `data/import.json`.
@@ -331,7 +366,10 @@ pub fn write_log(path: &Path, scene: &Scene, predictions: &[actorcast_logs::Pred
 
 /// Splits scene files 3:1:1 by scene ([`split_by_scene`]).
 fn split(names: Vec<String>, seed: u64) -> anyhow::Result<Split> {
-    let SceneSplit { train, val, test } = split_by_scene(names, seed)?;
+    let SceneSplit { train, val, mut test } = split_by_scene(names, seed)?;
+    // The test logs in name order, as `cargo xtask evaluate` reads any data: the same scenes give the
+    // same samples in the same order, so the same bootstrap intervals.
+    test.sort();
     Ok(Split { train, val, test, pretrain: Vec::new() })
 }
 
@@ -364,13 +402,22 @@ pub struct Part {
 
 /// Reads the logs of one part and cuts its samples.
 pub fn load_part(run_dir: &Path, files: &[String], cfg: &SampleConfig) -> anyhow::Result<Part> {
-    let scenes: Vec<Arc<Scene>> = files
+    part_of(load_scenes(run_dir, files)?, cfg)
+}
+
+/// Reads logs (relative to `run_dir`), in the order given.
+pub fn load_scenes(run_dir: &Path, files: &[String]) -> anyhow::Result<Vec<Arc<Scene>>> {
+    files
         .par_iter()
         .map(|f| {
             let p = run_dir.join(f);
             actorcast_logs::read_scene(&p).map(Arc::new).with_context(|| format!("reading {}", p.display()))
         })
-        .collect::<anyhow::Result<_>>()?;
+        .collect()
+}
+
+/// Cuts the samples of `scenes` into a part.
+pub fn part_of(scenes: Vec<Arc<Scene>>, cfg: &SampleConfig) -> anyhow::Result<Part> {
     let mut samples = Vec::new();
     let mut static_removed = 0;
     for (i, s) in scenes.iter().enumerate() {

@@ -21,7 +21,9 @@
 mod crossfit;
 mod data;
 mod eval;
+mod evaluate;
 mod presets;
+mod provenance;
 mod report;
 mod split;
 mod steps;
@@ -41,13 +43,18 @@ pub use crossfit::{
     CALIBRATION_CANDIDATES, CALIBRATION_FIT_FILE, COVARIATE_MAX_CE_LOSS, COVARIATE_MIN_NLL_GAIN, CalibrationFitReport, CandidateFit,
     CrossFitFold, FoldFit, cross_fit_folds, fit_calibration_pooled,
 };
-pub use data::{DataFormat, ImportSummary, Part, SourceSummary, Split, list_sources, load_part, load_split, write_log};
+pub use data::{
+    DataFormat, ImportSummary, Part, SourceSummary, Split, import_logs, list_sources, load_part, load_scenes, load_split, part_of,
+    write_log,
+};
 pub use eval::{
     AllPredictions, Evaluated, Method, MethodId, baseline_methods, evaluate_all, evaluate_with_raw, model_method, scene_samples,
 };
+pub use evaluate::{EvaluateConfig, evaluate};
 pub use presets::{CROSS_FIT_FOLDS, CalibrationFit, ModelSpec, Preset, PresetName, TrainOn};
+pub use provenance::{LINEAR_FILE, ModelProvenance, PROVENANCE_FILE, PROVENANCE_VERSION, SeenAs};
 pub use report::{PAPER_TABLE, PaperRow, paper_row};
-pub use split::{SceneSplit, split_by_scene};
+pub use split::{SceneSplit, split_by_scene, split_train_val};
 pub use steps::{Stamp, Steps, key_of, write_atomic};
 pub use training::{TrainedSpec, best_model, fit_calibration};
 
@@ -75,6 +82,10 @@ pub struct ExperimentConfig {
     /// [`list_sources`]). The run then also pretrains a model on the built-in world and fine-tunes it
     /// on the real training split (the sim-to-real rows of Table 1).
     pub data: Vec<PathBuf>,
+    /// The cross-set protocol: test on these logs (files or folders, as `data`), and train and
+    /// validate on every scene of `data` (3:1 by scene, [`split_train_val`]) instead of cutting a test
+    /// split out of it. Needs `data`.
+    pub test_data: Vec<PathBuf>,
     /// Read every `data` input as this format (default: told by each file's name).
     pub format: Option<DataFormat>,
     /// Where σ̂ recalibrations are fitted (overrides the preset: [`Preset::calibration`]).
@@ -92,6 +103,7 @@ impl ExperimentConfig {
             scenes: None,
             iterations: None,
             data: Vec::new(),
+            test_data: Vec::new(),
             format: None,
             calibration: None,
         }
@@ -160,6 +172,9 @@ type StepKeys = Vec<(String, String)>;
 /// Runs the experiment (every step not already up to date in `cfg.out`).
 pub fn run(cfg: &ExperimentConfig) -> anyhow::Result<RunOutput> {
     let started = Instant::now();
+    if !cfg.test_data.is_empty() && cfg.data.is_empty() {
+        bail!("--test-data needs --data: the logs to train and validate on");
+    }
     let preset = cfg.resolved_preset()?;
     let device = cfg.devices[0];
     let run_dir = &cfg.out;
@@ -176,6 +191,7 @@ pub fn run(cfg: &ExperimentConfig) -> anyhow::Result<RunOutput> {
     let folds = r.cross_fit_steps(&data, &model_keys)?;
     let calibrate_keys = r.calibrate_steps(&data, &trained, &model_keys, &folds)?;
     model_keys.extend(calibrate_keys);
+    r.provenance_step(&data, &trained)?;
     r.report_step(&data, &linear_key, &model_keys, &trained)?;
     let out = RunOutput { report: r.run_dir.join("report.md"), metrics: r.run_dir.join("metrics.json"), run_dir: r.run_dir };
     eprintln!("report: {}", out.report.display());
@@ -191,6 +207,8 @@ impl Run<'_> {
             sim: &'a actorcast_sim::SimConfig,
             seed: u64,
             data: Option<&'a [PathBuf]>,
+            #[serde(skip_serializing_if = "<[PathBuf]>::is_empty")]
+            test_data: &'a [PathBuf],
             format: Option<DataFormat>,
             #[serde(skip_serializing_if = "std::ops::Not::not")]
             pretrain: bool,
@@ -201,6 +219,7 @@ impl Run<'_> {
             sim: &preset.sim,
             seed: cfg.seed,
             data: (!cfg.data.is_empty()).then_some(cfg.data.as_slice()),
+            test_data: &cfg.test_data,
             format: cfg.format,
             pretrain,
         })?;
@@ -212,7 +231,7 @@ impl Run<'_> {
                 let mut split = if cfg.data.is_empty() {
                     data::simulate(run_dir, &preset.sim, cfg.seed)?
                 } else {
-                    data::import(run_dir, &cfg.data, cfg.format, cfg.seed)?
+                    data::import(run_dir, &cfg.data, &cfg.test_data, cfg.format, cfg.seed)?
                 };
                 if pretrain {
                     split.pretrain = data::simulate_logs(run_dir, &preset.sim, cfg.seed, "data/sim")?;
@@ -376,6 +395,39 @@ impl Run<'_> {
         Ok(calibrate_keys)
     }
 
+    /// Each model directory's provenance (`provenance.json`, `linear.json`: [`ModelProvenance`]), so
+    /// that `cargo xtask evaluate` can score it on other data. Rewritten on every run (cheap), so a
+    /// retrained or recalibrated model's directory always says what it saw.
+    fn provenance_step(&self, d: &Loaded, trained: &[TrainedSpec]) -> anyhow::Result<()> {
+        let linear = LinearBaseline::load(&self.run_dir.join("baselines/linear.json"))?;
+        let mut parts = vec![(SeenAs::Train, &d.train), (SeenAs::Validation, &d.val)];
+        if let Some(p) = &d.sim_train {
+            parts.push((SeenAs::Pretrain, p));
+        }
+        let seen = provenance::seen_scenes(parts);
+        let source = describe_source(&[&d.train, &d.val, &d.test], !self.cfg.data.is_empty());
+        for t in trained {
+            let root = self.run_dir.join("models").join(&t.spec.key);
+            let p = ModelProvenance {
+                version: PROVENANCE_VERSION,
+                spec: t.spec.clone(),
+                preset: self.preset.clone(),
+                seed: self.cfg.seed,
+                data: self.cfg.data.clone(),
+                test_data: self.cfg.test_data.clone(),
+                format: self.cfg.format,
+                source: source.clone(),
+                eval_samples: d.eval_cfg.clone(),
+                seen: seen.clone(),
+                test_scenes: d.test.scenes.iter().map(|s| s.id.clone()).collect(),
+                train_report: t.report.clone(),
+                calibration_fit: CalibrationFitReport::load(&root.join(CALIBRATION_FIT_FILE))?,
+            };
+            p.save(&root.join("model"), &linear)?;
+        }
+        Ok(())
+    }
+
     /// Step 5: evaluation and the report.
     fn report_step(
         &mut self,
@@ -421,6 +473,8 @@ impl Run<'_> {
                 let Evaluated { preds, raw } = evaluate_with_raw(&methods, &models, &d.test)?;
                 let ctx = report::Context {
                     run_dir,
+                    heading: format!("# actorcast report: preset `{:?}`, seed {}", preset.name, cfg.seed),
+                    trained_elsewhere: false,
                     preset,
                     seed: cfg.seed,
                     split: &d.split,
@@ -445,7 +499,7 @@ impl Run<'_> {
 }
 
 /// `simulated`, or `real (12 womd, 1 av2)` counting the scenes' sources.
-fn describe_source(parts: &[&Part], real: bool) -> String {
+pub(crate) fn describe_source(parts: &[&Part], real: bool) -> String {
     if !real {
         return "simulated".into();
     }

@@ -35,10 +35,40 @@ pub fn split_by_scene<T>(mut scenes: Vec<T>, seed: u64) -> anyhow::Result<SceneS
     Ok(SceneSplit { train: scenes, val, test })
 }
 
+/// The cross-set protocol's split: every scene of one dataset goes to training or validation (3:1,
+/// the 3:1:1 split's proportions without its test fifth: a quarter of the scenes, at least one,
+/// validate), and the test scenes come from another dataset. Shuffled with `seed` as
+/// [`split_by_scene`] shuffles; needs at least 2 scenes.
+pub fn split_train_val<T>(mut scenes: Vec<T>, seed: u64) -> anyhow::Result<(Vec<T>, Vec<T>)> {
+    if scenes.len() < 2 {
+        bail!("{} scenes: a train / validation split by scene needs at least 2", scenes.len());
+    }
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0x5117);
+    scenes.shuffle(&mut rng);
+    let n_val = (scenes.len() / 4).max(1);
+    let val = scenes.split_off(scenes.len() - n_val);
+    Ok((scenes, val))
+}
+
 #[cfg(test)]
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn train_val_split_is_3_1_by_scene_and_deterministic() {
+        let names: Vec<String> = (0..15).map(|i| format!("s{i}")).collect();
+        let (train, val) = split_train_val(names.clone(), 7).unwrap();
+        assert_eq!((train.len(), val.len()), (12, 3));
+        assert_eq!(split_train_val(names.clone(), 7).unwrap(), (train.clone(), val.clone()));
+        let mut all: Vec<String> = train.into_iter().chain(val).collect();
+        all.sort();
+        let mut want = names;
+        want.sort();
+        assert_eq!(all, want);
+        assert_eq!(split_train_val(vec![1, 2], 0).unwrap().1.len(), 1);
+        assert!(split_train_val(vec![1], 0).is_err());
+    }
 
     #[test]
     fn split_is_by_scene_3_1_1_and_deterministic() {

@@ -30,6 +30,11 @@ use crate::training::TrainedSpec;
 pub struct Context<'a> {
     /// Run folder.
     pub run_dir: &'a Path,
+    /// The report's first line (`# actorcast report: …`).
+    pub heading: String,
+    /// The models were trained by another run and are evaluated here (`cargo xtask evaluate`): the
+    /// training and validation parts are not loaded (empty), the split names their scenes.
+    pub trained_elsewhere: bool,
     /// The preset.
     pub preset: &'a Preset,
     /// Seed.
@@ -96,7 +101,7 @@ pub fn write(ctx: &Context) -> anyhow::Result<()> {
 
     let mut md = String::new();
     let best = ctx.models.get(ctx.best).map(|m| m.name().to_string()).unwrap_or_default();
-    writeln!(md, "# actorcast report: preset `{:?}`, seed {}\n", ctx.preset.name, ctx.seed)?;
+    writeln!(md, "{}\n", ctx.heading)?;
     writeln!(
         md,
         "Djuric et al. (WACV 2020) §4 on our data: every method predicts the same {} test samples ({} scenes) \
@@ -222,23 +227,39 @@ fn mean_seconds(part: &Part) -> f64 {
 fn facts_section(ctx: &Context, md: &mut String, eval_secs: f64, case_secs: f64) -> anyhow::Result<()> {
     writeln!(md, "## Run facts\n")?;
     writeln!(md, "- Preset `{:?}`, seed {}; machine: {}", ctx.preset.name, ctx.seed, machine())?;
-    writeln!(
-        md,
-        "- Data: {} {} scenes of {:.0} s on average (split by scene {}/{}/{}); samples train {} (every {} steps), validation {}, test {} (every {} steps); static actors removed: {} train, {} test",
-        ctx.split.train.len() + ctx.split.val.len() + ctx.split.test.len(),
-        ctx.source,
-        mean_seconds(ctx.test),
-        ctx.split.train.len(),
-        ctx.split.val.len(),
-        ctx.split.test.len(),
-        ctx.train.samples.len(),
-        ctx.preset.train_stride,
-        ctx.val.samples.len(),
-        ctx.test.samples.len(),
-        ctx.preset.eval_stride,
-        ctx.train.static_removed,
-        ctx.test.static_removed
-    )?;
+    if ctx.trained_elsewhere {
+        writeln!(
+            md,
+            "- Data: {} {} test scenes of {:.0} s on average, none of them seen by the models (their training split had {} scenes, \
+             their validation split {}: `provenance.json` in each model directory); test samples {} (every {} steps); static actors removed: {}",
+            ctx.split.test.len(),
+            ctx.source,
+            mean_seconds(ctx.test),
+            ctx.split.train.len(),
+            ctx.split.val.len(),
+            ctx.test.samples.len(),
+            ctx.preset.eval_stride,
+            ctx.test.static_removed
+        )?;
+    } else {
+        writeln!(
+            md,
+            "- Data: {} {} scenes of {:.0} s on average (split by scene {}/{}/{}); samples train {} (every {} steps), validation {}, test {} (every {} steps); static actors removed: {} train, {} test",
+            ctx.split.train.len() + ctx.split.val.len() + ctx.split.test.len(),
+            ctx.source,
+            mean_seconds(ctx.test),
+            ctx.split.train.len(),
+            ctx.split.val.len(),
+            ctx.split.test.len(),
+            ctx.train.samples.len(),
+            ctx.preset.train_stride,
+            ctx.val.samples.len(),
+            ctx.test.samples.len(),
+            ctx.preset.eval_stride,
+            ctx.train.static_removed,
+            ctx.test.static_removed
+        )?;
+    }
     for t in ctx.trained {
         let r = &t.spec.model.raster;
         writeln!(
