@@ -4,7 +4,7 @@
 
 use std::path::{Path, PathBuf};
 
-use actorcast_experiment::{CalibrationFit, DataFormat, ExperimentConfig, PresetName};
+use actorcast_experiment::{CalibrationFit, DataFormat, ExperimentConfig, PresetName, Prior};
 use actorcast_zoo::DeviceKind;
 use anyhow::Context;
 use clap::builder::{PossibleValuesParser, TypedValueParser};
@@ -55,6 +55,11 @@ pub struct Args {
     /// validation scenes, four times as many; about 2× the training time of a real run).
     #[arg(long, value_parser = PossibleValuesParser::new(CalibrationFit::ALL.map(CalibrationFit::id)).try_map(|s| s.parse::<CalibrationFit>()))]
     pub calibration: Option<CalibrationFit>,
+    /// What every network starts from, its output being a residual to it: `none` (the paper; the
+    /// default on simulated data), `constant-velocity` (the default with `--data`) or `linear` (the
+    /// linear baseline fitted on the training split, refitted per cross-fit fold).
+    #[arg(long, value_parser = PossibleValuesParser::new(Prior::ALL.map(Prior::id)).try_map(|s| s.parse::<Prior>()))]
+    pub prior: Option<Prior>,
 }
 
 /// The experiment these options describe.
@@ -77,6 +82,7 @@ pub fn config(a: Args) -> anyhow::Result<ExperimentConfig> {
         test_data: a.test_data,
         format: a.format,
         calibration: a.calibration,
+        prior: a.prior,
     })
 }
 

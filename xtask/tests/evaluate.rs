@@ -42,11 +42,20 @@ fn json(path: &Path) -> serde_json::Value {
     serde_json::from_slice(&std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))).unwrap()
 }
 
-/// `pipeline --preset smoke --data fit --test-data test` into `out`.
-fn cross_set(out: &Path, fit: &[PathBuf], test: &[PathBuf]) {
+/// `pipeline --preset smoke --data fit --test-data test` (and `extra`) into `out`.
+fn cross_set(out: &Path, fit: &[PathBuf], test: &[PathBuf], extra: &[&str]) {
     let mut c = xtask();
     c.args(["pipeline", "--preset", "smoke", "--seed", "1", "--out"]).arg(out).arg("--data").args(fit).arg("--test-data").args(test);
-    ok(c.output().unwrap(), "pipeline --test-data");
+    ok(c.args(extra).output().unwrap(), "pipeline --test-data");
+}
+
+/// Row 0 (x at 0.1 s) of a fitted linear baseline's coefficients: `[bias, c_v, c_a, c_ω]` in raw units.
+fn linear_row0(lin: &serde_json::Value) -> [f64; 4] {
+    let f = |v: &serde_json::Value| v.as_f64().unwrap();
+    let (w, mean, scale) = (&lin["weights"][0], &lin["feature_mean"], &lin["feature_scale"]);
+    let c: Vec<f64> = (0..3).map(|i| f(&w[i]) / f(&scale[i])).collect();
+    let b0 = f(&lin["bias"][0]) - (0..3).map(|i| c[i] * f(&mean[i])).sum::<f64>();
+    [b0, c[0], c[1], c[2]]
 }
 
 /// The ids (file stems) of the split part `part` of a run.
@@ -95,7 +104,7 @@ fn cross_set_protocol_both_directions_and_evaluate_on_unseen_scenes() {
 
     // val15 → val40: every val15 scene trains or validates, every val40 scene tests.
     let run = dir.path().join("15-to-40");
-    cross_set(&run, &v15, &v40);
+    cross_set(&run, &v15, &v40, &[]);
     assert_eq!(part_ids(&run, "test"), stems(&v40));
     let mut fit_ids = part_ids(&run, "train");
     fit_ids.extend(part_ids(&run, "val"));
@@ -143,9 +152,25 @@ fn cross_set_protocol_both_directions_and_evaluate_on_unseen_scenes() {
     let rec = json(&ev.join("evaluate.json"));
     assert_eq!((rec["scenes"].as_u64(), rec["skipped_seen"].as_array().unwrap().len()), (Some(5), 5), "{rec:#}");
 
-    // val40 → val15, the other direction.
+    // val40 → val15, the other direction, with every network starting at the fitted linear model.
     let back = dir.path().join("40-to-15");
-    cross_set(&back, &v40, &v15);
+    cross_set(&back, &v40, &v15, &["--prior", "linear"]);
+    let want = linear_row0(&json(&back.join("baselines/linear.json")));
+    for m in model_dirs(&back) {
+        let cfg = json(&m.join("model.json"));
+        let rows = cfg["linear_prior"].as_array().unwrap_or_else(|| panic!("{}: no linear prior", m.display()));
+        assert_eq!(rows.len(), 60, "2H rows");
+        let got: Vec<f64> = rows[0].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+        for k in 0..4 {
+            assert!((got[k] - want[k]).abs() < 1e-9 * (1.0 + want[k].abs()), "{}: {got:?} vs {want:?}", m.display());
+        }
+        assert!(cfg.get("kinematic_prior").is_none(), "one prior at a time");
+    }
+    // A cross-fit fold's networks start at the linear model of the fold's own training scenes.
+    let fold = json(&back.join("models/folds/fold1/mnv2-lstm-eq2/model/model.json"));
+    let fold_row: Vec<f64> = fold["linear_prior"][0].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+    assert_eq!(fold_row.len(), 4);
+    assert_ne!(fold_row, want.to_vec(), "the fold's prior is fitted without its held-out scenes");
     assert_eq!(part_ids(&back, "test"), stems(&v15));
     let m = json(&back.join("metrics.json"));
     let names: Vec<&str> = m["methods"].as_array().unwrap().iter().map(|x| x["name"].as_str().unwrap()).collect();
@@ -154,6 +179,9 @@ fn cross_set_protocol_both_directions_and_evaluate_on_unseen_scenes() {
 
 #[test]
 fn evaluate_names_bad_model_folders_and_test_data_needs_data() {
+    let bad_prior = xtask().args(["pipeline", "--preset", "smoke", "--prior", "quadratic"]).output().unwrap();
+    assert!(!bad_prior.status.success());
+    assert!(String::from_utf8_lossy(&bad_prior.stderr).contains("constant-velocity"), "{}", String::from_utf8_lossy(&bad_prior.stderr));
     let dir = tempfile::tempdir().unwrap();
     let data = scenarios("val15", 1);
     let missing = evaluate(&[dir.path().join("nope")], &data, &dir.path().join("o1"), &[]);

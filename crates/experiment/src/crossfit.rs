@@ -437,6 +437,7 @@ impl Run<'_> {
         if specs.is_empty() {
             return Ok(Vec::new());
         }
+        let wants_linear = specs.iter().any(|s| s.linear_prior);
         let mut out = Vec::new();
         for fold in cross_fit_folds(&d.split)? {
             let train = load_part(&self.run_dir, &fold.train, &d.train_cfg)?;
@@ -455,7 +456,18 @@ impl Run<'_> {
             }
             let root = fold_root(&self.run_dir, fold.index);
             let mut keys: StepKeys = Vec::new();
-            for spec in &specs {
+            // A linear prior of the fold's own training scenes: the held-out fold stays unseen.
+            let fold_specs: Vec<ModelSpec> = if wants_linear {
+                let lin = actorcast_baselines::LinearBaseline::fit(
+                    train.samples.iter().map(|(_, s)| s),
+                    &actorcast_baselines::LinearConfig::default(),
+                )
+                .with_context(|| format!("fitting the linear prior of cross-fit fold {}", fold.index))?;
+                specs.iter().map(|s| training::with_fitted_prior(s, &lin)).collect()
+            } else {
+                specs.clone()
+            };
+            for spec in &fold_specs {
                 // A parent trained in this fold, or one every fold shares (pretrained on simulated scenes).
                 let (init, parent_key) = match &spec.init_from {
                     None => (None, None),

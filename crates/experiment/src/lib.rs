@@ -51,7 +51,7 @@ pub use eval::{
     AllPredictions, Evaluated, Method, MethodId, baseline_methods, evaluate_all, evaluate_with_raw, model_method, scene_samples,
 };
 pub use evaluate::{EvaluateConfig, evaluate};
-pub use presets::{CROSS_FIT_FOLDS, CalibrationFit, ModelSpec, Preset, PresetName, TrainOn};
+pub use presets::{CROSS_FIT_FOLDS, CalibrationFit, ModelSpec, Preset, PresetName, Prior, TrainOn};
 pub use provenance::{LINEAR_FILE, ModelProvenance, PROVENANCE_FILE, PROVENANCE_VERSION, SeenAs};
 pub use report::{PAPER_TABLE, PaperRow, paper_row};
 pub use split::{SceneSplit, split_by_scene, split_train_val};
@@ -90,6 +90,8 @@ pub struct ExperimentConfig {
     pub format: Option<DataFormat>,
     /// Where σ̂ recalibrations are fitted (overrides the preset: [`Preset::calibration`]).
     pub calibration: Option<CalibrationFit>,
+    /// What the networks start from (overrides the preset: [`Preset::with_prior`]).
+    pub prior: Option<Prior>,
 }
 
 impl ExperimentConfig {
@@ -106,6 +108,7 @@ impl ExperimentConfig {
             test_data: Vec::new(),
             format: None,
             calibration: None,
+            prior: None,
         }
     }
 
@@ -124,6 +127,9 @@ impl ExperimentConfig {
         }
         if let Some(c) = self.calibration {
             preset.calibration = c;
+        }
+        if let Some(p) = self.prior {
+            preset = preset.with_prior(p);
         }
         for m in &mut preset.models {
             m.train.device = device;
@@ -297,7 +303,9 @@ impl Run<'_> {
         let run_dir = &self.run_dir;
         let mut model_keys: StepKeys = Vec::new();
         let mut trained = Vec::new();
-        for spec in &self.preset.models {
+        let linear = LinearBaseline::load(&run_dir.join("baselines/linear.json"))?;
+        let specs: Vec<ModelSpec> = self.preset.models.iter().map(|s| training::with_fitted_prior(s, &linear)).collect();
+        for spec in &specs {
             let parent_key = match &spec.init_from {
                 Some(p) => Some(
                     model_keys

@@ -71,6 +71,50 @@ pub struct ModelSpec {
     /// Tells models of one architecture apart in tables (e.g. `sim → real`); part of the method name.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub variant: Option<String>,
+    /// Start the network at the run's fitted linear model ([`Prior::Linear`]): when the model
+    /// trains, its `model.linear_prior` is filled with the coefficients of the linear baseline fitted
+    /// on the training scenes of its run (of its fold, for a cross-fit fold model).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub linear_prior: bool,
+}
+
+/// What the networks start from, their output being a residual to it (beyond the paper; see
+/// [`ModelConfig::kinematic_prior`] and [`ModelConfig::linear_prior`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Prior {
+    /// No prior: the network predicts positions itself (the paper; the simulated presets).
+    None,
+    /// The constant-velocity rollout along the heading (real runs' default).
+    ConstantVelocity,
+    /// The linear baseline fitted on the training split (§4 Baselines 2), the best kinematic
+    /// baseline of Table 1.
+    Linear,
+}
+
+impl Prior {
+    /// Every choice, in the order the command line lists them.
+    pub const ALL: [Prior; 3] = [Prior::None, Prior::ConstantVelocity, Prior::Linear];
+
+    /// The command line's name (`none`, `constant-velocity`, `linear`).
+    pub fn id(self) -> &'static str {
+        match self {
+            Prior::None => "none",
+            Prior::ConstantVelocity => "constant-velocity",
+            Prior::Linear => "linear",
+        }
+    }
+}
+
+impl std::str::FromStr for Prior {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        Self::ALL
+            .into_iter()
+            .find(|c| c.id() == s)
+            .ok_or_else(|| format!("unknown prior `{s}` (expected none, constant-velocity or linear)"))
+    }
 }
 
 /// The scenes a model trains on.
@@ -235,9 +279,22 @@ fn two_stage(prefix: &str, point: ModelConfig, t1: TrainConfig, mut t2: TrainCon
         init_from: Some(point_key.clone()),
         train_on: TrainOn::Split,
         variant: None,
+        linear_prior: false,
     };
     let ac = along_cross_stage(&eq5);
-    vec![ModelSpec { key: point_key, model: point, train: t1, init_from: None, train_on: TrainOn::Split, variant: None }, eq5, ac]
+    vec![
+        ModelSpec {
+            key: point_key,
+            model: point,
+            train: t1,
+            init_from: None,
+            train_on: TrainOn::Split,
+            variant: None,
+            linear_prior: false,
+        },
+        eq5,
+        ac,
+    ]
 }
 
 /// The along/cross-track σ variant of an Eq. 5 stage (key `<key>-ac`, method name "… (Eq. 5,
@@ -381,6 +438,7 @@ impl Preset {
                     init_from: None,
                     train_on: TrainOn::Split,
                     variant: None,
+                    linear_prior: false,
                 };
                 let mut models = vec![
                     spec("alexnet-nofade-nostate", model(Backbone::Alexnet, &no_fading, false)),
@@ -400,6 +458,7 @@ impl Preset {
                     init_from: Some("mnv2-eq2".into()),
                     train_on: TrainOn::Split,
                     variant: None,
+                    linear_prior: false,
                 });
                 let lstm_point = mnv2(0.5, &fading, lstm, LossKind::Mse, 512);
                 models.extend(two_stage("mnv2-lstm", lstm_point, t(), schedule(800, 32, 3e-4, 400, seed)));
@@ -526,6 +585,18 @@ impl Preset {
             }
         }
         self.models.iter().zip(needed).filter(|(m, n)| *n && m.train_on == TrainOn::Split).map(|(m, _)| m).collect()
+    }
+
+    /// Every model starts from `prior` (overrides the preset's: none on simulated data, the
+    /// constant-velocity rollout on real data). A model without the state input keeps none.
+    pub fn with_prior(mut self, prior: Prior) -> Self {
+        for m in &mut self.models {
+            let on = m.model.use_state;
+            m.model.kinematic_prior = on && prior == Prior::ConstantVelocity;
+            m.model.linear_prior = None;
+            m.linear_prior = on && prior == Prior::Linear;
+        }
+        self
     }
 
     /// Overrides the number of scenes.

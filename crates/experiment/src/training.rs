@@ -44,6 +44,17 @@ pub fn fit_calibration(dir: &Path, device: DeviceKind, val: &Part) -> anyhow::Re
     Ok((r.raw_calibration_error, r.recalibrated_calibration_error))
 }
 
+/// `spec` as it trains: with [`ModelSpec::linear_prior`], its network's `linear_prior` holds the
+/// coefficients of `linear` (the linear baseline fitted on the scenes it trains on).
+pub(crate) fn with_fitted_prior(spec: &ModelSpec, linear: &actorcast_baselines::LinearBaseline) -> ModelSpec {
+    let mut s = spec.clone();
+    if s.linear_prior {
+        s.model.kinematic_prior = false;
+        s.model.linear_prior = Some(linear.coefficients());
+    }
+    s
+}
+
 /// Whether `dir` holds a finished training run (its report and its model).
 pub(crate) fn is_trained(dir: &Path) -> bool {
     dir.join("train_report.json").is_file() && dir.join("model").join(actorcast_zoo::CONFIG_FILE).is_file()

@@ -53,6 +53,8 @@ pub(crate) struct FusedHead {
     sigma_gain: f32,
     /// The speed scale of a network with the constant-velocity prior (`None`: no prior).
     prior_speed: Option<f32>,
+    /// The linear prior on the scaled state (`W` `[3, 2H]`, bias `[2H]`; `None`: no linear prior).
+    prior_linear: Option<(Vec<f32>, Vec<f32>)>,
 }
 
 /// The dropout of a [`FusedHead::forward_mc`] batch: probability `p`; `n` rows per pass, the first
@@ -137,6 +139,7 @@ impl FusedHead {
             sigma_scale_cross: scale(cfg.sigma_prior_cross.as_ref()),
             sigma_gain: cfg.sigma_probe.unwrap_or(1.0) as f32,
             prior_speed: cfg.kinematic_prior.then_some(cfg.scales.speed as f32),
+            prior_linear: cfg.linear_prior.as_ref().map(|rows| crate::models::trajectory::linear_prior_weights(cfg, rows)),
         };
         let outputs = match &head.decoder {
             HostDecoder::Fc(l) => l.outputs(),
@@ -291,6 +294,13 @@ impl FusedHead {
                 if let Some(v) = speed {
                     x += v * ((t + 1) as f32 * STEP_S as f32);
                 }
+                let (mut x, mut y) = (x, y);
+                if let Some((w, b)) = &self.prior_linear {
+                    let st = &states[r * 3..r * 3 + 3];
+                    let out = |o: usize| b[o] + (0..3).map(|i| st[i] * w[i * 2 * h + o]).sum::<f32>();
+                    x += out(2 * t);
+                    y += out(2 * t + 1);
+                }
                 xy.extend([x, y]);
             }
         }
@@ -376,6 +386,14 @@ mod tests {
         }
         check(ModelConfig { use_state: false, ..base() });
         check(ModelConfig { kinematic_prior: true, loss: LossKind::Nll, ..base() });
+        let rows: Vec<[f64; 4]> = (0..12).map(|o| [0.1 * o as f64, 0.3 + 0.01 * o as f64, -0.2, 0.05 * (o % 3) as f64]).collect();
+        check(ModelConfig { linear_prior: Some(rows.clone()), ..base() });
+        check(ModelConfig {
+            linear_prior: Some(rows),
+            loss: LossKind::Nll,
+            decoder: Decoder::Lstm { hidden: 8, increments: true },
+            ..base()
+        });
         check(ModelConfig { loss: LossKind::Nll, sigma_probe: Some(30.0), ..base() });
         check(ModelConfig {
             decoder: Decoder::Lstm { hidden: 8, increments: true },

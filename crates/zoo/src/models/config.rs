@@ -203,6 +203,14 @@ pub struct ModelConfig {
     /// real training sets cannot otherwise teach it in a short schedule. Needs `use_state`.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub kinematic_prior: bool,
+    /// Predict the residual to a fitted linear model (§4 Baselines 2, beyond the paper): positions =
+    /// the linear model's prediction from the state input + the network's output. One row per output
+    /// (x₁, y₁, x₂, y₂, …: 2H rows) of `[bias, c_v, c_a, c_ω]` in metres and raw units, as
+    /// `actorcast_baselines::LinearBaseline::coefficients` gives them. The network starts at the best
+    /// kinematic baseline of its training split instead of constant velocity. Needs `use_state`;
+    /// excludes `kinematic_prior`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub linear_prior: Option<Vec<[f64; 4]>>,
     /// The σ outputs as a *probe* of the decoder (beyond the paper; Eq. 5 models only): `Some(g)`
     /// computes them from a stop-gradient copy of the decoder's input to its output layer (the LSTM
     /// states h_t, or the FC decoder's features) with their pre-activation multiplied by g, so
@@ -236,6 +244,7 @@ impl Default for ModelConfig {
             sigma_prior: None,
             sigma_prior_cross: None,
             kinematic_prior: false,
+            linear_prior: None,
             sigma_probe: None,
             scales: Scales::default(),
             raster: RasterConfig::default(),
@@ -308,6 +317,20 @@ impl ModelConfig {
         }
         if self.kinematic_prior && !self.use_state {
             return bad("kinematic_prior", "needs use_state (the rollout's speed is the state input's)".into());
+        }
+        if let Some(rows) = &self.linear_prior {
+            if !self.use_state {
+                return bad("linear_prior", "needs use_state (the linear model reads the state input)".into());
+            }
+            if self.kinematic_prior {
+                return bad("linear_prior", "excludes kinematic_prior (one prior at a time)".into());
+            }
+            if rows.len() != 2 * self.horizon {
+                return bad("linear_prior", format!("{} rows for 2H = {} outputs", rows.len(), 2 * self.horizon));
+            }
+            if let Some(i) = rows.iter().position(|r| r.iter().any(|c| !c.is_finite())) {
+                return bad("linear_prior", format!("row {i} is not finite: {:?}", rows[i]));
+            }
         }
         if self.sigma == SigmaKind::AlongCross && self.loss != LossKind::Nll {
             return bad("sigma", "along_cross needs loss = nll (an Eq. 2 model predicts no σ)".into());

@@ -125,15 +125,22 @@ impl TrajectoryNet {
         out
     }
 
-    /// The constant-velocity rollout `[N, H, 2]` (metres, actor frame) that a network with
-    /// [`ModelConfig::kinematic_prior`] adds to its output; `None` without it. `state`: `[N, 3]` scaled.
+    /// The prior `[N, H, 2]` (metres, actor frame) that a network adds to its output: the
+    /// constant-velocity rollout ([`ModelConfig::kinematic_prior`]) or the fitted linear model
+    /// ([`ModelConfig::linear_prior`]); `None` without either. `state`: `[N, 3]` scaled.
     pub fn kinematic_prior(&self, state: &Tensor<2>) -> Option<Tensor<3>> {
-        if !self.cfg.kinematic_prior {
-            return None;
-        }
         let [n, _] = state.dims();
         let h = self.cfg.horizon;
         let device = state.device();
+        if let Some(rows) = &self.cfg.linear_prior {
+            let (w, b) = linear_prior_weights(&self.cfg, rows);
+            let w = Tensor::<2>::from_data(TensorData::new(w, [3, 2 * h]), &device);
+            let b = Tensor::<2>::from_data(TensorData::new(b, [1, 2 * h]), &device);
+            return Some(state.clone().matmul(w).add(b.expand([n, 2 * h])).reshape([n, h, 2]));
+        }
+        if !self.cfg.kinematic_prior {
+            return None;
+        }
         let speed = state.clone().narrow(1, 0, 1).mul_scalar(self.cfg.scales.speed); // [N, 1], m/s
         let times: Vec<f32> = (1..=h).map(|k| k as f32 * STEP_S as f32).collect();
         let t = Tensor::<2>::from_data(TensorData::new(times, [1, h]), &device);
@@ -203,6 +210,16 @@ impl TrajectoryNet {
     }
 }
 
+/// The linear prior on the *scaled* state input: `W` `[3, 2H]` row-major (input i, output o:
+/// `c_o,i · scale_i`) and the bias `[2H]`, so that prior = state · W + b.
+pub(crate) fn linear_prior_weights(cfg: &ModelConfig, rows: &[[f64; 4]]) -> (Vec<f32>, Vec<f32>) {
+    let s = &cfg.scales;
+    let scale = [s.speed, s.acceleration, s.yaw_rate];
+    let w = (0..3).flat_map(|i| rows.iter().map(move |r| (r[i + 1] * scale[i]) as f32)).collect();
+    let b = rows.iter().map(|r| r[0] as f32).collect();
+    (w, b)
+}
+
 #[cfg(test)]
 #[allow(clippy::unwrap_used)]
 mod tests {
@@ -263,6 +280,39 @@ mod tests {
                 a.sigma.unwrap().into_data().try_to_vec::<f32>().unwrap(),
                 b.sigma.unwrap().into_data().try_to_vec::<f32>().unwrap()
             );
+        }
+    }
+
+    #[test]
+    fn the_linear_prior_is_the_fitted_linear_model_on_the_raw_state() {
+        let device = Device::flex();
+        let h = 5;
+        let rows: Vec<[f64; 4]> =
+            (0..2 * h).map(|o| [0.5 * o as f64, 0.1 * (o + 1) as f64, -0.3, if o % 2 == 1 { 2.0 } else { 0.0 }]).collect();
+        let c = ModelConfig { linear_prior: Some(rows.clone()), ..cfg(Decoder::Fc, None) };
+        c.validate().unwrap();
+        let net = TrajectoryNet::new(&c, &device);
+        let raw = [[8.0, 0.5, 0.1], [0.0, -1.0, -0.2]];
+        let sc = &c.scales;
+        let scaled: Vec<f32> =
+            raw.iter().flat_map(|r| [(r[0] / sc.speed) as f32, (r[1] / sc.acceleration) as f32, (r[2] / sc.yaw_rate) as f32]).collect();
+        let st = Tensor::<2>::from_data(TensorData::new(scaled, [2, 3]), &device);
+        let got = net.kinematic_prior(&st).unwrap().into_data().try_to_vec::<f32>().unwrap();
+        for (n, r) in raw.iter().enumerate() {
+            for o in 0..2 * h {
+                let want = rows[o][0] + rows[o][1] * r[0] + rows[o][2] * r[1] + rows[o][3] * r[2];
+                assert!((got[n * 2 * h + o] as f64 - want).abs() < 1e-4, "sample {n} output {o}: {} vs {want}", got[n * 2 * h + o]);
+            }
+        }
+        // One prior at a time, on the state input, one row per output.
+        for bad in [
+            ModelConfig { kinematic_prior: true, ..c.clone() },
+            ModelConfig { use_state: false, ..c.clone() },
+            ModelConfig { linear_prior: Some(rows[1..].to_vec()), ..c.clone() },
+            ModelConfig { linear_prior: Some(vec![[f64::NAN, 0.0, 0.0, 0.0]; 2 * h]), ..c.clone() },
+        ] {
+            let e = bad.validate().unwrap_err().to_string();
+            assert!(e.contains("linear_prior"), "{e}");
         }
     }
 }

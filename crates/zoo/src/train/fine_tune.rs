@@ -95,12 +95,13 @@ pub(super) fn fine_tune_init(model: &ModelConfig, dir: &Path, device: &Device) -
         && sc.decoder == model.decoder
         && sc.horizon == model.horizon
         && sc.kinematic_prior == model.kinematic_prior
+        && sc.linear_prior.is_some() == model.linear_prior.is_some()
         && sc.raster.size == model.raster.size;
     if !same {
         return Err(ZooError::config(
             rec,
             "model",
-            "init_from must have the same backbone, width, state input, head size, decoder, horizon, kinematic prior and raster size",
+            "init_from must have the same backbone, width, state input, head size, decoder, horizon, kind of prior (kinematic, linear, none) and raster size",
         ));
     }
     // Loaded straight onto the (autodiff) training device.
