@@ -165,6 +165,12 @@ fn cross_set_protocol_both_directions_and_evaluate_on_unseen_scenes() {
             assert!((got[k] - want[k]).abs() < 1e-9 * (1.0 + want[k].abs()), "{}: {got:?} vs {want:?}", m.display());
         }
         assert!(cfg.get("kinematic_prior").is_none(), "one prior at a time");
+        // The residual's scale was chosen on the validation split and is the model's.
+        let root = m.parent().unwrap();
+        let choice = json(&root.join("residual_scale.json"));
+        assert_eq!(choice["ade"].as_array().unwrap().len(), 11, "{choice:#}");
+        let chosen = choice["chosen"].as_f64().unwrap();
+        assert_eq!(cfg["residual_scale"].as_f64().unwrap_or(1.0), chosen, "{}", m.display());
     }
     // A cross-fit fold's networks start at the linear model of the fold's own training scenes.
     let fold = json(&back.join("models/folds/fold1/mnv2-lstm-eq2/model/model.json"));

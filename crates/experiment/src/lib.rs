@@ -56,7 +56,9 @@ pub use provenance::{LINEAR_FILE, ModelProvenance, PROVENANCE_FILE, PROVENANCE_V
 pub use report::{PAPER_TABLE, PaperRow, paper_row};
 pub use split::{SceneSplit, split_by_scene, split_train_val};
 pub use steps::{Stamp, Steps, key_of, write_atomic};
-pub use training::{TrainedSpec, best_model, fit_calibration};
+pub use training::{
+    RESIDUAL_SCALE_FILE, RESIDUAL_SCALES, ResidualScaleChoice, TrainedSpec, best_model, choose_residual_scale, fit_calibration,
+};
 
 /// Bumped when the report's contents change, so old runs regenerate their report.
 const REPORT_VERSION: u32 = 3;

@@ -117,6 +117,161 @@ fn train_model(spec: &ModelSpec, label: &str, init: Option<PathBuf>, dir: &Path,
         "[{label}] {} iterations, {:.0} samples/s, final loss {:.3}",
         report.iterations, report.samples_per_sec, report.final_train_loss
     );
+    if let Some(choice) = choose_residual_scale(&dir.join("model"), val)? {
+        eprintln!(
+            "[{label}] residual to the prior × {:.1} (validation ADE {:.3} m; {:.3} m as trained, {:.3} m the prior alone)",
+            choice.chosen,
+            choice.ade[choice.index()],
+            choice.ade[RESIDUAL_SCALES.len() - 1],
+            choice.ade[0]
+        );
+        write_atomic(&dir.join(RESIDUAL_SCALE_FILE), &serde_json::to_vec_pretty(&choice)?)?;
+    }
     write_atomic(&dir.join("train_report.json"), &serde_json::to_vec_pretty(&report)?)?;
     Ok(())
+}
+
+/// The factors [`choose_residual_scale`] tries, ascending (0: the prior alone; 1: as trained).
+pub const RESIDUAL_SCALES: [f64; 11] = [0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0];
+
+/// File beside `train_report.json` with the residual scale a model was given.
+pub const RESIDUAL_SCALE_FILE: &str = "residual_scale.json";
+
+/// How a model's residual scale was chosen (`residual_scale.json`).
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct ResidualScaleChoice {
+    /// The factors tried ([`RESIDUAL_SCALES`]).
+    pub scales: Vec<f64>,
+    /// Validation ADE (m) with each.
+    pub ade: Vec<f64>,
+    /// The factor chosen (written into the model's `model.json`).
+    pub chosen: f64,
+    /// Validation samples it was chosen on.
+    pub samples: usize,
+}
+
+impl ResidualScaleChoice {
+    fn index(&self) -> usize {
+        self.scales.iter().position(|&s| s == self.chosen).unwrap_or(self.scales.len() - 1)
+    }
+}
+
+/// Shrinkage toward the prior, chosen on the validation split (beyond the paper): for a model that
+/// predicts a residual to a prior ([`actorcast_zoo::ModelConfig::has_prior`]), the factor α of
+/// [`RESIDUAL_SCALES`] with the lowest validation ADE of prior + α · residual (ties keep the larger α),
+/// written into the model directory's `model.json` ([`actorcast_zoo::ModelConfig::residual_scale`]).
+/// A model without a prior, or no validation samples: `None`, the model unchanged.
+pub fn choose_residual_scale(model_dir: &Path, val: &Part) -> anyhow::Result<Option<ResidualScaleChoice>> {
+    let cfg_path = model_dir.join(actorcast_zoo::CONFIG_FILE);
+    let mut cfg = actorcast_zoo::ModelConfig::load(&cfg_path)?;
+    if !cfg.has_prior() || val.samples.is_empty() {
+        return Ok(None);
+    }
+    let model = actorcast_zoo::TrainedModel::load(model_dir)?;
+    let mut sums = vec![0.0; RESIDUAL_SCALES.len()];
+    let mut n = 0usize;
+    for (si, scene) in val.scenes.iter().enumerate() {
+        let samples = crate::eval::scene_samples(val, si);
+        if samples.is_empty() {
+            continue;
+        }
+        let preds = model.predict_raw(scene, &samples).with_context(|| format!("predicting validation scene {}", scene.id))?;
+        for (s, p) in samples.iter().zip(&preds) {
+            let prior = cfg.prior_points(s.state_vector()).context("a model with a prior has prior points")?;
+            for ((q, b), truth) in p.points.iter().zip(&prior).zip(&s.future) {
+                let r = *q - *b;
+                for (k, a) in RESIDUAL_SCALES.iter().enumerate() {
+                    sums[k] += (*b + *a * r - *truth).length();
+                }
+                n += 1;
+            }
+        }
+    }
+    if n == 0 {
+        return Ok(None);
+    }
+    let ade: Vec<f64> = sums.iter().map(|s| s / n as f64).collect();
+    let mut best = RESIDUAL_SCALES.len() - 1;
+    for k in (0..RESIDUAL_SCALES.len()).rev() {
+        if ade[k] < ade[best] {
+            best = k;
+        }
+    }
+    let chosen = RESIDUAL_SCALES[best] * cfg.residual_scale;
+    if chosen != cfg.residual_scale {
+        cfg.residual_scale = chosen;
+        cfg.validate()?;
+        write_atomic(&cfg_path, &serde_json::to_vec_pretty(&cfg)?)?;
+    }
+    Ok(Some(ResidualScaleChoice { scales: RESIDUAL_SCALES.to_vec(), ade, chosen, samples: val.samples.len() }))
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use actorcast_baselines::{LinearBaseline, LinearConfig};
+    use actorcast_scene::{Predictor, SampleConfig};
+    use actorcast_zoo::{Backbone, Decoder, LossKind, ModelConfig, TrajectoryNet};
+
+    /// A part of `scenes` simulated scenes (seed 9), samples of horizon `h`.
+    fn part(scenes: usize, h: usize) -> Part {
+        let sims = actorcast_sim::World::generate(&actorcast_sim::SimConfig { scenes, seconds: 8.0, ..Default::default() }, 9).unwrap();
+        let scenes = sims.into_iter().map(|s| std::sync::Arc::new(s.scene)).collect();
+        crate::data::part_of(scenes, &SampleConfig { horizon: h, stride: 5, ..SampleConfig::default() }).unwrap()
+    }
+
+    #[test]
+    fn the_residual_scale_is_the_validation_best_and_zero_is_the_linear_model_itself() {
+        let h = 6;
+        let val = part(2, h);
+        assert!(!val.samples.is_empty());
+        let lin = LinearBaseline::fit(val.samples.iter().map(|(_, s)| s), &LinearConfig::default()).unwrap();
+        let cfg = ModelConfig {
+            backbone: Backbone::MobilenetV2,
+            width: 0.25,
+            head_size: 16,
+            horizon: h,
+            decoder: Decoder::Fc,
+            loss: LossKind::Mse,
+            linear_prior: Some(lin.coefficients()),
+            raster: actorcast_raster::RasterConfig::with_size_same_view(32),
+            ..ModelConfig::default()
+        };
+        let dir = tempfile::tempdir().unwrap();
+        let model_dir = dir.path().join("model");
+        let device = actorcast_zoo::DeviceKind::Cpu.device().unwrap();
+        device.seed(1);
+        actorcast_zoo::save_model_dir(&TrajectoryNet::new(&cfg, &device), &model_dir).unwrap();
+
+        let choice = choose_residual_scale(&model_dir, &val).unwrap().unwrap();
+        assert_eq!((choice.scales.len(), choice.ade.len(), choice.samples), (11, 11, val.samples.len()));
+        // α = 0 is the prior alone: the linear model's own ADE on these samples.
+        let mut sum = 0.0;
+        let mut n = 0;
+        for (si, scene) in val.scenes.iter().enumerate() {
+            let samples = crate::eval::scene_samples(&val, si);
+            for (s, p) in samples.iter().zip(lin.predict_samples(scene, &samples).unwrap()) {
+                for (q, t) in p.points.iter().zip(&s.future) {
+                    sum += (*q - *t).length();
+                    n += 1;
+                }
+            }
+        }
+        assert!((choice.ade[0] - sum / n as f64).abs() < 1e-4, "{} vs {}", choice.ade[0], sum / n as f64);
+        let best = choice.ade.iter().cloned().fold(f64::INFINITY, f64::min);
+        assert_eq!(choice.ade[choice.index()], best, "{choice:?}");
+        // The chosen factor is the model's from now on, and a second choice keeps it.
+        let saved = ModelConfig::load(&model_dir.join(actorcast_zoo::CONFIG_FILE)).unwrap();
+        assert_eq!(saved.residual_scale, choice.chosen);
+        let again = choose_residual_scale(&model_dir, &val).unwrap().unwrap();
+        assert!((again.chosen - choice.chosen).abs() < 1e-12 && (again.ade[10] - best).abs() < 1e-4, "{again:?}");
+
+        // No prior, or no validation samples: nothing to choose.
+        let plain = dir.path().join("plain");
+        actorcast_zoo::save_model_dir(&TrajectoryNet::new(&ModelConfig { linear_prior: None, ..cfg }, &device), &plain).unwrap();
+        assert!(choose_residual_scale(&plain, &val).unwrap().is_none());
+        let empty = Part { scenes: Vec::new(), samples: Vec::new(), static_removed: 0 };
+        assert!(choose_residual_scale(&model_dir, &empty).unwrap().is_none());
+    }
 }

@@ -260,11 +260,15 @@ fn facts_section(ctx: &Context, md: &mut String, eval_secs: f64, case_secs: f64)
             ctx.test.static_removed
         )?;
     }
-    for t in ctx.trained {
+    for (i, t) in ctx.trained.iter().enumerate() {
         let r = &t.spec.model.raster;
+        let prior = ctx.models.get(i).map(|m| m.config()).filter(|c| c.has_prior()).map(|c| {
+            let kind = if c.linear_prior.is_some() { "the fitted linear model" } else { "constant velocity" };
+            format!("; residual to {kind} × {:.1} (chosen on validation)", c.residual_scale)
+        });
         writeln!(
             md,
-            "- {}: raster {} px at {:.3} m/px, K = {}; {} iterations of batch {} (lr {:.0e}{}), {:.1} training samples/s{}{}",
+            "- {}: raster {} px at {:.3} m/px, K = {}; {} iterations of batch {} (lr {:.0e}{}), {:.1} training samples/s{}{}{}",
             t.spec.method_name(),
             r.size,
             r.resolution,
@@ -275,7 +279,8 @@ fn facts_section(ctx: &Context, md: &mut String, eval_secs: f64, case_secs: f64)
             t.spec.init_from.as_ref().map(|p| format!(", fine-tuned from {p}")).unwrap_or_default(),
             t.report.samples_per_sec,
             t.report.best_val.as_ref().map(|v| format!(", best validation ADE {:.3} m", v.displacement_m)).unwrap_or_default(),
-            t.report.resumed_from.map(|i| format!(", resumed at iteration {i}")).unwrap_or_default()
+            t.report.resumed_from.map(|i| format!(", resumed at iteration {i}")).unwrap_or_default(),
+            prior.unwrap_or_default()
         )?;
     }
     writeln!(md, "\n### Validation at each checkpoint\n")?;

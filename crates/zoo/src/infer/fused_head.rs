@@ -55,6 +55,8 @@ pub(crate) struct FusedHead {
     prior_speed: Option<f32>,
     /// The linear prior on the scaled state (`W` `[3, 2H]`, bias `[2H]`; `None`: no linear prior).
     prior_linear: Option<(Vec<f32>, Vec<f32>)>,
+    /// The factor on the residual to the prior ([`crate::ModelConfig::residual_scale`]; 1 without a prior).
+    residual_scale: f32,
 }
 
 /// The dropout of a [`FusedHead::forward_mc`] batch: probability `p`; `n` rows per pass, the first
@@ -140,6 +142,7 @@ impl FusedHead {
             sigma_gain: cfg.sigma_probe.unwrap_or(1.0) as f32,
             prior_speed: cfg.kinematic_prior.then_some(cfg.scales.speed as f32),
             prior_linear: cfg.linear_prior.as_ref().map(|rows| crate::models::trajectory::linear_prior_weights(cfg, rows)),
+            residual_scale: if cfg.has_prior() { cfg.residual_scale as f32 } else { 1.0 },
         };
         let outputs = match &head.decoder {
             HostDecoder::Fc(l) => l.outputs(),
@@ -290,7 +293,8 @@ impl FusedHead {
         for (r, row) in raw.chunks_exact(h * per).enumerate() {
             let speed = self.prior_speed.map(|s| states[r * 3] * s);
             for t in 0..h {
-                let (mut x, y) = (row[t * per] * self.position_m, row[t * per + 1] * self.position_m);
+                let a = self.residual_scale;
+                let (mut x, y) = (row[t * per] * self.position_m * a, row[t * per + 1] * self.position_m * a);
                 if let Some(v) = speed {
                     x += v * ((t + 1) as f32 * STEP_S as f32);
                 }

@@ -211,6 +211,12 @@ pub struct ModelConfig {
     /// excludes `kinematic_prior`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub linear_prior: Option<Vec<[f64; 4]>>,
+    /// The network's residual to its prior (kinematic or linear) is multiplied by this factor in
+    /// [0, 1] (beyond the paper; 1 during training): positions = prior + α · output. Chosen on the
+    /// validation split after training (shrinkage toward the prior where the residual does not carry
+    /// over to unseen scenes); 1 leaves the network as trained. Only with a prior.
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub residual_scale: f64,
     /// The σ outputs as a *probe* of the decoder (beyond the paper; Eq. 5 models only): `Some(g)`
     /// computes them from a stop-gradient copy of the decoder's input to its output layer (the LSTM
     /// states h_t, or the FC decoder's features) with their pre-activation multiplied by g, so
@@ -245,6 +251,7 @@ impl Default for ModelConfig {
             sigma_prior_cross: None,
             kinematic_prior: false,
             linear_prior: None,
+            residual_scale: 1.0,
             sigma_probe: None,
             scales: Scales::default(),
             raster: RasterConfig::default(),
@@ -296,6 +303,24 @@ impl ModelConfig {
         self.horizon * self.per_step()
     }
 
+    /// Whether the network predicts a residual to a prior ([`ModelConfig::kinematic_prior`] or
+    /// [`ModelConfig::linear_prior`]).
+    pub fn has_prior(&self) -> bool {
+        self.kinematic_prior || self.linear_prior.is_some()
+    }
+
+    /// The prior's H points (metres, actor frame) for an actor's state `[v, a, ω]` (m/s, m/s², rad/s;
+    /// `PredictorInput::state_vector`), as the network adds it to its output: the constant-velocity
+    /// rollout v · t_h along x, or the linear model; `None` without a prior.
+    pub fn prior_points(&self, state: [f64; 3]) -> Option<Vec<actorcast_scene::DVec2>> {
+        let step_s = crate::models::trajectory::STEP_S;
+        if let Some(rows) = &self.linear_prior {
+            let out = |o: usize| rows[o][0] + rows[o][1] * state[0] + rows[o][2] * state[1] + rows[o][3] * state[2];
+            return Some((0..self.horizon).map(|h| actorcast_scene::DVec2::new(out(2 * h), out(2 * h + 1))).collect());
+        }
+        self.kinematic_prior.then(|| (1..=self.horizon).map(|k| actorcast_scene::DVec2::new(state[0] * k as f64 * step_s, 0.0)).collect())
+    }
+
     /// Checks every field, and that the base CNN's feature map does not vanish at this raster size.
     pub fn validate(&self) -> Result<(), ZooError> {
         let rec = "model config";
@@ -317,6 +342,12 @@ impl ModelConfig {
         }
         if self.kinematic_prior && !self.use_state {
             return bad("kinematic_prior", "needs use_state (the rollout's speed is the state input's)".into());
+        }
+        if !(self.residual_scale.is_finite() && (0.0..=1.0).contains(&self.residual_scale)) {
+            return bad("residual_scale", format!("{} is not in [0, 1]", self.residual_scale));
+        }
+        if self.residual_scale != 1.0 && !self.has_prior() {
+            return bad("residual_scale", "scales the residual to a prior: needs kinematic_prior or linear_prior".into());
         }
         if let Some(rows) = &self.linear_prior {
             if !self.use_state {
@@ -467,4 +498,12 @@ mod tests {
         assert!(e.contains("model.json") && e.contains("field `sigma`") && e.contains("\"anisotropic\""), "{e}");
         assert!(e.contains("along_cross"), "{e}");
     }
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+fn is_one(v: &f64) -> bool {
+    *v == 1.0
 }

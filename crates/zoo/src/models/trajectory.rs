@@ -120,6 +120,9 @@ impl TrajectoryNet {
         let f = if self.cfg.use_state { Tensor::cat(vec![features, state], 1) } else { features };
         let mut out = self.decode(f, p);
         if let Some(offset) = prior {
+            if self.cfg.residual_scale != 1.0 {
+                out.xy = out.xy.mul_scalar(self.cfg.residual_scale);
+            }
             out.xy = out.xy + offset;
         }
         out
@@ -302,7 +305,30 @@ mod tests {
             for o in 0..2 * h {
                 let want = rows[o][0] + rows[o][1] * r[0] + rows[o][2] * r[1] + rows[o][3] * r[2];
                 assert!((got[n * 2 * h + o] as f64 - want).abs() < 1e-4, "sample {n} output {o}: {} vs {want}", got[n * 2 * h + o]);
+                let host = c.prior_points(*r).unwrap()[o / 2];
+                assert!(((if o % 2 == 0 { host.x } else { host.y }) - want).abs() < 1e-9, "host prior, output {o}");
             }
+        }
+        let cv = ModelConfig { kinematic_prior: true, ..cfg(Decoder::Fc, None) };
+        let p = cv.prior_points([5.0, 1.0, 0.2]).unwrap()[4];
+        assert!((p.x - 2.5).abs() < 1e-12 && p.y == 0.0, "v · 0.5 s along x: {p}");
+        assert!(cfg(Decoder::Fc, None).prior_points([5.0, 0.0, 0.0]).is_none());
+        // The residual's scale: in [0, 1], and only on a residual to a prior.
+        for (bad, field) in [
+            (ModelConfig { residual_scale: 1.5, ..c.clone() }, "[0, 1]"),
+            (ModelConfig { residual_scale: 0.5, ..cfg(Decoder::Fc, None) }, "needs"),
+        ] {
+            let e = bad.validate().unwrap_err().to_string();
+            assert!(e.contains("residual_scale") && e.contains(field), "{e}");
+        }
+        // Scaled by α, the output moves toward the prior by 1 − α of the residual.
+        let img = Tensor::<4>::random([2, 3, 32, 32], Distribution::Uniform(0.0, 1.0), &device);
+        let full = net.forward(img.clone(), st.clone(), DropoutMode::Off).xy.into_data().try_to_vec::<f32>().unwrap();
+        let mut shrunk = net.clone();
+        shrunk.set_config(ModelConfig { residual_scale: 0.25, ..c.clone() });
+        let part = shrunk.forward(img, st, DropoutMode::Off).xy.into_data().try_to_vec::<f32>().unwrap();
+        for ((f, p), g) in full.iter().zip(&part).zip(&got) {
+            assert!((p - (g + 0.25 * (f - g))).abs() < 1e-4, "{p} vs {g} + 0.25 · ({f} − {g})");
         }
         // One prior at a time, on the state input, one row per output.
         for bad in [
