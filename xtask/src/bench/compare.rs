@@ -10,7 +10,7 @@
 //! * the sum of the two runs' relative spreads over their repeats (so a figure that was noisy in
 //!   either run needs a larger drop to fail).
 //!
-//! `docs/crates/bench.md` gives the measured run-to-run spread this threshold sits above.
+//! `docs/bench-history.md` gives the measured run-to-run spread this threshold sits above (`docs/crates/bench.md`: why).
 
 use std::fmt::Write as _;
 
