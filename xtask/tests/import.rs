@@ -49,6 +49,30 @@ fn import_streams_a_shard_and_skips_the_damaged_record() {
 }
 
 #[test]
+fn import_takes_folders_and_mixed_formats_as_pipeline_data_does() {
+    let dir = tempfile::tempdir().unwrap();
+    // A folder of WOMD files (and its SHA256SUMS, passed over), an AV2 scenario folder, no --format.
+    let av2 = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/av2");
+    let out = dir.path().join("logs");
+    let run = xtask().args(["import", "--out"]).arg(&out).arg(womd("val15")).arg(&av2).output().unwrap();
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(run.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&run.stderr));
+    assert!(stdout.contains("wrote 16 logs from 16 inputs") && !stdout.contains("bad scenario"), "{stdout}");
+    assert_eq!(std::fs::read_dir(&out).unwrap().count(), 16);
+    // The logs import again as MCAP (told by name): the same ids are duplicates of nothing new.
+    let again = dir.path().join("again");
+    let run = xtask().args(["import", "--out"]).arg(&again).arg(&out).output().unwrap();
+    assert!(String::from_utf8_lossy(&run.stdout).contains("wrote 16 logs"), "{}", String::from_utf8_lossy(&run.stdout));
+    // A file of no known format is named, not counted as a bad scenario.
+    let notes = dir.path().join("notes.txt");
+    std::fs::write(&notes, "x").unwrap();
+    let run = xtask().args(["import", "--out"]).arg(dir.path().join("o")).arg(&notes).output().unwrap();
+    assert!(!run.status.success());
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert!(err.contains("notes.txt") && err.contains("--format"), "{err}");
+}
+
+#[test]
 fn a_parquet_file_that_makes_the_decoder_panic_is_a_named_error_and_prints_no_panic() {
     let input = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/fuzz/av2-parquet-panic");
     let dir = tempfile::tempdir().unwrap();

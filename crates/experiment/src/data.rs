@@ -1,10 +1,10 @@
 //! Step 1: data. Simulated scenes (or imported logs) are written as actorcast MCAP logs under
 //! `data/`, split 3:1:1 into train / validation / test *by scene* ([`crate::split_by_scene`]).
 
-use std::collections::HashMap;
 use std::path::{Path, PathBuf};
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 
+use actorcast_logs::Outcome;
 use actorcast_scene::{Sample, SampleConfig, Scene, extract_samples_with_stats};
 use anyhow::{Context, bail};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -14,38 +14,9 @@ use serde::{Deserialize, Serialize};
 use crate::split::{SceneSplit, split_by_scene};
 use crate::steps::write_atomic;
 
-/// Where the scenes come from (on the command line: `womd`, `av2`, `mcap`; see [`DataFormat::id`]).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
-pub enum DataFormat {
-    /// Waymo Open Motion `Scenario` TFRecords (`*.tfrecord*`).
-    Womd,
-    /// Argoverse 2 motion-forecasting scenario folders (parquet + map JSON).
-    Av2,
-    /// actorcast MCAP logs (`*.mcap`).
-    Mcap,
-}
-
-impl DataFormat {
-    /// Every format.
-    pub const ALL: [DataFormat; 3] = [DataFormat::Womd, DataFormat::Av2, DataFormat::Mcap];
-
-    /// The stable lowercase id (`womd`, `av2`, `mcap`).
-    pub fn id(self) -> &'static str {
-        match self {
-            DataFormat::Womd => "womd",
-            DataFormat::Av2 => "av2",
-            DataFormat::Mcap => "mcap",
-        }
-    }
-}
-
-impl std::str::FromStr for DataFormat {
-    type Err = String;
-
-    fn from_str(s: &str) -> Result<Self, String> {
-        Self::ALL.into_iter().find(|f| f.id() == s).ok_or_else(|| format!("unknown data format `{s}` (expected womd, av2 or mcap)"))
-    }
-}
+/// Where the scenes come from (on the command line: `womd`, `av2`, `mcap`): the one format type of
+/// `actorcast-logs` ([`actorcast_logs::Format`]).
+pub use actorcast_logs::Format as DataFormat;
 
 /// The split, as written to `data/split.json`.
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
@@ -130,25 +101,24 @@ pub fn import_logs(run_dir: &Path, inputs: &[PathBuf], format: Option<DataFormat
 /// and writes `data/import.json`; returns each set's logs, sorted.
 fn import_sets(run_dir: &Path, sets: &[&[PathBuf]], format: Option<DataFormat>) -> anyhow::Result<Vec<Vec<String>>> {
     let data_dir = run_dir.join("data");
-    std::fs::create_dir_all(&data_dir).with_context(|| format!("creating {}", data_dir.display()))?;
-    let claimed: Mutex<HashMap<String, String>> = Mutex::new(HashMap::new());
+    let importer = actorcast_logs::Importer::new(&data_dir)?;
     let mut summary = ImportSummary::default();
     let mut per_set = Vec::with_capacity(sets.len());
     let mut n_sources = 0;
     for inputs in sets {
-        let sources = list_sources(inputs, format)?;
+        let sources: Vec<(PathBuf, DataFormat)> = list_sources(inputs, format)?;
         n_sources += sources.len();
         let pb = bar(sources.len() as u64, "import");
         let mut names = Vec::new();
         for (path, fmt) in &sources {
             pb.set_message(path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default());
-            let outcomes = import_source(run_dir, path, *fmt, &claimed)?;
+            let outcomes = importer.import(&actorcast_logs::Source { path: path.clone(), format: *fmt })?;
             let mut src = SourceSummary { path: path.display().to_string(), format: *fmt, scenes: 0, errors: Vec::new() };
             for o in outcomes {
                 match o {
                     Outcome::Written(name) => {
                         src.scenes += 1;
-                        names.push(name);
+                        names.push(format!("data/{name}"));
                     }
                     Outcome::Duplicate(msg) => summary.duplicates.push(msg),
                     Outcome::Bad(msg) => src.errors.push(msg),
@@ -204,158 +174,11 @@ pub struct SourceSummary {
     pub errors: Vec<String>,
 }
 
-/// What became of one scenario of a source.
-enum Outcome {
-    Written(String),
-    Duplicate(String),
-    Bad(String),
-}
-
-/// File stem of a scene's log: its id with anything but `[A-Za-z0-9_.-]` replaced by `_`.
-fn log_stem(id: &str) -> String {
-    id.chars().map(|c| if c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.') { c } else { '_' }).collect()
-}
-
-/// Writes one imported scene as `data/<id>.mcap` unless an earlier scenario had the same id.
-fn keep_scene(
-    run_dir: &Path,
-    source: &Path,
-    scene: Result<Scene, String>,
-    claimed: &Mutex<HashMap<String, String>>,
-) -> anyhow::Result<Outcome> {
-    let scene = match scene {
-        Ok(s) => s,
-        Err(e) => return Ok(Outcome::Bad(e)),
-    };
-    let name = format!("data/{}.mcap", log_stem(&scene.id));
-    {
-        let mut c = claimed.lock().map_err(|_| anyhow::anyhow!("import bookkeeping poisoned by an earlier panic"))?;
-        if let Some(first) = c.get(&name) {
-            return Ok(Outcome::Duplicate(format!(
-                "scenario {} of {} has the id of one imported from {first}: kept that one",
-                scene.id,
-                source.display()
-            )));
-        }
-        c.insert(name.clone(), source.display().to_string());
-    }
-    write_log(&run_dir.join(&name), &scene, &[])?;
-    Ok(Outcome::Written(name))
-}
-
-fn import_source(
-    run_dir: &Path,
-    path: &Path,
-    format: DataFormat,
-    claimed: &Mutex<HashMap<String, String>>,
-) -> anyhow::Result<Vec<Outcome>> {
-    use actorcast_logs::tfrecord::{RecordError, TfRecordReader};
-    match format {
-        DataFormat::Womd => {
-            let reader = match TfRecordReader::open(path) {
-                Ok(r) => r,
-                Err(e) => return Ok(vec![Outcome::Bad(e.to_string())]),
-            };
-            // `par_bridge` pulls records only as threads become free: decoded scenes are written and
-            // dropped on the pool thread, so a large shard never sits in memory.
-            reader
-                .par_bridge()
-                .map(|(index, rec)| {
-                    let scene = match rec {
-                        Ok(payload) => {
-                            actorcast_logs::womd::decode_scenario(&payload, path, index).map(|i| i.scene).map_err(|e| e.to_string())
-                        }
-                        Err(RecordError::Fatal(e) | RecordError::Skip(e)) => Err(e.to_string()),
-                    };
-                    keep_scene(run_dir, path, scene, claimed)
-                })
-                .collect()
-        }
-        DataFormat::Av2 => {
-            Ok(vec![keep_scene(run_dir, path, actorcast_logs::av2::read_scenario(path).map_err(|e| e.to_string()), claimed)?])
-        }
-        DataFormat::Mcap => Ok(vec![keep_scene(run_dir, path, actorcast_logs::read_scene(path).map_err(|e| e.to_string()), claimed)?]),
-    }
-}
-
-/// The format a file's name says, if any: `*.tfrecord*` (WOMD shards are named
-/// `….tfrecord-00000-of-00150`) or `*.mcap`.
-fn format_of_file(path: &Path) -> Option<DataFormat> {
-    let name = path.file_name()?.to_string_lossy();
-    if name.contains(".tfrecord") {
-        Some(DataFormat::Womd)
-    } else if name.ends_with(".mcap") {
-        Some(DataFormat::Mcap)
-    } else {
-        None
-    }
-}
-
-/// Whether `dir` is an Argoverse 2 scenario folder (holds a `scenario_*.parquet`).
-fn is_av2_scenario(dir: &Path) -> bool {
-    std::fs::read_dir(dir).is_ok_and(|entries| {
-        entries.flatten().any(|e| {
-            let n = e.file_name().to_string_lossy().into_owned();
-            n.starts_with("scenario_") && n.ends_with(".parquet")
-        })
-    })
-}
-
-/// How deep [`list_sources`] looks into folders.
-const MAX_DEPTH: usize = 4;
-
-/// Every input to import, with its format: files by name (or `forced`), folders searched up to four
-/// levels deep for WOMD shards, MCAP logs and AV2 scenario folders. Files of no known format inside a
-/// folder (READMEs, checksums) are passed over; a named file of no known format is an error.
+/// Every input to import, with its format ([`actorcast_logs::list_sources`]: files by name or
+/// `forced`, folders searched four levels deep; a file of no known format, or a folder with none, is
+/// an error naming it).
 pub fn list_sources(inputs: &[PathBuf], forced: Option<DataFormat>) -> anyhow::Result<Vec<(PathBuf, DataFormat)>> {
-    fn walk(dir: &Path, depth: usize, forced: Option<DataFormat>, out: &mut Vec<(PathBuf, DataFormat)>) -> anyhow::Result<()> {
-        if is_av2_scenario(dir) {
-            if forced.is_none_or(|f| f == DataFormat::Av2) {
-                out.push((dir.to_path_buf(), DataFormat::Av2));
-            }
-            return Ok(());
-        }
-        let mut entries: Vec<PathBuf> = std::fs::read_dir(dir)
-            .with_context(|| format!("listing {}", dir.display()))?
-            .map(|e| e.map(|e| e.path()))
-            .collect::<Result<_, _>>()
-            .with_context(|| format!("listing {}", dir.display()))?;
-        entries.sort();
-        for p in entries {
-            if p.is_dir() {
-                if depth < MAX_DEPTH {
-                    walk(&p, depth + 1, forced, out)?;
-                }
-            } else if let Some(f) = format_of_file(&p)
-                && forced.is_none_or(|g| g == f)
-            {
-                out.push((p, f));
-            }
-        }
-        Ok(())
-    }
-    let mut out = Vec::new();
-    for input in inputs {
-        let meta = std::fs::metadata(input).with_context(|| format!("--data {}", input.display()))?;
-        if meta.is_dir() {
-            let before = out.len();
-            walk(input, 0, forced, &mut out)?;
-            if out.len() == before {
-                let what = forced
-                    .map(|f| format!("{f:?}"))
-                    .unwrap_or_else(|| "WOMD (*.tfrecord*), MCAP (*.mcap) or AV2 (scenario_*.parquet folder)".into());
-                bail!("--data {}: no {what} inputs found", input.display());
-            }
-        } else {
-            match (forced, format_of_file(input)) {
-                (Some(f), _) | (None, Some(f)) => out.push((input.clone(), f)),
-                (None, None) => bail!("--data {}: cannot tell its format from the name; name it with --format", input.display()),
-            }
-        }
-    }
-    out.sort();
-    out.dedup();
-    Ok(out)
+    Ok(actorcast_logs::list_sources(inputs, forced).context("--data")?.into_iter().map(|s| (s.path, s.format)).collect())
 }
 
 /// Writes `scene` (with `predictions`) as an actorcast log (`logs::write_scene` writes beside the

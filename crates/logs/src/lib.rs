@@ -14,8 +14,10 @@
 pub mod av2;
 mod error;
 pub mod log;
+pub mod source;
 pub mod tfrecord;
 pub mod womd;
 
 pub use error::LogError;
 pub use log::{LogReader, LogWriter, PredictionSet, read_scene, write_scene};
+pub use source::{Format, Importer, Outcome, Source, list_sources, log_file_name};
