@@ -430,6 +430,15 @@ impl ModelConfig {
     }
 }
 
+/// serde's default of [`ModelConfig::residual_scale`].
+fn one() -> f64 {
+    1.0
+}
+
+fn is_one(v: &f64) -> bool {
+    *v == 1.0
+}
+
 #[cfg(test)]
 #[allow(clippy::unwrap_used)]
 mod tests {
@@ -498,12 +507,4 @@ mod tests {
         assert!(e.contains("model.json") && e.contains("field `sigma`") && e.contains("\"anisotropic\""), "{e}");
         assert!(e.contains("along_cross"), "{e}");
     }
-}
-
-fn one() -> f64 {
-    1.0
-}
-
-fn is_one(v: &f64) -> bool {
-    *v == 1.0
 }
