@@ -6,7 +6,7 @@ use serde::{Deserialize, Serialize};
 use statrs::function::erf::erf_inv;
 
 use crate::covariates::{ActorCovariates, CovariateModel};
-use crate::error::SceneError;
+use crate::error::{SceneError, invalid};
 use crate::predict::{PredictError, Prediction, Predictor};
 use crate::sample::{PredictorInput, Sample};
 use crate::scene::Scene;
@@ -241,10 +241,6 @@ struct RawCalibration {
     steps: Vec<StepCalibration>,
     #[serde(default)]
     covariates: Option<CovariateModel>,
-}
-
-pub(crate) fn invalid(record: impl Into<String>, field: &'static str, reason: impl Into<String>) -> SceneError {
-    SceneError::Invalid { record: record.into(), field, reason: reason.into() }
 }
 
 /// The confidence levels of the calibration error: p = 0.05, 0.10, …, 0.95 (19 levels, as

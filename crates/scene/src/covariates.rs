@@ -4,8 +4,7 @@
 use nalgebra::{SMatrix, SVector};
 use serde::{Deserialize, Serialize};
 
-use crate::calibration::invalid;
-use crate::error::SceneError;
+use crate::error::{SceneError, invalid};
 use crate::sample::PredictorInput;
 use crate::scene::Scene;
 

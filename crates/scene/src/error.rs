@@ -59,3 +59,8 @@ pub enum SceneError {
 pub(crate) fn finite(record: impl FnOnce() -> String, field: &'static str, value: f64) -> Result<(), SceneError> {
     if value.is_finite() { Ok(()) } else { Err(SceneError::NonFinite { record: record(), field, value }) }
 }
+
+/// A [`SceneError::Invalid`] naming the record, field and reason.
+pub(crate) fn invalid(record: impl Into<String>, field: &'static str, reason: impl Into<String>) -> SceneError {
+    SceneError::Invalid { record: record.into(), field, reason: reason.into() }
+}

@@ -5,8 +5,9 @@ use std::collections::VecDeque;
 
 use serde::{Deserialize, Serialize};
 
-use crate::calibration::{invalid, qq_slope};
+use crate::calibration::qq_slope;
 use crate::error::SceneError;
+use crate::error::invalid;
 use crate::predict::Prediction;
 use crate::sample::Sample;
 

@@ -34,4 +34,5 @@ mod world;
 pub use config::{JAM_DENSITY_PER_KM, MPH, MapConfig, MapKind, ObserverKind, SensorConfig, SimConfig, SimError, TrafficConfig};
 pub use render::{RenderOptions, render_png};
 pub use stats::{Difficulty, SimStats, difficulty, sim_stats};
-pub use world::{SceneStats, SimScene, TRACK_ID_STRIDE, World};
+pub use traffic::SceneStats;
+pub use world::{SimScene, TRACK_ID_STRIDE, World};

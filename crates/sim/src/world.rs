@@ -13,37 +13,10 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::{ObserverKind, SimConfig, SimError};
 use crate::network::{self, Network, Role};
-use crate::traffic::{Traffic, TrueRec};
+use crate::traffic::{SceneStats, Traffic, TrueRec};
 
 /// Offset added to a vehicle id for each re-acquisition of its track (a new tracker id).
 pub const TRACK_ID_STRIDE: u64 = 1_000_000;
-
-/// Per-scene traffic counters (over the recorded window).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
-pub struct SceneStats {
-    /// Vehicles that moved in the window (not parked).
-    pub moving_vehicles: usize,
-    /// Parked vehicles.
-    pub parked_vehicles: usize,
-    /// Distance driven by all vehicles in the window, km.
-    pub vehicle_km: f64,
-    /// Lane changes started in the window.
-    pub lane_changes: usize,
-    /// Transitions from moving to stopped (< 0.3 m/s) in the window.
-    pub stops: usize,
-    /// Intersection manoeuvres started in the window: straight, left, right.
-    pub turns: [usize; 3],
-    /// Vehicles entering from driveways in the window (off-street entries).
-    pub driveway_entries: usize,
-    /// Temporary in-lane stops (double parking) started in the window.
-    pub temporary_stops: usize,
-    /// Sum and count of bumper gaps to the leader (when one is within 60 m), m, sampled at 10 Hz.
-    pub gap_sum: f64,
-    /// Number of gap samples.
-    pub gap_count: usize,
-    /// Street lane length of the map, km.
-    pub lane_km: f64,
-}
 
 /// One generated scene: what the models see (tracked states) and the truth behind it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

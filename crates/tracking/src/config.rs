@@ -89,7 +89,7 @@ impl UkfConfig {
         if !self.beta.is_finite() {
             return Err(TrackingError::Config { field: "beta", reason: format!("{} is not finite", self.beta) });
         }
-        if !self.kappa.is_finite() || self.alpha * self.alpha * (crate::ukf::N as f64 + self.kappa) <= 0.0 {
+        if !self.kappa.is_finite() || self.alpha * self.alpha * (crate::ctra::N as f64 + self.kappa) <= 0.0 {
             return Err(TrackingError::Config {
                 field: "kappa", reason: format!("{} makes α²(n + κ) non-positive (n = 6)", self.kappa)
             });

@@ -3,6 +3,9 @@
 use actorcast_scene::{DVec2, TrackedState, normalize_angle};
 use serde::{Deserialize, Serialize};
 
+/// State dimension of the CTRA model (and of the UKF over it): `(x, y, heading, speed, accel, yaw_rate)`.
+pub const N: usize = 6;
+
 /// `|ω·dt|` below which [`ctra_step`] integrates with the power series instead of the closed form.
 ///
 /// The closed form divides by ω², losing about `ε / (ω·dt)²` relative precision (≈ 10⁻¹² at this

@@ -8,8 +8,7 @@ use crate::config::UkfConfig;
 use crate::ctra::{CtraState, ctra_from_tracked, ctra_step, tracked_from_ctra};
 use crate::error::{TrackingError, finite};
 
-/// State dimension: `(x, y, heading, speed, accel, yaw_rate)`.
-pub const N: usize = 6;
+pub use crate::ctra::N;
 /// Number of sigma points, 2n + 1.
 const NSIG: usize = 2 * N + 1;
 /// Index of the heading (an angle: residuals wrapped, means circular).

@@ -20,10 +20,13 @@
 //! Everything runs on burn's pure-Rust CPU backend (`Device::flex()`) by default; features `wgpu`
 //! and `cuda` add those devices ([`DeviceKind`]).
 
+mod batch;
 mod device;
 mod error;
 mod infer;
+mod model_dir;
 mod models;
+mod seed;
 mod train;
 
 pub mod backbone {
@@ -51,21 +54,21 @@ pub use infer::gpu;
 pub use train::{loss, parallel};
 
 pub use actorcast_kernels::{on_cpu_pool, tune_allocator_for_training};
+pub use batch::{HostBatch, render_batch, render_inputs, scaled_state};
 pub use device::DeviceKind;
 pub use error::ZooError;
 pub use infer::{
-    BatchPrediction, CALIBRATION_FILE, CONFIG_FILE, MC_DROPOUT_SEED, McDropout, OcclusionMap, TrainedModel, WEIGHTS_FILE, add_epistemic,
-    mc_dropout, mc_dropout_seeded, occlusion_sensitivity, predict_total_uncertainty, render_occlusion_png, save_calibration,
-    save_model_dir, write_atomic,
+    BatchPrediction, MC_DROPOUT_SEED, McDropout, OcclusionMap, TrainedModel, add_epistemic, mc_dropout, mc_dropout_seeded,
+    occlusion_sensitivity, predict_total_uncertainty, render_occlusion_png,
 };
+pub use model_dir::{CALIBRATION_FILE, CONFIG_FILE, WEIGHTS_FILE, save_calibration, save_model_dir, write_atomic};
 pub use models::{
     Backbone, Decoder, DecoderNet, DropoutMode, Features, LossKind, LstmDecoder, LstmDecoderConfig, ModelConfig, NetOutput, Scales,
     SigmaKind, TrajectoryNet,
 };
 pub use train::{
-    BatchSource, Dataset, FusedAdam, HostBatch, Loader, SelectBy, SigmaInit, TrainConfig, TrainProgress, TrainReport, ValMetrics,
-    adam_optimizer, epoch_batches, optimizer_step, render_batch, render_inputs, scaled_state, sequential_batches, train, train_source,
-    validate,
+    BatchSource, Dataset, FusedAdam, Loader, SelectBy, SigmaInit, TrainConfig, TrainProgress, TrainReport, ValMetrics, adam_optimizer,
+    epoch_batches, optimizer_step, sequential_batches, train, train_source, validate,
 };
 
 /// Re-exported so callers name devices and tensors with the same burn version.

@@ -5,11 +5,11 @@ use actorcast_raster::rgb_to_png;
 use actorcast_scene::{DVec2, Prediction, Predictor, PredictorInput, Scene};
 use burn::tensor::Tensor;
 
+use crate::batch::HostBatch;
 use crate::error::ZooError;
 use crate::infer::trained::TrainedModel;
 use crate::models::DropoutMode;
-use crate::train::data::HostBatch;
-use crate::train::trainer::mix;
+use crate::seed::mix;
 
 /// MC-dropout statistics of one sample's trajectory.
 #[derive(Debug, Clone, PartialEq)]

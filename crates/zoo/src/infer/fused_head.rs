@@ -17,7 +17,7 @@ use crate::error::ZooError;
 use crate::infer::trained::BatchPrediction;
 use crate::models::trajectory::STEP_S;
 use crate::models::{Decoder, DecoderNet, TrajectoryNet};
-use crate::train::trainer::mix;
+use crate::seed::mix;
 
 /// Rows per thread below which a batch is not split (a task's start costs more than its rows).
 const MIN_ROWS_PER_TASK: usize = 4;

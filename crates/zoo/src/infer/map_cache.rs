@@ -5,7 +5,7 @@ use std::sync::{Arc, Mutex};
 
 use actorcast_scene::Map;
 
-use crate::infer::trained::lock;
+use crate::model_dir::lock;
 
 /// How many maps a cache keeps (the oldest is dropped first).
 pub(crate) const MAP_CACHE: usize = 16;

@@ -15,6 +15,4 @@ pub use analysis::{
     MC_DROPOUT_SEED, McDropout, OcclusionMap, add_epistemic, mc_dropout, mc_dropout_seeded, occlusion_sensitivity,
     predict_total_uncertainty, render_occlusion_png,
 };
-pub use trained::{
-    BatchPrediction, CALIBRATION_FILE, CONFIG_FILE, TrainedModel, WEIGHTS_FILE, save_calibration, save_model_dir, write_atomic,
-};
+pub use trained::{BatchPrediction, TrainedModel};

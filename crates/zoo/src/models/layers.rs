@@ -5,7 +5,7 @@
 use burn::module::{Module, ModuleVisitor, Param};
 use burn::nn::pool::{MaxPool2d, MaxPool2dConfig};
 use burn::nn::{BatchNorm, BatchNormConfig, PaddingConfig2d};
-use burn::tensor::{Device, Tensor};
+use burn::tensor::{Device, Distribution, Tensor};
 
 /// Scales a channel count by a width multiplier (at least 1).
 pub(crate) fn scaled(c: usize, width: f64) -> usize {
@@ -48,4 +48,14 @@ pub fn trainable_params<M: Module>(m: &M) -> usize {
     let mut c = Count(0, Vec::new());
     m.visit(&mut c);
     c.0
+}
+
+/// Inverted dropout with probability `p` (identity for `p ≤ 0`).
+pub(crate) fn dropout<const D: usize>(x: Tensor<D>, p: f64) -> Tensor<D> {
+    if p <= 0.0 {
+        return x;
+    }
+    let keep = 1.0 - p;
+    let mask = x.random_like(Distribution::Bernoulli(keep));
+    (x * mask).mul_scalar(1.0 / keep)
 }

@@ -5,10 +5,11 @@ use actorcast_kernels::linear;
 use burn::module::Module;
 use burn::nn::{Linear, LinearConfig};
 use burn::tensor::activation::relu;
-use burn::tensor::{Device, Distribution, Tensor, TensorData};
+use burn::tensor::{Device, Tensor, TensorData};
 
 use super::config::{Decoder, ModelConfig};
 use super::features::Features;
+use super::layers::dropout;
 use super::lstm::{LstmDecoder, LstmDecoderConfig};
 
 /// How dropout behaves in one forward pass.
@@ -63,16 +64,6 @@ pub struct TrajectoryNet {
     pub decoder: DecoderNet,
     #[module(skip)]
     cfg: ModelConfig,
-}
-
-/// Inverted dropout with probability `p` (identity for `p ≤ 0`).
-pub(crate) fn dropout<const D: usize>(x: Tensor<D>, p: f64) -> Tensor<D> {
-    if p <= 0.0 {
-        return x;
-    }
-    let keep = 1.0 - p;
-    let mask = x.random_like(Distribution::Bernoulli(keep));
-    (x * mask).mul_scalar(1.0 / keep)
 }
 
 /// Numerically stable softplus: max(s, 0) + log1p(exp(−|s|)) (never overflows, gradient finite).
@@ -229,6 +220,7 @@ mod tests {
     use super::*;
     use crate::models::{Backbone, LossKind};
     use actorcast_raster::RasterConfig;
+    use burn::tensor::Distribution;
 
     fn cfg(decoder: Decoder, probe: Option<f64>) -> ModelConfig {
         ModelConfig {

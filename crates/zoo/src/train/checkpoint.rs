@@ -11,7 +11,7 @@ use serde::{Deserialize, Serialize};
 
 use super::config::{TrainConfig, ValMetrics};
 use crate::error::ZooError;
-use crate::infer::trained::{read_json, write_atomic};
+use crate::model_dir::{load_weights, read_json, write_atomic};
 use crate::models::{ModelConfig, TrajectoryNet};
 
 /// Resumable state, saved as `state.json` in each checkpoint.
@@ -62,10 +62,6 @@ pub(super) fn resume(
     let best_path = dir.join("best.bpk");
     let best = if best_path.exists() { Some(load_weights(TrajectoryNet::new(model, device), &best_path)?.valid()) } else { None };
     Ok((net, st, optim, best))
-}
-
-pub(crate) fn load_weights(net: TrajectoryNet, path: &Path) -> Result<TrajectoryNet, ZooError> {
-    net.try_load_file(path).map_err(|e| ZooError::Record { path: path.to_path_buf(), reason: e.to_string() })
 }
 
 fn save_weights(net: &TrajectoryNet, path: &Path) -> Result<(), ZooError> {

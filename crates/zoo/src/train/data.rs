@@ -1,75 +1,19 @@
 //! Training data: scenes + samples → host batches (rasters rendered on the fly), and the prefetching
 //! loader that feeds the training loop.
 
-use std::cell::RefCell;
 use std::collections::HashMap;
 use std::sync::Arc;
 use std::sync::mpsc::{Receiver, sync_channel};
 
-use actorcast_raster::{CpuRasterizer, PreparedMap, RasterConfig, RasterTarget};
-use actorcast_scene::{PredictorInput, Sample, SampleConfig, Scene, extract_samples};
-use burn::tensor::{Device, Tensor, TensorData};
+use actorcast_raster::{CpuRasterizer, PreparedMap, RasterConfig};
+use actorcast_scene::{Sample, SampleConfig, Scene, extract_samples};
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
-use rayon::prelude::*;
 
+use crate::batch::{HostBatch, render_batch};
 use crate::error::ZooError;
 use crate::models::config::{ModelConfig, Scales};
-
-/// One batch in host memory, ready to become tensors.
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct HostBatch {
-    /// Number of samples N.
-    pub len: usize,
-    /// Raster side n.
-    pub size: usize,
-    /// Horizon H.
-    pub horizon: usize,
-    /// `[N, 3, n, n]` RGB in [0, 1] (raster bytes / 255), planar, row 0 = top.
-    pub images: Vec<f32>,
-    /// `[N, 3]` scaled state: speed / `scales.speed`, acceleration / `scales.acceleration`, heading
-    /// change rate / `scales.yaw_rate`.
-    pub states: Vec<f32>,
-    /// `[N, H, 2]` ground-truth future positions, actor frame, metres.
-    pub targets: Vec<f32>,
-}
-
-impl HostBatch {
-    /// Resizes every buffer for `len` samples.
-    pub fn reset(&mut self, len: usize, size: usize, horizon: usize) {
-        self.len = len;
-        self.size = size;
-        self.horizon = horizon;
-        self.images.resize(len * 3 * size * size, 0.0);
-        self.states.resize(len * 3, 0.0);
-        self.targets.resize(len * horizon * 2, 0.0);
-    }
-
-    /// Splits the batch into `parts` consecutive slices of `⌈N / parts⌉` samples (the last shorter;
-    /// fewer slices when N < parts; one empty batch stays one).
-    pub fn split(&self, parts: usize) -> Vec<HostBatch> {
-        let per = self.len.div_ceil(parts.max(1)).max(1);
-        let (img, st, tg) = (3 * self.size * self.size, 3, self.horizon * 2);
-        let mut out = Vec::new();
-        let mut start = 0;
-        loop {
-            let len = per.min(self.len - start);
-            out.push(HostBatch {
-                len,
-                size: self.size,
-                horizon: self.horizon,
-                images: self.images[start * img..(start + len) * img].to_vec(),
-                states: self.states[start * st..(start + len) * st].to_vec(),
-                targets: self.targets[start * tg..(start + len) * tg].to_vec(),
-            });
-            start += len;
-            if start >= self.len {
-                return out;
-            }
-        }
-    }
-}
 
 /// Anything that can fill host batches by sample index: a [`Dataset`] (CPU rasterizer), or a source
 /// of pre-rendered rasters, a GPU rasterizer, a synthetic set in tests.
@@ -86,16 +30,6 @@ pub trait BatchSource: Send + Sync {
     fn horizon(&self) -> usize;
     /// Fills `out` with the samples `indices` (in this order).
     fn fill(&self, indices: &[usize], out: &mut HostBatch) -> Result<(), ZooError>;
-}
-
-/// The scaled 3-D state input of a sample (or of any predictor input).
-pub fn scaled_state(sample: &PredictorInput, scales: &Scales) -> [f32; 3] {
-    let [v, a, w] = sample.state_vector();
-    [(v / scales.speed) as f32, (a / scales.acceleration) as f32, (w / scales.yaw_rate) as f32]
-}
-
-thread_local! {
-    static RASTER_SCRATCH: RefCell<Vec<u8>> = const { RefCell::new(Vec::new()) };
 }
 
 /// Scenes and their samples, with maps prepared once each; rasters are rendered on demand with the
@@ -209,62 +143,6 @@ impl BatchSource for Dataset {
     }
 }
 
-/// Renders `items` (scene, its prepared map, sample) into `out`: rasters in parallel (rayon), scaled
-/// states, and targets (zeros for a sample whose future is not `horizon` long).
-pub fn render_batch(
-    rasterizer: &CpuRasterizer,
-    items: &[(&Scene, &PreparedMap, &Sample)],
-    scales: &Scales,
-    horizon: usize,
-    out: &mut HostBatch,
-) -> Result<(), ZooError> {
-    let inputs: Vec<(&Scene, &PreparedMap, &PredictorInput)> = items.iter().map(|(sc, m, s)| (*sc, *m, &s.input)).collect();
-    render_inputs(rasterizer, &inputs, scales, horizon, out)?;
-    let h = horizon;
-    for (k, (_, _, s)) in items.iter().enumerate() {
-        if s.future.len() == h {
-            let t = &mut out.targets[k * h * 2..(k + 1) * h * 2];
-            for (i, p) in s.future.iter().enumerate() {
-                t[2 * i] = p.x as f32;
-                t[2 * i + 1] = p.y as f32;
-            }
-        }
-    }
-    Ok(())
-}
-
-/// Renders predictor inputs (no labels: inference, online forecasting) into `out`, reusing its
-/// buffers: rasters in parallel (rayon), scaled states, and zero targets.
-pub fn render_inputs(
-    rasterizer: &CpuRasterizer,
-    items: &[(&Scene, &PreparedMap, &PredictorInput)],
-    scales: &Scales,
-    horizon: usize,
-    out: &mut HostBatch,
-) -> Result<(), ZooError> {
-    let n = rasterizer.config().size;
-    let px = 3 * n * n;
-    out.reset(items.len(), n, horizon);
-    out.images.par_chunks_mut(px).zip(items.par_iter()).try_for_each(|(dst, (scene, map, s))| {
-        RASTER_SCRATCH.with(|buf| {
-            let mut buf = buf.borrow_mut();
-            buf.resize(px, 0);
-            rasterizer
-                .render_one(scene, map, RasterTarget::from(*s), &mut buf)
-                .map_err(|e| ZooError::Raster { scene: scene.id.clone(), source: e })?;
-            for (d, &b) in dst.iter_mut().zip(buf.iter()) {
-                *d = b as f32 * (1.0 / 255.0);
-            }
-            Ok(())
-        })
-    })?;
-    for (k, (_, _, s)) in items.iter().enumerate() {
-        out.states[3 * k..3 * k + 3].copy_from_slice(&scaled_state(s, scales));
-    }
-    out.targets.fill(0.0);
-    Ok(())
-}
-
 /// The batches of one epoch: a permutation of `0..len` seeded by `(seed, epoch)`, cut into batches of
 /// `batch_size` (the last, shorter one dropped unless it is the only one, so batch norm always sees
 /// full batches).
@@ -341,15 +219,6 @@ impl Iterator for Loader {
         self.next += 1;
         Some(self.rxs[w].recv().unwrap_or_else(|_| Err(ZooError::Interrupted("a data loader worker stopped".into()))))
     }
-}
-
-/// Host batch → (image `[N,3,n,n]`, state `[N,3]`, target `[N,H,2]`) tensors on `device`.
-pub(crate) fn to_tensors(hb: &HostBatch, device: &Device) -> (Tensor<4>, Tensor<2>, Tensor<3>) {
-    let (n, s, h) = (hb.len, hb.size, hb.horizon);
-    let image = Tensor::from_data(TensorData::new(hb.images.clone(), [n, 3, s, s]), device);
-    let state = Tensor::from_data(TensorData::new(hb.states.clone(), [n, 3]), device);
-    let target = Tensor::from_data(TensorData::new(hb.targets.clone(), [n, h, 2]), device);
-    (image, state, target)
 }
 
 #[cfg(test)]

@@ -9,11 +9,12 @@ use burn::module::{Module, Param};
 use burn::nn::Linear;
 use burn::tensor::{Device, Tensor, TensorData};
 
-use super::checkpoint::load_weights;
 use super::config::{SigmaInit, TrainConfig};
-use super::data::{BatchSource, Loader, sequential_batches, to_tensors};
+use super::data::{BatchSource, Loader, sequential_batches};
 use super::loss;
+use crate::batch::to_tensors;
 use crate::error::ZooError;
+use crate::model_dir::{CONFIG_FILE, WEIGHTS_FILE, load_weights};
 use crate::models::{DecoderNet, DropoutMode, LossKind, ModelConfig, TrajectoryNet};
 
 /// Per-step σ scales: σ̂ (or σ_along) and, for along/cross σ, σ_cross.
@@ -33,13 +34,13 @@ pub(super) fn sigma_prior(model: &ModelConfig, cfg: &TrainConfig, set: &dyn Batc
     if cfg.sigma_init != SigmaInit::FromErrors || model.loss != LossKind::Nll || model.sigma_prior.is_some() {
         return Ok(None);
     }
-    let source = ModelConfig::load(&dir.join(crate::infer::trained::CONFIG_FILE))?;
+    let source = ModelConfig::load(&dir.join(CONFIG_FILE))?;
     if source.loss != LossKind::Mse {
         return Ok(None);
     }
     let along_cross = model.along_cross();
     let device = cfg.device.device()?;
-    let net = load_weights(TrajectoryNet::new(&source, &device), &dir.join(crate::infer::trained::WEIGHTS_FILE))?.valid();
+    let net = load_weights(TrajectoryNet::new(&source, &device), &dir.join(WEIGHTS_FILE))?.valid();
     let n = cfg.val_max_samples.map_or(set.len(), |m| m.min(set.len()));
     let h = model.horizon;
     // Per step: Σ d² (isotropic), or Σ e_a² and Σ e_c² (along/cross).
@@ -86,7 +87,7 @@ pub(super) fn sigma_prior(model: &ModelConfig, cfg: &TrainConfig, set: &dyn Batc
 /// Builds the Eq. 5 network for `model` from a trained model at `dir` (§4: "initialized with a
 /// corresponding model without uncertainty and then fine-tuned").
 pub(super) fn fine_tune_init(model: &ModelConfig, dir: &Path, device: &Device) -> Result<TrajectoryNet, ZooError> {
-    let sc = ModelConfig::load(&dir.join(crate::infer::trained::CONFIG_FILE))?;
+    let sc = ModelConfig::load(&dir.join(CONFIG_FILE))?;
     let rec = dir.display().to_string();
     let same = sc.backbone == model.backbone
         && sc.width == model.width
@@ -105,7 +106,7 @@ pub(super) fn fine_tune_init(model: &ModelConfig, dir: &Path, device: &Device) -
         ));
     }
     // Loaded straight onto the (autodiff) training device.
-    let mut net = load_weights(TrajectoryNet::new(&sc, device), &dir.join(crate::infer::trained::WEIGHTS_FILE))?;
+    let mut net = load_weights(TrajectoryNet::new(&sc, device), &dir.join(WEIGHTS_FILE))?;
     let fresh = TrajectoryNet::new(model, device);
     // softplus(raw) at the start: 0.1 (× the 10 m position scale = 1 m), or 1 (× the per-step prior);
     // one σ column (Eq. 5) or two (σ_along, σ_cross).

@@ -13,5 +13,5 @@ pub(crate) mod trainer;
 
 pub use actorcast_kernels::{FusedAdam, adam_optimizer};
 pub use config::{SelectBy, SigmaInit, TrainConfig, TrainProgress, TrainReport, ValMetrics};
-pub use data::{BatchSource, Dataset, HostBatch, Loader, epoch_batches, render_batch, render_inputs, scaled_state, sequential_batches};
+pub use data::{BatchSource, Dataset, Loader, epoch_batches, sequential_batches};
 pub use trainer::{optimizer_step, train, train_source, validate};

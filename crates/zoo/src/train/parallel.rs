@@ -22,10 +22,9 @@ use burn::module::Module;
 use burn::optim::{GradientsAccumulator, GradientsParams};
 use burn::tensor::Device;
 
+use crate::batch::{HostBatch, to_tensors};
 use crate::error::ZooError;
 use crate::models::{DropoutMode, TrajectoryNet};
-use crate::train::data::HostBatch;
-use crate::train::data::to_tensors;
 use crate::train::loss;
 use crate::train::trainer::scalar;
 

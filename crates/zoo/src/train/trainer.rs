@@ -14,13 +14,15 @@ use burn::tensor::{Device, Tensor};
 
 use super::checkpoint::{RunState, latest_checkpoint, resume, write_checkpoint};
 use super::config::{TrainConfig, TrainProgress, TrainReport, ValMetrics};
-use super::data::{BatchSource, Loader, epoch_batches, sequential_batches, to_tensors};
+use super::data::{BatchSource, Loader, epoch_batches, sequential_batches};
 use super::fine_tune::{fine_tune_init, sigma_prior};
 use super::loss;
 use super::parallel::data_parallel_grads;
+use crate::batch::to_tensors;
 use crate::error::ZooError;
-use crate::infer::trained::{save_model_dir, write_atomic};
+use crate::model_dir::{save_model_dir, write_atomic};
 use crate::models::{DropoutMode, ModelConfig, TrajectoryNet};
+use crate::seed::mix;
 
 /// Trains on a [`crate::Dataset`] (or any [`BatchSource`]); see [`train_source`].
 pub fn train(
@@ -249,15 +251,6 @@ fn check_source(name: &str, s: &dyn BatchSource, model: &ModelConfig) -> Result<
         return Err(ZooError::data(name, format!("targets have H = {}, the model predicts H = {}", s.horizon(), model.horizon)));
     }
     Ok(())
-}
-
-/// SplitMix64's finaliser of (seed, k): independent seeds for a family of streams (the per-step
-/// RNG seed of training, k = the iteration; MC dropout's mask streams).
-pub(crate) fn mix(seed: u64, k: u64) -> u64 {
-    let mut z = seed ^ k.wrapping_add(1).wrapping_mul(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
 }
 
 pub(crate) fn scalar(t: Tensor<1>) -> Result<f64, ZooError> {

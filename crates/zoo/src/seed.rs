@@ -1,0 +1,10 @@
+//! Seed mixing shared by training (per-step RNG seeds) and inference (MC dropout's mask streams).
+
+/// SplitMix64's finaliser of (seed, k): independent seeds for a family of streams (the per-step
+/// RNG seed of training, k = the iteration; MC dropout's mask streams).
+pub(crate) fn mix(seed: u64, k: u64) -> u64 {
+    let mut z = seed ^ k.wrapping_add(1).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
