@@ -12,7 +12,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::config::{ObserverKind, SimConfig, SimError};
-use crate::network::{self, Network, Role};
+use crate::network::{self, Network};
 use crate::traffic::{SceneStats, Traffic, TrueRec};
 
 /// Offset added to a vehicle id for each re-acquisition of its track (a new tracker id).
@@ -269,10 +269,4 @@ fn true_state(r: &TrueRec, t: f64, length: f64, width: f64) -> TrackedState {
         width,
         covariance: None,
     }
-}
-
-/// Whether lane `l` of a network is a driveway or a driveway link (for off-road checks).
-#[allow(dead_code)]
-pub(crate) fn is_offstreet(net: &Network, l: usize) -> bool {
-    matches!(net.lanes[l].role, Role::Driveway { .. } | Role::DrivewayLink { .. })
 }
