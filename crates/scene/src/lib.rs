@@ -19,6 +19,7 @@
 //! Nothing in this crate panics on bad data: constructors validate and return [`SceneError`]
 //! naming the offending record and field.
 
+mod calibrated;
 mod calibration;
 mod covariates;
 mod error;
@@ -32,9 +33,10 @@ mod sample;
 mod scene;
 mod track;
 
+pub use calibrated::Calibrated;
 pub use calibration::{
-    CALIBRATION_VERSION, Calibrated, CalibrationMethod, DEFAULT_CALIBRATION_THRESHOLD, FitStats, SigmaCalibration, StepCalibration,
-    StepMap, calibration_error, calibration_levels, step_errors,
+    CALIBRATION_VERSION, CalibrationMethod, DEFAULT_CALIBRATION_THRESHOLD, FitStats, SigmaCalibration, StepCalibration, StepMap,
+    calibration_error, calibration_levels, step_errors,
 };
 pub use covariates::{ActorCovariates, COVARIATE_COUNT, COVARIATE_NAMES, CovariateModel, NEIGHBOUR_RADIUS_M};
 pub use error::SceneError;
