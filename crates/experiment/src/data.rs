@@ -106,14 +106,14 @@ fn import_sets(run_dir: &Path, sets: &[&[PathBuf]], format: Option<DataFormat>) 
     let mut per_set = Vec::with_capacity(sets.len());
     let mut n_sources = 0;
     for inputs in sets {
-        let sources: Vec<(PathBuf, DataFormat)> = list_sources(inputs, format)?;
+        let sources = actorcast_logs::list_sources(inputs, format).context("--data")?;
         n_sources += sources.len();
         let pb = bar(sources.len() as u64, "import");
         let mut names = Vec::new();
-        for (path, fmt) in &sources {
-            pb.set_message(path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default());
-            let outcomes = importer.import(&actorcast_logs::Source { path: path.clone(), format: *fmt })?;
-            let mut src = SourceSummary { path: path.display().to_string(), format: *fmt, scenes: 0, errors: Vec::new() };
+        for source in &sources {
+            pb.set_message(source.path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default());
+            let outcomes = importer.import(source)?;
+            let mut src = SourceSummary { path: source.path.display().to_string(), format: source.format, scenes: 0, errors: Vec::new() };
             for o in outcomes {
                 match o {
                     Outcome::Written(name) => {
@@ -172,13 +172,6 @@ pub struct SourceSummary {
     pub scenes: usize,
     /// Why its bad scenarios were skipped.
     pub errors: Vec<String>,
-}
-
-/// Every input to import, with its format ([`actorcast_logs::list_sources`]: files by name or
-/// `forced`, folders searched four levels deep; a file of no known format, or a folder with none, is
-/// an error naming it).
-pub fn list_sources(inputs: &[PathBuf], forced: Option<DataFormat>) -> anyhow::Result<Vec<(PathBuf, DataFormat)>> {
-    Ok(actorcast_logs::list_sources(inputs, forced).context("--data")?.into_iter().map(|s| (s.path, s.format)).collect())
 }
 
 /// Writes `scene` (with `predictions`) as an actorcast log (`logs::write_scene` writes beside the

@@ -87,11 +87,7 @@ pub fn mc_dropout_seeded<I: AsRef<PredictorInput>>(
                 let rep: Tensor<2> = f.reshape([1, n, d]).repeat_dim(0, passes).reshape([passes * n, d]);
                 let mut o = model.net().decode(rep, p);
                 if let Some(offset) = prior {
-                    let a = model.config().residual_scale;
-                    if a != 1.0 {
-                        o.xy = o.xy.mul_scalar(a);
-                    }
-                    o.xy = o.xy + offset.reshape([1, n, h, 2]).repeat_dim(0, passes).reshape([passes * n, h, 2]);
+                    o.xy = model.net().add_prior(o.xy, offset.reshape([1, n, h, 2]).repeat_dim(0, passes).reshape([passes * n, h, 2]));
                 }
                 let xy = o.xy.into_data().try_to_vec::<f32>().map_err(|e| ZooError::Output(format!("{e:?}")))?;
                 let sig = match o.sigma {

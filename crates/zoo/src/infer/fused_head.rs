@@ -294,11 +294,10 @@ impl FusedHead {
             let speed = self.prior_speed.map(|s| states[r * 3] * s);
             for t in 0..h {
                 let a = self.residual_scale;
-                let (mut x, y) = (row[t * per] * self.position_m * a, row[t * per + 1] * self.position_m * a);
+                let (mut x, mut y) = (row[t * per] * self.position_m * a, row[t * per + 1] * self.position_m * a);
                 if let Some(v) = speed {
                     x += v * ((t + 1) as f32 * STEP_S as f32);
                 }
-                let (mut x, mut y) = (x, y);
                 if let Some((w, b)) = &self.prior_linear {
                     let st = &states[r * 3..r * 3 + 3];
                     let out = |o: usize| b[o] + (0..3).map(|i| st[i] * w[i * 2 * h + o]).sum::<f32>();

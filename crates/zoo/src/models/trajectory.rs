@@ -111,12 +111,16 @@ impl TrajectoryNet {
         let f = if self.cfg.use_state { Tensor::cat(vec![features, state], 1) } else { features };
         let mut out = self.decode(f, p);
         if let Some(offset) = prior {
-            if self.cfg.residual_scale != 1.0 {
-                out.xy = out.xy.mul_scalar(self.cfg.residual_scale);
-            }
-            out.xy = out.xy + offset;
+            out.xy = self.add_prior(out.xy, offset);
         }
         out
+    }
+
+    /// Positions from the network's residual `xy` and its prior `offset` (both `[N, H, 2]`):
+    /// prior + α · residual, α = [`ModelConfig::residual_scale`].
+    pub fn add_prior(&self, xy: Tensor<3>, offset: Tensor<3>) -> Tensor<3> {
+        let a = self.cfg.residual_scale;
+        if a == 1.0 { xy + offset } else { xy.mul_scalar(a) + offset }
     }
 
     /// The prior `[N, H, 2]` (metres, actor frame) that a network adds to its output: the
