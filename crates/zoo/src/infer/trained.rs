@@ -20,7 +20,7 @@ use actorcast_scene::{AlongCrossSigma, DVec2, Map, PredictError, Prediction, Pre
 use burn::module::Module;
 use burn::tensor::{Device, Tensor, TensorData};
 
-use crate::batch::{HostBatch, render_inputs, scaled_state, to_tensors};
+use crate::batch::{HostBatch, render_inputs, to_tensors};
 use crate::device::DeviceKind;
 use crate::error::ZooError;
 use crate::infer::fused::FusedMobileNet;
@@ -449,7 +449,7 @@ impl TrainedModel {
     ) -> Result<BatchPrediction, ZooError> {
         let prepared = self.prepared_map(&scene.map);
         let image = gpu.images(scene, &prepared, inputs)?;
-        let states: Vec<f32> = inputs.iter().flat_map(|s| scaled_state(s.as_ref(), &self.config().scales)).collect();
+        let states: Vec<f32> = inputs.iter().flat_map(|s| crate::batch::scaled_state(s.as_ref(), &self.config().scales)).collect();
         let state = Tensor::<2>::from_data(burn::tensor::TensorData::new(states, [inputs.len(), 3]), &self.device);
         self.forward_tensors(image, state, inputs.len(), mode)
     }
