@@ -5,6 +5,7 @@ use clap::{Parser, Subcommand};
 
 mod bench;
 mod evaluate;
+mod features;
 mod gpu_check;
 mod import;
 mod inspect;
@@ -27,6 +28,8 @@ struct Cli {
 enum Command {
     /// Format check, clippy (warnings are errors) and every test, as CI runs them.
     Test(test_cmd::Args),
+    /// Check that every build command (xtask, tests of one crate, benches) resolves the workspace's one feature set.
+    Features(features::Args),
     /// The paper's experiment end to end: simulate, train, evaluate, report (default preset: quick).
     Pipeline(pipeline::Args),
     /// Score trained models and every baseline on any logs, with no training (scenes a model has seen are refused).
@@ -55,6 +58,7 @@ fn main() -> anyhow::Result<()> {
     actorcast_zoo::tune_allocator_for_training();
     match cli.command {
         Command::Test(a) => test_cmd::run(a),
+        Command::Features(a) => features::run(a),
         Command::Pipeline(a) => pipeline::run(a),
         Command::Evaluate(a) => evaluate::run(a),
         Command::Predict(a) => predict::run(a),

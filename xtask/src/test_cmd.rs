@@ -7,7 +7,7 @@ use anyhow::{Context, bail};
 /// Options of `cargo xtask test`.
 #[derive(clap::Args)]
 pub struct Args {
-    /// Skip `cargo fmt --check` and clippy (the workspace, and the zoo without its `wgpu` feature); run the tests only.
+    /// Skip `cargo fmt --check`, the one-feature-set check (`cargo xtask features`) and clippy (the workspace, and the zoo without its `wgpu` feature); run the tests only.
     #[arg(long)]
     pub tests_only: bool,
 }
@@ -26,6 +26,8 @@ fn cargo(args: &[&str]) -> anyhow::Result<()> {
 pub fn run(a: Args) -> anyhow::Result<()> {
     if !a.tests_only {
         cargo(&["fmt", "--all", "--check"])?;
+        // Every build command resolves the workspace's one feature set (no second build of burn).
+        crate::features::run(crate::features::Args { write: false })?;
         // The workspace build includes the GPU path (xtask and the benches enable the zoo's `wgpu`
         // feature), so burn's wgpu backend and the device-raster code are linted and tested here.
         cargo(&["clippy", "--release", "--workspace", "--all-targets", "--", "-D", "warnings"])?;
