@@ -58,7 +58,7 @@ fn train(c: &mut Criterion) {
             // As `train` runs each step: on a thread of rayon's pool.
             b.iter(|| {
                 let Some(m) = net.take() else { return };
-                let m = actorcast_zoo::optimizer_step(m, &mut optim, 1e-4, img.clone(), st.clone(), tgt.clone());
+                let m = actorcast_zoo::optimizer_step(m, &mut optim, 1e-4, img.clone(), st.clone(), tgt.clone(), 0);
                 // Reading one weight back waits for the step to finish.
                 black_box(m.fc.bias.as_ref().map(|b| b.val().into_data()));
                 net = Some(m);

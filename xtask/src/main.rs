@@ -11,6 +11,7 @@ mod import;
 mod inspect;
 mod pipeline;
 mod predict;
+mod ranks;
 mod raster;
 mod simulate;
 mod test_cmd;
@@ -44,7 +45,7 @@ enum Command {
     Simulate(simulate::Args),
     /// Render the paper's rasters (§3.1.1) of one time step of a log as PNGs plus a contact sheet.
     Raster(raster::Args),
-    /// Train one network of the zoo (backbone, decoder, loss) on simulated scenes; resumable checkpoints.
+    /// Train one network of the zoo (backbone, decoder, loss) on simulated scenes; resumable checkpoints; across processes under `mpirun` (`--features mpi`).
     Train(train::Args),
     /// Check the GPU path on the adapter wgpu finds: adapter, rasters/s, training samples/s, loss vs CPU, frame latency.
     GpuCheck(gpu_check::Args),
@@ -52,11 +53,32 @@ enum Command {
     Bench(bench::Args),
 }
 
+impl Command {
+    /// The subcommand as typed.
+    fn name(&self) -> &'static str {
+        match self {
+            Command::Test(_) => "test",
+            Command::Features(_) => "features",
+            Command::Pipeline(_) => "pipeline",
+            Command::Evaluate(_) => "evaluate",
+            Command::Predict(_) => "predict",
+            Command::Import(_) => "import",
+            Command::Inspect(_) => "inspect",
+            Command::Simulate(_) => "simulate",
+            Command::Raster(_) => "raster",
+            Command::Train(_) => "train",
+            Command::GpuCheck(_) => "gpu-check",
+            Command::Bench(_) => "bench",
+        }
+    }
+}
+
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     // Training keeps its buffers in the process instead of re-faulting them every step.
     actorcast_zoo::tune_allocator_for_training();
-    match cli.command {
+    let ranks = ranks::Ranks::join(cli.command.name())?;
+    let result = match cli.command {
         Command::Test(a) => test_cmd::run(a),
         Command::Features(a) => features::run(a),
         Command::Pipeline(a) => pipeline::run(a),
@@ -69,5 +91,7 @@ fn main() -> anyhow::Result<()> {
         Command::Raster(a) => raster::run(a),
         Command::Bench(a) => bench::run(a),
         Command::GpuCheck(a) => gpu_check::run(a),
-    }
+    };
+    result?;
+    ranks.finish()
 }

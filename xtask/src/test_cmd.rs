@@ -22,7 +22,8 @@ fn cargo(args: &[&str]) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Runs the checks in order and stops at the first failure.
+/// Runs the checks in order and stops at the first failure; the MPI tests last, where an MPI is
+/// installed.
 pub fn run(a: Args) -> anyhow::Result<()> {
     if !a.tests_only {
         cargo(&["fmt", "--all", "--check"])?;
@@ -35,5 +36,32 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         cargo(&["clippy", "--release", "--package", "actorcast-zoo", "--lib", "--", "-D", "warnings"])?;
     }
     cargo(&["test", "--release", "--workspace", "--no-fail-fast"])?;
-    Ok(())
+    mpi_tests(a.tests_only)
+}
+
+/// The features that build the MPI path: the zoo's collective and `xtask train` under `mpirun`.
+const MPI_FEATURES: &str = "actorcast-zoo/mpi,actorcast-xtask/mpi";
+
+/// With an MPI installed (`mpirun` and `mpicc` on PATH), lints the MPI path and runs the 2-rank
+/// tests (`crates/zoo/tests/mpi.rs`, `xtask/tests/train_mpi.rs`); without one, says so and passes:
+/// the default build needs no MPI.
+fn mpi_tests(tests_only: bool) -> anyhow::Result<()> {
+    let found = |tool: &str| std::env::var_os("PATH").is_some_and(|paths| std::env::split_paths(&paths).any(|d| d.join(tool).is_file()));
+    if !(found("mpirun") && found("mpicc")) {
+        eprintln!(
+            "skipping the MPI tests: no `mpirun` and `mpicc` on PATH (Debian: apt-get install openmpi-bin libopenmpi-dev libclang-dev)"
+        );
+        return Ok(());
+    }
+    let packages = ["--package", "actorcast-zoo", "--package", "actorcast-xtask", "--features", MPI_FEATURES];
+    if !tests_only {
+        let mut args = vec!["clippy", "--release"];
+        args.extend(packages);
+        args.extend(["--lib", "--bins", "--test", "mpi", "--test", "train_mpi", "--", "-D", "warnings"]);
+        cargo(&args)?;
+    }
+    let mut args = vec!["test", "--release"];
+    args.extend(packages);
+    args.extend(["--test", "mpi", "--test", "train_mpi"]);
+    cargo(&args)
 }

@@ -166,8 +166,16 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     if a.data != "sim" {
         bail!("--data {}: only `sim` is supported here (the pipeline reads logs through actorcast-logs)", a.data);
     }
+    // Under `mpirun` every rank builds the same data and trains its share; rank 0 alone speaks and writes.
+    let world = actorcast_zoo::collective::world();
+    let writer = world.rank() == 0;
+    let say = |line: String| {
+        if writer {
+            eprintln!("{line}");
+        }
+    };
     let sim = SimConfig { scenes: a.sim_scenes.max(5), ..SimConfig::default() };
-    eprintln!("generating {} simulated scenes (seed {}) …", sim.scenes, a.sim_seed);
+    say(format!("generating {} simulated scenes (seed {}) …", sim.scenes, a.sim_seed));
     let scenes: Vec<Arc<Scene>> =
         World::generate(&sim, a.sim_seed).context("simulating scenes")?.into_iter().map(|s| Arc::new(s.scene)).collect();
     let SceneSplit { train: train_scenes, val: val_scenes, test: held_out } = split_by_scene(scenes, a.sim_seed)?;
@@ -175,13 +183,14 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let (n_train, n_val) = (train_scenes.len(), val_scenes.len());
     let train_set = Dataset::from_scenes("train", train_scenes, &sample_cfg, &model)?;
     let val_set = Dataset::from_scenes("val", val_scenes, &sample_cfg, &model)?;
-    eprintln!(
-        "{}: {} training samples ({n_train} scenes), {} validation samples ({n_val} scenes); {} test scenes held out",
+    say(format!(
+        "{}: {} training samples ({n_train} scenes), {} validation samples ({n_val} scenes); {} test scenes held out{}",
         model.display_name(),
         train_set.samples().len(),
         val_set.samples().len(),
-        held_out.len()
-    );
+        held_out.len(),
+        if world.size() > 1 { format!("; {} ranks share each batch", world.size()) } else { String::new() }
+    ));
     let devices = DeviceKind::parse_list(&a.device)?;
     let tc = TrainConfig {
         iterations: a.iterations,
@@ -200,7 +209,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         devices: if devices.len() > 1 { devices.clone() } else { Vec::new() },
         ..TrainConfig::default()
     };
-    let bar = ProgressBar::new(tc.iterations);
+    let bar = if writer { ProgressBar::new(tc.iterations) } else { ProgressBar::hidden() };
     bar.set_style(
         ProgressStyle::with_template("{elapsed_precise} [{bar:40}] {pos}/{len} ETA {eta} {msg}")
             .context("progress template")?
@@ -216,8 +225,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         ControlFlow::Continue(())
     })?;
     bar.finish();
-    eprintln!(
-        "done: {} iterations, {:.1} samples/s, final train loss {:.3}{}; model in {}",
+    say(format!(
+        "done: {} iterations, {:.1} samples/s, final train loss {:.3}{}{}; model in {}",
         report.iterations,
         report.samples_per_sec,
         report.final_train_loss,
@@ -225,7 +234,12 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             .best_val
             .map(|v| format!(", best val loss {:.3} / DE {:.2} m at {}", v.loss, v.displacement_m, v.iteration))
             .unwrap_or_default(),
+        if report.ranks > 1 {
+            format!("; {} ranks, {:.1} s of {:.1} in the gradient all-reduce", report.ranks, report.collective_seconds, report.seconds)
+        } else {
+            String::new()
+        },
         report.model_dir.display()
-    );
+    ));
     Ok(())
 }

@@ -76,6 +76,17 @@ fn trains_a_point_model_then_fine_tunes_an_eq5_sigma_probe_from_it() {
 }
 
 #[test]
+fn a_launch_as_several_mpi_ranks_without_the_mpi_feature_is_refused() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("run");
+    let o = xtask().env("OMPI_COMM_WORLD_SIZE", "2").env("OMPI_COMM_WORLD_RANK", "0").args(["train", "--out"]).arg(&out).output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(err.contains("one of 2 ranks") && err.contains("--features mpi"), "{err}");
+    assert!(!out.exists(), "nothing is written");
+}
+
+#[test]
 fn bad_model_flags_are_named() {
     let tmp = tempfile::tempdir().unwrap();
     for (flags, want) in [

@@ -168,6 +168,8 @@ mod tests {
                 stopped_early: false,
                 samples_per_sec: 1.0,
                 seconds: 1.0,
+                ranks: 1,
+                collective_seconds: 0.0,
             },
             calibration_fit: None,
         }

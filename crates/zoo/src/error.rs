@@ -63,6 +63,10 @@ pub enum ZooError {
     /// The requested device is not compiled in or not usable.
     #[error("device: {0}")]
     Device(String),
+    /// A collective between the ranks of a multi-process job failed or timed out; the message names
+    /// the rank, the operation and why.
+    #[error("collective: {0}")]
+    Collective(String),
     /// Training was stopped (by the progress callback or a worker failure).
     #[error("training interrupted: {0}")]
     Interrupted(String),

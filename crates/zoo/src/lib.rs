@@ -51,7 +51,9 @@ pub mod backbone {
 pub use infer::analysis;
 #[cfg(feature = "wgpu")]
 pub use infer::gpu;
-pub use train::{loss, parallel};
+#[cfg(feature = "mpi")]
+pub use train::mpi;
+pub use train::{collective, loss, parallel};
 
 pub use actorcast_kernels::{on_cpu_pool, tune_allocator_for_training};
 pub use batch::{HostBatch, render_batch, render_inputs, scaled_state};
@@ -63,8 +65,8 @@ pub use infer::{
 };
 pub use model_dir::{CALIBRATION_FILE, CONFIG_FILE, WEIGHTS_FILE, save_calibration, save_model_dir, write_atomic};
 pub use models::{
-    Backbone, Decoder, DecoderNet, DropoutMode, Features, LossKind, LstmDecoder, LstmDecoderConfig, ModelConfig, NetOutput, Scales,
-    SigmaKind, TrajectoryNet,
+    Backbone, Decoder, DecoderNet, Dropout, DropoutMode, Features, LossKind, LstmDecoder, LstmDecoderConfig, ModelConfig, NetOutput,
+    Scales, SigmaKind, TrajectoryNet,
 };
 pub use train::{
     BatchSource, Dataset, FusedAdam, Loader, SelectBy, SigmaInit, TrainConfig, TrainProgress, TrainReport, ValMetrics, adam_optimizer,

@@ -88,7 +88,7 @@ fn ours(pc: PeerConfig) -> anyhow::Result<(f64, f64, f64)> {
     let tgt = Tensor::<3>::random([batch, cfg.horizon, 2], Distribution::Uniform(-5.0, 20.0), &device);
     let mut step = || {
         let Some(m) = net.take() else { return };
-        let m = actorcast_zoo::optimizer_step(m, &mut optim, 1e-4, img.clone(), st.clone(), tgt.clone());
+        let m = actorcast_zoo::optimizer_step(m, &mut optim, 1e-4, img.clone(), st.clone(), tgt.clone(), 0);
         black_box(m.fc.bias.as_ref().map(|b| b.val().into_data()));
         net = Some(m);
     };

@@ -8,7 +8,7 @@ use burn::tensor::Tensor;
 use crate::batch::HostBatch;
 use crate::error::ZooError;
 use crate::infer::trained::TrainedModel;
-use crate::models::DropoutMode;
+use crate::models::{Dropout, DropoutMode};
 use crate::seed::mix;
 
 /// MC-dropout statistics of one sample's trajectory.
@@ -79,13 +79,12 @@ pub fn mc_dropout_seeded<I: AsRef<PredictorInput>>(
                 (b.xy, b.sigma)
             }
             None => {
-                model.device().seed(mix(seed, (ci * bs) as u64));
                 let (f, state) = model.encode_host(&hb)?;
                 let prior = model.net().kinematic_prior(&state);
                 let d = f.dims()[1];
                 // [passes · n, d]: pass-major copies of the features.
                 let rep: Tensor<2> = f.reshape([1, n, d]).repeat_dim(0, passes).reshape([passes * n, d]);
-                let mut o = model.net().decode(rep, p);
+                let mut o = model.net().decode(rep, Dropout::new(p, mix(seed, (ci * bs) as u64)));
                 if let Some(offset) = prior {
                     o.xy = model.net().add_prior(o.xy, offset.reshape([1, n, h, 2]).repeat_dim(0, passes).reshape([passes * n, h, 2]));
                 }

@@ -5,7 +5,11 @@
 use burn::module::{Module, ModuleVisitor, Param};
 use burn::nn::pool::{MaxPool2d, MaxPool2dConfig};
 use burn::nn::{BatchNorm, BatchNormConfig, PaddingConfig2d};
-use burn::tensor::{Device, Distribution, Tensor};
+use burn::tensor::{Device, Tensor, TensorData};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use crate::seed::mix;
 
 /// Scales a channel count by a width multiplier (at least 1).
 pub(crate) fn scaled(c: usize, width: f64) -> usize {
@@ -50,12 +54,43 @@ pub fn trainable_params<M: Module>(m: &M) -> usize {
     c.0
 }
 
-/// Inverted dropout with probability `p` (identity for `p ≤ 0`).
-pub(crate) fn dropout<const D: usize>(x: Tensor<D>, p: f64) -> Tensor<D> {
-    if p <= 0.0 {
-        return x;
+/// Inverted dropout of one forward pass: probability `p` (the paper's MC dropout drops "50 % of
+/// randomly selected nodes in the fully-connected layers", §4), masks drawn from `seed`.
+///
+/// The masks come from a ChaCha8 stream of (`seed`, layer) on the host, never from the backend's
+/// RNG: burn's CPU backend keeps one process-wide RNG, so replicas running forward passes at the same
+/// time interleaved their draws there and computed other losses than the same replicas run one
+/// after another (`docs/crates/zoo.md#concurrent-replicas`). With explicit seeds, a forward pass
+/// depends on its inputs and its seed only, on any thread and any device.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Dropout {
+    /// Probability of dropping a value; `p ≤ 0` is the identity.
+    pub p: f64,
+    /// Seed of the pass's masks.
+    pub seed: u64,
+}
+
+impl Dropout {
+    /// No dropout.
+    pub const OFF: Dropout = Dropout { p: 0.0, seed: 0 };
+
+    /// Dropout with probability `p`, masks from `seed`.
+    pub fn new(p: f64, seed: u64) -> Self {
+        Dropout { p, seed }
     }
-    let keep = 1.0 - p;
-    let mask = x.random_like(Distribution::Bernoulli(keep));
-    (x * mask).mul_scalar(1.0 / keep)
+
+    /// `x` with each value dropped with probability `p` and the kept ones scaled by 1 / (1 − p);
+    /// `layer` tells the pass's dropout sites apart (each draws its own stream).
+    pub(crate) fn apply<const D: usize>(&self, x: Tensor<D>, layer: u64) -> Tensor<D> {
+        if self.p <= 0.0 {
+            return x;
+        }
+        let keep = 1.0 - self.p;
+        let dims = x.dims();
+        let mut rng = ChaCha8Rng::seed_from_u64(mix(self.seed, layer));
+        let scale = (1.0 / keep) as f32;
+        let mask: Vec<f32> = (0..dims.iter().product::<usize>()).map(|_| if rng.random::<f64>() < keep { scale } else { 0.0 }).collect();
+        let mask = Tensor::<D>::from_data(TensorData::new(mask, dims), &x.device());
+        x * mask
+    }
 }

@@ -7,7 +7,7 @@ use burn::nn::{Linear, LinearConfig};
 use burn::tensor::activation::sigmoid;
 use burn::tensor::{Device, Tensor};
 
-use super::layers::dropout;
+use super::layers::Dropout;
 
 /// The LSTM decoder of Fig. 3, unrolled by hand: x₁ = FC(features) (size `hidden`), h₀ = c₀ = 0,
 /// x_t = h_{t−1} for t > 1, and one shared output FC per step.
@@ -54,10 +54,10 @@ impl LstmDecoderConfig {
 impl LstmDecoder {
     /// The per-step outputs `[n, horizon, per]`; with `probe`, the columns after x, y (the σ) are
     /// computed from a stop-gradient copy of the states (see [`crate::ModelConfig::sigma_probe`]).
-    pub(crate) fn forward(&self, f: Tensor<2>, horizon: usize, p: f64, probe: bool) -> Tensor<3> {
+    pub(crate) fn forward(&self, f: Tensor<2>, horizon: usize, drop: Dropout, probe: bool) -> Tensor<3> {
         let [n, _] = f.dims();
         let hidden = self.gates_h.weight.shape().dims::<2>()[0];
-        let mut x = dropout(linear(&self.input, f), p);
+        let mut x = drop.apply(linear(&self.input, f), 1);
         let mut h: Tensor<2> = Tensor::zeros([n, hidden], &x.device());
         let mut c: Tensor<2> = Tensor::zeros([n, hidden], &x.device());
         let mut hs = Vec::with_capacity(horizon);

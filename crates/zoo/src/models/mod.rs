@@ -23,7 +23,7 @@ pub use config::{Backbone, Decoder, LossKind, ModelConfig, Scales, SigmaKind};
 pub use conv_bn::{ConvBn, ConvBnConfig};
 pub use features::{Features, INFER_MICRO_PIXELS, min_raster_size};
 pub use inverted_residual::{InvertedResidual, InvertedResidualConfig};
-pub use layers::trainable_params;
+pub use layers::{Dropout, trainable_params};
 pub use lstm::{LstmDecoder, LstmDecoderConfig};
 pub use mobilenet_v2::{MobileNetV2, make_divisible};
 pub use resnet::ResNet50;

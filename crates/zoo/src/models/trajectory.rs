@@ -9,7 +9,7 @@ use burn::tensor::{Device, Tensor, TensorData};
 
 use super::config::{Decoder, ModelConfig};
 use super::features::Features;
-use super::layers::dropout;
+use super::layers::Dropout;
 use super::lstm::{LstmDecoder, LstmDecoderConfig};
 
 /// How dropout behaves in one forward pass.
@@ -18,11 +18,20 @@ pub enum DropoutMode {
     /// No dropout (evaluation).
     Off,
     /// Training: the config's `dropout` p on the outputs of the head's hidden FC layers, only when the
-    /// input lives on an autodiff device.
-    Train,
+    /// input lives on an autodiff device; masks drawn from `seed` ([`Dropout`]).
+    Train {
+        /// Seed of this pass's masks.
+        seed: u64,
+    },
     /// Monte-Carlo dropout (§4 case studies: "dropping out 50 % of randomly selected nodes in the
-    /// fully-connected layers"): this p on every hidden FC output, on any device.
-    MonteCarlo(f64),
+    /// fully-connected layers"): probability `p` on every hidden FC output, on any device; masks
+    /// drawn from `seed`.
+    MonteCarlo {
+        /// Probability of dropping a value.
+        p: f64,
+        /// Seed of this pass's masks.
+        seed: u64,
+    },
 }
 
 /// Length of one horizon step, seconds (H steps at 10 Hz, §4).
@@ -101,15 +110,15 @@ impl TrajectoryNet {
     /// [`forward`](Self::forward) from the base CNN's features `[N, F]` (computed elsewhere, e.g. by
     /// the CPU inference path of [`TrainedModel`](crate::TrainedModel)).
     pub fn forward_features(&self, features: Tensor<2>, state: Tensor<2>, mode: DropoutMode) -> NetOutput {
-        let p = match mode {
-            DropoutMode::Off => 0.0,
-            DropoutMode::Train if features.device().is_autodiff() => self.cfg.dropout,
-            DropoutMode::Train => 0.0,
-            DropoutMode::MonteCarlo(p) => p,
+        let drop = match mode {
+            DropoutMode::Off => Dropout::OFF,
+            DropoutMode::Train { seed } if features.device().is_autodiff() => Dropout::new(self.cfg.dropout, seed),
+            DropoutMode::Train { .. } => Dropout::OFF,
+            DropoutMode::MonteCarlo { p, seed } => Dropout::new(p, seed),
         };
         let prior = self.kinematic_prior(&state);
         let f = if self.cfg.use_state { Tensor::cat(vec![features, state], 1) } else { features };
-        let mut out = self.decode(f, p);
+        let mut out = self.decode(f, drop);
         if let Some(offset) = prior {
             out.xy = self.add_prior(out.xy, offset);
         }
@@ -152,10 +161,10 @@ impl TrajectoryNet {
         if self.cfg.use_state { Tensor::cat(vec![f, state], 1) } else { f }
     }
 
-    /// The head on encoded features, with dropout probability `p` on the hidden FC outputs.
-    pub fn decode(&self, f: Tensor<2>, p: f64) -> NetOutput {
+    /// The head on encoded features, with `drop` on the hidden FC outputs ([`Dropout::OFF`] for none).
+    pub fn decode(&self, f: Tensor<2>, drop: Dropout) -> NetOutput {
         let [n, _] = f.dims();
-        let f = dropout(relu(linear(&self.fc, f)), p);
+        let f = drop.apply(relu(linear(&self.fc, f)), 0);
         let h = self.cfg.horizon;
         let per = self.cfg.per_step();
         let probe = self.cfg.sigma_probe.is_some();
@@ -167,7 +176,7 @@ impl TrajectoryNet {
                 Tensor::cat(vec![full.narrow(2, 0, 2), sigma], 2)
             }
             DecoderNet::Fc(l) => linear(l, f).reshape([n, h, per]),
-            DecoderNet::Lstm(d) => d.forward(f, h, p, probe),
+            DecoderNet::Lstm(d) => d.forward(f, h, drop, probe),
         };
         let scale = self.cfg.scales.position_m;
         let xy = out.clone().narrow(2, 0, 2).mul_scalar(scale);

@@ -26,6 +26,13 @@ pub(super) struct RunState {
     pub(super) recent_losses: Vec<f64>,
     pub(super) model: ModelConfig,
     pub(super) train: TrainConfig,
+    /// The ranks of the job that trained it ([`super::collective`]): a resumed job needs as many.
+    #[serde(default = "one_rank")]
+    pub(super) ranks: usize,
+}
+
+fn one_rank() -> usize {
+    1
 }
 
 /// What [`resume`] restores from a checkpoint: the network, the run's state, Adam's state and the best

@@ -251,8 +251,19 @@ pub struct TrainReport {
     pub history: Vec<ValMetrics>,
     /// Whether early stopping ended the run.
     pub stopped_early: bool,
-    /// Training throughput of this process, samples per second.
+    /// Training throughput, samples per second (of the global batch: all ranks of a job together).
     pub samples_per_sec: f64,
     /// Wall time of this process, seconds.
     pub seconds: f64,
+    /// The ranks of the job ([`crate::collective`]; 1 for one process).
+    #[serde(default = "one")]
+    pub ranks: usize,
+    /// Seconds this process spent in the step's collectives (the gradient all-reduce, and the
+    /// waiting for slower ranks inside it); 0 for one process.
+    #[serde(default)]
+    pub collective_seconds: f64,
+}
+
+fn one() -> usize {
+    1
 }

@@ -4,10 +4,13 @@
 //! one-pass Adam.
 
 pub(crate) mod checkpoint;
+pub mod collective;
 pub(crate) mod config;
 pub(crate) mod data;
 pub(crate) mod fine_tune;
 pub mod loss;
+#[cfg(feature = "mpi")]
+pub mod mpi;
 pub mod parallel;
 pub(crate) mod trainer;
 

@@ -10,10 +10,9 @@
 //! device's. Replicas are forked from the master weights at the start of every step (the parameter
 //! broadcast), so they never drift.
 //!
-//! Beyond one machine the same step needs exactly one collective, the gradient all-reduce (and the
-//! parameter broadcast, or identical optimizer steps on every node): each node runs this loop on its
-//! own shard of the scenes with the batch slice of its rank and sums gradients over the network (a
-//! ring all-reduce, e.g. NCCL on CUDA clusters) where this module sums them over local devices.
+//! Beyond one process the same step needs exactly one collective, the gradient all-reduce, after
+//! which every rank takes the same optimizer step: [`super::collective`] (MPI with the `mpi`
+//! feature) sums what this module returns over the ranks of a job.
 
 use actorcast_kernels::is_flex;
 use std::borrow::Cow;
@@ -38,27 +37,56 @@ struct Share {
 /// The gradients of the mean Eq. 2 / Eq. 5 loss over `batch`, split across `devices` (autodiff
 /// devices; the first holds `net`), summed on the first device, and that mean loss.
 ///
-/// `seed(i)` seeds device `i` before its forward pass (dropout masks). On CPU-only device lists the
-/// replicas run one after another (each already uses every core, and burn's CPU RNG is process-wide,
-/// so this keeps runs deterministic); otherwise each device runs in its own thread.
+/// `total` is the sample count the mean runs over: `batch.len` in one process; the global batch
+/// when `batch` is one rank's share of it ([`super::collective`]), whose sums over the ranks then
+/// give the global batch's mean.
+///
+/// `seed(i)` seeds the dropout masks of device `i`'s forward pass ([`DropoutMode::Train`]). A
+/// replica's pass depends only on its slice, the weights and its seed, so running the replicas in
+/// threads gives what running them one after another does, bit for bit
+/// (`concurrent_replicas_equal_sequential_ones`). GPU replicas run in their own threads; CPU-only
+/// device lists run one after another, since each replica already uses every core and two at once
+/// were 1.8× slower per step (MobileNet-v2 ×0.5, 160 px, batch 32 in 2 or 4 slices, 2 cores:
+/// 0.27 s sequential against 0.48–0.51 s concurrent).
 pub(crate) fn data_parallel_grads(
     net: &TrajectoryNet,
     batch: &HostBatch,
     devices: &[Device],
     seed: &(dyn Fn(usize) -> u64 + Sync),
+    total: usize,
+) -> Result<(GradientsParams, f64), ZooError> {
+    let cpu_only = devices.iter().all(|d| is_flex(d.as_dispatch()));
+    replica_grads(net, batch, devices, seed, if cpu_only { Schedule::Sequential } else { Schedule::Concurrent }, total)
+}
+
+/// How the replicas of one step run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Schedule {
+    /// Each replica in its own thread (when there are several).
+    Concurrent,
+    /// One after another on the calling thread.
+    Sequential,
+}
+
+fn replica_grads(
+    net: &TrajectoryNet,
+    batch: &HostBatch,
+    devices: &[Device],
+    seed: &(dyn Fn(usize) -> u64 + Sync),
+    schedule: Schedule,
+    total: usize,
 ) -> Result<(GradientsParams, f64), ZooError> {
     let Some(master) = devices.first() else {
         return Err(ZooError::Device("no device to train on".into()));
     };
     let slices: Vec<Cow<'_, HostBatch>> =
         if devices.len() == 1 { vec![Cow::Borrowed(batch)] } else { batch.split(devices.len()).into_iter().map(Cow::Owned).collect() };
-    let total = batch.len.max(1) as f64;
+    let total = total.max(1) as f64;
     let run = |i: usize, part: &HostBatch| -> Result<Share, ZooError> {
         let device = &devices[i];
         let replica = if i == 0 { net.clone() } else { net.clone().fork(device) };
-        device.seed(seed(i));
         let (image, state, target) = to_tensors(part, device);
-        let out = replica.forward(image, state, DropoutMode::Train);
+        let out = replica.forward(image, state, DropoutMode::Train { seed: seed(i) });
         let weight = part.len as f64 / total;
         let l = loss::loss(&out, target).mul_scalar(weight);
         let loss = scalar(l.clone())?;
@@ -66,8 +94,7 @@ pub(crate) fn data_parallel_grads(
         let grads = if i == 0 { grads } else { grads.to_device(master, &replica) };
         Ok(Share { grads, loss })
     };
-    let cpu_only = devices.iter().all(|d| is_flex(d.as_dispatch()));
-    let shares: Vec<Result<Share, ZooError>> = if cpu_only || slices.len() == 1 {
+    let shares: Vec<Result<Share, ZooError>> = if schedule == Schedule::Sequential || slices.len() == 1 {
         slices.iter().enumerate().map(|(i, p)| run(i, p.as_ref())).collect()
     } else {
         std::thread::scope(|s| {
@@ -132,8 +159,8 @@ mod tests {
         let net = net.set_require_grad_group(group, true);
         let hb = batch(5, 32, cfg.horizon);
         let seed = |_| 7;
-        let (one, l1) = data_parallel_grads(&net, &hb, std::slice::from_ref(&dev), &seed).unwrap();
-        let (two, l2) = data_parallel_grads(&net, &hb, &[dev.clone(), dev.clone()], &seed).unwrap();
+        let (one, l1) = data_parallel_grads(&net, &hb, std::slice::from_ref(&dev), &seed, hb.len).unwrap();
+        let (two, l2) = data_parallel_grads(&net, &hb, &[dev.clone(), dev.clone()], &seed, hb.len).unwrap();
         assert!((l1 - l2).abs() < 1e-4 * l1.abs().max(1.0), "losses {l1} vs {l2}");
         let w = net.fc.weight.id;
         let (a, b): (Tensor<2>, Tensor<2>) = (one.get(w).unwrap(), two.get(w).unwrap());
@@ -142,11 +169,50 @@ mod tests {
         assert!(scale > 0.0 && diff <= 1e-4 * scale, "FC weight gradients differ by {diff} (scale {scale})");
     }
 
+    /// The defect of burn's process-wide CPU RNG: replicas drawing dropout masks from it at the same
+    /// time computed other losses (AlexNet, first step: 8.93 against 5.42 sequentially). With masks
+    /// from explicit seeds, concurrent replicas give the sequential losses and gradients bit for bit.
+    #[test]
+    fn concurrent_replicas_equal_sequential_ones() {
+        let dev = Device::flex().autodiff();
+        let cfg = ModelConfig {
+            backbone: Backbone::Alexnet,
+            width: 0.125,
+            decoder: Decoder::Lstm { hidden: 16, increments: true },
+            loss: LossKind::Nll,
+            dropout: 0.5,
+            raster: RasterConfig::with_size_same_view(63),
+            head_size: 32,
+            ..ModelConfig::default()
+        };
+        let net = TrajectoryNet::new(&cfg, &dev);
+        let hb = batch(6, 63, cfg.horizon);
+        let devices = [dev.clone(), dev.clone(), dev.clone()];
+        let seed = |i: usize| 11 + i as u64;
+        for _ in 0..3 {
+            let (gs, ls) = replica_grads(&net, &hb, &devices, &seed, Schedule::Sequential, hb.len).unwrap();
+            let (gc, lc) = replica_grads(&net, &hb, &devices, &seed, Schedule::Concurrent, hb.len).unwrap();
+            assert_eq!(ls.to_bits(), lc.to_bits(), "losses {ls} (sequential) vs {lc} (concurrent)");
+            let flat = |g: &GradientsParams| -> (Vec<f32>, Vec<f32>) {
+                let w: Tensor<2> = g.get(net.fc.weight.id).unwrap();
+                let b: Tensor<1> = g.get(net.fc.bias.as_ref().unwrap().id).unwrap();
+                (w.into_data().try_to_vec::<f32>().unwrap(), b.into_data().try_to_vec::<f32>().unwrap())
+            };
+            let (a, b) = (flat(&gs), flat(&gc));
+            assert!(a.0.iter().any(|v| *v != 0.0));
+            assert_eq!(a, b, "head gradients differ between sequential and concurrent replicas");
+        }
+        // The masks are drawn: another seed gives another loss.
+        let (_, other) = replica_grads(&net, &hb, &devices, &|i| 99 + i as u64, Schedule::Concurrent, hb.len).unwrap();
+        let (_, ls) = replica_grads(&net, &hb, &devices, &seed, Schedule::Sequential, hb.len).unwrap();
+        assert_ne!(other.to_bits(), ls.to_bits());
+    }
+
     #[test]
     fn no_device_is_an_error() {
         let dev = Device::flex().autodiff();
         let cfg = ModelConfig { width: 0.25, raster: RasterConfig::with_size_same_view(32), head_size: 16, ..ModelConfig::default() };
         let net = TrajectoryNet::new(&cfg, &dev);
-        assert!(data_parallel_grads(&net, &batch(2, 32, cfg.horizon), &[], &|_| 0).is_err());
+        assert!(data_parallel_grads(&net, &batch(2, 32, cfg.horizon), &[], &|_| 0, 2).is_err());
     }
 }

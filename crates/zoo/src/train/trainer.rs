@@ -13,6 +13,7 @@ use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor};
 
 use super::checkpoint::{RunState, latest_checkpoint, resume, write_checkpoint};
+use super::collective::{Collective, all_reduce_step, rank_slice, world};
 use super::config::{TrainConfig, TrainProgress, TrainReport, ValMetrics};
 use super::data::{BatchSource, Loader, epoch_batches, sequential_batches};
 use super::fine_tune::{fine_tune_init, sigma_prior};
@@ -40,6 +41,11 @@ pub fn train(
 /// to `out_dir/model/`. The callback runs after every step; returning `ControlFlow::Break` stops the
 /// run at once (like a kill: the latest checkpoint stays, and `resume` continues from it), giving
 /// [`ZooError::Interrupted`].
+///
+/// In a job of several ranks ([`crate::collective::world`]), every rank calls this with the same
+/// arguments and data: each trains on its share of every batch, the gradients are summed over the
+/// ranks, and rank 0 alone writes under `out_dir` ([`crate::collective`]). A callback that stops
+/// the run must stop it on every rank.
 pub fn train_source(
     model: &ModelConfig,
     cfg: &TrainConfig,
@@ -62,49 +68,83 @@ pub fn train_source(
         }
         None => model,
     };
-    std::fs::create_dir_all(out_dir).map_err(|e| ZooError::io(out_dir, "creating", e))?;
+    let world = world();
+    let (rank, ranks) = (world.rank(), world.size());
+    let writer = rank == 0;
+    if writer {
+        std::fs::create_dir_all(out_dir).map_err(|e| ZooError::io(out_dir, "creating", e))?;
+    }
     let ckpt_root = out_dir.join("checkpoints");
     let devices = cfg.device_list().into_iter().map(|k| k.device().map(|d| d.autodiff())).collect::<Result<Vec<_>, _>>()?;
     let ad = devices[0].clone();
 
     let optim: ModuleOptimizer = adam_optimizer(cfg.adam_epsilon as f32, cfg.grad_clip_norm.map(|c| c as f32));
-    let latest = if cfg.resume { latest_checkpoint(&ckpt_root)? } else { None };
+    let latest = if cfg.resume { shared_latest(&*world, &ckpt_root)? } else { None };
     let (net, mut st, mut optim, mut best_net, resumed_from) = match latest {
         Some(dir) => {
             let (net, st, optim, best) = resume(&dir, model, cfg, &ad, optim)?;
+            if st.ranks != ranks {
+                return Err(ZooError::config(
+                    dir.join("state.json").display().to_string(),
+                    "ranks",
+                    format!("the checkpoint was trained on {} rank(s); resume it on as many, not {ranks}", st.ranks),
+                ));
+            }
             let from = Some(st.iteration);
             (net, st, optim, best, from)
         }
         None => {
-            let (net, st) = fresh(model, cfg, &ad)?;
+            let (net, st) = fresh(model, cfg, &ad, ranks)?;
             (net, st, optim, None, None)
         }
     };
+    let local_devices = devices.len();
 
     let mut slot = Some(net);
     let started = Instant::now();
     let mut samples_done = 0usize;
+    let mut collective_seconds = 0.0;
     let mut stopped_early = false;
     'epochs: while st.iteration < cfg.iterations && !stopped_early {
-        let batches = epoch_batches(train_set.len(), cfg.global_batch(), cfg.seed, st.epoch);
+        let batches = epoch_batches(train_set.len(), cfg.global_batch() * ranks, cfg.seed, st.epoch);
         let start = st.batch_in_epoch.min(batches.len());
         let remaining = (cfg.iterations - st.iteration) as usize;
-        let todo: Vec<Vec<usize>> = batches[start..].iter().take(remaining).cloned().collect();
+        let planned: Vec<&Vec<usize>> = batches[start..].iter().take(remaining).collect();
+        // Each batch's global size (the mean's denominator) and this rank's share of it.
+        let totals: Vec<usize> = planned.iter().map(|b| b.len()).collect();
+        let todo: Vec<Vec<usize>> = planned.iter().map(|b| rank_slice(b, rank, ranks).to_vec()).collect();
+        if let Some(short) = totals.iter().find(|&&n| n < ranks) {
+            return Err(ZooError::data(
+                "train",
+                format!("a batch of {short} sample(s) cannot be shared by {ranks} ranks: the data set needs at least one sample a rank"),
+            ));
+        }
         let mut interrupted = false;
         let result: Result<(), ZooError> = std::thread::scope(|scope| {
             let loader = Loader::spawn(scope, train_set, todo, cfg.loader_threads, cfg.prefetch);
-            for hb in loader {
+            for (k, hb) in loader.enumerate() {
                 let hb = hb?;
+                let total = totals[k];
                 let iteration = st.iteration;
                 let lr = cfg.learning_rate_at(iteration);
                 let Some(cur) = slot.take() else {
                     return Err(ZooError::Interrupted("network lost after a failed step".into()));
                 };
-                // Dropout masks depend only on (seed, iteration, device): a resumed run draws the same ones.
-                let seed = |i: usize| mix(cfg.seed.wrapping_add((i as u64).wrapping_mul(0xA076_1D64_78BD_642F)), iteration);
+                // Dropout masks depend only on (seed, iteration, global replica): a resumed run, and a job
+                // of N ranks against one process of N replicas, draw the same ones.
+                let seed = |i: usize| {
+                    let replica = (rank * local_devices + i) as u64;
+                    mix(cfg.seed.wrapping_add(replica.wrapping_mul(0xA076_1D64_78BD_642F)), iteration)
+                };
                 let optim_ref = &mut optim;
+                let collective_ref = &mut collective_seconds;
                 let (net, loss_value) = on_cpu_pool(&devices[0], || -> Result<(TrajectoryNet, f64), ZooError> {
-                    let (grads, loss_value) = data_parallel_grads(&cur, &hb, &devices, &seed)?;
+                    let (grads, loss_value) = data_parallel_grads(&cur, &hb, &devices, &seed, total)?;
+                    let t = Instant::now();
+                    let (grads, loss_value) = all_reduce_step(&*world, &cur, grads, loss_value, iteration)?;
+                    if ranks > 1 {
+                        *collective_ref += t.elapsed().as_secs_f64();
+                    }
                     if !loss_value.is_finite() {
                         return Err(ZooError::Output(format!("training loss is {loss_value} at iteration {iteration}")));
                     }
@@ -113,7 +153,7 @@ pub fn train_source(
                 })?;
                 st.iteration += 1;
                 st.batch_in_epoch += 1;
-                samples_done += hb.len;
+                samples_done += total;
                 st.recent_losses.push(loss_value);
                 if st.recent_losses.len() > 100 {
                     st.recent_losses.remove(0);
@@ -123,7 +163,7 @@ pub fn train_source(
                 if let Some(v) = val_set
                     && (st.iteration % cfg.val_every == 0 || done)
                 {
-                    let m = validate(&net.valid(), v, cfg, st.iteration)?;
+                    let m = validate_in(&*world, &net.valid(), v, cfg, st.iteration)?;
                     st.history.push(m);
                     if st.best.is_none_or(|b| cfg.select_by.key(&m) < cfg.select_by.key(&b)) {
                         st.best = Some(m);
@@ -140,7 +180,7 @@ pub fn train_source(
                     val = Some(m);
                 }
                 let mut checkpoint = None;
-                if st.iteration % cfg.checkpoint_every == 0 || done || stopped_early {
+                if writer && (st.iteration % cfg.checkpoint_every == 0 || done || stopped_early) {
                     checkpoint = Some(write_checkpoint(&ckpt_root, &st, &net, &optim, best_net.as_ref())?);
                 }
                 let secs = started.elapsed().as_secs_f64();
@@ -175,11 +215,25 @@ pub fn train_source(
         st.epoch += 1;
         st.batch_in_epoch = 0;
     }
-    finish(out_dir, best_net, slot, st, resumed_from, stopped_early, samples_done, started)
+    let done = Done { resumed_from, stopped_early, samples_done, started, ranks, collective_seconds };
+    finish(out_dir, writer, best_net, slot, st, done)
+}
+
+/// The latest checkpoint under `root` as rank 0 sees it, on every rank (rank 0's path is
+/// broadcast, so every rank resumes from the same one).
+fn shared_latest(world: &dyn Collective, root: &Path) -> Result<Option<std::path::PathBuf>, ZooError> {
+    let mine = if world.rank() == 0 { latest_checkpoint(root)? } else { None };
+    if world.size() == 1 {
+        return Ok(mine);
+    }
+    let mut bytes = mine.as_ref().map(|p| p.to_string_lossy().into_owned().into_bytes()).unwrap_or_default();
+    world.broadcast(&mut bytes, "the latest checkpoint's path")?;
+    let path = String::from_utf8(bytes).map_err(|_| ZooError::Collective("rank 0's checkpoint path is not UTF-8".into()))?;
+    Ok((!path.is_empty()).then(|| std::path::PathBuf::from(path)))
 }
 
 /// A new run's network (seeded; fine-tuned from `cfg.init_from` when set) and state.
-fn fresh(model: &ModelConfig, cfg: &TrainConfig, device: &Device) -> Result<(TrajectoryNet, RunState), ZooError> {
+fn fresh(model: &ModelConfig, cfg: &TrainConfig, device: &Device, ranks: usize) -> Result<(TrajectoryNet, RunState), ZooError> {
     device.seed(cfg.seed);
     let net = match &cfg.init_from {
         Some(dir) => fine_tune_init(model, dir, device)?,
@@ -195,28 +249,41 @@ fn fresh(model: &ModelConfig, cfg: &TrainConfig, device: &Device) -> Result<(Tra
         recent_losses: Vec::new(),
         model: model.clone(),
         train: cfg.clone(),
+        ranks,
     };
     Ok((net, st))
 }
 
-/// Saves the final model (the best validated weights, else the last) and writes `train_report.json`.
-fn finish(
-    out_dir: &Path,
-    best_net: Option<TrajectoryNet>,
-    slot: Option<TrajectoryNet>,
-    st: RunState,
+/// How a run went, for its report.
+struct Done {
     resumed_from: Option<u64>,
     stopped_early: bool,
     samples_done: usize,
     started: Instant,
+    ranks: usize,
+    collective_seconds: f64,
+}
+
+/// Saves the final model (the best validated weights, else the last) and writes `train_report.json`
+/// (when `writer`: rank 0 of a job).
+fn finish(
+    out_dir: &Path,
+    writer: bool,
+    best_net: Option<TrajectoryNet>,
+    slot: Option<TrajectoryNet>,
+    st: RunState,
+    done: Done,
 ) -> Result<TrainReport, ZooError> {
+    let Done { resumed_from, stopped_early, samples_done, started, ranks, collective_seconds } = done;
     let final_net = match (best_net, slot) {
         (Some(b), _) => b,
         (None, Some(n)) => n.valid(),
         (None, None) => return Err(ZooError::Interrupted("network lost after a failed step".into())),
     };
     let model_dir = out_dir.join("model");
-    save_model_dir(&final_net, &model_dir)?;
+    if writer {
+        save_model_dir(&final_net, &model_dir)?;
+    }
     let secs = started.elapsed().as_secs_f64();
     let report = TrainReport {
         model_dir,
@@ -232,11 +299,15 @@ fn finish(
         stopped_early,
         samples_per_sec: samples_done as f64 / secs.max(1e-9),
         seconds: secs,
+        ranks,
+        collective_seconds,
     };
-    write_atomic(
-        &out_dir.join("train_report.json"),
-        &serde_json::to_vec_pretty(&report).map_err(|e| ZooError::Json { path: out_dir.join("train_report.json"), source: e })?,
-    )?;
+    if writer {
+        write_atomic(
+            &out_dir.join("train_report.json"),
+            &serde_json::to_vec_pretty(&report).map_err(|e| ZooError::Json { path: out_dir.join("train_report.json"), source: e })?,
+        )?;
+    }
     Ok(report)
 }
 
@@ -260,8 +331,22 @@ pub(crate) fn scalar(t: Tensor<1>) -> Result<f64, ZooError> {
 
 /// Mean loss and displacement over (the first `val_max_samples` of) `set`, no dropout.
 pub fn validate(net: &TrajectoryNet, set: &dyn BatchSource, cfg: &TrainConfig, iteration: u64) -> Result<ValMetrics, ZooError> {
+    validate_in(&super::collective::SingleProcess, net, set, cfg, iteration)
+}
+
+/// [`validate`] shared by the ranks of `world`: batch `b` runs on rank `b mod size`, and the sums
+/// are all-reduced, so every rank gets the same metrics.
+fn validate_in(
+    world: &dyn Collective,
+    net: &TrajectoryNet,
+    set: &dyn BatchSource,
+    cfg: &TrainConfig,
+    iteration: u64,
+) -> Result<ValMetrics, ZooError> {
     let n = cfg.val_max_samples.map_or(set.len(), |m| m.min(set.len()));
-    let batches = sequential_batches(n, cfg.batch_size);
+    let (rank, ranks) = (world.rank(), world.size());
+    let batches: Vec<Vec<usize>> =
+        sequential_batches(n, cfg.batch_size).into_iter().enumerate().filter(|(b, _)| b % ranks == rank).map(|(_, b)| b).collect();
     let device = cfg.device.device()?;
     let (mut loss_sum, mut de_sum, mut count) = (0.0, 0.0, 0usize);
     std::thread::scope(|scope| {
@@ -278,12 +363,16 @@ pub fn validate(net: &TrajectoryNet, set: &dyn BatchSource, cfg: &TrainConfig, i
         }
         Ok::<(), ZooError>(())
     })?;
+    let mut sums = [loss_sum, de_sum, count as f64];
+    world.all_reduce_f64(&mut sums, &format!("the validation sums at step {iteration}"))?;
+    let [loss_sum, de_sum, count] = sums;
+    let count = count as usize;
     let c = count.max(1) as f64;
     Ok(ValMetrics { iteration, loss: loss_sum / c, displacement_m: de_sum / c, samples: count })
 }
 
 /// One optimisation step on a batch already on `net`'s device, as a training step runs it: forward
-/// with dropout on, the loss of the net's configuration ([`loss::loss`]), backward and
+/// with dropout on (masks drawn from `seed`: give each step its own), the loss of the net's configuration ([`loss::loss`]), backward and
 /// `optim.step(lr)`, on rayon's pool for the CPU backend ([`on_cpu_pool`](crate::on_cpu_pool)).
 /// Returns the updated net; an asynchronous device may still be computing it (read a value back to
 /// wait). For benchmarks and custom loops: [`train`] adds batching, data parallelism, validation and
@@ -295,10 +384,11 @@ pub fn optimizer_step(
     image: Tensor<4>,
     state: Tensor<2>,
     target: Tensor<3>,
+    seed: u64,
 ) -> TrajectoryNet {
     let device = image.device();
     on_cpu_pool(&device, || {
-        let out = net.forward(image, state, DropoutMode::Train);
+        let out = net.forward(image, state, DropoutMode::Train { seed });
         let l = loss::loss(&out, target);
         let grads = GradientsParams::from_grads(l.backward(), &net);
         optim.step(lr, net, grads)

@@ -255,7 +255,7 @@ fn a_kinematic_prior_adds_the_constant_velocity_rollout() {
     let img = Tensor::<4>::random([2, 3, 32, 32], Distribution::Uniform(0.0, 1.0), &dev);
     let st = Tensor::<2>::from_data(actorcast_zoo::burn::tensor::TensorData::new(vec![1.2f32, 0.1, 0.0, -0.3, 0.0, 0.2], [2, 3]), &dev);
     let with = net.forward(img.clone(), st.clone(), DropoutMode::Off).xy.into_data().try_to_vec::<f32>().unwrap();
-    let without = net.decode(net.encode(img, st), 0.0).xy.into_data().try_to_vec::<f32>().unwrap();
+    let without = net.decode(net.encode(img, st), actorcast_zoo::Dropout::OFF).xy.into_data().try_to_vec::<f32>().unwrap();
     // v = 12 m/s and −3 m/s (scaled by 10 m/s): x_h = v · 0.1 s · h, y unchanged.
     for (i, v) in [12.0f32, -3.0].iter().enumerate() {
         for h in 0..4 {
@@ -440,8 +440,8 @@ fn optimizer_step_fits_one_batch_as_a_training_step_does() {
         actorcast_zoo::loss::loss(&out, tgt.clone()).into_scalar()
     };
     let before = loss_of(&net);
-    for _ in 0..30 {
-        net = actorcast_zoo::optimizer_step(net, &mut optim, 1e-3, img.clone(), st.clone(), tgt.clone());
+    for step in 0..30 {
+        net = actorcast_zoo::optimizer_step(net, &mut optim, 1e-3, img.clone(), st.clone(), tgt.clone(), step);
     }
     let after = loss_of(&net);
     assert!(after.is_finite() && after < before / 2.0, "loss {before} → {after} after 30 steps on one batch");
