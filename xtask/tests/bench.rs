@@ -1,6 +1,7 @@
 //! Tests of `cargo xtask bench`: the smallest end-to-end run (`--quick`), the comparison on recorded
-//! numbers (the committed `benches/baseline.json`: a deliberately slowed figure is flagged, run-to-run
-//! noise is not), bad compare files, and `--history`.
+//! numbers (the committed Xeon baseline in `benches/baselines/`: a deliberately slowed figure is
+//! flagged, run-to-run noise is not), baselines per CPU kind and their re-recording, bad compare
+//! files, and `--history`.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::path::{Path, PathBuf};
@@ -15,8 +16,9 @@ fn xtask() -> Command {
     c
 }
 
+/// The committed baseline of the CPU kind the suite was first recorded on.
 fn baseline() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../benches/baseline.json")
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../benches/baselines/intel-r-xeon-r-processor-2-00ghz-2c.json")
 }
 
 fn read(path: &Path) -> Value {
@@ -118,6 +120,60 @@ fn a_deliberately_slowed_raster_loop_is_flagged_and_noise_is_not() {
     write(&noise, &noisy);
     let o = compare(&baseline(), &noise);
     assert!(o.status.success(), "noise flagged:\n{}", text(&o));
+}
+
+/// The gate per CPU kind, through the binary: a kind without a baseline records its first; a 3×
+/// faster inference re-records it; inference 2× slower than that then fails on the same kind,
+/// while the kind's first baseline would have passed it.
+#[test]
+fn baselines_per_cpu_kind_record_improvements_so_half_of_one_lost_fails() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("baselines");
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::copy(baseline(), dir.join("intel-r-xeon-r-processor-2-00ghz-2c.json")).unwrap();
+    let mut run = read(&baseline());
+    run["machine"]["cpu_model"] = "AMD EPYC 7B13".into();
+    let at = |run: &mut Value, stamp: &str| run["recorded_at"] = stamp.into();
+    let scale = |run: &mut Value, k: f64| {
+        for key in ["zoo_infer_b1", "zoo_infer_b32"] {
+            let f = figure(run, key);
+            map_stats(&mut f["raw"], |v| v * k);
+            map_stats(&mut f["normalised"], |v| v * k);
+        }
+    };
+    let step = |run: &Value, name: &str| {
+        let path = tmp.path().join(name);
+        write(&path, run);
+        xtask().args(["bench", "--compare"]).arg(&dir).arg("--current").arg(&path).arg("--record").arg(&dir).output().unwrap()
+    };
+    at(&mut run, "2026-12-20T00:00:00Z");
+    let o = step(&run, "first.json");
+    let t = text(&o);
+    assert!(o.status.success(), "{t}");
+    assert!(t.contains("no baseline for this CPU kind") && t.contains("threshold doubled"), "{t}");
+    assert!(t.contains("as the first baseline of this CPU kind"), "{t}");
+    let own = dir.join("amd-epyc-7b13-2c.json");
+    assert!(own.is_file());
+    let first = tmp.path().join("first.json");
+
+    scale(&mut run, 1.0 / 3.0);
+    at(&mut run, "2026-12-21T00:00:00Z");
+    let o = step(&run, "fast.json");
+    let t = text(&o);
+    assert!(o.status.success(), "{t}");
+    assert!(t.contains("re-recorded") && t.contains("zoo_infer_b32"), "{t}");
+    assert_eq!(read(&own)["recorded_at"], "2026-12-21T00:00:00Z");
+
+    scale(&mut run, 2.0);
+    at(&mut run, "2026-12-22T00:00:00Z");
+    let o = step(&run, "slow.json");
+    let t = text(&o);
+    assert!(!o.status.success(), "2× slower inference than the kind's last baseline passed:\n{t}");
+    assert!(t.contains("benchmark regression") && t.contains("zoo_infer_b32"), "{t}");
+    assert_eq!(read(&own)["recorded_at"], "2026-12-21T00:00:00Z", "a regressed run is not recorded");
+    // Against the kind's first baseline the same run reads as faster: the gate needs the re-record.
+    let o = compare(&first, &tmp.path().join("slow.json"));
+    assert!(o.status.success(), "{}", text(&o));
 }
 
 #[test]

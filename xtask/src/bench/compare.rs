@@ -144,11 +144,12 @@ pub fn compare(old: &BenchRun, new: &BenchRun, base: f64) -> anyhow::Result<Comp
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::bench::record::{Figure, Machine, Reference, SCHEMA, Stats, Threads};
 
-    fn run(figs: &[(&str, Better, &[f64])]) -> BenchRun {
+    /// A run on "test cpu" (2 cores) with these figures' normalised repeats.
+    pub(crate) fn run(figs: &[(&str, Better, &[f64])]) -> BenchRun {
         let one = |v: f64| Stats::of(vec![v, v]).expect("stats");
         BenchRun {
             schema: SCHEMA,

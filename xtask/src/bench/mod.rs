@@ -15,6 +15,7 @@ use std::time::Instant;
 
 use anyhow::{Context, bail};
 
+mod baselines;
 mod compare;
 mod history;
 mod peers;
@@ -35,12 +36,19 @@ pub struct Args {
     #[arg(long)]
     pub repeats: Option<usize>,
     /// Where to write the run (default `target/bench/<git sha>.json`, `-dirty` appended for a tree with
-    /// uncommitted changes). To update the committed baseline: `--out benches/baseline.json`.
+    /// uncommitted changes). To update a committed baseline: `--record benches/baselines`.
     #[arg(long)]
     pub out: Option<PathBuf>,
-    /// Compare with a stored run; exits non-zero when a normalised figure regressed beyond its threshold.
-    #[arg(long, value_name = "FILE")]
+    /// Compare with a stored run, or with a folder of baselines per CPU kind (`benches/baselines`:
+    /// this machine's kind, else the newest of another kind); exits non-zero when a normalised
+    /// figure regressed beyond its threshold.
+    #[arg(long, value_name = "FILE|DIR")]
     pub compare: Option<PathBuf>,
+    /// Write this run as its CPU kind's baseline in DIR (`DIR/<cpu>-<cores>c.json`) when the kind
+    /// has none, or when a figure improved beyond its threshold against it and none regressed; commit
+    /// the file, so a later regression of that size fails.
+    #[arg(long, value_name = "DIR")]
+    pub record: Option<PathBuf>,
     /// With --compare: compare this stored run instead of measuring a new one.
     #[arg(long, value_name = "FILE", requires = "compare")]
     pub current: Option<PathBuf>,
@@ -350,6 +358,21 @@ fn peer_lines(peers: &[record::Peer]) -> String {
     s
 }
 
+/// `--record DIR`: this run becomes its CPU kind's baseline when the kind has none, or when a figure
+/// improved beyond its threshold against the kind's baseline and none regressed.
+fn record_baseline(dir: &Path, current: &BenchRun, threshold: f64) -> anyhow::Result<()> {
+    let own = dir.join(baselines::file_name(&current.machine));
+    let same_kind = if own.is_file() { Some(compare::compare(&BenchRun::load(&own)?, current, threshold)?) } else { None };
+    match baselines::record(dir, current, same_kind.as_ref())? {
+        baselines::Recorded::First(p) => println!("\nrecorded {} as the first baseline of this CPU kind: commit it", p.display()),
+        baselines::Recorded::Improved(p, keys) => {
+            println!("\nre-recorded {}: {} improved beyond the threshold; commit it", p.display(), keys.join(", "))
+        }
+        baselines::Recorded::Kept(p) => println!("\nbaseline {} kept (no figure improved beyond its threshold)", p.display()),
+    }
+    Ok(())
+}
+
 /// Runs `cargo xtask bench`.
 pub fn run(a: Args) -> anyhow::Result<()> {
     if let Some(dir) = &a.history {
@@ -373,9 +396,30 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         a.peer_config().validate()?;
     }
     // Read the baseline first, so a bad file fails before minutes of measuring.
-    let baseline = a.compare.as_deref().map(BenchRun::load).transpose()?;
-    let current = match &a.current {
-        Some(path) => BenchRun::load(path)?,
+    let stored = a.current.as_deref().map(BenchRun::load).transpose()?;
+    let this_machine = stored.as_ref().map_or_else(machine, |r| r.machine.clone());
+    let compare_with = match &a.compare {
+        Some(dir) if dir.is_dir() => match baselines::pick(dir, &this_machine)? {
+            Some((file, same_kind)) => {
+                if !same_kind {
+                    eprintln!(
+                        "bench: {} has no baseline for this CPU kind ({}); comparing with {} (threshold doubled); \
+                         record one with --record {}",
+                        dir.display(),
+                        baselines::file_name(&this_machine),
+                        file.display(),
+                        dir.display()
+                    );
+                }
+                Some(file)
+            }
+            None => bail!("--compare {}: the folder holds no baseline (*.json)", dir.display()),
+        },
+        other => other.clone(),
+    };
+    let baseline = compare_with.as_deref().map(BenchRun::load).transpose()?;
+    let current = match stored {
+        Some(run) => run,
         None => {
             let run = measure(&a)?;
             let path = a.out.clone().unwrap_or_else(|| {
@@ -388,7 +432,10 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         }
     };
     print!("{}", table(&current));
-    if let (Some(base), Some(path)) = (baseline, &a.compare) {
+    if let Some(dir) = &a.record {
+        record_baseline(dir, &current, a.threshold)?;
+    }
+    if let (Some(base), Some(path)) = (baseline, &compare_with) {
         let c = compare::compare(&base, &current, a.threshold).with_context(|| format!("comparing with {}", path.display()))?;
         println!("\ncompared with {} ({} of {}):", path.display(), base.git_sha.chars().take(12).collect::<String>(), base.recorded_at);
         print!("{}", c.table());
