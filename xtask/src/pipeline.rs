@@ -86,8 +86,15 @@ pub fn config(a: Args) -> anyhow::Result<ExperimentConfig> {
     })
 }
 
-/// Runs the pipeline.
+/// Runs the pipeline. Under `mpirun` every rank runs it: the training steps share each batch across
+/// the ranks, rank 0 writes the run folder, and rank r > 0 writes its copy into `<out>/ranks/<r>/`
+/// (every other step runs on each rank alike).
 pub fn run(a: Args) -> anyhow::Result<()> {
-    actorcast_experiment::run(&config(a)?)?;
+    let mut cfg = config(a)?;
+    let world = actorcast_zoo::collective::world();
+    if world.rank() > 0 {
+        cfg.out = cfg.out.join("ranks").join(world.rank().to_string());
+    }
+    actorcast_experiment::run(&cfg)?;
     Ok(())
 }

@@ -39,10 +39,10 @@ impl Ranks {
             };
             let world = MpiWorld::init(std::time::Duration::from_secs(timeout))?;
             use actorcast_zoo::collective::Collective;
-            if world.size() > 1 && command != "train" {
+            if world.size() > 1 && !matches!(command, "train" | "pipeline") {
                 bail!(
-                    "rank {} of {}: `{command}` runs in one process; of the commands only `train` runs across ranks \
-                     (mpirun -np N actorcast-xtask train …)",
+                    "rank {} of {}: `{command}` runs in one process; of the commands only `train` and `pipeline` run \
+                     across ranks (mpirun -np N actorcast-xtask train …)",
                     world.rank(),
                     world.size()
                 );

@@ -61,8 +61,16 @@ fn mpirun(out: &Path) -> Command {
         .env("OMPI_ALLOW_RUN_AS_ROOT", "1")
         .env("OMPI_ALLOW_RUN_AS_ROOT_CONFIRM", "1")
         .env("OMPI_MCA_btl_vader_single_copy_mechanism", "none")
-        .env("ACTORCAST_NO_PROGRESS", "1");
+        .env("ACTORCAST_NO_PROGRESS", "1")
+        // A rank that stops must not hold the test for the default 10 minutes.
+        .env("ACTORCAST_COLLECTIVE_TIMEOUT_S", "120");
     c
+}
+
+/// One MPI job at a time: two jobs side by side would share the two cores four ways.
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    static JOBS: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    JOBS.lock().unwrap_or_else(|p| p.into_inner())
 }
 
 fn weights(dir: &Path) -> Vec<f32> {
@@ -79,6 +87,7 @@ fn weights(dir: &Path) -> Vec<f32> {
 
 #[test]
 fn two_ranks_train_what_one_process_with_two_replicas_does() {
+    let _one_job = serial();
     let tmp = tempfile::tempdir().unwrap();
     let (one, job) = (tmp.path().join("one"), tmp.path().join("job"));
     let (o, text) = run({
@@ -105,4 +114,44 @@ fn two_ranks_train_what_one_process_with_two_replicas_does() {
     });
     assert!(!o.status.success());
     assert!(text.contains("2 rank(s)"), "{text}");
+}
+
+/// `mpirun -np 2 actorcast-xtask pipeline --preset smoke`: the run folder is rank 0's (report,
+/// metrics, models trained on 2 ranks); rank 1's copy lies in `ranks/1/`.
+#[test]
+fn the_smoke_pipeline_runs_on_two_ranks() {
+    let _one_job = serial();
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("run");
+    // `mpirun(..)` builds a train command line: take its environment only.
+    let mut c = Command::new("mpirun");
+    for (k, v) in mpirun(&out).get_envs() {
+        if let Some(v) = v {
+            c.env(k, v);
+        }
+    }
+    c.args(["-np", "2", XTASK, "pipeline", "--preset", "smoke", "--out"]).arg(&out);
+    let (o, text) = run(c);
+    assert!(o.status.success(), "{text}");
+    assert!(out.join("report.md").is_file() && out.join("metrics.json").is_file(), "{text}");
+    assert!(out.join("ranks").join("1").join("metrics.json").is_file(), "rank 1's copy: {text}");
+    let reports: Vec<_> = walk(&out.join("models")).into_iter().filter(|p| p.ends_with("train_report.json")).collect();
+    assert!(!reports.is_empty(), "no train_report.json under {}", out.display());
+    for r in reports {
+        let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&r).unwrap()).unwrap();
+        assert_eq!(v["ranks"], 2, "{}: {v:#}", r.display());
+    }
+}
+
+fn walk(dir: &Path) -> Vec<std::path::PathBuf> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir(dir).into_iter().flatten().flatten() {
+        let p = e.path();
+        if p.is_dir() {
+            out.extend(walk(&p));
+        } else {
+            out.push(p);
+        }
+    }
+    out
 }

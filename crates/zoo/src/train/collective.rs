@@ -18,7 +18,8 @@
 //!   one process with N replicas does, and their summed gradients equal it (bit for bit with two
 //!   ranks, where a sum has one order; to rounding beyond);
 //! - validation batches are dealt round-robin to the ranks and the sums are all-reduced;
-//! - rank 0 alone writes checkpoints, the model and the report; a resumed job reads rank 0's latest
+//! - rank 0 alone writes checkpoints, the model and the report (a rank given an output folder of
+//!   its own writes its copy of the model and report there); a resumed job reads rank 0's latest
 //!   checkpoint on every rank (its path is broadcast).
 
 use std::sync::{Arc, OnceLock};

@@ -199,7 +199,11 @@ fn mpi_thread(jobs: Receiver<Job>, done: Sender<Done>, ready: Sender<Result<(usi
                 let mut len = bytes.len() as u64;
                 root.broadcast_into(&mut len);
                 bytes.resize(len as usize, 0);
-                root.broadcast_into(&mut bytes[..]);
+                // Every rank knows the length now; an empty message is not sent (OpenMPI fails on
+                // a zero-length broadcast of rsmpi's buffer).
+                if len > 0 {
+                    root.broadcast_into(&mut bytes[..]);
+                }
                 Done::Bytes(bytes)
             }
             Job::Stop => break,

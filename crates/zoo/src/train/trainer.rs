@@ -70,7 +70,10 @@ pub fn train_source(
     };
     let world = world();
     let (rank, ranks) = (world.rank(), world.size());
-    let writer = rank == 0;
+    // Rank 0 writes; a rank given an output folder of its own (the pipeline's `ranks/<r>/`) writes
+    // its copy of the model and report there too (checkpoints stay rank 0's).
+    let own_dir = !shares_rank0_dir(&*world, out_dir)?; // a collective: every rank calls it
+    let writer = rank == 0 || own_dir;
     if writer {
         std::fs::create_dir_all(out_dir).map_err(|e| ZooError::io(out_dir, "creating", e))?;
     }
@@ -180,7 +183,7 @@ pub fn train_source(
                     val = Some(m);
                 }
                 let mut checkpoint = None;
-                if writer && (st.iteration % cfg.checkpoint_every == 0 || done || stopped_early) {
+                if rank == 0 && (st.iteration % cfg.checkpoint_every == 0 || done || stopped_early) {
                     checkpoint = Some(write_checkpoint(&ckpt_root, &st, &net, &optim, best_net.as_ref())?);
                 }
                 let secs = started.elapsed().as_secs_f64();
@@ -217,6 +220,18 @@ pub fn train_source(
     }
     let done = Done { resumed_from, stopped_early, samples_done, started, ranks, collective_seconds };
     finish(out_dir, writer, best_net, slot, st, done)
+}
+
+/// Whether `out_dir` is rank 0's output folder (rank 0's absolute path is broadcast).
+fn shares_rank0_dir(world: &dyn Collective, out_dir: &Path) -> Result<bool, ZooError> {
+    if world.size() == 1 {
+        return Ok(true);
+    }
+    let mine = std::path::absolute(out_dir).map_err(|e| ZooError::io(out_dir, "resolving", e))?;
+    let mine = mine.to_string_lossy().into_owned().into_bytes();
+    let mut rank0 = mine.clone();
+    world.broadcast(&mut rank0, "rank 0's output folder")?;
+    Ok(rank0 == mine)
 }
 
 /// The latest checkpoint under `root` as rank 0 sees it, on every rank (rank 0's path is
