@@ -189,9 +189,8 @@ mod tests {
     use super::*;
     use crate::batch::to_tensors;
     use crate::models::DropoutMode;
-    use crate::models::config::{Backbone, Decoder, LossKind, ModelConfig};
     use crate::train::loss;
-    use actorcast_raster::RasterConfig;
+    use crate::train::parallel::tests::{batch, mnv2_quarter};
 
     /// `n` ranks that all hold what this one holds: a sum is `n ×` the value.
     struct Copies(usize);
@@ -219,21 +218,9 @@ mod tests {
     #[test]
     fn a_step_all_reduce_sums_every_gradient_and_the_loss() {
         let dev = Device::flex().autodiff();
-        let cfg = ModelConfig {
-            backbone: Backbone::MobilenetV2,
-            width: 0.25,
-            decoder: Decoder::Fc,
-            loss: LossKind::Nll,
-            raster: RasterConfig::with_size_same_view(32),
-            head_size: 16,
-            ..ModelConfig::default()
-        };
+        let cfg = mnv2_quarter(16);
         let net = TrajectoryNet::new(&cfg, &dev);
-        let mut hb = crate::HostBatch::default();
-        hb.reset(2, 32, cfg.horizon);
-        hb.images.iter_mut().enumerate().for_each(|(i, v)| *v = (i % 7) as f32 / 7.0);
-        hb.targets.iter_mut().enumerate().for_each(|(i, v)| *v = i as f32 * 0.3);
-        let (image, state, target) = to_tensors(&hb, &dev);
+        let (image, state, target) = to_tensors(&batch(2, 32, cfg.horizon), &dev);
         let l = loss::loss(&net.forward(image, state, DropoutMode::Off), target);
         let grads = GradientsParams::from_grads(l.backward(), &net);
         let n = grads.len();

@@ -117,14 +117,29 @@ fn replica_grads(
 
 #[cfg(test)]
 #[allow(clippy::unwrap_used)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::models::config::{Backbone, Decoder, LossKind, ModelConfig};
     use actorcast_raster::RasterConfig;
     use burn::module::ParamGroup;
     use burn::tensor::Tensor;
 
-    fn batch(n: usize, size: usize, horizon: usize) -> HostBatch {
+    /// MobileNet-v2 ×0.25 with an FC head, Eq. 5, 32 px rasters, no dropout.
+    pub(crate) fn mnv2_quarter(head_size: usize) -> ModelConfig {
+        ModelConfig {
+            backbone: Backbone::MobilenetV2,
+            width: 0.25,
+            decoder: Decoder::Fc,
+            loss: LossKind::Nll,
+            dropout: 0.0,
+            raster: RasterConfig::with_size_same_view(32),
+            head_size,
+            ..ModelConfig::default()
+        }
+    }
+
+    /// `n` deterministic samples of `size` px and horizon `horizon`.
+    pub(crate) fn batch(n: usize, size: usize, horizon: usize) -> HostBatch {
         let mut hb = HostBatch::default();
         hb.reset(n, size, horizon);
         for (i, v) in hb.images.iter_mut().enumerate() {
@@ -142,16 +157,7 @@ mod tests {
     #[test]
     fn two_replicas_give_the_whole_batch_gradient() {
         let dev = Device::flex().autodiff();
-        let cfg = ModelConfig {
-            backbone: Backbone::MobilenetV2,
-            width: 0.25,
-            decoder: Decoder::Fc,
-            loss: LossKind::Nll,
-            dropout: 0.0,
-            raster: RasterConfig::with_size_same_view(32),
-            head_size: 32,
-            ..ModelConfig::default()
-        };
+        let cfg = mnv2_quarter(32);
         // Batch norm on its running statistics (frozen, parameters still trainable): the forward pass
         // does not depend on how the batch is split, so the gradients must agree.
         let net = TrajectoryNet::new(&cfg, &dev).freeze();
