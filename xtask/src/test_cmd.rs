@@ -39,6 +39,13 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     mpi_tests(a.tests_only)
 }
 
+/// Whether `mpirun` and `mpicc` (an MPI with its compiler wrapper, which the `mpi` crate's build
+/// asks for its flags) are on the search path `path`.
+fn mpi_installed(path: Option<&std::ffi::OsStr>) -> bool {
+    let found = |tool: &str| path.is_some_and(|paths| std::env::split_paths(paths).any(|d| d.join(tool).is_file()));
+    found("mpirun") && found("mpicc")
+}
+
 /// The features that build the MPI path: the zoo's collective and `xtask train` under `mpirun`.
 const MPI_FEATURES: &str = "actorcast-zoo/mpi,actorcast-xtask/mpi";
 
@@ -46,8 +53,7 @@ const MPI_FEATURES: &str = "actorcast-zoo/mpi,actorcast-xtask/mpi";
 /// tests (`crates/zoo/tests/mpi.rs`, `xtask/tests/train_mpi.rs`); without one, says so and passes:
 /// the default build needs no MPI.
 fn mpi_tests(tests_only: bool) -> anyhow::Result<()> {
-    let found = |tool: &str| std::env::var_os("PATH").is_some_and(|paths| std::env::split_paths(&paths).any(|d| d.join(tool).is_file()));
-    if !(found("mpirun") && found("mpicc")) {
+    if !mpi_installed(std::env::var_os("PATH").as_deref()) {
         eprintln!(
             "skipping the MPI tests: no `mpirun` and `mpicc` on PATH (Debian: apt-get install openmpi-bin libopenmpi-dev libclang-dev)"
         );
@@ -64,4 +70,21 @@ fn mpi_tests(tests_only: bool) -> anyhow::Result<()> {
     args.extend(packages);
     args.extend(["--test", "mpi", "--test", "train_mpi"]);
     cargo(&args)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_mpi_tests_need_mpirun_and_mpicc_on_the_path() {
+        let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
+        let path = std::env::join_paths([dir.path()]).unwrap_or_else(|e| panic!("{e}"));
+        assert!(!mpi_installed(None));
+        assert!(!mpi_installed(Some(&path)), "an empty folder has no MPI");
+        std::fs::write(dir.path().join("mpirun"), "").unwrap_or_else(|e| panic!("{e}"));
+        assert!(!mpi_installed(Some(&path)), "mpirun without mpicc cannot build the mpi crate");
+        std::fs::write(dir.path().join("mpicc"), "").unwrap_or_else(|e| panic!("{e}"));
+        assert!(mpi_installed(Some(&path)));
+    }
 }
