@@ -254,6 +254,11 @@ fn fresh(model: &ModelConfig, cfg: &TrainConfig, device: &Device, ranks: usize) 
         Some(dir) => fine_tune_init(model, dir, device)?,
         None => TrajectoryNet::new(model, device),
     };
+    // burn draws parameters lazily, at their first use: here, the first training step's forward
+    // pass. Until dropout masks left the device RNG, the trainer seeded it with `mix(seed, 0)` just
+    // before that pass, so every seeded run drew its initial weights from that stream; seeding it
+    // here keeps them (the quick preset's endpoint included).
+    device.seed(mix(cfg.seed, 0));
     let st = RunState {
         iteration: 0,
         epoch: 0,
