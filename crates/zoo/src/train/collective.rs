@@ -42,8 +42,9 @@ pub trait Collective: Send + Sync {
     /// The number of ranks in the job.
     fn size(&self) -> usize;
     /// Replaces `buf` with the element-wise sum of every rank's `buf`. `what` names the exchange in
-    /// errors (e.g. "the gradients of step 12").
-    fn all_reduce_f32(&self, buf: &mut [f32], what: &str) -> Result<(), ZooError>;
+    /// errors (e.g. "the gradients of step 12"). The buffer is owned, so an implementation can hand
+    /// a step's gradients (megabytes) to its transport and back without copying them.
+    fn all_reduce_f32(&self, buf: &mut Vec<f32>, what: &str) -> Result<(), ZooError>;
     /// [`Collective::all_reduce_f32`] for `f64` (losses and metric sums).
     fn all_reduce_f64(&self, buf: &mut [f64], what: &str) -> Result<(), ZooError>;
     /// Replaces `bytes` on every rank with rank 0's.
@@ -61,7 +62,7 @@ impl Collective for SingleProcess {
     fn size(&self) -> usize {
         1
     }
-    fn all_reduce_f32(&self, _: &mut [f32], _: &str) -> Result<(), ZooError> {
+    fn all_reduce_f32(&self, _: &mut Vec<f32>, _: &str) -> Result<(), ZooError> {
         Ok(())
     }
     fn all_reduce_f64(&self, _: &mut [f64], _: &str) -> Result<(), ZooError> {
@@ -202,7 +203,7 @@ mod tests {
         fn size(&self) -> usize {
             self.0
         }
-        fn all_reduce_f32(&self, buf: &mut [f32], _: &str) -> Result<(), ZooError> {
+        fn all_reduce_f32(&self, buf: &mut Vec<f32>, _: &str) -> Result<(), ZooError> {
             buf.iter_mut().for_each(|v| *v *= self.0 as f32);
             Ok(())
         }

@@ -141,10 +141,11 @@ impl Collective for MpiWorld {
     fn size(&self) -> usize {
         self.size
     }
-    fn all_reduce_f32(&self, buf: &mut [f32], what: &str) -> Result<(), ZooError> {
-        match self.call(Job::F32(buf.to_vec()), what)? {
-            Done::F32(v) if v.len() == buf.len() => {
-                buf.copy_from_slice(&v);
+    fn all_reduce_f32(&self, buf: &mut Vec<f32>, what: &str) -> Result<(), ZooError> {
+        let len = buf.len();
+        match self.call(Job::F32(std::mem::take(buf)), what)? {
+            Done::F32(v) if v.len() == len => {
+                *buf = v;
                 Ok(())
             }
             _ => Err(self.error(what, "the MPI thread answered another request")),

@@ -228,10 +228,9 @@ fn shares_rank0_dir(world: &dyn Collective, out_dir: &Path) -> Result<bool, ZooE
         return Ok(true);
     }
     let mine = std::path::absolute(out_dir).map_err(|e| ZooError::io(out_dir, "resolving", e))?;
-    let mine = mine.to_string_lossy().into_owned().into_bytes();
-    let mut rank0 = mine.clone();
-    world.broadcast(&mut rank0, "rank 0's output folder")?;
-    Ok(rank0 == mine)
+    // Compared as the (lossy) text sent, so a non-UTF-8 path still matches itself.
+    let rank0 = rank0_path(world, Some(&mine), "rank 0's output folder")?;
+    Ok(rank0.is_some_and(|p| p.to_string_lossy() == mine.to_string_lossy()))
 }
 
 /// The latest checkpoint under `root` as rank 0 sees it, on every rank (rank 0's path is
@@ -241,9 +240,14 @@ fn shared_latest(world: &dyn Collective, root: &Path) -> Result<Option<std::path
     if world.size() == 1 {
         return Ok(mine);
     }
-    let mut bytes = mine.as_ref().map(|p| p.to_string_lossy().into_owned().into_bytes()).unwrap_or_default();
-    world.broadcast(&mut bytes, "the latest checkpoint's path")?;
-    let path = String::from_utf8(bytes).map_err(|_| ZooError::Collective("rank 0's checkpoint path is not UTF-8".into()))?;
+    rank0_path(world, mine.as_deref(), "the latest checkpoint's path")
+}
+
+/// Rank 0's `path` (or its `None`) on every rank.
+fn rank0_path(world: &dyn Collective, path: Option<&Path>, what: &str) -> Result<Option<std::path::PathBuf>, ZooError> {
+    let mut bytes = path.map(|p| p.to_string_lossy().into_owned().into_bytes()).unwrap_or_default();
+    world.broadcast(&mut bytes, what)?;
+    let path = String::from_utf8(bytes).map_err(|_| ZooError::Collective(format!("{what}: rank 0's path is not UTF-8")))?;
     Ok((!path.is_empty()).then(|| std::path::PathBuf::from(path)))
 }
 
