@@ -42,7 +42,7 @@ fn load() -> Option<(Scene, Vec<Sample>, Vec<Sample>)> {
 
 fn bench(c: &mut Criterion) {
     let Some((scene, frame, all)) = load() else { return };
-    let linear = match LinearBaseline::fit(&all, &LinearConfig { ridge: 1.0 }) {
+    let linear = match LinearBaseline::fit(&all, &LinearConfig { ridge: 1.0, ..LinearConfig::default() }) {
         Ok(m) => m,
         Err(e) => panic!("fit: {e}"),
     };

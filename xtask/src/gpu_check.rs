@@ -471,7 +471,7 @@ fn check_rasters(raster: &DeviceRaster, scene: &Arc<Scene>, plan: &Plan) -> anyh
 
 /// A training set of `scene`'s samples for `model`.
 fn dataset(scene: &Arc<Scene>, model: &ModelConfig) -> anyhow::Result<Dataset> {
-    let sc = SampleConfig { history: model.raster.history, horizon: model.horizon, ..SampleConfig::default() };
+    let sc = SampleConfig { history: model.sample_history(), horizon: model.horizon, ..SampleConfig::default() };
     let samples = extract_samples(scene, &sc)?.into_iter().map(|s| (0, s)).collect();
     Ok(Dataset::new("gpu-check", vec![Arc::clone(scene)], samples, model)?)
 }

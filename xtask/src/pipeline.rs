@@ -56,8 +56,9 @@ pub struct Args {
     #[arg(long, value_parser = PossibleValuesParser::new(CalibrationFit::ALL.map(CalibrationFit::id)).try_map(|s| s.parse::<CalibrationFit>()))]
     pub calibration: Option<CalibrationFit>,
     /// What every network starts from, its output being a residual to it: `none` (the paper; the
-    /// default on simulated data), `constant-velocity` (the default with `--data`) or `linear` (the
-    /// linear baseline fitted on the training split, refitted per cross-fit fold).
+    /// default on simulated data), `constant-velocity`, or `linear` (the default with `--data`: the
+    /// linear model fitted on the training split on the network's state input, with WOMD's 10 past
+    /// positions on real data; refitted per cross-fit fold).
     #[arg(long, value_parser = PossibleValuesParser::new(Prior::ALL.map(Prior::id)).try_map(|s| s.parse::<Prior>()))]
     pub prior: Option<Prior>,
 }

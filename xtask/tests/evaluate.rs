@@ -160,10 +160,15 @@ fn cross_set_protocol_both_directions_and_evaluate_on_unseen_scenes() {
         let cfg = json(&m.join("model.json"));
         let rows = cfg["linear_prior"].as_array().unwrap_or_else(|| panic!("{}: no linear prior", m.display()));
         assert_eq!(rows.len(), 60, "2H rows");
+        // The state input and the prior read the 10 past positions WOMD gives: a bias and 3 + 20 coefficients.
+        assert_eq!(cfg["state_history"].as_u64(), Some(10), "{}", m.display());
         let got: Vec<f64> = rows[0].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
-        for k in 0..4 {
-            assert!((got[k] - want[k]).abs() < 1e-9 * (1.0 + want[k].abs()), "{}: {got:?} vs {want:?}", m.display());
-        }
+        assert_eq!(got.len(), 24, "{}", m.display());
+        // The same fit stands beside the model as a baseline of its own, for `evaluate`.
+        let past = json(&m.join("linear-past.json"));
+        assert_eq!(past["history_steps"].as_u64(), Some(10), "{}", m.display());
+        // Not the 3-D state's fit of linear.json.
+        assert!((0..4).any(|k| (got[k] - want[k]).abs() > 1e-6 * (1.0 + want[k].abs())), "{}: {got:?} vs {want:?}", m.display());
         assert!(cfg.get("kinematic_prior").is_none(), "one prior at a time");
         // The residual's scale was chosen on the validation split and is the model's.
         let root = m.parent().unwrap();
@@ -175,12 +180,13 @@ fn cross_set_protocol_both_directions_and_evaluate_on_unseen_scenes() {
     // A cross-fit fold's networks start at the linear model of the fold's own training scenes.
     let fold = json(&back.join("models/folds/fold1/mnv2-lstm-eq2/model/model.json"));
     let fold_row: Vec<f64> = fold["linear_prior"][0].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
-    assert_eq!(fold_row.len(), 4);
+    assert_eq!(fold_row.len(), 24);
     assert_ne!(fold_row, want.to_vec(), "the fold's prior is fitted without its held-out scenes");
     assert_eq!(part_ids(&back, "test"), stems(&v15));
     let m = json(&back.join("metrics.json"));
     let names: Vec<&str> = m["methods"].as_array().unwrap().iter().map(|x| x["name"].as_str().unwrap()).collect();
     assert!(names.contains(&"Linear") && names.iter().any(|n| n.contains("Eq. 5")), "{names:?}");
+    assert!(names.contains(&"Linear (state + past positions)"), "the networks' prior is a row of its own: {names:?}");
 }
 
 #[test]

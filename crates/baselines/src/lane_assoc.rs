@@ -453,7 +453,7 @@ impl LaneAssoc {
             plan.fallback = Some(FallbackReason::NonFinite);
             return plan;
         }
-        plan.learned = self.progress.as_ref().map(|m| progress_profile(m, sample, h));
+        plan.learned = self.progress.as_ref().and_then(|m| progress_profile(m, sample, h));
         let stopped = match &plan.learned {
             Some(d) => d.last().is_none_or(|&s| s < 1e-3),
             None => v.abs() < cfg.min_speed && a <= 0.0,
@@ -513,8 +513,9 @@ impl LaneAssoc {
 
     fn fallback(&self, sample: &PredictorInput, h: usize, dt: f64) -> Vec<DVec2> {
         let st = &sample.current;
-        if let Some(m) = &self.progress {
-            let mut pts = m.predict_state(sample.state_vector());
+        if let Some(m) = &self.progress
+            && let Ok(mut pts) = m.predict_input(sample)
+        {
             let last = pts.last().copied().unwrap_or(DVec2::ZERO);
             pts.resize(h, last);
             if pts.iter().all(|p| p.is_finite()) {
@@ -715,9 +716,10 @@ impl Predictor for LaneAssoc {
 }
 
 /// Cumulative path length of `model`'s prediction through its first `h` points (from the actor's
-/// position), continued at the last step's increment when the model's horizon is shorter.
-fn progress_profile(model: &LinearBaseline, sample: &PredictorInput, h: usize) -> Vec<f64> {
-    let pts = model.predict_state(sample.state_vector());
+/// position), continued at the last step's increment when the model's horizon is shorter; `None`
+/// when the model cannot read this input (a history shorter than its features need).
+fn progress_profile(model: &LinearBaseline, sample: &PredictorInput, h: usize) -> Option<Vec<f64>> {
+    let pts = model.predict_input(sample).ok()?;
     let mut out = Vec::with_capacity(h);
     let (mut prev, mut s, mut inc) = (DVec2::ZERO, 0.0f64, 0.0f64);
     for k in 0..h {
@@ -728,5 +730,5 @@ fn progress_profile(model: &LinearBaseline, sample: &PredictorInput, h: usize) -
         s += if inc.is_finite() { inc } else { 0.0 };
         out.push(s);
     }
-    out
+    Some(out)
 }

@@ -129,10 +129,11 @@ fn straight_ahead_model(v: f64) -> LinearBaseline {
     LinearBaseline {
         horizon: 30,
         ridge: 0.0,
+        history_steps: 0,
         train_samples: 1,
-        feature_mean: [0.0; 3],
-        feature_scale: [1.0; 3],
-        weights: vec![[0.0; 3]; 60],
+        feature_mean: vec![0.0; 3],
+        feature_scale: vec![1.0; 3],
+        weights: vec![vec![0.0; 3]; 60],
         bias: (0..60).map(|o| if o % 2 == 0 { v * 0.1 * (o / 2 + 1) as f64 } else { 0.0 }).collect(),
     }
 }
@@ -166,7 +167,7 @@ fn learned_progress_follows_the_lane_at_the_models_distances() {
     let (scene, s) = scene_with(empty, 4.0, 0.0, |t| (DVec2::new(4.0 * t, 0.0), 0.0));
     let la = lane_assoc(LaneAssocMode::BestAligned).with_progress(straight_ahead_model(8.0));
     let p = predict(&la, &scene, &s);
-    assert_eq!(p.points, straight_ahead_model(8.0).predict_state(s.state_vector()));
+    assert_eq!(p.points, straight_ahead_model(8.0).predict_input(&s).unwrap());
     assert_eq!(la.predict_one(&scene.map, &s, 0.1).1.fallback, Some(FallbackReason::NoLaneInRadius));
     let still = lane_assoc(LaneAssocMode::BestAligned).with_progress(straight_ahead_model(0.0));
     let (p, info) = still.predict_one(&scene.map, &s, 0.1);
@@ -385,7 +386,7 @@ fn linear_model_recovers_known_coefficients_and_round_trips() {
     let c = m.coefficients();
     for h in 1..=30 {
         let t = h as f64 * 0.1;
-        let (cx, cy) = (c[2 * (h - 1)], c[2 * (h - 1) + 1]);
+        let (cx, cy) = (&c[2 * (h - 1)], &c[2 * (h - 1) + 1]);
         let expect_x = [0.1, t, 0.5 * t * t, 0.0];
         let expect_y = [-0.2 + 0.01 * h as f64, 0.0, 0.0, 3.0 * t];
         for k in 0..4 {
@@ -404,7 +405,7 @@ fn linear_model_recovers_known_coefficients_and_round_trips() {
     assert_eq!(m.name(), "Linear");
 
     // Ridge shrinks the weights.
-    let ridge = LinearBaseline::fit(&samples, &LinearConfig { ridge: 3000.0 }).unwrap();
+    let ridge = LinearBaseline::fit(&samples, &LinearConfig { ridge: 3000.0, ..LinearConfig::default() }).unwrap();
     let norm = |m: &LinearBaseline| m.weights.iter().flatten().map(|w| w * w).sum::<f64>();
     assert!(norm(&ridge) < 0.4 * norm(&m), "{} vs {}", norm(&ridge), norm(&m));
 
@@ -438,8 +439,73 @@ fn linear_model_degenerate_data() {
     assert!((m.coefficients()[58][1] - 3.0).abs() < 1e-6);
     // No samples, a negative ridge and mixed horizons are errors.
     assert!(LinearBaseline::fit(&[], &LinearConfig::default()).is_err());
-    assert!(LinearBaseline::fit(&samples, &LinearConfig { ridge: -1.0 }).unwrap_err().to_string().contains("ridge"));
+    assert!(
+        LinearBaseline::fit(&samples, &LinearConfig { ridge: -1.0, ..LinearConfig::default() }).unwrap_err().to_string().contains("ridge")
+    );
     let mut mixed = samples.clone();
     mixed[3].future.pop();
     assert!(LinearBaseline::fit(&mixed, &LinearConfig::default()).unwrap_err().to_string().contains("horizon"));
+}
+
+#[test]
+fn linear_model_on_past_positions_recovers_their_coefficients_and_names_short_histories() {
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+    // Futures that depend on where the actor was 0.1 s and 0.2 s ago (actor frame), not on its
+    // tracked velocity: x_h = 2·t·(−x₋₁) + 0.5·x₋₂, y_h = −3·t·y₋₁.
+    let k = 2;
+    let samples: Vec<Sample> = (0..400)
+        .map(|i| {
+            let (v, heading) = (rng.random_range(0.0..15.0), rng.random_range(-3.0..3.0));
+            let cur = state(0.3, DVec2::new(1.0, 2.0), heading, v, 0.0);
+            let frame = ActorFrame::of(&cur);
+            let past: Vec<DVec2> = (0..k).map(|_| DVec2::new(rng.random_range(-2.0..0.0), rng.random_range(-0.3..0.3))).collect();
+            let mut history: Vec<TrackedState> =
+                past.iter().rev().enumerate().map(|(j, p)| state(0.1 * j as f64, frame.to_world(*p), heading, v, 0.0)).collect();
+            history.push(cur);
+            let future = (1..=30)
+                .map(|h| {
+                    let t = h as f64 * 0.1;
+                    DVec2::new(2.0 * t * -past[0].x + 0.5 * past[1].x, -3.0 * t * past[0].y)
+                })
+                .collect();
+            Sample {
+                input: PredictorInput { track_index: 0, actor: i as u64, step: 3, t: 0.3, current: cur, frame, history },
+                future,
+                future_headings: vec![0.0; 30],
+                is_static: false,
+            }
+        })
+        .collect();
+    let cfg = LinearConfig { history_steps: k, ..LinearConfig::default() };
+    let m = LinearBaseline::fit(&samples, &cfg).unwrap();
+    assert_eq!((m.feature_len(), m.history(), m.name()), (7, 3, "Linear (state + past positions)"));
+    let c = m.coefficients();
+    // Row layout: [bias, c_v, c_a, c_ω, c_x₋₁, c_y₋₁, c_x₋₂, c_y₋₂].
+    let (cx, cy) = (&c[58], &c[59]);
+    assert!((cx[4] + 6.0).abs() < 1e-6 && (cx[6] - 0.5).abs() < 1e-6 && cx[1].abs() < 1e-6, "{cx:?}");
+    assert!((cy[5] + 9.0).abs() < 1e-6 && cy[4].abs() < 1e-6, "{cy:?}");
+    let scene = Scene::new("x", Arc::new(Map::empty()), vec![], TimeGrid::hz10(0.0, 1), SceneMeta::default()).unwrap();
+    for (p, s) in m.predict_samples(&scene, &samples[..5]).unwrap().iter().zip(&samples) {
+        assert!(p.points[29].distance(s.future[29]) < 1e-6);
+    }
+    // Round trip with its history; the paper's file has no `history_steps` field.
+    let dir = tempfile::tempdir().unwrap();
+    m.save(&dir.path().join("k2.json")).unwrap();
+    assert_eq!(LinearBaseline::load(&dir.path().join("k2.json")).unwrap(), m);
+    let plain = serde_json::to_string(&straight_ahead_model(1.0)).unwrap();
+    assert!(!plain.contains("history_steps"), "{plain}");
+    // A sample with too short a history is named, when fitting and when predicting.
+    let mut short = samples[..3].to_vec();
+    short[1].input.history.remove(0);
+    let e = LinearBaseline::fit(&short, &cfg).unwrap_err().to_string();
+    assert!(e.contains("actor 1") && e.contains("past positions"), "{e}");
+    let e = m.predict_samples(&scene, &short[1..2]).unwrap_err().to_string();
+    assert!(e.contains("actor 1"), "{e}");
+    // A file whose rows do not match its history is refused with the field named.
+    let mut bad = m.clone();
+    bad.feature_mean.pop();
+    bad.save(&dir.path().join("bad.json")).unwrap();
+    let e = LinearBaseline::load(&dir.path().join("bad.json")).unwrap_err().to_string();
+    assert!(e.contains("bad.json") && e.contains("feature_mean"), "{e}");
 }

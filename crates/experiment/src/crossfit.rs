@@ -463,7 +463,7 @@ impl Run<'_> {
                     &actorcast_baselines::LinearConfig::default(),
                 )
                 .with_context(|| format!("fitting the linear prior of cross-fit fold {}", fold.index))?;
-                specs.iter().map(|s| training::with_fitted_prior(s, &lin)).collect()
+                training::with_fitted_priors(&specs, &[lin], &train.samples)?
             } else {
                 specs.clone()
             };

@@ -21,6 +21,9 @@ pub enum MethodId {
     Ukf,
     /// The fitted linear baseline (`linear`).
     Linear,
+    /// The linear model on the state and its past positions (`linear-past`, beyond the paper): the
+    /// prior of the real-data networks, shown beside them.
+    LinearPast,
     /// The honest lane follower, best-aligned nearest lane (`lane-assoc`).
     LaneAssoc,
     /// The oracle lane follower that picks the candidate closest to the ground truth, the paper's
@@ -38,6 +41,7 @@ impl MethodId {
         match self {
             MethodId::Ukf => "ukf",
             MethodId::Linear => "linear",
+            MethodId::LinearPast => "linear-past",
             MethodId::LaneAssoc => "lane-assoc",
             MethodId::LaneAssocOracle => "lane-assoc-oracle",
             MethodId::LaneAssocConstantSpeed => "lane-assoc-constant-speed",
@@ -51,6 +55,7 @@ impl From<&str> for MethodId {
         match s {
             "ukf" => MethodId::Ukf,
             "linear" => MethodId::Linear,
+            "linear-past" => MethodId::LinearPast,
             "lane-assoc" => MethodId::LaneAssoc,
             "lane-assoc-oracle" => MethodId::LaneAssocOracle,
             "lane-assoc-constant-speed" => MethodId::LaneAssocConstantSpeed,
@@ -97,17 +102,21 @@ impl Method {
     }
 }
 
-/// The baselines in table order: UKF, linear, lane-assoc (best-aligned and oracle, both following
-/// the lane for the distance the fitted linear model predicts), lane-assoc at constant speed.
-pub fn baseline_methods(linear: &LinearBaseline) -> anyhow::Result<Vec<Method>> {
+/// The baselines in table order: UKF, linear, the linear model on past positions when the run has
+/// one (`past`: the prior of networks that read past positions), lane-assoc (best-aligned and
+/// oracle, both following the lane for the distance the fitted linear model predicts), lane-assoc
+/// at constant speed.
+pub fn baseline_methods(linear: &LinearBaseline, past: Option<&LinearBaseline>) -> anyhow::Result<Vec<Method>> {
     let lane = |mode| LaneAssoc::new(LaneAssocConfig::default(), mode);
-    Ok(vec![
-        Method::new(MethodId::Ukf, UkfBaseline::new(UkfBaselineConfig::default())),
-        Method::new(MethodId::Linear, linear.clone()),
-        Method::new(MethodId::LaneAssoc, lane(LaneAssocMode::BestAligned)?.with_progress(linear.clone())),
-        Method::new(MethodId::LaneAssocOracle, lane(LaneAssocMode::Oracle)?.with_progress(linear.clone())),
-        Method::new(MethodId::LaneAssocConstantSpeed, lane(LaneAssocMode::BestAligned)?.with_label("Lane-assoc (constant speed)")),
-    ])
+    Ok([Method::new(MethodId::Ukf, UkfBaseline::new(UkfBaselineConfig::default())), Method::new(MethodId::Linear, linear.clone())]
+        .into_iter()
+        .chain(past.map(|p| Method::new(MethodId::LinearPast, p.clone())))
+        .chain([
+            Method::new(MethodId::LaneAssoc, lane(LaneAssocMode::BestAligned)?.with_progress(linear.clone())),
+            Method::new(MethodId::LaneAssocOracle, lane(LaneAssocMode::Oracle)?.with_progress(linear.clone())),
+            Method::new(MethodId::LaneAssocConstantSpeed, lane(LaneAssocMode::BestAligned)?.with_label("Lane-assoc (constant speed)")),
+        ])
+        .collect())
 }
 
 /// A trained model as a method (id: its preset key).

@@ -110,6 +110,7 @@ pub fn evaluate(cfg: &EvaluateConfig) -> anyhow::Result<RunOutput> {
         }
     }
     let linear = ModelProvenance::load_linear(&dirs[0])?;
+    let past = ModelProvenance::load_linear_past(&dirs[0])?;
     for d in &dirs[1..] {
         if ModelProvenance::load_linear(d)? != linear {
             eprintln!(
@@ -193,6 +194,9 @@ pub fn evaluate(cfg: &EvaluateConfig) -> anyhow::Result<RunOutput> {
     let baselines = run_dir.join("baselines");
     std::fs::create_dir_all(&baselines).with_context(|| format!("creating {}", baselines.display()))?;
     linear.save(&baselines.join("linear.json"))?;
+    if let Some(p) = &past {
+        p.save(&baselines.join(crate::provenance::LINEAR_PAST_FILE))?;
+    }
     let mut trained = Vec::new();
     let mut models = Vec::new();
     for (d, p) in dirs.iter().zip(&provs) {
@@ -206,7 +210,7 @@ pub fn evaluate(cfg: &EvaluateConfig) -> anyhow::Result<RunOutput> {
         models.push(Arc::new(m));
         trained.push(TrainedSpec { spec: p.spec.clone(), report: p.train_report.clone() });
     }
-    let mut methods = baseline_methods(&linear)?;
+    let mut methods = baseline_methods(&linear, past.as_ref())?;
     for (p, m) in provs.iter().zip(&models) {
         methods.push(model_method(&p.spec.key, m));
     }

@@ -51,7 +51,7 @@ pub use eval::{
 };
 pub use evaluate::{EvaluateConfig, evaluate};
 pub use presets::{CROSS_FIT_FOLDS, CalibrationFit, ModelSpec, Preset, PresetName, Prior, TrainOn};
-pub use provenance::{LINEAR_FILE, ModelProvenance, PROVENANCE_FILE, PROVENANCE_VERSION, SeenAs};
+pub use provenance::{LINEAR_FILE, LINEAR_PAST_FILE, ModelProvenance, PROVENANCE_FILE, PROVENANCE_VERSION, SeenAs};
 pub use report::{PAPER_TABLE, PaperRow, paper_row};
 pub use split::{SceneSplit, split_by_scene, split_train_val};
 pub use steps::{Stamp, Steps, key_of, write_atomic};
@@ -247,7 +247,7 @@ impl Run<'_> {
             },
         )?;
         let split = load_split(run_dir)?;
-        let history = preset.models.iter().map(|m| m.model.raster.history).max().unwrap_or(5);
+        let history = preset.models.iter().map(|m| m.model.sample_history()).max().unwrap_or(5);
         let horizon = preset.models.first().map(|m| m.model.horizon).unwrap_or(30);
         let train_cfg = SampleConfig { history, horizon, stride: preset.train_stride, ..SampleConfig::default() };
         let eval_cfg = SampleConfig { stride: preset.eval_stride, ..train_cfg.clone() };
@@ -279,23 +279,44 @@ impl Run<'_> {
         Ok(Loaded { split, data_key, train_cfg, eval_cfg, train, val, test, sim_train })
     }
 
-    /// Step 2: the linear baseline; returns the step's key.
+    /// Step 2: the linear baseline, and the linear model on past positions when a network starts
+    /// from one (`baselines/linear-past.json`, the most past positions any of them reads); returns
+    /// the step's key.
     fn linear_step(&mut self, d: &Loaded) -> anyhow::Result<String> {
         let run_dir = &self.run_dir;
         let linear_path = run_dir.join("baselines/linear.json");
-        let linear_key = key_of(&("linear", &d.data_key, &d.train_cfg))?;
+        let past_path = run_dir.join("baselines").join(LINEAR_PAST_FILE);
+        let past_k = self.preset.models.iter().filter(|m| m.linear_prior).map(|m| m.model.state_history).max().unwrap_or(0);
+        let linear_key = if past_k == 0 {
+            key_of(&("linear", &d.data_key, &d.train_cfg))?
+        } else {
+            key_of(&("linear", &d.data_key, &d.train_cfg, past_k))?
+        };
         self.steps.run(
             "linear",
             &linear_key,
-            || linear_path.is_file(),
+            || linear_path.is_file() && (past_k == 0 || past_path.is_file()),
             || {
                 let lin = LinearBaseline::fit(d.train.samples.iter().map(|(_, s)| s), &LinearConfig::default())?;
                 std::fs::create_dir_all(run_dir.join("baselines"))?;
                 lin.save(&linear_path)?;
+                if past_k > 0 {
+                    let cfg = LinearConfig { history_steps: past_k, ..LinearConfig::default() };
+                    LinearBaseline::fit(d.train.samples.iter().map(|(_, s)| s), &cfg)?.save(&past_path)?;
+                }
                 Ok(())
             },
         )?;
         Ok(linear_key)
+    }
+
+    /// The run's linear model on past positions (`baselines/linear-past.json`), if it has one.
+    fn linear_past(&self) -> anyhow::Result<Option<LinearBaseline>> {
+        let path = self.run_dir.join("baselines").join(LINEAR_PAST_FILE);
+        if !path.is_file() {
+            return Ok(None);
+        }
+        Ok(Some(LinearBaseline::load(&path)?))
     }
 
     /// Step 3: every model of the preset, in order; returns the trained models and `(key, step key)`
@@ -305,7 +326,8 @@ impl Run<'_> {
         let mut model_keys: StepKeys = Vec::new();
         let mut trained = Vec::new();
         let linear = LinearBaseline::load(&run_dir.join("baselines/linear.json"))?;
-        let specs: Vec<ModelSpec> = self.preset.models.iter().map(|s| training::with_fitted_prior(s, &linear)).collect();
+        let fits: Vec<LinearBaseline> = std::iter::once(linear).chain(self.linear_past()?).collect();
+        let specs = training::with_fitted_priors(&self.preset.models, &fits, &d.train.samples)?;
         for spec in &specs {
             let parent_key = match &spec.init_from {
                 Some(p) => Some(
@@ -409,6 +431,7 @@ impl Run<'_> {
     /// retrained or recalibrated model's directory always says what it saw.
     fn provenance_step(&self, d: &Loaded, trained: &[TrainedSpec]) -> anyhow::Result<()> {
         let linear = LinearBaseline::load(&self.run_dir.join("baselines/linear.json"))?;
+        let past = self.linear_past()?;
         let mut parts = vec![(SeenAs::Train, &d.train), (SeenAs::Validation, &d.val)];
         if let Some(p) = &d.sim_train {
             parts.push((SeenAs::Pretrain, p));
@@ -432,7 +455,7 @@ impl Run<'_> {
                 train_report: t.report.clone(),
                 calibration_fit: CalibrationFitReport::load(&root.join(CALIBRATION_FIT_FILE))?,
             };
-            p.save(&root.join("model"), &linear)?;
+            p.save(&root.join("model"), &linear, past.as_ref())?;
         }
         Ok(())
     }
@@ -461,6 +484,7 @@ impl Run<'_> {
         let report_path = run_dir.join("report.md");
         let step_log = self.steps.log.clone();
         let (cfg, device, started) = (self.cfg, self.device, self.started);
+        let past = self.linear_past()?;
         self.steps.run(
             "report",
             &report_key,
@@ -469,7 +493,7 @@ impl Run<'_> {
                 let linear = LinearBaseline::load(&run_dir.join("baselines/linear.json"))?;
                 // Lane-assoc follows the lane's shape for the distance the fitted linear model predicts;
                 // the constant-speed variant is shown beside it.
-                let mut methods = baseline_methods(&linear)?;
+                let mut methods = baseline_methods(&linear, past.as_ref())?;
                 let mut models = Vec::new();
                 for t in trained {
                     let m = TrainedModel::load_with(&run_dir.join("models").join(&t.spec.key).join("model"), device)?

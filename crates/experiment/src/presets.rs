@@ -85,10 +85,11 @@ pub struct ModelSpec {
 pub enum Prior {
     /// No prior: the network predicts positions itself (the paper; the simulated presets).
     None,
-    /// The constant-velocity rollout along the heading (real runs' default).
+    /// The constant-velocity rollout along the heading.
     ConstantVelocity,
-    /// The linear baseline fitted on the training split (§4 Baselines 2), the best kinematic
-    /// baseline of Table 1.
+    /// The linear model fitted on the training split (§4 Baselines 2, the best kinematic baseline of
+    /// Table 1) on the network's own state input: with its past positions
+    /// ([`ModelConfig::state_history`]) on real runs, their default.
     Linear,
 }
 
@@ -301,6 +302,10 @@ fn two_stage(prefix: &str, point: ModelConfig, t1: TrainConfig, mut t2: TrainCon
 /// along/cross σ)"): the same point model, schedule and `SigmaInit::FromErrors` (σ_along and σ_cross
 /// start at the point model's RMS along- and cross-track errors per step), with two σ per step
 /// ([`SigmaKind::AlongCross`]).
+/// Past positions in the state input of [`Preset::for_real_data`]'s networks: the 10 past states at
+/// 10 Hz that WOMD scenarios give (1 s).
+pub const REAL_STATE_HISTORY: usize = 10;
+
 fn along_cross_stage(eq5: &ModelSpec) -> ModelSpec {
     let mut ac = eq5.clone();
     ac.key = format!("{}-ac", eq5.key);
@@ -502,11 +507,12 @@ impl Preset {
     /// second chain of the same network is *pretrained on the built-in world* (`sim` scenes, free and
     /// plentiful), fine-tuned on the real training split, then given its Eq. 5 stage. Both chains'
     /// rows stand in Table 1; every model is validated (and its saved iteration chosen) on the real
-    /// validation split. The networks predict the residual to a constant-velocity rollout
-    /// ([`ModelConfig::kinematic_prior`]).
+    /// validation split. The networks read the state and its [`REAL_STATE_HISTORY`] past positions
+    /// ([`ModelConfig::state_history`]) and predict the residual to the linear model fitted on the
+    /// same input on their training scenes ([`ModelSpec::linear_prior`]).
     ///
     /// An along/cross-track σ stage of the preset (the last model, fine-tuned from the same point
-    /// model) is kept for the real-split chain, with the kinematic prior too; the sim-to-real chain
+    /// model) is kept for the real-split chain, with the same input and prior; the sim-to-real chain
     /// gets none (one beyond-the-paper row is enough to compare, and the budget stays the preset's).
     ///
     /// The σ̂ recalibration is cross-fitted ([`CalibrationFit::CrossFit`]) except in the paper preset
@@ -528,9 +534,15 @@ impl Preset {
         }
         let s = RealSchedule::of(self.name);
         let (mut point, mut unc) = (self.models[n - 2].clone(), self.models[n - 1].clone());
-        // Real training splits are small: start every network at the constant-velocity rollout.
-        point.model.kinematic_prior = true;
-        unc.model.kinematic_prior = true;
+        // Real training splits are small: start every network at the linear model fitted on its
+        // training scenes, reading the state and the 10 past positions WOMD gives (1 s at 10 Hz),
+        // which the networks read too. On the validation splits of `val15` and `val40` this linear
+        // model is 19 % and 29 % closer than the one on the 3-D state (`docs/crates/experiment.md`).
+        for m in [&mut point, &mut unc] {
+            m.model.kinematic_prior = false;
+            m.model.state_history = REAL_STATE_HISTORY;
+            m.linear_prior = true;
+        }
         let retime = |mut t: TrainConfig, iterations: u64, lr: f64, every: u64| {
             t.iterations = iterations;
             t.learning_rate = lr;
@@ -587,8 +599,8 @@ impl Preset {
         self.models.iter().zip(needed).filter(|(m, n)| *n && m.train_on == TrainOn::Split).map(|(m, _)| m).collect()
     }
 
-    /// Every model starts from `prior` (overrides the preset's: none on simulated data, the
-    /// constant-velocity rollout on real data). A model without the state input keeps none.
+    /// Every model starts from `prior` (overrides the preset's: none on simulated data, the linear
+    /// model on the state and past positions on real data). A model without the state input keeps none.
     pub fn with_prior(mut self, prior: Prior) -> Self {
         for m in &mut self.models {
             let on = m.model.use_state;
@@ -643,7 +655,13 @@ mod tests {
                 assert!(src < p.models.iter().position(|m| m.key == ac.key).unwrap());
                 ac.model.validate().unwrap();
                 if real {
-                    assert!(ac.model.kinematic_prior && ac.variant.is_none());
+                    assert!(ac.linear_prior && !ac.model.kinematic_prior && ac.variant.is_none());
+                    // Both chains' networks (six) read the 10 past positions and start at the linear
+                    // model on the same input; the ablation's other rows stay as they are.
+                    let chain: Vec<&ModelSpec> = p.models.iter().filter(|m| m.linear_prior).collect();
+                    assert_eq!(chain.len(), 6, "{name:?}");
+                    assert!(chain.iter().all(|m| m.model.state_history == REAL_STATE_HISTORY && !m.model.kinematic_prior));
+                    assert!(p.models.iter().all(|m| m.linear_prior || m.model.state_history == 0));
                 }
             }
         }

@@ -25,6 +25,9 @@ use crate::steps::write_atomic;
 pub const PROVENANCE_FILE: &str = "provenance.json";
 /// File name of the linear baseline fitted on a model's training split, inside its model directory.
 pub const LINEAR_FILE: &str = "linear.json";
+/// The linear model on the state and past positions beside a model whose run fitted one
+/// (`LinearConfig::history_steps` > 0; the real-data networks' prior).
+pub const LINEAR_PAST_FILE: &str = "linear-past.json";
 /// The provenance file's format version.
 pub const PROVENANCE_VERSION: u32 = 1;
 
@@ -86,9 +89,16 @@ pub struct ModelProvenance {
 }
 
 impl ModelProvenance {
-    /// Writes `provenance.json` and `linear` as `linear.json` into the model directory `dir`, atomically.
-    pub fn save(&self, dir: &Path, linear: &LinearBaseline) -> anyhow::Result<()> {
+    /// Writes `provenance.json`, `linear` as `linear.json` and `past` as `linear-past.json` (removed
+    /// when `None`) into the model directory `dir`, atomically.
+    pub fn save(&self, dir: &Path, linear: &LinearBaseline, past: Option<&LinearBaseline>) -> anyhow::Result<()> {
         linear.save(&dir.join(LINEAR_FILE)).with_context(|| format!("writing {}", dir.join(LINEAR_FILE).display()))?;
+        let past_path = dir.join(LINEAR_PAST_FILE);
+        match past {
+            Some(p) => p.save(&past_path).with_context(|| format!("writing {}", past_path.display()))?,
+            None if past_path.exists() => std::fs::remove_file(&past_path).with_context(|| format!("removing {}", past_path.display()))?,
+            None => {}
+        }
         write_atomic(&dir.join(PROVENANCE_FILE), &serde_json::to_vec_pretty(self)?)
     }
 
@@ -123,6 +133,15 @@ impl ModelProvenance {
     pub fn load_linear(dir: &Path) -> anyhow::Result<LinearBaseline> {
         let path = dir.join(LINEAR_FILE);
         LinearBaseline::load(&path).with_context(|| format!("reading the model's linear baseline {}", path.display()))
+    }
+
+    /// The linear model on past positions saved beside it (`dir/linear-past.json`), if its run had one.
+    pub fn load_linear_past(dir: &Path) -> anyhow::Result<Option<LinearBaseline>> {
+        let path = dir.join(LINEAR_PAST_FILE);
+        if !path.exists() {
+            return Ok(None);
+        }
+        Ok(Some(LinearBaseline::load(&path).with_context(|| format!("reading the model's linear baseline {}", path.display()))?))
     }
 }
 
@@ -182,10 +201,19 @@ mod tests {
         let sims = actorcast_sim::World::generate(&actorcast_sim::SimConfig { scenes: 1, seconds: 6.0, ..Default::default() }, 5).unwrap();
         let samples = actorcast_scene::extract_samples(&sims[0].scene, &SampleConfig::default()).unwrap();
         let lin = LinearBaseline::fit(&samples, &actorcast_baselines::LinearConfig::default()).unwrap();
-        p.save(dir.path(), &lin).unwrap();
+        p.save(dir.path(), &lin, None).unwrap();
         let q = ModelProvenance::load(dir.path()).unwrap();
         assert_eq!((q.seed, &q.seen, &q.test_scenes), (3, &p.seen, &p.test_scenes));
         assert_eq!(ModelProvenance::load_linear(dir.path()).unwrap(), lin);
+        assert_eq!(ModelProvenance::load_linear_past(dir.path()).unwrap(), None);
+        // The fit on past positions goes beside it, and away again when a run has none.
+        let cfg = SampleConfig { history: 4, ..SampleConfig::default() };
+        let samples = actorcast_scene::extract_samples(&sims[0].scene, &cfg).unwrap();
+        let past = LinearBaseline::fit(&samples, &actorcast_baselines::LinearConfig { history_steps: 3, ..Default::default() }).unwrap();
+        p.save(dir.path(), &lin, Some(&past)).unwrap();
+        assert_eq!(ModelProvenance::load_linear_past(dir.path()).unwrap(), Some(past));
+        p.save(dir.path(), &lin, None).unwrap();
+        assert!(!dir.path().join(LINEAR_PAST_FILE).exists());
 
         let empty = tempfile::tempdir().unwrap();
         let e = format!("{:#}", ModelProvenance::load(empty.path()).unwrap_err());

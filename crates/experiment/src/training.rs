@@ -44,15 +44,35 @@ pub fn fit_calibration(dir: &Path, device: DeviceKind, val: &Part) -> anyhow::Re
     Ok((r.raw_calibration_error, r.recalibrated_calibration_error))
 }
 
-/// `spec` as it trains: with [`ModelSpec::linear_prior`], its network's `linear_prior` holds the
-/// coefficients of `linear` (the linear baseline fitted on the scenes it trains on).
-pub(crate) fn with_fitted_prior(spec: &ModelSpec, linear: &actorcast_baselines::LinearBaseline) -> ModelSpec {
-    let mut s = spec.clone();
-    if s.linear_prior {
-        s.model.kinematic_prior = false;
-        s.model.linear_prior = Some(linear.coefficients());
+/// `specs` as they train: with [`ModelSpec::linear_prior`], a network's `linear_prior` holds the
+/// coefficients of the linear model fitted on the scenes it trains on (`train`), on the same state
+/// input (its `state_history` past positions). `fitted` are fits already made on `train` (the
+/// run's linear baseline on the 3-D state, §4 Baselines 2, and its fit on past positions), used as
+/// they are for the models that read their input; any other history is fitted here, once.
+pub(crate) fn with_fitted_priors(
+    specs: &[ModelSpec],
+    fitted: &[actorcast_baselines::LinearBaseline],
+    train: &[(usize, actorcast_scene::Sample)],
+) -> anyhow::Result<Vec<ModelSpec>> {
+    let mut fits: std::collections::BTreeMap<usize, actorcast_baselines::LinearBaseline> =
+        fitted.iter().map(|f| (f.history_steps, f.clone())).collect();
+    let mut out = Vec::with_capacity(specs.len());
+    for spec in specs {
+        let mut s = spec.clone();
+        if s.linear_prior {
+            let k = s.model.state_history;
+            if let std::collections::btree_map::Entry::Vacant(slot) = fits.entry(k) {
+                let cfg = actorcast_baselines::LinearConfig { history_steps: k, ..Default::default() };
+                let fit = actorcast_baselines::LinearBaseline::fit(train.iter().map(|(_, s)| s), &cfg)
+                    .with_context(|| format!("fitting the linear prior of model {} on {k} past positions", s.key))?;
+                slot.insert(fit);
+            }
+            s.model.kinematic_prior = false;
+            s.model.linear_prior = fits.get(&k).map(|f| f.coefficients());
+        }
+        out.push(s);
     }
-    s
+    Ok(out)
 }
 
 /// Whether `dir` holds a finished training run (its report and its model).
@@ -177,7 +197,8 @@ pub fn choose_residual_scale(model_dir: &Path, val: &Part) -> anyhow::Result<Opt
         }
         let preds = model.predict_raw(scene, &samples).with_context(|| format!("predicting validation scene {}", scene.id))?;
         for (s, p) in samples.iter().zip(&preds) {
-            let prior = cfg.prior_points(s.state_vector()).context("a model with a prior has prior points")?;
+            let state = cfg.state_features(&s.input)?;
+            let prior = cfg.prior_points(&state).context("a model with a prior has prior points")?;
             for ((q, b), truth) in p.points.iter().zip(&prior).zip(&s.future) {
                 let r = *q - *b;
                 for (k, a) in RESIDUAL_SCALES.iter().enumerate() {

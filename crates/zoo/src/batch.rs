@@ -9,7 +9,7 @@ use burn::tensor::{Device, Tensor, TensorData};
 use rayon::prelude::*;
 
 use crate::error::ZooError;
-use crate::models::config::Scales;
+use crate::models::config::ModelConfig;
 
 /// One batch in host memory, ready to become tensors.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -22,21 +22,25 @@ pub struct HostBatch {
     pub horizon: usize,
     /// `[N, 3, n, n]` RGB in [0, 1] (raster bytes / 255), planar, row 0 = top.
     pub images: Vec<f32>,
-    /// `[N, 3]` scaled state: speed / `scales.speed`, acceleration / `scales.acceleration`, heading
-    /// change rate / `scales.yaw_rate`.
+    /// Width D of a state row ([`ModelConfig::state_dim`]: 3, or 3 + 2k with k past positions).
+    pub state_dim: usize,
+    /// `[N, D]` scaled state: speed / `scales.speed`, acceleration / `scales.acceleration`, heading
+    /// change rate / `scales.yaw_rate`, then the past positions / `scales.position_m`
+    /// ([`ModelConfig::state_scales`]).
     pub states: Vec<f32>,
     /// `[N, H, 2]` ground-truth future positions, actor frame, metres.
     pub targets: Vec<f32>,
 }
 
 impl HostBatch {
-    /// Resizes every buffer for `len` samples.
-    pub fn reset(&mut self, len: usize, size: usize, horizon: usize) {
+    /// Resizes every buffer for `len` samples of `state_dim`-wide states.
+    pub fn reset(&mut self, len: usize, size: usize, horizon: usize, state_dim: usize) {
         self.len = len;
         self.size = size;
         self.horizon = horizon;
+        self.state_dim = state_dim;
         self.images.resize(len * 3 * size * size, 0.0);
-        self.states.resize(len * 3, 0.0);
+        self.states.resize(len * state_dim, 0.0);
         self.targets.resize(len * horizon * 2, 0.0);
     }
 
@@ -44,7 +48,7 @@ impl HostBatch {
     /// fewer slices when N < parts; one empty batch stays one).
     pub fn split(&self, parts: usize) -> Vec<HostBatch> {
         let per = self.len.div_ceil(parts.max(1)).max(1);
-        let (img, st, tg) = (3 * self.size * self.size, 3, self.horizon * 2);
+        let (img, st, tg) = (3 * self.size * self.size, self.state_dim, self.horizon * 2);
         let mut out = Vec::new();
         let mut start = 0;
         loop {
@@ -53,6 +57,7 @@ impl HostBatch {
                 len,
                 size: self.size,
                 horizon: self.horizon,
+                state_dim: self.state_dim,
                 images: self.images[start * img..(start + len) * img].to_vec(),
                 states: self.states[start * st..(start + len) * st].to_vec(),
                 targets: self.targets[start * tg..(start + len) * tg].to_vec(),
@@ -65,28 +70,30 @@ impl HostBatch {
     }
 }
 
-/// The scaled 3-D state input of a sample (or of any predictor input).
-pub fn scaled_state(sample: &PredictorInput, scales: &Scales) -> [f32; 3] {
-    let [v, a, w] = sample.state_vector();
-    [(v / scales.speed) as f32, (a / scales.acceleration) as f32, (w / scales.yaw_rate) as f32]
+/// The scaled state input of a sample (or of any predictor input) for a model: its
+/// [`ModelConfig::state_features`] over [`ModelConfig::state_scales`], [`ModelConfig::state_dim`]
+/// values. An error names the actor and step when the input holds fewer past states than the model reads.
+pub fn scaled_state(sample: &PredictorInput, model: &ModelConfig) -> Result<Vec<f32>, ZooError> {
+    let raw = model.state_features(sample)?;
+    Ok(raw.iter().zip(model.state_scales()).map(|(x, s)| (x / s) as f32).collect())
 }
 
 thread_local! {
     static RASTER_SCRATCH: RefCell<Vec<u8>> = const { RefCell::new(Vec::new()) };
 }
 
-/// Renders `items` (scene, its prepared map, sample) into `out`: rasters in parallel (rayon), scaled
-/// states, and targets (zeros for a sample whose future is not `horizon` long).
+/// Renders `items` (scene, its prepared map, sample) into `out` for `model` (its state input and
+/// horizon): rasters in parallel (rayon), scaled states, and targets (zeros for a sample whose future
+/// is not `model.horizon` long).
 pub fn render_batch(
     rasterizer: &CpuRasterizer,
     items: &[(&Scene, &PreparedMap, &Sample)],
-    scales: &Scales,
-    horizon: usize,
+    model: &ModelConfig,
     out: &mut HostBatch,
 ) -> Result<(), ZooError> {
     let inputs: Vec<(&Scene, &PreparedMap, &PredictorInput)> = items.iter().map(|(sc, m, s)| (*sc, *m, &s.input)).collect();
-    render_inputs(rasterizer, &inputs, scales, horizon, out)?;
-    let h = horizon;
+    render_inputs(rasterizer, &inputs, model, out)?;
+    let h = model.horizon;
     for (k, (_, _, s)) in items.iter().enumerate() {
         if s.future.len() == h {
             let t = &mut out.targets[k * h * 2..(k + 1) * h * 2];
@@ -99,18 +106,18 @@ pub fn render_batch(
     Ok(())
 }
 
-/// Renders predictor inputs (no labels: inference, online forecasting) into `out`, reusing its
-/// buffers: rasters in parallel (rayon), scaled states, and zero targets.
+/// Renders predictor inputs (no labels: inference, online forecasting) into `out` for `model`,
+/// reusing its buffers: rasters in parallel (rayon), scaled states, and zero targets.
 pub fn render_inputs(
     rasterizer: &CpuRasterizer,
     items: &[(&Scene, &PreparedMap, &PredictorInput)],
-    scales: &Scales,
-    horizon: usize,
+    model: &ModelConfig,
     out: &mut HostBatch,
 ) -> Result<(), ZooError> {
     let n = rasterizer.config().size;
     let px = 3 * n * n;
-    out.reset(items.len(), n, horizon);
+    let d = model.state_dim();
+    out.reset(items.len(), n, model.horizon, d);
     out.images.par_chunks_mut(px).zip(items.par_iter()).try_for_each(|(dst, (scene, map, s))| {
         RASTER_SCRATCH.with(|buf| {
             let mut buf = buf.borrow_mut();
@@ -125,17 +132,17 @@ pub fn render_inputs(
         })
     })?;
     for (k, (_, _, s)) in items.iter().enumerate() {
-        out.states[3 * k..3 * k + 3].copy_from_slice(&scaled_state(s, scales));
+        out.states[d * k..d * (k + 1)].copy_from_slice(&scaled_state(s, model)?);
     }
     out.targets.fill(0.0);
     Ok(())
 }
 
-/// Host batch → (image `[N,3,n,n]`, state `[N,3]`, target `[N,H,2]`) tensors on `device`.
+/// Host batch → (image `[N,3,n,n]`, state `[N,D]`, target `[N,H,2]`) tensors on `device`.
 pub(crate) fn to_tensors(hb: &HostBatch, device: &Device) -> (Tensor<4>, Tensor<2>, Tensor<3>) {
     let (n, s, h) = (hb.len, hb.size, hb.horizon);
     let image = Tensor::from_data(TensorData::new(hb.images.clone(), [n, 3, s, s]), device);
-    let state = Tensor::from_data(TensorData::new(hb.states.clone(), [n, 3]), device);
+    let state = Tensor::from_data(TensorData::new(hb.states.clone(), [n, hb.state_dim]), device);
     let target = Tensor::from_data(TensorData::new(hb.targets.clone(), [n, h, 2]), device);
     (image, state, target)
 }

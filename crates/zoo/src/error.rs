@@ -57,6 +57,10 @@ pub enum ZooError {
         /// What is wrong.
         reason: String,
     },
+    /// A predictor input lacks what the model reads (e.g. fewer past states than its state input's
+    /// `state_history`); the message names the actor and step.
+    #[error("input: {0}")]
+    Input(String),
     /// A tensor came back with the wrong shape or non-finite numbers.
     #[error("model output: {0}")]
     Output(String),

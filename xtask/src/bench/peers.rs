@@ -105,7 +105,7 @@ fn ours(pc: PeerConfig) -> anyhow::Result<(f64, f64, f64)> {
     let mut lat = [0.0; 2];
     for (slot, b) in lat.iter_mut().zip([1usize, batch]) {
         let mut hb = HostBatch::default();
-        hb.reset(b, size, cfg.horizon);
+        hb.reset(b, size, cfg.horizon, cfg.state_dim());
         for (i, v) in hb.images.iter_mut().enumerate() {
             *v = ((i * 7919) % 1000) as f32 / 1000.0;
         }

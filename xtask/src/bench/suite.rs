@@ -171,7 +171,7 @@ fn sim_scenes(n: usize, seconds: f64) -> anyhow::Result<Vec<Arc<Scene>>> {
 pub fn train(size: Size, tmp: &Path) -> anyhow::Result<Measured> {
     let (model, preset_train, _) = preset_model(size);
     let scenes = sim_scenes(2, if size.quick { 10.0 } else { 20.0 })?;
-    let sample_cfg = SampleConfig { history: model.raster.history.max(1), horizon: model.horizon, ..SampleConfig::default() };
+    let sample_cfg = SampleConfig { history: model.sample_history(), horizon: model.horizon, ..SampleConfig::default() };
     let set = Dataset::from_scenes("bench", scenes, &sample_cfg, &model)?;
     let warmup = if size.quick { 1 } else { 3 };
     let window = if size.quick { 1 } else { 6 };
@@ -216,7 +216,7 @@ pub fn train(size: Size, tmp: &Path) -> anyhow::Result<Measured> {
 pub fn infer(size: Size) -> anyhow::Result<Vec<Measured>> {
     let (_, _, model) = preset_model(size);
     let scenes = sim_scenes(1, 10.0)?;
-    let sample_cfg = SampleConfig { history: model.raster.history.max(1), horizon: model.horizon, ..SampleConfig::default() };
+    let sample_cfg = SampleConfig { history: model.sample_history(), horizon: model.horizon, ..SampleConfig::default() };
     let samples = extract_samples(&scenes[0], &sample_cfg)?;
     if samples.len() < 32 {
         bail!("the inference scene has only {} samples", samples.len());

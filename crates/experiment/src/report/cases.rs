@@ -212,7 +212,7 @@ pub(super) fn heatmap_section(ctx: &Context, model: &TrainedModel, md: &mut Stri
         return Ok(());
     };
     let scene = &ctx.test.scenes[si];
-    let cfg = SampleConfig { stride: 1, keep_static: true, history: model.config().raster.history.max(1), ..SampleConfig::default() };
+    let cfg = SampleConfig { stride: 1, keep_static: true, history: model.config().sample_history(), ..SampleConfig::default() };
     let samples: Vec<Sample> = extract_samples(scene, &cfg)?.into_iter().filter(|s| s.actor == actor).collect();
     if samples.len() < 2 {
         return Ok(());

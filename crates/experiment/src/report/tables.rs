@@ -70,7 +70,11 @@ pub(super) fn table1_section(ctx: &Context, md: &mut String, metrics: &MetricsRe
                 if t.spec.model.use_state { "yes" } else { "no" },
                 if t.spec.model.along_cross() { "along/cross NLL".to_string() } else { t.spec.model.loss.equation().to_string() },
             ),
-            None => ("–".to_string(), "yes", if id == Some(&MethodId::Linear) { "Eq. 2".to_string() } else { "–".to_string() }),
+            None => (
+                "–".to_string(),
+                "yes",
+                if matches!(id, Some(MethodId::Linear | MethodId::LinearPast)) { "Eq. 2".to_string() } else { "–".to_string() },
+            ),
         };
         let paper = id
             .and_then(paper_row)

@@ -238,7 +238,7 @@ pub fn occlusion_sensitivity(
     let mut grid = Vec::with_capacity(positions.len());
     for chunk in positions.chunks(model.batch_size.max(1)) {
         let mut hb = HostBatch::default();
-        hb.reset(chunk.len(), n, h);
+        hb.reset(chunk.len(), n, h, base.state_dim);
         for (k, &(r0, c0)) in chunk.iter().enumerate() {
             let img = &mut hb.images[k * px..(k + 1) * px];
             img.copy_from_slice(&base.images[..px]);
@@ -248,7 +248,7 @@ pub fn occlusion_sensitivity(
                     img[row + c0..row + c0 + box_px].fill(0.0);
                 }
             }
-            hb.states[3 * k..3 * k + 3].copy_from_slice(&base.states[..3]);
+            hb.states[base.state_dim * k..base.state_dim * (k + 1)].copy_from_slice(&base.states[..base.state_dim]);
         }
         let p = model.forward_host(&hb, DropoutMode::Off)?;
         for k in 0..chunk.len() {

@@ -44,6 +44,8 @@ pub(crate) struct FusedHead {
     horizon: usize,
     per: usize,
     use_state: bool,
+    /// Width D of a state row ([`crate::ModelConfig::state_dim`]).
+    state_dim: usize,
     position_m: f32,
     sigma_min: f32,
     /// The per-step σ scales (the σ prior, or the position scale at every step).
@@ -135,6 +137,7 @@ impl FusedHead {
             horizon: cfg.horizon,
             per,
             use_state: cfg.use_state,
+            state_dim: cfg.state_dim(),
             position_m: cfg.scales.position_m as f32,
             sigma_min: cfg.sigma_min as f32,
             sigma_scale: scale(cfg.sigma_prior.as_ref()),
@@ -159,7 +162,7 @@ impl FusedHead {
         self.fc.inputs()
     }
 
-    /// The predictions of `n` rows: `features` `[n, F]` (the base CNN's), `states` `[n, 3]` scaled.
+    /// The predictions of `n` rows: `features` `[n, F]` (the base CNN's), `states` `[n, D]` scaled.
     pub(crate) fn forward(&self, features: &[f32], states: &[f32], n: usize) -> Result<BatchPrediction, ZooError> {
         self.check_rows(features, states, n)?;
         Ok(self.finish(self.decode_all(features, states, n, None)?, states, n))
@@ -184,18 +187,19 @@ impl FusedHead {
         self.check_rows(features, states, n)?;
         let f = features.len() / n.max(1);
         let mut rep_f = Vec::with_capacity(passes * n * f);
-        let mut rep_s = Vec::with_capacity(passes * n * 3);
+        let d = self.state_dim;
+        let mut rep_s = Vec::with_capacity(passes * n * d);
         for _ in 0..passes {
             rep_f.extend_from_slice(features);
-            rep_s.extend_from_slice(&states[..n * 3]);
+            rep_s.extend_from_slice(&states[..n * d]);
         }
         let drop = Dropout { p, seed, n, first };
         Ok(self.finish(self.decode_all(&rep_f, &rep_s, passes * n, Some(&drop))?, &rep_s, passes * n))
     }
 
     fn check_rows(&self, features: &[f32], states: &[f32], n: usize) -> Result<(), ZooError> {
-        let f = self.inputs() - if self.use_state { 3 } else { 0 };
-        if features.len() != n * f || states.len() < n * 3 {
+        let f = self.inputs() - if self.use_state { self.state_dim } else { 0 };
+        if features.len() != n * f || states.len() < n * self.state_dim {
             return Err(err(format!("{} feature and {} state values for {n} rows of {f} features", features.len(), states.len())));
         }
         Ok(())
@@ -210,7 +214,8 @@ impl FusedHead {
         let rows = n.div_ceil(threads).max(MIN_ROWS_PER_TASK);
         raw.par_chunks_mut(rows * h * per).enumerate().try_for_each(|(k, out)| {
             let (r0, m) = (k * rows, out.len() / (h * per));
-            self.decode_rows(&features[r0 * f..(r0 + m) * f], &states[r0 * 3..(r0 + m) * 3], m, out, drop.map(|d| (d, r0)))
+            let sd = self.state_dim;
+            self.decode_rows(&features[r0 * f..(r0 + m) * f], &states[r0 * sd..(r0 + m) * sd], m, out, drop.map(|d| (d, r0)))
         })?;
         Ok(raw)
     }
@@ -227,8 +232,8 @@ impl FusedHead {
     ) -> Result<(), ZooError> {
         let input = if self.use_state {
             let f = features.len() / m.max(1);
-            let mut x = Vec::with_capacity(m * (f + 3));
-            for (row, s) in features.chunks_exact(f).zip(states.chunks_exact(3)) {
+            let mut x = Vec::with_capacity(m * (f + self.state_dim));
+            for (row, s) in features.chunks_exact(f).zip(states.chunks_exact(self.state_dim)) {
                 x.extend_from_slice(row);
                 x.extend_from_slice(s);
             }
@@ -291,7 +296,8 @@ impl FusedHead {
         let (h, per) = (self.horizon, self.per);
         let mut xy = Vec::with_capacity(n * h * 2);
         for (r, row) in raw.chunks_exact(h * per).enumerate() {
-            let speed = self.prior_speed.map(|s| states[r * 3] * s);
+            let d = self.state_dim;
+            let speed = self.prior_speed.map(|s| states[r * d] * s);
             for t in 0..h {
                 let a = self.residual_scale;
                 let (mut x, mut y) = (row[t * per] * self.position_m * a, row[t * per + 1] * self.position_m * a);
@@ -299,8 +305,8 @@ impl FusedHead {
                     x += v * ((t + 1) as f32 * STEP_S as f32);
                 }
                 if let Some((w, b)) = &self.prior_linear {
-                    let st = &states[r * 3..r * 3 + 3];
-                    let out = |o: usize| b[o] + (0..3).map(|i| st[i] * w[i * 2 * h + o]).sum::<f32>();
+                    let st = &states[r * d..(r + 1) * d];
+                    let out = |o: usize| b[o] + (0..d).map(|i| st[i] * w[i * 2 * h + o]).sum::<f32>();
                     x += out(2 * t);
                     y += out(2 * t + 1);
                 }
@@ -346,7 +352,7 @@ mod tests {
         let n = 9;
         let f = net.features.out_features();
         let features = Tensor::<2>::random([n, f], Distribution::Uniform(0.0, 2.0), &device);
-        let states = Tensor::<2>::random([n, 3], Distribution::Uniform(-1.0, 1.5), &device);
+        let states = Tensor::<2>::random([n, cfg.state_dim()], Distribution::Uniform(-1.0, 1.5), &device);
         let want = net.forward_features(features.clone(), states.clone(), DropoutMode::Off);
         let got = head.forward(&values(features), &values(states), n).unwrap();
         let close = |what: &str, g: &[f32], w: Vec<f32>| {
@@ -389,8 +395,12 @@ mod tests {
         }
         check(ModelConfig { use_state: false, ..base() });
         check(ModelConfig { kinematic_prior: true, loss: LossKind::Nll, ..base() });
-        let rows: Vec<[f64; 4]> = (0..12).map(|o| [0.1 * o as f64, 0.3 + 0.01 * o as f64, -0.2, 0.05 * (o % 3) as f64]).collect();
+        let rows: Vec<Vec<f64>> = (0..12).map(|o| vec![0.1 * o as f64, 0.3 + 0.01 * o as f64, -0.2, 0.05 * (o % 3) as f64]).collect();
         check(ModelConfig { linear_prior: Some(rows.clone()), ..base() });
+        // Past positions in the state input, read by the head and by the linear prior.
+        let wide: Vec<Vec<f64>> = (0..12).map(|o| (0..8).map(|i| 0.02 * (o + i) as f64 - 0.1).collect()).collect();
+        check(ModelConfig { state_history: 2, linear_prior: Some(wide), loss: LossKind::Nll, ..base() });
+        check(ModelConfig { state_history: 3, decoder: Decoder::Lstm { hidden: 8, increments: true }, ..base() });
         check(ModelConfig {
             linear_prior: Some(rows),
             loss: LossKind::Nll,

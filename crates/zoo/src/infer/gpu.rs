@@ -5,7 +5,7 @@
 //! batch's input tensor `[N, 3, n, n]` is allocated by burn on that device, and the rasterizer's
 //! repack pass writes the rasters into the tensor's own storage as `f32` (`byte / 255`, bit-identical
 //! to the host path's [`crate::render_inputs`] on the same raster bytes). No raster is read back to
-//! the host or uploaded again between rasterizing and the forward pass; only the `[N, 3]` state
+//! the host or uploaded again between rasterizing and the forward pass; only the `[N, D]` state
 //! vectors travel from the host. Ordering needs no wait: burn's pending work is submitted before
 //! the raster pass, and the forward pass is submitted after it, on the same queue.
 //!

@@ -230,7 +230,7 @@ impl TrainedModel {
     pub fn render_into<I: AsRef<PredictorInput>>(&self, scene: &Scene, inputs: &[I], hb: &mut HostBatch) -> Result<(), ZooError> {
         let map = self.prepared_map(&scene.map);
         let items: Vec<_> = inputs.iter().map(|s| (scene, &*map, s.as_ref())).collect();
-        render_inputs(&self.rasterizer, &items, &self.config().scales, self.config().horizon, hb)
+        render_inputs(&self.rasterizer, &items, self.config(), hb)
     }
 
     /// A host batch from the pool (or a new one); give it back with [`TrainedModel::recycle`].
@@ -315,7 +315,7 @@ impl TrainedModel {
         let engine = self.fused_engine()?;
         let head = self.fused_head()?;
         let n = hb.len;
-        Some(batch_states(hb).and_then(|states| {
+        Some(batch_states(hb, self.config().state_dim()).and_then(|states| {
             on_cpu_pool(&self.device, || {
                 let features = engine.features(&hb.images, n, hb.size)?;
                 head.forward_mc(&features, states, n, passes, p as f32, seed, first)
@@ -336,7 +336,7 @@ impl TrainedModel {
     /// the way (a tracker frame's batch is a few dozen rows, where burn's per-op dispatch and rayon
     /// wake-ups cost more than the decoder's arithmetic).
     fn forward_on_host(&self, engine: &FusedMobileNet, head: &FusedHead, hb: &HostBatch) -> Result<BatchPrediction, ZooError> {
-        let (n, states) = (hb.len, batch_states(hb)?);
+        let (n, states) = (hb.len, batch_states(hb, self.config().state_dim())?);
         on_cpu_pool(&self.device, || {
             let features = engine.features(&hb.images, n, hb.size)?;
             head.forward(&features, states, n)
@@ -344,7 +344,7 @@ impl TrainedModel {
     }
 
     /// A host batch encoded as [`TrajectoryNet::encode`] does (the base CNN's features `[N, F]`,
-    /// then the state when the config uses it), with the state tensor `[N, 3]`: the CNN through the
+    /// then the state when the config uses it), with the state tensor `[N, D]`: the CNN through the
     /// folded kernels when this model uses them ([`TrainedModel::set_fused_cnn`]).
     pub fn encode_host(&self, hb: &HostBatch) -> Result<(Tensor<2>, Tensor<2>), ZooError> {
         if let Some(f) = self.fused_features(hb) {
@@ -367,13 +367,14 @@ impl TrainedModel {
         )
     }
 
-    /// A host batch's scaled states as a `[N, 3]` tensor on the model's device.
+    /// A host batch's scaled states as a `[N, D]` tensor on the model's device.
     fn state_tensor(&self, hb: &HostBatch) -> Result<Tensor<2>, ZooError> {
-        Ok(Tensor::<2>::from_data(TensorData::new(batch_states(hb)?.to_vec(), [hb.len, 3]), &self.device))
+        let d = self.config().state_dim();
+        Ok(Tensor::<2>::from_data(TensorData::new(batch_states(hb, d)?.to_vec(), [hb.len, d]), &self.device))
     }
 
     /// One forward pass over input tensors on the model's device (`image` `[N, 3, n, n]`, `state`
-    /// `[N, 3]`): the network's raw σ̂.
+    /// `[N, D]`): the network's raw σ̂.
     fn forward_tensors(&self, image: Tensor<4>, state: Tensor<2>, len: usize, mode: DropoutMode) -> Result<BatchPrediction, ZooError> {
         self.run_net(len, move |net| net.forward(image, state, mode))
     }
@@ -449,8 +450,11 @@ impl TrainedModel {
     ) -> Result<BatchPrediction, ZooError> {
         let prepared = self.prepared_map(&scene.map);
         let image = gpu.images(scene, &prepared, inputs)?;
-        let states: Vec<f32> = inputs.iter().flat_map(|s| crate::batch::scaled_state(s.as_ref(), &self.config().scales)).collect();
-        let state = Tensor::<2>::from_data(burn::tensor::TensorData::new(states, [inputs.len(), 3]), &self.device);
+        let mut states = Vec::with_capacity(inputs.len() * self.config().state_dim());
+        for s in inputs {
+            states.extend(crate::batch::scaled_state(s.as_ref(), self.config())?);
+        }
+        let state = Tensor::<2>::from_data(burn::tensor::TensorData::new(states, [inputs.len(), self.config().state_dim()]), &self.device);
         self.forward_tensors(image, state, inputs.len(), mode)
     }
 
@@ -533,14 +537,18 @@ impl Predictor for TrainedModel {
         self.predict_checked(scene, samples)
     }
 
-    /// The raster's history K (§3.1.1: boxes at t_{j−K+1} … t_j).
+    /// The raster's history K (§3.1.1: boxes at t_{j−K+1} … t_j), or more when the state input reads
+    /// more past positions ([`ModelConfig::min_sample_history`]).
     fn history(&self) -> usize {
-        self.config().raster.history.max(1)
+        self.config().sample_history()
     }
 }
 
-/// A host batch's scaled states `[N, 3]` (an error when the batch holds fewer).
-fn batch_states(hb: &HostBatch) -> Result<&[f32], ZooError> {
+/// A host batch's scaled states `[N, D]` (an error when the batch holds other widths or fewer).
+fn batch_states(hb: &HostBatch, d: usize) -> Result<&[f32], ZooError> {
     let n = hb.len;
-    hb.states.get(..n * 3).ok_or_else(|| ZooError::Output(format!("{} state values for {n} samples", hb.states.len())))
+    if hb.state_dim != d {
+        return Err(ZooError::Output(format!("a host batch of {}-wide states for a model that reads {d}", hb.state_dim)));
+    }
+    hb.states.get(..n * d).ok_or_else(|| ZooError::Output(format!("{} state values for {n} samples", hb.states.len())))
 }

@@ -164,6 +164,13 @@ pub struct ModelConfig {
     /// Concatenate the 3-D actor state (velocity, acceleration, heading change rate) with the CNN
     /// features (§3.3; the ablation of Table 1 turns it off).
     pub use_state: bool,
+    /// Past positions k in the state input (beyond the paper, whose state is 3-D): the state becomes
+    /// `[v, a, ω, x₋₁, y₋₁, …, x₋ₖ, y₋ₖ]` ([`actorcast_scene::PredictorInput::state_features`], the
+    /// positions in the actor frame, metres, scaled by `scales.position_m`), [`ModelConfig::state_dim`]
+    /// values. WOMD gives 10 past states at 10 Hz (k = 10); samples need a history of at least k + 1
+    /// states ([`ModelConfig::min_sample_history`]). 0 (absent in `model.json`): the paper's state.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub state_history: usize,
     /// Size of the FC layer after the concatenation (paper: 4,096).
     pub head_size: usize,
     /// Feed-forward or LSTM decoder.
@@ -205,12 +212,13 @@ pub struct ModelConfig {
     pub kinematic_prior: bool,
     /// Predict the residual to a fitted linear model (§4 Baselines 2, beyond the paper): positions =
     /// the linear model's prediction from the state input + the network's output. One row per output
-    /// (x₁, y₁, x₂, y₂, …: 2H rows) of `[bias, c_v, c_a, c_ω]` in metres and raw units, as
-    /// `actorcast_baselines::LinearBaseline::coefficients` gives them. The network starts at the best
-    /// kinematic baseline of its training split instead of constant velocity. Needs `use_state`;
-    /// excludes `kinematic_prior`.
+    /// (x₁, y₁, x₂, y₂, …: 2H rows) of `[bias, c_v, c_a, c_ω, c_x₋₁, c_y₋₁, …]` (1 +
+    /// [`ModelConfig::state_dim`] values) in metres and raw units, as
+    /// `actorcast_baselines::LinearBaseline::coefficients` gives them for a fit on the same
+    /// `state_history`. The network starts at the best kinematic baseline of its training split
+    /// instead of constant velocity. Needs `use_state`; excludes `kinematic_prior`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub linear_prior: Option<Vec<[f64; 4]>>,
+    pub linear_prior: Option<Vec<Vec<f64>>>,
     /// The network's residual to its prior (kinematic or linear) is multiplied by this factor in
     /// [0, 1] (beyond the paper; 1 during training): positions = prior + α · output. Chosen on the
     /// validation split after training (shrinkage toward the prior where the residual does not carry
@@ -240,6 +248,7 @@ impl Default for ModelConfig {
             backbone: Backbone::MobilenetV2,
             width: 1.0,
             use_state: true,
+            state_history: 0,
             head_size: 4096,
             decoder: Decoder::Fc,
             loss: LossKind::Mse,
@@ -309,13 +318,48 @@ impl ModelConfig {
         self.kinematic_prior || self.linear_prior.is_some()
     }
 
-    /// The prior's H points (metres, actor frame) for an actor's state `[v, a, ω]` (m/s, m/s², rad/s;
-    /// `PredictorInput::state_vector`), as the network adds it to its output: the constant-velocity
-    /// rollout v · t_h along x, or the linear model; `None` without a prior.
-    pub fn prior_points(&self, state: [f64; 3]) -> Option<Vec<actorcast_scene::DVec2>> {
+    /// Width of the state input: 3 + 2k values for k = [`ModelConfig::state_history`] past positions.
+    pub fn state_dim(&self) -> usize {
+        actorcast_scene::state_feature_len(self.state_history)
+    }
+
+    /// The fewest states a sample's history must hold for this model's state input: k + 1.
+    pub fn min_sample_history(&self) -> usize {
+        self.state_history + 1
+    }
+
+    /// The history K a sample for this model holds (`SampleConfig::history`): the raster's K
+    /// (§3.1.1), or k + 1 when the state input reads more past positions.
+    pub fn sample_history(&self) -> usize {
+        self.raster.history.max(self.min_sample_history()).max(1)
+    }
+
+    /// The scale of each state input (raw value / scale = network input): speed, acceleration, heading
+    /// change rate, then `scales.position_m` for each past coordinate.
+    pub fn state_scales(&self) -> Vec<f64> {
+        let s = &self.scales;
+        let mut out = vec![s.speed, s.acceleration, s.yaw_rate];
+        out.resize(self.state_dim(), s.position_m);
+        out
+    }
+
+    /// The raw state input of an actor ([`actorcast_scene::PredictorInput::state_features`] with
+    /// this model's `state_history`); an error names the actor and step when its history is short.
+    pub fn state_features(&self, input: &actorcast_scene::PredictorInput) -> Result<Vec<f64>, ZooError> {
+        input.state_features(self.state_history).map_err(|e| ZooError::Input(e.to_string()))
+    }
+
+    /// The prior's H points (metres, actor frame) for an actor's raw state input (`state_dim` values,
+    /// [`ModelConfig::state_features`]: m/s, m/s², rad/s, then metres), as the network adds it to its
+    /// output: the constant-velocity rollout v · t_h along x, or the linear model; `None` without a
+    /// prior or for a state of the wrong width.
+    pub fn prior_points(&self, state: &[f64]) -> Option<Vec<actorcast_scene::DVec2>> {
         let step_s = crate::models::trajectory::STEP_S;
+        if state.len() != self.state_dim() {
+            return None;
+        }
         if let Some(rows) = &self.linear_prior {
-            let out = |o: usize| rows[o][0] + rows[o][1] * state[0] + rows[o][2] * state[1] + rows[o][3] * state[2];
+            let out = |o: usize| rows[o][0] + rows[o][1..].iter().zip(state).map(|(c, x)| c * x).sum::<f64>();
             return Some((0..self.horizon).map(|h| actorcast_scene::DVec2::new(out(2 * h), out(2 * h + 1))).collect());
         }
         self.kinematic_prior.then(|| (1..=self.horizon).map(|k| actorcast_scene::DVec2::new(state[0] * k as f64 * step_s, 0.0)).collect())
@@ -327,6 +371,9 @@ impl ModelConfig {
         let bad = |field, reason: String| Err(ZooError::config(rec, field, reason));
         if !(self.width.is_finite() && self.width > 0.0 && self.width <= 4.0) {
             return bad("width", format!("{} is not in (0, 4]", self.width));
+        }
+        if self.state_history > 50 {
+            return bad("state_history", format!("{} past positions is more than 50 (5 s at 10 Hz)", self.state_history));
         }
         if self.head_size == 0 {
             return bad("head_size", "must be at least 1".into());
@@ -358,6 +405,17 @@ impl ModelConfig {
             }
             if rows.len() != 2 * self.horizon {
                 return bad("linear_prior", format!("{} rows for 2H = {} outputs", rows.len(), 2 * self.horizon));
+            }
+            if let Some(i) = rows.iter().position(|r| r.len() != 1 + self.state_dim()) {
+                return bad(
+                    "linear_prior",
+                    format!(
+                        "row {i} has {} values, a bias and {} state coefficients need {}",
+                        rows[i].len(),
+                        self.state_dim(),
+                        1 + self.state_dim()
+                    ),
+                );
             }
             if let Some(i) = rows.iter().position(|r| r.iter().any(|c| !c.is_finite())) {
                 return bad("linear_prior", format!("row {i} is not finite: {:?}", rows[i]));
@@ -437,6 +495,10 @@ fn one() -> f64 {
 
 fn is_one(v: &f64) -> bool {
     *v == 1.0
+}
+
+fn is_zero(v: &usize) -> bool {
+    *v == 0
 }
 
 #[cfg(test)]

@@ -84,7 +84,7 @@ impl TrajectoryNet {
     /// Builds a freshly initialised network (call [`ModelConfig::validate`] first).
     pub fn new(cfg: &ModelConfig, device: &Device) -> Self {
         let features = Features::new(cfg.backbone, cfg.width, device);
-        let fin = features.out_features() + if cfg.use_state { 3 } else { 0 };
+        let fin = features.out_features() + if cfg.use_state { cfg.state_dim() } else { 0 };
         let fc = LinearConfig::new(fin, cfg.head_size).init(device);
         let per = cfg.per_step();
         let decoder = match cfg.decoder {
@@ -101,8 +101,8 @@ impl TrajectoryNet {
         &self.cfg
     }
 
-    /// Forward pass. `image`: `[N, 3, n, n]` in [0, 1]; `state`: `[N, 3]` scaled state (ignored
-    /// when the config has `use_state = false`).
+    /// Forward pass. `image`: `[N, 3, n, n]` in [0, 1]; `state`: `[N, D]` scaled state, D =
+    /// [`ModelConfig::state_dim`] (ignored when the config has `use_state = false`).
     pub fn forward(&self, image: Tensor<4>, state: Tensor<2>, mode: DropoutMode) -> NetOutput {
         self.forward_features(self.features.forward(image), state, mode)
     }
@@ -134,14 +134,14 @@ impl TrajectoryNet {
 
     /// The prior `[N, H, 2]` (metres, actor frame) that a network adds to its output: the
     /// constant-velocity rollout ([`ModelConfig::kinematic_prior`]) or the fitted linear model
-    /// ([`ModelConfig::linear_prior`]); `None` without either. `state`: `[N, 3]` scaled.
+    /// ([`ModelConfig::linear_prior`]); `None` without either. `state`: `[N, D]` scaled.
     pub fn kinematic_prior(&self, state: &Tensor<2>) -> Option<Tensor<3>> {
         let [n, _] = state.dims();
         let h = self.cfg.horizon;
         let device = state.device();
         if let Some(rows) = &self.cfg.linear_prior {
             let (w, b) = linear_prior_weights(&self.cfg, rows);
-            let w = Tensor::<2>::from_data(TensorData::new(w, [3, 2 * h]), &device);
+            let w = Tensor::<2>::from_data(TensorData::new(w, [self.cfg.state_dim(), 2 * h]), &device);
             let b = Tensor::<2>::from_data(TensorData::new(b, [1, 2 * h]), &device);
             return Some(state.clone().matmul(w).add(b.expand([n, 2 * h])).reshape([n, h, 2]));
         }
@@ -155,7 +155,7 @@ impl TrajectoryNet {
         Some(Tensor::cat(vec![x, Tensor::zeros([n, h, 1], &device)], 2))
     }
 
-    /// The base CNN's features, concatenated with the state when the config uses it: `[N, F (+3)]`.
+    /// The base CNN's features, concatenated with the state when the config uses it: `[N, F (+D)]`.
     pub fn encode(&self, image: Tensor<4>, state: Tensor<2>) -> Tensor<2> {
         let f = self.features.forward(image);
         if self.cfg.use_state { Tensor::cat(vec![f, state], 1) } else { f }
@@ -217,12 +217,11 @@ impl TrajectoryNet {
     }
 }
 
-/// The linear prior on the *scaled* state input: `W` `[3, 2H]` row-major (input i, output o:
-/// `c_o,i · scale_i`) and the bias `[2H]`, so that prior = state · W + b.
-pub(crate) fn linear_prior_weights(cfg: &ModelConfig, rows: &[[f64; 4]]) -> (Vec<f32>, Vec<f32>) {
-    let s = &cfg.scales;
-    let scale = [s.speed, s.acceleration, s.yaw_rate];
-    let w = (0..3).flat_map(|i| rows.iter().map(move |r| (r[i + 1] * scale[i]) as f32)).collect();
+/// The linear prior on the *scaled* state input: `W` `[D, 2H]` row-major (input i, output o:
+/// `c_o,i · scale_i`, D = [`ModelConfig::state_dim`]) and the bias `[2H]`, so that prior = state · W + b.
+pub(crate) fn linear_prior_weights(cfg: &ModelConfig, rows: &[Vec<f64>]) -> (Vec<f32>, Vec<f32>) {
+    let scale = cfg.state_scales();
+    let w = scale.iter().enumerate().flat_map(|(i, sc)| rows.iter().map(move |r| (r[i + 1] * sc) as f32)).collect();
     let b = rows.iter().map(|r| r[0] as f32).collect();
     (w, b)
 }
@@ -295,8 +294,8 @@ mod tests {
     fn the_linear_prior_is_the_fitted_linear_model_on_the_raw_state() {
         let device = Device::flex();
         let h = 5;
-        let rows: Vec<[f64; 4]> =
-            (0..2 * h).map(|o| [0.5 * o as f64, 0.1 * (o + 1) as f64, -0.3, if o % 2 == 1 { 2.0 } else { 0.0 }]).collect();
+        let rows: Vec<Vec<f64>> =
+            (0..2 * h).map(|o| vec![0.5 * o as f64, 0.1 * (o + 1) as f64, -0.3, if o % 2 == 1 { 2.0 } else { 0.0 }]).collect();
         let c = ModelConfig { linear_prior: Some(rows.clone()), ..cfg(Decoder::Fc, None) };
         c.validate().unwrap();
         let net = TrajectoryNet::new(&c, &device);
@@ -310,14 +309,15 @@ mod tests {
             for o in 0..2 * h {
                 let want = rows[o][0] + rows[o][1] * r[0] + rows[o][2] * r[1] + rows[o][3] * r[2];
                 assert!((got[n * 2 * h + o] as f64 - want).abs() < 1e-4, "sample {n} output {o}: {} vs {want}", got[n * 2 * h + o]);
-                let host = c.prior_points(*r).unwrap()[o / 2];
+                let host = c.prior_points(r).unwrap()[o / 2];
                 assert!(((if o % 2 == 0 { host.x } else { host.y }) - want).abs() < 1e-9, "host prior, output {o}");
             }
         }
         let cv = ModelConfig { kinematic_prior: true, ..cfg(Decoder::Fc, None) };
-        let p = cv.prior_points([5.0, 1.0, 0.2]).unwrap()[4];
+        let p = cv.prior_points(&[5.0, 1.0, 0.2]).unwrap()[4];
         assert!((p.x - 2.5).abs() < 1e-12 && p.y == 0.0, "v · 0.5 s along x: {p}");
-        assert!(cfg(Decoder::Fc, None).prior_points([5.0, 0.0, 0.0]).is_none());
+        assert!(cfg(Decoder::Fc, None).prior_points(&[5.0, 0.0, 0.0]).is_none());
+        assert!(c.prior_points(&[5.0, 0.0]).is_none(), "a state of the wrong width has no prior");
         // The residual's scale: in [0, 1], and only on a residual to a prior.
         for (bad, field) in [
             (ModelConfig { residual_scale: 1.5, ..c.clone() }, "[0, 1]"),
@@ -340,10 +340,48 @@ mod tests {
             ModelConfig { kinematic_prior: true, ..c.clone() },
             ModelConfig { use_state: false, ..c.clone() },
             ModelConfig { linear_prior: Some(rows[1..].to_vec()), ..c.clone() },
-            ModelConfig { linear_prior: Some(vec![[f64::NAN, 0.0, 0.0, 0.0]; 2 * h]), ..c.clone() },
+            ModelConfig { linear_prior: Some(vec![vec![f64::NAN, 0.0, 0.0, 0.0]; 2 * h]), ..c.clone() },
+            ModelConfig { linear_prior: Some(vec![vec![0.0; 6]; 2 * h]), ..c.clone() },
+            ModelConfig { state_history: 1, ..c.clone() },
         ] {
             let e = bad.validate().unwrap_err().to_string();
             assert!(e.contains("linear_prior"), "{e}");
         }
+    }
+
+    #[test]
+    fn past_positions_widen_the_state_input_and_the_linear_prior_reads_them_in_metres() {
+        let device = Device::flex();
+        let (h, k) = (4, 2);
+        let d = 3 + 2 * k;
+        let rows: Vec<Vec<f64>> = (0..2 * h).map(|o| (0..=d).map(|i| 0.1 * (o + 1) as f64 - 0.05 * i as f64).collect()).collect();
+        let c = ModelConfig { linear_prior: Some(rows.clone()), state_history: k, horizon: h, ..cfg(Decoder::Fc, None) };
+        c.validate().unwrap();
+        assert_eq!((c.state_dim(), c.min_sample_history()), (7, 3));
+        let sc = c.state_scales();
+        assert_eq!(sc.len(), d);
+        assert!(sc[3..].iter().all(|&v| v == c.scales.position_m), "past positions are scaled as positions: {sc:?}");
+        let raw = [6.0, 0.3, -0.1, -0.6, 0.02, -1.2, 0.05];
+        let scaled: Vec<f32> = raw.iter().zip(&sc).map(|(x, s)| (x / s) as f32).collect();
+        let st = Tensor::<2>::from_data(TensorData::new(scaled, [1, d]), &device);
+        let net = TrajectoryNet::new(&c, &device);
+        let got = net.kinematic_prior(&st).unwrap().into_data().try_to_vec::<f32>().unwrap();
+        let host = c.prior_points(&raw).unwrap();
+        for o in 0..2 * h {
+            let want = rows[o][0] + rows[o][1..].iter().zip(&raw).map(|(c, x)| c * x).sum::<f64>();
+            assert!((got[o] as f64 - want).abs() < 1e-4, "output {o}: {} vs {want}", got[o]);
+            let p = host[o / 2];
+            assert!(((if o % 2 == 0 { p.x } else { p.y }) - want).abs() < 1e-9, "host prior, output {o}");
+        }
+        // The network reads all D values: a forward pass takes the wider state.
+        let img = Tensor::<4>::random([1, 3, 32, 32], Distribution::Uniform(0.0, 1.0), &device);
+        let out = net.forward(img, st, DropoutMode::Off);
+        assert_eq!(out.xy.dims(), [1, h, 2]);
+        let e = ModelConfig { state_history: 51, ..c.clone() }.validate().unwrap_err().to_string();
+        assert!(e.contains("state_history"), "{e}");
+        // The paper's model.json has no state_history field and reads as 0.
+        let plain = serde_json::to_string(&cfg(Decoder::Fc, None)).unwrap();
+        assert!(!plain.contains("state_history"), "{plain}");
+        assert!(serde_json::to_string(&c).unwrap().contains("\"state_history\":2"));
     }
 }

@@ -245,7 +245,7 @@ mod tests {
         // More ranks than samples: the last ranks get none.
         assert!(rank_slice(&[1, 2], 2, 3).is_empty());
         let mut hb = crate::HostBatch::default();
-        hb.reset(7, 1, 1);
+        hb.reset(7, 1, 1, 3);
         let lens: Vec<usize> = hb.split(3).iter().map(|b| b.len).collect();
         assert_eq!(lens, parts.iter().map(|p| p.len()).collect::<Vec<_>>());
     }

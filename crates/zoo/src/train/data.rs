@@ -13,7 +13,7 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::batch::{HostBatch, render_batch};
 use crate::error::ZooError;
-use crate::models::config::{ModelConfig, Scales};
+use crate::models::config::ModelConfig;
 
 /// Anything that can fill host batches by sample index: a [`Dataset`] (CPU rasterizer), or a source
 /// of pre-rendered rasters, a GPU rasterizer, a synthetic set in tests.
@@ -41,8 +41,8 @@ pub struct Dataset {
     samples: Vec<(usize, Sample)>,
     prepared: Vec<Arc<PreparedMap>>,
     rasterizer: CpuRasterizer,
-    scales: Scales,
-    horizon: usize,
+    /// The model the batches are for (its state input, scales and horizon).
+    model: ModelConfig,
 }
 
 impl Dataset {
@@ -72,9 +72,23 @@ impl Dataset {
                     ),
                 ));
             }
+            if s.input.history.len() < model.min_sample_history() {
+                return Err(ZooError::data(
+                    &name,
+                    format!(
+                        "sample {k} (scene {}, actor {}, step {}) holds {} past states, the model's state input reads {} past positions (sample history ≥ {})",
+                        scenes[*si].id,
+                        s.input.actor,
+                        s.step,
+                        s.input.history.len(),
+                        model.state_history,
+                        model.min_sample_history()
+                    ),
+                ));
+            }
         }
         let prepared = prepare_maps(&scenes, &model.raster);
-        Ok(Self { name, scenes, samples, prepared, rasterizer, scales: model.scales, horizon: model.horizon })
+        Ok(Self { name, scenes, samples, prepared, rasterizer, model: model.clone() })
     }
 
     /// Every sample of `scenes` under `sample_cfg` (whose horizon must equal the model's).
@@ -125,7 +139,7 @@ impl BatchSource for Dataset {
     }
 
     fn horizon(&self) -> usize {
-        self.horizon
+        self.model.horizon
     }
 
     fn fill(&self, indices: &[usize], out: &mut HostBatch) -> Result<(), ZooError> {
@@ -139,7 +153,7 @@ impl BatchSource for Dataset {
                 (&*self.scenes[*si], &*self.prepared[*si], s)
             })
             .collect();
-        render_batch(&self.rasterizer, &items, &self.scales, self.horizon, out)
+        render_batch(&self.rasterizer, &items, &self.model, out)
     }
 }
 
@@ -241,9 +255,13 @@ mod tests {
     #[test]
     fn split_keeps_every_sample_in_order() {
         let mut hb = HostBatch::default();
-        hb.reset(5, 2, 3);
+        hb.reset(5, 2, 3, 7);
+        assert_eq!(hb.states.len(), 35);
         for (i, v) in hb.images.iter_mut().enumerate() {
             *v = i as f32;
+        }
+        for (i, v) in hb.states.iter_mut().enumerate() {
+            *v = 0.5 * i as f32;
         }
         for (i, v) in hb.targets.iter_mut().enumerate() {
             *v = -(i as f32);
@@ -252,7 +270,9 @@ mod tests {
         assert_eq!(parts.iter().map(|p| p.len).collect::<Vec<_>>(), vec![3, 2]);
         let images: Vec<f32> = parts.iter().flat_map(|p| p.images.clone()).collect();
         let targets: Vec<f32> = parts.iter().flat_map(|p| p.targets.clone()).collect();
-        assert_eq!((images, targets), (hb.images.clone(), hb.targets.clone()));
+        let states: Vec<f32> = parts.iter().flat_map(|p| p.states.clone()).collect();
+        assert_eq!((images, targets, states), (hb.images.clone(), hb.targets.clone(), hb.states.clone()));
+        assert!(parts.iter().all(|p| p.state_dim == 7 && p.states.len() == 7 * p.len));
         assert_eq!(hb.split(8).len(), 5);
         assert_eq!(hb.split(1), vec![hb.clone()]);
     }

@@ -92,6 +92,7 @@ pub(super) fn fine_tune_init(model: &ModelConfig, dir: &Path, device: &Device) -
     let same = sc.backbone == model.backbone
         && sc.width == model.width
         && sc.use_state == model.use_state
+        && sc.state_history == model.state_history
         && sc.head_size == model.head_size
         && sc.decoder == model.decoder
         && sc.horizon == model.horizon
@@ -102,7 +103,7 @@ pub(super) fn fine_tune_init(model: &ModelConfig, dir: &Path, device: &Device) -
         return Err(ZooError::config(
             rec,
             "model",
-            "init_from must have the same backbone, width, state input, head size, decoder, horizon, kind of prior (kinematic, linear, none) and raster size",
+            "init_from must have the same backbone, width, state input (and its past positions), head size, decoder, horizon, kind of prior (kinematic, linear, none) and raster size",
         ));
     }
     // Loaded straight onto the (autodiff) training device.

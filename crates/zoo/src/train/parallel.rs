@@ -141,7 +141,7 @@ pub(crate) mod tests {
     /// `n` deterministic samples of `size` px and horizon `horizon`.
     pub(crate) fn batch(n: usize, size: usize, horizon: usize) -> HostBatch {
         let mut hb = HostBatch::default();
-        hb.reset(n, size, horizon);
+        hb.reset(n, size, horizon, 3);
         for (i, v) in hb.images.iter_mut().enumerate() {
             *v = ((i * 37) % 101) as f32 / 101.0;
         }

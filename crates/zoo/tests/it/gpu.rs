@@ -96,12 +96,13 @@ fn a_model_on_the_shared_device_predicts_from_device_rasters_as_from_the_same_ra
     for (c, chunk) in batch.chunks(32).enumerate() {
         let px = 3 * 32 * 32;
         let mut hb = HostBatch::default();
-        hb.reset(chunk.len(), 32, model.horizon);
+        hb.reset(chunk.len(), 32, model.horizon, model.state_dim());
         for (d, &b) in hb.images.iter_mut().zip(&rb.as_slice()[c * 32 * px..]) {
             *d = b as f32 * (1.0 / 255.0);
         }
         for (k, s) in chunk.iter().enumerate() {
-            hb.states[3 * k..3 * k + 3].copy_from_slice(&scaled_state(s, &model.scales));
+            let d = model.state_dim();
+            hb.states[d * k..d * (k + 1)].copy_from_slice(&scaled_state(s, &model).unwrap());
         }
         let host = on_device.forward_host(&hb, DropoutMode::Off).unwrap();
         for i in 0..chunk.len() {

@@ -180,3 +180,38 @@ fn add_epistemic_names_a_mismatch() {
     add_epistemic(std::slice::from_mut(&mut with), &[mc]).unwrap();
     assert!(with.sigma.unwrap().iter().all(|&s| (s - 2f64.sqrt()).abs() < 1e-12), "σ_total² = 1 + 1");
 }
+
+#[test]
+fn past_positions_reach_the_state_input_and_short_histories_are_named() {
+    let _guard = crate::common::serial();
+    let scene = Arc::new(road_scene());
+    let model = actorcast_zoo::ModelConfig { state_history: 3, ..tiny(Backbone::MobilenetV2, Decoder::Fc, LossKind::Nll, 32) };
+    model.validate().unwrap();
+    assert_eq!((model.state_dim(), model.sample_history()), (9, 5), "the raster's K = 5 covers 3 past positions");
+    // Samples of 3 states are too short for 3 past positions: the data set names the sample.
+    let short_cfg = SampleConfig { horizon: model.horizon, history: 3, ..SampleConfig::default() };
+    let short: Vec<_> = extract_samples(&scene, &short_cfg).unwrap().into_iter().map(|s| (0, s)).collect();
+    let e = Dataset::new("train", vec![scene.clone()], short.clone(), &model).unwrap_err().to_string();
+    assert!(e.contains("past states") && e.contains("actor 1"), "{e}");
+    // With the model's own sample history, each state row holds [v, a, ω] then the past positions.
+    let cfg = SampleConfig { horizon: model.horizon, history: model.sample_history(), ..SampleConfig::default() };
+    let set = Dataset::from_scenes("train", vec![scene.clone()], &cfg, &model).unwrap();
+    let mut hb = HostBatch::default();
+    set.fill(&[0], &mut hb).unwrap();
+    assert_eq!((hb.state_dim, hb.states.len()), (9, 9));
+    let v = set.samples()[0].1.state_vector()[0];
+    assert!((hb.states[0] as f64 - v / model.scales.speed).abs() < 1e-6, "{:?}", hb.states);
+    // Straight ahead at v m/s: the actor was v · 0.1 k m behind, on its own axis.
+    for k in 1..=3 {
+        let (x, y) = (hb.states[1 + 2 * k] as f64 * model.scales.position_m, hb.states[2 + 2 * k] as f64 * model.scales.position_m);
+        assert!((x + v * 0.1 * k as f64).abs() < 1e-4 && y.abs() < 1e-4, "past position {k}: ({x}, {y})");
+    }
+    // A trained model asks for that history and names an input that lacks it.
+    let device = actorcast_zoo::DeviceKind::Cpu.device().unwrap();
+    let trained = TrainedModel::from_net(TrajectoryNet::new(&model, &device), &device).unwrap();
+    assert_eq!(trained.history(), 5);
+    let ok = trained.predict_samples(&scene, &[set.samples()[0].1.clone()]).unwrap();
+    assert_eq!(ok[0].points.len(), model.horizon);
+    let e = trained.predict_samples(&scene, &[short[0].1.clone()]).unwrap_err().to_string();
+    assert!(e.contains("actor 1") && e.contains("past positions"), "{e}");
+}

@@ -72,7 +72,7 @@ impl BatchSource for Synthetic {
         self.horizon
     }
     fn fill(&self, indices: &[usize], out: &mut HostBatch) -> Result<(), ZooError> {
-        out.reset(indices.len(), self.size, self.horizon);
+        out.reset(indices.len(), self.size, self.horizon, 3);
         let px = 3 * self.size * self.size;
         let h2 = 2 * self.horizon;
         for (k, &i) in indices.iter().enumerate() {
