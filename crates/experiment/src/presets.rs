@@ -537,7 +537,7 @@ impl Preset {
         // Real training splits are small: start every network at the linear model fitted on its
         // training scenes, reading the state and the 10 past positions WOMD gives (1 s at 10 Hz),
         // which the networks read too. On the validation splits of `val15` and `val40` this linear
-        // model is 19 % and 29 % closer than the one on the 3-D state (`docs/crates/experiment.md`).
+        // model is 19 % and 29 % closer than the one on the 3-D state (`docs/bench-history.md`).
         for m in [&mut point, &mut unc] {
             m.model.kinematic_prior = false;
             m.model.state_history = REAL_STATE_HISTORY;
