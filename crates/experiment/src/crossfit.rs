@@ -437,7 +437,6 @@ impl Run<'_> {
         if specs.is_empty() {
             return Ok(Vec::new());
         }
-        let wants_linear = specs.iter().any(|s| s.linear_prior);
         let mut out = Vec::new();
         for fold in cross_fit_folds(&d.split)? {
             let train = load_part(&self.run_dir, &fold.train, &d.train_cfg)?;
@@ -456,17 +455,10 @@ impl Run<'_> {
             }
             let root = fold_root(&self.run_dir, fold.index);
             let mut keys: StepKeys = Vec::new();
-            // A linear prior of the fold's own training scenes: the held-out fold stays unseen.
-            let fold_specs: Vec<ModelSpec> = if wants_linear {
-                let lin = actorcast_baselines::LinearBaseline::fit(
-                    train.samples.iter().map(|(_, s)| s),
-                    &actorcast_baselines::LinearConfig::default(),
-                )
-                .with_context(|| format!("fitting the linear prior of cross-fit fold {}", fold.index))?;
-                training::with_fitted_priors(&specs, &[lin], &train.samples)?
-            } else {
-                specs.clone()
-            };
+            // A linear prior of the fold's own training scenes (fitted once per state input the
+            // models read): the held-out fold stays unseen.
+            let fold_specs = training::with_fitted_priors(&specs, &[], &train.samples)
+                .with_context(|| format!("fitting the linear priors of cross-fit fold {}", fold.index))?;
             for spec in &fold_specs {
                 // A parent trained in this fold, or one every fold shares (pretrained on simulated scenes).
                 let (init, parent_key) = match &spec.init_from {

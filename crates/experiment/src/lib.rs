@@ -287,6 +287,8 @@ impl Run<'_> {
         let linear_path = run_dir.join("baselines/linear.json");
         let past_path = run_dir.join("baselines").join(LINEAR_PAST_FILE);
         let past_k = self.preset.models.iter().filter(|m| m.linear_prior).map(|m| m.model.state_history).max().unwrap_or(0);
+        // Without a fit on past positions the key is the one runs had before there was one, so
+        // their linear step stays up to date.
         let linear_key = if past_k == 0 {
             key_of(&("linear", &d.data_key, &d.train_cfg))?
         } else {
@@ -312,11 +314,7 @@ impl Run<'_> {
 
     /// The run's linear model on past positions (`baselines/linear-past.json`), if it has one.
     fn linear_past(&self) -> anyhow::Result<Option<LinearBaseline>> {
-        let path = self.run_dir.join("baselines").join(LINEAR_PAST_FILE);
-        if !path.is_file() {
-            return Ok(None);
-        }
-        Ok(Some(LinearBaseline::load(&path)?))
+        provenance::load_linear_past(&self.run_dir.join("baselines"))
     }
 
     /// Step 3: every model of the preset, in order; returns the trained models and `(key, step key)`

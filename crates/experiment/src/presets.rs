@@ -298,14 +298,14 @@ fn two_stage(prefix: &str, point: ModelConfig, t1: TrainConfig, mut t2: TrainCon
     ]
 }
 
-/// The along/cross-track σ variant of an Eq. 5 stage (key `<key>-ac`, method name "… (Eq. 5,
-/// along/cross σ)"): the same point model, schedule and `SigmaInit::FromErrors` (σ_along and σ_cross
-/// start at the point model's RMS along- and cross-track errors per step), with two σ per step
-/// ([`SigmaKind::AlongCross`]).
 /// Past positions in the state input of [`Preset::for_real_data`]'s networks: the 10 past states at
 /// 10 Hz that WOMD scenarios give (1 s).
 pub const REAL_STATE_HISTORY: usize = 10;
 
+/// The along/cross-track σ variant of an Eq. 5 stage (key `<key>-ac`, method name "… (Eq. 5,
+/// along/cross σ)"): the same point model, schedule and `SigmaInit::FromErrors` (σ_along and σ_cross
+/// start at the point model's RMS along- and cross-track errors per step), with two σ per step
+/// ([`SigmaKind::AlongCross`]).
 fn along_cross_stage(eq5: &ModelSpec) -> ModelSpec {
     let mut ac = eq5.clone();
     ac.key = format!("{}-ac", eq5.key);

@@ -137,12 +137,17 @@ impl ModelProvenance {
 
     /// The linear model on past positions saved beside it (`dir/linear-past.json`), if its run had one.
     pub fn load_linear_past(dir: &Path) -> anyhow::Result<Option<LinearBaseline>> {
-        let path = dir.join(LINEAR_PAST_FILE);
-        if !path.exists() {
-            return Ok(None);
-        }
-        Ok(Some(LinearBaseline::load(&path).with_context(|| format!("reading the model's linear baseline {}", path.display()))?))
+        load_linear_past(dir)
     }
+}
+
+/// `dir/linear-past.json` (a model directory's or a run's `baselines/`), if there is one.
+pub(crate) fn load_linear_past(dir: &Path) -> anyhow::Result<Option<LinearBaseline>> {
+    let path = dir.join(LINEAR_PAST_FILE);
+    if !path.is_file() {
+        return Ok(None);
+    }
+    Ok(Some(LinearBaseline::load(&path).with_context(|| format!("reading the linear model on past positions {}", path.display()))?))
 }
 
 /// The scenes of `parts` by id, each with the part it was in.

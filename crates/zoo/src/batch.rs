@@ -74,8 +74,25 @@ impl HostBatch {
 /// [`ModelConfig::state_features`] over [`ModelConfig::state_scales`], [`ModelConfig::state_dim`]
 /// values. An error names the actor and step when the input holds fewer past states than the model reads.
 pub fn scaled_state(sample: &PredictorInput, model: &ModelConfig) -> Result<Vec<f32>, ZooError> {
-    let raw = model.state_features(sample)?;
-    Ok(raw.iter().zip(model.state_scales()).map(|(x, s)| (x / s) as f32).collect())
+    let mut out = vec![0.0; model.state_dim()];
+    write_scaled_states([sample], model, &mut out)?;
+    Ok(out)
+}
+
+/// Writes the scaled states of `inputs` into `dst` (`D` values each, in order), with the model's
+/// scales computed once.
+pub(crate) fn write_scaled_states<'a>(
+    inputs: impl IntoIterator<Item = &'a PredictorInput>,
+    model: &ModelConfig,
+    dst: &mut [f32],
+) -> Result<(), ZooError> {
+    let scales = model.state_scales();
+    for (s, row) in inputs.into_iter().zip(dst.chunks_exact_mut(scales.len())) {
+        for ((d, x), sc) in row.iter_mut().zip(model.state_features(s)?).zip(&scales) {
+            *d = (x / sc) as f32;
+        }
+    }
+    Ok(())
 }
 
 thread_local! {
@@ -131,9 +148,7 @@ pub fn render_inputs(
             Ok(())
         })
     })?;
-    for (k, (_, _, s)) in items.iter().enumerate() {
-        out.states[d * k..d * (k + 1)].copy_from_slice(&scaled_state(s, model)?);
-    }
+    write_scaled_states(items.iter().map(|(_, _, s)| *s), model, &mut out.states)?;
     out.targets.fill(0.0);
     Ok(())
 }

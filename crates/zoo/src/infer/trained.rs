@@ -450,11 +450,10 @@ impl TrainedModel {
     ) -> Result<BatchPrediction, ZooError> {
         let prepared = self.prepared_map(&scene.map);
         let image = gpu.images(scene, &prepared, inputs)?;
-        let mut states = Vec::with_capacity(inputs.len() * self.config().state_dim());
-        for s in inputs {
-            states.extend(crate::batch::scaled_state(s.as_ref(), self.config())?);
-        }
-        let state = Tensor::<2>::from_data(burn::tensor::TensorData::new(states, [inputs.len(), self.config().state_dim()]), &self.device);
+        let d = self.config().state_dim();
+        let mut states = vec![0.0; inputs.len() * d];
+        crate::batch::write_scaled_states(inputs.iter().map(|s| s.as_ref()), self.config(), &mut states)?;
+        let state = Tensor::<2>::from_data(burn::tensor::TensorData::new(states, [inputs.len(), d]), &self.device);
         self.forward_tensors(image, state, inputs.len(), mode)
     }
 
