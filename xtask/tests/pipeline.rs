@@ -281,6 +281,10 @@ fn smoke_pipeline_runs_on_real_logs_of_every_format_and_keeps_the_good_ones() {
             let map = &m["calibration_map"];
             assert_eq!(map["fit"], "cross_fit", "{}: {map:#}", m["name"]);
             assert!(map["covariates"].is_boolean() && map["held_out_nll"].as_f64().is_some(), "{}: {map:#}", m["name"]);
+            // The floor: the best map fitted on these test errors themselves.
+            let floor = &m["calibration_floor"];
+            let ce = floor["calibration_error"].as_f64().unwrap_or(f64::NAN);
+            assert!((0.0..1.0).contains(&ce) && floor["covariates"].is_boolean() && floor["samples"].as_u64() > Some(0), "{floor:#}");
         }
     }
     let methods: Vec<&str> = metrics["methods"].as_array().unwrap().iter().map(|m| m["name"].as_str().unwrap()).collect();

@@ -410,6 +410,59 @@ pub fn fit_calibration_pooled(
     Ok(report)
 }
 
+/// The lowest calibration error a σ̂ map of ours can reach on a set of errors: every one of the
+/// [`CALIBRATION_CANDIDATES`], without and with the actor covariates, fitted on those very errors
+/// and scored on them (beyond the paper).
+///
+/// It is an estimate of the best any recalibration of this σ̂ can do on these errors, not a result:
+/// a map of these families fitted on other scenes is not expected to beat it, so a floor above the
+/// target says recalibration alone will not reach it, and the gap between a model's recalibrated
+/// error and its floor is what the map lost by being fitted on other scenes. The floor
+/// comes from the shape of the errors under Eq. 4's half-normal model of the displacement: with
+/// one σ̂ per step the errors' distribution over actors must itself be half-normal, and a 2-D
+/// isotropic Gaussian error (Rayleigh magnitudes) scores 0.074 at the error-minimising scale (about
+/// 0.087 with our maps) whatever its σ.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CalibrationFloor {
+    /// The mean calibration error over the horizon of the best candidate, in-sample.
+    pub calibration_error: f64,
+    /// Its mean half-normal negative log-likelihood per error, nats.
+    pub nll: f64,
+    /// Its map family.
+    pub method: CalibrationMethod,
+    /// Whether it scales σ̂ by the actor covariates.
+    pub covariates: bool,
+    /// Errors per step it was fitted and scored on.
+    pub samples: usize,
+}
+
+/// The [`CalibrationFloor`] of per-step (d, σ̂) pairs (`steps[h][i]` of the sample with covariates
+/// `covariates[i]`): the candidate with the lowest in-sample calibration error, the first on ties.
+pub fn calibration_floor(steps: &[Vec<(f64, f64)>], covariates: &[ActorCovariates]) -> anyhow::Result<CalibrationFloor> {
+    if covariates.is_empty() || steps.iter().any(|s| s.len() != covariates.len()) {
+        bail!("the calibration floor needs one (d, σ̂) pair per step for each of the {} samples", covariates.len());
+    }
+    let e = StepErrors { steps: steps.to_vec(), covariates: covariates.to_vec() };
+    let model = CovariateModel::fit(&e.steps, &e.covariates).context("fitting the covariates of the calibration floor")?;
+    let mut best: Option<CalibrationFloor> = None;
+    for covariates in [false, true] {
+        for method in CALIBRATION_CANDIDATES {
+            let cal = if covariates {
+                SigmaCalibration::fit_errors_with_covariate_model(&e.steps, &e.covariates, &model, method)
+            } else {
+                SigmaCalibration::fit_errors(&e.steps, method)
+            }
+            .with_context(|| format!("fitting the {} map of the calibration floor", map_label(method, covariates)))?;
+            let m = mapped(&cal, &e)?;
+            let ce = mean_ce(&m);
+            if best.as_ref().is_none_or(|b| ce < b.calibration_error) {
+                best = Some(CalibrationFloor { calibration_error: ce, nll: mean_nll(&m), method, covariates, samples: e.covariates.len() });
+            }
+        }
+    }
+    best.context("no calibration candidates")
+}
+
 /// The models of one cross-fit fold, trained.
 pub(crate) struct FoldModels {
     /// The fold.
@@ -599,6 +652,25 @@ mod tests {
         let held = mean_ce(&mapped(&c, &errors[3]).unwrap());
         let own = mean_ce(&mapped(&cal, &all).unwrap());
         assert!(held > own + 0.1, "held-out {held} vs on the fit data {own}");
+    }
+
+    #[test]
+    fn the_floor_is_near_zero_for_half_normal_errors_and_high_for_rayleigh_ones() {
+        // Half-normal errors of scale 2 with σ̂ = 1: a scale map reaches them (sampling noise only).
+        let mut u = uniforms(11);
+        let n = 4000;
+        let hn: Vec<(f64, f64)> = (0..n).map(|_| (2.0 * half_normal(&mut u), 1.0)).collect();
+        let cov = vec![ActorCovariates::from_values([0.5, 0.1, 0.2, 1.0]).unwrap(); n];
+        let f = calibration_floor(&[hn.clone(), hn], &cov).unwrap();
+        assert!(f.calibration_error < 0.01, "{f:?}");
+        assert_eq!(f.samples, n);
+        // The magnitudes of 2-D isotropic Gaussian errors (Rayleigh) with one σ̂ per step: no map of
+        // σ̂ gives them a half-normal shape: the error-minimising scale leaves 0.074 in theory, and
+        // our maps (fitted by likelihood or to the diagram's quantiles) about 0.087.
+        let ray: Vec<(f64, f64)> = (0..n).map(|_| ((-2.0 * (1.0 - u()).ln()).sqrt(), 1.0)).collect();
+        let f = calibration_floor(&[ray], &cov).unwrap();
+        assert!((0.072..0.1).contains(&f.calibration_error), "{f:?}");
+        assert!(calibration_floor(&[vec![(1.0, 1.0)]], &cov).is_err(), "pairs and covariates must align");
     }
 
     #[test]

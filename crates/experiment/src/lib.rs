@@ -40,8 +40,8 @@ use anyhow::{Context, bail};
 use serde::Serialize;
 
 pub use crossfit::{
-    CALIBRATION_CANDIDATES, CALIBRATION_FIT_FILE, COVARIATE_MAX_CE_LOSS, COVARIATE_MIN_NLL_GAIN, CalibrationFitReport, CandidateFit,
-    CrossFitFold, FoldFit, cross_fit_folds, fit_calibration_pooled,
+    CALIBRATION_CANDIDATES, CALIBRATION_FIT_FILE, COVARIATE_MAX_CE_LOSS, COVARIATE_MIN_NLL_GAIN, CalibrationFitReport, CalibrationFloor,
+    CandidateFit, CrossFitFold, FoldFit, calibration_floor, cross_fit_folds, fit_calibration_pooled,
 };
 pub use data::{
     DataFormat, ImportSummary, Part, SourceSummary, Split, import_logs, load_part, load_scenes, load_split, part_of, write_log,

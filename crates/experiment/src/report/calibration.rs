@@ -6,7 +6,7 @@ use std::fmt::Write as _;
 use std::path::Path;
 
 use actorcast_metrics::{AlongCrossReport, AlongCrossStats, CalibrationReport, CalibrationStats, Evaluation, MetricsReport, SigmaSource};
-use actorcast_scene::{OnlineSigma, OnlineSigmaConfig, Prediction, Predictor, Sample};
+use actorcast_scene::{ActorCovariates, OnlineSigma, OnlineSigmaConfig, Prediction, Predictor, Sample, step_errors};
 use actorcast_zoo::TrainedModel;
 use anyhow::Context as _;
 
@@ -256,6 +256,37 @@ fn total_calibration(ctx: &Context) -> anyhow::Result<Option<(String, Calibratio
 /// ([`OnlineSigma::replay`] with the default [`OnlineSigmaConfig`]) on the test samples: each test
 /// scene replayed in time order, each prediction's recalibrated σ scaled by the errors of the model's
 /// own earlier predictions in that scene that were known by then.
+/// The [`crate::CalibrationFloor`] of every model with a calibration on the test samples: the best
+/// of our σ̂ maps fitted on the model's raw test errors themselves (a bound on what any
+/// recalibration of its σ̂ could reach there, not a result).
+fn calibration_floors(ctx: &Context) -> anyhow::Result<Vec<(String, crate::CalibrationFloor)>> {
+    let mut out = Vec::new();
+    for (k, m) in ctx.models.iter().enumerate().filter(|(_, m)| m.calibration().is_some()) {
+        let (mut steps, mut covariates): (Vec<Vec<(f64, f64)>>, Vec<ActorCovariates>) = (Vec::new(), Vec::new());
+        for (si, scene) in ctx.test.scenes.iter().enumerate() {
+            let samples = scene_samples(ctx.test, si);
+            if samples.is_empty() {
+                continue;
+            }
+            let p = raw_preds(ctx, k, si)?;
+            let e = step_errors(samples.iter().zip(p)).with_context(|| format!("errors of {} on scene {}", m.name(), scene.id))?;
+            if steps.is_empty() {
+                steps = vec![Vec::new(); e.len()];
+            }
+            for (o, s) in steps.iter_mut().zip(e) {
+                o.extend(s);
+            }
+            covariates.extend(samples.iter().map(|s| ActorCovariates::of(scene, &s.input)));
+        }
+        if covariates.is_empty() {
+            continue;
+        }
+        let floor = crate::calibration_floor(&steps, &covariates).with_context(|| format!("the calibration floor of {}", m.name()))?;
+        out.push((m.name().to_string(), floor));
+    }
+    Ok(out)
+}
+
 fn online_calibration(ctx: &Context) -> anyhow::Result<Variants> {
     // The recalibrated predictions are the evaluation's own (`ctx.preds`), replayed, not predicted again.
     per_model_calibration(ctx, "online σ", |_, m, si, samples| {
@@ -274,6 +305,8 @@ pub(super) struct CalibrationVariants {
     pub online: Variants,
     /// How each model's map was fitted, by method name.
     pub fits: Vec<(String, crate::CalibrationFitReport)>,
+    /// Each recalibrated model's calibration floor on the test samples, by method name.
+    pub floors: Vec<(String, crate::CalibrationFloor)>,
 }
 
 impl CalibrationVariants {
@@ -284,6 +317,7 @@ impl CalibrationVariants {
             total: total_calibration(ctx)?,
             online: online_calibration(ctx)?,
             fits: calibration_fits(ctx)?,
+            floors: calibration_floors(ctx)?,
         })
     }
 }
@@ -314,11 +348,12 @@ struct MapSummary<'a> {
 
 /// Adds each recalibrated method's raw-σ̂ calibration to `metrics.json` as `calibration_raw`, its
 /// scene-adaptive one as `calibration_online`, the judged model's total-uncertainty calibration as
-/// `calibration_total`, and how each map was fitted as `calibration_map`.
+/// `calibration_total`, how each map was fitted as `calibration_map`, and its calibration floor on
+/// the test samples as `calibration_floor`.
 pub(super) fn add_calibration_variants(path: &Path, v: &CalibrationVariants) -> anyhow::Result<()> {
-    let CalibrationVariants { raw, total, online, fits } = v;
+    let CalibrationVariants { raw, total, online, fits, floors } = v;
     let total = total.as_ref();
-    if raw.is_empty() && total.is_none() && online.is_empty() && fits.is_empty() {
+    if raw.is_empty() && total.is_none() && online.is_empty() && fits.is_empty() && floors.is_empty() {
         return Ok(());
     }
     let mut v: serde_json::Value = serde_json::from_slice(&std::fs::read(path)?).with_context(|| format!("parsing {}", path.display()))?;
@@ -345,6 +380,9 @@ pub(super) fn add_calibration_variants(path: &Path, v: &CalibrationVariants) -> 
                 };
                 obj.insert("calibration_map".into(), serde_json::to_value(map)?);
             }
+            if let Some((_, f)) = floors.iter().find(|(n, _)| *n == name) {
+                obj.insert("calibration_floor".into(), serde_json::to_value(f)?);
+            }
         }
     }
     write_atomic(path, &serde_json::to_vec_pretty(&v)?)
@@ -358,7 +396,7 @@ pub(super) fn calibration_section(
     variants: &CalibrationVariants,
     plots: &Path,
 ) -> anyhow::Result<()> {
-    let CalibrationVariants { raw, total, online, fits } = variants;
+    let CalibrationVariants { raw, total, online, fits, floors } = variants;
     let total = total.as_ref();
     let with_sigma: Vec<&actorcast_metrics::MethodMetrics> = metrics.methods.iter().filter(|m| m.calibration.is_some()).collect();
     if with_sigma.is_empty() {
@@ -415,6 +453,7 @@ pub(super) fn calibration_section(
     }
     let table: Vec<(&str, &CalibrationReport)> = rows.iter().map(|(n, r)| (n.as_str(), *r)).collect();
     writeln!(md, "{}", actorcast_metrics::calibration_table_markdown(&table, &[1.0, 2.0, 3.0]))?;
+    floor_table(&with_sigma, floors, md)?;
     let files =
         actorcast_metrics::plot_calibration_vs_horizon(&table, "Calibration error vs horizon", &plots.join("calibration_vs_horizon"))?;
     writeln!(md, "![calibration error vs horizon]({})\n", rel(ctx.run_dir, &files.png))?;
@@ -444,6 +483,48 @@ pub(super) fn calibration_section(
         )?;
         writeln!(md, "![raw vs recalibrated reliability]({})\n", rel(ctx.run_dir, &files.png))?;
     }
+    Ok(())
+}
+
+/// Each recalibrated model's test calibration error beside its floor ([`crate::CalibrationFloor`]).
+fn floor_table(
+    with_sigma: &[&actorcast_metrics::MethodMetrics],
+    floors: &[(String, crate::CalibrationFloor)],
+    md: &mut String,
+) -> anyhow::Result<()> {
+    if floors.is_empty() {
+        return Ok(());
+    }
+    writeln!(
+        md,
+        "| model | CE recalibrated (test) | CE floor (test, in-sample) | floor's map | NLL at the floor |\n\
+         |---|---:|---:|---|---:|"
+    )?;
+    for (name, f) in floors {
+        let ce = with_sigma
+            .iter()
+            .find(|m| m.name == *name)
+            .and_then(|m| m.calibration_error)
+            .map(|e| format!("{e:.3}"))
+            .unwrap_or_else(|| "—".into());
+        writeln!(
+            md,
+            "| {name} | {ce} | {:.3} | {} | {:.3} |",
+            f.calibration_error,
+            crate::crossfit::map_label(f.method, f.covariates),
+            f.nll
+        )?;
+    }
+    writeln!(
+        md,
+        "\nThe *floor* (beyond the paper) is an estimate of the best any recalibration of this σ̂ can do here, not a \
+         result: every map family above, without and with the covariates, fitted on the model's raw σ̂ and errors of \
+         these test samples themselves and scored on them, the lowest error kept. A map fitted on other scenes is not \
+         expected to beat it, so a floor above a target says recalibration alone will not reach it; the gap to the \
+         recalibrated error is what fitting the map on other scenes cost. The floor is the shape of the errors under Eq. 4's half-normal model: with one σ̂ per step their \
+         distribution over actors must itself be half-normal (the magnitudes of 2-D Gaussian errors score 0.074 at \
+         the error-minimising scale), and a σ that resolves actors better can raise it while it lowers the NLL.\n"
+    )?;
     Ok(())
 }
 
