@@ -178,7 +178,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     say(format!("generating {} simulated scenes (seed {}) …", sim.scenes, a.sim_seed));
     let scenes: Vec<Arc<Scene>> =
         World::generate(&sim, a.sim_seed).context("simulating scenes")?.into_iter().map(|s| Arc::new(s.scene)).collect();
-    let SceneSplit { train: train_scenes, val: val_scenes, test: held_out } = split_by_scene(scenes, a.sim_seed)?;
+    let SceneSplit { train: train_scenes, val: val_scenes, test: held_out } = split_by_scene(scenes, a.sim_seed, |s| s.id.as_str())?;
     let sample_cfg = SampleConfig { history: model.sample_history(), horizon: model.horizon, ..SampleConfig::default() };
     let (n_train, n_val) = (train_scenes.len(), val_scenes.len());
     let train_set = Dataset::from_scenes("train", train_scenes, &sample_cfg, &model)?;

@@ -87,7 +87,7 @@ pub fn import(run_dir: &Path, inputs: &[PathBuf], test_inputs: &[PathBuf], forma
     if fit.is_empty() || test.is_empty() {
         bail!("the cross-set split needs scenes on both sides: {} from --data, {} from --test-data", fit.len(), test.len());
     }
-    let (train, val) = crate::split::split_train_val(fit, seed)?;
+    let (train, val) = crate::split::split_train_val(fit, seed, |n| scene_id(n))?;
     Ok(Split { train, val, test, pretrain: Vec::new() })
 }
 
@@ -180,9 +180,15 @@ pub fn write_log(path: &Path, scene: &Scene, predictions: &[actorcast_logs::Pred
     actorcast_logs::write_scene(path, scene, predictions).with_context(|| format!("writing {}", path.display()))
 }
 
-/// Splits scene files 3:1:1 by scene ([`split_by_scene`]).
+/// The scene id of a log under `data/`: its file stem (`data/<scenario id>.mcap`), which the split
+/// hashes ([`crate::scene_draw`]).
+fn scene_id(name: &str) -> &str {
+    Path::new(name).file_stem().and_then(|s| s.to_str()).unwrap_or(name)
+}
+
+/// Splits scene files 3:1:1 by scene ([`split_by_scene`] of their ids).
 fn split(names: Vec<String>, seed: u64) -> anyhow::Result<Split> {
-    let SceneSplit { train, val, mut test } = split_by_scene(names, seed)?;
+    let SceneSplit { train, val, mut test } = split_by_scene(names, seed, |n| scene_id(n))?;
     // The test logs in name order, as `cargo xtask evaluate` reads any data: the same scenes give the
     // same samples in the same order, so the same bootstrap intervals.
     test.sort();

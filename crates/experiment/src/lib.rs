@@ -53,7 +53,7 @@ pub use evaluate::{EvaluateConfig, evaluate};
 pub use presets::{CROSS_FIT_FOLDS, CalibrationFit, ModelSpec, Preset, PresetName, Prior, TrainOn};
 pub use provenance::{LINEAR_FILE, LINEAR_PAST_FILE, ModelProvenance, PROVENANCE_FILE, PROVENANCE_VERSION, SeenAs};
 pub use report::{PAPER_TABLE, PaperRow, paper_row};
-pub use split::{SceneSplit, split_by_scene, split_train_val};
+pub use split::{SceneSplit, scene_draw, split_by_scene, split_train_val};
 pub use steps::{Stamp, Steps, key_of, write_atomic};
 pub use training::{
     RESIDUAL_SCALE_FILE, RESIDUAL_SCALES, ResidualScaleChoice, TrainedSpec, best_model, choose_residual_scale, fit_calibration,

@@ -1,53 +1,107 @@
 //! The project's one split policy: 3:1:1 into train / validation / test *by scene* (§4: "used 3:1:1
 //! split"), never by sample, so no test actor's past is seen in training. The pipeline splits its
 //! scene logs with it and `cargo xtask train` its simulated scenes.
+//!
+//! A scene's part is decided from its id and the seed alone ([`scene_draw`]): a stable hash, not a
+//! shuffle of the whole list. So the split never needs every scene loaded first (a stream can place
+//! each scene as it arrives), and a scene stays in its part when other scenes or sources are added:
+//! a model's test scenes never become another run's training scenes because the data grew. The
+//! proportions are 3:1:1 in expectation; only a part left with fewer than its minimum (a set of a
+//! few scenes) takes the scenes nearest its range from the others ([`split_by_scene`]).
 
 use anyhow::bail;
-use rand::SeedableRng;
-use rand::seq::SliceRandom;
+use sha2::{Digest, Sha256};
 
-/// The three parts of a split, each in shuffled order.
+/// The three parts of a split, each in the order of the scenes' draws ([`scene_draw`]), a
+/// pseudo-random order fixed by the seed.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct SceneSplit<T> {
-    /// Three fifths of the scenes (the rest of what validation and test leave).
+    /// About three fifths of the scenes (at least 3 when there are 5).
     pub train: Vec<T>,
-    /// A fifth of the scenes (at least one).
+    /// About a fifth of the scenes (at least one).
     pub val: Vec<T>,
-    /// A fifth of the scenes (at least one).
+    /// About a fifth of the scenes (at least one).
     pub test: Vec<T>,
 }
 
-/// Shuffles `scenes` with `seed` and cuts them 3:1:1 (validation and test get `n / 5` each, at least
-/// one; training the rest). Which part a scene lands in depends only on the seed and the number of
-/// scenes, not on what the items are. Needs at least 5 scenes.
-pub fn split_by_scene<T>(mut scenes: Vec<T>, seed: u64) -> anyhow::Result<SceneSplit<T>> {
+/// The draw of scene `id` under `seed`: a number in [0, 1) from the first 8 bytes of
+/// SHA-256(`"actorcast-split-v1"`, seed as 8 little-endian bytes, id). It depends on nothing else, so
+/// it is the same on every machine, in every run and whatever other scenes there are.
+pub fn scene_draw(id: &str, seed: u64) -> f64 {
+    let mut h = Sha256::new();
+    h.update(b"actorcast-split-v1");
+    h.update(seed.to_le_bytes());
+    h.update(id.as_bytes());
+    let digest = h.finalize();
+    let mut top = [0u8; 8];
+    top.copy_from_slice(&digest[..8]);
+    // 53 bits: every value is exact in f64 and below 1.
+    (u64::from_le_bytes(top) >> 11) as f64 / (1u64 << 53) as f64
+}
+
+/// Test below this draw, validation below [`VAL_BELOW`], training above (3:1:1).
+const TEST_BELOW: f64 = 0.2;
+/// See [`TEST_BELOW`].
+const VAL_BELOW: f64 = 0.4;
+
+/// Splits `scenes` 3:1:1 by scene: scene `s` goes to test when its [`scene_draw`] of `id(&s)` is
+/// below 0.2, to validation below 0.4, to training otherwise, so a scene's part depends on its id and
+/// the seed only. Ids must be unique. Needs at least 5 scenes; a part left with fewer than its
+/// minimum (validation and test 1, training 3) takes, from the parts above theirs, the scenes whose
+/// draws lie nearest its range, which only a set of a few scenes needs.
+pub fn split_by_scene<T>(scenes: Vec<T>, seed: u64, id: impl Fn(&T) -> &str) -> anyhow::Result<SceneSplit<T>> {
     if scenes.len() < 5 {
         bail!("{} scenes: a 3:1:1 split by scene needs at least 5", scenes.len());
     }
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0x5117);
-    scenes.shuffle(&mut rng);
-    let n = scenes.len();
-    let n_val = (n / 5).max(1);
-    let n_test = (n / 5).max(1);
-    let n_train = n - n_val - n_test;
-    let test = scenes.split_off(n_train + n_val);
-    let val = scenes.split_off(n_train);
-    Ok(SceneSplit { train: scenes, val, test })
+    let mut parts: [Vec<(f64, T)>; 3] = [Vec::new(), Vec::new(), Vec::new()];
+    for s in scenes {
+        let u = scene_draw(id(&s), seed);
+        let part = if u < TEST_BELOW {
+            2
+        } else if u < VAL_BELOW {
+            1
+        } else {
+            0
+        };
+        parts[part].push((u, s));
+    }
+    // Each part's range of draws: training [0.4, 1), validation [0.2, 0.4), test [0, 0.2).
+    let ranges = [(VAL_BELOW, 1.0), (TEST_BELOW, VAL_BELOW), (0.0, TEST_BELOW)];
+    for (part, min) in [(0usize, 3usize), (1, 1), (2, 1)] {
+        while parts[part].len() < min {
+            // The donor: the part with the most scenes above its own minimum.
+            let spare = |p: usize| parts[p].len().saturating_sub(if p == 0 { 3 } else { 1 });
+            let Some(donor) = (0..3).filter(|&p| p != part && spare(p) > 0).max_by_key(|&p| spare(p)) else {
+                bail!("cannot give every part of the split its minimum scenes");
+            };
+            let (lo, hi) = ranges[part];
+            let gap = |u: f64| if u < lo { lo - u } else { u - hi };
+            let nearest =
+                (0..parts[donor].len()).min_by(|&a, &b| gap(parts[donor][a].0).total_cmp(&gap(parts[donor][b].0))).unwrap_or_default();
+            let moved = parts[donor].swap_remove(nearest);
+            parts[part].push(moved);
+        }
+    }
+    let [train, val, test] = parts.map(|mut p| {
+        p.sort_by(|a, b| a.0.total_cmp(&b.0));
+        p.into_iter().map(|(_, s)| s).collect()
+    });
+    Ok(SceneSplit { train, val, test })
 }
 
 /// The cross-set protocol's split: every scene of one dataset goes to training or validation (3:1,
-/// the 3:1:1 split's proportions without its test fifth: a quarter of the scenes, at least one,
-/// validate), and the test scenes come from another dataset. Shuffled with `seed` as
-/// [`split_by_scene`] shuffles; needs at least 2 scenes.
-pub fn split_train_val<T>(mut scenes: Vec<T>, seed: u64) -> anyhow::Result<(Vec<T>, Vec<T>)> {
+/// the 3:1:1 split's proportions without its test fifth): validation when its [`scene_draw`] is below
+/// 0.25, so a scene's part depends on its id and the seed only, as in [`split_by_scene`]. Needs at
+/// least 2 scenes; an empty part takes the scene whose draw lies nearest its range.
+pub fn split_train_val<T>(scenes: Vec<T>, seed: u64, id: impl Fn(&T) -> &str) -> anyhow::Result<(Vec<T>, Vec<T>)> {
     if scenes.len() < 2 {
         bail!("{} scenes: a train / validation split by scene needs at least 2", scenes.len());
     }
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0x5117);
-    scenes.shuffle(&mut rng);
-    let n_val = (scenes.len() / 4).max(1);
-    let val = scenes.split_off(scenes.len() - n_val);
-    Ok((scenes, val))
+    let mut drawn: Vec<(f64, T)> = scenes.into_iter().map(|s| (scene_draw(id(&s), seed), s)).collect();
+    drawn.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let cut = drawn.partition_point(|(u, _)| *u < 0.25).clamp(1, drawn.len() - 1);
+    let train = drawn.split_off(cut);
+    Ok((train.into_iter().map(|(_, s)| s).collect(), drawn.into_iter().map(|(_, s)| s).collect()))
 }
 
 #[cfg(test)]
@@ -55,41 +109,91 @@ pub fn split_train_val<T>(mut scenes: Vec<T>, seed: u64) -> anyhow::Result<(Vec<
 mod tests {
     use super::*;
 
+    fn ids(n: usize, prefix: &str) -> Vec<String> {
+        (0..n).map(|i| format!("{prefix}{i:05}")).collect()
+    }
+
+    fn sorted(mut v: Vec<String>) -> Vec<String> {
+        v.sort();
+        v
+    }
+
     #[test]
     fn train_val_split_is_3_1_by_scene_and_deterministic() {
-        let names: Vec<String> = (0..15).map(|i| format!("s{i}")).collect();
-        let (train, val) = split_train_val(names.clone(), 7).unwrap();
-        assert_eq!((train.len(), val.len()), (12, 3));
-        assert_eq!(split_train_val(names.clone(), 7).unwrap(), (train.clone(), val.clone()));
-        let mut all: Vec<String> = train.into_iter().chain(val).collect();
-        all.sort();
-        let mut want = names;
-        want.sort();
-        assert_eq!(all, want);
-        assert_eq!(split_train_val(vec![1, 2], 0).unwrap().1.len(), 1);
-        assert!(split_train_val(vec![1], 0).is_err());
+        let names = ids(400, "s");
+        let (train, val) = split_train_val(names.clone(), 7, |s| s).unwrap();
+        assert!((80..=120).contains(&val.len()), "{} of 400 validate", val.len());
+        assert_eq!(split_train_val(names.clone(), 7, |s| s).unwrap(), (train.clone(), val.clone()));
+        assert_eq!(sorted(train.into_iter().chain(val).collect()), sorted(names));
+        for n in 2..8 {
+            let (t, v) = split_train_val(ids(n, "x"), 3, |s| s).unwrap();
+            assert!(!t.is_empty() && !v.is_empty() && t.len() + v.len() == n, "{n}: {t:?} {v:?}");
+        }
+        assert!(split_train_val(vec!["a".to_string()], 0, |s| s).is_err());
     }
 
     #[test]
     fn split_is_by_scene_3_1_1_and_deterministic() {
-        let names: Vec<String> = (0..10).map(|i| format!("s{i}")).collect();
-        let a = split_by_scene(names.clone(), 7).unwrap();
-        let b = split_by_scene(names.clone(), 7).unwrap();
-        assert_eq!((a.train.len(), a.val.len(), a.test.len()), (6, 2, 2));
-        assert_eq!(a.train, b.train);
-        let mut all: Vec<String> = a.train.iter().chain(&a.val).chain(&a.test).cloned().collect();
-        all.sort();
-        let mut want = names;
-        want.sort();
-        assert_eq!(all, want);
-        assert!(split_by_scene(vec!["a".to_string(); 4], 1).is_err());
+        let names = ids(1000, "s");
+        let a = split_by_scene(names.clone(), 7, |s| s).unwrap();
+        let b = split_by_scene(names.clone(), 7, |s| s).unwrap();
+        assert_eq!(a, b);
+        for (part, want) in [(&a.train, 600), (&a.val, 200), (&a.test, 200)] {
+            assert!(part.len().abs_diff(want) <= 50, "{} scenes where 3:1:1 gives {want}", part.len());
+        }
+        let all: Vec<String> = a.train.iter().chain(&a.val).chain(&a.test).cloned().collect();
+        assert_eq!(sorted(all), sorted(names));
+        assert_ne!(split_by_scene(ids(1000, "s"), 8, |s| s).unwrap().test, a.test, "another seed, another split");
+        assert!(split_by_scene(vec!["a".to_string(); 4], 1, |s| s).is_err());
     }
 
     #[test]
-    fn the_parts_depend_on_the_count_not_on_the_items() {
-        let idx = split_by_scene((0..16usize).collect(), 3).unwrap();
-        let names = split_by_scene((0..16).map(|i| format!("scene-{i:04}")).collect(), 3).unwrap();
-        let of = |v: &[usize]| v.iter().map(|i| format!("scene-{i:04}")).collect::<Vec<_>>();
-        assert_eq!((of(&idx.train), of(&idx.val), of(&idx.test)), (names.train, names.val, names.test));
+    fn a_scene_keeps_its_part_when_other_sources_are_added() {
+        let first = ids(60, "womd-");
+        let a = split_by_scene(first.clone(), 42, |s| s).unwrap();
+        // A second source, and a third, added to the first.
+        let grown: Vec<String> = ids(300, "av2-").into_iter().chain(first.clone()).chain(ids(40, "sim-")).collect();
+        let b = split_by_scene(grown, 42, |s| s).unwrap();
+        for (before, after) in [(&a.train, &b.train), (&a.val, &b.val), (&a.test, &b.test)] {
+            for s in before {
+                assert!(after.contains(s), "{s} left its part when sources were added");
+            }
+        }
+        // The part is a function of the id and the seed alone.
+        for s in &first {
+            let part = |p: &SceneSplit<String>| [&p.train, &p.val, &p.test].iter().position(|v| v.contains(s));
+            let u = scene_draw(s, 42);
+            assert_eq!(
+                part(&a),
+                Some(if u < 0.2 {
+                    2
+                } else if u < 0.4 {
+                    1
+                } else {
+                    0
+                }),
+                "{s}: draw {u}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_few_scenes_still_give_every_part_its_minimum() {
+        for seed in 0..200 {
+            let s = split_by_scene(ids(5, "x"), seed, |s| s).unwrap();
+            assert_eq!((s.train.len(), s.val.len(), s.test.len()), (3, 1, 1), "seed {seed}");
+            let s = split_by_scene(ids(7, "y"), seed, |s| s).unwrap();
+            assert!(s.train.len() >= 3 && !s.val.is_empty() && !s.test.is_empty(), "seed {seed}: {s:?}");
+        }
+    }
+
+    #[test]
+    fn draws_are_fixed_numbers_in_the_unit_interval() {
+        // Pinned: a change of the hash would move every scene of every user's runs.
+        let u = scene_draw("11671609ebfa3185", 42);
+        assert_eq!(u, 5_368_544_038_896_666.0 / (1u64 << 53) as f64, "{u}");
+        assert!((0.0..1.0).contains(&u));
+        assert_ne!(u, scene_draw("11671609ebfa3185", 43));
+        assert_ne!(u, scene_draw("11671609ebfa3186", 42));
     }
 }
