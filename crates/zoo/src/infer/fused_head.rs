@@ -14,8 +14,8 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
 use crate::error::ZooError;
-use crate::infer::trained::BatchPrediction;
-use crate::models::trajectory::STEP_S;
+use crate::infer::prediction::BatchPrediction;
+use crate::models::config::STEP_S;
 use crate::models::{Decoder, DecoderNet, TrajectoryNet};
 use crate::seed::mix;
 

@@ -9,10 +9,12 @@ mod fused_head;
 #[cfg(feature = "wgpu")]
 pub mod gpu;
 mod map_cache;
+mod prediction;
 pub(crate) mod trained;
 
 pub use analysis::{
     MC_DROPOUT_SEED, McDropout, OcclusionMap, add_epistemic, mc_dropout, mc_dropout_seeded, occlusion_sensitivity,
     predict_total_uncertainty, render_occlusion_png,
 };
-pub use trained::{BatchPrediction, TrainedModel};
+pub use prediction::BatchPrediction;
+pub use trained::TrainedModel;

@@ -5,6 +5,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::ZooError;
 
+/// Length of one horizon step, seconds (H steps at 10 Hz, §4).
+pub const STEP_S: f64 = 0.1;
+
 /// The base CNN that extracts features from the raster (§3.3: "we can use any existing CNN"; §4 compares
 /// these four).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -354,7 +357,6 @@ impl ModelConfig {
     /// output: the constant-velocity rollout v · t_h along x, or the linear model; `None` without a
     /// prior or for a state of the wrong width.
     pub fn prior_points(&self, state: &[f64]) -> Option<Vec<actorcast_scene::DVec2>> {
-        let step_s = crate::models::trajectory::STEP_S;
         if state.len() != self.state_dim() {
             return None;
         }
@@ -362,7 +364,7 @@ impl ModelConfig {
             let out = |o: usize| rows[o][0] + rows[o][1..].iter().zip(state).map(|(c, x)| c * x).sum::<f64>();
             return Some((0..self.horizon).map(|h| actorcast_scene::DVec2::new(out(2 * h), out(2 * h + 1))).collect());
         }
-        self.kinematic_prior.then(|| (1..=self.horizon).map(|k| actorcast_scene::DVec2::new(state[0] * k as f64 * step_s, 0.0)).collect())
+        self.kinematic_prior.then(|| (1..=self.horizon).map(|k| actorcast_scene::DVec2::new(state[0] * k as f64 * STEP_S, 0.0)).collect())
     }
 
     /// Checks every field, and that the base CNN's feature map does not vanish at this raster size.

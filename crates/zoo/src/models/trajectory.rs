@@ -7,7 +7,7 @@ use burn::nn::{Linear, LinearConfig};
 use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor, TensorData};
 
-use super::config::{Decoder, ModelConfig};
+use super::config::{Decoder, ModelConfig, STEP_S};
 use super::features::Features;
 use super::layers::Dropout;
 use super::lstm::{LstmDecoder, LstmDecoderConfig};
@@ -33,9 +33,6 @@ pub enum DropoutMode {
         seed: u64,
     },
 }
-
-/// Length of one horizon step, seconds (H steps at 10 Hz, §4).
-pub const STEP_S: f64 = 0.1;
 
 /// The network's prediction for a batch, in metres in each sample's actor frame.
 #[derive(Debug, Clone)]

@@ -4,6 +4,7 @@
 use actorcast_scene::TANGENT_MIN_STEP_M;
 use burn::tensor::{Tensor, TensorData};
 
+use crate::error::ZooError;
 use crate::models::NetOutput;
 
 /// Squared displacement errors d²_{i(j+h)}: `[N, H, 2]` predictions and targets → `[N, H]`.
@@ -99,6 +100,12 @@ pub fn mean_displacement(pred: Tensor<3>, target: Tensor<3>) -> Tensor<1> {
     squared_displacement(pred, target).sqrt().mean()
 }
 
+/// The value of a one-element loss tensor, read back to the host.
+pub(crate) fn scalar(t: Tensor<1>) -> Result<f64, ZooError> {
+    let v = t.into_data().try_to_vec::<f32>().map_err(|e| ZooError::Output(format!("{e:?}")))?;
+    v.first().map(|&x| x as f64).ok_or_else(|| ZooError::Output("empty loss tensor".into()))
+}
+
 #[cfg(test)]
 #[allow(clippy::unwrap_used)]
 mod tests {
@@ -111,7 +118,7 @@ mod tests {
     }
 
     fn scalar(t: Tensor<1>) -> f64 {
-        t.into_data().try_to_vec::<f32>().unwrap()[0] as f64
+        super::scalar(t).unwrap()
     }
 
     #[test]

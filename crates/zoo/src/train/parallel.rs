@@ -24,8 +24,7 @@ use burn::tensor::Device;
 use crate::batch::{HostBatch, to_tensors};
 use crate::error::ZooError;
 use crate::models::{DropoutMode, TrajectoryNet};
-use crate::train::loss;
-use crate::train::trainer::scalar;
+use crate::train::loss::{self, scalar};
 
 /// One replica's share of a step: its (weighted) gradients, already on the master device, and its
 /// weighted loss.

@@ -17,7 +17,7 @@ use super::collective::{Collective, all_reduce_step, rank_slice, world};
 use super::config::{TrainConfig, TrainProgress, TrainReport, ValMetrics};
 use super::data::{BatchSource, Loader, epoch_batches, sequential_batches};
 use super::fine_tune::{fine_tune_init, sigma_prior};
-use super::loss;
+use super::loss::{self, scalar};
 use super::parallel::data_parallel_grads;
 use crate::batch::to_tensors;
 use crate::error::ZooError;
@@ -346,11 +346,6 @@ fn check_source(name: &str, s: &dyn BatchSource, model: &ModelConfig) -> Result<
         return Err(ZooError::data(name, format!("targets have H = {}, the model predicts H = {}", s.horizon(), model.horizon)));
     }
     Ok(())
-}
-
-pub(crate) fn scalar(t: Tensor<1>) -> Result<f64, ZooError> {
-    let v = t.into_data().try_to_vec::<f32>().map_err(|e| ZooError::Output(format!("{e:?}")))?;
-    v.first().map(|&x| x as f64).ok_or_else(|| ZooError::Output("empty loss tensor".into()))
 }
 
 /// Mean loss and displacement over (the first `val_max_samples` of) `set`, no dropout.
