@@ -31,7 +31,7 @@ use actorcast_forecast::{Forecaster, ForecasterConfig};
 use actorcast_raster::RasterConfig;
 use actorcast_scene::{Map, Predictor};
 use actorcast_zoo::burn::tensor::Device;
-use actorcast_zoo::{Backbone, Decoder, LossKind, ModelConfig, TrainedModel, TrajectoryNet};
+use actorcast_zoo::{Backbone, Decoder, LossKind, ModelConfig, TrainedModel};
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 
 const WOMD: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/data/womd/motion_data_one_scenario.tfrecord");
@@ -53,7 +53,7 @@ fn model_with(width: f64, size: usize, head: usize, fused_cnn: bool, fused_head:
         ..ModelConfig::default()
     };
     let device = Device::flex();
-    let mut m = TrainedModel::from_net(TrajectoryNet::new(&cfg, &device), &device).unwrap_or_else(|e| panic!("{e}"));
+    let mut m = TrainedModel::from_net(cfg.init(&device), &device).unwrap_or_else(|e| panic!("{e}"));
     m.batch_size = 1024;
     m.set_fused_cnn(fused_cnn);
     m.set_fused_head(fused_head);

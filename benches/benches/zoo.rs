@@ -18,7 +18,7 @@ use std::time::Duration;
 use actorcast_raster::RasterConfig;
 use actorcast_zoo::burn::module::Module;
 use actorcast_zoo::burn::tensor::{Device, Distribution, Tensor};
-use actorcast_zoo::{Backbone, Decoder, DropoutMode, LossKind, ModelConfig, TrajectoryNet};
+use actorcast_zoo::{Backbone, Decoder, DropoutMode, LossKind, ModelConfig};
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 
 fn config(size: usize, width: f64) -> ModelConfig {
@@ -48,7 +48,7 @@ fn train(c: &mut Criterion) {
     let device = Device::flex().autodiff();
     for (size, width, batch) in cases() {
         let cfg = config(size, width);
-        let mut net = Some(TrajectoryNet::new(&cfg, &device));
+        let mut net = Some(cfg.init(&device));
         let mut optim = actorcast_zoo::adam_optimizer(1e-7, None);
         let img = Tensor::<4>::random([batch, 3, size, size], Distribution::Uniform(0.0, 1.0), &device);
         let st = Tensor::<2>::random([batch, 3], Distribution::Uniform(-1.0, 1.0), &device);
@@ -77,7 +77,7 @@ fn infer(c: &mut Criterion) {
         if size == 300 && std::env::var_os("ZOO_BENCH_QUICK").is_some() {
             continue;
         }
-        let net = TrajectoryNet::new(&config(size, width), &device).valid();
+        let net = config(size, width).init(&device).valid();
         for batch in [1usize, 32] {
             let img = Tensor::<4>::random([batch, 3, size, size], Distribution::Uniform(0.0, 1.0), &device);
             let st = Tensor::<2>::random([batch, 3], Distribution::Uniform(-1.0, 1.0), &device);

@@ -32,7 +32,7 @@ use actorcast_raster::{CpuRasterizer, PreparedMap, RasterBatch, RasterConfig, Ra
 use actorcast_scene::{PredictorInput, SampleConfig, Scene, extract_samples};
 use actorcast_zoo::burn::tensor::Device;
 use actorcast_zoo::gpu::DeviceRaster;
-use actorcast_zoo::{Backbone, Dataset, Decoder, DeviceKind, LossKind, ModelConfig, TrainConfig, TrainedModel, TrajectoryNet};
+use actorcast_zoo::{Backbone, Dataset, Decoder, DeviceKind, LossKind, ModelConfig, TrainConfig, TrainedModel};
 use anyhow::{Context, bail, ensure};
 use serde::Serialize;
 
@@ -480,7 +480,7 @@ fn dataset(scene: &Arc<Scene>, model: &ModelConfig) -> anyhow::Result<Dataset> {
 fn initial_weights(model: &ModelConfig, dir: &Path) -> anyhow::Result<()> {
     let cpu = Device::flex();
     cpu.seed(7);
-    actorcast_zoo::save_model_dir(&TrajectoryNet::new(model, &cpu), dir)?;
+    actorcast_zoo::save_model_dir(&model.init(&cpu), dir)?;
     Ok(())
 }
 
@@ -566,7 +566,7 @@ fn check_forecast(scene: &Arc<Scene>, plan: &Plan) -> anyhow::Result<ForecastRep
     let model = plan.paper.clone().unwrap_or_else(|| plan.quick.clone());
     let model = ModelConfig { loss: LossKind::Nll, ..model };
     let device = DeviceKind::Wgpu.device()?;
-    let mut m = TrainedModel::from_net(TrajectoryNet::new(&model, &device), &device)?;
+    let mut m = TrainedModel::from_net(model.init(&device), &device)?;
     m.batch_size = 1024;
     ensure!(m.rasterizes_on_device(), "the model on the shared wgpu device does not rasterize there");
     let name = model.display_name();

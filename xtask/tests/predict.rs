@@ -11,7 +11,7 @@ use std::process::Command;
 use actorcast_logs::{LogReader, read_scene};
 use actorcast_scene::{Predictor, SampleConfig, SigmaCalibration, extract_samples};
 use actorcast_zoo::burn::tensor::Device;
-use actorcast_zoo::{ModelConfig, TrainedModel, TrajectoryNet, save_calibration, save_model_dir};
+use actorcast_zoo::{ModelConfig, TrainedModel, save_calibration, save_model_dir};
 
 fn xtask() -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_actorcast-xtask"));
@@ -47,7 +47,7 @@ fn womd_log(dir: &Path) -> PathBuf {
 fn model_dir(dir: &Path) -> (PathBuf, TrainedModel) {
     let cfg = ModelConfig { head_size: 32, ..ModelConfig::mobilenet_v2_nll(0.25, 32) };
     let path = dir.join("model");
-    save_model_dir(&TrajectoryNet::new(&cfg, &Device::flex()), &path).unwrap();
+    save_model_dir(&cfg.init(&Device::flex()), &path).unwrap();
     let scales: Vec<f64> = (0..cfg.horizon).map(|h| 0.8 + 0.05 * h as f64).collect();
     save_calibration(&path, &SigmaCalibration::from_scales(&scales).unwrap()).unwrap();
     (path.clone(), TrainedModel::load(&path).unwrap())

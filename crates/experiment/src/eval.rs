@@ -201,7 +201,7 @@ mod tests {
     use super::*;
     use actorcast_scene::{SampleConfig, SigmaCalibration, extract_samples};
     use actorcast_sim::{SimConfig, World};
-    use actorcast_zoo::{Backbone, Decoder, DeviceKind, LossKind, ModelConfig, TrajectoryNet};
+    use actorcast_zoo::{Backbone, Decoder, DeviceKind, LossKind, ModelConfig};
 
     #[test]
     fn a_calibrated_model_predicts_once_and_gives_its_predictors_values_and_the_raw_ones() {
@@ -224,7 +224,7 @@ mod tests {
             test.scenes.push(Arc::new(sim.scene));
         }
         let device = DeviceKind::Cpu.device().unwrap();
-        let net = TrajectoryNet::new(&cfg, &device);
+        let net = cfg.init(&device);
         let calibrated = TrainedModel::from_net(net.clone(), &device)
             .unwrap()
             .with_name("calibrated")

@@ -233,7 +233,7 @@ mod tests {
     use super::*;
     use actorcast_baselines::{LinearBaseline, LinearConfig};
     use actorcast_scene::{Predictor, SampleConfig};
-    use actorcast_zoo::{Backbone, Decoder, LossKind, ModelConfig, TrajectoryNet};
+    use actorcast_zoo::{Backbone, Decoder, LossKind, ModelConfig};
 
     /// A part of `scenes` simulated scenes (seed 9), samples of horizon `h`.
     fn part(scenes: usize, h: usize) -> Part {
@@ -263,7 +263,7 @@ mod tests {
         let model_dir = dir.path().join("model");
         let device = actorcast_zoo::DeviceKind::Cpu.device().unwrap();
         device.seed(1);
-        actorcast_zoo::save_model_dir(&TrajectoryNet::new(&cfg, &device), &model_dir).unwrap();
+        actorcast_zoo::save_model_dir(&cfg.init(&device), &model_dir).unwrap();
 
         let choice = choose_residual_scale(&model_dir, &val).unwrap().unwrap();
         assert_eq!((choice.scales.len(), choice.ade.len(), choice.samples), (11, 11, val.samples.len()));
@@ -290,7 +290,7 @@ mod tests {
 
         // No prior, or no validation samples: nothing to choose.
         let plain = dir.path().join("plain");
-        actorcast_zoo::save_model_dir(&TrajectoryNet::new(&ModelConfig { linear_prior: None, ..cfg }, &device), &plain).unwrap();
+        actorcast_zoo::save_model_dir(&ModelConfig { linear_prior: None, ..cfg }.init(&device), &plain).unwrap();
         assert!(choose_residual_scale(&plain, &val).unwrap().is_none());
         let empty = Part { scenes: Vec::new(), samples: Vec::new(), static_removed: 0 };
         assert!(choose_residual_scale(&model_dir, &empty).unwrap().is_none());

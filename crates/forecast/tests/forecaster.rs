@@ -13,7 +13,7 @@ use actorcast_scene::{
 };
 use actorcast_sim::{SimConfig, World};
 use actorcast_zoo::burn::tensor::Device;
-use actorcast_zoo::{ModelConfig, TrainedModel, TrajectoryNet};
+use actorcast_zoo::{ModelConfig, TrainedModel};
 
 fn sim_scene() -> Scene {
     let cfg = SimConfig { scenes: 1, seconds: 6.0, ..SimConfig::default() };
@@ -67,7 +67,7 @@ fn a_trained_model_forecasts_live_as_offline_with_its_history() {
     let scene = sim_scene();
     let cfg = ModelConfig { head_size: 32, ..ModelConfig::mobilenet_v2_nll(0.25, 32) };
     let device = Device::flex();
-    let model = TrainedModel::from_net(TrajectoryNet::new(&cfg, &device), &device).unwrap();
+    let model = TrainedModel::from_net(cfg.init(&device), &device).unwrap();
     assert_eq!(model.history(), 5);
     assert!(replay_matches_offline(&scene, model, 1e-4) > 50);
 }
@@ -79,7 +79,7 @@ fn a_covariate_calibration_sees_the_same_neighbours_live_as_offline() {
     let scene = sim_scene();
     let cfg = ModelConfig { head_size: 32, ..ModelConfig::mobilenet_v2_nll(0.25, 32) };
     let device = Device::flex();
-    let model = TrainedModel::from_net(TrajectoryNet::new(&cfg, &device), &device).unwrap();
+    let model = TrainedModel::from_net(cfg.init(&device), &device).unwrap();
     let samples = extract_samples(&scene, &SampleConfig { history: 5, horizon: cfg.horizon, ..SampleConfig::default() }).unwrap();
     let raw = model.predict_raw(&scene, &samples).unwrap();
     let steps = step_errors(samples.iter().zip(&raw)).unwrap();

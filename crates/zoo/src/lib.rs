@@ -36,15 +36,17 @@ pub mod backbone {
     //!
     //! Every backbone maps `[N, 3, n, n]` (RGB in [0, 1]) to `[N, F]` features, `F` =
     //! [`Features::out_features`]. Defined under `src/models/` (one file per network and per block).
-
     //!
-    //! Blocks are built as burn's own layers are, from a config: [`BottleneckConfig`],
-    //! [`InvertedResidualConfig`], [`ConvBnConfig`] and the convs' [`SquareConvConfig`], each with
-    //! `init(device)`.
+    //! Networks and blocks are built as burn's own layers are, from a config with `init(device)`:
+    //! [`FeaturesConfig`] (a backbone and its width) and each network's ([`AlexNetConfig`],
+    //! [`Vgg19Config`], [`ResNet50Config`], [`MobileNetV2Config`]); the blocks' [`BottleneckConfig`],
+    //! [`InvertedResidualConfig`], [`ConvBnConfig`] and the convs' [`SquareConvConfig`]. The whole
+    //! network is [`ModelConfig::init`](crate::ModelConfig::init).
 
     pub use crate::models::{
-        AlexNet, Bottleneck, BottleneckConfig, ConvBn, ConvBnConfig, Features, INFER_MICRO_PIXELS, InvertedResidual,
-        InvertedResidualConfig, MobileNetV2, ResNet50, Vgg19, make_divisible, min_raster_size, trainable_params,
+        AlexNet, AlexNetConfig, Bottleneck, BottleneckConfig, ConvBn, ConvBnConfig, Features, FeaturesConfig, INFER_MICRO_PIXELS,
+        InvertedResidual, InvertedResidualConfig, MobileNetV2, MobileNetV2Config, ResNet50, ResNet50Config, Vgg19, Vgg19Config,
+        make_divisible, min_raster_size, trainable_params,
     };
     pub use actorcast_kernels::{SquareConvConfig, relu6};
 }

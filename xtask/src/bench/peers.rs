@@ -11,7 +11,7 @@ use std::time::Instant;
 
 use actorcast_raster::RasterConfig;
 use actorcast_zoo::burn::tensor::{Device, Distribution, Tensor};
-use actorcast_zoo::{Backbone, Decoder, DropoutMode, HostBatch, LossKind, ModelConfig, TrainedModel, TrajectoryNet};
+use actorcast_zoo::{Backbone, Decoder, DropoutMode, HostBatch, LossKind, ModelConfig, TrainedModel};
 use anyhow::{Context, bail};
 
 use super::record::{Better, Peer};
@@ -81,7 +81,7 @@ fn ours(pc: PeerConfig) -> anyhow::Result<(f64, f64, f64)> {
         ..ModelConfig::default()
     };
     let device = Device::flex().autodiff();
-    let mut net = Some(TrajectoryNet::new(&cfg, &device));
+    let mut net = Some(cfg.init(&device));
     let mut optim = actorcast_zoo::adam_optimizer(1e-7, None);
     let img = Tensor::<4>::random([batch, 3, size, size], Distribution::Uniform(0.0, 1.0), &device);
     let st = Tensor::<2>::random([batch, 3], Distribution::Uniform(-1.0, 1.0), &device);
@@ -101,7 +101,7 @@ fn ours(pc: PeerConfig) -> anyhow::Result<(f64, f64, f64)> {
     // Inference as a user runs it: a host batch through `TrainedModel` (on the CPU, MobileNet-v2's
     // CNN in the folded channels-last kernels).
     let plain = Device::flex();
-    let inf = TrainedModel::from_net(TrajectoryNet::new(&cfg, &plain), &plain)?;
+    let inf = TrainedModel::from_net(cfg.init(&plain), &plain)?;
     let mut lat = [0.0; 2];
     for (slot, b) in lat.iter_mut().zip([1usize, batch]) {
         let mut hb = HostBatch::default();

@@ -11,7 +11,7 @@ use std::time::Instant;
 use actorcast_raster::{CpuRasterizer, PreparedMap, RasterBatch, RasterConfig, RasterTarget};
 use actorcast_scene::{ActorClass, SampleConfig, Scene, extract_samples};
 use actorcast_sim::{SimConfig, World};
-use actorcast_zoo::{Dataset, DeviceKind, DropoutMode, ModelConfig, SigmaKind, TrainConfig, TrainedModel, TrajectoryNet, ZooError};
+use actorcast_zoo::{Dataset, DeviceKind, DropoutMode, ModelConfig, SigmaKind, TrainConfig, TrainedModel, ZooError};
 use anyhow::{Context, bail};
 
 use super::record::{Better, Threads};
@@ -222,7 +222,7 @@ pub fn infer(size: Size) -> anyhow::Result<Vec<Measured>> {
         bail!("the inference scene has only {} samples", samples.len());
     }
     let device = DeviceKind::Cpu.device()?;
-    let trained = TrainedModel::from_net(TrajectoryNet::new(&model, &device), &device)?;
+    let trained = TrainedModel::from_net(model.init(&device), &device)?;
     let mut out = Vec::new();
     for (key, batch) in [("zoo_infer_b1", 1usize), ("zoo_infer_b32", 32)] {
         let hb = trained.host_batch(&scenes[0], &samples[..batch])?;

@@ -347,7 +347,7 @@ mod tests {
     /// The host head's outputs against `TrajectoryNet::forward_features` for one configuration.
     fn check(cfg: ModelConfig) {
         let device = Device::flex();
-        let net = TrajectoryNet::new(&cfg, &device);
+        let net = cfg.init(&device);
         let head = FusedHead::new(&net).unwrap();
         let n = 9;
         let f = net.features.out_features();
@@ -430,7 +430,7 @@ mod tests {
     fn dropout_passes_are_independent_of_batching_and_none_at_p_zero() {
         let cfg = ModelConfig { decoder: Decoder::Lstm { hidden: 8, increments: true }, loss: LossKind::Nll, ..base() };
         let device = Device::flex();
-        let net = TrajectoryNet::new(&cfg, &device);
+        let net = cfg.init(&device);
         let head = FusedHead::new(&net).unwrap();
         let (n, passes, f) = (6, 3, net.features.out_features());
         let features = values(Tensor::<2>::random([n, f], Distribution::Uniform(0.0, 2.0), &device));
@@ -459,7 +459,7 @@ mod tests {
     #[test]
     fn short_inputs_are_errors() {
         let device = Device::flex();
-        let net = TrajectoryNet::new(&base(), &device);
+        let net = base().init(&device);
         let head = FusedHead::new(&net).unwrap();
         let f = net.features.out_features();
         let e = head.forward(&vec![0.0; 2 * f - 1], &[0.0; 6], 2).err().unwrap();

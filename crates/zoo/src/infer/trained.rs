@@ -79,7 +79,7 @@ impl TrainedModel {
 
     pub(crate) fn load_on(dir: &Path, device: &Device) -> Result<Self, ZooError> {
         let cfg = ModelConfig::load(&dir.join(CONFIG_FILE))?;
-        let net = load_weights(TrajectoryNet::new(&cfg, device), &dir.join(WEIGHTS_FILE))?;
+        let net = load_weights(cfg.init(device), &dir.join(WEIGHTS_FILE))?;
         let mut model = Self::from_net(net, device)?;
         let cal_path = dir.join(CALIBRATION_FILE);
         match std::fs::metadata(&cal_path) {

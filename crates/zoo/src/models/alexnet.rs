@@ -1,6 +1,7 @@
 //! AlexNet (Krizhevsky et al. 2012) as torchvision's single-stream `alexnet().features` + `avgpool`.
 
 use actorcast_kernels::SquareConvConfig;
+use burn::config::Config;
 use burn::module::Module;
 use burn::nn::conv::Conv2d;
 use burn::nn::pool::{AdaptiveAvgPool2d, AdaptiveAvgPool2dConfig, MaxPool2d};
@@ -17,9 +18,17 @@ pub struct AlexNet {
     avg: AdaptiveAvgPool2d,
 }
 
-impl AlexNet {
-    /// Builds the network for a width multiplier.
-    pub fn new(width: f64, device: &Device) -> Self {
+/// The configuration of an [`AlexNet`]: its width multiplier.
+#[derive(Config, Debug)]
+pub struct AlexNetConfig {
+    /// Width multiplier (every conv's channels).
+    pub width: f64,
+}
+
+impl AlexNetConfig {
+    /// The network on `device`.
+    pub fn init(&self, device: &Device) -> AlexNet {
+        let width = self.width;
         let c = [64, 192, 384, 256, 256].map(|c| scaled(c, width));
         let convs = vec![
             SquareConvConfig::new([3, c[0]], 11).with_stride(4).with_padding(2).with_bias(true).init(device),
@@ -28,9 +37,11 @@ impl AlexNet {
             SquareConvConfig::new([c[2], c[3]], 3).with_padding(1).with_bias(true).init(device),
             SquareConvConfig::new([c[3], c[4]], 3).with_padding(1).with_bias(true).init(device),
         ];
-        Self { convs, pool: max_pool(3, 2, 0), avg: AdaptiveAvgPool2dConfig::new([6, 6]).init() }
+        AlexNet { convs, pool: max_pool(3, 2, 0), avg: AdaptiveAvgPool2dConfig::new([6, 6]).init() }
     }
+}
 
+impl AlexNet {
     pub(crate) fn out_features(&self) -> usize {
         self.convs[4].weight.shape().dims::<4>()[0] * 36
     }

@@ -5,14 +5,15 @@
 //! Every backbone maps `[N, 3, n, n]` (RGB in [0, 1]) to `[N, F]` features, `F` = [`Features::out_features`].
 
 use actorcast_kernels::is_flex;
+use burn::config::Config;
 use burn::module::Module;
 use burn::tensor::{Device, Tensor};
 
-use super::alexnet::AlexNet;
+use super::alexnet::{AlexNet, AlexNetConfig};
 use super::config::Backbone;
-use super::mobilenet_v2::MobileNetV2;
-use super::resnet::ResNet50;
-use super::vgg::Vgg19;
+use super::mobilenet_v2::{MobileNetV2, MobileNetV2Config};
+use super::resnet::{ResNet50, ResNet50Config};
+use super::vgg::{Vgg19, Vgg19Config};
 
 /// The smallest square raster whose feature map does not vanish.
 pub fn min_raster_size(backbone: Backbone) -> usize {
@@ -48,17 +49,29 @@ pub enum Features {
 /// 45 → 56 ms at batch 32, too little work per parallel op).
 pub const INFER_MICRO_PIXELS: usize = 3 << 17;
 
-impl Features {
-    /// Builds `backbone` at `width` on `device`.
-    pub fn new(backbone: Backbone, width: f64, device: &Device) -> Self {
-        match backbone {
-            Backbone::Alexnet => Features::Alexnet(AlexNet::new(width, device)),
-            Backbone::Vgg19 => Features::Vgg19(Vgg19::new(width, device)),
-            Backbone::Resnet50 => Features::Resnet50(ResNet50::new(width, device)),
-            Backbone::MobilenetV2 => Features::MobilenetV2(MobileNetV2::new(width, device)),
+/// The configuration of [`Features`]: which base CNN, at which width multiplier.
+#[derive(Config, Debug)]
+pub struct FeaturesConfig {
+    /// The base CNN.
+    pub backbone: Backbone,
+    /// Its width multiplier.
+    pub width: f64,
+}
+
+impl FeaturesConfig {
+    /// `backbone` at `width` on `device`.
+    pub fn init(&self, device: &Device) -> Features {
+        let width = self.width;
+        match self.backbone {
+            Backbone::Alexnet => Features::Alexnet(AlexNetConfig::new(width).init(device)),
+            Backbone::Vgg19 => Features::Vgg19(Vgg19Config::new(width).init(device)),
+            Backbone::Resnet50 => Features::Resnet50(ResNet50Config::new(width).init(device)),
+            Backbone::MobilenetV2 => Features::MobilenetV2(MobileNetV2Config::new(width).init(device)),
         }
     }
+}
 
+impl Features {
     /// Length of the flattened (AlexNet, VGG) or pooled (ResNet, MobileNet) feature vector.
     pub fn out_features(&self) -> usize {
         match self {
@@ -104,7 +117,7 @@ mod tests {
     use crate::models::layers::trainable_params;
 
     fn params(b: Backbone, w: f64) -> usize {
-        trainable_params(&Features::new(b, w, &Device::flex()))
+        trainable_params(&FeaturesConfig::new(b, w).init(&Device::flex()))
     }
 
     // Reference counts: torchvision 0.2x models without their classifiers (trainable parameters only;
@@ -127,7 +140,7 @@ mod tests {
     fn inference_in_micro_batches_equals_the_whole_batch() {
         use burn::tensor::Distribution;
         let dev = Device::flex();
-        let f = Features::new(Backbone::MobilenetV2, 0.25, &dev);
+        let f = FeaturesConfig::new(Backbone::MobilenetV2, 0.25).init(&dev);
         // 4 samples per micro-batch at this size: two full micro-batches and a short one.
         let size = 384;
         assert_eq!((INFER_MICRO_PIXELS / (size * size)).max(4), 4);
@@ -141,10 +154,10 @@ mod tests {
     #[test]
     fn feature_widths() {
         let d = Device::flex();
-        assert_eq!(Features::new(Backbone::Alexnet, 1.0, &d).out_features(), 9216);
-        assert_eq!(Features::new(Backbone::Vgg19, 1.0, &d).out_features(), 25088);
-        assert_eq!(Features::new(Backbone::Resnet50, 1.0, &d).out_features(), 2048);
-        assert_eq!(Features::new(Backbone::MobilenetV2, 1.0, &d).out_features(), 1280);
-        assert_eq!(Features::new(Backbone::MobilenetV2, 0.5, &d).out_features(), 1280);
+        assert_eq!(FeaturesConfig::new(Backbone::Alexnet, 1.0).init(&d).out_features(), 9216);
+        assert_eq!(FeaturesConfig::new(Backbone::Vgg19, 1.0).init(&d).out_features(), 25088);
+        assert_eq!(FeaturesConfig::new(Backbone::Resnet50, 1.0).init(&d).out_features(), 2048);
+        assert_eq!(FeaturesConfig::new(Backbone::MobilenetV2, 1.0).init(&d).out_features(), 1280);
+        assert_eq!(FeaturesConfig::new(Backbone::MobilenetV2, 0.5).init(&d).out_features(), 1280);
     }
 }

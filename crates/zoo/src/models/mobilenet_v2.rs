@@ -2,6 +2,7 @@
 //! classifier: inverted residuals, ReLU6, the width multiplier α with the round-to-8 rule.
 
 use actorcast_kernels::{Activation, SquareConvConfig, batch_norm_act, conv2d};
+use burn::config::Config;
 use burn::module::Module;
 use burn::nn::BatchNorm;
 use burn::nn::conv::Conv2d;
@@ -36,10 +37,17 @@ pub struct MobileNetV2 {
 const MNV2_CFG: [(usize, usize, usize, usize); 7] =
     [(1, 16, 1, 1), (6, 24, 2, 2), (6, 32, 3, 2), (6, 64, 4, 2), (6, 96, 3, 1), (6, 160, 3, 2), (6, 320, 1, 1)];
 
-impl MobileNetV2 {
-    /// Builds the network for a width multiplier α (channels rounded to multiples of 8; the last
-    /// conv keeps 1,280 channels for α ≤ 1, as in the reference implementations).
-    pub fn new(width: f64, device: &Device) -> Self {
+/// The configuration of a [`MobileNetV2`]: its width multiplier α.
+#[derive(Config, Debug)]
+pub struct MobileNetV2Config {
+    /// Width multiplier α (channels rounded to multiples of 8; the last conv keeps 1,280 channels for α ≤ 1, as in the reference implementations).
+    pub width: f64,
+}
+
+impl MobileNetV2Config {
+    /// The network on `device`.
+    pub fn init(&self, device: &Device) -> MobileNetV2 {
+        let width = self.width;
         let stem_c = make_divisible(32.0 * width, 8);
         let last_c = make_divisible(1280.0 * width.max(1.0), 8);
         // Parameters are drawn in evaluation order: every block first, then the stem and the last conv in
@@ -53,7 +61,7 @@ impl MobileNetV2 {
                 cin = cout;
             }
         }
-        Self {
+        MobileNetV2 {
             stem: SquareConvConfig::new([3, stem_c], 3).with_stride(2).with_padding(1).init(device),
             stem_bn: bn(stem_c, device),
             blocks,
@@ -61,7 +69,9 @@ impl MobileNetV2 {
             last_bn: bn(last_c, device),
         }
     }
+}
 
+impl MobileNetV2 {
     pub(crate) fn out_features(&self) -> usize {
         self.last_bn.gamma.shape().dims::<1>()[0]
     }

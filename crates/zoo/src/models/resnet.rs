@@ -1,6 +1,7 @@
 //! ResNet-50 (He et al. 2016, v1.5 bottlenecks) as torchvision's `resnet50()` without `fc`.
 
 use actorcast_kernels::{Activation, SquareConvConfig, batch_norm_act, conv2d};
+use burn::config::Config;
 use burn::module::Module;
 use burn::nn::BatchNorm;
 use burn::nn::conv::Conv2d;
@@ -19,9 +20,17 @@ pub struct ResNet50 {
     blocks: Vec<Bottleneck>,
 }
 
-impl ResNet50 {
-    /// Builds the network for a width multiplier (applied to the stem and every stage's planes).
-    pub fn new(width: f64, device: &Device) -> Self {
+/// The configuration of a [`ResNet50`]: its width multiplier.
+#[derive(Config, Debug)]
+pub struct ResNet50Config {
+    /// Width multiplier (applied to the stem and every stage's planes).
+    pub width: f64,
+}
+
+impl ResNet50Config {
+    /// The network on `device`.
+    pub fn init(&self, device: &Device) -> ResNet50 {
+        let width = self.width;
         let stem = scaled(64, width);
         // Parameters are drawn in evaluation order: every block first, the stem conv and its BN last (in
         // the struct literal below; seeded weights depend on it, `tests/it/init_golden.rs` pins it).
@@ -35,14 +44,16 @@ impl ResNet50 {
                 cin = planes * 4;
             }
         }
-        Self {
+        ResNet50 {
             conv1: SquareConvConfig::new([3, stem], 7).with_stride(2).with_padding(3).init(device),
             bn1: bn(stem, device),
             pool: max_pool(3, 2, 1),
             blocks,
         }
     }
+}
 
+impl ResNet50 {
     pub(crate) fn out_features(&self) -> usize {
         self.blocks.last().map(Bottleneck::out_channels).unwrap_or(0)
     }

@@ -8,7 +8,7 @@ use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor, TensorData};
 
 use super::config::{Decoder, ModelConfig, STEP_S};
-use super::features::Features;
+use super::features::{Features, FeaturesConfig};
 use super::layers::Dropout;
 use super::lstm::{LstmDecoder, LstmDecoderConfig};
 
@@ -77,10 +77,12 @@ pub(crate) fn softplus_stable<const D: usize>(s: Tensor<D>) -> Tensor<D> {
     relu(s.clone()) + s.abs().neg().exp().log1p()
 }
 
-impl TrajectoryNet {
-    /// Builds a freshly initialised network (call [`ModelConfig::validate`] first).
-    pub fn new(cfg: &ModelConfig, device: &Device) -> Self {
-        let features = Features::new(cfg.backbone, cfg.width, device);
+impl ModelConfig {
+    /// A freshly initialised network of this configuration on `device` (call [`ModelConfig::validate`]
+    /// first).
+    pub fn init(&self, device: &Device) -> TrajectoryNet {
+        let cfg = self;
+        let features = FeaturesConfig::new(cfg.backbone, cfg.width).init(device);
         let fin = features.out_features() + if cfg.use_state { cfg.state_dim() } else { 0 };
         let fc = LinearConfig::new(fin, cfg.head_size).init(device);
         let per = cfg.per_step();
@@ -90,9 +92,11 @@ impl TrajectoryNet {
                 DecoderNet::Lstm(LstmDecoderConfig::new(cfg.head_size, hidden, per).with_increments(increments).init(device))
             }
         };
-        Self { features, fc, decoder, cfg: cfg.clone() }
+        TrajectoryNet { features, fc, decoder, cfg: cfg.clone() }
     }
+}
 
+impl TrajectoryNet {
     /// The configuration this network was built from.
     pub fn config(&self) -> &ModelConfig {
         &self.cfg
@@ -266,7 +270,7 @@ mod tests {
         let device = Device::flex().autodiff();
         for decoder in [Decoder::Fc, Decoder::Lstm { hidden: 8, increments: true }] {
             device.seed(3);
-            let shared = TrajectoryNet::new(&cfg(decoder, None), &device);
+            let shared = cfg(decoder, None).init(&device);
             let (fc, out) = sigma_grads(&shared, &device);
             assert!(fc.is_some_and(|g| g > 0.0) && out.is_some_and(|g| g > 0.0), "{decoder:?}: the shared head trains all");
             // The same weights as a probe with gain 1: the same values, and σ̂'s gradient stops at the output layer.
@@ -295,7 +299,7 @@ mod tests {
             (0..2 * h).map(|o| vec![0.5 * o as f64, 0.1 * (o + 1) as f64, -0.3, if o % 2 == 1 { 2.0 } else { 0.0 }]).collect();
         let c = ModelConfig { linear_prior: Some(rows.clone()), ..cfg(Decoder::Fc, None) };
         c.validate().unwrap();
-        let net = TrajectoryNet::new(&c, &device);
+        let net = c.init(&device);
         let raw = [[8.0, 0.5, 0.1], [0.0, -1.0, -0.2]];
         let sc = &c.scales;
         let scaled: Vec<f32> =
@@ -361,7 +365,7 @@ mod tests {
         let raw = [6.0, 0.3, -0.1, -0.6, 0.02, -1.2, 0.05];
         let scaled: Vec<f32> = raw.iter().zip(&sc).map(|(x, s)| (x / s) as f32).collect();
         let st = Tensor::<2>::from_data(TensorData::new(scaled, [1, d]), &device);
-        let net = TrajectoryNet::new(&c, &device);
+        let net = c.init(&device);
         let got = net.kinematic_prior(&st).unwrap().into_data().try_to_vec::<f32>().unwrap();
         let host = c.prior_points(&raw).unwrap();
         for o in 0..2 * h {

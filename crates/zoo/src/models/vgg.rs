@@ -1,6 +1,7 @@
 //! VGG-19 (Simonyan & Zisserman 2015, configuration E) as torchvision's `vgg19().features` + `avgpool`.
 
 use actorcast_kernels::SquareConvConfig;
+use burn::config::Config;
 use burn::module::Module;
 use burn::nn::conv::Conv2d;
 use burn::nn::pool::{AdaptiveAvgPool2d, AdaptiveAvgPool2dConfig, MaxPool2d};
@@ -21,9 +22,17 @@ pub struct Vgg19 {
 /// Configuration E: channels per conv, 0 = 2 × 2 max-pool.
 const VGG19_CFG: [usize; 21] = [64, 64, 0, 128, 128, 0, 256, 256, 256, 256, 0, 512, 512, 512, 512, 0, 512, 512, 512, 512, 0];
 
-impl Vgg19 {
-    /// Builds the network for a width multiplier.
-    pub fn new(width: f64, device: &Device) -> Self {
+/// The configuration of a [`Vgg19`]: its width multiplier.
+#[derive(Config, Debug)]
+pub struct Vgg19Config {
+    /// Width multiplier (every conv's channels).
+    pub width: f64,
+}
+
+impl Vgg19Config {
+    /// The network on `device`.
+    pub fn init(&self, device: &Device) -> Vgg19 {
+        let width = self.width;
         let mut convs = Vec::new();
         let mut cin = 3;
         for &c in VGG19_CFG.iter().filter(|&&c| c != 0) {
@@ -31,9 +40,11 @@ impl Vgg19 {
             convs.push(SquareConvConfig::new([cin, cout], 3).with_padding(1).with_bias(true).init(device));
             cin = cout;
         }
-        Self { convs, pool: max_pool(2, 2, 0), avg: AdaptiveAvgPool2dConfig::new([7, 7]).init() }
+        Vgg19 { convs, pool: max_pool(2, 2, 0), avg: AdaptiveAvgPool2dConfig::new([7, 7]).init() }
     }
+}
 
+impl Vgg19 {
     pub(crate) fn out_features(&self) -> usize {
         self.convs[self.convs.len() - 1].weight.shape().dims::<4>()[0] * 49
     }

@@ -63,11 +63,11 @@ pub(super) fn resume(
             "the checkpoint was trained with another schedule (iterations, batch, learning rate, decay, ε or seed)",
         ));
     }
-    let net = load_weights(TrajectoryNet::new(model, device), &dir.join("model.bpk"))?;
+    let net = load_weights(model.init(device), &dir.join("model.bpk"))?;
     let path = dir.join("optim.bpk");
     let optim = optim.load(&path).map_err(|e| ZooError::Record { path, reason: e.to_string() })?;
     let best_path = dir.join("best.bpk");
-    let best = if best_path.exists() { Some(load_weights(TrajectoryNet::new(model, device), &best_path)?.valid()) } else { None };
+    let best = if best_path.exists() { Some(load_weights(model.init(device), &best_path)?.valid()) } else { None };
     Ok((net, st, optim, best))
 }
 

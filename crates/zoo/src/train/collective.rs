@@ -220,7 +220,7 @@ mod tests {
     fn a_step_all_reduce_sums_every_gradient_and_the_loss() {
         let dev = Device::flex().autodiff();
         let cfg = mnv2_quarter(16);
-        let net = TrajectoryNet::new(&cfg, &dev);
+        let net = cfg.init(&dev);
         let (image, state, target) = to_tensors(&batch(2, 32, cfg.horizon), &dev);
         let l = loss::loss(&net.forward(image, state, DropoutMode::Off), target);
         let grads = GradientsParams::from_grads(l.backward(), &net);

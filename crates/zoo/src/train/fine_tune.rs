@@ -40,7 +40,7 @@ pub(super) fn sigma_prior(model: &ModelConfig, cfg: &TrainConfig, set: &dyn Batc
     }
     let along_cross = model.along_cross();
     let device = cfg.device.device()?;
-    let net = load_weights(TrajectoryNet::new(&source, &device), &dir.join(WEIGHTS_FILE))?.valid();
+    let net = load_weights(source.init(&device), &dir.join(WEIGHTS_FILE))?.valid();
     let n = cfg.val_max_samples.map_or(set.len(), |m| m.min(set.len()));
     let h = model.horizon;
     // Per step: Σ d² (isotropic), or Σ e_a² and Σ e_c² (along/cross).
@@ -107,8 +107,8 @@ pub(super) fn fine_tune_init(model: &ModelConfig, dir: &Path, device: &Device) -
         ));
     }
     // Loaded straight onto the (autodiff) training device.
-    let mut net = load_weights(TrajectoryNet::new(&sc, device), &dir.join(WEIGHTS_FILE))?;
-    let fresh = TrajectoryNet::new(model, device);
+    let mut net = load_weights(sc.init(device), &dir.join(WEIGHTS_FILE))?;
+    let fresh = model.init(device);
     // softplus(raw) at the start: 0.1 (× the 10 m position scale = 1 m), or 1 (× the per-step prior);
     // one σ column (Eq. 5) or two (σ_along, σ_cross).
     let start = |prior: &Option<Vec<f64>>| if prior.is_some() { 1.0 } else { 0.1 };

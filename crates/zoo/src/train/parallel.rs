@@ -159,7 +159,7 @@ pub(crate) mod tests {
         let cfg = mnv2_quarter(32);
         // Batch norm on its running statistics (frozen, parameters still trainable): the forward pass
         // does not depend on how the batch is split, so the gradients must agree.
-        let net = TrajectoryNet::new(&cfg, &dev).freeze();
+        let net = cfg.init(&dev).freeze();
         let group = ParamGroup::ids_from_module(net.clone());
         let net = net.set_require_grad_group(group, true);
         let hb = batch(5, 32, cfg.horizon);
@@ -190,7 +190,7 @@ pub(crate) mod tests {
             head_size: 32,
             ..ModelConfig::default()
         };
-        let net = TrajectoryNet::new(&cfg, &dev);
+        let net = cfg.init(&dev);
         let hb = batch(6, 63, cfg.horizon);
         let devices = [dev.clone(), dev.clone(), dev.clone()];
         let seed = |i: usize| 11 + i as u64;
@@ -217,7 +217,7 @@ pub(crate) mod tests {
     fn no_device_is_an_error() {
         let dev = Device::flex().autodiff();
         let cfg = ModelConfig { width: 0.25, raster: RasterConfig::with_size_same_view(32), head_size: 16, ..ModelConfig::default() };
-        let net = TrajectoryNet::new(&cfg, &dev);
+        let net = cfg.init(&dev);
         assert!(data_parallel_grads(&net, &batch(2, 32, cfg.horizon), &[], &|_| 0, 2).is_err());
     }
 }

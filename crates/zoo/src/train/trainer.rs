@@ -256,7 +256,7 @@ fn fresh(model: &ModelConfig, cfg: &TrainConfig, device: &Device, ranks: usize) 
     device.seed(cfg.seed);
     let net = match &cfg.init_from {
         Some(dir) => fine_tune_init(model, dir, device)?,
-        None => TrajectoryNet::new(model, device),
+        None => model.init(device),
     };
     // burn draws parameters lazily, at their first use: here, the first training step's forward
     // pass. Until dropout masks left the device RNG, the trainer seeded it with `mix(seed, 0)` just

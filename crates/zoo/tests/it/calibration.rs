@@ -7,7 +7,7 @@ use actorcast_scene::{
     ActorCovariates, Calibrated, CalibrationMethod, Predictor, SampleConfig, Scene, SigmaCalibration, extract_samples, step_errors,
 };
 use actorcast_zoo::burn::tensor::Device;
-use actorcast_zoo::{Backbone, CALIBRATION_FILE, Decoder, LossKind, TrainedModel, TrajectoryNet, save_calibration, save_model_dir};
+use actorcast_zoo::{Backbone, CALIBRATION_FILE, Decoder, LossKind, TrainedModel, save_calibration, save_model_dir};
 
 /// A straight road along +x with two vehicles.
 fn road_scene() -> Scene {
@@ -20,7 +20,7 @@ const SCALES: [f64; 4] = [0.5, 1.25, 2.0, 3.5];
 fn tiny_model_dir(root: &std::path::Path) -> (std::path::PathBuf, Scene, Vec<actorcast_scene::Sample>) {
     let dir = root.join("model");
     let cfg = tiny(Backbone::MobilenetV2, Decoder::Fc, LossKind::Nll, 32);
-    save_model_dir(&TrajectoryNet::new(&cfg, &Device::flex()), &dir).unwrap();
+    save_model_dir(&cfg.init(&Device::flex()), &dir).unwrap();
     let scene = road_scene();
     let samples = extract_samples(&scene, &SampleConfig { horizon: cfg.horizon, ..SampleConfig::default() }).unwrap();
     (dir, scene, samples)
@@ -114,7 +114,7 @@ fn a_bad_or_mismatched_calibration_is_a_named_error() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("model");
     let cfg = tiny(Backbone::MobilenetV2, Decoder::Fc, LossKind::Nll, 32);
-    save_model_dir(&TrajectoryNet::new(&cfg, &Device::flex()), &dir).unwrap();
+    save_model_dir(&cfg.init(&Device::flex()), &dir).unwrap();
 
     let cal_path = dir.join(CALIBRATION_FILE);
     std::fs::write(&cal_path, r#"{"version": 1, "steps": [{"map": {"scale": 1.0}}, {"map": {"scale": -1.0}}]}"#).unwrap();
@@ -136,7 +136,7 @@ fn a_bad_or_mismatched_calibration_is_a_named_error() {
 
     // An Eq. 2 model predicts no σ̂: nothing to calibrate.
     let mse = tmp.path().join("mse");
-    save_model_dir(&TrajectoryNet::new(&tiny(Backbone::MobilenetV2, Decoder::Fc, LossKind::Mse, 32), &Device::flex()), &mse).unwrap();
+    save_model_dir(&tiny(Backbone::MobilenetV2, Decoder::Fc, LossKind::Mse, 32).init(&Device::flex()), &mse).unwrap();
     let e = save_calibration(&mse, &SigmaCalibration::from_scales(&SCALES).unwrap()).unwrap_err().to_string();
     assert!(e.contains("`calibration`") && e.contains("Eq. 2"), "{e}");
     // A directory that is no model.

@@ -7,7 +7,7 @@ use crate::common::{straight_road, tiny};
 use actorcast_raster::{GpuRasterizer, PreparedMap, RasterBatch, RasterTarget};
 use actorcast_scene::{Lane, Predictor, PredictorInput, Scene};
 use actorcast_zoo::gpu::{DeviceRaster, shared_wgpu_device};
-use actorcast_zoo::{Backbone, Decoder, DeviceKind, DropoutMode, HostBatch, LossKind, TrainedModel, TrajectoryNet, scaled_state};
+use actorcast_zoo::{Backbone, Decoder, DeviceKind, DropoutMode, HostBatch, LossKind, TrainedModel, scaled_state};
 
 /// The shared device's rasterizer, or `None` (skip) where no adapter exists outside CI.
 fn device_raster(cfg: &actorcast_raster::RasterConfig) -> Option<DeviceRaster> {
@@ -76,7 +76,7 @@ fn a_model_on_the_shared_device_predicts_from_device_rasters_as_from_the_same_ra
     let dir = tempfile::tempdir().unwrap();
     let cpu = actorcast_zoo::burn::tensor::Device::flex();
     cpu.seed(3);
-    actorcast_zoo::save_model_dir(&TrajectoryNet::new(&model, &cpu), dir.path()).unwrap();
+    actorcast_zoo::save_model_dir(&model.init(&cpu), dir.path()).unwrap();
     let mut on_device = TrainedModel::load_with(dir.path(), DeviceKind::Wgpu).unwrap();
     assert_eq!(on_device.device(), &shared_wgpu_device().unwrap());
     assert!(on_device.rasterizes_on_device());
@@ -136,7 +136,7 @@ fn a_model_off_the_shared_device_renders_on_the_host() {
     let _guard = crate::common::serial();
     let model = tiny(Backbone::MobilenetV2, Decoder::Fc, LossKind::Mse, 32);
     let cpu = actorcast_zoo::burn::tensor::Device::flex();
-    let m = TrainedModel::from_net(TrajectoryNet::new(&model, &cpu), &cpu).unwrap();
+    let m = TrainedModel::from_net(model.init(&cpu), &cpu).unwrap();
     assert!(!m.rasterizes_on_device());
     let scene = road();
     let batch = inputs(&scene);

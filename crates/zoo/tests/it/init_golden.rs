@@ -6,7 +6,7 @@
 use crate::common::tiny;
 use actorcast_zoo::burn::module::{Module, ModuleVisitor, Param};
 use actorcast_zoo::burn::tensor::{Device, Tensor};
-use actorcast_zoo::{Backbone, Decoder, LossKind, TrajectoryNet};
+use actorcast_zoo::{Backbone, Decoder, LossKind};
 
 /// FNV-1a over every float parameter's shape and f32 bits, in visit order.
 struct Hash(u64);
@@ -37,7 +37,7 @@ fn init_hash(backbone: Backbone, decoder: Decoder, loss: LossKind, seed: u64) ->
     let cfg = tiny(backbone, decoder, loss, size);
     let device = Device::flex();
     device.seed(seed);
-    let net = TrajectoryNet::new(&cfg, &device);
+    let net = cfg.init(&device);
     let mut h = Hash(0xcbf2_9ce4_8422_2325);
     net.visit(&mut h);
     h.0

@@ -3,7 +3,7 @@
 
 use crate::common::tiny;
 use actorcast_zoo::burn::tensor::{Device, Distribution, Tensor};
-use actorcast_zoo::{Backbone, Decoder, DropoutMode, LossKind, TrainedModel, TrajectoryNet, save_model_dir};
+use actorcast_zoo::{Backbone, Decoder, DropoutMode, LossKind, TrainedModel, save_model_dir};
 
 fn size_for(b: Backbone) -> usize {
     match b {
@@ -22,7 +22,7 @@ fn every_backbone_decoder_and_loss_gives_the_right_shapes() {
                 let n = size_for(b);
                 let cfg = tiny(b, dec, loss, n);
                 cfg.validate().unwrap();
-                let net = TrajectoryNet::new(&cfg, &d);
+                let net = cfg.init(&d);
                 let img = Tensor::<4>::random([2, 3, n, n], Distribution::Uniform(0.0, 1.0), &d);
                 let st = Tensor::<2>::random([2, 3], Distribution::Uniform(-1.0, 1.0), &d);
                 let out = net.forward(img, st, DropoutMode::Off);
@@ -48,7 +48,7 @@ fn state_input_can_be_turned_off_and_raster_size_is_free() {
     let d = Device::flex();
     for n in [32, 48, 100] {
         let cfg = actorcast_zoo::ModelConfig { use_state: false, ..tiny(Backbone::MobilenetV2, Decoder::Fc, LossKind::Mse, n) };
-        let net = TrajectoryNet::new(&cfg, &d);
+        let net = cfg.init(&d);
         let out = net.forward(Tensor::zeros([1, 3, n, n], &d), Tensor::zeros([1, 3], &d), DropoutMode::Off);
         assert_eq!(out.xy.dims(), [1, 4, 2]);
     }
@@ -64,7 +64,7 @@ fn save_then_load_gives_identical_outputs() {
         (Backbone::Resnet50, Decoder::Fc, LossKind::Mse),
     ] {
         let cfg = tiny(b, dec, loss, 32);
-        let net = TrajectoryNet::new(&cfg, &d);
+        let net = cfg.init(&d);
         let img = Tensor::<4>::random([3, 3, 32, 32], Distribution::Uniform(0.0, 1.0), &d);
         let st = Tensor::<2>::random([3, 3], Distribution::Uniform(-1.0, 1.0), &d);
         let before = net.forward(img.clone(), st.clone(), DropoutMode::Off).xy.into_data().try_to_vec::<f32>().unwrap();
@@ -107,7 +107,7 @@ fn an_along_cross_head_gives_two_floored_sigmas_per_step_and_survives_save_and_l
             ..tiny(Backbone::MobilenetV2, dec, LossKind::Nll, 32)
         };
         cfg.validate().unwrap();
-        let net = TrajectoryNet::new(&cfg, &d);
+        let net = cfg.init(&d);
         let img = Tensor::<4>::random([3, 3, 32, 32], Distribution::Uniform(0.0, 1.0), &d);
         let st = Tensor::<2>::random([3, 3], Distribution::Uniform(-1.0, 1.0), &d);
         let out = net.forward(img.clone(), st.clone(), DropoutMode::Off);
@@ -150,7 +150,7 @@ fn the_folded_channels_last_cnn_predicts_as_burns_layers() {
         let cfg = tiny(Backbone::MobilenetV2, decoder, LossKind::Nll, size);
         let ad = Device::flex().autodiff();
         ad.seed(11);
-        let net = TrajectoryNet::new(&cfg, &ad);
+        let net = cfg.init(&ad);
         let data = crate::common::Synthetic::new(6, size, cfg.horizon, 2);
         let mut hb = actorcast_zoo::HostBatch::default();
         actorcast_zoo::BatchSource::fill(&data, &[0, 1, 2, 3, 4, 5], &mut hb).unwrap();

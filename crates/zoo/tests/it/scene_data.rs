@@ -8,8 +8,8 @@ use std::sync::Arc;
 use crate::common::tiny;
 use actorcast_scene::{DVec2, Lane, Predictor, SampleConfig, Scene, extract_samples};
 use actorcast_zoo::{
-    Backbone, BatchSource, Dataset, Decoder, HostBatch, LossKind, McDropout, TrainConfig, TrainedModel, TrajectoryNet, add_epistemic,
-    mc_dropout, mc_dropout_seeded, occlusion_sensitivity, predict_total_uncertainty, render_occlusion_png, train,
+    Backbone, BatchSource, Dataset, Decoder, HostBatch, LossKind, McDropout, TrainConfig, TrainedModel, add_epistemic, mc_dropout,
+    mc_dropout_seeded, occlusion_sensitivity, predict_total_uncertainty, render_occlusion_png, train,
 };
 
 /// A straight two-lane road along +x with three vehicles at 4, 8 and 12 m/s.
@@ -116,7 +116,7 @@ fn mc_dropout_on_host_slices_has_burns_law_and_is_reproducible() {
     };
     let device = burn::tensor::Device::flex();
     device.seed(7);
-    let mut m = TrainedModel::from_net(TrajectoryNet::new(&cfg, &device), &device).unwrap();
+    let mut m = TrainedModel::from_net(cfg.init(&device), &device).unwrap();
     assert!(m.uses_fused_cnn(), "the host path needs the folded CNN");
     let sample_cfg = actorcast_scene::SampleConfig { horizon: cfg.horizon, ..actorcast_scene::SampleConfig::default() };
     let samples = extract_samples(&scene, &sample_cfg).unwrap();
@@ -208,7 +208,7 @@ fn past_positions_reach_the_state_input_and_short_histories_are_named() {
     }
     // A trained model asks for that history and names an input that lacks it.
     let device = actorcast_zoo::DeviceKind::Cpu.device().unwrap();
-    let trained = TrainedModel::from_net(TrajectoryNet::new(&model, &device), &device).unwrap();
+    let trained = TrainedModel::from_net(model.init(&device), &device).unwrap();
     assert_eq!(trained.history(), 5);
     let ok = trained.predict_samples(&scene, &[set.samples()[0].1.clone()]).unwrap();
     assert_eq!(ok[0].points.len(), model.horizon);

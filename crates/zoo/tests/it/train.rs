@@ -251,7 +251,7 @@ fn a_kinematic_prior_adds_the_constant_velocity_rollout() {
     let cfg = actorcast_zoo::ModelConfig { kinematic_prior: true, ..tiny(Backbone::MobilenetV2, Decoder::Fc, LossKind::Mse, 32) };
     cfg.validate().unwrap();
     let dev = Device::flex();
-    let net = actorcast_zoo::TrajectoryNet::new(&cfg, &dev);
+    let net = cfg.init(&dev);
     let img = Tensor::<4>::random([2, 3, 32, 32], Distribution::Uniform(0.0, 1.0), &dev);
     let st = Tensor::<2>::from_data(actorcast_zoo::burn::tensor::TensorData::new(vec![1.2f32, 0.1, 0.0, -0.3, 0.0, 0.2], [2, 3]), &dev);
     let with = net.forward(img.clone(), st.clone(), DropoutMode::Off).xy.into_data().try_to_vec::<f32>().unwrap();
@@ -430,7 +430,7 @@ fn optimizer_step_fits_one_batch_as_a_training_step_does() {
     let cfg = tiny(Backbone::MobilenetV2, Decoder::Fc, LossKind::Mse, 32);
     let device = Device::flex().autodiff();
     device.seed(5);
-    let mut net = actorcast_zoo::TrajectoryNet::new(&cfg, &device);
+    let mut net = cfg.init(&device);
     let mut optim = actorcast_zoo::adam_optimizer(1e-8, None);
     let img = Tensor::<4>::random([4, 3, 32, 32], Distribution::Uniform(0.0, 1.0), &device);
     let st = Tensor::<2>::random([4, 3], Distribution::Uniform(-1.0, 1.0), &device);
