@@ -37,7 +37,7 @@ use anyhow::{Context, bail, ensure};
 use serde::Serialize;
 
 use crate::predict::Latency;
-use actorcast_experiment::write_atomic;
+use actorcast_scene::write_atomic;
 
 /// Largest relative difference between the CPU's and the device's loss of the first step: the same
 /// weights and the same batch, so only the order of floating-point reductions differs (lavapipe:

@@ -13,7 +13,7 @@ use actorcast_zoo::{DeviceKind, TrainedModel};
 use anyhow::{Context, bail};
 use serde::Serialize;
 
-use actorcast_experiment::write_atomic;
+use actorcast_scene::write_atomic;
 
 /// A baseline to forecast with instead of a trained model.
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]

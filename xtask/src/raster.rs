@@ -3,7 +3,7 @@
 use std::path::{Path, PathBuf};
 
 use actorcast_raster::{CpuRasterizer, PreparedMap, RasterBatch, RasterConfig, RasterTarget, contact_sheet, draw_trajectory, rgb_to_png};
-use actorcast_scene::{ActorClass, ActorFrame, DVec2, Scene};
+use actorcast_scene::{ActorClass, ActorFrame, DVec2, Scene, write_atomic};
 use anyhow::{Context, bail};
 
 /// Render the paper's rasters of one time step of a log: `<OUT>/actor-<ID>-step-<T>.png` per actor of
@@ -70,10 +70,6 @@ fn parse_class(s: &str) -> anyhow::Result<ActorClass> {
         "other" => ActorClass::Other,
         o => bail!("unknown class `{o}` (vehicle, pedestrian, cyclist, other)"),
     })
-}
-
-fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
-    actorcast_scene::write_atomic(path, bytes).with_context(|| format!("writing {}", path.display()))
 }
 
 /// Renders and writes the rasters.

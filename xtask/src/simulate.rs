@@ -101,7 +101,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             let png = render_png(s, &RenderOptions { step, ..RenderOptions::default() })?;
             let idx = s.scene.id.rsplit('-').next().unwrap_or("0");
             let path = args.out.join(format!("scene-{idx}.png"));
-            actorcast_scene::write_atomic(&path, &png).with_context(|| format!("writing {}", path.display()))?;
+            actorcast_scene::write_atomic(&path, &png)?;
             println!("rendered {}", path.display());
         }
     }

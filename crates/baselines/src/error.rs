@@ -35,3 +35,10 @@ pub enum BaselineError {
     #[error("fit: {0}")]
     Fit(String),
 }
+
+/// A failed [`actorcast_scene::write_atomic`], as the I/O error of its file.
+impl From<actorcast_scene::WriteError> for BaselineError {
+    fn from(e: actorcast_scene::WriteError) -> Self {
+        BaselineError::Io { path: e.path, source: e.source }
+    }
+}

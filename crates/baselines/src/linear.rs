@@ -255,7 +255,7 @@ impl LinearBaseline {
     /// Saves as pretty JSON, atomically ([`actorcast_scene::write_atomic`]).
     pub fn save(&self, path: &Path) -> Result<(), BaselineError> {
         let json = serde_json::to_vec_pretty(self).map_err(|source| BaselineError::Json { path: path.to_path_buf(), source })?;
-        actorcast_scene::write_atomic(path, &json).map_err(|source| BaselineError::Io { path: path.to_path_buf(), source })
+        Ok(actorcast_scene::write_atomic(path, &json)?)
     }
 
     /// Loads a model saved by [`LinearBaseline::save`], checking its shape and numbers; errors name

@@ -5,14 +5,13 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use actorcast_logs::Outcome;
-use actorcast_scene::{Sample, SampleConfig, Scene, extract_samples_with_stats};
+use actorcast_scene::{Sample, SampleConfig, Scene, extract_samples_with_stats, write_atomic};
 use anyhow::{Context, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::split::{SceneSplit, split_by_scene};
-use crate::steps::write_atomic;
 
 /// Where the scenes come from (on the command line: `womd`, `av2`, `mcap`): the one format type of
 /// `actorcast-logs` ([`actorcast_logs::Format`]).
@@ -197,7 +196,7 @@ fn split(names: Vec<String>, seed: u64) -> anyhow::Result<Split> {
 
 /// Writes the split.
 pub fn save_split(run_dir: &Path, split: &Split) -> anyhow::Result<()> {
-    write_atomic(&run_dir.join("data/split.json"), &serde_json::to_vec_pretty(split)?)
+    Ok(write_atomic(&run_dir.join("data/split.json"), &serde_json::to_vec_pretty(split)?)?)
 }
 
 /// Reads the split.

@@ -13,6 +13,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Instant;
 
+use actorcast_scene::write_atomic;
 use actorcast_zoo::{DeviceKind, TrainedModel};
 use anyhow::{Context, bail};
 use serde::Serialize;
@@ -20,7 +21,7 @@ use serde::Serialize;
 use crate::data::{self, DataFormat, Part, Split};
 use crate::eval::{Evaluated, baseline_methods, evaluate_with_raw, model_method};
 use crate::provenance::{ModelProvenance, SeenAs};
-use crate::steps::{Steps, key_of, write_atomic};
+use crate::steps::{Steps, key_of};
 use crate::training::{TrainedSpec, best_model};
 use crate::{RunOutput, describe_source, report};
 
@@ -133,7 +134,7 @@ pub fn evaluate(cfg: &EvaluateConfig) -> anyhow::Result<RunOutput> {
         || read_names(&names_path).is_ok_and(|names: Vec<String>| names.iter().all(|n| run_dir.join(n).is_file())),
         || {
             let names = data::import_logs(&run_dir, &cfg.data, cfg.format)?;
-            write_atomic(&names_path, &serde_json::to_vec_pretty(&names)?)
+            Ok(write_atomic(&names_path, &serde_json::to_vec_pretty(&names)?)?)
         },
     )?;
     let names = read_names(&names_path)?;

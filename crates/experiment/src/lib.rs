@@ -34,7 +34,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use actorcast_baselines::{LinearBaseline, LinearConfig};
-use actorcast_scene::SampleConfig;
+use actorcast_scene::{SampleConfig, write_atomic};
 use actorcast_zoo::{DeviceKind, TrainReport, TrainedModel};
 use anyhow::{Context, bail};
 use serde::Serialize;
@@ -54,7 +54,7 @@ pub use presets::{CROSS_FIT_FOLDS, CalibrationFit, ModelSpec, Preset, PresetName
 pub use provenance::{LINEAR_FILE, LINEAR_PAST_FILE, ModelProvenance, PROVENANCE_FILE, PROVENANCE_VERSION, SeenAs};
 pub use report::{PAPER_TABLE, PaperRow, paper_row};
 pub use split::{SceneSplit, scene_draw, split_by_scene, split_train_val};
-pub use steps::{Stamp, Steps, key_of, write_atomic};
+pub use steps::{Stamp, Steps, key_of};
 pub use training::{
     RESIDUAL_SCALE_FILE, RESIDUAL_SCALES, ResidualScaleChoice, TrainedSpec, best_model, choose_residual_scale, fit_calibration,
 };
@@ -416,7 +416,7 @@ impl Run<'_> {
                         r.raw_calibration_error,
                         r.recalibrated_calibration_error,
                     );
-                    write_atomic(&report_path, &serde_json::to_vec_pretty(&r)?)
+                    Ok(write_atomic(&report_path, &serde_json::to_vec_pretty(&r)?)?)
                 },
             )?;
             calibrate_keys.push((format!("calibrate-{}", t.spec.key), key));

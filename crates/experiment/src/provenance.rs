@@ -11,7 +11,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use actorcast_baselines::LinearBaseline;
-use actorcast_scene::SampleConfig;
+use actorcast_scene::{SampleConfig, write_atomic};
 use actorcast_zoo::TrainReport;
 use anyhow::{Context, bail};
 use serde::{Deserialize, Serialize};
@@ -19,7 +19,6 @@ use serde::{Deserialize, Serialize};
 use crate::crossfit::CalibrationFitReport;
 use crate::data::DataFormat;
 use crate::presets::{ModelSpec, Preset};
-use crate::steps::write_atomic;
 
 /// File name of a model directory's provenance.
 pub const PROVENANCE_FILE: &str = "provenance.json";
@@ -99,7 +98,7 @@ impl ModelProvenance {
             None if past_path.exists() => std::fs::remove_file(&past_path).with_context(|| format!("removing {}", past_path.display()))?,
             None => {}
         }
-        write_atomic(&dir.join(PROVENANCE_FILE), &serde_json::to_vec_pretty(self)?)
+        Ok(write_atomic(&dir.join(PROVENANCE_FILE), &serde_json::to_vec_pretty(self)?)?)
     }
 
     /// Reads `dir/provenance.json`, naming the file and what is wrong.

@@ -5,6 +5,7 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+use actorcast_scene::write_atomic;
 use anyhow::Context;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
@@ -23,15 +24,6 @@ pub fn key_of<T: Serialize>(value: &T) -> anyhow::Result<String> {
     let json = serde_json::to_vec(value).context("serializing a step's inputs for its cache key")?;
     let digest = Sha256::digest(&json);
     Ok(digest.iter().map(|b| format!("{b:02x}")).collect())
-}
-
-/// Writes `bytes` to `path` atomically (`actorcast_metrics::write_atomic`: temporary file, sync,
-/// rename), creating the parent folder first.
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    }
-    Ok(actorcast_metrics::write_atomic(path, bytes)?)
 }
 
 /// The step records of one run folder.

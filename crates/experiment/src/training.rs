@@ -4,12 +4,12 @@
 use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 
+use actorcast_scene::write_atomic;
 use actorcast_zoo::{Dataset, DeviceKind, TrainReport};
 use anyhow::Context;
 
 use crate::data::{Part, bar};
 use crate::presets::{CalibrationFit, ModelSpec};
-use crate::steps::write_atomic;
 
 /// Facts about one finished model for the report.
 pub struct TrainedSpec {

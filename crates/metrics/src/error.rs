@@ -55,3 +55,10 @@ pub enum MetricsError {
         reason: String,
     },
 }
+
+/// A failed [`actorcast_scene::write_atomic`], as the I/O error of its file.
+impl From<actorcast_scene::WriteError> for MetricsError {
+    fn from(e: actorcast_scene::WriteError) -> Self {
+        MetricsError::Io { path: e.path, source: e.source }
+    }
+}

@@ -8,7 +8,6 @@ use crate::calibration::{CalibrationReport, CalibrationStats, calibration_table_
 use crate::directional::{AlongCrossReport, AlongCrossStats, along_cross_table_markdown};
 use crate::error::MetricsError;
 use crate::errors::step_errors;
-use crate::io::write_atomic;
 use crate::reliability::{ReliabilityDiagram, default_levels};
 use crate::womd::{ActorSelection, WomdConfig, WomdMetrics, WomdReport, womd_table_markdown};
 
@@ -456,7 +455,7 @@ impl MetricsReport {
     /// Writes pretty JSON atomically (temp file + rename); errors name the file.
     pub fn write_json(&self, path: &Path) -> Result<(), MetricsError> {
         let json = serde_json::to_vec_pretty(self).map_err(|source| MetricsError::Json { path: path.to_path_buf(), source })?;
-        write_atomic(path, &json)
+        Ok(actorcast_scene::write_atomic(path, &json)?)
     }
 
     /// Reads a report written by [`MetricsReport::write_json`]; errors name the file.

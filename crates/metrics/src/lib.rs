@@ -29,7 +29,6 @@ mod error;
 mod errors;
 mod evaluation;
 mod heatmap;
-mod io;
 mod plot;
 mod reliability;
 mod womd;
@@ -44,7 +43,6 @@ pub use error::MetricsError;
 pub use errors::{ErrorKind, SampleErrors, StepErrors, sample_errors, step_errors};
 pub use evaluation::{EvalConfig, Evaluation, HorizonMetrics, MethodMetrics, MetricsReport, PairedDifference};
 pub use heatmap::ErrorHeatmap;
-pub use io::write_atomic;
 pub use plot::{
     HeatmapKind, PlotFiles, plot_calibration_vs_horizon, plot_error_vs_horizon, plot_heatmap, plot_reliability, plot_reliability_panels,
 };

@@ -6,6 +6,7 @@
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
+use actorcast_scene::write_atomic;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use plotters::style::colors::colormaps::ViridisRGB;
@@ -16,7 +17,6 @@ use crate::error::MetricsError;
 use crate::errors::ErrorKind;
 use crate::evaluation::MetricsReport;
 use crate::heatmap::ErrorHeatmap;
-use crate::io::write_atomic;
 use crate::reliability::ReliabilityDiagram;
 
 const FONT: &str = "sans-serif";

@@ -660,7 +660,7 @@ impl SigmaCalibration {
     pub fn save(&self, path: &Path) -> Result<(), SceneError> {
         let json =
             serde_json::to_vec_pretty(self).map_err(|e| invalid(path.display().to_string(), "file", format!("encoding JSON: {e}")))?;
-        write_atomic(path, &json)
+        Ok(crate::io::write_atomic(path, &json)?)
     }
 
     /// Reads and validates a calibration saved by [`SigmaCalibration::save`]. Errors name the file and
@@ -717,11 +717,6 @@ impl SigmaCalibration {
         }
         Ok(())
     }
-}
-
-/// [`crate::write_atomic`], its error naming the file.
-fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), SceneError> {
-    crate::io::write_atomic(path, bytes).map_err(|e| invalid(path.display().to_string(), "file", format!("writing atomically: {e}")))
 }
 
 #[cfg(test)]

@@ -64,3 +64,10 @@ pub(crate) fn finite(record: impl FnOnce() -> String, field: &'static str, value
 pub(crate) fn invalid(record: impl Into<String>, field: &'static str, reason: impl Into<String>) -> SceneError {
     SceneError::Invalid { record: record.into(), field, reason: reason.into() }
 }
+
+/// A failed atomic write, as the file error of [`SceneError::Invalid`] (field `file`).
+impl From<crate::io::WriteError> for SceneError {
+    fn from(e: crate::io::WriteError) -> Self {
+        invalid(e.path.display().to_string(), "file", format!("writing atomically: {}", e.source))
+    }
+}

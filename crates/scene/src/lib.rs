@@ -42,7 +42,7 @@ pub use covariates::{ActorCovariates, COVARIATE_COUNT, COVARIATE_NAMES, Covariat
 pub use error::SceneError;
 pub use frame::ActorFrame;
 pub use geometry::{OrientedRect, Polygon, Polyline, normalize_angle, point_segment_distance, polyline_length};
-pub use io::write_atomic;
+pub use io::{WriteError, write_atomic};
 pub use map::{Lane, LaneId, LineKind, Map, MapElement, MapLine, grid_city_lanes};
 pub use online::{OnlineSigma, OnlineSigmaConfig};
 pub use predict::{AlongCrossSigma, PredictError, Prediction, Predictor, TANGENT_MIN_STEP_M, along_cross_error, travel_directions};

@@ -328,8 +328,9 @@ fn bad_files_are_rejected_with_named_errors() {
     assert!(e.contains("`threshold`"), "{e}");
     let e = load_text(r#"{"version": 1, "method": "magic", "steps": [{"map": {"scale": 1.0}}]}"#);
     assert!(e.contains("magic"), "{e}");
-    // The file error on saving names the path too.
-    let e = SigmaCalibration::from_scales(&[1.0]).unwrap().save(&tmp.path().join("no/such/dir/c.json")).unwrap_err().to_string();
+    // The file error on saving names the path too (here its folder is a file).
+    std::fs::write(tmp.path().join("plain"), "").unwrap();
+    let e = SigmaCalibration::from_scales(&[1.0]).unwrap().save(&tmp.path().join("plain/c.json")).unwrap_err().to_string();
     assert!(e.contains("c.json"), "{e}");
 }
 

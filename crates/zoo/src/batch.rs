@@ -145,7 +145,7 @@ pub fn render_inputs(
             for (d, &b) in dst.iter_mut().zip(buf.iter()) {
                 *d = b as f32 * (1.0 / 255.0);
             }
-            Ok(())
+            Ok::<(), ZooError>(())
         })
     })?;
     write_scaled_states(items.iter().map(|(_, _, s)| *s), model, &mut out.states)?;

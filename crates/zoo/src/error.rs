@@ -76,6 +76,13 @@ pub enum ZooError {
     Interrupted(String),
 }
 
+/// A failed [`actorcast_scene::write_atomic`], as the I/O error of its file.
+impl From<actorcast_scene::WriteError> for ZooError {
+    fn from(e: actorcast_scene::WriteError) -> Self {
+        ZooError::io(e.path, "writing atomically", e.source)
+    }
+}
+
 impl ZooError {
     pub(crate) fn config(record: impl Into<String>, field: &'static str, reason: impl Into<String>) -> Self {
         ZooError::Config { record: record.into(), field, reason: reason.into() }

@@ -65,7 +65,7 @@ pub use infer::{
     BatchPrediction, MC_DROPOUT_SEED, McDropout, OcclusionMap, TrainedModel, add_epistemic, mc_dropout, mc_dropout_seeded,
     occlusion_sensitivity, predict_total_uncertainty, render_occlusion_png,
 };
-pub use model_dir::{CALIBRATION_FILE, CONFIG_FILE, WEIGHTS_FILE, save_calibration, save_model_dir, write_atomic};
+pub use model_dir::{CALIBRATION_FILE, CONFIG_FILE, WEIGHTS_FILE, save_calibration, save_model_dir};
 pub use models::{
     Backbone, Decoder, DecoderNet, Dropout, DropoutMode, Features, LossKind, LstmDecoder, LstmDecoderConfig, ModelConfig, NetOutput,
     Scales, SigmaKind, TrajectoryNet,

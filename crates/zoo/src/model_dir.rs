@@ -1,6 +1,6 @@
 //! A model directory: `model.json` (the [`ModelConfig`]), `weights.bpk` (burn's burnpack record) and
 //! optionally `calibration.json` (a [`SigmaCalibration`]), written beside its target and swapped in
-//! by rename; and the atomic file helpers training and inference share.
+//! by rename; and the file helpers training and inference share.
 
 use std::path::{Path, PathBuf};
 use std::sync::{Mutex, MutexGuard};
@@ -24,11 +24,6 @@ pub const CALIBRATION_FILE: &str = "calibration.json";
 /// entries are whole values), so a poisoned lock is used as it is.
 pub(crate) fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
-}
-
-/// Writes `bytes` to `path` atomically ([`actorcast_scene::write_atomic`]).
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ZooError> {
-    actorcast_scene::write_atomic(path, bytes).map_err(|e| ZooError::io(path, "writing atomically", e))
 }
 
 pub(crate) fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T, ZooError> {

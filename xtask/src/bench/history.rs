@@ -109,7 +109,7 @@ fn draw(path: &Path, key: &str, points: &[(usize, &Figure)], labels: &[String]) 
         wr.write_image_data(&rgb)?;
         wr.finish()?;
     }
-    actorcast_experiment::write_atomic(path, &png_bytes)
+    Ok(actorcast_scene::write_atomic(path, &png_bytes)?)
 }
 
 type Pick = for<'a> fn(&'a Figure) -> (&'a f64, &'a f64, &'a f64);

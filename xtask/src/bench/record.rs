@@ -209,12 +209,9 @@ impl BenchRun {
 
     /// Writes the run as pretty JSON, atomically (temp file + rename), creating the folder.
     pub fn save(&self, path: &Path) -> anyhow::Result<()> {
-        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-        }
         let mut bytes = serde_json::to_vec_pretty(self)?;
         bytes.push(b'\n');
-        actorcast_experiment::write_atomic(path, &bytes).with_context(|| format!("writing {}", path.display()))
+        Ok(actorcast_scene::write_atomic(path, &bytes)?)
     }
 }
 

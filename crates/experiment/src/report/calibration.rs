@@ -6,13 +6,12 @@ use std::fmt::Write as _;
 use std::path::Path;
 
 use actorcast_metrics::{AlongCrossReport, AlongCrossStats, CalibrationReport, CalibrationStats, Evaluation, MetricsReport, SigmaSource};
-use actorcast_scene::{ActorCovariates, OnlineSigma, OnlineSigmaConfig, Prediction, Predictor, Sample, step_errors};
+use actorcast_scene::{ActorCovariates, OnlineSigma, OnlineSigmaConfig, Prediction, Predictor, Sample, step_errors, write_atomic};
 use actorcast_zoo::TrainedModel;
 use anyhow::Context as _;
 
 use super::{Context, rel};
 use crate::eval::scene_samples;
-use crate::steps::write_atomic;
 
 /// Fig. 4: reliability diagrams at 1 s and 3 s of every method that predicts σ, and each one's
 /// calibration error over the horizon.
@@ -149,7 +148,7 @@ pub(super) fn add_along_cross_raw(path: &Path, raw: &[(String, AlongCrossReport)
             }
         }
     }
-    write_atomic(path, &serde_json::to_vec_pretty(&v)?)
+    Ok(write_atomic(path, &serde_json::to_vec_pretty(&v)?)?)
 }
 
 /// Along/cross-track σ (beyond the paper): per-direction calibration of the models that predict it
@@ -385,7 +384,7 @@ pub(super) fn add_calibration_variants(path: &Path, v: &CalibrationVariants) -> 
             }
         }
     }
-    write_atomic(path, &serde_json::to_vec_pretty(&v)?)
+    Ok(write_atomic(path, &serde_json::to_vec_pretty(&v)?)?)
 }
 
 pub(super) fn calibration_section(

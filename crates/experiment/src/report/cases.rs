@@ -6,13 +6,12 @@ use std::fmt::Write as _;
 
 use actorcast_metrics::{ErrorHeatmap, HeatmapKind};
 use actorcast_raster::{CpuRasterizer, PreparedMap, RasterBatch, RasterConfig, RasterTarget, draw_trajectory, planar_to_png};
-use actorcast_scene::{DVec2, Predictor, Sample, SampleConfig, Scene, extract_samples};
+use actorcast_scene::{DVec2, Predictor, Sample, SampleConfig, Scene, extract_samples, write_atomic};
 use actorcast_zoo::TrainedModel;
 use anyhow::Context as _;
 
 use super::{Context, rel};
 use crate::data::Part;
-use crate::steps::write_atomic;
 
 /// A display raster config: the paper's 300 px at 0.1 m/px (same field of view as every preset).
 fn display_cfg(model_cfg: &RasterConfig) -> RasterConfig {

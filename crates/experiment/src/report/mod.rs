@@ -14,7 +14,7 @@ mod tables;
 use actorcast_baselines::{LaneAssoc, LaneAssocConfig, LaneAssocDiagnostics, LaneAssocMode, LinearBaseline};
 use actorcast_logs::PredictionSet;
 use actorcast_metrics::{ActorSelection, BootstrapConfig, ErrorKind, EvalConfig, Evaluation};
-use actorcast_scene::{Prediction, Predictor, Sample};
+use actorcast_scene::{Prediction, Predictor, Sample, write_atomic};
 use actorcast_zoo::TrainedModel;
 use anyhow::Context as _;
 
@@ -23,7 +23,6 @@ pub use tables::{PAPER_TABLE, PaperRow, paper_row};
 use crate::data::{Part, Split, write_log};
 use crate::eval::{AllPredictions, Method, scene_samples};
 use crate::presets::Preset;
-use crate::steps::write_atomic;
 use crate::training::TrainedSpec;
 
 /// Everything the report needs.

@@ -4,6 +4,7 @@
 
 use std::path::{Path, PathBuf};
 
+use actorcast_scene::write_atomic;
 use burn::module::Module;
 use burn::optim::ModuleOptimizer;
 use burn::tensor::Device;
@@ -11,7 +12,7 @@ use serde::{Deserialize, Serialize};
 
 use super::config::{TrainConfig, ValMetrics};
 use crate::error::ZooError;
-use crate::model_dir::{load_weights, read_json, write_atomic};
+use crate::model_dir::{load_weights, read_json};
 use crate::models::{ModelConfig, TrajectoryNet};
 
 /// Resumable state, saved as `state.json` in each checkpoint.

@@ -8,6 +8,7 @@ use std::ops::ControlFlow;
 use std::path::Path;
 use std::time::Instant;
 
+use actorcast_scene::write_atomic;
 use burn::module::Module;
 use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor};
@@ -21,7 +22,7 @@ use super::loss::{self, scalar};
 use super::parallel::data_parallel_grads;
 use crate::batch::to_tensors;
 use crate::error::ZooError;
-use crate::model_dir::{save_model_dir, write_atomic};
+use crate::model_dir::save_model_dir;
 use crate::models::{DropoutMode, ModelConfig, TrajectoryNet};
 use crate::seed::mix;
 
