@@ -35,8 +35,8 @@ mod track;
 
 pub use calibrated::Calibrated;
 pub use calibration::{
-    CALIBRATION_VERSION, CalibrationMethod, DEFAULT_CALIBRATION_THRESHOLD, FitStats, SigmaCalibration, StepCalibration, StepMap,
-    calibration_error, calibration_levels, step_errors,
+    CALIBRATION_VERSION, CalibrationMethod, DEFAULT_CALIBRATION_THRESHOLD, FitStats, ReliabilityCounts, ReliabilityDiagram,
+    SigmaCalibration, StepCalibration, StepMap, calibration_error, calibration_levels, half_normal_quantile, step_errors,
 };
 pub use covariates::{ActorCovariates, COVARIATE_COUNT, COVARIATE_NAMES, CovariateModel, NEIGHBOUR_RADIUS_M};
 pub use error::SceneError;

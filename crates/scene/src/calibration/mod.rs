@@ -1,15 +1,22 @@
-//! σ̂ recalibration per horizon step: [`SigmaCalibration`], [`Calibrated`] (see `SigmaCalibration`'s docs).
+//! σ̂ recalibration per horizon step: [`SigmaCalibration`], [`Calibrated`](crate::Calibrated) (see
+//! `SigmaCalibration`'s docs). The maps and their application are here; the fits in `fit.rs`, the
+//! JSON file in `file.rs`, and the calibration error they are measured by in `reliability.rs`.
 
-use std::path::Path;
+mod file;
+mod fit;
+mod reliability;
 
 use serde::{Deserialize, Serialize};
-use statrs::function::erf::erf_inv;
 
 use crate::covariates::{ActorCovariates, CovariateModel};
 use crate::error::{SceneError, invalid};
 use crate::predict::Prediction;
-use crate::sample::{PredictorInput, Sample};
+use crate::sample::PredictorInput;
 use crate::scene::Scene;
+
+pub(crate) use fit::qq_slope;
+pub use fit::step_errors;
+pub use reliability::{ReliabilityCounts, ReliabilityDiagram, calibration_error, calibration_levels, half_normal_quantile};
 
 /// The file format version [`SigmaCalibration::save`] writes. [`SigmaCalibration::load`] accepts it
 /// and version 1 (the same file without `covariates`).
@@ -18,11 +25,6 @@ pub const CALIBRATION_VERSION: u32 = 2;
 /// Default threshold of [`CalibrationMethod::Auto`]: a step whose scaled calibration error stays above
 /// 0.02 (2 percentage points of coverage, on average over the levels) gets the isotonic map.
 pub const DEFAULT_CALIBRATION_THRESHOLD: f64 = 0.02;
-
-/// The isotonic map uses σ̂-bins of at least this many errors (fewer bins on small data).
-const ISOTONIC_MIN_PER_BIN: usize = 250;
-/// … and at most this many bins (knots) per step.
-const ISOTONIC_MAX_BINS: usize = 20;
 
 /// How [`SigmaCalibration::fit`] maps σ̂ at each horizon step.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -186,7 +188,7 @@ pub struct StepCalibration {
 /// scaling leaves the calibration error above a threshold and the isotonic map lowers it.
 ///
 /// The calibration error is the one of the report's reliability diagrams (Fig. 4;
-/// `actorcast_metrics::ReliabilityDiagram::calibration_error`): at the levels p = 0.05, 0.10, …, 0.95,
+/// [`ReliabilityDiagram::calibration_error`]): at the levels p = 0.05, 0.10, …, 0.95,
 /// the fraction of errors within the half-normal p-quantile q_p = σ·√2·erfinv(p), and the mean absolute
 /// gap to p ([`calibration_error`]).
 ///
@@ -231,267 +233,10 @@ pub struct SigmaCalibration {
     covariates: Option<CovariateModel>,
 }
 
-/// The unvalidated file contents.
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawCalibration {
-    version: u32,
-    #[serde(default)]
-    method: Option<CalibrationMethod>,
-    steps: Vec<StepCalibration>,
-    #[serde(default)]
-    covariates: Option<CovariateModel>,
-}
-
-/// The confidence levels of the calibration error: p = 0.05, 0.10, …, 0.95 (19 levels, as
-/// `actorcast_metrics::default_levels`).
-pub fn calibration_levels() -> [f64; 19] {
-    std::array::from_fn(|k| (k + 1) as f64 * 0.05)
-}
-
-/// z_p = √2·erfinv(p) at the [`calibration_levels`]: the half-normal p-quantile of σ = 1.
-fn level_quantiles() -> [f64; 19] {
-    calibration_levels().map(|p| std::f64::consts::SQRT_2 * erf_inv(p))
-}
-
-/// The calibration error of (d, σ) pairs: mean over the [`calibration_levels`] p of |observed − p|,
-/// where "observed" is the fraction of pairs with d ≤ σ·√2·erfinv(p) (the half-normal p-quantile of
-/// Eq. 4). Equal to `actorcast_metrics::ReliabilityDiagram::calibration_error` over the same pairs
-/// (same boundary rule); NaN for no pairs. Pairs whose σ is not positive are counted as outside.
-pub fn calibration_error(pairs: &[(f64, f64)]) -> f64 {
-    if pairs.is_empty() {
-        return f64::NAN;
-    }
-    let z = level_quantiles();
-    let mut bins = [0u64; 20];
-    for &(d, s) in pairs {
-        // d ≤ q_p counts as within; the factor absorbs the rounding of σ·z / σ at the boundary.
-        let r = d / s * (1.0 - 4.0 * f64::EPSILON);
-        let k = if r.is_nan() { z.len() } else { z.partition_point(|&v| v < r) };
-        bins[k] += 1;
-    }
-    let n = pairs.len() as f64;
-    let mut cum = 0u64;
-    let levels = calibration_levels();
-    levels
-        .iter()
-        .zip(&bins)
-        .map(|(p, b)| {
-            cum += b;
-            (cum as f64 / n - p).abs()
-        })
-        .sum::<f64>()
-        / levels.len() as f64
-}
-
-/// The displacement errors of (sample, prediction) pairs, grouped by horizon step: `out[h]` holds
-/// (d, σ̂) of every pair at step h, d = |`future[h]` − `points[h]`| (Eq. 1, both in the sample's actor
-/// frame). Every prediction must carry σ̂, and every pair the same horizon H = `points.len()` =
-/// `future.len()` = `sigma.len()`; numbers must be finite, σ̂ > 0.
-pub fn step_errors<'a>(pairs: impl IntoIterator<Item = (&'a Sample, &'a Prediction)>) -> Result<Vec<Vec<(f64, f64)>>, SceneError> {
-    let mut out: Vec<Vec<(f64, f64)>> = Vec::new();
-    let mut horizon = None;
-    for (i, (sample, pred)) in pairs.into_iter().enumerate() {
-        let record = || format!("calibration data: pair {i} (track {} step {})", sample.track_index, sample.step);
-        let Some(sigma) = &pred.sigma else {
-            return Err(invalid(record(), "sigma", "the prediction has no σ̂ to calibrate"));
-        };
-        let h = pred.points.len();
-        if h == 0 {
-            return Err(invalid(record(), "points", "the prediction is empty"));
-        }
-        match horizon {
-            None => {
-                horizon = Some(h);
-                out = vec![Vec::new(); h];
-            }
-            Some(expected) if expected != h => {
-                return Err(invalid(record(), "points", format!("{h} points, but the first pair has H = {expected}")));
-            }
-            Some(_) => {}
-        }
-        if sample.future.len() != h {
-            return Err(invalid(record(), "future", format!("{} ground-truth positions for {h} predicted points", sample.future.len())));
-        }
-        if sigma.len() != h {
-            return Err(invalid(record(), "sigma", format!("{} σ̂ for {h} predicted points", sigma.len())));
-        }
-        for (k, ((p, f), &s)) in pred.points.iter().zip(&sample.future).zip(sigma).enumerate() {
-            let at = || format!("{} horizon step {k}", record());
-            if !p.is_finite() {
-                return Err(invalid(at(), "points", format!("{p:?} is not finite")));
-            }
-            if !f.is_finite() {
-                return Err(invalid(at(), "future", format!("{f:?} is not finite")));
-            }
-            check_sigma(&at, s)?;
-            out[k].push(((*f - *p).length(), s));
-        }
-    }
-    if out.is_empty() {
-        return Err(invalid("calibration data", "pairs", "no (sample, prediction) pairs to fit on"));
-    }
-    Ok(out)
-}
-
-fn check_sigma(record: &dyn Fn() -> String, s: f64) -> Result<(), SceneError> {
-    crate::error::finite(record, "sigma_hat", s)?;
-    if s <= 0.0 {
-        return Err(invalid(record(), "sigma_hat", format!("{s} is not positive")));
-    }
-    Ok(())
-}
-
-/// Maximum half-normal likelihood scale: s² = mean(d²/σ̂²) (the NLL Σ d²/(2s²σ̂²) + log s σ̂ has
-/// derivative n/s − Σ d²/(s³σ̂²)).
-fn ml_scale(pairs: &[(f64, f64)]) -> f64 {
-    (pairs.iter().map(|(d, s)| (d / s) * (d / s)).sum::<f64>() / pairs.len() as f64).sqrt()
-}
-
-/// The empirical p-quantile of sorted values (linear interpolation between order statistics).
-fn quantile(sorted: &[f64], p: f64) -> f64 {
-    let pos = p * (sorted.len() - 1) as f64;
-    let lo = pos.floor() as usize;
-    let hi = (lo + 1).min(sorted.len() - 1);
-    sorted[lo] + (sorted[hi] - sorted[lo]) * (pos - lo as f64)
-}
-
-/// The least-squares slope through the origin of the half-normal Q–Q plot of r = d/σ̂ at the
-/// [`calibration_levels`] (see [`CalibrationMethod::Quantile`]); `pairs` non-empty and valid.
-fn qq_scale(pairs: &[(f64, f64)]) -> f64 {
-    qq_slope(pairs.iter().map(|(d, s)| d / s).collect())
-}
-
-/// [`qq_scale`] of ratios r = d/σ already divided (non-empty, finite, ≥ 0).
-pub(crate) fn qq_slope(mut r: Vec<f64>) -> f64 {
-    let z = level_quantiles();
-    let zz: f64 = z.iter().map(|v| v * v).sum();
-    r.sort_by(f64::total_cmp);
-    calibration_levels().iter().zip(&z).map(|(&p, &zp)| zp * quantile(&r, p)).sum::<f64>() / zz
-}
-
-/// The isotonic map of one step (see [`StepMap::Isotonic`]); `pairs` non-empty and valid.
-fn fit_isotonic(step: usize, pairs: &[(f64, f64)]) -> Result<StepMap, SceneError> {
-    let mut sorted = pairs.to_vec();
-    sorted.sort_by(|a, b| a.1.total_cmp(&b.1));
-    let n = sorted.len();
-    let bins = (n / ISOTONIC_MIN_PER_BIN).clamp(1, ISOTONIC_MAX_BINS);
-    // (weight, σ̂ knot, σ' knot) per bin, in σ̂ order.
-    let mut blocks: Vec<(f64, f64, f64)> = Vec::with_capacity(bins);
-    let mut start = 0;
-    for b in 1..=bins {
-        let mut end = if b == bins { n } else { (b * n / bins).max(start) };
-        // Equal σ̂ stay in one bin, so bin medians strictly increase.
-        while end < n && end > 0 && sorted[end].1 == sorted[end - 1].1 {
-            end += 1;
-        }
-        if end <= start {
-            continue;
-        }
-        let bin = &sorted[start..end];
-        let scale = qq_scale(bin);
-        let median = bin[bin.len() / 2].1;
-        blocks.push((bin.len() as f64, median, scale * median));
-        start = end;
-    }
-    // Pool adjacent violators: merge while σ' does not strictly increase.
-    let mut pooled: Vec<(f64, f64, f64)> = Vec::with_capacity(blocks.len());
-    for blk in blocks {
-        let mut cur = blk;
-        while let Some(&prev) = pooled.last() {
-            if prev.2 < cur.2 {
-                break;
-            }
-            pooled.pop();
-            let w = prev.0 + cur.0;
-            cur = (w, (prev.0 * prev.1 + cur.0 * cur.1) / w, (prev.0 * prev.2 + cur.0 * cur.2) / w);
-        }
-        pooled.push(cur);
-    }
-    let map = StepMap::Isotonic { sigma_hat: pooled.iter().map(|b| b.1).collect(), sigma: pooled.iter().map(|b| b.2).collect() };
-    map.validate(&|| format!("calibration fit: horizon step {step}: isotonic map (are the errors all zero?)"))?;
-    Ok(map)
-}
-
-/// Checks fit data: at least one step, each with pairs, every d ≥ 0 and σ̂ > 0 finite.
-fn validate_pairs(steps: &[Vec<(f64, f64)>]) -> Result<(), SceneError> {
-    if steps.is_empty() {
-        return Err(invalid("calibration data", "steps", "no horizon steps to fit"));
-    }
-    for (h, pairs) in steps.iter().enumerate() {
-        if pairs.is_empty() {
-            return Err(invalid(format!("calibration data: horizon step {h}"), "pairs", "no errors to fit on"));
-        }
-        for (i, &(d, s)) in pairs.iter().enumerate() {
-            let record = || format!("calibration data: horizon step {h} pair {i}");
-            crate::error::finite(record, "d", d)?;
-            if d < 0.0 {
-                return Err(invalid(record(), "d", format!("{d} is negative (a displacement error is a distance)")));
-            }
-            check_sigma(&record, s)?;
-        }
-    }
-    Ok(())
-}
-
-fn mapped_error(map: &StepMap, pairs: &[(f64, f64)]) -> f64 {
-    let mapped: Vec<(f64, f64)> = pairs.iter().map(|&(d, s)| (d, map.map(s))).collect();
-    calibration_error(&mapped)
-}
-
 impl SigmaCalibration {
     /// A calibration from its steps (step h = index h, 0-based), validated.
     pub fn new(method: Option<CalibrationMethod>, steps: Vec<StepCalibration>) -> Result<Self, SceneError> {
         let cal = Self { version: CALIBRATION_VERSION, method, steps, covariates: None };
-        cal.validate("sigma calibration")?;
-        Ok(cal)
-    }
-
-    /// Fits a [`CovariateModel`] and then the step maps of `method` on σ̂·f_h(x)
-    /// ([`SigmaCalibration::fit_errors_with_covariate_model`]): `steps[h][i]` is the (d, σ̂) of actor
-    /// `covariates[i]` at step h, as [`step_errors`] lays them out. Each step's
-    /// [`FitStats::raw_error`] is of the unadjusted σ̂.
-    pub fn fit_errors_with_covariates(
-        steps: &[Vec<(f64, f64)>],
-        covariates: &[ActorCovariates],
-        method: CalibrationMethod,
-    ) -> Result<Self, SceneError> {
-        validate_pairs(steps)?;
-        let model = CovariateModel::fit(steps, covariates)?;
-        Self::fit_errors_with_covariate_model(steps, covariates, &model, method)
-    }
-
-    /// The step maps of `method` fitted on σ̂·f_h(x) of an already fitted `model`
-    /// ([`SigmaCalibration::fit_errors`] of the adjusted pairs), carrying that model: for a model
-    /// fitted once and shared by several map families. The layout is that of
-    /// [`SigmaCalibration::fit_errors_with_covariates`]; `model` must cover every step.
-    pub fn fit_errors_with_covariate_model(
-        steps: &[Vec<(f64, f64)>],
-        covariates: &[ActorCovariates],
-        model: &CovariateModel,
-        method: CalibrationMethod,
-    ) -> Result<Self, SceneError> {
-        validate_pairs(steps)?;
-        model.validate("covariate model", steps.len())?;
-        if let Some(h) = steps.iter().position(|s| s.len() != covariates.len()) {
-            return Err(invalid(
-                format!("calibration data: horizon step {h}"),
-                "pairs",
-                format!("{} errors for {} covariate rows", steps[h].len(), covariates.len()),
-            ));
-        }
-        let adjusted: Vec<Vec<(f64, f64)>> = steps
-            .iter()
-            .enumerate()
-            .map(|(h, pairs)| pairs.iter().zip(covariates).map(|(&(d, s), x)| (d, s * model.factor(h, x))).collect())
-            .collect();
-        let mut cal = Self::fit_errors(&adjusted, method)?;
-        for (st, pairs) in cal.steps.iter_mut().zip(steps) {
-            if let Some(f) = &mut st.fit {
-                f.raw_error = calibration_error(pairs);
-            }
-        }
-        cal.covariates = Some(model.clone());
         cal.validate("sigma calibration")?;
         Ok(cal)
     }
@@ -509,57 +254,6 @@ impl SigmaCalibration {
     /// Temperature scaling with given scales, one per horizon step (σ' = `scales[h]`·σ̂).
     pub fn from_scales(scales: &[f64]) -> Result<Self, SceneError> {
         Self::new(None, scales.iter().map(|&s| StepCalibration { map: StepMap::Scale(s), fit: None }).collect())
-    }
-
-    /// Fits on (sample, prediction) pairs, e.g. a model's predictions on the validation split
-    /// ([`step_errors`] gives the errors; see [`SigmaCalibration::fit_errors`]).
-    pub fn fit<'a>(pairs: impl IntoIterator<Item = (&'a Sample, &'a Prediction)>, method: CalibrationMethod) -> Result<Self, SceneError> {
-        Self::fit_errors(&step_errors(pairs)?, method)
-    }
-
-    /// Fits on displacement errors grouped by horizon step: `steps[h]` holds (d, σ̂) pairs of step h
-    /// (d ≥ 0 finite, σ̂ > 0 finite). Rejects no steps, a step without pairs, non-finite numbers,
-    /// negative errors, non-positive σ̂ and a step whose errors are all zero (no positive scale).
-    pub fn fit_errors(steps: &[Vec<(f64, f64)>], method: CalibrationMethod) -> Result<Self, SceneError> {
-        if let CalibrationMethod::Auto { threshold } = method
-            && !(threshold.is_finite() && (0.0..=1.0).contains(&threshold))
-        {
-            return Err(invalid("calibration method", "threshold", format!("{threshold} is not in [0, 1]")));
-        }
-        validate_pairs(steps)?;
-        let mut out = Vec::with_capacity(steps.len());
-        for (h, pairs) in steps.iter().enumerate() {
-            let raw_error = calibration_error(pairs);
-            let scaled = || -> Result<StepMap, SceneError> {
-                let map = StepMap::Scale(ml_scale(pairs));
-                map.validate(&|| format!("calibration fit: horizon step {h} (are the errors all zero?)"))?;
-                Ok(map)
-            };
-            let map = match method {
-                CalibrationMethod::Scaling => scaled()?,
-                CalibrationMethod::Quantile => {
-                    let map = StepMap::Scale(qq_scale(pairs));
-                    map.validate(&|| format!("calibration fit: horizon step {h} (are most errors zero?)"))?;
-                    map
-                }
-                CalibrationMethod::Isotonic => fit_isotonic(h, pairs)?,
-                CalibrationMethod::Auto { threshold } => {
-                    let s = scaled()?;
-                    let e = mapped_error(&s, pairs);
-                    if e > threshold {
-                        match fit_isotonic(h, pairs) {
-                            Ok(iso) if mapped_error(&iso, pairs) < e => iso,
-                            _ => s,
-                        }
-                    } else {
-                        s
-                    }
-                }
-            };
-            let error = mapped_error(&map, pairs);
-            out.push(StepCalibration { map, fit: Some(FitStats { samples: pairs.len() as u64, raw_error, error }) });
-        }
-        Self::new(Some(method), out)
     }
 
     /// Horizon H (number of steps).
@@ -655,34 +349,6 @@ impl SigmaCalibration {
         Ok(())
     }
 
-    /// Writes the calibration as pretty JSON to `path`, atomically (a temporary file beside it, then a
-    /// rename), so a reader never sees half a file.
-    pub fn save(&self, path: &Path) -> Result<(), SceneError> {
-        let json =
-            serde_json::to_vec_pretty(self).map_err(|e| invalid(path.display().to_string(), "file", format!("encoding JSON: {e}")))?;
-        Ok(crate::io::write_atomic(path, &json)?)
-    }
-
-    /// Reads and validates a calibration saved by [`SigmaCalibration::save`]. Errors name the file and
-    /// the field (a JSON error names the field and its line and column).
-    pub fn load(path: &Path) -> Result<Self, SceneError> {
-        let file = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|e| invalid(file.clone(), "file", format!("reading: {e}")))?;
-        Self::from_json(&text).map_err(|e| match e {
-            SceneError::Invalid { record, field, reason } => SceneError::Invalid { record: format!("{file}: {record}"), field, reason },
-            SceneError::NonFinite { record, field, value } => SceneError::NonFinite { record: format!("{file}: {record}"), field, value },
-            other => other,
-        })
-    }
-
-    /// Parses and validates the JSON of [`SigmaCalibration::save`].
-    pub fn from_json(text: &str) -> Result<Self, SceneError> {
-        let raw: RawCalibration = serde_json::from_str(text).map_err(|e| invalid("sigma calibration", "json", e.to_string()))?;
-        let cal = Self { version: raw.version, method: raw.method, steps: raw.steps, covariates: raw.covariates };
-        cal.validate("sigma calibration")?;
-        Ok(cal)
-    }
-
     fn validate(&self, record: &str) -> Result<(), SceneError> {
         if !(1..=CALIBRATION_VERSION).contains(&self.version) {
             return Err(invalid(record, "version", format!("{} is not a supported version (1 … {CALIBRATION_VERSION})", self.version)));
@@ -719,24 +385,18 @@ impl SigmaCalibration {
     }
 }
 
+fn check_sigma(record: &dyn Fn() -> String, s: f64) -> Result<(), SceneError> {
+    crate::error::finite(record, "sigma_hat", s)?;
+    if s <= 0.0 {
+        return Err(invalid(record(), "sigma_hat", format!("{s} is not positive")));
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
-    use statrs::function::erf::erf;
-
-    #[test]
-    fn one_sigma_level_and_hand_counted_error() {
-        // 68.27 % within one σ (Eq. 4).
-        assert!((erf(1.0 / std::f64::consts::SQRT_2) - 0.682_689_492).abs() < 1e-8);
-        let z = level_quantiles();
-        assert!((z[9] - 0.674_489_750_196_081_7).abs() < 1e-9);
-        // Every error at 0 is within every quantile: observed 1 at each level.
-        let e = calibration_error(&[(0.0, 1.0); 4]);
-        let expect = calibration_levels().iter().map(|p| 1.0 - p).sum::<f64>() / 19.0;
-        assert!((e - expect).abs() < 1e-12);
-        assert!(calibration_error(&[]).is_nan());
-    }
 
     #[test]
     fn isotonic_map_interpolates_and_extrapolates_proportionally() {
@@ -746,12 +406,5 @@ mod tests {
         assert_eq!(m.map(4.0), 6.0);
         assert_eq!(m.map(1.0), 2.0);
         assert_eq!(m.map(2.0), 3.0);
-    }
-
-    #[test]
-    fn quantile_interpolates() {
-        assert_eq!(quantile(&[1.0], 0.3), 1.0);
-        assert_eq!(quantile(&[0.0, 1.0, 2.0], 0.5), 1.0);
-        assert!((quantile(&[0.0, 1.0], 0.25) - 0.25).abs() < 1e-12);
     }
 }
