@@ -6,7 +6,6 @@ use std::path::PathBuf;
 use actorcast_logs::{Format, Importer, Outcome, list_sources};
 use anyhow::{Context, bail};
 use clap::builder::{PossibleValuesParser, TypedValueParser};
-use indicatif::{ProgressBar, ProgressStyle};
 
 /// Import dataset scenarios into actorcast logs (`<OUT>/<scenario id>.mcap`).
 #[derive(clap::Args, Debug)]
@@ -31,12 +30,7 @@ pub struct Args {
 pub fn run(args: Args) -> anyhow::Result<()> {
     let sources = list_sources(&args.inputs, args.format)?;
     let importer = Importer::new(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
-    let bar =
-        if std::env::var_os("ACTORCAST_NO_PROGRESS").is_some() { ProgressBar::hidden() } else { ProgressBar::new(sources.len() as u64) };
-    bar.set_style(
-        ProgressStyle::with_template("{bar:40} {pos}/{len} inputs {msg} [{elapsed_precise}]")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
+    let bar = actorcast_experiment::progress_bar(sources.len() as u64, "import");
     let (mut written, mut bad, mut duplicates) = (0usize, Vec::<String>::new(), Vec::<String>::new());
     for src in &sources {
         for o in importer.import(src)? {

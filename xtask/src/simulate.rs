@@ -6,7 +6,6 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use actorcast_scene::SampleConfig;
 use actorcast_sim::{ObserverKind, RenderOptions, SimConfig, SimScene, World, difficulty, render_png, sim_stats};
 use anyhow::Context;
-use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
 
 /// Observer of the simulated traffic.
@@ -66,11 +65,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     let world = World::new(cfg.clone(), args.seed)?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
-    let bar = ProgressBar::new(cfg.scenes as u64);
-    bar.set_style(
-        ProgressStyle::with_template("{bar:40} {pos}/{len} scenes {msg} [{elapsed_precise} / eta {eta}]")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
+    let bar = actorcast_experiment::progress_bar(cfg.scenes as u64, "simulate");
     let tracks = AtomicUsize::new(0);
     let t0 = std::time::Instant::now();
     let keep = args.stats || args.png;

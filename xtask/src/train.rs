@@ -11,7 +11,7 @@ use actorcast_scene::{SampleConfig, Scene};
 use actorcast_sim::{SimConfig, World};
 use actorcast_zoo::{Backbone, Dataset, Decoder, DeviceKind, LossKind, ModelConfig, SigmaKind, TrainConfig};
 use anyhow::{Context, bail};
-use indicatif::{ProgressBar, ProgressStyle};
+use indicatif::ProgressBar;
 
 /// Train a model (AlexNet / VGG-19 / ResNet-50 / MobileNet-v2, FC or LSTM decoder, Eq. 2 or Eq. 5).
 #[derive(clap::Args)]
@@ -209,12 +209,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         devices: if devices.len() > 1 { devices.clone() } else { Vec::new() },
         ..TrainConfig::default()
     };
-    let bar = if writer { ProgressBar::new(tc.iterations) } else { ProgressBar::hidden() };
-    bar.set_style(
-        ProgressStyle::with_template("{elapsed_precise} [{bar:40}] {pos}/{len} ETA {eta} {msg}")
-            .context("progress template")?
-            .progress_chars("=> "),
-    );
+    let bar = if writer { actorcast_experiment::progress_bar(tc.iterations, "train") } else { ProgressBar::hidden() };
     let mut last_val = String::new();
     let report = actorcast_zoo::train(&model, &tc, &train_set, Some(&val_set), &a.out, &mut |p| {
         if let Some(v) = p.val {

@@ -16,9 +16,10 @@ use actorcast_zoo::{DeviceKind, TrainedModel};
 use anyhow::{Context, bail};
 use serde::{Deserialize, Serialize};
 
-use crate::data::{Part, Split, bar, load_part};
+use crate::data::{Part, Split, load_part};
 use crate::eval::scene_samples;
 use crate::presets::{CROSS_FIT_FOLDS, CalibrationFit, ModelSpec};
+use crate::progress::progress_bar;
 use crate::steps::key_of;
 use crate::{Loaded, Run, StepKeys, training};
 
@@ -166,7 +167,7 @@ fn mean_nll(steps: &[Vec<(f64, f64)>]) -> f64 {
 /// actor covariates, one set per scene (in scene order; a scene without samples gives an empty set).
 fn raw_scene_errors(dir: &Path, device: DeviceKind, part: &Part) -> anyhow::Result<Vec<StepErrors>> {
     let model = TrainedModel::load_with(dir, device)?;
-    let pb = bar(part.samples.len() as u64, "calibrate");
+    let pb = progress_bar(part.samples.len() as u64, "calibrate");
     let mut out = Vec::with_capacity(part.scenes.len());
     for (si, scene) in part.scenes.iter().enumerate() {
         let samples = scene_samples(part, si);

@@ -7,10 +7,10 @@ use std::sync::Arc;
 use actorcast_logs::Outcome;
 use actorcast_scene::{Sample, SampleConfig, Scene, extract_samples_with_stats, write_atomic};
 use anyhow::{Context, bail};
-use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+use crate::progress::progress_bar;
 use crate::split::{SceneSplit, split_by_scene};
 
 /// Where the scenes come from (on the command line: `womd`, `av2`, `mcap`): the one format type of
@@ -31,16 +31,6 @@ pub struct Split {
     pub pretrain: Vec<String>,
 }
 
-/// Progress bar style shared by the pipeline's bars; hidden when `ACTORCAST_NO_PROGRESS` is set.
-pub(crate) fn bar(len: u64, what: &str) -> ProgressBar {
-    let pb = if std::env::var_os("ACTORCAST_NO_PROGRESS").is_some() { ProgressBar::hidden() } else { ProgressBar::new(len) };
-    if let Ok(style) = ProgressStyle::with_template("{prefix:>10} [{bar:30}] {pos}/{len} {msg} ({elapsed}, eta {eta})") {
-        pb.set_style(style.progress_chars("=> "));
-    }
-    pb.set_prefix(what.to_string());
-    pb
-}
-
 /// Generates the simulated scenes of `sim` and writes them as logs; returns the split.
 pub fn simulate(run_dir: &Path, sim: &actorcast_sim::SimConfig, seed: u64) -> anyhow::Result<Split> {
     split(simulate_logs(run_dir, sim, seed, "data")?, seed)
@@ -52,7 +42,7 @@ pub fn simulate_logs(run_dir: &Path, sim: &actorcast_sim::SimConfig, seed: u64, 
     let world = actorcast_sim::World::new(sim.clone(), seed).context("configuring the simulated world")?;
     let data_dir = run_dir.join(folder);
     std::fs::create_dir_all(&data_dir).with_context(|| format!("creating {}", data_dir.display()))?;
-    let pb = bar(sim.scenes as u64, "simulate");
+    let pb = progress_bar(sim.scenes as u64, "simulate");
     let names: Vec<String> = (0..sim.scenes)
         .into_par_iter()
         .map(|i| -> anyhow::Result<String> {
@@ -107,7 +97,7 @@ fn import_sets(run_dir: &Path, sets: &[&[PathBuf]], format: Option<DataFormat>) 
     for inputs in sets {
         let sources = actorcast_logs::list_sources(inputs, format).context("--data")?;
         n_sources += sources.len();
-        let pb = bar(sources.len() as u64, "import");
+        let pb = progress_bar(sources.len() as u64, "import");
         let mut names = Vec::new();
         for source in &sources {
             pb.set_message(source.path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default());

@@ -10,7 +10,8 @@ use actorcast_zoo::TrainedModel;
 use anyhow::{Context, bail};
 use serde::{Deserialize, Serialize};
 
-use crate::data::{Part, bar};
+use crate::data::Part;
+use crate::progress::progress_bar;
 
 /// The stable id of an evaluated method. Tables that relate our methods to the paper's (Table 1) are
 /// keyed by it, never by display names, which may change (width multipliers, variants).
@@ -156,7 +157,7 @@ pub fn evaluate_with_raw(methods: &[Method], models: &[Arc<TrainedModel>], test:
     let mut preds = Vec::with_capacity(methods.len());
     let mut raw: Vec<Option<Vec<Vec<Prediction>>>> = vec![None; models.len()];
     for m in methods.iter().map(|m| &m.predictor) {
-        let pb = bar(test.samples.len() as u64, "evaluate");
+        let pb = progress_bar(test.samples.len() as u64, "evaluate");
         pb.set_message(m.name().to_string());
         let t = Instant::now();
         let calibrated = models.iter().position(|x| x.calibration().is_some() && x.name() == m.name());

@@ -15,14 +15,16 @@
 //! 5. `report`: evaluate every method on the same test samples, write `metrics.json`, plots, case
 //!    studies, the error heatmap, an MCAP log with predictions and `report.md`.
 //!
-//! Progress bars (`indicatif`, on stderr) are hidden when the environment variable
-//! `ACTORCAST_NO_PROGRESS` is set; step messages go to stderr either way.
+//! Progress ([`progress_bar`]): an `indicatif` bar on stderr when it is a terminal, else a plain line
+//! about once a minute (position, rate, ETA); hidden when the environment variable
+//! `ACTORCAST_NO_PROGRESS` is set. Step messages go to stderr either way.
 
 mod crossfit;
 mod data;
 mod eval;
 mod evaluate;
 mod presets;
+mod progress;
 mod provenance;
 mod report;
 mod split;
@@ -51,6 +53,7 @@ pub use eval::{
 };
 pub use evaluate::{EvaluateConfig, evaluate};
 pub use presets::{CROSS_FIT_FOLDS, CalibrationFit, ModelSpec, Preset, PresetName, Prior, TrainOn};
+pub use progress::progress_bar;
 pub use provenance::{LINEAR_FILE, LINEAR_PAST_FILE, ModelProvenance, PROVENANCE_FILE, PROVENANCE_VERSION, SeenAs};
 pub use report::{PAPER_TABLE, PaperRow, paper_row};
 pub use split::{SceneSplit, scene_draw, split_by_scene, split_train_val};

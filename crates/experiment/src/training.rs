@@ -8,8 +8,9 @@ use actorcast_scene::write_atomic;
 use actorcast_zoo::{Dataset, DeviceKind, TrainReport};
 use anyhow::Context;
 
-use crate::data::{Part, bar};
+use crate::data::Part;
 use crate::presets::{CalibrationFit, ModelSpec};
+use crate::progress::progress_bar;
 
 /// Facts about one finished model for the report.
 pub struct TrainedSpec {
@@ -111,7 +112,7 @@ fn train_model(spec: &ModelSpec, label: &str, init: Option<PathBuf>, dir: &Path,
     let train_set = Dataset::new("train", train.scenes.clone(), train.samples.clone(), &spec.model)?;
     let val_set = Dataset::new("val", val.scenes.clone(), val.samples.clone(), &spec.model)?;
     let val_opt = (!val.samples.is_empty()).then_some(&val_set);
-    let pb = bar(cfg.iterations, "train");
+    let pb = progress_bar(cfg.iterations, "train");
     pb.set_message(spec.key.clone());
     let mut last_val = String::new();
     let mut progress = |p: &actorcast_zoo::TrainProgress| {
