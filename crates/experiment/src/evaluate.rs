@@ -21,9 +21,10 @@ use serde::Serialize;
 use crate::data::{self, DataFormat, Part, Split};
 use crate::eval::{Evaluated, baseline_methods, evaluate_with_raw, model_method};
 use crate::provenance::{ModelProvenance, SeenAs};
+use crate::report;
+use crate::run::{RunOutput, describe_source};
 use crate::steps::{Steps, key_of};
 use crate::training::{TrainedSpec, best_model};
-use crate::{RunOutput, describe_source, report};
 
 /// What `cargo xtask evaluate` scores, on what, and where it writes.
 #[derive(Debug, Clone)]

@@ -1,6 +1,18 @@
 //! Resumable steps: each pipeline step records a stamp (`steps/<name>.json`) holding the hash of its
 //! inputs. A rerun skips a step whose stamp matches and whose outputs exist, so an interrupted run
 //! never redoes finished work, and a changed input redoes exactly the steps downstream of it.
+//!
+//! One file per step of the pipeline, each an `impl` of [`Run`](crate::run::Run): `data`,
+//! `linear`, `train`, `cross_fit`, `calibrate`, `provenance`, `report`; [`run`](crate::run())
+//! calls them in that order.
+
+mod calibrate;
+mod cross_fit;
+mod data;
+mod linear;
+mod provenance;
+mod report;
+mod train;
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;

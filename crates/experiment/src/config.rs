@@ -1,0 +1,88 @@
+//! [`ExperimentConfig`]: what one run of the experiment does, the plain form of `cargo xtask
+//! pipeline`'s options, and the preset it resolves to.
+
+use std::path::PathBuf;
+
+use actorcast_zoo::DeviceKind;
+use anyhow::bail;
+
+use crate::data::DataFormat;
+use crate::presets::{CalibrationFit, Preset, PresetName, Prior};
+
+/// What one experiment runs: the plain form of `cargo xtask pipeline`'s options.
+#[derive(Debug, Clone)]
+pub struct ExperimentConfig {
+    /// Sizes and models.
+    pub preset: PresetName,
+    /// Where models train and predict; more than one trains data-parallel (batch size per device).
+    /// The first is the device of calibration and evaluation.
+    pub devices: Vec<DeviceKind>,
+    /// Seed of the simulated world, the split, initialisation and data order.
+    pub seed: u64,
+    /// Run folder. Rerunning with the same folder resumes: finished steps are skipped, training
+    /// continues from its last checkpoint.
+    pub out: PathBuf,
+    /// Number of simulated scenes (overrides the preset).
+    pub scenes: Option<usize>,
+    /// Training iterations of the point models (fine-tuning stages get a third; overrides the preset).
+    pub iterations: Option<u64>,
+    /// Real logs instead of the simulated world: files or folders, formats mixed (see
+    /// [`actorcast_logs::list_sources`]). The run then also pretrains a model on the built-in world and fine-tunes it
+    /// on the real training split (the sim-to-real rows of Table 1).
+    pub data: Vec<PathBuf>,
+    /// The cross-set protocol: test on these logs (files or folders, as `data`), and train and
+    /// validate on every scene of `data` (3:1 by scene, [`split_train_val`](crate::split_train_val)) instead of cutting a test
+    /// split out of it. Needs `data`.
+    pub test_data: Vec<PathBuf>,
+    /// Read every `data` input as this format (default: told by each file's name).
+    pub format: Option<DataFormat>,
+    /// Where σ̂ recalibrations are fitted (overrides the preset: [`Preset::calibration`]).
+    pub calibration: Option<CalibrationFit>,
+    /// What the networks start from (overrides the preset: [`Preset::with_prior`]).
+    pub prior: Option<Prior>,
+}
+
+impl ExperimentConfig {
+    /// A run of `preset` into `out` on the CPU, seed 42, simulated data, no overrides.
+    pub fn new(preset: PresetName, out: impl Into<PathBuf>) -> Self {
+        Self {
+            preset,
+            devices: vec![DeviceKind::Cpu],
+            seed: 42,
+            out: out.into(),
+            scenes: None,
+            iterations: None,
+            data: Vec::new(),
+            test_data: Vec::new(),
+            format: None,
+            calibration: None,
+            prior: None,
+        }
+    }
+
+    /// The preset with this configuration's overrides and devices applied.
+    pub fn resolved_preset(&self) -> anyhow::Result<Preset> {
+        let Some(&device) = self.devices.first() else { bail!("no device to train on") };
+        let mut preset = Preset::new(self.preset, self.seed);
+        if let Some(n) = self.scenes {
+            preset = preset.with_scenes(n);
+        }
+        if !self.data.is_empty() {
+            preset = preset.for_real_data();
+        }
+        if let Some(n) = self.iterations {
+            preset = preset.with_iterations(n);
+        }
+        if let Some(c) = self.calibration {
+            preset.calibration = c;
+        }
+        if let Some(p) = self.prior {
+            preset = preset.with_prior(p);
+        }
+        for m in &mut preset.models {
+            m.train.device = device;
+            m.train.devices = if self.devices.len() > 1 { self.devices.clone() } else { Vec::new() };
+        }
+        Ok(preset)
+    }
+}

@@ -1,0 +1,87 @@
+//! Step 1, `data`: simulate or import the logs, split them by scene, and cut every part's samples.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use actorcast_scene::SampleConfig;
+use anyhow::bail;
+use serde::Serialize;
+
+use crate::data::{self, DataFormat, load_part, load_split};
+use crate::presets::TrainOn;
+use crate::run::{Loaded, Run};
+use crate::steps::key_of;
+
+impl Run<'_> {
+    /// Step 1: the data, then every part's samples.
+    pub(crate) fn data_step(&mut self) -> anyhow::Result<Loaded> {
+        #[derive(Serialize)]
+        struct DataKey<'a> {
+            sim: &'a actorcast_sim::SimConfig,
+            seed: u64,
+            data: Option<&'a [PathBuf]>,
+            #[serde(skip_serializing_if = "<[PathBuf]>::is_empty")]
+            test_data: &'a [PathBuf],
+            format: Option<DataFormat>,
+            #[serde(skip_serializing_if = "std::ops::Not::not")]
+            pretrain: bool,
+        }
+        let (cfg, preset, run_dir) = (self.cfg, &self.preset, &self.run_dir);
+        let pretrain = preset.models.iter().any(|m| m.train_on == TrainOn::Sim);
+        let data_key = key_of(&DataKey {
+            sim: &preset.sim,
+            seed: cfg.seed,
+            data: (!cfg.data.is_empty()).then_some(cfg.data.as_slice()),
+            test_data: &cfg.test_data,
+            format: cfg.format,
+            pretrain,
+        })?;
+        self.steps.run(
+            "data",
+            &data_key,
+            || data::split_ok(run_dir),
+            || {
+                let mut split = if cfg.data.is_empty() {
+                    data::simulate(run_dir, &preset.sim, cfg.seed)?
+                } else {
+                    data::import(run_dir, &cfg.data, &cfg.test_data, cfg.format, cfg.seed)?
+                };
+                if pretrain {
+                    split.pretrain = data::simulate_logs(run_dir, &preset.sim, cfg.seed, "data/sim")?;
+                }
+                data::save_split(run_dir, &split)
+            },
+        )?;
+        let split = load_split(run_dir)?;
+        let history = preset.models.iter().map(|m| m.model.sample_history()).max().unwrap_or(5);
+        let horizon = preset.models.first().map(|m| m.model.horizon).unwrap_or(30);
+        let train_cfg = SampleConfig { history, horizon, stride: preset.train_stride, ..SampleConfig::default() };
+        let eval_cfg = SampleConfig { stride: preset.eval_stride, ..train_cfg.clone() };
+        let t = Instant::now();
+        let train = load_part(run_dir, &split.train, &train_cfg)?;
+        let val = load_part(run_dir, &split.val, &eval_cfg)?;
+        let test = load_part(run_dir, &split.test, &eval_cfg)?;
+        let sim_train = if pretrain { Some(load_part(run_dir, &split.pretrain, &train_cfg)?) } else { None };
+        if let Some(p) = &sim_train {
+            eprintln!("[samples] pretraining {} (from {} simulated scenes)", p.samples.len(), p.scenes.len());
+        }
+        eprintln!(
+            "[samples] train {} (from {} scenes), val {} ({}), test {} ({}) in {:.1} s",
+            train.samples.len(),
+            train.scenes.len(),
+            val.samples.len(),
+            val.scenes.len(),
+            test.samples.len(),
+            test.scenes.len(),
+            t.elapsed().as_secs_f64()
+        );
+        if train.samples.is_empty() || test.samples.is_empty() {
+            bail!(
+                "no samples: the training split has {} and the test split {} (scenes too short or all actors static?)",
+                train.samples.len(),
+                test.samples.len()
+            );
+        }
+        Ok(Loaded { split, data_key, train_cfg, eval_cfg, train, val, test, sim_train })
+    }
+}
