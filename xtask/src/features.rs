@@ -187,7 +187,7 @@ fn write_hack(members: &[String], reference_args: &[String]) -> anyhow::Result<(
             return Ok(());
         }
         pinned.extend(new);
-        std::fs::write(&path, format!("{head}{}", sections(&reference, &pinned))).with_context(|| format!("writing {}", path.display()))?;
+        actorcast_scene::write_atomic(&path, format!("{head}{}", sections(&reference, &pinned)).as_bytes())?;
         eprintln!("round {round}: {} packages pinned", pinned.len());
     }
     bail!("the feature sets did not settle after 8 rounds of pinning")
