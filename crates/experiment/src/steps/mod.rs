@@ -100,58 +100,24 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let mut steps = Steps::new(dir.path());
         let mut runs = 0;
-        assert!(
+        let mut step = |steps: &mut Steps, key: &str, outputs_ok: bool| {
             steps
                 .run(
                     "a",
-                    "k1",
-                    || true,
+                    key,
+                    || outputs_ok,
                     || {
                         runs += 1;
                         Ok(())
-                    }
+                    },
                 )
                 .unwrap()
-        );
-        assert!(
-            !steps
-                .run(
-                    "a",
-                    "k1",
-                    || true,
-                    || {
-                        runs += 1;
-                        Ok(())
-                    }
-                )
-                .unwrap()
-        );
-        assert!(
-            steps
-                .run(
-                    "a",
-                    "k1",
-                    || false,
-                    || {
-                        runs += 1;
-                        Ok(())
-                    }
-                )
-                .unwrap()
-        );
-        assert!(
-            steps
-                .run(
-                    "a",
-                    "k2",
-                    || true,
-                    || {
-                        runs += 1;
-                        Ok(())
-                    }
-                )
-                .unwrap()
-        );
+        };
+        // Runs, is then skipped, runs again when its outputs are gone, and when its key changes.
+        assert!(step(&mut steps, "k1", true));
+        assert!(!step(&mut steps, "k1", true));
+        assert!(step(&mut steps, "k1", false));
+        assert!(step(&mut steps, "k2", true));
         assert_eq!(runs, 3);
     }
 
