@@ -9,9 +9,12 @@
 //! has not seen, without touching the test split. Both are in [`CalibrationFitReport`], written beside
 //! the model as [`CALIBRATION_FIT_FILE`].
 
+use std::fmt::Display;
 use std::path::{Path, PathBuf};
 
-use actorcast_scene::{ActorCovariates, CalibrationMethod, CovariateModel, SigmaCalibration, calibration_error, step_errors};
+use actorcast_scene::{
+    ActorCovariates, CalibrationMethod, CovariateModel, Prediction, Sample, Scene, SigmaCalibration, calibration_error, step_errors,
+};
 use actorcast_zoo::{DeviceKind, TrainedModel};
 use anyhow::{Context, bail};
 use serde::{Deserialize, Serialize};
@@ -24,14 +27,22 @@ use crate::progress::progress_bar;
 /// One fold's fit data: per-step (d, σ̂) pairs (`steps[h]` holds those of horizon step h) and the
 /// actor covariates of each pair's sample (`steps[h][i]` belongs to `covariates[i]`).
 #[derive(Debug, Clone, Default, PartialEq)]
-struct StepErrors {
-    steps: Vec<Vec<(f64, f64)>>,
-    covariates: Vec<ActorCovariates>,
+pub(crate) struct StepErrors {
+    pub(crate) steps: Vec<Vec<(f64, f64)>>,
+    pub(crate) covariates: Vec<ActorCovariates>,
 }
 
 impl StepErrors {
     fn is_empty(&self) -> bool {
         self.covariates.is_empty()
+    }
+
+    /// The raw errors of `preds` (with σ̂) on `samples` of `scene`, with each sample's covariates;
+    /// `who` names the model in errors.
+    pub(crate) fn of_scene(scene: &Scene, samples: &[Sample], preds: &[Prediction], who: &dyn Display) -> anyhow::Result<Self> {
+        let steps = step_errors(samples.iter().zip(preds)).with_context(|| format!("errors of {who} on scene {}", scene.id))?;
+        let covariates = samples.iter().map(|s| ActorCovariates::of(scene, &s.input)).collect();
+        Ok(Self { steps, covariates })
     }
 }
 
@@ -175,9 +186,7 @@ fn raw_scene_errors(dir: &Path, device: DeviceKind, part: &Part) -> anyhow::Resu
         }
         let p = model.predict_raw(scene, &samples).with_context(|| format!("{} predicting scene {}", dir.display(), scene.id))?;
         pb.inc(samples.len() as u64);
-        let steps = step_errors(samples.iter().zip(&p)).with_context(|| format!("errors of {} on scene {}", dir.display(), scene.id))?;
-        let covariates = samples.iter().map(|s| ActorCovariates::of(scene, &s.input)).collect();
-        out.push(StepErrors { steps, covariates });
+        out.push(StepErrors::of_scene(scene, &samples, &p, &dir.display())?);
     }
     pb.finish_and_clear();
     Ok(out)
@@ -205,7 +214,7 @@ fn fit_folds(per_source: Vec<Vec<StepErrors>>) -> Vec<(usize, usize, StepErrors)
 }
 
 /// Concatenates the errors (and covariates) of several folds.
-fn pooled<'a>(folds: impl Iterator<Item = &'a StepErrors>) -> StepErrors {
+pub(crate) fn pooled<'a>(folds: impl Iterator<Item = &'a StepErrors>) -> StepErrors {
     let mut out = StepErrors::default();
     for f in folds {
         if out.steps.is_empty() {
@@ -219,12 +228,13 @@ fn pooled<'a>(folds: impl Iterator<Item = &'a StepErrors>) -> StepErrors {
     out
 }
 
-/// Maps every σ of `e` through `cal` (with each pair's covariates).
-fn mapped(cal: &SigmaCalibration, e: &StepErrors) -> anyhow::Result<Vec<Vec<(f64, f64)>>> {
-    e.steps
+/// Maps every σ of per-step pairs through `cal` (with each pair's covariates, `covariates[i]` of
+/// `steps[h][i]`).
+fn mapped(cal: &SigmaCalibration, steps: &[Vec<(f64, f64)>], covariates: &[ActorCovariates]) -> anyhow::Result<Vec<Vec<(f64, f64)>>> {
+    steps
         .iter()
         .enumerate()
-        .map(|(h, pairs)| pairs.iter().zip(&e.covariates).map(|(&(d, s), x)| Ok((d, cal.sigma_for(h, s, Some(x))?))).collect())
+        .map(|(h, pairs)| pairs.iter().zip(covariates).map(|(&(d, s), x)| Ok((d, cal.sigma_for(h, s, Some(x))?))).collect())
         .collect()
 }
 
@@ -288,7 +298,7 @@ fn held_out_scores(dir: &Path, errors: &[StepErrors]) -> anyhow::Result<Vec<Vec<
                 SigmaCalibration::fit_errors_with_covariate_model(&others.steps, &others.covariates, &model, method)
             }
             .with_context(what)?;
-            let m = mapped(&cal, &errors[i])?;
+            let m = mapped(&cal, &errors[i].steps, &errors[i].covariates)?;
             scores.push((mean_ce(&m), mean_nll(&m)));
         }
     }
@@ -400,7 +410,7 @@ pub fn fit_calibration_pooled(
         covariates,
         candidates,
         raw_calibration_error: mean_ce(&all.steps),
-        recalibrated_calibration_error: mean_ce(&mapped(&cal, &all)?),
+        recalibrated_calibration_error: mean_ce(&mapped(&cal, &all.steps, &all.covariates)?),
         held_out_calibration_error: (!held.is_empty()).then(|| held.iter().sum::<f64>() / held.len() as f64),
         held_out_nll: held_nll,
         folds,
@@ -441,21 +451,26 @@ pub fn calibration_floor(steps: &[Vec<(f64, f64)>], covariates: &[ActorCovariate
     if covariates.is_empty() || steps.iter().any(|s| s.len() != covariates.len()) {
         bail!("the calibration floor needs one (d, σ̂) pair per step for each of the {} samples", covariates.len());
     }
-    let e = StepErrors { steps: steps.to_vec(), covariates: covariates.to_vec() };
-    let model = CovariateModel::fit(&e.steps, &e.covariates).context("fitting the covariates of the calibration floor")?;
+    let model = CovariateModel::fit(steps, covariates).context("fitting the covariates of the calibration floor")?;
     let mut best: Option<CalibrationFloor> = None;
-    for covariates in [false, true] {
+    for with in [false, true] {
         for method in CALIBRATION_CANDIDATES {
-            let cal = if covariates {
-                SigmaCalibration::fit_errors_with_covariate_model(&e.steps, &e.covariates, &model, method)
+            let cal = if with {
+                SigmaCalibration::fit_errors_with_covariate_model(steps, covariates, &model, method)
             } else {
-                SigmaCalibration::fit_errors(&e.steps, method)
+                SigmaCalibration::fit_errors(steps, method)
             }
-            .with_context(|| format!("fitting the {} map of the calibration floor", map_label(method, covariates)))?;
-            let m = mapped(&cal, &e)?;
+            .with_context(|| format!("fitting the {} map of the calibration floor", map_label(method, with)))?;
+            let m = mapped(&cal, steps, covariates)?;
             let ce = mean_ce(&m);
             if best.as_ref().is_none_or(|b| ce < b.calibration_error) {
-                best = Some(CalibrationFloor { calibration_error: ce, nll: mean_nll(&m), method, covariates, samples: e.covariates.len() });
+                best = Some(CalibrationFloor {
+                    calibration_error: ce,
+                    nll: mean_nll(&m),
+                    method,
+                    covariates: with,
+                    samples: covariates.len(),
+                });
             }
         }
     }
@@ -556,8 +571,8 @@ mod tests {
         let cal = SigmaCalibration::fit_errors(&all.steps, CalibrationMethod::default()).unwrap();
         let odd = pooled(errors[..3].iter());
         let c = SigmaCalibration::fit_errors(&odd.steps, CalibrationMethod::default()).unwrap();
-        let held = mean_ce(&mapped(&c, &errors[3]).unwrap());
-        let own = mean_ce(&mapped(&cal, &all).unwrap());
+        let held = mean_ce(&mapped(&c, &errors[3].steps, &errors[3].covariates).unwrap());
+        let own = mean_ce(&mapped(&cal, &all.steps, &all.covariates).unwrap());
         assert!(held > own + 0.1, "held-out {held} vs on the fit data {own}");
     }
 
@@ -635,7 +650,7 @@ mod tests {
         let fast = ActorCovariates::from_values([11.0f64.ln_1p(), 0.2, 0.1, 1.0f64.ln_1p()]).unwrap();
         let (s_slow, s_fast) = (cal.sigma_for(0, 2.0, Some(&slow)).unwrap(), cal.sigma_for(0, 2.0, Some(&fast)).unwrap());
         assert!(s_fast > 4.0 * s_slow, "σ slow {s_slow}, fast {s_fast}");
-        assert!(mean_ce(&mapped(&cal, &all).unwrap()) < 0.03);
+        assert!(mean_ce(&mapped(&cal, &all.steps, &all.covariates).unwrap()) < 0.03);
         assert!(cal.sigma(0, 2.0).unwrap_err().to_string().contains("covariates"), "a covariate map needs them");
         // The same folds without the dependence: no covariates.
         let flat: Vec<StepErrors> = (1..=4).map(|k| fold(0x9e37_79b9_7f4a_7c15 ^ k, false)).collect();

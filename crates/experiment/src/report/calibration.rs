@@ -6,11 +6,12 @@ use std::fmt::Write as _;
 use std::path::Path;
 
 use actorcast_metrics::{AlongCrossReport, AlongCrossStats, CalibrationReport, CalibrationStats, Evaluation, MetricsReport, SigmaSource};
-use actorcast_scene::{ActorCovariates, OnlineSigma, OnlineSigmaConfig, Prediction, Predictor, Sample, step_errors, write_atomic};
+use actorcast_scene::{OnlineSigma, OnlineSigmaConfig, Prediction, Predictor, Sample, write_atomic};
 use actorcast_zoo::TrainedModel;
 use anyhow::Context as _;
 
 use super::{Context, rel};
+use crate::crossfit::{StepErrors, pooled};
 use crate::eval::scene_samples;
 
 /// Fig. 4: reliability diagrams at 1 s and 3 s of every method that predicts σ, and each one's
@@ -261,26 +262,19 @@ fn total_calibration(ctx: &Context) -> anyhow::Result<Option<(String, Calibratio
 fn calibration_floors(ctx: &Context) -> anyhow::Result<Vec<(String, crate::CalibrationFloor)>> {
     let mut out = Vec::new();
     for (k, m) in ctx.models.iter().enumerate().filter(|(_, m)| m.calibration().is_some()) {
-        let (mut steps, mut covariates): (Vec<Vec<(f64, f64)>>, Vec<ActorCovariates>) = (Vec::new(), Vec::new());
+        let mut scenes = Vec::with_capacity(ctx.test.scenes.len());
         for (si, scene) in ctx.test.scenes.iter().enumerate() {
             let samples = scene_samples(ctx.test, si);
-            if samples.is_empty() {
-                continue;
+            if !samples.is_empty() {
+                scenes.push(StepErrors::of_scene(scene, &samples, raw_preds(ctx, k, si)?, &m.name())?);
             }
-            let p = raw_preds(ctx, k, si)?;
-            let e = step_errors(samples.iter().zip(p)).with_context(|| format!("errors of {} on scene {}", m.name(), scene.id))?;
-            if steps.is_empty() {
-                steps = vec![Vec::new(); e.len()];
-            }
-            for (o, s) in steps.iter_mut().zip(e) {
-                o.extend(s);
-            }
-            covariates.extend(samples.iter().map(|s| ActorCovariates::of(scene, &s.input)));
         }
-        if covariates.is_empty() {
+        if scenes.is_empty() {
             continue;
         }
-        let floor = crate::calibration_floor(&steps, &covariates).with_context(|| format!("the calibration floor of {}", m.name()))?;
+        let all = pooled(scenes.iter());
+        let floor =
+            crate::calibration_floor(&all.steps, &all.covariates).with_context(|| format!("the calibration floor of {}", m.name()))?;
         out.push((m.name().to_string(), floor));
     }
     Ok(out)
