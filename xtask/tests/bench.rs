@@ -122,11 +122,12 @@ fn a_deliberately_slowed_raster_loop_is_flagged_and_noise_is_not() {
     assert!(o.status.success(), "noise flagged:\n{}", text(&o));
 }
 
-/// The gate per CPU kind, through the binary: a kind without a baseline records its first; a 3×
-/// faster inference re-records it; inference 2× slower than that then fails on the same kind,
-/// while the kind's first baseline would have passed it.
+/// The gate per CPU kind, through the binary: a kind without a baseline records its first; one
+/// 3× faster run does not move it (the median of two is the slower); two more do; inference 2×
+/// slower than them then fails on the same kind and is not pooled, while the kind's first baseline
+/// would have passed it.
 #[test]
-fn baselines_per_cpu_kind_record_improvements_so_half_of_one_lost_fails() {
+fn baselines_per_cpu_kind_are_the_median_of_recorded_runs_so_half_of_a_speedup_lost_fails() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("baselines");
     std::fs::create_dir_all(&dir).unwrap();
@@ -146,32 +147,40 @@ fn baselines_per_cpu_kind_record_improvements_so_half_of_one_lost_fails() {
         write(&path, run);
         xtask().args(["bench", "--compare"]).arg(&dir).arg("--current").arg(&path).arg("--record").arg(&dir).output().unwrap()
     };
+    let own = dir.join("amd-epyc-7b13-2c.json");
+    let b32 = || read(&own)["figures"].as_array().unwrap().iter().find(|f| f["key"] == "zoo_infer_b32").unwrap()["raw"]["median"].as_f64().unwrap();
     at(&mut run, "2026-12-20T00:00:00Z");
     let o = step(&run, "first.json");
     let t = text(&o);
     assert!(o.status.success(), "{t}");
     assert!(t.contains("no baseline for this CPU kind") && t.contains("threshold doubled"), "{t}");
     assert!(t.contains("as the first baseline of this CPU kind"), "{t}");
-    let own = dir.join("amd-epyc-7b13-2c.json");
     assert!(own.is_file());
     let first = tmp.path().join("first.json");
+    let slow_b32 = b32();
 
     scale(&mut run, 1.0 / 3.0);
-    at(&mut run, "2026-12-21T00:00:00Z");
-    let o = step(&run, "fast.json");
-    let t = text(&o);
-    assert!(o.status.success(), "{t}");
-    assert!(t.contains("re-recorded") && t.contains("zoo_infer_b32"), "{t}");
-    assert_eq!(read(&own)["recorded_at"], "2026-12-21T00:00:00Z");
+    for (i, day) in ["21", "22", "23"].into_iter().enumerate() {
+        at(&mut run, &format!("2026-12-{day}T00:00:00Z"));
+        let o = step(&run, &format!("fast{day}.json"));
+        let t = text(&o);
+        assert!(o.status.success(), "{t}");
+        assert!(t.contains(&format!("the median of {} run(s)", i + 2)), "{t}");
+        if i == 0 {
+            assert_eq!(b32(), slow_b32, "one fast run moved the baseline");
+        }
+    }
+    assert!((b32() - slow_b32 / 3.0).abs() < 1e-9 * slow_b32, "three fast runs did not move the baseline");
 
     scale(&mut run, 2.0);
-    at(&mut run, "2026-12-22T00:00:00Z");
+    at(&mut run, "2026-12-24T00:00:00Z");
     let o = step(&run, "slow.json");
     let t = text(&o);
-    assert!(!o.status.success(), "2× slower inference than the kind's last baseline passed:\n{t}");
+    assert!(!o.status.success(), "2× slower inference than the kind's pooled baseline passed:\n{t}");
     assert!(t.contains("benchmark regression") && t.contains("zoo_infer_b32"), "{t}");
-    assert_eq!(read(&own)["recorded_at"], "2026-12-21T00:00:00Z", "a regressed run is not recorded");
-    // Against the kind's first baseline the same run reads as faster: the gate needs the re-record.
+    assert!(t.contains("not pooled"), "{t}");
+    assert_eq!(read(&own)["pool"].as_array().unwrap().len(), 4, "a regressed run is not pooled");
+    // Against the kind's first baseline the same run reads as faster: the gate needs the pool.
     let o = compare(&first, &tmp.path().join("slow.json"));
     assert!(o.status.success(), "{}", text(&o));
 }

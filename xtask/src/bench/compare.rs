@@ -182,6 +182,7 @@ pub(crate) mod tests {
                 .collect(),
             skipped: vec![],
             peers: vec![],
+            pool: vec![],
             wall_s: 1.0,
         }
     }

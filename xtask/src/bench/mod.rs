@@ -44,9 +44,9 @@ pub struct Args {
     /// figure regressed beyond its threshold.
     #[arg(long, value_name = "FILE|DIR")]
     pub compare: Option<PathBuf>,
-    /// Write this run as its CPU kind's baseline in DIR (`DIR/<cpu>-<cores>c.json`) when the kind
-    /// has none, or when a figure improved beyond its threshold against it and none regressed; commit
-    /// the file, so a later regression of that size fails.
+    /// Add this run to its CPU kind's baseline in DIR (`DIR/<cpu>-<cores>c.json`), which is the
+    /// median of the kind's newest 5 recorded runs (the first run starts it; a run with a regressed
+    /// figure is not added); commit the file. Record three runs after a speedup to move it.
     #[arg(long, value_name = "DIR")]
     pub record: Option<PathBuf>,
     /// With --compare: compare this stored run instead of measuring a new one.
@@ -277,6 +277,7 @@ fn measure(a: &Args) -> anyhow::Result<BenchRun> {
         skipped,
         peers,
         wall_s: started.elapsed().as_secs_f64(),
+        pool: Vec::new(),
     })
 }
 
@@ -358,17 +359,21 @@ fn peer_lines(peers: &[record::Peer]) -> String {
     s
 }
 
-/// `--record DIR`: this run becomes its CPU kind's baseline when the kind has none, or when a figure
-/// improved beyond its threshold against the kind's baseline and none regressed.
+/// `--record DIR`: this run joins its CPU kind's pooled baseline ([`baselines::record`]) unless a
+/// figure regressed against it.
 fn record_baseline(dir: &Path, current: &BenchRun, threshold: f64) -> anyhow::Result<()> {
     let own = dir.join(baselines::file_name(&current.machine));
     let same_kind = if own.is_file() { Some(compare::compare(&BenchRun::load(&own)?, current, threshold)?) } else { None };
     match baselines::record(dir, current, same_kind.as_ref())? {
         baselines::Recorded::First(p) => println!("\nrecorded {} as the first baseline of this CPU kind: commit it", p.display()),
-        baselines::Recorded::Improved(p, keys) => {
-            println!("\nre-recorded {}: {} improved beyond the threshold; commit it", p.display(), keys.join(", "))
+        baselines::Recorded::Pooled(p, n) => println!(
+            "\nadded this run to {}: the baseline is now the median of {n} run(s) (at most {}); commit it",
+            p.display(),
+            baselines::POOL
+        ),
+        baselines::Recorded::Refused(p, keys) => {
+            println!("\nbaseline {} kept: {} regressed, so this run is not pooled", p.display(), keys.join(", "))
         }
-        baselines::Recorded::Kept(p) => println!("\nbaseline {} kept (no figure improved beyond its threshold)", p.display()),
     }
     Ok(())
 }

@@ -179,6 +179,11 @@ pub struct BenchRun {
     pub peers: Vec<Peer>,
     /// Wall time of the whole suite, seconds.
     pub wall_s: f64,
+    /// Only in a baseline (`benches/baselines/<kind>.json`): the recorded runs it pools, oldest
+    /// first, at most [`POOL`](super::baselines::POOL); each figure above is the figure of the
+    /// median run among them (`super::baselines::pooled`). Empty in a plain run.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub pool: Vec<BenchRun>,
 }
 
 impl BenchRun {
