@@ -71,8 +71,8 @@ pub use models::{
     Scales, SigmaKind, TrajectoryNet,
 };
 pub use train::{
-    BatchSource, Dataset, FusedAdam, Loader, SelectBy, SigmaInit, TrainConfig, TrainProgress, TrainReport, ValMetrics, adam_optimizer,
-    epoch_batches, optimizer_step, sequential_batches, train, train_source, validate,
+    BatchSource, Dataset, FusedAdam, Loader, SceneStore, SelectBy, SigmaInit, StreamConfig, StreamedDataset, TrainConfig, TrainProgress,
+    TrainReport, ValMetrics, adam_optimizer, epoch_batches, optimizer_step, sequential_batches, train, train_source, validate,
 };
 
 /// Re-exported so callers name devices and tensors with the same burn version.

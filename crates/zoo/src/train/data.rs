@@ -30,6 +30,16 @@ pub trait BatchSource: Send + Sync {
     fn horizon(&self) -> usize;
     /// Fills `out` with the samples `indices` (in this order).
     fn fill(&self, indices: &[usize], out: &mut HostBatch) -> Result<(), ZooError>;
+    /// The training batches of `epoch`, a function of `(seed, epoch)` alone (a resumed run skips
+    /// to its batch): by default [`epoch_batches`], a seeded permutation of every sample; a
+    /// [`StreamedDataset`](super::stream::StreamedDataset) draws through a window of open scenes.
+    fn epoch_batches(&self, batch_size: usize, seed: u64, epoch: u64) -> Vec<Vec<usize>> {
+        epoch_batches(self.len(), batch_size, seed, epoch)
+    }
+    /// The batches the next [`fill`](Self::fill) calls come from (a [`Loader`] says so before it
+    /// starts), so a source that reads its data on demand knows when a part is no longer needed.
+    /// Nothing by default.
+    fn plan(&self, _batches: &[Vec<usize>]) {}
 }
 
 /// Scenes and their samples, with maps prepared once each; rasters are rendered on demand with the
@@ -60,32 +70,7 @@ impl Dataset {
             if *si >= scenes.len() {
                 return Err(ZooError::data(&name, format!("sample {k} names scene {si} but there are {} scenes", scenes.len())));
             }
-            if s.future.len() != model.horizon {
-                return Err(ZooError::data(
-                    &name,
-                    format!(
-                        "sample {k} (scene {}, step {}) has {} future points, the model predicts H = {}",
-                        scenes[*si].id,
-                        s.step,
-                        s.future.len(),
-                        model.horizon
-                    ),
-                ));
-            }
-            if s.input.history.len() < model.min_sample_history() {
-                return Err(ZooError::data(
-                    &name,
-                    format!(
-                        "sample {k} (scene {}, actor {}, step {}) holds {} past states, the model's state input reads {} past positions (sample history ≥ {})",
-                        scenes[*si].id,
-                        s.input.actor,
-                        s.step,
-                        s.input.history.len(),
-                        model.state_history,
-                        model.min_sample_history()
-                    ),
-                ));
-            }
+            check_sample(&name, k, &scenes[*si], s, model)?;
         }
         let prepared = prepare_maps(&scenes, &model.raster);
         Ok(Self { name, scenes, samples, prepared, rasterizer, model: model.clone() })
@@ -121,6 +106,38 @@ impl Dataset {
     pub fn samples(&self) -> &[(usize, Sample)] {
         &self.samples
     }
+}
+
+/// Checks that sample `k` (of `scene`) fits `model`: its horizon and the past states its state
+/// input reads.
+pub(super) fn check_sample(name: &str, k: usize, scene: &Scene, s: &Sample, model: &ModelConfig) -> Result<(), ZooError> {
+    if s.future.len() != model.horizon {
+        return Err(ZooError::data(
+            name,
+            format!(
+                "sample {k} (scene {}, step {}) has {} future points, the model predicts H = {}",
+                scene.id,
+                s.step,
+                s.future.len(),
+                model.horizon
+            ),
+        ));
+    }
+    if s.input.history.len() < model.min_sample_history() {
+        return Err(ZooError::data(
+            name,
+            format!(
+                "sample {k} (scene {}, actor {}, step {}) holds {} past states, the model's state input reads {} past positions (sample history ≥ {})",
+                scene.id,
+                s.input.actor,
+                s.step,
+                s.input.history.len(),
+                model.state_history,
+                model.min_sample_history()
+            ),
+        ));
+    }
+    Ok(())
 }
 
 /// Prepares each distinct map (by `Arc` identity) once; returns one entry per scene.
@@ -164,6 +181,11 @@ pub fn epoch_batches(len: usize, batch_size: usize, seed: u64, epoch: u64) -> Ve
     let mut order: Vec<usize> = (0..len).collect();
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ epoch.wrapping_mul(0x9E37_79B9_7F4A_7C15));
     order.shuffle(&mut rng);
+    cut_batches(&order, batch_size)
+}
+
+/// `order` cut into batches of `batch_size`, the last, shorter one dropped unless it is the only one.
+pub(super) fn cut_batches(order: &[usize], batch_size: usize) -> Vec<Vec<usize>> {
     let mut out: Vec<Vec<usize>> = order.chunks(batch_size.max(1)).map(|c| c.to_vec()).collect();
     if out.len() > 1 && out.last().is_some_and(|b| b.len() < batch_size) {
         out.pop();
@@ -195,6 +217,7 @@ impl Loader {
         prefetch: usize,
     ) -> Self {
         let threads = threads.max(1);
+        source.plan(&batches);
         let total = batches.len();
         let batches = Arc::new(batches);
         let mut rxs = Vec::with_capacity(threads);

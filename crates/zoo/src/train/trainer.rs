@@ -16,7 +16,7 @@ use burn::tensor::{Device, Tensor};
 use super::checkpoint::{RunState, latest_checkpoint, resume, write_checkpoint};
 use super::collective::{Collective, all_reduce_step, rank_slice, world};
 use super::config::{TrainConfig, TrainProgress, TrainReport, ValMetrics};
-use super::data::{BatchSource, Loader, epoch_batches, sequential_batches};
+use super::data::{BatchSource, Loader, sequential_batches};
 use super::fine_tune::{fine_tune_init, sigma_prior};
 use super::loss::{self, scalar};
 use super::parallel::data_parallel_grads;
@@ -110,7 +110,7 @@ pub fn train_source(
     let mut collective_seconds = 0.0;
     let mut stopped_early = false;
     'epochs: while st.iteration < cfg.iterations && !stopped_early {
-        let batches = epoch_batches(train_set.len(), cfg.global_batch() * ranks, cfg.seed, st.epoch);
+        let batches = train_set.epoch_batches(cfg.global_batch() * ranks, cfg.seed, st.epoch);
         let start = st.batch_in_epoch.min(batches.len());
         let remaining = (cfg.iterations - st.iteration) as usize;
         let planned: Vec<&Vec<usize>> = batches[start..].iter().take(remaining).collect();

@@ -8,4 +8,5 @@ mod gpu;
 mod init_golden;
 mod models;
 mod scene_data;
+mod stream;
 mod train;

@@ -1,0 +1,352 @@
+//! A [`BatchSource`] over scenes read one at a time from a [`SceneStore`] (logs on disk, the
+//! simulator), so a training set is bounded in memory by a window of open scenes, not by its size.
+//!
+//! The paper trained on 7.8 M samples (§4); one WOMD scene held in memory costs ~1.6 MB, its
+//! samples ~1.7 MB and its prepared map up to 3.3 MB at 300 px, so a whole dataset cannot be held.
+//! [`StreamedDataset`] counts each scene's samples once (one scene at a time), then each epoch reads
+//! the scenes in a seeded order through a window of at most [`StreamConfig::open_scenes`] scenes:
+//! every sample of the epoch is drawn uniformly from the samples left in the open scenes, and a
+//! scene whose samples are all drawn makes room for the next. Batches are rendered exactly as a
+//! [`Dataset`](super::data::Dataset)'s are; a scene is opened (read, cut, map prepared) when a batch
+//! first needs it and dropped when the batches planned for it ([`BatchSource::plan`]) are filled.
+//!
+//! The order is a function of (seed, epoch) and the counts alone, so a resumed run skips to the
+//! exact batch of its checkpoint mid-epoch and trains as an uninterrupted one. The order itself is
+//! 8 bytes a sample (62 MB for the paper's 7.8 M samples); scenes, samples and rasters are bounded
+//! by the window and the loader's queue.
+
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex, OnceLock};
+
+use actorcast_raster::{CpuRasterizer, PreparedMap};
+use actorcast_scene::{Sample, SampleConfig, Scene, extract_samples};
+use rand::{Rng, SeedableRng};
+use rand::seq::SliceRandom;
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+
+use super::data::{BatchSource, check_sample, cut_batches};
+use crate::batch::{HostBatch, render_batch};
+use crate::error::ZooError;
+use crate::models::config::ModelConfig;
+
+/// Scenes a [`StreamedDataset`] reads by index, as often as it needs them. `load(i)` must return
+/// the same scene every time (a log file, a seeded simulation).
+pub trait SceneStore: Send + Sync {
+    /// Number of scenes.
+    fn len(&self) -> usize;
+    /// Whether there are none.
+    fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+    /// A name for scene `index` in messages (its file, its id).
+    fn name(&self, index: usize) -> String;
+    /// Reads scene `index`; the error names the file or record at fault.
+    fn load(&self, index: usize) -> Result<Scene, String>;
+}
+
+/// Settings of a [`StreamedDataset`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct StreamConfig {
+    /// Scenes open at once while an epoch is drawn (≥ 1): the shuffle window, and with the loader's
+    /// queue the bound on scenes in memory. Default 64.
+    pub open_scenes: usize,
+}
+
+impl Default for StreamConfig {
+    fn default() -> Self {
+        Self { open_scenes: 64 }
+    }
+}
+
+/// A scene in memory: read, cut into samples, its map prepared for the rasterizer.
+struct Open {
+    scene: Scene,
+    prepared: PreparedMap,
+    samples: Vec<Sample>,
+}
+
+type Slot = Arc<OnceLock<Result<Arc<Open>, String>>>;
+
+#[derive(Default)]
+struct Cache {
+    /// Open scenes by position in `StreamedDataset::scenes`.
+    open: HashMap<usize, Slot>,
+    /// Samples of each scene that the planned batches still have to fill.
+    pending: HashMap<usize, usize>,
+    /// Most scenes open at once so far.
+    peak: usize,
+    /// Scenes opened so far (a scene opened again in a later epoch counts again).
+    opened: u64,
+}
+
+/// A training or validation set streamed from a [`SceneStore`]: see the module docs.
+pub struct StreamedDataset {
+    name: String,
+    store: Arc<dyn SceneStore>,
+    sample_cfg: SampleConfig,
+    model: ModelConfig,
+    rasterizer: CpuRasterizer,
+    cfg: StreamConfig,
+    /// Store indices of the scenes with samples, in store order.
+    scenes: Vec<usize>,
+    /// `starts[p]..starts[p + 1]` are the sample indices of scene `scenes[p]`.
+    starts: Vec<usize>,
+    skipped: Vec<(String, String)>,
+    cache: Mutex<Cache>,
+}
+
+impl std::fmt::Debug for StreamedDataset {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("StreamedDataset")
+            .field("name", &self.name)
+            .field("scenes", &self.scenes.len())
+            .field("samples", &self.len())
+            .field("skipped", &self.skipped.len())
+            .field("cfg", &self.cfg)
+            .finish_non_exhaustive()
+    }
+}
+
+impl StreamedDataset {
+    /// Counts the samples of every scene of `store` under `sample_cfg` (in parallel, one scene a
+    /// worker at a time) for a model configuration. A scene that cannot be read is named and
+    /// skipped ([`StreamedDataset::skipped`]), as the batch import skips a bad record; a sample the
+    /// model cannot read (another horizon, too short a history) is an error naming it.
+    pub fn new(
+        name: impl Into<String>,
+        store: Arc<dyn SceneStore>,
+        sample_cfg: &SampleConfig,
+        model: &ModelConfig,
+        cfg: StreamConfig,
+    ) -> Result<Self, ZooError> {
+        let name = name.into();
+        if cfg.open_scenes == 0 {
+            return Err(ZooError::config("stream config", "open_scenes", "must be at least 1"));
+        }
+        if sample_cfg.horizon != model.horizon {
+            return Err(ZooError::data(
+                &name,
+                format!("samples are cut with H = {}, the model predicts H = {}", sample_cfg.horizon, model.horizon),
+            ));
+        }
+        let rasterizer = CpuRasterizer::new(model.raster.clone()).map_err(|e| ZooError::config("model config", "raster", e.to_string()))?;
+        let counted: Vec<Result<Result<usize, String>, ZooError>> = (0..store.len())
+            .into_par_iter()
+            .map(|i| {
+                let scene = match store.load(i) {
+                    Ok(s) => s,
+                    Err(e) => return Ok(Err(e)),
+                };
+                let samples = match extract_samples(&scene, sample_cfg) {
+                    Ok(s) => s,
+                    Err(e) => return Ok(Err(format!("scene {}: {e}", scene.id))),
+                };
+                for (k, s) in samples.iter().enumerate() {
+                    check_sample(&name, k, &scene, s, model)?;
+                }
+                Ok(Ok(samples.len()))
+            })
+            .collect();
+        let (mut scenes, mut starts, mut skipped) = (Vec::new(), vec![0usize], Vec::new());
+        for (i, c) in counted.into_iter().enumerate() {
+            match c? {
+                Ok(0) => {}
+                Ok(n) => {
+                    scenes.push(i);
+                    starts.push(starts[starts.len() - 1] + n);
+                }
+                Err(e) => skipped.push((store.name(i), e)),
+            }
+        }
+        Ok(Self {
+            name,
+            store,
+            sample_cfg: sample_cfg.clone(),
+            model: model.clone(),
+            rasterizer,
+            cfg,
+            scenes,
+            starts,
+            skipped,
+            cache: Mutex::new(Cache::default()),
+        })
+    }
+
+    /// The data set's name.
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    /// Number of scenes with samples.
+    pub fn scene_count(&self) -> usize {
+        self.scenes.len()
+    }
+
+    /// Scenes that could not be read, `(name, why)`, in store order.
+    pub fn skipped(&self) -> &[(String, String)] {
+        &self.skipped
+    }
+
+    /// The most scenes that were in memory at once so far.
+    pub fn peak_open_scenes(&self) -> usize {
+        self.lock().peak
+    }
+
+    /// How many times a scene was opened so far (once per scene per epoch when the window holds).
+    pub fn scenes_opened(&self) -> u64 {
+        self.lock().opened
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, Cache> {
+        // A worker that panicked mid-fill leaves counts only; they stay usable.
+        self.cache.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+    }
+
+    /// The scene position and the sample within it of sample `index`.
+    fn locate(&self, index: usize) -> (usize, usize) {
+        let p = self.starts.partition_point(|&s| s <= index) - 1;
+        (p, index - self.starts[p])
+    }
+
+    /// Reads scene position `p` again, cuts it and prepares its map.
+    fn open(&self, p: usize) -> Result<Arc<Open>, String> {
+        let i = self.scenes[p];
+        let scene = self.store.load(i)?;
+        let samples = extract_samples(&scene, &self.sample_cfg).map_err(|e| format!("scene {}: {e}", scene.id))?;
+        let want = self.starts[p + 1] - self.starts[p];
+        if samples.len() != want {
+            return Err(format!(
+                "{}: {} samples now, {want} when counted (a scene store must return the same scene every time)",
+                self.store.name(i),
+                samples.len()
+            ));
+        }
+        let prepared = PreparedMap::new(&scene.map, &self.model.raster);
+        Ok(Arc::new(Open { scene, prepared, samples }))
+    }
+}
+
+impl BatchSource for StreamedDataset {
+    fn len(&self) -> usize {
+        self.starts[self.starts.len() - 1]
+    }
+
+    fn raster_size(&self) -> usize {
+        self.rasterizer.config().size
+    }
+
+    fn horizon(&self) -> usize {
+        self.model.horizon
+    }
+
+    /// The epoch's order through the window of open scenes (module docs), cut as
+    /// [`epoch_batches`](super::data::epoch_batches) cuts.
+    fn epoch_batches(&self, batch_size: usize, seed: u64, epoch: u64) -> Vec<Vec<usize>> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ epoch.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ 0x5354_5245_414D);
+        let mut scene_order: Vec<usize> = (0..self.scenes.len()).collect();
+        scene_order.shuffle(&mut rng);
+        let mut next = scene_order.into_iter();
+        let mut window: Vec<Vec<usize>> = Vec::with_capacity(self.cfg.open_scenes);
+        let mut left = 0usize;
+        let mut order = Vec::with_capacity(self.len());
+        loop {
+            while window.len() < self.cfg.open_scenes {
+                let Some(p) = next.next() else { break };
+                let mut s: Vec<usize> = (self.starts[p]..self.starts[p + 1]).collect();
+                s.shuffle(&mut rng);
+                left += s.len();
+                window.push(s);
+            }
+            if left == 0 {
+                break;
+            }
+            let mut r = rng.random_range(0..left);
+            let w = window.iter().position(|s| {
+                if r < s.len() {
+                    true
+                } else {
+                    r -= s.len();
+                    false
+                }
+            });
+            let w = w.unwrap_or(window.len() - 1);
+            order.extend(window[w].pop());
+            left -= 1;
+            if window[w].is_empty() {
+                window.swap_remove(w);
+            }
+        }
+        cut_batches(&order, batch_size)
+    }
+
+    fn plan(&self, batches: &[Vec<usize>]) {
+        let mut pending: HashMap<usize, usize> = HashMap::new();
+        for &i in batches.iter().flatten().filter(|&&i| i < self.len()) {
+            *pending.entry(self.locate(i).0).or_default() += 1;
+        }
+        let mut c = self.lock();
+        c.open.retain(|p, _| pending.contains_key(p));
+        c.pending = pending;
+    }
+
+    fn fill(&self, indices: &[usize], out: &mut HostBatch) -> Result<(), ZooError> {
+        if let Some(&bad) = indices.iter().find(|&&i| i >= self.len()) {
+            return Err(ZooError::data(&self.name, format!("sample index {bad} out of range ({} samples)", self.len())));
+        }
+        let located: Vec<(usize, usize)> = indices.iter().map(|&i| self.locate(i)).collect();
+        let mut slots: Vec<(usize, Slot)> = Vec::new();
+        {
+            let mut c = self.lock();
+            for &(p, _) in &located {
+                if slots.iter().any(|(q, _)| *q == p) {
+                    continue;
+                }
+                let slot = Arc::clone(c.open.entry(p).or_default());
+                slots.push((p, slot));
+            }
+            c.peak = c.peak.max(c.open.len());
+        }
+        let mut opened: HashMap<usize, Arc<Open>> = HashMap::new();
+        let mut newly = 0;
+        for (p, slot) in &slots {
+            let mut fresh = false;
+            let r = slot.get_or_init(|| {
+                fresh = true;
+                self.open(*p)
+            });
+            newly += u64::from(fresh);
+            match r {
+                Ok(o) => {
+                    opened.insert(*p, Arc::clone(o));
+                }
+                Err(e) => return Err(ZooError::data(&self.name, e.clone())),
+            }
+        }
+        let items: Vec<(&Scene, &PreparedMap, &Sample)> = located
+            .iter()
+            .map(|(p, k)| {
+                let o = &opened[p];
+                (&o.scene, &o.prepared, &o.samples[*k])
+            })
+            .collect();
+        let rendered = render_batch(&self.rasterizer, &items, &self.model, out);
+        let mut c = self.lock();
+        c.opened += newly;
+        for &(p, _) in &located {
+            let done = match c.pending.get_mut(&p) {
+                Some(n) => {
+                    *n = n.saturating_sub(1);
+                    *n == 0
+                }
+                // Not planned (a direct fill): nothing else will need it.
+                None => true,
+            };
+            if done {
+                c.pending.remove(&p);
+                c.open.remove(&p);
+            }
+        }
+        rendered
+    }
+}
