@@ -225,6 +225,8 @@ fn smoke_pipeline_runs_on_real_logs_of_every_format_and_keeps_the_good_ones() {
     assert!(run.status.success(), "pipeline --data failed:\n{log}");
     assert!(!log.contains("panicked"), "{log}");
     assert!(log.contains("truncated.tfrecord") && log.contains("flipped.tfrecord"), "bad shards must be named:\n{log}");
+    // The simulated pretraining scenes stream from their logs.
+    assert!(log.contains("simulated scenes, streamed through 64 open scenes"), "{log}");
 
     // 15 val15 scenes + 1 AV2 + 1 MCAP; the bad shards give nothing (their one scenario is damaged).
     let summary: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("data/import.json")).unwrap()).unwrap();

@@ -201,6 +201,36 @@ pub fn split_ok(run_dir: &Path) -> bool {
     load_split(run_dir).is_ok_and(|s| s.train.iter().chain(&s.val).chain(&s.test).chain(&s.pretrain).all(|f| run_dir.join(f).is_file()))
 }
 
+/// Logs of a run folder as a [`SceneStore`](actorcast_zoo::SceneStore): each scene read from its
+/// file when a [`StreamedDataset`](actorcast_zoo::StreamedDataset) needs it.
+#[derive(Debug, Clone)]
+pub struct LogStore {
+    run_dir: PathBuf,
+    files: Vec<String>,
+}
+
+impl LogStore {
+    /// The logs `files`, relative to `run_dir`.
+    pub fn new(run_dir: &Path, files: &[String]) -> Self {
+        Self { run_dir: run_dir.to_path_buf(), files: files.to_vec() }
+    }
+}
+
+impl actorcast_zoo::SceneStore for LogStore {
+    fn len(&self) -> usize {
+        self.files.len()
+    }
+
+    fn name(&self, index: usize) -> String {
+        self.run_dir.join(&self.files[index]).display().to_string()
+    }
+
+    fn load(&self, index: usize) -> Result<Scene, String> {
+        let p = self.run_dir.join(&self.files[index]);
+        actorcast_logs::read_scene(&p).map_err(|e| format!("reading {}: {e}", p.display()))
+    }
+}
+
 /// Scenes of one split part with their samples.
 pub struct Part {
     /// The scenes.

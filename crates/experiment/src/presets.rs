@@ -183,6 +183,15 @@ pub struct Preset {
     /// Where each Eq. 5 model's σ̂ recalibration is fitted (beyond the paper).
     #[serde(default)]
     pub calibration: CalibrationFit,
+    /// Simulated pretraining scenes open at once while they stream from their logs
+    /// ([`actorcast_zoo::StreamConfig::open_scenes`]): the shuffle window, and the bound on how
+    /// many of them are in memory.
+    #[serde(default = "default_open_scenes")]
+    pub stream_open_scenes: usize,
+}
+
+fn default_open_scenes() -> usize {
+    actorcast_zoo::StreamConfig::default().open_scenes
 }
 
 /// The number of folds of [`CalibrationFit::CrossFit`]: the 3:1:1 split's training and validation
@@ -396,6 +405,7 @@ impl Preset {
                     occlusion_stride: 8,
                     bootstrap_resamples: 200,
                     calibration: CalibrationFit::Validation,
+                    stream_open_scenes: default_open_scenes(),
                 }
             }
             PresetName::Quick => {
@@ -422,6 +432,7 @@ impl Preset {
                     occlusion_stride: 4,
                     bootstrap_resamples: 1_000,
                     calibration: CalibrationFit::Validation,
+                    stream_open_scenes: default_open_scenes(),
                 }
             }
             PresetName::Ablation => {
@@ -477,6 +488,7 @@ impl Preset {
                     occlusion_stride: 4,
                     bootstrap_resamples: 1_000,
                     calibration: CalibrationFit::Validation,
+                    stream_open_scenes: default_open_scenes(),
                 }
             }
             PresetName::Paper => {
@@ -497,6 +509,7 @@ impl Preset {
                     occlusion_stride: 5,
                     bootstrap_resamples: 1_000,
                     calibration: CalibrationFit::Validation,
+                    stream_open_scenes: default_open_scenes(),
                 }
             }
         }

@@ -149,12 +149,12 @@ pub(crate) fn load_linear_past(dir: &Path) -> anyhow::Result<Option<LinearBaseli
     Ok(Some(LinearBaseline::load(&path).with_context(|| format!("reading the linear model on past positions {}", path.display()))?))
 }
 
-/// The scenes of `parts` by id, each with the part it was in.
-pub(crate) fn seen_scenes<'a>(parts: impl IntoIterator<Item = (SeenAs, &'a crate::data::Part)>) -> BTreeMap<String, SeenAs> {
+/// The scene ids of `parts`, each with the part it was in (the first, when a scene is in several).
+pub(crate) fn seen_scenes<'a>(parts: impl IntoIterator<Item = (SeenAs, Vec<&'a str>)>) -> BTreeMap<String, SeenAs> {
     let mut out = BTreeMap::new();
-    for (as_, part) in parts {
-        for s in &part.scenes {
-            out.entry(s.id.clone()).or_insert(as_);
+    for (as_, ids) in parts {
+        for id in ids {
+            out.entry(id.to_string()).or_insert(as_);
         }
     }
     out

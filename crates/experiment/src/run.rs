@@ -45,7 +45,9 @@ pub(crate) struct Loaded {
     pub(crate) train: Part,
     pub(crate) val: Part,
     pub(crate) test: Part,
-    pub(crate) sim_train: Option<Part>,
+    /// The simulated pretraining scenes, read from their logs as training needs them (bounded
+    /// memory, however many there are).
+    pub(crate) sim_train: Option<actorcast_zoo::StreamedDataset>,
 }
 
 /// `(name, input key)` of finished steps, in order: a model's key or `calibrate-<model>`.

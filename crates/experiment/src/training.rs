@@ -90,7 +90,7 @@ pub(crate) fn train_resumable(
     init: Option<PathBuf>,
     dir: &Path,
     key: &str,
-    train: &Part,
+    train: TrainData<'_>,
     val: &Part,
 ) -> anyhow::Result<()> {
     let key_file = dir.join("inputs.key");
@@ -104,12 +104,24 @@ pub(crate) fn train_resumable(
     train_model(spec, label, init, dir, train, val)
 }
 
+/// What a model trains on: a part in memory, or scenes streamed from their logs.
+#[derive(Clone, Copy)]
+pub(crate) enum TrainData<'a> {
+    /// The scenes and samples of a split part.
+    Memory(&'a Part),
+    /// Scenes read on demand (the simulated pretraining scenes).
+    Streamed(&'a actorcast_zoo::StreamedDataset),
+}
+
 /// Trains `spec` into `dir` on `train`, validated on `val`, starting from the model folder `init`
 /// (the model `spec.init_from` names); writes `train_report.json`. `label` names the step in messages.
-fn train_model(spec: &ModelSpec, label: &str, init: Option<PathBuf>, dir: &Path, train: &Part, val: &Part) -> anyhow::Result<()> {
+fn train_model(spec: &ModelSpec, label: &str, init: Option<PathBuf>, dir: &Path, train: TrainData<'_>, val: &Part) -> anyhow::Result<()> {
     let mut cfg = spec.train.clone();
     cfg.init_from = init;
-    let train_set = Dataset::new("train", train.scenes.clone(), train.samples.clone(), &spec.model)?;
+    let train_set: Box<dyn actorcast_zoo::BatchSource> = match train {
+        TrainData::Memory(p) => Box::new(Dataset::new("train", p.scenes.clone(), p.samples.clone(), &spec.model)?),
+        TrainData::Streamed(s) => Box::new(s.for_model(&spec.model)?),
+    };
     let val_set = Dataset::new("val", val.scenes.clone(), val.samples.clone(), &spec.model)?;
     let val_opt = (!val.samples.is_empty()).then_some(&val_set);
     let pb = progress_bar(cfg.iterations, "train");
@@ -129,7 +141,7 @@ fn train_model(spec: &ModelSpec, label: &str, init: Option<PathBuf>, dir: &Path,
         pb.set_message(format!("{} loss {:.3}, {:.0} samples/s{last_val}", spec.key, p.loss, p.samples_per_sec));
         ControlFlow::Continue(())
     };
-    let report = actorcast_zoo::train(&spec.model, &cfg, &train_set, val_opt, dir, &mut progress)?;
+    let report = actorcast_zoo::train_source(&spec.model, &cfg, &*train_set, val_opt.map(|v| v as &dyn actorcast_zoo::BatchSource), dir, &mut progress)?;
     pb.finish_and_clear();
     if let Some(from) = report.resumed_from {
         eprintln!("[{label}] resumed from iteration {from}");

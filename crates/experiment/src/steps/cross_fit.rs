@@ -94,7 +94,7 @@ impl Run<'_> {
                     &label,
                     &key,
                     || training::is_trained(&dir),
-                    || training::train_resumable(spec, &label, init, &dir, &key, &train, &held_out),
+                    || training::train_resumable(spec, &label, init, &dir, &key, training::TrainData::Memory(&train), &held_out),
                 )?;
                 keys.push((spec.key.clone(), key));
             }

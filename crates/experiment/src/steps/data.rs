@@ -1,9 +1,11 @@
 //! Step 1, `data`: simulate or import the logs, split them by scene, and cut every part's samples.
 
 use std::path::PathBuf;
+use std::sync::Arc;
 use std::time::Instant;
 
 use actorcast_scene::SampleConfig;
+use actorcast_zoo::{BatchSource, StreamConfig, StreamedDataset};
 use anyhow::bail;
 use serde::Serialize;
 
@@ -61,10 +63,24 @@ impl Run<'_> {
         let train = load_part(run_dir, &split.train, &train_cfg)?;
         let val = load_part(run_dir, &split.val, &eval_cfg)?;
         let test = load_part(run_dir, &split.test, &eval_cfg)?;
-        let sim_train = if pretrain { Some(load_part(run_dir, &split.pretrain, &train_cfg)?) } else { None };
-        if let Some(p) = &sim_train {
-            eprintln!("[samples] pretraining {} (from {} simulated scenes)", p.samples.len(), p.scenes.len());
-        }
+        let sim_train = match preset.models.iter().find(|m| m.train_on == TrainOn::Sim) {
+            Some(first) if pretrain => {
+                let store = Arc::new(data::LogStore::new(run_dir, &split.pretrain));
+                let stream = StreamConfig { open_scenes: preset.stream_open_scenes };
+                let set = StreamedDataset::new("pretrain", store, &train_cfg, &first.model, stream)?;
+                for (name, why) in set.skipped() {
+                    eprintln!("[samples] skipped {name}: {why}");
+                }
+                eprintln!(
+                    "[samples] pretraining {} (from {} simulated scenes, streamed through {} open scenes)",
+                    set.len(),
+                    set.scene_count(),
+                    stream.open_scenes
+                );
+                Some(set)
+            }
+            _ => None,
+        };
         eprintln!(
             "[samples] train {} (from {} scenes), val {} ({}), test {} ({}) in {:.1} s",
             train.samples.len(),

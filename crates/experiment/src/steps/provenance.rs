@@ -12,12 +12,13 @@ impl Run<'_> {
     /// Each model directory's provenance (`provenance.json`, `linear.json`: [`ModelProvenance`]), so
     /// that `cargo xtask evaluate` can score it on other data. Rewritten on every run (cheap), so a
     /// retrained or recalibrated model's directory always says what it saw.
-    pub(crate) fn provenance_step(&self, d: &Loaded, trained: &[TrainedSpec]) -> anyhow::Result<()> {
+    pub(crate) fn provenance_step<'a>(&self, d: &'a Loaded, trained: &[TrainedSpec]) -> anyhow::Result<()> {
         let linear = LinearBaseline::load(&self.run_dir.join("baselines/linear.json"))?;
         let past = self.linear_past()?;
-        let mut parts = vec![(SeenAs::Train, &d.train), (SeenAs::Validation, &d.val)];
+        let ids = |p: &'a crate::data::Part| -> Vec<&'a str> { p.scenes.iter().map(|s| s.id.as_str()).collect() };
+        let mut parts = vec![(SeenAs::Train, ids(&d.train)), (SeenAs::Validation, ids(&d.val))];
         if let Some(p) = &d.sim_train {
-            parts.push((SeenAs::Pretrain, p));
+            parts.push((SeenAs::Pretrain, p.scene_ids().iter().map(String::as_str).collect()));
         }
         let seen = provenance::seen_scenes(parts);
         let source = describe_source(&[&d.train, &d.val, &d.test], !self.cfg.data.is_empty());

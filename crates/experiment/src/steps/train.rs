@@ -7,7 +7,7 @@ use anyhow::{Context, bail};
 use crate::presets::TrainOn;
 use crate::run::{Loaded, Run, StepKeys};
 use crate::steps::key_of;
-use crate::training::{self, TrainedSpec};
+use crate::training::{self, TrainData, TrainedSpec};
 
 impl Run<'_> {
     /// Step 3: every model of the preset, in order; returns the trained models and `(key, step key)`
@@ -34,9 +34,9 @@ impl Run<'_> {
             let dir = run_dir.join("models").join(&spec.key);
             let report_path = dir.join("train_report.json");
             let on = match (spec.train_on, &d.sim_train) {
-                (TrainOn::Sim, Some(p)) => p,
+                (TrainOn::Sim, Some(s)) => TrainData::Streamed(s),
                 (TrainOn::Sim, None) => bail!("model {} trains on simulated scenes, which this run has none of", spec.key),
-                (TrainOn::Split, _) => &d.train,
+                (TrainOn::Split, _) => TrainData::Memory(&d.train),
             };
             let init = spec.init_from.as_ref().map(|p| run_dir.join("models").join(p).join("model"));
             let label = format!("train-{}", spec.key);

@@ -92,6 +92,8 @@ pub struct StreamedDataset {
     scenes: Vec<usize>,
     /// `starts[p]..starts[p + 1]` are the sample indices of scene `scenes[p]`.
     starts: Vec<usize>,
+    /// `Scene::id` of each scene in `scenes`.
+    ids: Vec<String>,
     skipped: Vec<(String, String)>,
     cache: Mutex<Cache>,
 }
@@ -131,7 +133,7 @@ impl StreamedDataset {
             ));
         }
         let rasterizer = CpuRasterizer::new(model.raster.clone()).map_err(|e| ZooError::config("model config", "raster", e.to_string()))?;
-        let counted: Vec<Result<Result<usize, String>, ZooError>> = (0..store.len())
+        let counted: Vec<Result<Result<(usize, String), String>, ZooError>> = (0..store.len())
             .into_par_iter()
             .map(|i| {
                 let scene = match store.load(i) {
@@ -145,16 +147,17 @@ impl StreamedDataset {
                 for (k, s) in samples.iter().enumerate() {
                     check_sample(&name, k, &scene, s, model)?;
                 }
-                Ok(Ok(samples.len()))
+                Ok(Ok((samples.len(), scene.id)))
             })
             .collect();
-        let (mut scenes, mut starts, mut skipped) = (Vec::new(), vec![0usize], Vec::new());
+        let (mut scenes, mut starts, mut ids, mut skipped) = (Vec::new(), vec![0usize], Vec::new(), Vec::new());
         for (i, c) in counted.into_iter().enumerate() {
             match c? {
-                Ok(0) => {}
-                Ok(n) => {
+                Ok((0, _)) => {}
+                Ok((n, id)) => {
                     scenes.push(i);
                     starts.push(starts[starts.len() - 1] + n);
+                    ids.push(id);
                 }
                 Err(e) => skipped.push((store.name(i), e)),
             }
@@ -168,9 +171,52 @@ impl StreamedDataset {
             cfg,
             scenes,
             starts,
+            ids,
             skipped,
             cache: Mutex::new(Cache::default()),
         })
+    }
+
+    /// The same scenes and counts for another model (its raster and state input), without counting
+    /// again: the samples were cut with this set's [`SampleConfig`], so the model must predict its
+    /// horizon and read no more past states than it holds.
+    pub fn for_model(&self, model: &ModelConfig) -> Result<Self, ZooError> {
+        if model.horizon != self.sample_cfg.horizon {
+            return Err(ZooError::data(
+                &self.name,
+                format!("samples are cut with H = {}, the model predicts H = {}", self.sample_cfg.horizon, model.horizon),
+            ));
+        }
+        if model.min_sample_history() > self.sample_cfg.history {
+            return Err(ZooError::data(
+                &self.name,
+                format!(
+                    "samples hold {} past states, the model's state input reads {} past positions (sample history ≥ {})",
+                    self.sample_cfg.history,
+                    model.state_history,
+                    model.min_sample_history()
+                ),
+            ));
+        }
+        let rasterizer = CpuRasterizer::new(model.raster.clone()).map_err(|e| ZooError::config("model config", "raster", e.to_string()))?;
+        Ok(Self {
+            name: self.name.clone(),
+            store: Arc::clone(&self.store),
+            sample_cfg: self.sample_cfg.clone(),
+            model: model.clone(),
+            rasterizer,
+            cfg: self.cfg,
+            scenes: self.scenes.clone(),
+            starts: self.starts.clone(),
+            ids: self.ids.clone(),
+            skipped: self.skipped.clone(),
+            cache: Mutex::new(Cache::default()),
+        })
+    }
+
+    /// `Scene::id` of every scene with samples, in store order.
+    pub fn scene_ids(&self) -> &[String] {
+        &self.ids
     }
 
     /// The data set's name.

@@ -80,6 +80,7 @@ fn an_epoch_draws_every_sample_once_through_a_window_and_opens_each_scene_once()
     let counts: Vec<usize> = (0..n).map(|i| extract_samples(&scene(i, 20), &sample_cfg(&m)).unwrap().len()).collect();
     assert_eq!(set.len(), counts.iter().sum::<usize>());
     assert_eq!(set.scene_count(), n);
+    assert_eq!(set.scene_ids()[3], "road-3");
     let scene_of = |idx: usize| {
         let mut acc = 0;
         counts.iter().position(|c| {
@@ -152,6 +153,12 @@ fn bad_scenes_are_named_and_skipped_and_a_changed_scene_is_an_error() {
     let other = ModelConfig { horizon: 6, ..m.clone() };
     let e = StreamedDataset::new("train", store, &sample_cfg(&m), &other, StreamConfig::default()).unwrap_err();
     assert!(matches!(e, ZooError::Data { .. }) && e.to_string().contains("H = 6"), "{e}");
+    let e = set.for_model(&other).unwrap_err().to_string();
+    assert!(e.contains("H = 6"), "{e}");
+    let wide = ModelConfig { state_history: 10, ..m.clone() };
+    assert!(set.for_model(&wide).unwrap_err().to_string().contains("past positions"));
+    let bigger = set.for_model(&ModelConfig { raster: actorcast_raster::RasterConfig::with_size_same_view(48), ..m }).unwrap();
+    assert_eq!((bigger.len(), bigger.raster_size(), bigger.skipped().len()), (set.len(), 48, 2));
 }
 
 /// Killed after step 5 of an epoch of 21 batches, resumed from the checkpoint of step 4, trained
