@@ -27,7 +27,8 @@ pub struct Args {
     /// resumes: finished steps are skipped, training continues from its last checkpoint.
     #[arg(long)]
     pub out: Option<PathBuf>,
-    /// Number of simulated scenes (overrides the preset).
+    /// Number of simulated scenes (overrides the preset); with `--data`, the simulated scenes the
+    /// sim-to-real chain pretrains on, streamed from their logs.
     #[arg(long)]
     pub scenes: Option<usize>,
     /// Training iterations of the point models (fine-tuning stages get a third; overrides the preset).

@@ -64,11 +64,12 @@ impl ExperimentConfig {
     pub fn resolved_preset(&self) -> anyhow::Result<Preset> {
         let Some(&device) = self.devices.first() else { bail!("no device to train on") };
         let mut preset = Preset::new(self.preset, self.seed);
-        if let Some(n) = self.scenes {
-            preset = preset.with_scenes(n);
-        }
         if !self.data.is_empty() {
             preset = preset.for_real_data();
+        }
+        // After `for_real_data`, which sets its own count of simulated pretraining scenes.
+        if let Some(n) = self.scenes {
+            preset = preset.with_scenes(n);
         }
         if let Some(n) = self.iterations {
             preset = preset.with_iterations(n);
@@ -84,5 +85,26 @@ impl ExperimentConfig {
             m.train.devices = if self.devices.len() > 1 { self.devices.clone() } else { Vec::new() };
         }
         Ok(preset)
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    /// `--scenes` sets the simulated pretraining scenes of a real-data run too (the real-data
+    /// schedule's own count used to replace it).
+    #[test]
+    fn scenes_override_the_pretraining_scenes_of_a_real_data_run() {
+        let mut cfg = ExperimentConfig::new(PresetName::Smoke, "out");
+        cfg.data = vec!["logs".into()];
+        assert_eq!(cfg.resolved_preset().unwrap().sim.scenes, 6);
+        cfg.scenes = Some(2_000);
+        let p = cfg.resolved_preset().unwrap();
+        assert_eq!(p.sim.scenes, 2_000);
+        assert!(p.models.iter().any(|m| m.train_on == crate::TrainOn::Sim));
+        cfg.data.clear();
+        assert_eq!(cfg.resolved_preset().unwrap().sim.scenes, 2_000);
     }
 }
