@@ -71,7 +71,7 @@ fn quick_run_writes_the_record_prints_the_table_and_compares_with_itself() {
     assert!(run["toolchain"].as_str().unwrap().contains("rustc") || run["toolchain"] == "unknown");
     assert!(run["reference"]["single_thread"]["median"].as_f64().unwrap() > 0.0);
     let keys: Vec<&str> = run["figures"].as_array().unwrap().iter().map(|f| f["key"].as_str().unwrap()).collect();
-    for k in ["zoo_train", "zoo_infer_b1", "zoo_infer_b32", "sim_scene_seconds"] {
+    for k in ["zoo_train", "zoo_train_streamed", "zoo_infer_b1", "zoo_infer_b32", "sim_scene_seconds"] {
         assert!(keys.contains(&k), "{k} missing: {keys:?}");
     }
     for f in run["figures"].as_array().unwrap() {

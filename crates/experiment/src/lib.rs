@@ -47,7 +47,7 @@ pub use crossfit::{
     CandidateFit, CrossFitFold, FoldFit, calibration_floor, cross_fit_folds, fit_calibration_pooled,
 };
 pub use data::{
-    DataFormat, ImportSummary, Part, SourceSummary, Split, import_logs, load_part, load_scenes, load_split, part_of, write_log,
+    DataFormat, ImportSummary, LogStore, Part, SourceSummary, Split, import_logs, load_part, load_scenes, load_split, part_of, write_log,
 };
 pub use eval::{
     AllPredictions, Evaluated, Method, MethodId, baseline_methods, evaluate_all, evaluate_with_raw, model_method, scene_samples,

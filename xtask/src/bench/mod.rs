@@ -218,7 +218,7 @@ fn measure(a: &Args) -> anyhow::Result<BenchRun> {
     }
     refs.measure();
     eprintln!("bench: training");
-    measured.push(suite::train(size, tmp.path())?);
+    measured.extend(suite::train(size, tmp.path())?);
     refs.measure();
     eprintln!("bench: inference");
     measured.extend(suite::infer(size)?);

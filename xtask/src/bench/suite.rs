@@ -11,11 +11,13 @@ use std::time::Instant;
 use actorcast_raster::{CpuRasterizer, PreparedMap, RasterBatch, RasterConfig, RasterTarget};
 use actorcast_scene::{ActorClass, SampleConfig, Scene, extract_samples};
 use actorcast_sim::{SimConfig, World};
-use actorcast_zoo::{Dataset, DeviceKind, DropoutMode, ModelConfig, SigmaKind, TrainConfig, TrainedModel, ZooError};
+use actorcast_zoo::{
+    BatchSource, Dataset, DeviceKind, DropoutMode, ModelConfig, SigmaKind, StreamConfig, StreamedDataset, TrainConfig, TrainedModel, ZooError,
+};
 use anyhow::{Context, bail};
 
 use super::record::{Better, Threads};
-use actorcast_experiment::{Preset, PresetName};
+use actorcast_experiment::{LogStore, Preset, PresetName};
 
 /// The real WOMD scene of the raster figures (`shared/data/womd`, scenario `637f20cafde22ff8`).
 pub const WOMD_SCENE: &str = "motion_data_one_scenario.tfrecord";
@@ -167,12 +169,47 @@ fn sim_scenes(n: usize, seconds: f64) -> anyhow::Result<Vec<Arc<Scene>>> {
 
 /// Training samples/s of `zoo::train` (the pipeline's loop: rasters rendered by the loader, Adam
 /// steps on rayon's pool) at the quick preset's model and batch; each repeat is a window of steps
-/// after a warm-up, timed from the progress callback.
-pub fn train(size: Size, tmp: &Path) -> anyhow::Result<Measured> {
+/// after a warm-up, timed from the progress callback. Measured twice, on the same scenes: held in
+/// memory (`zoo_train`, a [`Dataset`]) and streamed from their logs (`zoo_train_streamed`, a
+/// [`StreamedDataset`] over a [`LogStore`]: each scene read, cut and prepared again every epoch).
+pub fn train(size: Size, tmp: &Path) -> anyhow::Result<Vec<Measured>> {
     let (model, preset_train, _) = preset_model(size);
     let scenes = sim_scenes(2, if size.quick { 10.0 } else { 20.0 })?;
     let sample_cfg = SampleConfig { history: model.sample_history(), horizon: model.horizon, ..SampleConfig::default() };
+    let logs: Vec<String> = (0..scenes.len()).map(|i| format!("logs/scene-{i}.mcap")).collect();
+    std::fs::create_dir_all(tmp.join("logs")).with_context(|| format!("creating {}", tmp.join("logs").display()))?;
+    for (sc, name) in scenes.iter().zip(&logs) {
+        actorcast_experiment::write_log(&tmp.join(name), sc, &[])?;
+    }
     let set = Dataset::from_scenes("bench", scenes, &sample_cfg, &model)?;
+    let store = Arc::new(LogStore::new(tmp, &logs));
+    let streamed = StreamedDataset::new("bench", store, &sample_cfg, &model, StreamConfig::default())?;
+    let mut out = Vec::new();
+    for (key, source, how) in [
+        ("zoo_train", &set as &dyn BatchSource, "in memory"),
+        ("zoo_train_streamed", &streamed as &dyn BatchSource, "streamed from logs"),
+    ] {
+        let (samples, batch) = train_windows(size, &model, &preset_train, source, &tmp.join(key))?;
+        out.push(Measured {
+            key,
+            label: format!("train {}, {how}", describe(&model, batch)),
+            unit: "samples/s",
+            better: Better::Higher,
+            threads: Threads::All,
+            samples,
+        });
+    }
+    Ok(out)
+}
+
+/// Samples/s of each timing window of one training run on `source`, and the batch size.
+fn train_windows(
+    size: Size,
+    model: &ModelConfig,
+    preset_train: &TrainConfig,
+    source: &dyn BatchSource,
+    dir: &Path,
+) -> anyhow::Result<(Vec<f64>, usize)> {
     let warmup = if size.quick { 1 } else { 3 };
     let window = if size.quick { 1 } else { 6 };
     let total = warmup + window * size.repeats as u64;
@@ -183,11 +220,11 @@ pub fn train(size: Size, tmp: &Path) -> anyhow::Result<Measured> {
         resume: false,
         patience: None,
         init_from: None,
-        ..preset_train
+        ..preset_train.clone()
     };
     let batch = cfg.batch_size;
     let mut marks: Vec<Instant> = Vec::new();
-    let result = actorcast_zoo::train(&model, &cfg, &set, None, &tmp.join("train"), &mut |p| {
+    let result = actorcast_zoo::train_source(model, &cfg, source, None, dir, &mut |p| {
         if p.iteration >= warmup && (p.iteration - warmup) % window == 0 {
             marks.push(Instant::now());
         }
@@ -200,15 +237,7 @@ pub fn train(size: Size, tmp: &Path) -> anyhow::Result<Measured> {
     if marks.len() != size.repeats + 1 {
         bail!("training stopped after {} of {} timing marks", marks.len(), size.repeats + 1);
     }
-    let samples = marks.windows(2).map(|w| (window as usize * batch) as f64 / (w[1] - w[0]).as_secs_f64()).collect();
-    Ok(Measured {
-        key: "zoo_train",
-        label: format!("train {}", describe(&model, batch)),
-        unit: "samples/s",
-        better: Better::Higher,
-        threads: Threads::All,
-        samples,
-    })
+    Ok((marks.windows(2).map(|w| (window as usize * batch) as f64 / (w[1] - w[0]).as_secs_f64()).collect(), batch))
 }
 
 /// Forward-pass latency (no autodiff, dropout off) of the quick preset's predicting network on
