@@ -210,7 +210,7 @@ fn smoke_pipeline_runs_on_real_logs_of_every_format_and_keeps_the_good_ones() {
     let out = dir.path().join("run");
     let pipeline = || {
         xtask()
-            .args(["pipeline", "--preset", "smoke", "--seed", "1", "--out"])
+            .args(["pipeline", "--preset", "smoke", "--seed", "1", "--scenes", "8", "--out"])
             .arg(&out)
             .arg("--data")
             .arg(data.join("womd/val15"))
@@ -225,8 +225,8 @@ fn smoke_pipeline_runs_on_real_logs_of_every_format_and_keeps_the_good_ones() {
     assert!(run.status.success(), "pipeline --data failed:\n{log}");
     assert!(!log.contains("panicked"), "{log}");
     assert!(log.contains("truncated.tfrecord") && log.contains("flipped.tfrecord"), "bad shards must be named:\n{log}");
-    // The simulated pretraining scenes stream from their logs.
-    assert!(log.contains("simulated scenes, streamed through 64 open scenes"), "{log}");
+    // The simulated pretraining scenes (`--scenes`, the smoke preset's 6 otherwise) stream from their logs.
+    assert!(log.contains("from 8 simulated scenes, streamed through 64 open scenes"), "{log}");
 
     // 15 val15 scenes + 1 AV2 + 1 MCAP; the bad shards give nothing (their one scenario is damaged).
     let summary: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("data/import.json")).unwrap()).unwrap();
