@@ -226,7 +226,7 @@ fn smoke_pipeline_runs_on_real_logs_of_every_format_and_keeps_the_good_ones() {
     assert!(!log.contains("panicked"), "{log}");
     assert!(log.contains("truncated.tfrecord") && log.contains("flipped.tfrecord"), "bad shards must be named:\n{log}");
     // The simulated pretraining scenes (`--scenes`, the smoke preset's 6 otherwise) stream from their logs.
-    assert!(log.contains("from 8 simulated scenes, streamed through 64 open scenes"), "{log}");
+    assert!(log.contains("from 8 simulated scenes, streamed through 64 open scenes, at most"), "{log}");
 
     // 15 val15 scenes + 1 AV2 + 1 MCAP; the bad shards give nothing (their one scenario is damaged).
     let summary: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("data/import.json")).unwrap()).unwrap();

@@ -66,16 +66,26 @@ impl Run<'_> {
         let sim_train = match preset.models.iter().find(|m| m.train_on == TrainOn::Sim) {
             Some(first) if pretrain => {
                 let store = Arc::new(data::LogStore::new(run_dir, &split.pretrain));
-                let stream = StreamConfig { open_scenes: preset.stream_open_scenes };
+                // Every pretraining scene once within the longest simulated run's budget: a window
+                // of open scenes alone would show a short run only its first few dozen scenes.
+                let budget = preset
+                    .models
+                    .iter()
+                    .filter(|m| m.train_on == TrainOn::Sim)
+                    .map(|m| m.train.iterations * m.train.global_batch() as u64)
+                    .max()
+                    .unwrap_or(0);
+                let stream = StreamConfig::covering(preset.stream_open_scenes, budget, split.pretrain.len());
                 let set = StreamedDataset::new("pretrain", store, &train_cfg, &first.model, stream)?;
                 for (name, why) in set.skipped() {
                     eprintln!("[samples] skipped {name}: {why}");
                 }
                 eprintln!(
-                    "[samples] pretraining {} (from {} simulated scenes, streamed through {} open scenes)",
+                    "[samples] pretraining {} (from {} simulated scenes, streamed through {} open scenes, at most {} a scene an epoch)",
                     set.len(),
                     set.scene_count(),
-                    stream.open_scenes
+                    stream.open_scenes,
+                    stream.samples_per_scene.unwrap_or(usize::MAX)
                 );
                 Some(set)
             }

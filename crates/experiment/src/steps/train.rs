@@ -30,7 +30,15 @@ impl Run<'_> {
                 ),
                 None => None,
             };
-            let key = key_of(&("train", &d.data_key, &d.train_cfg, &d.eval_cfg, spec, &parent_key))?;
+            // The streaming settings order the simulated scenes' samples: a change retrains.
+            let stream = match (spec.train_on, &d.sim_train) {
+                (TrainOn::Sim, Some(s)) => Some(s.config()),
+                _ => None,
+            };
+            let key = match stream {
+                None => key_of(&("train", &d.data_key, &d.train_cfg, &d.eval_cfg, spec, &parent_key))?,
+                Some(st) => key_of(&("train", &d.data_key, &d.train_cfg, &d.eval_cfg, spec, &parent_key, st))?,
+            };
             let dir = run_dir.join("models").join(&spec.key);
             let report_path = dir.join("train_report.json");
             let on = match (spec.train_on, &d.sim_train) {

@@ -10,6 +10,9 @@
 //! [`Dataset`](super::data::Dataset)'s are; a scene is opened (read, cut, map prepared) when a batch
 //! first needs it and dropped when the batches planned for it ([`BatchSource::plan`]) are filled.
 //!
+//! With [`StreamConfig::samples_per_scene`] an epoch takes a seeded subset of each scene's samples
+//! (another each epoch), so a short run still sees every scene.
+//!
 //! The order is a function of (seed, epoch) and the counts alone, so a resumed run skips to the
 //! exact batch of its checkpoint mid-epoch and trains as an uninterrupted one. The order itself is
 //! 8 bytes a sample (62 MB for the paper's 7.8 M samples); scenes, samples and rasters are bounded
@@ -46,16 +49,30 @@ pub trait SceneStore: Send + Sync {
 }
 
 /// Settings of a [`StreamedDataset`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct StreamConfig {
     /// Scenes open at once while an epoch is drawn (≥ 1): the shuffle window, and with the loader's
     /// queue the bound on scenes in memory. Default 64.
     pub open_scenes: usize,
+    /// At most this many samples of each scene an epoch (a seeded subset, another each epoch);
+    /// `None`: all of them. A scene leaves the window only when its samples of the epoch are drawn,
+    /// so a run of N samples sees about N / m + `open_scenes` scenes of m samples each: a short run
+    /// on many long scenes needs the cap to see them all ([`StreamConfig::covering`]).
+    pub samples_per_scene: Option<usize>,
 }
 
 impl Default for StreamConfig {
     fn default() -> Self {
-        Self { open_scenes: 64 }
+        Self { open_scenes: 64, samples_per_scene: None }
+    }
+}
+
+impl StreamConfig {
+    /// `open_scenes`, with the cap that lets `samples` training samples (iterations × batch) cover
+    /// each of `scenes` scenes once: ⌈samples / scenes⌉ a scene an epoch (at least 1).
+    pub fn covering(open_scenes: usize, samples: u64, scenes: usize) -> Self {
+        let per = samples.div_ceil(scenes.max(1) as u64).max(1);
+        Self { open_scenes, samples_per_scene: Some(usize::try_from(per).unwrap_or(usize::MAX)) }
     }
 }
 
@@ -214,6 +231,11 @@ impl StreamedDataset {
         })
     }
 
+    /// Its settings.
+    pub fn config(&self) -> StreamConfig {
+        self.cfg
+    }
+
     /// `Scene::id` of every scene with samples, in store order.
     pub fn scene_ids(&self) -> &[String] {
         &self.ids
@@ -301,6 +323,9 @@ impl BatchSource for StreamedDataset {
                 let Some(p) = next.next() else { break };
                 let mut s: Vec<usize> = (self.starts[p]..self.starts[p + 1]).collect();
                 s.shuffle(&mut rng);
+                if let Some(cap) = self.cfg.samples_per_scene {
+                    s.truncate(cap.max(1));
+                }
                 left += s.len();
                 window.push(s);
             }

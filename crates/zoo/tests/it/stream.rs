@@ -68,7 +68,7 @@ fn sample_cfg(m: &ModelConfig) -> SampleConfig {
 
 fn streamed(store: Arc<Built>, open: usize) -> StreamedDataset {
     let m = model();
-    StreamedDataset::new("train", store, &sample_cfg(&m), &m, StreamConfig { open_scenes: open }).unwrap()
+    StreamedDataset::new("train", store, &sample_cfg(&m), &m, StreamConfig { open_scenes: open, samples_per_scene: None }).unwrap()
 }
 
 #[test]
@@ -130,6 +130,41 @@ fn an_epoch_draws_every_sample_once_through_a_window_and_opens_each_scene_once()
     set.fill(&a[0], &mut hb).unwrap();
     mem.fill(&a[0], &mut hm).unwrap();
     assert_eq!((hb.images.clone(), hb.states.clone(), hb.targets.clone()), (hm.images, hm.states, hm.targets));
+}
+
+/// With a cap of 2 samples a scene an epoch, an epoch of 12 scenes is 24 samples from every scene,
+/// another subset each epoch; a cap that covers a budget is ⌈samples / scenes⌉.
+#[test]
+fn a_cap_per_scene_lets_a_short_epoch_see_every_scene() {
+    let _guard = serial();
+    let m = model();
+    let n = 12;
+    let store: Arc<dyn SceneStore> = Arc::new(Built::new(n));
+    let cfg = StreamConfig { open_scenes: 3, samples_per_scene: Some(2) };
+    let set = StreamedDataset::new("train", store, &sample_cfg(&m), &m, cfg).unwrap();
+    let counts: Vec<usize> = (0..n).map(|i| extract_samples(&scene(i, 20), &sample_cfg(&m)).unwrap().len()).collect();
+    let scene_of = |idx: usize| {
+        let mut acc = 0;
+        counts.iter().position(|c| {
+            acc += c;
+            idx < acc
+        })
+    };
+    let e0: Vec<usize> = set.epoch_batches(1, 3, 0).concat();
+    let e1: Vec<usize> = set.epoch_batches(1, 3, 1).concat();
+    assert_eq!((e0.len(), e1.len()), (2 * n, 2 * n));
+    for e in [&e0, &e1] {
+        let mut per = vec![0; n];
+        for &i in e.iter() {
+            per[scene_of(i).unwrap()] += 1;
+        }
+        assert!(per.iter().all(|&c| c == 2), "{per:?}");
+    }
+    let (a, b): (HashSet<_>, HashSet<_>) = (e0.iter().collect(), e1.iter().collect());
+    assert_ne!(a, b, "each epoch draws another subset");
+    assert_eq!(StreamConfig::covering(64, 48_000, 2_000), StreamConfig { open_scenes: 64, samples_per_scene: Some(24) });
+    assert_eq!(StreamConfig::covering(8, 10, 3).samples_per_scene, Some(4));
+    assert_eq!(StreamConfig::covering(8, 0, 0).samples_per_scene, Some(1));
 }
 
 #[test]
