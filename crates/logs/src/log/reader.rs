@@ -136,17 +136,21 @@ impl LogReader {
     fn decode_all<M: Message + Default>(&self, topic: &str, range: Option<(f64, f64)>) -> Result<Vec<M>, LogError> {
         let mut out = Vec::new();
         for (i, m) in self.messages(&[topic], range)?.enumerate() {
-            let m = m?;
-            out.push(
-                M::decode(m.data.as_slice())
-                    .map_err(|e| LogError::invalid(&self.path, format!("{topic} message {i}"), "protobuf", e.to_string()))?,
-            );
+            out.push(self.decode(topic, i, &m?.data)?);
         }
         Ok(out)
     }
 
+    /// Message `i` of `topic`, decoded; the error names both.
+    fn decode<M: Message + Default>(&self, topic: &str, i: usize, data: &[u8]) -> Result<M, LogError> {
+        M::decode(data).map_err(|e| LogError::invalid(&self.path, format!("{topic} message {i}"), "protobuf", e.to_string()))
+    }
+
     fn decode_one<M: Message + Default>(&self, topic: &str) -> Result<M, LogError> {
-        let mut v = self.decode_all::<M>(topic, None)?;
+        self.exactly_one(topic, self.decode_all::<M>(topic, None)?)
+    }
+
+    fn exactly_one<M>(&self, topic: &str, mut v: Vec<M>) -> Result<M, LogError> {
         match v.len() {
             1 => Ok(v.remove(0)),
             n => Err(LogError::invalid(&self.path, topic, "message count", format!("{n} messages, expected exactly 1"))),
@@ -182,10 +186,21 @@ impl LogReader {
     }
 
     /// Rebuilds the logged scene exactly (see [`super::write_scene`]).
+    /// One pass over the file: each chunk is read and decompressed once (a pass per topic
+    /// decompressed the chunks they share again).
     pub fn read_scene(&self) -> Result<Scene, LogError> {
-        let info = self.scene_info()?;
-        let map = self.map()?;
-        let frames = self.frames(None)?;
+        let (mut info, mut maps, mut frames) = (Vec::new(), Vec::new(), Vec::new());
+        for m in self.messages(&[TOPIC_SCENE_INFO, TOPIC_MAP, TOPIC_TRACKS], None)? {
+            let m = m?;
+            match m.topic.as_str() {
+                TOPIC_SCENE_INFO => info.push(self.decode::<pb::SceneInfo>(TOPIC_SCENE_INFO, info.len(), &m.data)?),
+                TOPIC_MAP => maps.push(self.decode::<pb::Map>(TOPIC_MAP, maps.len(), &m.data)?),
+                _ => frames.push(self.decode::<pb::TrackedObjects>(TOPIC_TRACKS, frames.len(), &m.data)?),
+            }
+        }
+        let info = self.exactly_one(TOPIC_SCENE_INFO, info)?;
+        let map = self.exactly_one(TOPIC_MAP, maps)?;
+        let map = map_from_pb(&map).map_err(|e| crate::womd::scene_error(&self.path, TOPIC_MAP, e))?;
         scene_from_parts(&self.path, &info, map, &frames)
     }
 }
