@@ -80,7 +80,9 @@ impl StreamConfig {
 struct Open {
     scene: Scene,
     prepared: PreparedMap,
-    samples: Vec<Sample>,
+    /// The scene's samples by index; only those the planned batches fill are kept (all when the
+    /// fills were not planned), so a capped epoch holds a few of each open scene's samples.
+    samples: Vec<Option<Sample>>,
 }
 
 type Slot = Arc<OnceLock<Result<Arc<Open>, String>>>;
@@ -91,6 +93,8 @@ struct Cache {
     open: HashMap<usize, Slot>,
     /// Samples of each scene that the planned batches still have to fill.
     pending: HashMap<usize, usize>,
+    /// The sample indices (within their scene, sorted) the planned batches fill, per scene.
+    needed: HashMap<usize, Vec<usize>>,
     /// Most scenes open at once so far.
     peak: usize,
     /// Scenes opened so far (a scene opened again in a later epoch counts again).
@@ -277,8 +281,9 @@ impl StreamedDataset {
         (p, index - self.starts[p])
     }
 
-    /// Reads scene position `p` again, cuts it and prepares its map.
-    fn open(&self, p: usize) -> Result<Arc<Open>, String> {
+    /// Reads scene position `p` again, cuts it (keeping the samples `keep`, or all) and prepares
+    /// its map.
+    fn open(&self, p: usize, keep: Option<&[usize]>) -> Result<Arc<Open>, String> {
         let i = self.scenes[p];
         let scene = self.store.load(i)?;
         let samples = extract_samples(&scene, &self.sample_cfg).map_err(|e| format!("scene {}: {e}", scene.id))?;
@@ -290,6 +295,7 @@ impl StreamedDataset {
                 samples.len()
             ));
         }
+        let samples = samples.into_iter().enumerate().map(|(k, s)| keep.is_none_or(|ks| ks.binary_search(&k).is_ok()).then_some(s)).collect();
         let prepared = PreparedMap::new(&scene.map, &self.model.raster);
         Ok(Arc::new(Open { scene, prepared, samples }))
     }
@@ -353,12 +359,20 @@ impl BatchSource for StreamedDataset {
 
     fn plan(&self, batches: &[Vec<usize>]) {
         let mut pending: HashMap<usize, usize> = HashMap::new();
+        let mut needed: HashMap<usize, Vec<usize>> = HashMap::new();
         for &i in batches.iter().flatten().filter(|&&i| i < self.len()) {
-            *pending.entry(self.locate(i).0).or_default() += 1;
+            let (p, k) = self.locate(i);
+            *pending.entry(p).or_default() += 1;
+            needed.entry(p).or_default().push(k);
+        }
+        for ks in needed.values_mut() {
+            ks.sort_unstable();
+            ks.dedup();
         }
         let mut c = self.lock();
         c.open.retain(|p, _| pending.contains_key(p));
         c.pending = pending;
+        c.needed = needed;
     }
 
     fn fill(&self, indices: &[usize], out: &mut HostBatch) -> Result<(), ZooError> {
@@ -366,25 +380,25 @@ impl BatchSource for StreamedDataset {
             return Err(ZooError::data(&self.name, format!("sample index {bad} out of range ({} samples)", self.len())));
         }
         let located: Vec<(usize, usize)> = indices.iter().map(|&i| self.locate(i)).collect();
-        let mut slots: Vec<(usize, Slot)> = Vec::new();
+        let mut slots: Vec<(usize, Slot, Option<Vec<usize>>)> = Vec::new();
         {
             let mut c = self.lock();
             for &(p, _) in &located {
-                if slots.iter().any(|(q, _)| *q == p) {
+                if slots.iter().any(|(q, _, _)| *q == p) {
                     continue;
                 }
                 let slot = Arc::clone(c.open.entry(p).or_default());
-                slots.push((p, slot));
+                slots.push((p, slot, c.needed.get(&p).cloned()));
             }
             c.peak = c.peak.max(c.open.len());
         }
         let mut opened: HashMap<usize, Arc<Open>> = HashMap::new();
         let mut newly = 0;
-        for (p, slot) in &slots {
+        for (p, slot, keep) in &slots {
             let mut fresh = false;
             let r = slot.get_or_init(|| {
                 fresh = true;
-                self.open(*p)
+                self.open(*p, keep.as_deref())
             });
             newly += u64::from(fresh);
             match r {
@@ -394,13 +408,23 @@ impl BatchSource for StreamedDataset {
                 Err(e) => return Err(ZooError::data(&self.name, e.clone())),
             }
         }
+        // A sample the plan did not name, of a scene opened for planned ones: that scene whole.
+        let mut whole: HashMap<usize, Arc<Open>> = HashMap::new();
+        for &(p, k) in &located {
+            if opened[&p].samples[k].is_none() && !whole.contains_key(&p) {
+                whole.insert(p, self.open(p, None).map_err(|e| ZooError::data(&self.name, e))?);
+            }
+        }
         let items: Vec<(&Scene, &PreparedMap, &Sample)> = located
             .iter()
-            .map(|(p, k)| {
-                let o = &opened[p];
-                (&o.scene, &o.prepared, &o.samples[*k])
+            .filter_map(|(p, k)| {
+                let o = opened[p].samples[*k].as_ref().map(|_| &opened[p]).or_else(|| whole.get(p))?;
+                Some((&o.scene, &o.prepared, o.samples[*k].as_ref()?))
             })
             .collect();
+        if items.len() != located.len() {
+            return Err(ZooError::data(&self.name, "a sample could not be cut from its scene".to_string()));
+        }
         let rendered = render_batch(&self.rasterizer, &items, &self.model, out);
         let mut c = self.lock();
         c.opened += newly;

@@ -129,7 +129,14 @@ fn an_epoch_draws_every_sample_once_through_a_window_and_opens_each_scene_once()
     let mut hm = HostBatch::default();
     set.fill(&a[0], &mut hb).unwrap();
     mem.fill(&a[0], &mut hm).unwrap();
-    assert_eq!((hb.images.clone(), hb.states.clone(), hb.targets.clone()), (hm.images, hm.states, hm.targets));
+    assert_eq!((&hb.images, &hb.states, &hb.targets), (&hm.images, &hm.states, &hm.targets));
+
+    // An open scene keeps only its planned samples; a fill of another one of its samples still
+    // gets it (the scene is read whole for it).
+    set.plan(&[vec![0]]);
+    set.fill(&[0, 1], &mut hb).unwrap();
+    mem.fill(&[0, 1], &mut hm).unwrap();
+    assert_eq!((hb.images, hb.states, hb.targets), (hm.images, hm.states, hm.targets));
 }
 
 /// With a cap of 2 samples a scene an epoch, an epoch of 12 scenes is 24 samples from every scene,
