@@ -148,7 +148,9 @@ fn baselines_per_cpu_kind_are_the_median_of_recorded_runs_so_half_of_a_speedup_l
         xtask().args(["bench", "--compare"]).arg(&dir).arg("--current").arg(&path).arg("--record").arg(&dir).output().unwrap()
     };
     let own = dir.join("amd-epyc-7b13-2c.json");
-    let b32 = || read(&own)["figures"].as_array().unwrap().iter().find(|f| f["key"] == "zoo_infer_b32").unwrap()["raw"]["median"].as_f64().unwrap();
+    let b32 = || {
+        read(&own)["figures"].as_array().unwrap().iter().find(|f| f["key"] == "zoo_infer_b32").unwrap()["raw"]["median"].as_f64().unwrap()
+    };
     at(&mut run, "2026-12-20T00:00:00Z");
     let o = step(&run, "first.json");
     let t = text(&o);

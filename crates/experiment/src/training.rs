@@ -141,7 +141,14 @@ fn train_model(spec: &ModelSpec, label: &str, init: Option<PathBuf>, dir: &Path,
         pb.set_message(format!("{} loss {:.3}, {:.0} samples/s{last_val}", spec.key, p.loss, p.samples_per_sec));
         ControlFlow::Continue(())
     };
-    let report = actorcast_zoo::train_source(&spec.model, &cfg, &*train_set, val_opt.map(|v| v as &dyn actorcast_zoo::BatchSource), dir, &mut progress)?;
+    let report = actorcast_zoo::train_source(
+        &spec.model,
+        &cfg,
+        &*train_set,
+        val_opt.map(|v| v as &dyn actorcast_zoo::BatchSource),
+        dir,
+        &mut progress,
+    )?;
     pb.finish_and_clear();
     if let Some(from) = report.resumed_from {
         eprintln!("[{label}] resumed from iteration {from}");

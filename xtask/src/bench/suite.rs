@@ -12,7 +12,8 @@ use actorcast_raster::{CpuRasterizer, PreparedMap, RasterBatch, RasterConfig, Ra
 use actorcast_scene::{ActorClass, SampleConfig, Scene, extract_samples};
 use actorcast_sim::{SimConfig, World};
 use actorcast_zoo::{
-    BatchSource, Dataset, DeviceKind, DropoutMode, ModelConfig, SigmaKind, StreamConfig, StreamedDataset, TrainConfig, TrainedModel, ZooError,
+    BatchSource, Dataset, DeviceKind, DropoutMode, ModelConfig, SigmaKind, StreamConfig, StreamedDataset, TrainConfig, TrainedModel,
+    ZooError,
 };
 use anyhow::{Context, bail};
 
@@ -185,10 +186,9 @@ pub fn train(size: Size, tmp: &Path) -> anyhow::Result<Vec<Measured>> {
     let store = Arc::new(LogStore::new(tmp, &logs));
     let streamed = StreamedDataset::new("bench", store, &sample_cfg, &model, StreamConfig::default())?;
     let mut out = Vec::new();
-    for (key, source, how) in [
-        ("zoo_train", &set as &dyn BatchSource, "in memory"),
-        ("zoo_train_streamed", &streamed as &dyn BatchSource, "streamed from logs"),
-    ] {
+    for (key, source, how) in
+        [("zoo_train", &set as &dyn BatchSource, "in memory"), ("zoo_train_streamed", &streamed as &dyn BatchSource, "streamed from logs")]
+    {
         let (samples, batch) = train_windows(size, &model, &preset_train, source, &tmp.join(key))?;
         out.push(Measured {
             key,

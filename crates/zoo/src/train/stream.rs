@@ -23,8 +23,8 @@ use std::sync::{Arc, Mutex, OnceLock};
 
 use actorcast_raster::{CpuRasterizer, PreparedMap};
 use actorcast_scene::{Sample, SampleConfig, Scene, extract_samples};
-use rand::{Rng, SeedableRng};
 use rand::seq::SliceRandom;
+use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
@@ -295,7 +295,8 @@ impl StreamedDataset {
                 samples.len()
             ));
         }
-        let samples = samples.into_iter().enumerate().map(|(k, s)| keep.is_none_or(|ks| ks.binary_search(&k).is_ok()).then_some(s)).collect();
+        let samples =
+            samples.into_iter().enumerate().map(|(k, s)| keep.is_none_or(|ks| ks.binary_search(&k).is_ok()).then_some(s)).collect();
         let prepared = PreparedMap::new(&scene.map, &self.model.raster);
         Ok(Arc::new(Open { scene, prepared, samples }))
     }

@@ -12,8 +12,8 @@ use crate::common::{serial, straight_road, tiny};
 use actorcast_scene::{DVec2, Lane, SampleConfig, Scene, extract_samples};
 use actorcast_zoo::burn::tensor::{Device, Distribution, Tensor};
 use actorcast_zoo::{
-    Backbone, BatchSource, Decoder, DropoutMode, HostBatch, LossKind, ModelConfig, SceneStore, StreamConfig, StreamedDataset,
-    TrainConfig, TrainedModel, ZooError, train_source,
+    Backbone, BatchSource, Decoder, DropoutMode, HostBatch, LossKind, ModelConfig, SceneStore, StreamConfig, StreamedDataset, TrainConfig,
+    TrainedModel, ZooError, train_source,
 };
 
 /// Scene `i`: a two-lane road with one to three vehicles at speeds that depend on `i`.
