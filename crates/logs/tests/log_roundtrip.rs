@@ -144,20 +144,20 @@ fn log_cut_mid_chunk_is_an_error_naming_the_file() {
 #[test]
 fn a_log_with_two_maps_or_no_scene_info_is_refused_by_name() {
     let scene = womd_scene();
-    let dir = tempfile::tempdir().unwrap();
+    let dir = tempfile::tempdir().expect("ok");
     let two_maps = dir.path().join("two_maps.mcap");
-    let mut w = LogWriter::create(&two_maps).unwrap();
-    w.write_scene_info(&scene).unwrap();
-    w.write_map(0.0, &scene.map).unwrap();
-    w.write_map(0.0, &scene.map).unwrap();
-    w.finish().unwrap();
-    let e = log::read_scene(&two_maps).unwrap_err().to_string();
+    let mut w = LogWriter::create(&two_maps).expect("ok");
+    w.write_scene_info(&scene).expect("ok");
+    w.write_map(0.0, &scene.map).expect("ok");
+    w.write_map(0.0, &scene.map).expect("ok");
+    w.finish().expect("ok");
+    let e = log::read_scene(&two_maps).expect_err("refused").to_string();
     assert!(e.contains("two_maps.mcap") && e.contains(TOPIC_MAP) && e.contains("2 messages, expected exactly 1"), "{e}");
 
     let no_info = dir.path().join("no_info.mcap");
-    let mut w = LogWriter::create(&no_info).unwrap();
-    w.write_map(0.0, &scene.map).unwrap();
-    w.finish().unwrap();
-    let e = log::read_scene(&no_info).unwrap_err().to_string();
+    let mut w = LogWriter::create(&no_info).expect("ok");
+    w.write_map(0.0, &scene.map).expect("ok");
+    w.finish().expect("ok");
+    let e = log::read_scene(&no_info).expect_err("refused").to_string();
     assert!(e.contains("no_info.mcap") && e.contains(TOPIC_SCENE_INFO) && e.contains("0 messages"), "{e}");
 }

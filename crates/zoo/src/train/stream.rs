@@ -87,6 +87,10 @@ struct Open {
 
 type Slot = Arc<OnceLock<Result<Arc<Open>, String>>>;
 
+/// A scene's count: `Ok(Ok((samples, id)))`, `Ok(Err(why))` for a scene to skip, `Err` for a
+/// sample the model cannot read.
+type Counted = Result<Result<(usize, String), String>, ZooError>;
+
 #[derive(Default)]
 struct Cache {
     /// Open scenes by position in `StreamedDataset::scenes`.
@@ -154,7 +158,7 @@ impl StreamedDataset {
             ));
         }
         let rasterizer = CpuRasterizer::new(model.raster.clone()).map_err(|e| ZooError::config("model config", "raster", e.to_string()))?;
-        let counted: Vec<Result<Result<(usize, String), String>, ZooError>> = (0..store.len())
+        let counted: Vec<Counted> = (0..store.len())
             .into_par_iter()
             .map(|i| {
                 let scene = match store.load(i) {
