@@ -99,6 +99,11 @@ thread_local! {
     static RASTER_SCRATCH: RefCell<Vec<u8>> = const { RefCell::new(Vec::new()) };
 }
 
+/// The CPU rasterizer of a model's raster config; a bad config is an error naming the field.
+pub(crate) fn cpu_rasterizer(cfg: &actorcast_raster::RasterConfig) -> Result<CpuRasterizer, ZooError> {
+    CpuRasterizer::new(cfg.clone()).map_err(|e| ZooError::config("model config", "raster", e.to_string()))
+}
+
 /// Renders `items` (scene, its prepared map, sample) into `out` for `model` (its state input and
 /// horizon): rasters in parallel (rayon), scaled states, and targets (zeros for a sample whose future
 /// is not `model.horizon` long).

@@ -98,7 +98,7 @@ impl TrainedModel {
     pub fn from_net(net: TrajectoryNet, device: &Device) -> Result<Self, ZooError> {
         let cfg = net.config().clone();
         cfg.validate()?;
-        let rasterizer = CpuRasterizer::new(cfg.raster.clone()).map_err(|e| ZooError::config("model config", "raster", e.to_string()))?;
+        let rasterizer = crate::batch::cpu_rasterizer(&cfg.raster)?;
         Ok(Self {
             net: net.valid(),
             device: device.clone(),

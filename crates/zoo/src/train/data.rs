@@ -65,7 +65,7 @@ impl Dataset {
         model: &ModelConfig,
     ) -> Result<Self, ZooError> {
         let name = name.into();
-        let rasterizer = CpuRasterizer::new(model.raster.clone()).map_err(|e| ZooError::config("model config", "raster", e.to_string()))?;
+        let rasterizer = crate::batch::cpu_rasterizer(&model.raster)?;
         for (k, (si, s)) in samples.iter().enumerate() {
             if *si >= scenes.len() {
                 return Err(ZooError::data(&name, format!("sample {k} names scene {si} but there are {} scenes", scenes.len())));

@@ -157,7 +157,7 @@ impl StreamedDataset {
                 format!("samples are cut with H = {}, the model predicts H = {}", sample_cfg.horizon, model.horizon),
             ));
         }
-        let rasterizer = CpuRasterizer::new(model.raster.clone()).map_err(|e| ZooError::config("model config", "raster", e.to_string()))?;
+        let rasterizer = crate::batch::cpu_rasterizer(&model.raster)?;
         let counted: Vec<Counted> = (0..store.len())
             .into_par_iter()
             .map(|i| {
@@ -223,7 +223,7 @@ impl StreamedDataset {
                 ),
             ));
         }
-        let rasterizer = CpuRasterizer::new(model.raster.clone()).map_err(|e| ZooError::config("model config", "raster", e.to_string()))?;
+        let rasterizer = crate::batch::cpu_rasterizer(&model.raster)?;
         Ok(Self {
             name: self.name.clone(),
             store: Arc::clone(&self.store),
@@ -423,12 +423,12 @@ impl BatchSource for StreamedDataset {
         let items: Vec<(&Scene, &PreparedMap, &Sample)> = located
             .iter()
             .filter_map(|(p, k)| {
-                let o = opened[p].samples[*k].as_ref().map(|_| &opened[p]).or_else(|| whole.get(p))?;
+                let o = if opened[p].samples[*k].is_some() { &opened[p] } else { &whole[p] };
                 Some((&o.scene, &o.prepared, o.samples[*k].as_ref()?))
             })
             .collect();
         if items.len() != located.len() {
-            return Err(ZooError::data(&self.name, "a sample could not be cut from its scene".to_string()));
+            return Err(ZooError::data(&self.name, "a sample could not be cut from its scene"));
         }
         let rendered = render_batch(&self.rasterizer, &items, &self.model, out);
         let mut c = self.lock();

@@ -8,12 +8,11 @@ use std::ops::ControlFlow;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use crate::common::{serial, straight_road, tiny};
+use crate::common::{probe_outputs, serial, straight_road, tiny};
 use actorcast_scene::{DVec2, Lane, SampleConfig, Scene, extract_samples};
-use actorcast_zoo::burn::tensor::{Device, Distribution, Tensor};
 use actorcast_zoo::{
-    Backbone, BatchSource, Decoder, DropoutMode, HostBatch, LossKind, ModelConfig, SceneStore, StreamConfig, StreamedDataset, TrainConfig,
-    TrainedModel, ZooError, train_source,
+    Backbone, BatchSource, Decoder, HostBatch, LossKind, ModelConfig, SceneStore, StreamConfig, StreamedDataset, TrainConfig, ZooError,
+    train_source,
 };
 
 /// Scene `i`: a two-lane road with one to three vehicles at speeds that depend on `i`.
@@ -231,12 +230,6 @@ fn a_streamed_run_killed_mid_epoch_resumes_to_the_same_weights() {
     let report = train_source(&m, &TrainConfig { resume: true, ..tc }, &set, None, cut.path(), &mut |_| ControlFlow::Continue(())).unwrap();
     assert_eq!((report.resumed_from, report.history.len()), (Some(4), 0));
 
-    let d = Device::flex();
-    let a = TrainedModel::load(&full.path().join("model")).unwrap();
-    let b = TrainedModel::load(&cut.path().join("model")).unwrap();
-    let img = Tensor::<4>::random([2, 3, 32, 32], Distribution::Uniform(0.0, 1.0), &d);
-    let st = Tensor::<2>::random([2, 3], Distribution::Uniform(-1.0, 1.0), &d);
-    let ya = a.net().forward(img.clone(), st.clone(), DropoutMode::Off).xy.into_data().try_to_vec::<f32>().unwrap();
-    let yb = b.net().forward(img, st, DropoutMode::Off).xy.into_data().try_to_vec::<f32>().unwrap();
+    let (ya, yb) = probe_outputs(&full.path().join("model"), &cut.path().join("model"), 32);
     assert_eq!(ya, yb, "the resumed run's weights differ");
 }

@@ -116,13 +116,7 @@ fn resume_after_an_interruption_continues_the_same_run() {
     assert_eq!(full_lr[4].1, 1e-3 * 0.25);
 
     // Same final weights: identical outputs on a probe batch.
-    let d = Device::flex();
-    let a = TrainedModel::load(&full.path().join("model")).unwrap();
-    let b = TrainedModel::load(&cut.path().join("model")).unwrap();
-    let img = Tensor::<4>::random([2, 3, 32, 32], Distribution::Uniform(0.0, 1.0), &d);
-    let st = Tensor::<2>::random([2, 3], Distribution::Uniform(-1.0, 1.0), &d);
-    let ya = a.net().forward(img.clone(), st.clone(), DropoutMode::Off).xy.into_data().try_to_vec::<f32>().unwrap();
-    let yb = b.net().forward(img, st, DropoutMode::Off).xy.into_data().try_to_vec::<f32>().unwrap();
+    let (ya, yb) = crate::common::probe_outputs(&full.path().join("model"), &cut.path().join("model"), 32);
     for (x, y) in ya.iter().zip(&yb) {
         assert!((x - y).abs() <= 1e-5 * x.abs().max(1.0), "{x} vs {y}");
     }

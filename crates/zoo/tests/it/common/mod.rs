@@ -105,3 +105,17 @@ pub fn straight_road(lanes: Vec<Lane>, vehicles: &[(u64, f64, f64, f64)], steps:
         .collect();
     Scene::new("road", Arc::new(map), tracks, TimeGrid::hz10(0.0, steps), SceneMeta::default()).expect("scene")
 }
+
+/// The outputs (x, y, no dropout) of the models saved in `a` and `b` on one random probe batch of
+/// two `size` px rasters and 3-D states: equal weights give equal outputs.
+pub fn probe_outputs(a: &std::path::Path, b: &std::path::Path, size: usize) -> (Vec<f32>, Vec<f32>) {
+    use actorcast_zoo::burn::tensor::{Device, Distribution, Tensor};
+    let d = Device::flex();
+    let (a, b) = (actorcast_zoo::TrainedModel::load(a).expect("model a"), actorcast_zoo::TrainedModel::load(b).expect("model b"));
+    let img = Tensor::<4>::random([2, 3, size, size], Distribution::Uniform(0.0, 1.0), &d);
+    let st = Tensor::<2>::random([2, 3], Distribution::Uniform(-1.0, 1.0), &d);
+    let out = |m: &actorcast_zoo::TrainedModel, img, st| {
+        m.net().forward(img, st, actorcast_zoo::DropoutMode::Off).xy.into_data().try_to_vec::<f32>().expect("outputs")
+    };
+    (out(&a, img.clone(), st.clone()), out(&b, img, st))
+}
