@@ -30,22 +30,18 @@ impl Run<'_> {
                 ),
                 None => None,
             };
-            // The streaming settings order the simulated scenes' samples: a change retrains.
-            let stream = match (spec.train_on, &d.sim_train) {
-                (TrainOn::Sim, Some(s)) => Some(s.config()),
-                _ => None,
-            };
-            let key = match stream {
-                None => key_of(&("train", &d.data_key, &d.train_cfg, &d.eval_cfg, spec, &parent_key))?,
-                Some(st) => key_of(&("train", &d.data_key, &d.train_cfg, &d.eval_cfg, spec, &parent_key, st))?,
-            };
-            let dir = run_dir.join("models").join(&spec.key);
-            let report_path = dir.join("train_report.json");
             let on = match (spec.train_on, &d.sim_train) {
                 (TrainOn::Sim, Some(s)) => TrainData::Streamed(s),
                 (TrainOn::Sim, None) => bail!("model {} trains on simulated scenes, which this run has none of", spec.key),
                 (TrainOn::Split, _) => TrainData::Memory(&d.train),
             };
+            // The streaming settings order the simulated scenes' samples: a change retrains.
+            let key = match on {
+                TrainData::Memory(_) => key_of(&("train", &d.data_key, &d.train_cfg, &d.eval_cfg, spec, &parent_key))?,
+                TrainData::Streamed(s) => key_of(&("train", &d.data_key, &d.train_cfg, &d.eval_cfg, spec, &parent_key, s.config()))?,
+            };
+            let dir = run_dir.join("models").join(&spec.key);
+            let report_path = dir.join("train_report.json");
             let init = spec.init_from.as_ref().map(|p| run_dir.join("models").join(p).join("model"));
             let label = format!("train-{}", spec.key);
             self.steps.run(
