@@ -32,6 +32,11 @@ pub struct Args {
     /// Leave out the scenes a model has seen and score the others, instead of refusing.
     #[arg(long)]
     pub skip_seen: bool,
+    /// Hold the scenes in memory when there are at most this many (default: the model's preset,
+    /// 256); more are read from their logs whenever the evaluation needs them, so memory stays
+    /// bounded however much data there is. 0 always streams.
+    #[arg(long)]
+    pub resident_scenes: Option<usize>,
 }
 
 /// Runs the evaluation.
@@ -43,7 +48,15 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join("target"));
         target.join("actorcast").join("evaluate")
     });
-    let cfg = EvaluateConfig { models: a.models, data: a.data, format: a.format, out, device, skip_seen: a.skip_seen };
+    let cfg = EvaluateConfig {
+        models: a.models,
+        data: a.data,
+        format: a.format,
+        out,
+        device,
+        skip_seen: a.skip_seen,
+        resident_scenes: a.resident_scenes,
+    };
     actorcast_experiment::evaluate(&cfg)?;
     Ok(())
 }

@@ -62,6 +62,12 @@ pub struct Args {
     /// positions on real data; refitted per cross-fit fold).
     #[arg(long, value_parser = PossibleValuesParser::new(Prior::ALL.map(Prior::id)).try_map(|s| s.parse::<Prior>()))]
     pub prior: Option<Prior>,
+    /// Hold a split part (train, validation, test, a cross-fit fold) in memory when it has at most
+    /// this many scenes (default 256); a larger part is read from its logs whenever a step needs it
+    /// and trains streamed through 64 open scenes, so memory stays bounded however much data there
+    /// is. 0 streams every part.
+    #[arg(long)]
+    pub resident_scenes: Option<usize>,
 }
 
 /// The experiment these options describe.
@@ -85,6 +91,7 @@ pub fn config(a: Args) -> anyhow::Result<ExperimentConfig> {
         format: a.format,
         calibration: a.calibration,
         prior: a.prior,
+        resident_scenes: a.resident_scenes,
     })
 }
 

@@ -128,9 +128,10 @@ fn cross_set_protocol_both_directions_and_evaluate_on_unseen_scenes() {
     // The run's models on the run's own test logs: the same figures as the run's report.
     let test_logs: Vec<PathBuf> =
         json(&run.join("data/split.json"))["test"].as_array().unwrap().iter().map(|n| run.join(n.as_str().unwrap())).collect();
+    // Read from their logs scene by scene (`--resident-scenes 0`), as a dataset too large for memory is.
     let ev = dir.path().join("ev-own-test");
-    let log = ok(evaluate(&models, &test_logs, &ev, &[]), "evaluate on the run's test logs");
-    assert!(log.contains("[samples] test"), "{log}");
+    let log = ok(evaluate(&models, &test_logs, &ev, &["--resident-scenes", "0"]), "evaluate on the run's test logs");
+    assert!(log.contains("[samples] test") && log.contains("scenes, streamed from their logs"), "{log}");
     let (a, b) = (json(&run.join("metrics.json")), json(&ev.join("metrics.json")));
     assert!(!a["methods"].as_array().unwrap().is_empty());
     assert_eq!(a["methods"], b["methods"], "evaluate must reproduce the pipeline's metrics on the same test split");

@@ -40,6 +40,9 @@ pub struct ExperimentConfig {
     pub calibration: Option<CalibrationFit>,
     /// What the networks start from (overrides the preset: [`Preset::with_prior`]).
     pub prior: Option<Prior>,
+    /// Split parts of more than this many scenes stream from their logs (overrides the preset:
+    /// [`Preset::resident_scenes`]; 0 streams every part).
+    pub resident_scenes: Option<usize>,
 }
 
 impl ExperimentConfig {
@@ -57,6 +60,7 @@ impl ExperimentConfig {
             format: None,
             calibration: None,
             prior: None,
+            resident_scenes: None,
         }
     }
 
@@ -79,6 +83,9 @@ impl ExperimentConfig {
         }
         if let Some(p) = self.prior {
             preset = preset.with_prior(p);
+        }
+        if let Some(n) = self.resident_scenes {
+            preset.resident_scenes = n;
         }
         for m in &mut preset.models {
             m.train.device = device;

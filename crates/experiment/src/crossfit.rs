@@ -20,7 +20,6 @@ use anyhow::{Context, bail};
 use serde::{Deserialize, Serialize};
 
 use crate::data::{Part, Split};
-use crate::eval::scene_samples;
 use crate::presets::{CROSS_FIT_FOLDS, CalibrationFit};
 use crate::progress::progress_bar;
 
@@ -176,18 +175,18 @@ fn mean_nll(steps: &[Vec<(f64, f64)>]) -> f64 {
 /// actor covariates, one set per scene (in scene order; a scene without samples gives an empty set).
 fn raw_scene_errors(dir: &Path, device: DeviceKind, part: &Part) -> anyhow::Result<Vec<StepErrors>> {
     let model = TrainedModel::load_with(dir, device)?;
-    let pb = progress_bar(part.samples.len() as u64, "calibrate");
-    let mut out = Vec::with_capacity(part.scenes.len());
-    for (si, scene) in part.scenes.iter().enumerate() {
-        let samples = scene_samples(part, si);
+    let pb = progress_bar(part.len() as u64, "calibrate");
+    let mut out = Vec::with_capacity(part.scene_count());
+    part.for_each_scene(|_, scene, samples| {
         if samples.is_empty() {
             out.push(StepErrors::default());
-            continue;
+            return Ok(());
         }
-        let p = model.predict_raw(scene, &samples).with_context(|| format!("{} predicting scene {}", dir.display(), scene.id))?;
+        let p = model.predict_raw(scene, samples).with_context(|| format!("{} predicting scene {}", dir.display(), scene.id))?;
         pb.inc(samples.len() as u64);
-        out.push(StepErrors::of_scene(scene, &samples, &p, &dir.display())?);
-    }
+        out.push(StepErrors::of_scene(scene, samples, &p, &dir.display())?);
+        Ok(())
+    })?;
     pb.finish_and_clear();
     Ok(out)
 }

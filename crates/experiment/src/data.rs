@@ -231,19 +231,222 @@ impl actorcast_zoo::SceneStore for LogStore {
     }
 }
 
-/// Scenes of one split part with their samples.
-pub struct Part {
-    /// The scenes.
-    pub scenes: Vec<Arc<Scene>>,
-    /// `(scene index, sample)` pairs, in scene order then sample order.
-    pub samples: Vec<(usize, Sample)>,
-    /// Samples removed as static.
+/// What a [`Part`] keeps of each of its scenes, in memory or not.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SceneInfo {
+    /// [`Scene::id`].
+    pub id: String,
+    /// Where it came from ([`actorcast_scene::SceneMeta::source`]: `sim`, `womd`, …).
+    pub source: String,
+    /// Its length, seconds.
+    pub seconds: f64,
+    /// Its samples under the part's [`SampleConfig`].
+    pub samples: usize,
+    /// Its samples removed as static.
     pub static_removed: usize,
 }
 
-/// Reads the logs of one part and cuts its samples.
-pub fn load_part(run_dir: &Path, files: &[String], cfg: &SampleConfig) -> anyhow::Result<Part> {
-    part_of(load_scenes(run_dir, files)?, cfg)
+/// The scenes of one split part with their samples: held in memory (a part of at most
+/// [`Preset::resident_scenes`](crate::Preset::resident_scenes) scenes), or read from their logs
+/// whenever a step goes through them, a few scenes at a time, so that a part's memory does not grow
+/// with its scenes ([`Part::for_each_scene`]; training streams them through a
+/// [`StreamedDataset`](actorcast_zoo::StreamedDataset), [`Part::batch_source`]). Either way a step
+/// sees the same scenes and samples in the same order.
+pub struct Part {
+    run_dir: PathBuf,
+    files: Vec<String>,
+    cfg: SampleConfig,
+    info: Vec<SceneInfo>,
+    /// Each scene with its samples, when the part is held in memory.
+    resident: Option<Vec<(Arc<Scene>, Vec<Sample>)>>,
+}
+
+/// Scenes read and cut at once by a part that streams from its logs: a few per worker.
+fn stream_chunk() -> usize {
+    2 * rayon::current_num_threads().max(1)
+}
+
+impl Part {
+    /// Reads the logs `files` (relative to `run_dir`, in that order) and cuts their samples with
+    /// `cfg`, in parallel; keeps the scenes and samples in memory when there are at most
+    /// `resident_scenes` of them, else only each scene's [`SceneInfo`]. A log that cannot be read is
+    /// an error naming it.
+    pub fn load(run_dir: &Path, files: &[String], cfg: &SampleConfig, resident_scenes: usize) -> anyhow::Result<Part> {
+        let keep = files.len() <= resident_scenes;
+        let read: Vec<(SceneInfo, Option<(Arc<Scene>, Vec<Sample>)>)> = files
+            .par_iter()
+            .map(|f| {
+                let (scene, samples, removed) = read_cut(run_dir, f, cfg)?;
+                let info = info_of(&scene, samples.len(), removed);
+                Ok((info, keep.then(|| (Arc::new(scene), samples))))
+            })
+            .collect::<anyhow::Result<_>>()?;
+        let (info, resident): (Vec<SceneInfo>, Vec<_>) = read.into_iter().unzip();
+        let resident = keep.then(|| resident.into_iter().flatten().collect());
+        Ok(Part { run_dir: run_dir.to_path_buf(), files: files.to_vec(), cfg: cfg.clone(), info, resident })
+    }
+
+    /// A part in memory of `scenes` (already read) cut with `cfg`.
+    pub fn from_scenes(scenes: Vec<Arc<Scene>>, cfg: &SampleConfig) -> anyhow::Result<Part> {
+        let mut resident = Vec::with_capacity(scenes.len());
+        let mut info = Vec::with_capacity(scenes.len());
+        for s in scenes {
+            let (v, st) = extract_samples_with_stats(&s, cfg).with_context(|| format!("cutting samples of scene {}", s.id))?;
+            info.push(info_of(&s, v.len(), st.static_removed));
+            resident.push((s, v));
+        }
+        let files = resident.iter().map(|(s, _)| s.id.clone()).collect();
+        Ok(Part { run_dir: PathBuf::new(), files, cfg: cfg.clone(), info, resident: Some(resident) })
+    }
+
+    /// A part without scenes.
+    pub fn empty() -> Part {
+        Part { run_dir: PathBuf::new(), files: Vec::new(), cfg: SampleConfig::default(), info: Vec::new(), resident: Some(Vec::new()) }
+    }
+
+    /// Number of samples.
+    pub fn len(&self) -> usize {
+        self.info.iter().map(|i| i.samples).sum()
+    }
+
+    /// Samples removed as static.
+    pub fn static_removed(&self) -> usize {
+        self.info.iter().map(|i| i.static_removed).sum()
+    }
+
+    /// Whether it has no sample.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Number of scenes (with or without samples).
+    pub fn scene_count(&self) -> usize {
+        self.info.len()
+    }
+
+    /// Each scene's facts, in order.
+    pub fn info(&self) -> &[SceneInfo] {
+        &self.info
+    }
+
+    /// Whether the scenes are held in memory.
+    pub fn is_resident(&self) -> bool {
+        self.resident.is_some()
+    }
+
+    /// The part with only the scenes `keep(info)` is true of (in memory or not, as it was).
+    pub fn retain(mut self, mut keep: impl FnMut(&SceneInfo) -> bool) -> Part {
+        let flags: Vec<bool> = self.info.iter().map(&mut keep).collect();
+        let mut it = flags.iter();
+        self.info.retain(|_| *it.next().unwrap_or(&false));
+        let mut it = flags.iter();
+        self.files.retain(|_| *it.next().unwrap_or(&false));
+        if let Some(r) = &mut self.resident {
+            let mut it = flags.iter();
+            r.retain(|_| *it.next().unwrap_or(&false));
+        }
+        self
+    }
+
+    /// Calls `f(scene index, scene, its samples)` for every scene in order (scenes without samples
+    /// included). A part that streams reads and cuts [`stream_chunk`] scenes at a time in
+    /// parallel, then hands them to `f` one by one.
+    pub fn for_each_scene(&self, mut f: impl FnMut(usize, &Scene, &[Sample]) -> anyhow::Result<()>) -> anyhow::Result<()> {
+        if let Some(r) = &self.resident {
+            return r.iter().enumerate().try_for_each(|(i, (s, v))| f(i, s, v));
+        }
+        let per = stream_chunk();
+        for (c, chunk) in self.files.chunks(per).enumerate() {
+            let read: Vec<(Scene, Vec<Sample>, usize)> =
+                chunk.par_iter().map(|name| read_cut(&self.run_dir, name, &self.cfg)).collect::<anyhow::Result<_>>()?;
+            for (k, (scene, samples, _)) in read.iter().enumerate() {
+                let i = c * per + k;
+                if samples.len() != self.info[i].samples || scene.id != self.info[i].id {
+                    bail!(
+                        "{}: scene {} with {} samples now, scene {} with {} when the part was loaded (a log changed during the run)",
+                        self.run_dir.join(&self.files[i]).display(),
+                        scene.id,
+                        samples.len(),
+                        self.info[i].id,
+                        self.info[i].samples
+                    );
+                }
+                f(i, scene, samples)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Scene `i` with its samples (read from its log when the part streams).
+    pub fn scene(&self, i: usize) -> anyhow::Result<(Arc<Scene>, Vec<Sample>)> {
+        if let Some(r) = &self.resident {
+            return r.get(i).cloned().with_context(|| format!("scene index {i} of a part of {} scenes", r.len()));
+        }
+        let name = self.files.get(i).with_context(|| format!("scene index {i} of a part of {} scenes", self.files.len()))?;
+        let (scene, samples, _) = read_cut(&self.run_dir, name, &self.cfg)?;
+        Ok((Arc::new(scene), samples))
+    }
+
+    /// The part as training or validation data of `model`: a [`Dataset`](actorcast_zoo::Dataset)
+    /// in memory, or a [`StreamedDataset`] over its logs with `stream`'s window.
+    pub fn batch_source(
+        &self,
+        name: &str,
+        model: &actorcast_zoo::ModelConfig,
+        stream: actorcast_zoo::StreamConfig,
+    ) -> anyhow::Result<Box<dyn actorcast_zoo::BatchSource>> {
+        Ok(match &self.resident {
+            Some(r) => {
+                let scenes = r.iter().map(|(s, _)| Arc::clone(s)).collect();
+                let samples = r.iter().enumerate().flat_map(|(i, (_, v))| v.iter().map(move |s| (i, s.clone()))).collect();
+                Box::new(actorcast_zoo::Dataset::new(name, scenes, samples, model)?)
+            }
+            None => {
+                let store = Arc::new(LogStore::new(&self.run_dir, &self.files));
+                let set = actorcast_zoo::StreamedDataset::new(name, store, &self.cfg, model, stream)?;
+                if let Some((file, why)) = set.skipped().first() {
+                    bail!("{file}: {why} (it was read when the part was loaded)");
+                }
+                Box::new(set)
+            }
+        })
+    }
+
+    /// The linear model of `cfg` fitted on every sample of the part, in order
+    /// ([`actorcast_baselines::LinearAccumulator`]: O(H · D) numbers, not the samples).
+    pub fn fit_linear(&self, cfg: &actorcast_baselines::LinearConfig) -> anyhow::Result<actorcast_baselines::LinearBaseline> {
+        let mut acc = actorcast_baselines::LinearAccumulator::with_history(self.cfg.horizon, cfg.history_steps);
+        self.for_each_scene(|_, scene, samples| {
+            for s in samples {
+                acc.add(s).with_context(|| format!("fitting the linear model on scene {}", scene.id))?;
+            }
+            Ok(())
+        })?;
+        if acc.is_empty() {
+            bail!("fitting the linear model: no training samples");
+        }
+        Ok(acc.finish(cfg)?)
+    }
+}
+
+/// Reads the log `name` (relative to `run_dir`) and cuts its samples; returns them and the number
+/// removed as static.
+fn read_cut(run_dir: &Path, name: &str, cfg: &SampleConfig) -> anyhow::Result<(Scene, Vec<Sample>, usize)> {
+    let p = run_dir.join(name);
+    let scene = actorcast_logs::read_scene(&p).with_context(|| format!("reading {}", p.display()))?;
+    let (v, st) =
+        extract_samples_with_stats(&scene, cfg).with_context(|| format!("cutting samples of scene {} ({})", scene.id, p.display()))?;
+    Ok((scene, v, st.static_removed))
+}
+
+fn info_of(scene: &Scene, samples: usize, static_removed: usize) -> SceneInfo {
+    SceneInfo {
+        id: scene.id.clone(),
+        source: scene.meta.source.clone(),
+        seconds: scene.grid.len as f64 * scene.grid.dt,
+        samples,
+        static_removed,
+    }
 }
 
 /// Reads logs (relative to `run_dir`), in the order given.
@@ -255,16 +458,4 @@ pub fn load_scenes(run_dir: &Path, files: &[String]) -> anyhow::Result<Vec<Arc<S
             actorcast_logs::read_scene(&p).map(Arc::new).with_context(|| format!("reading {}", p.display()))
         })
         .collect()
-}
-
-/// Cuts the samples of `scenes` into a part.
-pub fn part_of(scenes: Vec<Arc<Scene>>, cfg: &SampleConfig) -> anyhow::Result<Part> {
-    let mut samples = Vec::new();
-    let mut static_removed = 0;
-    for (i, s) in scenes.iter().enumerate() {
-        let (v, st) = extract_samples_with_stats(s, cfg).with_context(|| format!("cutting samples of scene {}", s.id))?;
-        static_removed += st.static_removed;
-        samples.extend(v.into_iter().map(|x| (i, x)));
-    }
-    Ok(Part { scenes, samples, static_removed })
 }

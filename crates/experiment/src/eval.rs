@@ -5,7 +5,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use actorcast_baselines::{LaneAssoc, LaneAssocConfig, LaneAssocMode, LinearBaseline, UkfBaseline, UkfBaselineConfig};
-use actorcast_scene::{Prediction, Predictor, Sample};
+use actorcast_scene::{Prediction, Predictor};
 use actorcast_zoo::TrainedModel;
 use anyhow::{Context, bail};
 use serde::{Deserialize, Serialize};
@@ -128,11 +128,6 @@ pub fn model_method(key: &str, model: &Arc<TrainedModel>) -> Method {
 /// Predictions of every method for every test scene: `[method][scene]`, aligned with that scene's samples.
 pub type AllPredictions = Vec<Vec<Vec<Prediction>>>;
 
-/// The test samples of scene `si`.
-pub fn scene_samples(part: &Part, si: usize) -> Vec<Sample> {
-    part.samples.iter().filter(|(i, _)| *i == si).map(|(_, s)| s.clone()).collect()
-}
-
 /// Every method's predictions on every sample of `test`, scene by scene.
 pub fn evaluate_all(methods: &[Method], test: &Part) -> anyhow::Result<AllPredictions> {
     Ok(evaluate_with_raw(methods, &[], test)?.preds)
@@ -153,29 +148,30 @@ pub struct Evaluated {
 /// method's predictions are those mapped by [`TrainedModel::calibrate`], which is exactly what its
 /// own [`Predictor`] gives (`predict_batch`), at half the cost of predicting both.
 pub fn evaluate_with_raw(methods: &[Method], models: &[Arc<TrainedModel>], test: &Part) -> anyhow::Result<Evaluated> {
-    let by_scene: Vec<Vec<Sample>> = (0..test.scenes.len()).map(|si| scene_samples(test, si)).collect();
-    let mut preds = Vec::with_capacity(methods.len());
-    let mut raw: Vec<Option<Vec<Vec<Prediction>>>> = vec![None; models.len()];
-    for m in methods.iter().map(|m| &m.predictor) {
-        let pb = progress_bar(test.samples.len() as u64, "evaluate");
-        pb.set_message(m.name().to_string());
-        let t = Instant::now();
-        let calibrated = models.iter().position(|x| x.calibration().is_some() && x.name() == m.name());
-        let mut per_scene = Vec::with_capacity(by_scene.len());
-        let mut raw_per_scene = Vec::new();
-        for (si, samples) in by_scene.iter().enumerate() {
-            let scene = &test.scenes[si];
+    let mut preds: AllPredictions = vec![Vec::with_capacity(test.scene_count()); methods.len()];
+    let calibrated: Vec<Option<usize>> =
+        methods.iter().map(|m| models.iter().position(|x| x.calibration().is_some() && x.name() == m.name())).collect();
+    let mut raw: Vec<Option<Vec<Vec<Prediction>>>> =
+        (0..models.len()).map(|k| calibrated.contains(&Some(k)).then(|| Vec::with_capacity(test.scene_count()))).collect();
+    let mut seconds = vec![0.0; methods.len()];
+    let pb = progress_bar(test.len() as u64, "evaluate");
+    // Scene by scene, every method on each: a part that streams is read once.
+    test.for_each_scene(|_, scene, samples| {
+        for (mi, m) in methods.iter().map(|m| &m.predictor).enumerate() {
+            let t = Instant::now();
             let what = || format!("{} on scene {}", m.name(), scene.id);
             let p = if samples.is_empty() {
-                if calibrated.is_some() {
-                    raw_per_scene.push(Vec::new());
+                if let Some(Some(kept)) = calibrated[mi].map(|k| raw[k].as_mut()) {
+                    kept.push(Vec::new());
                 }
                 Vec::new()
-            } else if let Some(k) = calibrated {
+            } else if let Some(k) = calibrated[mi] {
                 let r = models[k].predict_raw(scene, samples).with_context(what)?;
                 let mut p = r.clone();
                 models[k].calibrate(scene, samples, &mut p).with_context(what)?;
-                raw_per_scene.push(r);
+                if let Some(kept) = &mut raw[k] {
+                    kept.push(r);
+                }
                 p
             } else {
                 m.predict_samples(scene, samples).with_context(what)?
@@ -183,15 +179,15 @@ pub fn evaluate_with_raw(methods: &[Method], models: &[Arc<TrainedModel>], test:
             if p.len() != samples.len() {
                 bail!("{} returned {} predictions for {} samples", m.name(), p.len(), samples.len());
             }
-            pb.inc(samples.len() as u64);
-            per_scene.push(p);
+            seconds[mi] += t.elapsed().as_secs_f64();
+            preds[mi].push(p);
         }
-        pb.finish_and_clear();
-        eprintln!("[evaluate] {}: {} samples in {:.1} s", m.name(), test.samples.len(), t.elapsed().as_secs_f64());
-        preds.push(per_scene);
-        if let Some(k) = calibrated {
-            raw[k] = Some(raw_per_scene);
-        }
+        pb.inc(samples.len() as u64);
+        Ok(())
+    })?;
+    pb.finish_and_clear();
+    for (m, secs) in methods.iter().zip(&seconds) {
+        eprintln!("[evaluate] {}: {} samples in {secs:.1} s", m.name(), test.len());
     }
     Ok(Evaluated { preds, raw })
 }
@@ -200,7 +196,7 @@ pub fn evaluate_with_raw(methods: &[Method], models: &[Arc<TrainedModel>], test:
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
-    use actorcast_scene::{SampleConfig, SigmaCalibration, extract_samples};
+    use actorcast_scene::{SampleConfig, SigmaCalibration};
     use actorcast_sim::{SimConfig, World};
     use actorcast_zoo::{Backbone, Decoder, DeviceKind, LossKind, ModelConfig};
 
@@ -217,13 +213,9 @@ mod tests {
             raster: actorcast_raster::RasterConfig::with_size_same_view(32),
             ..ModelConfig::default()
         };
-        let sample_cfg = SampleConfig { horizon: cfg.horizon, ..SampleConfig::default() };
-        let mut test = Part { scenes: Vec::new(), samples: Vec::new(), static_removed: 0 };
-        for (si, sim) in sims.into_iter().enumerate() {
-            let samples = extract_samples(&sim.scene, &sample_cfg).unwrap();
-            test.samples.extend(samples.into_iter().take(5).map(|s| (si, s)));
-            test.scenes.push(Arc::new(sim.scene));
-        }
+        let sample_cfg = SampleConfig { horizon: cfg.horizon, stride: 20, ..SampleConfig::default() };
+        let test = Part::from_scenes(sims.into_iter().map(|s| Arc::new(s.scene)).collect(), &sample_cfg).unwrap();
+        assert!(test.len() >= 4 && test.info().iter().all(|i| i.samples > 0), "{:?}", test.info());
         let device = DeviceKind::Cpu.device().unwrap();
         let net = cfg.init(&device);
         let calibrated = TrainedModel::from_net(net.clone(), &device)
@@ -238,12 +230,49 @@ mod tests {
         assert_eq!(got.preds, evaluate_all(&methods, &test).unwrap(), "the predictors' own values");
         assert!(got.raw[1].is_none(), "a model without a calibration has no raw copy");
         let raw = got.raw[0].as_ref().unwrap();
-        for (si, scene) in test.scenes.iter().enumerate() {
-            let samples = scene_samples(&test, si);
-            assert_eq!(raw[si], models[0].predict_raw(scene, &samples).unwrap());
+        test.for_each_scene(|si, scene, samples| {
+            assert_eq!(raw[si], models[0].predict_raw(scene, samples).unwrap());
             let (r, c) = (raw[si][0].sigma.as_ref().unwrap(), got.preds[0][si][0].sigma.as_ref().unwrap());
             assert!((c[3] / r[3] - 4.0).abs() < 1e-9, "step 4 scaled ×4: {} vs {}", c[3], r[3]);
+            Ok(())
+        })
+        .unwrap();
+    }
+
+    #[test]
+    fn a_part_read_from_its_logs_gives_the_same_samples_and_predictions_as_one_in_memory() {
+        let sims = World::generate(&SimConfig { scenes: 5, seconds: 6.0, ..SimConfig::default() }, 8).unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::create_dir_all(dir.path().join("data")).unwrap();
+        let mut files = Vec::new();
+        for (i, s) in sims.iter().enumerate() {
+            let name = format!("data/s{i}.mcap");
+            crate::data::write_log(&dir.path().join(&name), &s.scene, &[]).unwrap();
+            files.push(name);
         }
+        let sample_cfg = SampleConfig { horizon: 4, stride: 7, ..SampleConfig::default() };
+        let resident = Part::load(dir.path(), &files, &sample_cfg, 5).unwrap();
+        let streamed = Part::load(dir.path(), &files, &sample_cfg, 4).unwrap();
+        assert!(resident.is_resident() && !streamed.is_resident());
+        assert_eq!(resident.info(), streamed.info());
+        assert_eq!((resident.len(), resident.static_removed()), (streamed.len(), streamed.static_removed()));
+        assert!(resident.len() > 10, "{}", resident.len());
+        let linear = resident.fit_linear(&actorcast_baselines::LinearConfig::default()).unwrap();
+        assert_eq!(linear, streamed.fit_linear(&actorcast_baselines::LinearConfig::default()).unwrap());
+        let methods = baseline_methods(&linear, None).unwrap();
+        assert_eq!(evaluate_all(&methods, &resident).unwrap(), evaluate_all(&methods, &streamed).unwrap());
+        for i in [0, 4] {
+            assert_eq!(resident.scene(i).unwrap().1, streamed.scene(i).unwrap().1);
+        }
+        let kept = streamed.retain(|s| s.id != resident.info()[1].id);
+        assert_eq!(kept.scene_count(), 4);
+        assert_eq!(kept.scene(1).unwrap().0.id, resident.info()[2].id, "the scenes after a dropped one move up");
+
+        // A log rewritten with another scene after the part was loaded is named, not read as the old one.
+        let again = Part::load(dir.path(), &files, &sample_cfg, 0).unwrap();
+        crate::data::write_log(&dir.path().join(&files[3]), &sims[0].scene, &[]).unwrap();
+        let err = again.for_each_scene(|_, _, _| Ok(())).unwrap_err().to_string();
+        assert!(err.contains("s3.mcap") && err.contains("a log changed during the run"), "{err}");
     }
 
     #[test]

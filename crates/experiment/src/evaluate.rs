@@ -43,12 +43,16 @@ pub struct EvaluateConfig {
     pub device: DeviceKind,
     /// Leave out the scenes a model has seen instead of refusing to run.
     pub skip_seen: bool,
+    /// Hold the scenes in memory when there are at most this many (default: the first model's
+    /// [`Preset::resident_scenes`](crate::Preset::resident_scenes)); more are read from their logs
+    /// whenever the evaluation goes through them, so memory does not grow with the data.
+    pub resident_scenes: Option<usize>,
 }
 
 impl EvaluateConfig {
     /// An evaluation of `models` on `data` into `out`, on the CPU, refusing seen scenes.
     pub fn new(models: Vec<PathBuf>, data: Vec<PathBuf>, out: impl Into<PathBuf>) -> Self {
-        Self { models, data, format: None, out: out.into(), device: DeviceKind::Cpu, skip_seen: false }
+        Self { models, data, format: None, out: out.into(), device: DeviceKind::Cpu, skip_seen: false, resident_scenes: None }
     }
 }
 
@@ -139,7 +143,8 @@ pub fn evaluate(cfg: &EvaluateConfig) -> anyhow::Result<RunOutput> {
         },
     )?;
     let names = read_names(&names_path)?;
-    let scenes = data::load_scenes(&run_dir, &names)?;
+    let resident = cfg.resident_scenes.unwrap_or(first.preset.resident_scenes);
+    let all = Part::load(&run_dir, &names, &first.eval_samples, resident)?;
 
     // No scene a model has seen is scored.
     let mut seen: BTreeMap<&str, (SeenAs, &Path)> = BTreeMap::new();
@@ -148,11 +153,11 @@ pub fn evaluate(cfg: &EvaluateConfig) -> anyhow::Result<RunOutput> {
             seen.entry(id.as_str()).or_insert((*as_, d.as_path()));
         }
     }
-    let (mut kept, mut skipped) = (Vec::new(), Vec::new());
-    for (scene, name) in scenes.into_iter().zip(&names) {
-        match seen.get(scene.id.as_str()) {
-            Some(&(as_, d)) => skipped.push((scene.id.clone(), name.clone(), as_, d)),
-            None => kept.push((scene, name.clone())),
+    let (mut test_names, mut skipped) = (Vec::new(), Vec::new());
+    for (info, name) in all.info().iter().zip(&names) {
+        match seen.get(info.id.as_str()) {
+            Some(&(as_, d)) => skipped.push((info.id.clone(), name.clone(), as_, d)),
+            None => test_names.push(name.clone()),
         }
     }
     if let Some((id, name, as_, d)) = skipped.first() {
@@ -168,16 +173,15 @@ pub fn evaluate(cfg: &EvaluateConfig) -> anyhow::Result<RunOutput> {
         }
         eprintln!("[evaluate] left out {} scene(s) the models have seen (--skip-seen)", skipped.len());
     }
-    if kept.is_empty() {
+    if test_names.is_empty() {
         bail!("no scene left to evaluate: every one of the {} scenes was seen by a model", skipped.len());
     }
-    let (scenes, test_names): (Vec<_>, Vec<_>) = kept.into_iter().unzip();
-    let real = scenes.iter().any(|s| s.meta.source != "sim");
-    let test = data::part_of(scenes, &first.eval_samples)?;
-    if test.samples.is_empty() {
+    let test = all.retain(|info| !seen.contains_key(info.id.as_str()));
+    let real = test.info().iter().any(|s| s.source != "sim");
+    if test.is_empty() {
         bail!(
             "no samples in the {} scenes (each needs an actor with K = {} states of history and H = {} of future, moving)",
-            test.scenes.len(),
+            test.scene_count(),
             first.eval_samples.history,
             first.eval_samples.horizon
         );
@@ -186,11 +190,16 @@ pub fn evaluate(cfg: &EvaluateConfig) -> anyhow::Result<RunOutput> {
         models: dirs.iter().map(|d| d.display().to_string()).collect(),
         data: &cfg.data,
         format: cfg.format,
-        scenes: test.scenes.len(),
+        scenes: test.scene_count(),
         skipped_seen: skipped.iter().map(|(id, ..)| id.clone()).collect(),
     };
     write_atomic(&run_dir.join("evaluate.json"), &serde_json::to_vec_pretty(&record)?)?;
-    eprintln!("[samples] test {} from {} scenes", test.samples.len(), test.scenes.len());
+    eprintln!(
+        "[samples] test {} from {} scenes{}",
+        test.len(),
+        test.scene_count(),
+        if test.is_resident() { "" } else { ", streamed from their logs" }
+    );
 
     // What the report reads from a run folder: the linear fit and each model's σ̂ fit report.
     let baselines = run_dir.join("baselines");
@@ -225,7 +234,7 @@ pub fn evaluate(cfg: &EvaluateConfig) -> anyhow::Result<RunOutput> {
         test: test_names,
         pretrain: first.seen.iter().filter(|(_, a)| **a == SeenAs::Pretrain).map(|(id, _)| id.clone()).collect(),
     };
-    let empty = Part { scenes: Vec::new(), samples: Vec::new(), static_removed: 0 };
+    let empty = Part::empty();
     let mut step_log = steps.log.clone();
     step_log.push(("evaluate: predictions".into(), predict_secs, true));
     let ctx = report::Context {
@@ -233,7 +242,7 @@ pub fn evaluate(cfg: &EvaluateConfig) -> anyhow::Result<RunOutput> {
         heading: format!(
             "# actorcast evaluation: {} on {} scenes it has never seen",
             provs.iter().map(|p| format!("`{}`", p.spec.key)).collect::<Vec<_>>().join(", "),
-            test.scenes.len()
+            test.scene_count()
         ),
         trained_elsewhere: true,
         preset: &first.preset,

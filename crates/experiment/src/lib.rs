@@ -47,11 +47,9 @@ pub use crossfit::{
     CandidateFit, CrossFitFold, FoldFit, calibration_floor, cross_fit_folds, fit_calibration_pooled,
 };
 pub use data::{
-    DataFormat, ImportSummary, LogStore, Part, SourceSummary, Split, import_logs, load_part, load_scenes, load_split, part_of, write_log,
+    DataFormat, ImportSummary, LogStore, Part, SceneInfo, SourceSummary, Split, import_logs, load_scenes, load_split, write_log,
 };
-pub use eval::{
-    AllPredictions, Evaluated, Method, MethodId, baseline_methods, evaluate_all, evaluate_with_raw, model_method, scene_samples,
-};
+pub use eval::{AllPredictions, Evaluated, Method, MethodId, baseline_methods, evaluate_all, evaluate_with_raw, model_method};
 pub use evaluate::{EvaluateConfig, evaluate};
 pub use presets::{CROSS_FIT_FOLDS, CalibrationFit, ModelSpec, Preset, PresetName, Prior, TrainOn};
 pub use progress::progress_bar;

@@ -188,6 +188,21 @@ pub struct Preset {
     /// many of them are in memory.
     #[serde(default = "default_open_scenes")]
     pub stream_open_scenes: usize,
+    /// A split part (train, validation, test, a cross-fit fold) of at most this many scenes is held
+    /// in memory; a larger one is read from its logs whenever a step goes through it, and its
+    /// models train on it streamed through [`Preset::stream_open_scenes`] open scenes, so a run's
+    /// memory does not grow with its data (`--resident-scenes` overrides it).
+    #[serde(default = "default_resident_scenes")]
+    pub resident_scenes: usize,
+}
+
+/// [`Preset::resident_scenes`] of every preset: the 55 real scenes of `../shared/data/womd` and
+/// the quick preset's 240 simulated ones stay in memory (about 0.9 GB at the quick preset's
+/// strides), a 1,000-scenario dataset streams.
+pub const DEFAULT_RESIDENT_SCENES: usize = 256;
+
+fn default_resident_scenes() -> usize {
+    DEFAULT_RESIDENT_SCENES
 }
 
 fn default_open_scenes() -> usize {
@@ -406,6 +421,7 @@ impl Preset {
                     bootstrap_resamples: 200,
                     calibration: CalibrationFit::Validation,
                     stream_open_scenes: default_open_scenes(),
+                    resident_scenes: DEFAULT_RESIDENT_SCENES,
                 }
             }
             PresetName::Quick => {
@@ -433,6 +449,7 @@ impl Preset {
                     bootstrap_resamples: 1_000,
                     calibration: CalibrationFit::Validation,
                     stream_open_scenes: default_open_scenes(),
+                    resident_scenes: DEFAULT_RESIDENT_SCENES,
                 }
             }
             PresetName::Ablation => {
@@ -489,6 +506,7 @@ impl Preset {
                     bootstrap_resamples: 1_000,
                     calibration: CalibrationFit::Validation,
                     stream_open_scenes: default_open_scenes(),
+                    resident_scenes: DEFAULT_RESIDENT_SCENES,
                 }
             }
             PresetName::Paper => {
@@ -510,6 +528,7 @@ impl Preset {
                     bootstrap_resamples: 1_000,
                     calibration: CalibrationFit::Validation,
                     stream_open_scenes: default_open_scenes(),
+                    resident_scenes: DEFAULT_RESIDENT_SCENES,
                 }
             }
         }

@@ -67,8 +67,8 @@ pub(crate) fn describe_source(parts: &[&Part], real: bool) -> String {
     }
     let mut counts: std::collections::BTreeMap<&str, usize> = std::collections::BTreeMap::new();
     for p in parts {
-        for s in &p.scenes {
-            *counts.entry(s.meta.source.as_str()).or_default() += 1;
+        for s in p.info() {
+            *counts.entry(s.source.as_str()).or_default() += 1;
         }
     }
     let list: Vec<String> = counts.iter().map(|(k, v)| format!("{v} {k}")).collect();

@@ -5,7 +5,7 @@ use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 
 use actorcast_scene::write_atomic;
-use actorcast_zoo::{Dataset, DeviceKind, TrainReport};
+use actorcast_zoo::{DeviceKind, StreamConfig, TrainReport};
 use anyhow::Context;
 
 use crate::data::Part;
@@ -53,7 +53,7 @@ pub fn fit_calibration(dir: &Path, device: DeviceKind, val: &Part) -> anyhow::Re
 pub(crate) fn with_fitted_priors(
     specs: &[ModelSpec],
     fitted: &[actorcast_baselines::LinearBaseline],
-    train: &[(usize, actorcast_scene::Sample)],
+    train: &Part,
 ) -> anyhow::Result<Vec<ModelSpec>> {
     let mut fits: std::collections::BTreeMap<usize, actorcast_baselines::LinearBaseline> =
         fitted.iter().map(|f| (f.history_steps, f.clone())).collect();
@@ -64,8 +64,8 @@ pub(crate) fn with_fitted_priors(
             let k = s.model.state_history;
             if let std::collections::btree_map::Entry::Vacant(slot) = fits.entry(k) {
                 let cfg = actorcast_baselines::LinearConfig { history_steps: k, ..Default::default() };
-                let fit = actorcast_baselines::LinearBaseline::fit(train.iter().map(|(_, s)| s), &cfg)
-                    .with_context(|| format!("fitting the linear prior of model {} on {k} past positions", s.key))?;
+                let fit =
+                    train.fit_linear(&cfg).with_context(|| format!("fitting the linear prior of model {} on {k} past positions", s.key))?;
                 slot.insert(fit);
             }
             s.model.kinematic_prior = false;
@@ -104,13 +104,37 @@ pub(crate) fn train_resumable(
     train_model(spec, label, init, dir, train, val)
 }
 
-/// What a model trains on: a part in memory, or scenes streamed from their logs.
+/// What a model trains on: a split part, or simulated scenes streamed from their logs.
 #[derive(Clone, Copy)]
 pub(crate) enum TrainData<'a> {
-    /// The scenes and samples of a split part.
-    Memory(&'a Part),
+    /// The scenes and samples of a split part ([`Part::batch_source`]: in memory, or streamed with
+    /// these settings when the part streams).
+    Split(&'a Part, StreamConfig),
     /// Scenes read on demand (the simulated pretraining scenes).
     Streamed(&'a actorcast_zoo::StreamedDataset),
+}
+
+impl TrainData<'_> {
+    /// The streaming settings that order its samples, when it streams (they are part of a trained
+    /// model's inputs); `None` for a part held in memory.
+    pub(crate) fn stream_config(&self) -> Option<StreamConfig> {
+        match self {
+            TrainData::Split(p, cfg) => (!p.is_resident()).then_some(*cfg),
+            TrainData::Streamed(s) => Some(s.config()),
+        }
+    }
+}
+
+/// The streaming settings of a model's training split `part` when it streams: `open_scenes` at
+/// once, and at most as many samples a scene an epoch as cover every scene within the model's
+/// budget ([`StreamConfig::covering`]).
+pub(crate) fn split_stream(spec: &ModelSpec, part: &Part, open_scenes: usize) -> StreamConfig {
+    StreamConfig::covering(open_scenes, spec.train.iterations * spec.train.global_batch() as u64, part.scene_count())
+}
+
+/// How a validation part streams (read in order, so only its open window matters).
+fn val_stream(open_scenes: usize) -> StreamConfig {
+    StreamConfig { open_scenes, samples_per_scene: None }
 }
 
 /// Trains `spec` into `dir` on `train`, validated on `val`, starting from the model folder `init`
@@ -118,12 +142,12 @@ pub(crate) enum TrainData<'a> {
 fn train_model(spec: &ModelSpec, label: &str, init: Option<PathBuf>, dir: &Path, train: TrainData<'_>, val: &Part) -> anyhow::Result<()> {
     let mut cfg = spec.train.clone();
     cfg.init_from = init;
-    let train_set: Box<dyn actorcast_zoo::BatchSource> = match train {
-        TrainData::Memory(p) => Box::new(Dataset::new("train", p.scenes.clone(), p.samples.clone(), &spec.model)?),
-        TrainData::Streamed(s) => Box::new(s.for_model(&spec.model)?),
+    let (train_set, open): (Box<dyn actorcast_zoo::BatchSource>, usize) = match train {
+        TrainData::Split(p, stream) => (p.batch_source("train", &spec.model, stream)?, stream.open_scenes),
+        TrainData::Streamed(s) => (Box::new(s.for_model(&spec.model)?), s.config().open_scenes),
     };
-    let val_set = Dataset::new("val", val.scenes.clone(), val.samples.clone(), &spec.model)?;
-    let val_opt = (!val.samples.is_empty()).then_some(&val_set);
+    let val_set = val.batch_source("val", &spec.model, val_stream(open))?;
+    let val_opt = (!val.is_empty()).then_some(&*val_set);
     let pb = progress_bar(cfg.iterations, "train");
     pb.set_message(spec.key.clone());
     let mut last_val = String::new();
@@ -141,14 +165,7 @@ fn train_model(spec: &ModelSpec, label: &str, init: Option<PathBuf>, dir: &Path,
         pb.set_message(format!("{} loss {:.3}, {:.0} samples/s{last_val}", spec.key, p.loss, p.samples_per_sec));
         ControlFlow::Continue(())
     };
-    let report = actorcast_zoo::train_source(
-        &spec.model,
-        &cfg,
-        &*train_set,
-        val_opt.map(|v| v as &dyn actorcast_zoo::BatchSource),
-        dir,
-        &mut progress,
-    )?;
+    let report = actorcast_zoo::train_source(&spec.model, &cfg, &*train_set, val_opt, dir, &mut progress)?;
     pb.finish_and_clear();
     if let Some(from) = report.resumed_from {
         eprintln!("[{label}] resumed from iteration {from}");
@@ -204,18 +221,17 @@ impl ResidualScaleChoice {
 pub fn choose_residual_scale(model_dir: &Path, val: &Part) -> anyhow::Result<Option<ResidualScaleChoice>> {
     let cfg_path = model_dir.join(actorcast_zoo::CONFIG_FILE);
     let mut cfg = actorcast_zoo::ModelConfig::load(&cfg_path)?;
-    if !cfg.has_prior() || val.samples.is_empty() {
+    if !cfg.has_prior() || val.is_empty() {
         return Ok(None);
     }
     let model = actorcast_zoo::TrainedModel::load(model_dir)?;
     let mut sums = vec![0.0; RESIDUAL_SCALES.len()];
     let mut n = 0usize;
-    for (si, scene) in val.scenes.iter().enumerate() {
-        let samples = crate::eval::scene_samples(val, si);
+    val.for_each_scene(|_, scene, samples| {
         if samples.is_empty() {
-            continue;
+            return Ok(());
         }
-        let preds = model.predict_raw(scene, &samples).with_context(|| format!("predicting validation scene {}", scene.id))?;
+        let preds = model.predict_raw(scene, samples).with_context(|| format!("predicting validation scene {}", scene.id))?;
         for (s, p) in samples.iter().zip(&preds) {
             let state = cfg.state_features(&s.input)?;
             let prior = cfg.prior_points(&state).context("a model with a prior has prior points")?;
@@ -227,7 +243,8 @@ pub fn choose_residual_scale(model_dir: &Path, val: &Part) -> anyhow::Result<Opt
                 n += 1;
             }
         }
-    }
+        Ok(())
+    })?;
     if n == 0 {
         return Ok(None);
     }
@@ -244,14 +261,14 @@ pub fn choose_residual_scale(model_dir: &Path, val: &Part) -> anyhow::Result<Opt
         cfg.validate()?;
         write_atomic(&cfg_path, &serde_json::to_vec_pretty(&cfg)?)?;
     }
-    Ok(Some(ResidualScaleChoice { scales: RESIDUAL_SCALES.to_vec(), ade, chosen, samples: val.samples.len() }))
+    Ok(Some(ResidualScaleChoice { scales: RESIDUAL_SCALES.to_vec(), ade, chosen, samples: val.len() }))
 }
 
 #[cfg(test)]
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
-    use actorcast_baselines::{LinearBaseline, LinearConfig};
+    use actorcast_baselines::LinearConfig;
     use actorcast_scene::{Predictor, SampleConfig};
     use actorcast_zoo::{Backbone, Decoder, LossKind, ModelConfig};
 
@@ -259,15 +276,15 @@ mod tests {
     fn part(scenes: usize, h: usize) -> Part {
         let sims = actorcast_sim::World::generate(&actorcast_sim::SimConfig { scenes, seconds: 8.0, ..Default::default() }, 9).unwrap();
         let scenes = sims.into_iter().map(|s| std::sync::Arc::new(s.scene)).collect();
-        crate::data::part_of(scenes, &SampleConfig { horizon: h, stride: 5, ..SampleConfig::default() }).unwrap()
+        Part::from_scenes(scenes, &SampleConfig { horizon: h, stride: 5, ..SampleConfig::default() }).unwrap()
     }
 
     #[test]
     fn the_residual_scale_is_the_validation_best_and_zero_is_the_linear_model_itself() {
         let h = 6;
         let val = part(2, h);
-        assert!(!val.samples.is_empty());
-        let lin = LinearBaseline::fit(val.samples.iter().map(|(_, s)| s), &LinearConfig::default()).unwrap();
+        assert!(!val.is_empty());
+        let lin = val.fit_linear(&LinearConfig::default()).unwrap();
         let cfg = ModelConfig {
             backbone: Backbone::MobilenetV2,
             width: 0.25,
@@ -286,19 +303,20 @@ mod tests {
         actorcast_zoo::save_model_dir(&cfg.init(&device), &model_dir).unwrap();
 
         let choice = choose_residual_scale(&model_dir, &val).unwrap().unwrap();
-        assert_eq!((choice.scales.len(), choice.ade.len(), choice.samples), (11, 11, val.samples.len()));
+        assert_eq!((choice.scales.len(), choice.ade.len(), choice.samples), (11, 11, val.len()));
         // α = 0 is the prior alone: the linear model's own ADE on these samples.
         let mut sum = 0.0;
         let mut n = 0;
-        for (si, scene) in val.scenes.iter().enumerate() {
-            let samples = crate::eval::scene_samples(&val, si);
-            for (s, p) in samples.iter().zip(lin.predict_samples(scene, &samples).unwrap()) {
+        val.for_each_scene(|_, scene, samples| {
+            for (s, p) in samples.iter().zip(lin.predict_samples(scene, samples).unwrap()) {
                 for (q, t) in p.points.iter().zip(&s.future) {
                     sum += (*q - *t).length();
                     n += 1;
                 }
             }
-        }
+            Ok(())
+        })
+        .unwrap();
         assert!((choice.ade[0] - sum / n as f64).abs() < 1e-4, "{} vs {}", choice.ade[0], sum / n as f64);
         let best = choice.ade.iter().cloned().fold(f64::INFINITY, f64::min);
         assert_eq!(choice.ade[choice.index()], best, "{choice:?}");
@@ -312,7 +330,6 @@ mod tests {
         let plain = dir.path().join("plain");
         actorcast_zoo::save_model_dir(&ModelConfig { linear_prior: None, ..cfg }.init(&device), &plain).unwrap();
         assert!(choose_residual_scale(&plain, &val).unwrap().is_none());
-        let empty = Part { scenes: Vec::new(), samples: Vec::new(), static_removed: 0 };
-        assert!(choose_residual_scale(&model_dir, &empty).unwrap().is_none());
+        assert!(choose_residual_scale(&model_dir, &Part::empty()).unwrap().is_none());
     }
 }

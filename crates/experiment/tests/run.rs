@@ -25,3 +25,35 @@ fn smoke_run_through_the_library_and_resume() {
     assert_eq!(std::fs::read(&again.metrics).unwrap(), metrics, "a rerun redid or changed the evaluation");
     assert_eq!(stamp("report"), before, "the report step ran again");
 }
+
+/// Every part read from its logs (`resident_scenes` 0): the run streams its training, validation
+/// and test scenes and gives the baselines exactly the figures of the same run in memory (the same
+/// samples in the same order, the same linear fit); the models, trained on another sample order,
+/// are scored on the same test samples.
+#[test]
+fn a_run_with_every_part_streamed_scores_the_same_samples_as_one_in_memory() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = |name: &str, resident: Option<usize>| {
+        let cfg =
+            ExperimentConfig { seed: 6, resident_scenes: resident, ..ExperimentConfig::new(PresetName::Smoke, dir.path().join(name)) };
+        let out = actorcast_experiment::run(&cfg).unwrap();
+        let m: serde_json::Value = serde_json::from_slice(&std::fs::read(&out.metrics).unwrap()).unwrap();
+        m["methods"].as_array().unwrap().clone()
+    };
+    let memory = run("memory", None);
+    let streamed = run("streamed", Some(0));
+    assert_eq!(memory.len(), streamed.len());
+    let by_name = |ms: &[serde_json::Value], n: &str| ms.iter().find(|m| m["name"] == n).cloned();
+    let mut baselines = 0;
+    for m in &memory {
+        let name = m["name"].as_str().unwrap();
+        let other = by_name(&streamed, name).unwrap_or_else(|| panic!("{name} missing from the streamed run"));
+        if ["UKF", "Linear", "Lane-assoc", "Lane-assoc (oracle)", "Lane-assoc (constant speed)"].contains(&name) {
+            assert_eq!(m, &other, "{name}");
+            baselines += 1;
+        } else {
+            assert_eq!(m["samples"], other["samples"], "{name} scored on other samples");
+        }
+    }
+    assert_eq!(baselines, 5, "{memory:?}");
+}

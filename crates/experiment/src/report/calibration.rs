@@ -12,7 +12,6 @@ use anyhow::Context as _;
 
 use super::{Context, rel};
 use crate::crossfit::{StepErrors, pooled};
-use crate::eval::scene_samples;
 
 /// Fig. 4: reliability diagrams at 1 s and 3 s of every method that predicts σ, and each one's
 /// calibration error over the horizon.
@@ -74,14 +73,13 @@ fn per_model_calibration<'a>(
     let mut out = Vec::new();
     for (k, m) in ctx.models.iter().enumerate().filter(|(_, m)| m.calibration().is_some()) {
         let mut stats = CalibrationStats::with_defaults();
-        for (si, scene) in ctx.test.scenes.iter().enumerate() {
-            let samples = scene_samples(ctx.test, si);
-            if samples.is_empty() {
-                continue;
+        ctx.test.for_each_scene(|si, scene, samples| {
+            if !samples.is_empty() {
+                let p = predict(k, m, si, samples).with_context(|| format!("{} ({what}) on scene {}", m.name(), scene.id))?;
+                stats.add_all(samples, &p)?;
             }
-            let p = predict(k, m, si, &samples).with_context(|| format!("{} ({what}) on scene {}", m.name(), scene.id))?;
-            stats.add_all(&samples, &p)?;
-        }
+            Ok(())
+        })?;
         let report = stats.report(0.95);
         out.push((m.name().to_string(), stats, report));
     }
@@ -121,13 +119,12 @@ pub(super) fn raw_along_cross(ctx: &Context) -> anyhow::Result<Vec<(String, Alon
     let mut out = Vec::new();
     for (k, m) in ctx.models.iter().enumerate().filter(|(_, m)| m.calibration().is_some() && m.config().along_cross()) {
         let mut stats = AlongCrossStats::with_defaults();
-        for si in 0..ctx.test.scenes.len() {
-            let samples = scene_samples(ctx.test, si);
-            if samples.is_empty() {
-                continue;
+        ctx.test.for_each_scene(|si, _, samples| {
+            if !samples.is_empty() {
+                stats.add_all(samples, raw_preds(ctx, k, si)?)?;
             }
-            stats.add_all(&samples, raw_preds(ctx, k, si)?)?;
-        }
+            Ok(())
+        })?;
         if let Some(r) = stats.report(0.95, &[10, 30]) {
             out.push((m.name().to_string(), r));
         }
@@ -235,19 +232,19 @@ fn total_calibration(ctx: &Context) -> anyhow::Result<Option<(String, Calibratio
     let Some(m) = ctx.models.get(ctx.best).filter(|m| m.config().loss == actorcast_zoo::LossKind::Nll) else { return Ok(None) };
     let mi = method_of(ctx, m)?;
     let mut stats = CalibrationStats::with_defaults();
-    for (si, scene) in ctx.test.scenes.iter().enumerate() {
-        let samples = scene_samples(ctx.test, si);
+    ctx.test.for_each_scene(|si, scene, samples| {
         if samples.is_empty() {
-            continue;
+            return Ok(());
         }
         let what = || format!("{} (total uncertainty) on scene {}", m.name(), scene.id);
         // Masks seeded per scene from the run's seed: the figures do not depend on what ran before.
         let seed = ctx.seed ^ (si as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15);
-        let mc = actorcast_zoo::mc_dropout_seeded(m, scene, &samples, TOTAL_PASSES, TOTAL_DROPOUT, seed).with_context(what)?;
+        let mc = actorcast_zoo::mc_dropout_seeded(m, scene, samples, TOTAL_PASSES, TOTAL_DROPOUT, seed).with_context(what)?;
         let mut p = ctx.preds[mi][si].clone();
         actorcast_zoo::add_epistemic(&mut p, &mc).with_context(what)?;
-        stats.add_all(&samples, &p)?;
-    }
+        stats.add_all(samples, &p)?;
+        Ok(())
+    })?;
     let report = stats.report(0.95);
     Ok(Some((m.name().to_string(), stats, report)))
 }
@@ -262,13 +259,13 @@ fn total_calibration(ctx: &Context) -> anyhow::Result<Option<(String, Calibratio
 fn calibration_floors(ctx: &Context) -> anyhow::Result<Vec<(String, crate::CalibrationFloor)>> {
     let mut out = Vec::new();
     for (k, m) in ctx.models.iter().enumerate().filter(|(_, m)| m.calibration().is_some()) {
-        let mut scenes = Vec::with_capacity(ctx.test.scenes.len());
-        for (si, scene) in ctx.test.scenes.iter().enumerate() {
-            let samples = scene_samples(ctx.test, si);
+        let mut scenes = Vec::with_capacity(ctx.test.scene_count());
+        ctx.test.for_each_scene(|si, scene, samples| {
             if !samples.is_empty() {
-                scenes.push(StepErrors::of_scene(scene, &samples, raw_preds(ctx, k, si)?, &m.name())?);
+                scenes.push(StepErrors::of_scene(scene, samples, raw_preds(ctx, k, si)?, &m.name())?);
             }
-        }
+            Ok(())
+        })?;
         if scenes.is_empty() {
             continue;
         }

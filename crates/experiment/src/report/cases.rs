@@ -61,63 +61,61 @@ struct Case {
 
 /// Picks up to three test samples: a turn, a lane change (or a strong braking / obstacle case) and an
 /// actor off the lane network (an off-street entry, when there is one).
-fn pick_cases(test: &Part) -> Vec<Case> {
-    let mut turn: Option<(f64, usize)> = None;
-    let mut lane_change: Option<(f64, usize)> = None;
-    let mut off_lane: Option<(f64, usize)> = None;
-    let mut brake: Option<(f64, usize)> = None;
-    for (k, (si, s)) in test.samples.iter().enumerate() {
-        let h = s.future.len();
-        if h == 0 {
-            continue;
+fn pick_cases(test: &Part) -> anyhow::Result<Vec<Case>> {
+    // (value, scene, sample) of the best candidate of each kind so far, in sample order.
+    type Best = Option<(f64, usize, Sample)>;
+    let (mut turn, mut lane_change, mut off_lane, mut brake): (Best, Best, Best, Best) = (None, None, None, None);
+    test.for_each_scene(|si, scene, samples| {
+        for s in samples {
+            let h = s.future.len();
+            if h == 0 {
+                continue;
+            }
+            let end_heading = s.future_headings[h - 1].abs();
+            let end = s.future[h - 1];
+            if end_heading > 30f64.to_radians() && turn.as_ref().is_none_or(|(v, ..)| end_heading > *v) {
+                turn = Some((end_heading, si, s.clone()));
+            }
+            if end_heading < 10f64.to_radians() && end.y.abs() > 2.0 && lane_change.as_ref().is_none_or(|(v, ..)| end.y.abs() > *v) {
+                lane_change = Some((end.y.abs(), si, s.clone()));
+            }
+            let speed = s.current.speed();
+            let map = &scene.map;
+            if speed > 1.0
+                && !map.lanes().is_empty()
+                && map.lanes_within(s.current.position, 2.5).is_empty()
+                && off_lane.as_ref().is_none_or(|(v, ..)| speed > *v)
+            {
+                off_lane = Some((speed, si, s.clone()));
+            }
+            let dv = s.current.longitudinal_acceleration();
+            if dv < -1.5 && brake.as_ref().is_none_or(|(v, ..)| dv < *v) {
+                brake = Some((dv, si, s.clone()));
+            }
         }
-        let end_heading = s.future_headings[h - 1].abs();
-        let end = s.future[h - 1];
-        if end_heading > 30f64.to_radians() && turn.is_none_or(|(v, _)| end_heading > v) {
-            turn = Some((end_heading, k));
-        }
-        if end_heading < 10f64.to_radians() && end.y.abs() > 2.0 && lane_change.is_none_or(|(v, _)| end.y.abs() > v) {
-            lane_change = Some((end.y.abs(), k));
-        }
-        let speed = s.current.speed();
-        let map = &test.scenes[*si].map;
-        if speed > 1.0
-            && !map.lanes().is_empty()
-            && map.lanes_within(s.current.position, 2.5).is_empty()
-            && off_lane.is_none_or(|(v, _)| speed > v)
-        {
-            off_lane = Some((speed, k));
-        }
-        let dv = s.current.longitudinal_acceleration();
-        if dv < -1.5 && brake.is_none_or(|(v, _)| dv < v) {
-            brake = Some((dv, k));
-        }
-    }
+        Ok(())
+    })?;
     let mut out = Vec::new();
-    let mut push = |title, why: String, k: Option<(f64, usize)>| {
-        if let Some((_, k)) = k {
-            let (si, s) = &test.samples[k];
-            out.push(Case { title, why, scene: *si, sample: s.clone() });
+    let mut push = |title, why: String, best: Best| {
+        if let Some((_, scene, sample)) = best {
+            out.push(Case { title, why, scene, sample });
         }
     };
-    push("Turn", turn.map(|(v, _)| format!("heading changes {:.0}° over 3 s", v.to_degrees())).unwrap_or_default(), turn);
+    let why = |b: &Best, f: &dyn Fn(f64) -> String| b.as_ref().map(|(v, ..)| f(*v)).unwrap_or_default();
+    push("Turn", why(&turn, &|v| format!("heading changes {:.0}° over 3 s", v.to_degrees())), turn);
     if lane_change.is_some() {
-        push(
-            "Lane change / obstacle",
-            lane_change.map(|(v, _)| format!("{v:.1} m lateral shift, heading kept")).unwrap_or_default(),
-            lane_change,
-        );
+        push("Lane change / obstacle", why(&lane_change, &|v| format!("{v:.1} m lateral shift, heading kept")), lane_change);
     } else {
-        push("Braking", brake.map(|(v, _)| format!("decelerating at {:.1} m/s²", -v)).unwrap_or_default(), brake);
+        push("Braking", why(&brake, &|v| format!("decelerating at {:.1} m/s²", -v)), brake);
     }
-    push("Off-street entry", off_lane.map(|(v, _)| format!("{v:.1} m/s, no lane within 2.5 m")).unwrap_or_default(), off_lane);
-    out
+    push("Off-street entry", why(&off_lane, &|v| format!("{v:.1} m/s, no lane within 2.5 m")), off_lane);
+    Ok(out)
 }
 
 pub(super) fn case_studies(ctx: &Context, model: &TrainedModel, md: &mut String) -> anyhow::Result<()> {
     let dir = ctx.run_dir.join("cases");
     std::fs::create_dir_all(&dir)?;
-    let cases = pick_cases(ctx.test);
+    let cases = pick_cases(ctx.test)?;
     writeln!(md, "## Case studies (Fig. 3), model {}\n", model.name())?;
     writeln!(
         md,
@@ -136,7 +134,8 @@ pub(super) fn case_studies(ctx: &Context, model: &TrainedModel, md: &mut String)
     let mcfg = model.config().raster.clone();
     let dcfg = display_cfg(&mcfg);
     for (ci, case) in cases.iter().enumerate() {
-        let scene = &ctx.test.scenes[case.scene];
+        let (scene, _) = ctx.test.scene(case.scene)?;
+        let scene = &*scene;
         let pred = model.predict_samples(scene, std::slice::from_ref(&case.sample)).context("case study prediction")?;
         let pred = pred.into_iter().next().context("no prediction")?;
         let base = render_display(scene, &case.sample, &dcfg)?;
@@ -196,21 +195,22 @@ pub(super) fn case_studies(ctx: &Context, model: &TrainedModel, md: &mut String)
 /// Fig. 5: one actor through an event (its largest turn in the test split), every step, for the best
 /// model and the UKF.
 pub(super) fn heatmap_section(ctx: &Context, model: &TrainedModel, md: &mut String) -> anyhow::Result<()> {
-    let Some((si, actor)) = ctx
-        .test
-        .samples
-        .iter()
-        .filter(|(_, s)| !s.future_headings.is_empty())
-        .max_by(|a, b| {
-            let ha = a.1.future_headings.last().map_or(0.0, |h| h.abs());
-            let hb = b.1.future_headings.last().map_or(0.0, |h| h.abs());
-            ha.total_cmp(&hb)
-        })
-        .map(|(si, s)| (*si, s.actor))
-    else {
+    // The sample with the largest final heading change (the last of equals).
+    let mut largest: Option<(f64, usize, actorcast_scene::ActorId)> = None;
+    ctx.test.for_each_scene(|si, _, samples| {
+        for s in samples.iter().filter(|s| !s.future_headings.is_empty()) {
+            let h = s.future_headings.last().map_or(0.0, |h| h.abs());
+            if largest.is_none_or(|(v, ..)| h.total_cmp(&v).is_ge()) {
+                largest = Some((h, si, s.actor));
+            }
+        }
+        Ok(())
+    })?;
+    let Some((_, si, actor)) = largest else {
         return Ok(());
     };
-    let scene = &ctx.test.scenes[si];
+    let (scene, _) = ctx.test.scene(si)?;
+    let scene = &*scene;
     let cfg = SampleConfig { stride: 1, keep_static: true, history: model.config().sample_history(), ..SampleConfig::default() };
     let samples: Vec<Sample> = extract_samples(scene, &cfg)?.into_iter().filter(|s| s.actor == actor).collect();
     if samples.len() < 2 {

@@ -21,7 +21,7 @@ use anyhow::Context as _;
 pub use tables::{PAPER_TABLE, PaperRow, paper_row};
 
 use crate::data::{Part, Split, write_log};
-use crate::eval::{AllPredictions, Method, scene_samples};
+use crate::eval::{AllPredictions, Method};
 use crate::presets::Preset;
 use crate::training::TrainedSpec;
 
@@ -80,17 +80,17 @@ pub fn write(ctx: &Context) -> anyhow::Result<()> {
         ..EvalConfig::default()
     };
     let mut eval = Evaluation::new(cfg)?;
-    for (mi, m) in ctx.methods.iter().enumerate() {
-        for si in 0..ctx.test.scenes.len() {
-            let samples = scene_samples(ctx.test, si);
-            if !samples.is_empty() {
-                // WOMD metrics on the scene's `tracks_to_predict` when it has them, else on every
-                // moving vehicle; Table 1 uses every sample either way.
-                let selection = ActorSelection::for_scene(&ctx.test.scenes[si].meta);
-                eval.evaluate_selected(m.name(), &samples, &ctx.preds[mi][si], &selection)?;
+    ctx.test.for_each_scene(|si, scene, samples| {
+        if !samples.is_empty() {
+            // WOMD metrics on the scene's `tracks_to_predict` when it has them, else on every
+            // moving vehicle; Table 1 uses every sample either way.
+            let selection = ActorSelection::for_scene(&scene.meta);
+            for (mi, m) in ctx.methods.iter().enumerate() {
+                eval.evaluate_selected(m.name(), samples, &ctx.preds[mi][si], &selection)?;
             }
         }
-    }
+        Ok(())
+    })?;
     let metrics = eval.report()?;
     metrics.write_json(&dir.join("metrics.json"))?;
     let variants = calibration::CalibrationVariants::of(ctx)?;
@@ -106,8 +106,8 @@ pub fn write(ctx: &Context) -> anyhow::Result<()> {
         "Djuric et al. (WACV 2020) §4 on our data: every method predicts the same {} test samples ({} scenes) \
          H = 30 steps (3 s at 10 Hz) ahead. Intervals are 95 % bootstrap intervals of the mean over samples. \
          Machine-readable numbers: [`metrics.json`](metrics.json).\n",
-        ctx.test.samples.len(),
-        ctx.test.scenes.len()
+        ctx.test.len(),
+        ctx.test.scene_count()
     )?;
 
     tables::table1_section(ctx, &mut md, &metrics)?;
@@ -148,12 +148,12 @@ fn lane_section(ctx: &Context, md: &mut String) -> anyhow::Result<()> {
     let linear = LinearBaseline::load(&ctx.run_dir.join("baselines/linear.json"))?;
     let lane = LaneAssoc::new(LaneAssocConfig::default(), LaneAssocMode::BestAligned)?.with_progress(linear);
     let mut diag = LaneAssocDiagnostics::default();
-    for (si, scene) in ctx.test.scenes.iter().enumerate() {
-        let samples = scene_samples(ctx.test, si);
+    ctx.test.for_each_scene(|_, scene, samples| {
         if !samples.is_empty() {
-            diag.merge(&lane.diagnose(scene, &samples));
+            diag.merge(&lane.diagnose(scene, samples));
         }
-    }
+        Ok(())
+    })?;
     diag.check().map_err(|e| anyhow::anyhow!("lane-assoc diagnostics are inconsistent: {e}"))?;
     write_atomic(&ctx.run_dir.join("lane_assoc_diagnostics.json"), &serde_json::to_vec_pretty(&diag)?)?;
     writeln!(md, "## Lane follower: what happened to each test sample\n")?;
@@ -162,7 +162,7 @@ fn lane_section(ctx: &Context, md: &mut String) -> anyhow::Result<()> {
         "Outcomes of the honest Lane-assoc on the {} test samples ([`lane_assoc_diagnostics.json`](lane_assoc_diagnostics.json)): \
          whether it followed a lane or fell back to the kinematic model (and why), splits, dead ends, lanes against the actor's \
          motion, and how often its choice differs from the oracle's.\n",
-        ctx.test.samples.len()
+        ctx.test.len()
     )?;
     writeln!(md, "{}", diag.markdown())?;
     Ok(())
@@ -174,8 +174,10 @@ fn rel(dir: &Path, p: &Path) -> String {
 
 /// The first test scene as an MCAP log with the best model's and the UKF's predictions (opens in Foxglove).
 fn prediction_log(ctx: &Context, md: &mut String) -> anyhow::Result<()> {
-    let Some(scene) = ctx.test.scenes.first() else { return Ok(()) };
-    let samples = scene_samples(ctx.test, 0);
+    if ctx.test.scene_count() == 0 {
+        return Ok(());
+    }
+    let (scene, samples) = ctx.test.scene(0)?;
     let mut sets = Vec::new();
     let n = ctx.methods.len();
     for mi in [0, n.saturating_sub(1)] {
@@ -188,7 +190,7 @@ fn prediction_log(ctx: &Context, md: &mut String) -> anyhow::Result<()> {
         }
     }
     let path = ctx.run_dir.join("test_scene_predictions.mcap");
-    write_log(&path, scene, &sets)?;
+    write_log(&path, &scene, &sets)?;
     writeln!(
         md,
         "## Foxglove\n\n[`test_scene_predictions.mcap`](test_scene_predictions.mcap): test scene {} with map, boxes and the predictions of {} and UKF (`/predictions`, `/scene`).\n",
@@ -219,8 +221,8 @@ fn machine() -> String {
 
 /// Mean scene length of a part, seconds.
 fn mean_seconds(part: &Part) -> f64 {
-    let n = part.scenes.len().max(1) as f64;
-    part.scenes.iter().map(|s| s.grid.len as f64 * s.grid.dt).sum::<f64>() / n
+    let n = part.scene_count().max(1) as f64;
+    part.info().iter().map(|s| s.seconds).sum::<f64>() / n
 }
 
 fn facts_section(ctx: &Context, md: &mut String, eval_secs: f64, case_secs: f64) -> anyhow::Result<()> {
@@ -236,9 +238,9 @@ fn facts_section(ctx: &Context, md: &mut String, eval_secs: f64, case_secs: f64)
             mean_seconds(ctx.test),
             ctx.split.train.len(),
             ctx.split.val.len(),
-            ctx.test.samples.len(),
+            ctx.test.len(),
             ctx.preset.eval_stride,
-            ctx.test.static_removed
+            ctx.test.static_removed()
         )?;
     } else {
         writeln!(
@@ -250,13 +252,13 @@ fn facts_section(ctx: &Context, md: &mut String, eval_secs: f64, case_secs: f64)
             ctx.split.train.len(),
             ctx.split.val.len(),
             ctx.split.test.len(),
-            ctx.train.samples.len(),
+            ctx.train.len(),
             ctx.preset.train_stride,
-            ctx.val.samples.len(),
-            ctx.test.samples.len(),
+            ctx.val.len(),
+            ctx.test.len(),
             ctx.preset.eval_stride,
-            ctx.train.static_removed,
-            ctx.test.static_removed
+            ctx.train.static_removed(),
+            ctx.test.static_removed()
         )?;
     }
     for (i, t) in ctx.trained.iter().enumerate() {

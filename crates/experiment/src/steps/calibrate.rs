@@ -33,7 +33,7 @@ impl Run<'_> {
             }
             let model_root = self.run_dir.join("models").join(&t.spec.key);
             let dir = model_root.join("model");
-            if d.val.samples.is_empty() {
+            if d.val.is_empty() {
                 eprintln!("[calibrate-{}] no validation samples: σ̂ stays raw", t.spec.key);
                 continue;
             }

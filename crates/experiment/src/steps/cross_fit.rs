@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use anyhow::Context;
 
 use crate::crossfit::{CrossFitFold, cross_fit_folds};
-use crate::data::{Part, load_part};
+use crate::data::Part;
 use crate::presets::{CalibrationFit, ModelSpec};
 use crate::run::{Loaded, Run, StepKeys};
 use crate::steps::key_of;
@@ -32,7 +32,7 @@ impl Run<'_> {
     /// ([`crate::Preset::cross_fit_models`]) on the fold's training scenes, validated on its held-out
     /// scenes, with the preset's schedules. Each model is a resumable step `fold<k>-train-<model>`.
     pub(crate) fn cross_fit_steps(&mut self, d: &Loaded, model_keys: &StepKeys) -> anyhow::Result<Vec<FoldModels>> {
-        if self.preset.calibration != CalibrationFit::CrossFit || d.val.samples.is_empty() {
+        if self.preset.calibration != CalibrationFit::CrossFit || d.val.is_empty() {
             return Ok(Vec::new());
         }
         let specs: Vec<ModelSpec> = self.preset.cross_fit_models().into_iter().cloned().collect();
@@ -41,17 +41,18 @@ impl Run<'_> {
         }
         let mut out = Vec::new();
         for fold in cross_fit_folds(&d.split)? {
-            let train = load_part(&self.run_dir, &fold.train, &d.train_cfg)?;
-            let held_out = load_part(&self.run_dir, &fold.held_out, &d.eval_cfg)?;
+            let resident = self.preset.resident_scenes;
+            let train = Part::load(&self.run_dir, &fold.train, &d.train_cfg, resident)?;
+            let held_out = Part::load(&self.run_dir, &fold.held_out, &d.eval_cfg, resident)?;
             eprintln!(
                 "[cross-fit] fold {}: training on {} scenes ({} samples), holding out {} ({} samples)",
                 fold.index,
-                train.scenes.len(),
-                train.samples.len(),
-                held_out.scenes.len(),
-                held_out.samples.len()
+                train.scene_count(),
+                train.len(),
+                held_out.scene_count(),
+                held_out.len()
             );
-            if held_out.samples.is_empty() {
+            if held_out.is_empty() {
                 eprintln!("[cross-fit] fold {}: its held-out scenes have no samples; the fold is left out", fold.index);
                 continue;
             }
@@ -59,7 +60,7 @@ impl Run<'_> {
             let mut keys: StepKeys = Vec::new();
             // A linear prior of the fold's own training scenes (fitted once per state input the
             // models read): the held-out fold stays unseen.
-            let fold_specs = training::with_fitted_priors(&specs, &[], &train.samples)
+            let fold_specs = training::with_fitted_priors(&specs, &[], &train)
                 .with_context(|| format!("fitting the linear priors of cross-fit fold {}", fold.index))?;
             for spec in &fold_specs {
                 // A parent trained in this fold, or one every fold shares (pretrained on simulated scenes).
@@ -77,24 +78,21 @@ impl Run<'_> {
                         }
                     },
                 };
-                let key = key_of(&(
-                    "train-fold",
-                    fold.index,
-                    &fold.train,
-                    &fold.held_out,
-                    &d.data_key,
-                    &d.train_cfg,
-                    &d.eval_cfg,
-                    spec,
-                    &parent_key,
-                ))?;
+                let on = training::TrainData::Split(&train, training::split_stream(spec, &train, self.preset.stream_open_scenes));
+                let inputs =
+                    ("train-fold", fold.index, &fold.train, &fold.held_out, &d.data_key, &d.train_cfg, &d.eval_cfg, spec, &parent_key);
+                // The streaming settings order a streamed fold's samples: a change retrains.
+                let key = match on.stream_config() {
+                    None => key_of(&inputs)?,
+                    Some(stream) => key_of(&(inputs, stream))?,
+                };
                 let dir = root.join(&spec.key);
                 let label = format!("fold{}-train-{}", fold.index, spec.key);
                 self.steps.run(
                     &label,
                     &key,
                     || training::is_trained(&dir),
-                    || training::train_resumable(spec, &label, init, &dir, &key, training::TrainData::Memory(&train), &held_out),
+                    || training::train_resumable(spec, &label, init, &dir, &key, on, &held_out),
                 )?;
                 keys.push((spec.key.clone(), key));
             }

@@ -9,7 +9,7 @@ use actorcast_zoo::{BatchSource, StreamConfig, StreamedDataset};
 use anyhow::bail;
 use serde::Serialize;
 
-use crate::data::{self, DataFormat, load_part, load_split};
+use crate::data::{self, DataFormat, Part, load_split};
 use crate::presets::TrainOn;
 use crate::run::{Loaded, Run};
 use crate::steps::key_of;
@@ -60,9 +60,10 @@ impl Run<'_> {
         let train_cfg = SampleConfig { history, horizon, stride: preset.train_stride, ..SampleConfig::default() };
         let eval_cfg = SampleConfig { stride: preset.eval_stride, ..train_cfg.clone() };
         let t = Instant::now();
-        let train = load_part(run_dir, &split.train, &train_cfg)?;
-        let val = load_part(run_dir, &split.val, &eval_cfg)?;
-        let test = load_part(run_dir, &split.test, &eval_cfg)?;
+        let resident = preset.resident_scenes;
+        let train = Part::load(run_dir, &split.train, &train_cfg, resident)?;
+        let val = Part::load(run_dir, &split.val, &eval_cfg, resident)?;
+        let test = Part::load(run_dir, &split.test, &eval_cfg, resident)?;
         let sim_train = match preset.models.iter().find(|m| m.train_on == TrainOn::Sim) {
             Some(first) if pretrain => {
                 let store = Arc::new(data::LogStore::new(run_dir, &split.pretrain));
@@ -91,21 +92,25 @@ impl Run<'_> {
             }
             _ => None,
         };
+        let held = |p: &Part| if p.is_resident() { "" } else { ", streamed from its logs" };
         eprintln!(
-            "[samples] train {} (from {} scenes), val {} ({}), test {} ({}) in {:.1} s",
-            train.samples.len(),
-            train.scenes.len(),
-            val.samples.len(),
-            val.scenes.len(),
-            test.samples.len(),
-            test.scenes.len(),
+            "[samples] train {} (from {} scenes{}), val {} ({}{}), test {} ({}{}) in {:.1} s",
+            train.len(),
+            train.scene_count(),
+            held(&train),
+            val.len(),
+            val.scene_count(),
+            held(&val),
+            test.len(),
+            test.scene_count(),
+            held(&test),
             t.elapsed().as_secs_f64()
         );
-        if train.samples.is_empty() || test.samples.is_empty() {
+        if train.is_empty() || test.is_empty() {
             bail!(
                 "no samples: the training split has {} and the test split {} (scenes too short or all actors static?)",
-                train.samples.len(),
-                test.samples.len()
+                train.len(),
+                test.len()
             );
         }
         Ok(Loaded { split, data_key, train_cfg, eval_cfg, train, val, test, sim_train })

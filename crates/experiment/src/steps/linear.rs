@@ -1,7 +1,7 @@
 //! Step 2, `linear`: the linear baseline on the training split, and the linear model on past
 //! positions when a network starts from one.
 
-use actorcast_baselines::{LinearBaseline, LinearConfig};
+use actorcast_baselines::LinearConfig;
 
 use crate::provenance::LINEAR_PAST_FILE;
 use crate::run::{Loaded, Run};
@@ -28,12 +28,12 @@ impl Run<'_> {
             &linear_key,
             || linear_path.is_file() && (past_k == 0 || past_path.is_file()),
             || {
-                let lin = LinearBaseline::fit(d.train.samples.iter().map(|(_, s)| s), &LinearConfig::default())?;
+                let lin = d.train.fit_linear(&LinearConfig::default())?;
                 std::fs::create_dir_all(run_dir.join("baselines"))?;
                 lin.save(&linear_path)?;
                 if past_k > 0 {
                     let cfg = LinearConfig { history_steps: past_k, ..LinearConfig::default() };
-                    LinearBaseline::fit(d.train.samples.iter().map(|(_, s)| s), &cfg)?.save(&past_path)?;
+                    d.train.fit_linear(&cfg)?.save(&past_path)?;
                 }
                 Ok(())
             },

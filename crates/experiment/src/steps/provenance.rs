@@ -15,7 +15,7 @@ impl Run<'_> {
     pub(crate) fn provenance_step<'a>(&self, d: &'a Loaded, trained: &[TrainedSpec]) -> anyhow::Result<()> {
         let linear = LinearBaseline::load(&self.run_dir.join("baselines/linear.json"))?;
         let past = self.linear_past()?;
-        let ids = |p: &'a crate::data::Part| -> Vec<&'a str> { p.scenes.iter().map(|s| s.id.as_str()).collect() };
+        let ids = |p: &'a crate::data::Part| -> Vec<&'a str> { p.info().iter().map(|s| s.id.as_str()).collect() };
         let mut parts = vec![(SeenAs::Train, ids(&d.train)), (SeenAs::Validation, ids(&d.val))];
         if let Some(p) = &d.sim_train {
             parts.push((SeenAs::Pretrain, p.scene_ids().iter().map(String::as_str).collect()));
@@ -35,7 +35,7 @@ impl Run<'_> {
                 source: source.clone(),
                 eval_samples: d.eval_cfg.clone(),
                 seen: seen.clone(),
-                test_scenes: d.test.scenes.iter().map(|s| s.id.clone()).collect(),
+                test_scenes: d.test.info().iter().map(|s| s.id.clone()).collect(),
                 train_report: t.report.clone(),
                 calibration_fit: CalibrationFitReport::load(&root.join(CALIBRATION_FIT_FILE))?,
             };

@@ -18,7 +18,7 @@ impl Run<'_> {
         let mut trained = Vec::new();
         let linear = LinearBaseline::load(&run_dir.join("baselines/linear.json"))?;
         let fits: Vec<LinearBaseline> = std::iter::once(linear).chain(self.linear_past()?).collect();
-        let specs = training::with_fitted_priors(&self.preset.models, &fits, &d.train.samples)?;
+        let specs = training::with_fitted_priors(&self.preset.models, &fits, &d.train)?;
         for spec in &specs {
             let parent_key = match &spec.init_from {
                 Some(p) => Some(
@@ -33,12 +33,12 @@ impl Run<'_> {
             let on = match (spec.train_on, &d.sim_train) {
                 (TrainOn::Sim, Some(s)) => TrainData::Streamed(s),
                 (TrainOn::Sim, None) => bail!("model {} trains on simulated scenes, which this run has none of", spec.key),
-                (TrainOn::Split, _) => TrainData::Memory(&d.train),
+                (TrainOn::Split, _) => TrainData::Split(&d.train, training::split_stream(spec, &d.train, self.preset.stream_open_scenes)),
             };
-            // The streaming settings order the simulated scenes' samples: a change retrains.
-            let key = match on {
-                TrainData::Memory(_) => key_of(&("train", &d.data_key, &d.train_cfg, &d.eval_cfg, spec, &parent_key))?,
-                TrainData::Streamed(s) => key_of(&("train", &d.data_key, &d.train_cfg, &d.eval_cfg, spec, &parent_key, s.config()))?,
+            // The streaming settings order a streamed part's samples: a change retrains.
+            let key = match on.stream_config() {
+                None => key_of(&("train", &d.data_key, &d.train_cfg, &d.eval_cfg, spec, &parent_key))?,
+                Some(stream) => key_of(&("train", &d.data_key, &d.train_cfg, &d.eval_cfg, spec, &parent_key, stream))?,
             };
             let dir = run_dir.join("models").join(&spec.key);
             let report_path = dir.join("train_report.json");
