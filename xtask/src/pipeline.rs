@@ -62,10 +62,10 @@ pub struct Args {
     /// positions on real data; refitted per cross-fit fold).
     #[arg(long, value_parser = PossibleValuesParser::new(Prior::ALL.map(Prior::id)).try_map(|s| s.parse::<Prior>()))]
     pub prior: Option<Prior>,
-    /// Hold a split part (train, validation, test, a cross-fit fold) in memory when it has at most
-    /// this many scenes (default 256); a larger part is read from its logs whenever a step needs it
-    /// and trains streamed through 64 open scenes, so memory stays bounded however much data there
-    /// is. 0 streams every part.
+    /// Hold the run's scenes in memory when there are at most this many (train, validation and test
+    /// together; default 256); a larger run reads every part from its logs whenever a step needs
+    /// it and trains streamed through 64 open scenes, so memory stays bounded however much data
+    /// there is. 0 always streams.
     #[arg(long)]
     pub resident_scenes: Option<usize>,
 }

@@ -227,10 +227,10 @@ fn smoke_pipeline_runs_on_real_logs_of_every_format_and_keeps_the_good_ones() {
     assert!(log.contains("truncated.tfrecord") && log.contains("flipped.tfrecord"), "bad shards must be named:\n{log}");
     // The simulated pretraining scenes (`--scenes`, the smoke preset's 6 otherwise) stream from their logs.
     assert!(log.contains("from 8 simulated scenes, streamed through 64 open scenes, at most"), "{log}");
-    // Parts of more than `--resident-scenes` scenes are read from their logs when needed: here the
-    // training part of 10 or so scenes (and the cross-fit folds' training scenes).
+    // A run of more than `--resident-scenes` scenes reads every part from its logs when needed
+    // (the cross-fit folds too).
     let samples = log.lines().find(|l| l.starts_with("[samples] train")).unwrap_or_else(|| panic!("{log}"));
-    assert!(samples.split(", val").next().is_some_and(|t| t.contains("streamed from its logs")), "{samples}");
+    assert!(samples.ends_with("more than 4 scenes, so every part streams from its logs"), "{samples}");
 
     // 15 val15 scenes + 1 AV2 + 1 MCAP; the bad shards give nothing (their one scenario is damaged).
     let summary: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("data/import.json")).unwrap()).unwrap();

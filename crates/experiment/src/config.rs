@@ -40,8 +40,8 @@ pub struct ExperimentConfig {
     pub calibration: Option<CalibrationFit>,
     /// What the networks start from (overrides the preset: [`Preset::with_prior`]).
     pub prior: Option<Prior>,
-    /// Split parts of more than this many scenes stream from their logs (overrides the preset:
-    /// [`Preset::resident_scenes`]; 0 streams every part).
+    /// A run of more than this many scenes streams every part from its logs (overrides the preset:
+    /// [`Preset::resident_scenes`]; 0 always streams).
     pub resident_scenes: Option<usize>,
 }
 

@@ -246,7 +246,7 @@ pub struct SceneInfo {
     pub static_removed: usize,
 }
 
-/// The scenes of one split part with their samples: held in memory (a part of at most
+/// The scenes of one split part with their samples: held in memory (the parts of a run of at most
 /// [`Preset::resident_scenes`](crate::Preset::resident_scenes) scenes), or read from their logs
 /// whenever a step goes through them, a few scenes at a time, so that a part's memory does not grow
 /// with its scenes ([`Part::for_each_scene`]; training streams them through a
@@ -268,11 +268,10 @@ fn stream_chunk() -> usize {
 
 impl Part {
     /// Reads the logs `files` (relative to `run_dir`, in that order) and cuts their samples with
-    /// `cfg`, in parallel; keeps the scenes and samples in memory when there are at most
-    /// `resident_scenes` of them, else only each scene's [`SceneInfo`]. A log that cannot be read is
-    /// an error naming it.
-    pub fn load(run_dir: &Path, files: &[String], cfg: &SampleConfig, resident_scenes: usize) -> anyhow::Result<Part> {
-        let keep = files.len() <= resident_scenes;
+    /// `cfg`, in parallel; keeps the scenes and samples in memory when `in_memory`, else only each
+    /// scene's [`SceneInfo`]. A log that cannot be read is an error naming it.
+    pub fn load(run_dir: &Path, files: &[String], cfg: &SampleConfig, in_memory: bool) -> anyhow::Result<Part> {
+        let keep = in_memory;
         let read: Vec<(SceneInfo, Option<(Arc<Scene>, Vec<Sample>)>)> = files
             .par_iter()
             .map(|f| {

@@ -19,7 +19,7 @@ use anyhow::{Context, bail};
 use serde::Serialize;
 
 use crate::data::{self, DataFormat, Part, Split};
-use crate::eval::{Evaluated, baseline_methods, evaluate_with_raw, model_method};
+use crate::eval::{baseline_methods, evaluate_with_raw, model_method};
 use crate::provenance::{ModelProvenance, SeenAs};
 use crate::report;
 use crate::run::{RunOutput, describe_source};
@@ -144,7 +144,7 @@ pub fn evaluate(cfg: &EvaluateConfig) -> anyhow::Result<RunOutput> {
     )?;
     let names = read_names(&names_path)?;
     let resident = cfg.resident_scenes.unwrap_or(first.preset.resident_scenes);
-    let all = Part::load(&run_dir, &names, &first.eval_samples, resident)?;
+    let all = Part::load(&run_dir, &names, &first.eval_samples, names.len() <= resident)?;
 
     // No scene a model has seen is scored.
     let mut seen: BTreeMap<&str, (SeenAs, &Path)> = BTreeMap::new();
@@ -226,7 +226,7 @@ pub fn evaluate(cfg: &EvaluateConfig) -> anyhow::Result<RunOutput> {
         methods.push(model_method(&p.spec.key, m));
     }
     let t = Instant::now();
-    let Evaluated { preds, raw } = evaluate_with_raw(&methods, &models, &test)?;
+    let preds = evaluate_with_raw(&methods, &models, &test, &run_dir)?;
     let predict_secs = t.elapsed().as_secs_f64();
     let split = Split {
         train: first.seen.iter().filter(|(_, a)| **a == SeenAs::Train).map(|(id, _)| id.clone()).collect(),
@@ -254,7 +254,6 @@ pub fn evaluate(cfg: &EvaluateConfig) -> anyhow::Result<RunOutput> {
         test: &test,
         methods: &methods,
         preds: &preds,
-        raw_preds: &raw,
         models: &models,
         best: best_model(&trained),
         trained: &trained,

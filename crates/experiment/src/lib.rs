@@ -49,7 +49,9 @@ pub use crossfit::{
 pub use data::{
     DataFormat, ImportSummary, LogStore, Part, SceneInfo, SourceSummary, Split, import_logs, load_scenes, load_split, write_log,
 };
-pub use eval::{AllPredictions, Evaluated, Method, MethodId, baseline_methods, evaluate_all, evaluate_with_raw, model_method};
+pub use eval::{
+    AllPredictions, Method, MethodId, Predictions, ScenePredictions, baseline_methods, evaluate_all, evaluate_with_raw, model_method,
+};
 pub use evaluate::{EvaluateConfig, evaluate};
 pub use presets::{CROSS_FIT_FOLDS, CalibrationFit, ModelSpec, Preset, PresetName, Prior, TrainOn};
 pub use progress::progress_bar;

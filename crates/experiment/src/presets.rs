@@ -188,17 +188,17 @@ pub struct Preset {
     /// many of them are in memory.
     #[serde(default = "default_open_scenes")]
     pub stream_open_scenes: usize,
-    /// A split part (train, validation, test, a cross-fit fold) of at most this many scenes is held
-    /// in memory; a larger one is read from its logs whenever a step goes through it, and its
-    /// models train on it streamed through [`Preset::stream_open_scenes`] open scenes, so a run's
-    /// memory does not grow with its data (`--resident-scenes` overrides it).
+    /// A run of at most this many scenes (train, validation and test together) holds them in
+    /// memory; a larger one reads every part (the cross-fit folds too) from its logs whenever a
+    /// step goes through it, and its models train streamed through [`Preset::stream_open_scenes`]
+    /// open scenes, so its memory does not grow with its data (`--resident-scenes` overrides it).
     #[serde(default = "default_resident_scenes")]
     pub resident_scenes: usize,
 }
 
 /// [`Preset::resident_scenes`] of every preset: the 55 real scenes of `../shared/data/womd` and
-/// the quick preset's 240 simulated ones stay in memory (about 0.9 GB at the quick preset's
-/// strides), a 1,000-scenario dataset streams.
+/// the quick preset's 240 simulated ones stay in memory, a 1,000-scenario dataset streams (a
+/// simulated 20 s scene takes about 2.8 MB in memory with its samples).
 pub const DEFAULT_RESIDENT_SCENES: usize = 256;
 
 fn default_resident_scenes() -> usize {

@@ -42,6 +42,8 @@ pub(crate) struct Loaded {
     pub(crate) data_key: String,
     pub(crate) train_cfg: SampleConfig,
     pub(crate) eval_cfg: SampleConfig,
+    /// Whether the parts (and the cross-fit folds) are held in memory ([`crate::Preset::resident_scenes`]).
+    pub(crate) in_memory: bool,
     pub(crate) train: Part,
     pub(crate) val: Part,
     pub(crate) test: Part,

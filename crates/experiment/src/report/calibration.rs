@@ -1,7 +1,6 @@
 //! The report's σ sections: reliability diagrams (Fig. 4), raw vs recalibrated vs total
 //! calibration, and per-direction calibration of the along/cross-track σ models.
 
-use std::borrow::Cow;
 use std::fmt::Write as _;
 use std::path::Path;
 
@@ -68,7 +67,7 @@ type Variants = Vec<(String, CalibrationStats, CalibrationReport)>;
 fn per_model_calibration<'a>(
     ctx: &'a Context,
     what: &str,
-    predict: impl Fn(usize, &TrainedModel, usize, &[Sample]) -> anyhow::Result<Cow<'a, [Prediction]>>,
+    predict: impl Fn(usize, &TrainedModel, usize, &[Sample]) -> anyhow::Result<Vec<Prediction>>,
 ) -> anyhow::Result<Variants> {
     let mut out = Vec::new();
     for (k, m) in ctx.models.iter().enumerate().filter(|(_, m)| m.calibration().is_some()) {
@@ -89,20 +88,15 @@ fn per_model_calibration<'a>(
 /// The raw-σ̂ calibration (before the model's recalibration) of every model that has a calibration,
 /// on the test samples.
 fn raw_calibration(ctx: &Context) -> anyhow::Result<Variants> {
-    // The evaluation's own raw predictions (`ctx.raw_preds`), not predicted again.
-    per_model_calibration(ctx, "raw σ̂", |k, _, si, _| Ok(Cow::Borrowed(raw_preds(ctx, k, si)?)))
+    // The evaluation's own raw predictions, not predicted again.
+    per_model_calibration(ctx, "raw σ̂", |k, _, si, _| raw_preds(ctx, k, si))
 }
 
 /// Model `k`'s raw-σ̂ predictions of test scene `si`, kept by the evaluation
 /// ([`crate::evaluate_with_raw`]) for every model with a calibration.
-fn raw_preds<'a>(ctx: &'a Context, k: usize, si: usize) -> anyhow::Result<&'a [Prediction]> {
+fn raw_preds(ctx: &Context, k: usize, si: usize) -> anyhow::Result<Vec<Prediction>> {
     let name = ctx.models.get(k).map(|m| m.name()).unwrap_or_default();
-    ctx.raw_preds
-        .get(k)
-        .and_then(|r| r.as_ref())
-        .and_then(|r| r.get(si))
-        .map(|p| p.as_slice())
-        .with_context(|| format!("the evaluation kept no raw-σ̂ predictions of {name} on test scene {si}"))
+    ctx.preds.raw(si, k)?.with_context(|| format!("the evaluation kept no raw-σ̂ predictions of {name} on test scene {si}"))
 }
 
 /// The index into `ctx.methods` (and `ctx.preds`) of trained model `m`.
@@ -121,7 +115,7 @@ pub(super) fn raw_along_cross(ctx: &Context) -> anyhow::Result<Vec<(String, Alon
         let mut stats = AlongCrossStats::with_defaults();
         ctx.test.for_each_scene(|si, _, samples| {
             if !samples.is_empty() {
-                stats.add_all(samples, raw_preds(ctx, k, si)?)?;
+                stats.add_all(samples, &raw_preds(ctx, k, si)?)?;
             }
             Ok(())
         })?;
@@ -240,7 +234,7 @@ fn total_calibration(ctx: &Context) -> anyhow::Result<Option<(String, Calibratio
         // Masks seeded per scene from the run's seed: the figures do not depend on what ran before.
         let seed = ctx.seed ^ (si as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15);
         let mc = actorcast_zoo::mc_dropout_seeded(m, scene, samples, TOTAL_PASSES, TOTAL_DROPOUT, seed).with_context(what)?;
-        let mut p = ctx.preds[mi][si].clone();
+        let mut p = ctx.preds.method(si, mi)?;
         actorcast_zoo::add_epistemic(&mut p, &mc).with_context(what)?;
         stats.add_all(samples, &p)?;
         Ok(())
@@ -262,7 +256,7 @@ fn calibration_floors(ctx: &Context) -> anyhow::Result<Vec<(String, crate::Calib
         let mut scenes = Vec::with_capacity(ctx.test.scene_count());
         ctx.test.for_each_scene(|si, scene, samples| {
             if !samples.is_empty() {
-                scenes.push(StepErrors::of_scene(scene, samples, raw_preds(ctx, k, si)?, &m.name())?);
+                scenes.push(StepErrors::of_scene(scene, samples, &raw_preds(ctx, k, si)?, &m.name())?);
             }
             Ok(())
         })?;
@@ -280,7 +274,7 @@ fn calibration_floors(ctx: &Context) -> anyhow::Result<Vec<(String, crate::Calib
 fn online_calibration(ctx: &Context) -> anyhow::Result<Variants> {
     // The recalibrated predictions are the evaluation's own (`ctx.preds`), replayed, not predicted again.
     per_model_calibration(ctx, "online σ", |_, m, si, samples| {
-        Ok(Cow::Owned(OnlineSigma::replay(samples, &ctx.preds[method_of(ctx, m)?][si], OnlineSigmaConfig::default())?))
+        Ok(OnlineSigma::replay(samples, &ctx.preds.method(si, method_of(ctx, m)?)?, OnlineSigmaConfig::default())?)
     })
 }
 

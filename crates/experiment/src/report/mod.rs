@@ -21,7 +21,7 @@ use anyhow::Context as _;
 pub use tables::{PAPER_TABLE, PaperRow, paper_row};
 
 use crate::data::{Part, Split, write_log};
-use crate::eval::{AllPredictions, Method};
+use crate::eval::{Method, Predictions};
 use crate::presets::Preset;
 use crate::training::TrainedSpec;
 
@@ -50,11 +50,9 @@ pub struct Context<'a> {
     pub test: &'a Part,
     /// Methods, baselines first, in table order.
     pub methods: &'a [Method],
-    /// `[method][test scene]` predictions.
-    pub preds: &'a AllPredictions,
-    /// Per trained model (aligned with `models`): its `[test scene]` predictions with the raw σ̂
-    /// when it has a σ̂ calibration ([`crate::evaluate_with_raw`]), else `None`.
-    pub raw_preds: &'a [Option<Vec<Vec<Prediction>>>],
+    /// Every method's predictions of every test scene, and each trained model's (aligned with
+    /// `models`) with the raw σ̂ when it has a σ̂ calibration ([`crate::evaluate_with_raw`]).
+    pub preds: &'a Predictions,
     /// The trained models, in preset order.
     pub models: &'a [Arc<TrainedModel>],
     /// Index (into `models`) of the model the ordering line and case studies use: see [`crate::best_model`].
@@ -85,8 +83,9 @@ pub fn write(ctx: &Context) -> anyhow::Result<()> {
             // WOMD metrics on the scene's `tracks_to_predict` when it has them, else on every
             // moving vehicle; Table 1 uses every sample either way.
             let selection = ActorSelection::for_scene(&scene.meta);
-            for (mi, m) in ctx.methods.iter().enumerate() {
-                eval.evaluate_selected(m.name(), samples, &ctx.preds[mi][si], &selection)?;
+            let preds = ctx.preds.scene(si)?;
+            for (m, p) in ctx.methods.iter().zip(&preds.methods) {
+                eval.evaluate_selected(m.name(), samples, p, &selection)?;
             }
         }
         Ok(())
@@ -180,9 +179,10 @@ fn prediction_log(ctx: &Context, md: &mut String) -> anyhow::Result<()> {
     let (scene, samples) = ctx.test.scene(0)?;
     let mut sets = Vec::new();
     let n = ctx.methods.len();
+    let preds = ctx.preds.scene(0)?;
     for mi in [0, n.saturating_sub(1)] {
-        let Some(m) = ctx.methods.get(mi) else { continue };
-        for (s, p) in samples.iter().zip(&ctx.preds[mi][0]) {
+        let (Some(m), Some(p)) = (ctx.methods.get(mi), preds.methods.get(mi)) else { continue };
+        for (s, p) in samples.iter().zip(p) {
             sets.push(to_set(m.name(), s, p));
         }
         if n == 1 {

@@ -41,9 +41,8 @@ impl Run<'_> {
         }
         let mut out = Vec::new();
         for fold in cross_fit_folds(&d.split)? {
-            let resident = self.preset.resident_scenes;
-            let train = Part::load(&self.run_dir, &fold.train, &d.train_cfg, resident)?;
-            let held_out = Part::load(&self.run_dir, &fold.held_out, &d.eval_cfg, resident)?;
+            let train = Part::load(&self.run_dir, &fold.train, &d.train_cfg, d.in_memory)?;
+            let held_out = Part::load(&self.run_dir, &fold.held_out, &d.eval_cfg, d.in_memory)?;
             eprintln!(
                 "[cross-fit] fold {}: training on {} scenes ({} samples), holding out {} ({} samples)",
                 fold.index,

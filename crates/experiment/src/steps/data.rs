@@ -60,10 +60,12 @@ impl Run<'_> {
         let train_cfg = SampleConfig { history, horizon, stride: preset.train_stride, ..SampleConfig::default() };
         let eval_cfg = SampleConfig { stride: preset.eval_stride, ..train_cfg.clone() };
         let t = Instant::now();
-        let resident = preset.resident_scenes;
-        let train = Part::load(run_dir, &split.train, &train_cfg, resident)?;
-        let val = Part::load(run_dir, &split.val, &eval_cfg, resident)?;
-        let test = Part::load(run_dir, &split.test, &eval_cfg, resident)?;
+        // A small run holds its scenes in memory, a large one reads them from their logs whenever
+        // a step goes through them (every part alike, the cross-fit folds too).
+        let in_memory = split.train.len() + split.val.len() + split.test.len() <= preset.resident_scenes;
+        let train = Part::load(run_dir, &split.train, &train_cfg, in_memory)?;
+        let val = Part::load(run_dir, &split.val, &eval_cfg, in_memory)?;
+        let test = Part::load(run_dir, &split.test, &eval_cfg, in_memory)?;
         let sim_train = match preset.models.iter().find(|m| m.train_on == TrainOn::Sim) {
             Some(first) if pretrain => {
                 let store = Arc::new(data::LogStore::new(run_dir, &split.pretrain));
@@ -92,19 +94,20 @@ impl Run<'_> {
             }
             _ => None,
         };
-        let held = |p: &Part| if p.is_resident() { "" } else { ", streamed from its logs" };
         eprintln!(
-            "[samples] train {} (from {} scenes{}), val {} ({}{}), test {} ({}{}) in {:.1} s",
+            "[samples] train {} (from {} scenes), val {} ({}), test {} ({}) in {:.1} s{}",
             train.len(),
             train.scene_count(),
-            held(&train),
             val.len(),
             val.scene_count(),
-            held(&val),
             test.len(),
             test.scene_count(),
-            held(&test),
-            t.elapsed().as_secs_f64()
+            t.elapsed().as_secs_f64(),
+            if in_memory {
+                String::new()
+            } else {
+                format!("; more than {} scenes, so every part streams from its logs", preset.resident_scenes)
+            }
         );
         if train.is_empty() || test.is_empty() {
             bail!(
@@ -113,6 +116,6 @@ impl Run<'_> {
                 test.len()
             );
         }
-        Ok(Loaded { split, data_key, train_cfg, eval_cfg, train, val, test, sim_train })
+        Ok(Loaded { split, data_key, train_cfg, eval_cfg, in_memory, train, val, test, sim_train })
     }
 }

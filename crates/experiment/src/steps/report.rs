@@ -5,7 +5,7 @@ use std::sync::Arc;
 use actorcast_baselines::LinearBaseline;
 use actorcast_zoo::TrainedModel;
 
-use crate::eval::{Evaluated, baseline_methods, evaluate_with_raw, model_method};
+use crate::eval::{baseline_methods, evaluate_with_raw, model_method};
 use crate::report;
 use crate::run::{Loaded, Run, describe_source};
 use crate::steps::key_of;
@@ -58,7 +58,7 @@ impl Run<'_> {
                 for (t, m) in trained.iter().zip(&models) {
                     methods.push(model_method(&t.spec.key, m));
                 }
-                let Evaluated { preds, raw } = evaluate_with_raw(&methods, &models, &d.test)?;
+                let preds = evaluate_with_raw(&methods, &models, &d.test, run_dir)?;
                 let ctx = report::Context {
                     run_dir,
                     heading: format!("# actorcast report: preset `{:?}`, seed {}", preset.name, cfg.seed),
@@ -72,7 +72,6 @@ impl Run<'_> {
                     test: &d.test,
                     methods: &methods,
                     preds: &preds,
-                    raw_preds: &raw,
                     models: &models,
                     best: best_model(trained),
                     trained,
