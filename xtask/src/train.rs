@@ -5,11 +5,13 @@ use std::ops::ControlFlow;
 use std::path::PathBuf;
 use std::sync::Arc;
 
-use actorcast_experiment::{SceneSplit, split_by_scene};
+use actorcast_experiment::{SceneSplit, SimStore, split_by_scene};
 use actorcast_raster::RasterConfig;
 use actorcast_scene::{SampleConfig, Scene};
 use actorcast_sim::{SimConfig, World};
-use actorcast_zoo::{Backbone, Dataset, Decoder, DeviceKind, LossKind, ModelConfig, SigmaKind, TrainConfig};
+use actorcast_zoo::{
+    Backbone, BatchSource, Dataset, Decoder, DeviceKind, LossKind, ModelConfig, SigmaKind, StreamConfig, StreamedDataset, TrainConfig,
+};
 use anyhow::{Context, bail};
 use indicatif::ProgressBar;
 
@@ -21,7 +23,10 @@ pub struct Args {
     data: String,
     /// Simulated scenes to generate (at least 5), split 3:1:1 by scene like the pipeline's
     /// (`actorcast_experiment::split_by_scene`, seeded with `--sim-seed`): the model trains on the
-    /// training part and validates on the validation part; the test part is held out.
+    /// training part and validates on the validation part; the test part is held out. Up to 256
+    /// scenes are generated into memory; more stream: each scene is generated whenever training
+    /// needs it (through 64 open scenes, every scene within the run's budget), so any number fits
+    /// in bounded memory.
     #[arg(long, default_value_t = 16)]
     sim_scenes: usize,
     /// Seed of the simulated world.
@@ -175,20 +180,38 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         }
     };
     let sim = SimConfig { scenes: a.sim_scenes.max(5), ..SimConfig::default() };
-    say(format!("generating {} simulated scenes (seed {}) …", sim.scenes, a.sim_seed));
-    let scenes: Vec<Arc<Scene>> =
-        World::generate(&sim, a.sim_seed).context("simulating scenes")?.into_iter().map(|s| Arc::new(s.scene)).collect();
-    let SceneSplit { train: train_scenes, val: val_scenes, test: held_out } = split_by_scene(scenes, a.sim_seed, |s| s.id.as_str())?;
     let sample_cfg = SampleConfig { history: model.sample_history(), horizon: model.horizon, ..SampleConfig::default() };
-    let (n_train, n_val) = (train_scenes.len(), val_scenes.len());
-    let train_set = Dataset::from_scenes("train", train_scenes, &sample_cfg, &model)?;
-    let val_set = Dataset::from_scenes("val", val_scenes, &sample_cfg, &model)?;
+    let streamed = sim.scenes > actorcast_experiment::DEFAULT_RESIDENT_SCENES;
+    let (train_set, val_set, n_train, n_val, n_test): (Box<dyn BatchSource>, Box<dyn BatchSource>, usize, usize, usize) = if streamed {
+        // The same split by scene id, without generating a scene: ids are known from the index.
+        let world = World::new(sim.clone(), a.sim_seed).context("configuring the simulated world")?;
+        let ids: Vec<(String, usize)> = (0..sim.scenes).map(|i| (world.scene_id(i), i)).collect();
+        let SceneSplit { train, val, test } = split_by_scene(ids, a.sim_seed, |(id, _)| id.as_str())?;
+        let indices = |part: Vec<(String, usize)>| part.into_iter().map(|(_, i)| i).collect::<Vec<usize>>();
+        let (n_train, n_val, n_test) = (train.len(), val.len(), test.len());
+        say(format!("streaming {} simulated scenes (seed {}), each generated when training needs it …", sim.scenes, a.sim_seed));
+        let budget = a.iterations * a.batch as u64 * DeviceKind::parse_list(&a.device)?.len().max(1) as u64;
+        let stream = StreamConfig::covering(StreamConfig::default().open_scenes, budget, n_train);
+        let store = |part| Arc::new(SimStore::new(world.clone(), indices(part)));
+        let train_set = StreamedDataset::new("train", store(train), &sample_cfg, &model, stream)?;
+        let val_set = StreamedDataset::new("val", store(val), &sample_cfg, &model, StreamConfig { samples_per_scene: None, ..stream })?;
+        (Box::new(train_set), Box::new(val_set), n_train, n_val, n_test)
+    } else {
+        say(format!("generating {} simulated scenes (seed {}) …", sim.scenes, a.sim_seed));
+        let scenes: Vec<Arc<Scene>> =
+            World::generate(&sim, a.sim_seed).context("simulating scenes")?.into_iter().map(|s| Arc::new(s.scene)).collect();
+        let SceneSplit { train, val, test } = split_by_scene(scenes, a.sim_seed, |s| s.id.as_str())?;
+        let (n_train, n_val, n_test) = (train.len(), val.len(), test.len());
+        let train_set = Dataset::from_scenes("train", train, &sample_cfg, &model)?;
+        let val_set = Dataset::from_scenes("val", val, &sample_cfg, &model)?;
+        (Box::new(train_set), Box::new(val_set), n_train, n_val, n_test)
+    };
     say(format!(
-        "{}: {} training samples ({n_train} scenes), {} validation samples ({n_val} scenes); {} test scenes held out{}",
+        "{}: {} training samples ({n_train} scenes), {} validation samples ({n_val} scenes); {n_test} test scenes held out{}{}",
         model.display_name(),
-        train_set.samples().len(),
-        val_set.samples().len(),
-        held_out.len(),
+        train_set.len(),
+        val_set.len(),
+        if streamed { "; streamed through 64 open scenes" } else { "" },
         if world.size() > 1 { format!("; {} ranks share each batch", world.size()) } else { String::new() }
     ));
     let devices = DeviceKind::parse_list(&a.device)?;
@@ -211,7 +234,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     };
     let bar = if writer { actorcast_experiment::progress_bar(tc.iterations, "train") } else { ProgressBar::hidden() };
     let mut last_val = String::new();
-    let report = actorcast_zoo::train(&model, &tc, &train_set, Some(&val_set), &a.out, &mut |p| {
+    let report = actorcast_zoo::train_source(&model, &tc, &*train_set, Some(&*val_set), &a.out, &mut |p| {
         if let Some(v) = p.val {
             last_val = format!(" | val loss {:.3} DE {:.2} m", v.loss, v.displacement_m);
         }

@@ -15,11 +15,13 @@ fn xtask() -> Command {
 
 /// `xtask train` with a tiny network and schedule, writing to `out`.
 fn train(out: &Path, extra: &[&str]) -> std::process::Output {
+    train_on(5, out, extra)
+}
+
+fn train_on(scenes: usize, out: &Path, extra: &[&str]) -> std::process::Output {
     let mut c = xtask();
+    c.args(["train", "--sim-scenes", &scenes.to_string()]);
     c.args([
-        "train",
-        "--sim-scenes",
-        "5",
         "--size",
         "32",
         "--width",
@@ -73,6 +75,24 @@ fn trains_a_point_model_then_fine_tunes_an_eq5_sigma_probe_from_it() {
     let o = train(&eq5, &["--loss", "nll", "--sigma-probe", "50", "--resume", "--init-from", point.join("model").to_str().unwrap()]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert_eq!(report(&eq5)["resumed_from"], 4, "{:#}", report(&eq5));
+}
+
+/// More simulated scenes than fit the in-memory path (256): each is generated when training needs
+/// it, and the run is as reproducible as one in memory.
+#[test]
+fn many_simulated_scenes_stream_and_train_reproducibly() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
+    let o = train_on(300, &a, &[]);
+    let log = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{log}");
+    assert!(log.contains("streaming 300 simulated scenes") && log.contains("streamed through 64 open scenes"), "{log}");
+    assert_eq!(report(&a)["iterations"], 4);
+    assert!(train_on(300, &b, &[]).status.success());
+    // The same seed trains the same network: the same losses and validation figures, to the bit.
+    let (ra, rb) = (report(&a), report(&b));
+    assert_eq!((&ra["final_train_loss"], &ra["history"]), (&rb["final_train_loss"], &rb["history"]));
+    assert!(ra["history"].as_array().is_some_and(|h| h.len() == 2), "{ra:#}");
 }
 
 #[test]

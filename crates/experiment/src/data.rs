@@ -231,6 +231,38 @@ impl actorcast_zoo::SceneStore for LogStore {
     }
 }
 
+/// The built-in simulated world as a [`SceneStore`](actorcast_zoo::SceneStore): scene
+/// `indices[i]` is generated whenever a [`StreamedDataset`](actorcast_zoo::StreamedDataset) needs
+/// it (each from its own seeded stream, so the same scene every time), never written and never
+/// held, so a training run streams any number of simulated scenes in bounded memory.
+#[derive(Debug, Clone)]
+pub struct SimStore {
+    world: actorcast_sim::World,
+    indices: Vec<usize>,
+}
+
+impl SimStore {
+    /// Scenes `indices` of `world`, in that order.
+    pub fn new(world: actorcast_sim::World, indices: Vec<usize>) -> Self {
+        Self { world, indices }
+    }
+}
+
+impl actorcast_zoo::SceneStore for SimStore {
+    fn len(&self) -> usize {
+        self.indices.len()
+    }
+
+    fn name(&self, index: usize) -> String {
+        self.world.scene_id(self.indices[index])
+    }
+
+    fn load(&self, index: usize) -> Result<Scene, String> {
+        let i = self.indices[index];
+        self.world.scene(i).map(|s| s.scene).map_err(|e| format!("simulating scene {i}: {e}"))
+    }
+}
+
 /// What a [`Part`] keeps of each of its scenes, in memory or not.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SceneInfo {

@@ -47,13 +47,13 @@ pub use crossfit::{
     CandidateFit, CrossFitFold, FoldFit, calibration_floor, cross_fit_folds, fit_calibration_pooled,
 };
 pub use data::{
-    DataFormat, ImportSummary, LogStore, Part, SceneInfo, SourceSummary, Split, import_logs, load_scenes, load_split, write_log,
+    DataFormat, ImportSummary, LogStore, Part, SceneInfo, SimStore, SourceSummary, Split, import_logs, load_scenes, load_split, write_log,
 };
 pub use eval::{
     AllPredictions, Method, MethodId, Predictions, ScenePredictions, baseline_methods, evaluate_all, evaluate_with_raw, model_method,
 };
 pub use evaluate::{EvaluateConfig, evaluate};
-pub use presets::{CROSS_FIT_FOLDS, CalibrationFit, ModelSpec, Preset, PresetName, Prior, TrainOn};
+pub use presets::{CROSS_FIT_FOLDS, CalibrationFit, DEFAULT_RESIDENT_SCENES, ModelSpec, Preset, PresetName, Prior, TrainOn};
 pub use progress::progress_bar;
 pub use provenance::{LINEAR_FILE, LINEAR_PAST_FILE, ModelProvenance, PROVENANCE_FILE, PROVENANCE_VERSION, SeenAs};
 pub use report::{PAPER_TABLE, PaperRow, paper_row};

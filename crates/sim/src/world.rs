@@ -144,6 +144,12 @@ impl World {
         Ok((truth_tracks(&run, &grid), run.stats))
     }
 
+    /// The id [`World::scene`] gives scene `index` (`sim-<seed as 16 hex digits>-<index>`), known
+    /// without generating it.
+    pub fn scene_id(&self, index: usize) -> String {
+        format!("sim-{:016x}-{index:05}", self.seed)
+    }
+
     /// Generates scene `index` (building its map; [`World::generate`] builds each shared map once).
     pub fn scene(&self, index: usize) -> Result<SimScene, SimError> {
         let net = self.network(index / self.config.scenes_per_map)?;
@@ -234,7 +240,7 @@ impl World {
             tracks_to_predict: Vec::new(),
             current_step: None,
         };
-        let scene = Scene::new(format!("sim-{:016x}-{index:05}", self.seed), run.map.clone(), tracks, grid, meta)
+        let scene = Scene::new(self.scene_id(index), run.map.clone(), tracks, grid, meta)
             .map_err(|e| SimError::Scene { scene: index, source: e })?;
         let mut stats = run.stats;
         stats.parked_vehicles = run.vehicles.iter().filter(|v| v.1).count();
