@@ -290,8 +290,11 @@ pub struct Part {
     cfg: SampleConfig,
     info: Vec<SceneInfo>,
     /// Each scene with its samples, when the part is held in memory.
-    resident: Option<Vec<(Arc<Scene>, Vec<Sample>)>>,
+    resident: Option<Vec<SceneSamples>>,
 }
+
+/// A scene with its samples.
+type SceneSamples = (Arc<Scene>, Vec<Sample>);
 
 /// Scenes read and cut at once by a part that streams from its logs: a few per worker.
 fn stream_chunk() -> usize {
@@ -304,7 +307,7 @@ impl Part {
     /// scene's [`SceneInfo`]. A log that cannot be read is an error naming it.
     pub fn load(run_dir: &Path, files: &[String], cfg: &SampleConfig, in_memory: bool) -> anyhow::Result<Part> {
         let keep = in_memory;
-        let read: Vec<(SceneInfo, Option<(Arc<Scene>, Vec<Sample>)>)> = files
+        let read: Vec<(SceneInfo, Option<SceneSamples>)> = files
             .par_iter()
             .map(|f| {
                 let (scene, samples, removed) = read_cut(run_dir, f, cfg)?;

@@ -62,10 +62,10 @@ pub(super) fn reliability_section(
 type Variants = Vec<(String, CalibrationStats, CalibrationReport)>;
 
 /// A calibration variant of every model with a calibration, over the test samples, scene by scene
-/// with the predictions `predict(model index, model, scene index, samples)` (borrowed when the
-/// evaluation kept them; `what` names the variant in errors).
-fn per_model_calibration<'a>(
-    ctx: &'a Context,
+/// with the predictions `predict(model index, model, scene index, samples)` (`what` names the
+/// variant in errors).
+fn per_model_calibration(
+    ctx: &Context,
     what: &str,
     predict: impl Fn(usize, &TrainedModel, usize, &[Sample]) -> anyhow::Result<Vec<Prediction>>,
 ) -> anyhow::Result<Variants> {
