@@ -291,6 +291,9 @@ pub struct Part {
     info: Vec<SceneInfo>,
     /// Each scene with its samples, when the part is held in memory.
     resident: Option<Vec<SceneSamples>>,
+    /// The part's logs counted once as a stream (the first [`Part::batch_source`] of a part that
+    /// streams), reused for every other model and setting.
+    stream: std::sync::OnceLock<actorcast_zoo::StreamedDataset>,
 }
 
 /// A scene with its samples.
@@ -317,7 +320,7 @@ impl Part {
             .collect::<anyhow::Result<_>>()?;
         let (info, resident): (Vec<SceneInfo>, Vec<_>) = read.into_iter().unzip();
         let resident = keep.then(|| resident.into_iter().flatten().collect());
-        Ok(Part { run_dir: run_dir.to_path_buf(), files: files.to_vec(), cfg: cfg.clone(), info, resident })
+        Ok(Part { run_dir: run_dir.to_path_buf(), files: files.to_vec(), cfg: cfg.clone(), info, resident, stream: Default::default() })
     }
 
     /// A part in memory of `scenes` (already read) cut with `cfg`.
@@ -330,12 +333,19 @@ impl Part {
             resident.push((s, v));
         }
         let files = resident.iter().map(|(s, _)| s.id.clone()).collect();
-        Ok(Part { run_dir: PathBuf::new(), files, cfg: cfg.clone(), info, resident: Some(resident) })
+        Ok(Part { run_dir: PathBuf::new(), files, cfg: cfg.clone(), info, resident: Some(resident), stream: Default::default() })
     }
 
     /// A part without scenes.
     pub fn empty() -> Part {
-        Part { run_dir: PathBuf::new(), files: Vec::new(), cfg: SampleConfig::default(), info: Vec::new(), resident: Some(Vec::new()) }
+        Part {
+            run_dir: PathBuf::new(),
+            files: Vec::new(),
+            cfg: SampleConfig::default(),
+            info: Vec::new(),
+            resident: Some(Vec::new()),
+            stream: Default::default(),
+        }
     }
 
     /// Number of samples.
@@ -371,6 +381,7 @@ impl Part {
     /// The part with only the scenes `keep(info)` is true of (in memory or not, as it was).
     pub fn retain(mut self, mut keep: impl FnMut(&SceneInfo) -> bool) -> Part {
         let flags: Vec<bool> = self.info.iter().map(&mut keep).collect();
+        self.stream = Default::default();
         let mut it = flags.iter();
         self.info.retain(|_| *it.next().unwrap_or(&false));
         let mut it = flags.iter();
@@ -436,12 +447,18 @@ impl Part {
                 Box::new(actorcast_zoo::Dataset::new(name, scenes, samples, model)?)
             }
             None => {
-                let store = Arc::new(LogStore::new(&self.run_dir, &self.files));
-                let set = actorcast_zoo::StreamedDataset::new(name, store, &self.cfg, model, stream)?;
-                if let Some((file, why)) = set.skipped().first() {
-                    bail!("{file}: {why} (it was read when the part was loaded)");
-                }
-                Box::new(set)
+                let counted = match self.stream.get() {
+                    Some(c) => c,
+                    None => {
+                        let store = Arc::new(LogStore::new(&self.run_dir, &self.files));
+                        let set = actorcast_zoo::StreamedDataset::new(name, store, &self.cfg, model, stream)?;
+                        if let Some((file, why)) = set.skipped().first() {
+                            bail!("{file}: {why} (it was read when the part was loaded)");
+                        }
+                        self.stream.get_or_init(|| set)
+                    }
+                };
+                Box::new(counted.for_model(model)?.with_config(stream)?)
             }
         })
     }

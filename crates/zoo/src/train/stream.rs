@@ -244,6 +244,16 @@ impl StreamedDataset {
         self.cfg
     }
 
+    /// The same scenes and counts read with other settings (another window or cap), without
+    /// counting again.
+    pub fn with_config(mut self, cfg: StreamConfig) -> Result<Self, ZooError> {
+        if cfg.open_scenes == 0 {
+            return Err(ZooError::config("stream config", "open_scenes", "must be at least 1"));
+        }
+        self.cfg = cfg;
+        Ok(self)
+    }
+
     /// `Scene::id` of every scene with samples, in store order.
     pub fn scene_ids(&self) -> &[String] {
         &self.ids

@@ -168,6 +168,12 @@ fn a_cap_per_scene_lets_a_short_epoch_see_every_scene() {
     }
     let (a, b): (HashSet<_>, HashSet<_>) = (e0.iter().collect(), e1.iter().collect());
     assert_ne!(a, b, "each epoch draws another subset");
+    // The same counts with other settings, without reading the scenes again: uncapped, every sample.
+    let opened = set.scenes_opened();
+    let all = set.for_model(&m).unwrap().with_config(StreamConfig { open_scenes: 3, samples_per_scene: None }).unwrap();
+    assert_eq!(all.epoch_batches(1, 3, 0).concat().len(), counts.iter().sum::<usize>());
+    assert_eq!(set.scenes_opened(), opened);
+    assert!(all.with_config(StreamConfig { open_scenes: 0, samples_per_scene: None }).is_err(), "an empty window is refused");
     assert_eq!(StreamConfig::covering(64, 48_000, 2_000), StreamConfig { open_scenes: 64, samples_per_scene: Some(24) });
     assert_eq!(StreamConfig::covering(8, 10, 3).samples_per_scene, Some(4));
     assert_eq!(StreamConfig::covering(8, 0, 0).samples_per_scene, Some(1));
