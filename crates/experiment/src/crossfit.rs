@@ -171,20 +171,24 @@ fn mean_nll(steps: &[Vec<(f64, f64)>]) -> f64 {
     sum / n.max(1) as f64
 }
 
-/// The raw (uncalibrated) per-step errors of the model in `dir` on the samples of `part`, with their
-/// actor covariates, one set per scene (in scene order; a scene without samples gives an empty set).
-fn raw_scene_errors(dir: &Path, device: DeviceKind, part: &Part) -> anyhow::Result<Vec<StepErrors>> {
+/// The raw (uncalibrated) per-step errors of the model in `dir` on every `stride`-th sample of
+/// `part` (in order, counted across scenes), with their actor covariates, one set per scene (in
+/// scene order; a scene without kept samples gives an empty set).
+fn raw_scene_errors(dir: &Path, device: DeviceKind, part: &Part, stride: usize) -> anyhow::Result<Vec<StepErrors>> {
     let model = TrainedModel::load_with(dir, device)?;
     let pb = progress_bar(part.len() as u64, "calibrate");
     let mut out = Vec::with_capacity(part.scene_count());
+    let mut seen = 0usize;
     part.for_each_scene(|_, scene, samples| {
-        if samples.is_empty() {
+        let kept: Vec<Sample> = (0..samples.len()).filter(|k| (seen + k) % stride.max(1) == 0).map(|k| samples[k].clone()).collect();
+        seen += samples.len();
+        pb.inc(samples.len() as u64);
+        if kept.is_empty() {
             out.push(StepErrors::default());
             return Ok(());
         }
-        let p = model.predict_raw(scene, samples).with_context(|| format!("{} predicting scene {}", dir.display(), scene.id))?;
-        pb.inc(samples.len() as u64);
-        out.push(StepErrors::of_scene(scene, samples, &p, &dir.display())?);
+        let p = model.predict_raw(scene, &kept).with_context(|| format!("{} predicting scene {}", dir.display(), scene.id))?;
+        out.push(StepErrors::of_scene(scene, &kept, &p, &dir.display())?);
         Ok(())
     })?;
     pb.finish_and_clear();
@@ -236,6 +240,13 @@ fn mapped(cal: &SigmaCalibration, steps: &[Vec<(f64, f64)>], covariates: &[Actor
         .map(|(h, pairs)| pairs.iter().zip(covariates).map(|(&(d, s), x)| Ok((d, cal.sigma_for(h, s, Some(x))?))).collect())
         .collect()
 }
+
+/// A σ̂ map is fitted on about this many samples at most (beyond the paper): with more fit data
+/// (a run larger than memory) [`fit_calibration_pooled`] keeps every k-th sample of each fold,
+/// k = ⌈samples / this⌉, so its memory is bounded whatever the data. The maps have a few dozen
+/// parameters per step; at 100,000 samples a step's empirical coverage is within ±0.003 (95 %) at
+/// any level, a tenth of the 0.03 calibration target.
+pub const CALIBRATION_MAX_SAMPLES: usize = 100_000;
 
 /// The map families [`fit_calibration_pooled`] chooses among with several folds, the default first
 /// (it is kept on ties). Each is tried without and with the actor covariates.
@@ -367,8 +378,12 @@ pub fn fit_calibration_pooled(
     run_dir: &Path,
 ) -> anyhow::Result<CalibrationFitReport> {
     let mut per_source = Vec::with_capacity(sources.len());
+    let stride = sources.iter().map(|(_, p)| p.len()).sum::<usize>().div_ceil(CALIBRATION_MAX_SAMPLES).max(1);
+    if stride > 1 {
+        eprintln!("[calibrate] every {stride}th sample of the fit data ({} samples at most)", CALIBRATION_MAX_SAMPLES);
+    }
     for (model_dir, part) in sources {
-        let scenes = raw_scene_errors(model_dir, device, part)?;
+        let scenes = raw_scene_errors(model_dir, device, part, stride)?;
         if scenes.iter().all(StepErrors::is_empty) {
             bail!("{} has no samples to fit the calibration of {} on", model_dir.display(), dir.display());
         }
@@ -557,6 +572,39 @@ mod tests {
         // Several sources (a cross-fit): one fold each, whatever their scene counts.
         let cross = fit_folds(vec![(0..5).map(scene).collect(), (0..2).map(scene).collect()]);
         assert_eq!(cross.iter().map(|(s, n, _)| (*s, *n)).collect::<Vec<_>>(), vec![(0, 5), (1, 2)]);
+    }
+
+    #[test]
+    fn a_fit_on_more_than_its_maximum_keeps_every_kth_sample_across_scenes() {
+        let sims = actorcast_sim::World::generate(&actorcast_sim::SimConfig { scenes: 3, seconds: 6.0, ..Default::default() }, 4).unwrap();
+        let cfg = actorcast_zoo::ModelConfig {
+            backbone: actorcast_zoo::Backbone::MobilenetV2,
+            width: 0.25,
+            head_size: 16,
+            horizon: 4,
+            decoder: actorcast_zoo::Decoder::Fc,
+            loss: actorcast_zoo::LossKind::Nll,
+            raster: actorcast_raster::RasterConfig::with_size_same_view(32),
+            ..Default::default()
+        };
+        let sample_cfg = actorcast_scene::SampleConfig { horizon: 4, stride: 9, ..Default::default() };
+        let part = Part::from_scenes(sims.into_iter().map(|s| std::sync::Arc::new(s.scene)).collect(), &sample_cfg).unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let device = DeviceKind::Cpu.device().unwrap();
+        device.seed(3);
+        actorcast_zoo::save_model_dir(&cfg.init(&device), dir.path()).unwrap();
+        let flat = |stride| -> Vec<(f64, f64)> {
+            raw_scene_errors(dir.path(), DeviceKind::Cpu, &part, stride)
+                .unwrap()
+                .iter()
+                .flat_map(|e| e.steps.first().cloned().unwrap_or_default())
+                .collect()
+        };
+        let all = flat(1);
+        assert_eq!(all.len(), part.len());
+        assert!(all.len() > 10, "{}", all.len());
+        let third = flat(3);
+        assert_eq!(third, all.iter().step_by(3).copied().collect::<Vec<_>>(), "every third sample, counted across scenes");
     }
 
     #[test]

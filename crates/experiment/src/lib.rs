@@ -43,8 +43,9 @@ use crate::run::Run;
 
 pub use config::ExperimentConfig;
 pub use crossfit::{
-    CALIBRATION_CANDIDATES, CALIBRATION_FIT_FILE, COVARIATE_MAX_CE_LOSS, COVARIATE_MIN_NLL_GAIN, CalibrationFitReport, CalibrationFloor,
-    CandidateFit, CrossFitFold, FoldFit, calibration_floor, cross_fit_folds, fit_calibration_pooled,
+    CALIBRATION_CANDIDATES, CALIBRATION_FIT_FILE, CALIBRATION_MAX_SAMPLES, COVARIATE_MAX_CE_LOSS, COVARIATE_MIN_NLL_GAIN,
+    CalibrationFitReport, CalibrationFloor, CandidateFit, CrossFitFold, FoldFit, calibration_floor, cross_fit_folds,
+    fit_calibration_pooled,
 };
 pub use data::{
     DataFormat, ImportSummary, LogStore, Part, SceneInfo, SimStore, SourceSummary, Split, import_logs, load_scenes, load_split, write_log,
