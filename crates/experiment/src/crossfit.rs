@@ -180,8 +180,7 @@ fn raw_scene_errors(dir: &Path, device: DeviceKind, part: &Part, stride: usize) 
     let mut out = Vec::with_capacity(part.scene_count());
     let mut seen = 0usize;
     part.for_each_scene(|_, scene, samples| {
-        let kept: Vec<Sample> = (0..samples.len()).filter(|k| (seen + k) % stride.max(1) == 0).map(|k| samples[k].clone()).collect();
-        seen += samples.len();
+        let kept: Vec<Sample> = every_kth(&mut seen, samples.len(), stride).into_iter().map(|k| samples[k].clone()).collect();
         pb.inc(samples.len() as u64);
         if kept.is_empty() {
             out.push(StepErrors::default());
@@ -193,6 +192,19 @@ fn raw_scene_errors(dir: &Path, device: DeviceKind, part: &Part, stride: usize) 
     })?;
     pb.finish_and_clear();
     Ok(out)
+}
+
+/// The indices into a scene's `n` samples that are every `stride`-th sample counted across scenes,
+/// `seen` samples having come before (updated).
+pub(crate) fn every_kth(seen: &mut usize, n: usize, stride: usize) -> Vec<usize> {
+    let kept = (0..n).filter(|k| (*seen + k) % stride.max(1) == 0).collect();
+    *seen += n;
+    kept
+}
+
+/// The stride that keeps about [`CALIBRATION_MAX_SAMPLES`] of `samples`.
+pub(crate) fn fit_stride(samples: usize) -> usize {
+    samples.div_ceil(CALIBRATION_MAX_SAMPLES).max(1)
 }
 
 /// The folds of a calibration fit from each source's per-scene errors (`per_source[i][scene]`):
@@ -243,7 +255,8 @@ fn mapped(cal: &SigmaCalibration, steps: &[Vec<(f64, f64)>], covariates: &[Actor
 
 /// A σ̂ map is fitted on about this many samples at most (beyond the paper): with more fit data
 /// (a run larger than memory) [`fit_calibration_pooled`] keeps every k-th sample of each fold,
-/// k = ⌈samples / this⌉, so its memory is bounded whatever the data. The maps have a few dozen
+/// k = ⌈samples / this⌉, so its memory is bounded whatever the data (the report's
+/// [`CalibrationFloor`] on a larger test split likewise). The maps have a few dozen
 /// parameters per step; at 100,000 samples a step's empirical coverage is within ±0.003 (95 %) at
 /// any level, a tenth of the 0.03 calibration target.
 pub const CALIBRATION_MAX_SAMPLES: usize = 100_000;
@@ -378,7 +391,7 @@ pub fn fit_calibration_pooled(
     run_dir: &Path,
 ) -> anyhow::Result<CalibrationFitReport> {
     let mut per_source = Vec::with_capacity(sources.len());
-    let stride = sources.iter().map(|(_, p)| p.len()).sum::<usize>().div_ceil(CALIBRATION_MAX_SAMPLES).max(1);
+    let stride = fit_stride(sources.iter().map(|(_, p)| p.len()).sum());
     if stride > 1 {
         eprintln!("[calibrate] every {stride}th sample of the fit data ({} samples at most)", CALIBRATION_MAX_SAMPLES);
     }

@@ -252,11 +252,17 @@ fn total_calibration(ctx: &Context) -> anyhow::Result<Option<(String, Calibratio
 /// recalibration of its σ̂ could reach there, not a result).
 fn calibration_floors(ctx: &Context) -> anyhow::Result<Vec<(String, crate::CalibrationFloor)>> {
     let mut out = Vec::new();
+    // On about `CALIBRATION_MAX_SAMPLES` test samples at most (every k-th of a larger split).
+    let stride = crate::crossfit::fit_stride(ctx.test.len());
     for (k, m) in ctx.models.iter().enumerate().filter(|(_, m)| m.calibration().is_some()) {
         let mut scenes = Vec::with_capacity(ctx.test.scene_count());
+        let mut seen = 0;
         ctx.test.for_each_scene(|si, scene, samples| {
-            if !samples.is_empty() {
-                scenes.push(StepErrors::of_scene(scene, samples, &raw_preds(ctx, k, si)?, &m.name())?);
+            let kept = crate::crossfit::every_kth(&mut seen, samples.len(), stride);
+            if !kept.is_empty() {
+                let raw = raw_preds(ctx, k, si)?;
+                let (s, p): (Vec<Sample>, Vec<Prediction>) = kept.iter().map(|&i| (samples[i].clone(), raw[i].clone())).unzip();
+                scenes.push(StepErrors::of_scene(scene, &s, &p, &m.name())?);
             }
             Ok(())
         })?;
