@@ -3,14 +3,15 @@
 
 use std::ops::ControlFlow;
 use std::path::PathBuf;
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 
 use actorcast_experiment::{SceneSplit, SimStore, split_by_scene};
 use actorcast_raster::RasterConfig;
 use actorcast_scene::{SampleConfig, Scene};
 use actorcast_sim::{SimConfig, World};
 use actorcast_zoo::{
-    Backbone, BatchSource, Dataset, Decoder, DeviceKind, LossKind, ModelConfig, SigmaKind, StreamConfig, StreamedDataset, TrainConfig,
+    Backbone, BatchSource, Dataset, Decoder, DeviceKind, LossKind, ModelConfig, SceneStore, SigmaKind, StreamConfig, StreamedDataset,
+    TrainConfig,
 };
 use anyhow::{Context, bail};
 use indicatif::ProgressBar;
@@ -165,6 +166,41 @@ pub enum SigmaArg {
     AlongCross,
 }
 
+/// A scene store that advances a progress bar on every scene it gives until [`Counting::done`]
+/// (the count of a stream's samples, before training reads the scenes again).
+struct Counting<S> {
+    inner: S,
+    bar: Mutex<Option<ProgressBar>>,
+}
+
+impl<S> Counting<S> {
+    fn done(&self) {
+        if let Ok(mut b) = self.bar.lock() {
+            *b = None;
+        }
+    }
+}
+
+impl<S: SceneStore> SceneStore for Counting<S> {
+    fn len(&self) -> usize {
+        self.inner.len()
+    }
+
+    fn name(&self, index: usize) -> String {
+        self.inner.name(index)
+    }
+
+    fn load(&self, index: usize) -> Result<Scene, String> {
+        let scene = self.inner.load(index);
+        if let Ok(b) = self.bar.lock()
+            && let Some(b) = &*b
+        {
+            b.inc(1);
+        }
+        scene
+    }
+}
+
 /// Runs the subcommand.
 pub fn run(a: Args) -> anyhow::Result<()> {
     let model = model_config(&a)?;
@@ -192,9 +228,17 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         say(format!("streaming {} simulated scenes (seed {}), each generated when training needs it …", sim.scenes, a.sim_seed));
         let budget = a.iterations * a.batch as u64 * DeviceKind::parse_list(&a.device)?.len().max(1) as u64;
         let stream = StreamConfig::covering(StreamConfig::default().open_scenes, budget, n_train);
-        let store = |part| Arc::new(SimStore::new(world.clone(), indices(part)));
-        let train_set = StreamedDataset::new("train", store(train), &sample_cfg, &model, stream)?;
-        let val_set = StreamedDataset::new("val", store(val), &sample_cfg, &model, StreamConfig { samples_per_scene: None, ..stream })?;
+        // Counting generates every scene once (minutes for 100,000): a progress bar while it does.
+        let bar = if writer { actorcast_experiment::progress_bar((n_train + n_val) as u64, "count") } else { ProgressBar::hidden() };
+        let store = |part| Arc::new(Counting { inner: SimStore::new(world.clone(), indices(part)), bar: Mutex::new(Some(bar.clone())) });
+        let (train_store, val_store) = (store(train), store(val));
+        let train_set = StreamedDataset::new("train", train_store.clone(), &sample_cfg, &model, stream)?;
+        let val_set =
+            StreamedDataset::new("val", val_store.clone(), &sample_cfg, &model, StreamConfig { samples_per_scene: None, ..stream })?;
+        for s in [&train_store, &val_store] {
+            s.done();
+        }
+        bar.finish_and_clear();
         (Box::new(train_set), Box::new(val_set), n_train, n_val, n_test)
     } else {
         say(format!("generating {} simulated scenes (seed {}) …", sim.scenes, a.sim_seed));

@@ -309,14 +309,17 @@ impl Part {
     /// `cfg`, in parallel; keeps the scenes and samples in memory when `in_memory`, else only each
     /// scene's [`SceneInfo`]. A log that cannot be read is an error naming it.
     pub fn load(run_dir: &Path, files: &[String], cfg: &SampleConfig, in_memory: bool) -> anyhow::Result<Part> {
+        let pb = progress_bar(files.len() as u64, "samples");
         let read: Vec<(SceneInfo, Option<SceneSamples>)> = files
             .par_iter()
             .map(|f| {
                 let (scene, samples, removed) = read_cut(run_dir, f, cfg)?;
                 let info = info_of(&scene, samples.len(), removed);
+                pb.inc(1);
                 Ok((info, in_memory.then(|| (Arc::new(scene), samples))))
             })
             .collect::<anyhow::Result<_>>()?;
+        pb.finish_and_clear();
         let (info, resident): (Vec<SceneInfo>, Vec<_>) = read.into_iter().unzip();
         let resident = in_memory.then(|| resident.into_iter().flatten().collect());
         Ok(Part { run_dir: run_dir.to_path_buf(), files: files.to_vec(), cfg: cfg.clone(), info, resident, stream: Default::default() })
