@@ -197,7 +197,7 @@ fn raw_scene_errors(dir: &Path, device: DeviceKind, part: &Part, stride: usize) 
 /// The indices into a scene's `n` samples that are every `stride`-th sample counted across scenes,
 /// `seen` samples having come before (updated).
 pub(crate) fn every_kth(seen: &mut usize, n: usize, stride: usize) -> Vec<usize> {
-    let kept = (0..n).filter(|k| (*seen + k) % stride.max(1) == 0).collect();
+    let kept = (0..n).filter(|k| (*seen + k).is_multiple_of(stride.max(1))).collect();
     *seen += n;
     kept
 }
