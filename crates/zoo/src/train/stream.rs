@@ -15,8 +15,8 @@
 //!
 //! The order is a function of (seed, epoch) and the counts alone, so a resumed run skips to the
 //! exact batch of its checkpoint mid-epoch and trains as an uninterrupted one. The order itself is
-//! 8 bytes a sample (62 MB for the paper's 7.8 M samples); scenes, samples and rasters are bounded
-//! by the window and the loader's queue.
+//! 8 bytes a sample drawn (62 MB for the paper's 7.8 M samples; with a cap, of the cap times the
+//! scenes); scenes, samples and rasters are bounded by the window and the loader's queue.
 
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex, OnceLock};
@@ -338,7 +338,10 @@ impl BatchSource for StreamedDataset {
         let mut next = scene_order.into_iter();
         let mut window: Vec<Vec<usize>> = Vec::with_capacity(self.cfg.open_scenes);
         let mut left = 0usize;
-        let mut order = Vec::with_capacity(self.len());
+        // An epoch draws every sample, or at most the cap of each scene: reserve that, not the
+        // whole set (8 bytes a sample: 309 MB for the 38.6 M samples of 60,000 simulated scenes).
+        let drawn = self.cfg.samples_per_scene.map_or(self.len(), |cap| (cap.max(1) * self.scenes.len()).min(self.len()));
+        let mut order = Vec::with_capacity(drawn);
         loop {
             while window.len() < self.cfg.open_scenes {
                 let Some(p) = next.next() else { break };
