@@ -215,6 +215,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             eprintln!("{line}");
         }
     };
+    let devices = DeviceKind::parse_list(&a.device)?;
     let sim = SimConfig { scenes: a.sim_scenes.max(5), ..SimConfig::default() };
     let sample_cfg = SampleConfig { history: model.sample_history(), horizon: model.horizon, ..SampleConfig::default() };
     let streamed = sim.scenes > actorcast_experiment::DEFAULT_RESIDENT_SCENES;
@@ -226,7 +227,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         let indices = |part: Vec<(String, usize)>| part.into_iter().map(|(_, i)| i).collect::<Vec<usize>>();
         let (n_train, n_val, n_test) = (train.len(), val.len(), test.len());
         say(format!("streaming {} simulated scenes (seed {}), each generated when training needs it …", sim.scenes, a.sim_seed));
-        let budget = a.iterations * a.batch as u64 * DeviceKind::parse_list(&a.device)?.len().max(1) as u64;
+        let budget = a.iterations * a.batch as u64 * devices.len().max(1) as u64;
         let stream = StreamConfig::covering(StreamConfig::default().open_scenes, budget, n_train);
         // Counting generates every scene once (minutes for 100,000): a progress bar while it does.
         let bar = if writer { actorcast_experiment::progress_bar((n_train + n_val) as u64, "count") } else { ProgressBar::hidden() };
@@ -258,7 +259,6 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         if streamed { "; streamed through 64 open scenes" } else { "" },
         if world.size() > 1 { format!("; {} ranks share each batch", world.size()) } else { String::new() }
     ));
-    let devices = DeviceKind::parse_list(&a.device)?;
     let tc = TrainConfig {
         iterations: a.iterations,
         batch_size: a.batch,

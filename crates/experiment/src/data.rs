@@ -291,9 +291,6 @@ pub struct Part {
     info: Vec<SceneInfo>,
     /// Each scene with its samples, when the part is held in memory.
     resident: Option<Vec<SceneSamples>>,
-    /// The part's logs counted once as a stream (the first [`Part::batch_source`] of a part that
-    /// streams), reused for every other model and setting.
-    stream: std::sync::OnceLock<actorcast_zoo::StreamedDataset>,
 }
 
 /// A scene with its samples.
@@ -322,7 +319,7 @@ impl Part {
         pb.finish_and_clear();
         let (info, resident): (Vec<SceneInfo>, Vec<_>) = read.into_iter().unzip();
         let resident = in_memory.then(|| resident.into_iter().flatten().collect());
-        Ok(Part { run_dir: run_dir.to_path_buf(), files: files.to_vec(), cfg: cfg.clone(), info, resident, stream: Default::default() })
+        Ok(Part { run_dir: run_dir.to_path_buf(), files: files.to_vec(), cfg: cfg.clone(), info, resident })
     }
 
     /// A part in memory of `scenes` (already read) cut with `cfg`.
@@ -335,19 +332,12 @@ impl Part {
             resident.push((s, v));
         }
         let files = resident.iter().map(|(s, _)| s.id.clone()).collect();
-        Ok(Part { run_dir: PathBuf::new(), files, cfg: cfg.clone(), info, resident: Some(resident), stream: Default::default() })
+        Ok(Part { run_dir: PathBuf::new(), files, cfg: cfg.clone(), info, resident: Some(resident) })
     }
 
     /// A part without scenes.
     pub fn empty() -> Part {
-        Part {
-            run_dir: PathBuf::new(),
-            files: Vec::new(),
-            cfg: SampleConfig::default(),
-            info: Vec::new(),
-            resident: Some(Vec::new()),
-            stream: Default::default(),
-        }
+        Part { run_dir: PathBuf::new(), files: Vec::new(), cfg: SampleConfig::default(), info: Vec::new(), resident: Some(Vec::new()) }
     }
 
     /// Number of samples.
@@ -381,16 +371,16 @@ impl Part {
     }
 
     /// The part with only the scenes `keep(info)` is true of (in memory or not, as it was).
-    pub fn retain(mut self, mut keep: impl FnMut(&SceneInfo) -> bool) -> Part {
-        let flags: Vec<bool> = self.info.iter().map(&mut keep).collect();
-        self.stream = Default::default();
-        let mut it = flags.iter();
-        self.info.retain(|_| *it.next().unwrap_or(&false));
-        let mut it = flags.iter();
-        self.files.retain(|_| *it.next().unwrap_or(&false));
-        if let Some(r) = &mut self.resident {
+    pub fn retain(mut self, keep: impl FnMut(&SceneInfo) -> bool) -> Part {
+        let flags: Vec<bool> = self.info.iter().map(keep).collect();
+        fn keep_flagged<T>(v: &mut Vec<T>, flags: &[bool]) {
             let mut it = flags.iter();
-            r.retain(|_| *it.next().unwrap_or(&false));
+            v.retain(|_| *it.next().unwrap_or(&false));
+        }
+        keep_flagged(&mut self.info, &flags);
+        keep_flagged(&mut self.files, &flags);
+        if let Some(r) = &mut self.resident {
+            keep_flagged(r, &flags);
         }
         self
     }
@@ -449,18 +439,10 @@ impl Part {
                 Box::new(actorcast_zoo::Dataset::new(name, scenes, samples, model)?)
             }
             None => {
-                let counted = match self.stream.get() {
-                    Some(c) => c,
-                    None => {
-                        let store = Arc::new(LogStore::new(&self.run_dir, &self.files));
-                        let set = actorcast_zoo::StreamedDataset::new(name, store, &self.cfg, model, stream)?;
-                        if let Some((file, why)) = set.skipped().first() {
-                            bail!("{file}: {why} (it was read when the part was loaded)");
-                        }
-                        self.stream.get_or_init(|| set)
-                    }
-                };
-                Box::new(counted.for_model(model)?.with_config(stream)?)
+                // The part counted its scenes when it was loaded: the stream reads none to count.
+                let store = Arc::new(LogStore::new(&self.run_dir, &self.files));
+                let counts = self.info.iter().map(|i| (i.samples, i.id.clone())).collect();
+                Box::new(actorcast_zoo::StreamedDataset::from_counts(name, store, &self.cfg, model, stream, counts)?)
             }
         })
     }

@@ -114,7 +114,17 @@ pub(crate) enum TrainData<'a> {
     Streamed(&'a actorcast_zoo::StreamedDataset),
 }
 
-impl TrainData<'_> {
+impl<'a> TrainData<'a> {
+    /// `spec`'s training split `part`, streamed (when it streams) through `open_scenes` open scenes
+    /// with at most as many samples a scene an epoch as cover every scene within the model's budget
+    /// ([`StreamConfig::covering`]).
+    pub(crate) fn split(spec: &ModelSpec, part: &'a Part, open_scenes: usize) -> Self {
+        TrainData::Split(
+            part,
+            StreamConfig::covering(open_scenes, spec.train.iterations * spec.train.global_batch() as u64, part.scene_count()),
+        )
+    }
+
     /// The streaming settings that order its samples, when it streams (they are part of a trained
     /// model's inputs); `None` for a part held in memory.
     pub(crate) fn stream_config(&self) -> Option<StreamConfig> {
@@ -123,13 +133,6 @@ impl TrainData<'_> {
             TrainData::Streamed(s) => Some(s.config()),
         }
     }
-}
-
-/// The streaming settings of a model's training split `part` when it streams: `open_scenes` at
-/// once, and at most as many samples a scene an epoch as cover every scene within the model's
-/// budget ([`StreamConfig::covering`]).
-pub(crate) fn split_stream(spec: &ModelSpec, part: &Part, open_scenes: usize) -> StreamConfig {
-    StreamConfig::covering(open_scenes, spec.train.iterations * spec.train.global_batch() as u64, part.scene_count())
 }
 
 /// How a validation part streams (read in order, so only its open window matters).

@@ -77,7 +77,7 @@ impl Run<'_> {
                         }
                     },
                 };
-                let on = training::TrainData::Split(&train, training::split_stream(spec, &train, self.preset.stream_open_scenes));
+                let on = training::TrainData::split(spec, &train, self.preset.stream_open_scenes);
                 let inputs =
                     ("train-fold", fold.index, &fold.train, &fold.held_out, &d.data_key, &d.train_cfg, &d.eval_cfg, spec, &parent_key);
                 // The streaming settings order a streamed fold's samples: a change retrains.

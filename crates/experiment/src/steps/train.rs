@@ -33,7 +33,7 @@ impl Run<'_> {
             let on = match (spec.train_on, &d.sim_train) {
                 (TrainOn::Sim, Some(s)) => TrainData::Streamed(s),
                 (TrainOn::Sim, None) => bail!("model {} trains on simulated scenes, which this run has none of", spec.key),
-                (TrainOn::Split, _) => TrainData::Split(&d.train, training::split_stream(spec, &d.train, self.preset.stream_open_scenes)),
+                (TrainOn::Split, _) => TrainData::split(spec, &d.train, self.preset.stream_open_scenes),
             };
             // The streaming settings order a streamed part's samples: a change retrains.
             let key = match on.stream_config() {

@@ -135,6 +135,29 @@ impl std::fmt::Debug for StreamedDataset {
     }
 }
 
+/// Whether `model` can read samples cut with `sample_cfg`: the same horizon, and no more past
+/// states than they hold.
+fn check_model(name: &str, sample_cfg: &SampleConfig, model: &ModelConfig) -> Result<(), ZooError> {
+    if model.horizon != sample_cfg.horizon {
+        return Err(ZooError::data(
+            name,
+            format!("samples are cut with H = {}, the model predicts H = {}", sample_cfg.horizon, model.horizon),
+        ));
+    }
+    if model.min_sample_history() > sample_cfg.history {
+        return Err(ZooError::data(
+            name,
+            format!(
+                "samples hold {} past states, the model's state input reads {} past positions (sample history ≥ {})",
+                sample_cfg.history,
+                model.state_history,
+                model.min_sample_history()
+            ),
+        ));
+    }
+    Ok(())
+}
+
 impl StreamedDataset {
     /// Counts the samples of every scene of `store` under `sample_cfg` (in parallel, one scene a
     /// worker at a time) for a model configuration. A scene that cannot be read is named and
@@ -175,9 +198,48 @@ impl StreamedDataset {
                 Ok(Ok((samples.len(), scene.id)))
             })
             .collect();
+        let counted = counted.into_iter().collect::<Result<Vec<_>, ZooError>>()?;
+        Ok(Self::assemble(name, store, sample_cfg, model, rasterizer, cfg, counted))
+    }
+
+    /// A stream over `store` whose scenes' samples under `sample_cfg` are already counted
+    /// (`counts[i]`: the samples and `Scene::id` of scene i, as [`StreamedDataset::new`] would count
+    /// them), without reading a scene: the model's horizon and state input are checked against
+    /// `sample_cfg`, as [`StreamedDataset::for_model`] checks them.
+    pub fn from_counts(
+        name: impl Into<String>,
+        store: Arc<dyn SceneStore>,
+        sample_cfg: &SampleConfig,
+        model: &ModelConfig,
+        cfg: StreamConfig,
+        counts: Vec<(usize, String)>,
+    ) -> Result<Self, ZooError> {
+        let name = name.into();
+        if cfg.open_scenes == 0 {
+            return Err(ZooError::config("stream config", "open_scenes", "must be at least 1"));
+        }
+        if counts.len() != store.len() {
+            return Err(ZooError::data(&name, format!("{} counts for a store of {} scenes", counts.len(), store.len())));
+        }
+        check_model(&name, sample_cfg, model)?;
+        let rasterizer = crate::batch::cpu_rasterizer(&model.raster)?;
+        Ok(Self::assemble(name, store, sample_cfg, model, rasterizer, cfg, counts.into_iter().map(Ok).collect()))
+    }
+
+    /// The set of the scenes with samples among `counted` (per store scene: its samples and id, or
+    /// why it cannot be read).
+    fn assemble(
+        name: String,
+        store: Arc<dyn SceneStore>,
+        sample_cfg: &SampleConfig,
+        model: &ModelConfig,
+        rasterizer: CpuRasterizer,
+        cfg: StreamConfig,
+        counted: Vec<Result<(usize, String), String>>,
+    ) -> Self {
         let (mut scenes, mut starts, mut ids, mut skipped) = (Vec::new(), vec![0usize], Vec::new(), Vec::new());
         for (i, c) in counted.into_iter().enumerate() {
-            match c? {
+            match c {
                 Ok((0, _)) => {}
                 Ok((n, id)) => {
                     scenes.push(i);
@@ -187,7 +249,7 @@ impl StreamedDataset {
                 Err(e) => skipped.push((store.name(i), e)),
             }
         }
-        Ok(Self {
+        Self {
             name,
             store,
             sample_cfg: sample_cfg.clone(),
@@ -199,30 +261,14 @@ impl StreamedDataset {
             ids,
             skipped,
             cache: Mutex::new(Cache::default()),
-        })
+        }
     }
 
     /// The same scenes and counts for another model (its raster and state input), without counting
     /// again: the samples were cut with this set's [`SampleConfig`], so the model must predict its
     /// horizon and read no more past states than it holds.
     pub fn for_model(&self, model: &ModelConfig) -> Result<Self, ZooError> {
-        if model.horizon != self.sample_cfg.horizon {
-            return Err(ZooError::data(
-                &self.name,
-                format!("samples are cut with H = {}, the model predicts H = {}", self.sample_cfg.horizon, model.horizon),
-            ));
-        }
-        if model.min_sample_history() > self.sample_cfg.history {
-            return Err(ZooError::data(
-                &self.name,
-                format!(
-                    "samples hold {} past states, the model's state input reads {} past positions (sample history ≥ {})",
-                    self.sample_cfg.history,
-                    model.state_history,
-                    model.min_sample_history()
-                ),
-            ));
-        }
+        check_model(&self.name, &self.sample_cfg, model)?;
         let rasterizer = crate::batch::cpu_rasterizer(&model.raster)?;
         Ok(Self {
             name: self.name.clone(),

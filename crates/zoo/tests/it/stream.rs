@@ -174,6 +174,18 @@ fn a_cap_per_scene_lets_a_short_epoch_see_every_scene() {
     assert_eq!(all.epoch_batches(1, 3, 0).concat().len(), counts.iter().sum::<usize>());
     assert_eq!(set.scenes_opened(), opened);
     assert!(all.with_config(StreamConfig { open_scenes: 0, samples_per_scene: None }).is_err(), "an empty window is refused");
+    // Counts known beforehand (a split part counted when it was loaded): the same set, no scene read.
+    let ids: Vec<String> = (0..n).map(|i| scene(i, 20).id).collect();
+    let known =
+        StreamedDataset::from_counts("train", Arc::new(Built::new(n)), &sample_cfg(&m), &m, cfg, counts.iter().copied().zip(ids).collect())
+            .unwrap();
+    assert_eq!((known.len(), known.scene_ids()), (set.len(), set.scene_ids()));
+    assert_eq!(known.epoch_batches(1, 3, 0), set.epoch_batches(1, 3, 0));
+    assert_eq!(known.scenes_opened(), 0);
+    assert!(
+        StreamedDataset::from_counts("train", Arc::new(Built::new(n)), &sample_cfg(&m), &m, cfg, vec![(1, "a".into())]).is_err(),
+        "one count a scene"
+    );
     assert_eq!(StreamConfig::covering(64, 48_000, 2_000), StreamConfig { open_scenes: 64, samples_per_scene: Some(24) });
     assert_eq!(StreamConfig::covering(8, 10, 3).samples_per_scene, Some(4));
     assert_eq!(StreamConfig::covering(8, 0, 0).samples_per_scene, Some(1));
