@@ -72,7 +72,8 @@ pub use models::{
 };
 pub use train::{
     BatchSource, Dataset, FusedAdam, Loader, SceneStore, SelectBy, SigmaInit, StreamConfig, StreamedDataset, TrainConfig, TrainProgress,
-    TrainReport, ValMetrics, adam_optimizer, epoch_batches, optimizer_step, sequential_batches, train, train_source, validate,
+    TrainReport, ValMetrics, adam_optimizer, epoch_batches, optimizer_step, sequential_batches, spread_batches, train, train_source,
+    validate,
 };
 
 /// Re-exported so callers name devices and tensors with the same burn version.

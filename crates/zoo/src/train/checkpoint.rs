@@ -1,5 +1,5 @@
 //! Checkpoints with exact resume: `ckpt-<iteration>/` holds the network, Adam's state, the best
-//! validated weights and the run's counters (`state.json`); `latest.json` names the newest complete one
+//! validated weights, the weight average when the run keeps one, and the run's counters (`state.json`); `latest.json` names the newest complete one
 //! and is replaced atomically.
 
 use std::path::{Path, PathBuf};
@@ -36,9 +36,22 @@ fn one_rank() -> usize {
     1
 }
 
-/// What [`resume`] restores from a checkpoint: the network, the run's state, Adam's state and the best
-/// validated network so far.
-pub(super) type Resumed = (TrajectoryNet, RunState, ModuleOptimizer, Option<TrajectoryNet>);
+/// What [`resume`] restores from a checkpoint.
+pub(super) struct Resumed {
+    /// The network being trained.
+    pub(super) net: TrajectoryNet,
+    /// The run's counters.
+    pub(super) state: RunState,
+    /// Adam's state.
+    pub(super) optim: ModuleOptimizer,
+    /// The best validated network so far.
+    pub(super) best: Option<TrajectoryNet>,
+    /// The weight average ([`TrainConfig::weight_average`]), when the run keeps one.
+    pub(super) average: Option<TrajectoryNet>,
+}
+
+/// The weight average's file in a checkpoint.
+const AVERAGE_FILE: &str = "average.bpk";
 
 /// Restores the checkpoint at `dir` onto `device` (`optim` takes Adam's saved state); refuses one
 /// trained with another model config or schedule.
@@ -61,7 +74,7 @@ pub(super) fn resume(
         return Err(ZooError::config(
             dir.join("state.json").display().to_string(),
             "train",
-            "the checkpoint was trained with another schedule (iterations, batch, learning rate, decay, ε or seed)",
+            "the checkpoint was trained with another schedule (iterations, batch, learning rate, decay, warm-up, ε, seed or weight average)",
         ));
     }
     let net = load_weights(model.init(device), &dir.join("model.bpk"))?;
@@ -69,7 +82,21 @@ pub(super) fn resume(
     let optim = optim.load(&path).map_err(|e| ZooError::Record { path, reason: e.to_string() })?;
     let best_path = dir.join("best.bpk");
     let best = if best_path.exists() { Some(load_weights(model.init(device), &best_path)?.valid()) } else { None };
-    Ok((net, st, optim, best))
+    // The average starts after the first step, so every checkpoint of a run that keeps one has it.
+    let average = match cfg.weight_average {
+        Some(_) => {
+            let path = dir.join(AVERAGE_FILE);
+            if !path.exists() {
+                return Err(ZooError::data(
+                    "checkpoint",
+                    format!("{} is missing: the run keeps a weight average (train config `weight_average`)", path.display()),
+                ));
+            }
+            Some(load_weights(model.init(device), &path)?.valid())
+        }
+        None => None,
+    };
+    Ok(Resumed { net, state: st, optim, best, average })
 }
 
 fn save_weights(net: &TrajectoryNet, path: &Path) -> Result<(), ZooError> {
@@ -97,7 +124,8 @@ pub(super) fn latest_checkpoint(root: &Path) -> Result<Option<PathBuf>, ZooError
     Ok(Some(dir))
 }
 
-/// Writes `ckpt-<iteration>/` completely (model, Adam state, best weights, state.json), then points
+/// Writes `ckpt-<iteration>/` completely (model, Adam state, best weights, the weight average,
+/// state.json), then points
 /// `latest.json` at it with an atomic rename, then removes older checkpoint directories. A crash at
 /// any point leaves `latest.json` naming a complete checkpoint.
 pub(super) fn write_checkpoint(
@@ -106,6 +134,7 @@ pub(super) fn write_checkpoint(
     net: &TrajectoryNet,
     optim: &ModuleOptimizer,
     best: Option<&TrajectoryNet>,
+    average: Option<&TrajectoryNet>,
 ) -> Result<PathBuf, ZooError> {
     let name = format!("ckpt-{:010}", st.iteration);
     let dir = root.join(&name);
@@ -119,6 +148,9 @@ pub(super) fn write_checkpoint(
     optim.save(&op).map_err(|e| ZooError::Record { path: op.clone(), reason: e.to_string() })?;
     if let Some(b) = best {
         save_weights(b, &tmp.join("best.bpk"))?;
+    }
+    if let Some(a) = average {
+        save_weights(a, &tmp.join(AVERAGE_FILE))?;
     }
     let sp = tmp.join("state.json");
     write_atomic(&sp, &serde_json::to_vec_pretty(st).map_err(|e| ZooError::Json { path: sp.clone(), source: e })?)?;

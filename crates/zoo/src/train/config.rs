@@ -23,6 +23,13 @@ pub struct TrainConfig {
     pub lr_decay: f64,
     /// … every this many iterations (paper: 20,000).
     pub lr_decay_every: u64,
+    /// Ramp the learning rate up linearly over the first this many steps (step i at (i + 1) / n of
+    /// its rate); 0, the default and the paper's setting: no ramp. A fine-tune starts a fresh Adam,
+    /// whose first steps move every weight by about the full learning rate (its second-moment
+    /// estimate holds only a few gradients yet), and on some data orders that knocks a trained
+    /// network off its positions before the fine-tune's loss can guide it back.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub warmup_steps: u64,
     /// Adam's ε (the paper's framework, TensorFlow/Keras, defaults to 10⁻⁷).
     pub adam_epsilon: f64,
     /// Clip each step's gradients to this global L2 norm before Adam (`None`, the default and the
@@ -35,7 +42,8 @@ pub struct TrainConfig {
     pub checkpoint_every: u64,
     /// Validate every this many iterations (and at the end) when a validation set is given.
     pub val_every: u64,
-    /// Validate on at most this many samples (the first ones, in order); `None` = all.
+    /// Validate on at most this many samples, spread evenly over the set
+    /// ([`spread_batches`](crate::spread_batches)); `None` = all.
     pub val_max_samples: Option<usize>,
     /// Stop when this many validations in a row did not improve the selection criterion.
     pub patience: Option<usize>,
@@ -60,6 +68,15 @@ pub struct TrainConfig {
     /// How an Eq. 5 network fine-tuned from an Eq. 2 model (`init_from`) starts its σ̂.
     #[serde(default, skip_serializing_if = "SigmaInit::is_constant")]
     pub sigma_init: SigmaInit,
+    /// Validate, select and save an exponential moving average of the weights (and batch-norm
+    /// statistics) with this decay per step, instead of the last weights: `w̄ ← d_t·w̄ + (1 − d_t)·w`
+    /// with `d_t = min(d, (1 + t)/(10 + t))`, so it averages about the last 1 / (1 − d) steps; a
+    /// fine-tune (`init_from`) averages from the trained weights it starts from, at `d` from the
+    /// first step. `None`
+    /// (the default, and the paper: its last weights): no average. The average moves less than the
+    /// iterate with the data order, dropout masks and the CPU's rounding.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub weight_average: Option<f64>,
     /// Data-loader worker threads (each renders whole batches; rasterization inside a batch also uses rayon).
     pub loader_threads: usize,
     /// Batches each worker may render ahead.
@@ -74,6 +91,7 @@ impl Default for TrainConfig {
             learning_rate: 1e-4,
             lr_decay: 0.9,
             lr_decay_every: 20_000,
+            warmup_steps: 0,
             adam_epsilon: 1e-7,
             grad_clip_norm: None,
             seed: 0,
@@ -87,6 +105,7 @@ impl Default for TrainConfig {
             device: DeviceKind::Cpu,
             devices: Vec::new(),
             sigma_init: SigmaInit::Constant,
+            weight_average: None,
             loader_threads: 1,
             prefetch: 2,
         }
@@ -94,9 +113,11 @@ impl Default for TrainConfig {
 }
 
 impl TrainConfig {
-    /// The learning rate of step `iteration` (0-based): lr₀ · decay^⌊iteration / every⌋.
+    /// The learning rate of step `iteration` (0-based): lr₀ · decay^⌊iteration / every⌋, times
+    /// (iteration + 1) / `warmup_steps` during the warm-up.
     pub fn learning_rate_at(&self, iteration: u64) -> f64 {
-        self.learning_rate * self.lr_decay.powi((iteration / self.lr_decay_every.max(1)) as i32)
+        let rate = self.learning_rate * self.lr_decay.powi((iteration / self.lr_decay_every.max(1)) as i32);
+        if iteration < self.warmup_steps { rate * (iteration + 1) as f64 / self.warmup_steps as f64 } else { rate }
     }
 
     /// The devices a step runs on: `devices`, or `[device]` when that is empty.
@@ -135,12 +156,18 @@ impl TrainConfig {
         {
             return bad("grad_clip_norm", format!("{c} is not positive"));
         }
+        if let Some(d) = self.weight_average
+            && !(d.is_finite() && (0.0..1.0).contains(&d))
+        {
+            return bad("weight_average", format!("{d} is not in [0, 1)"));
+        }
         Ok(())
     }
 
     /// The fields that define the optimisation trajectory (a resumed run must match them).
-    pub(super) fn schedule_key(&self) -> (u64, usize, usize, u64, u64, u64, u64, u64, Option<u64>) {
+    pub(super) fn schedule_key(&self) -> ScheduleKey {
         (
+            self.warmup_steps,
             self.iterations,
             self.batch_size,
             self.device_list().len(),
@@ -150,8 +177,17 @@ impl TrainConfig {
             self.adam_epsilon.to_bits(),
             self.seed,
             self.grad_clip_norm.map(f64::to_bits),
+            self.weight_average.map(f64::to_bits),
         )
     }
+}
+
+/// [`TrainConfig::schedule_key`]: warm-up, iterations, batch, devices, learning rate, decay, decay
+/// interval, ε, seed, clipping and weight average (floats as bits).
+pub(super) type ScheduleKey = (u64, u64, usize, usize, u64, u64, u64, u64, u64, Option<u64>, Option<u64>);
+
+fn is_zero(n: &u64) -> bool {
+    *n == 0
 }
 
 /// How the σ̂ of an Eq. 5 fine-tune starts (§4: the uncertainty model "was initialized with a
@@ -266,4 +302,24 @@ pub struct TrainReport {
 
 fn one() -> usize {
     1
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_warm_up_ramps_the_learning_rate_then_the_decay_takes_over() {
+        let plain = TrainConfig { learning_rate: 1e-3, lr_decay: 0.5, lr_decay_every: 4, ..TrainConfig::default() };
+        let warm = TrainConfig { warmup_steps: 4, ..plain.clone() };
+        let rates: Vec<f64> = (0..6).map(|i| warm.learning_rate_at(i)).collect();
+        assert_eq!(rates, vec![0.25e-3, 0.5e-3, 0.75e-3, 1e-3, 0.5e-3, 0.5e-3]);
+        assert_eq!(plain.learning_rate_at(0), 1e-3, "no warm-up by default");
+        // Another warm-up is another schedule: a checkpoint of one does not resume the other.
+        assert_ne!(plain.schedule_key(), warm.schedule_key());
+        assert_ne!(plain.schedule_key(), TrainConfig { weight_average: Some(0.99), ..plain.clone() }.schedule_key());
+        // Unset, neither is written, so configs from before them keep their form.
+        let json = serde_json::to_string(&plain).unwrap_or_default();
+        assert!(!json.contains("warmup_steps") && !json.contains("weight_average"), "{json}");
+    }
 }

@@ -198,6 +198,21 @@ pub fn sequential_batches(len: usize, batch_size: usize) -> Vec<Vec<usize>> {
     (0..len).collect::<Vec<_>>().chunks(batch_size.max(1)).map(|c| c.to_vec()).collect()
 }
 
+/// In-order batches of at most `max` samples of `0..len` spread evenly over it (sample `⌊i·len/n⌋`
+/// for i < n = min(max, len); all of them when `max` is `None` or not below `len`): validation on a
+/// budget. Samples are cut scene after scene, so the first `max` would be the first few scenes (the
+/// quick preset's 1,024 were 2 of its 49 validation scenes) and the model kept would be the one
+/// that suits those; spread, every scene counts. A streamed set reads only the scenes that hold a
+/// chosen sample.
+pub fn spread_batches(len: usize, max: Option<usize>, batch_size: usize) -> Vec<Vec<usize>> {
+    let n = max.map_or(len, |m| m.min(len));
+    if n == len {
+        return sequential_batches(len, batch_size);
+    }
+    let picked: Vec<usize> = (0..n).map(|i| (i as u128 * len as u128 / n as u128) as usize).collect();
+    picked.chunks(batch_size.max(1)).map(|c| c.to_vec()).collect()
+}
+
 /// A prefetching loader: `threads` workers fill batches `w, w + threads, …` ahead of the consumer
 /// through bounded channels (`prefetch` batches each), and [`Loader::next`] returns them in order.
 /// Must live inside a [`std::thread::scope`].
@@ -273,6 +288,19 @@ mod tests {
         assert_eq!(all, (0..9).collect::<Vec<_>>());
         assert_eq!(epoch_batches(2, 64, 1, 0).len(), 1);
         assert_eq!(sequential_batches(5, 2), vec![vec![0, 1], vec![2, 3], vec![4]]);
+    }
+
+    #[test]
+    fn a_validation_budget_spreads_over_the_whole_set() {
+        let b = spread_batches(10, Some(4), 3);
+        assert_eq!(b, vec![vec![0, 2, 5], vec![7]]);
+        assert_eq!(spread_batches(5, None, 2), sequential_batches(5, 2));
+        assert_eq!(spread_batches(5, Some(9), 2), sequential_batches(5, 2));
+        let many: Vec<usize> = spread_batches(33_000, Some(1024), 64).concat();
+        assert_eq!(many.len(), 1024);
+        assert!(many.windows(2).all(|w| w[0] < w[1]), "distinct and in order");
+        assert!(many[1023] > 32_000, "the last samples are reached: {}", many[1023]);
+        assert!(spread_batches(0, Some(4), 3).is_empty());
     }
 
     #[test]

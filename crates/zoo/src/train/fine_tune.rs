@@ -10,7 +10,7 @@ use burn::nn::Linear;
 use burn::tensor::{Device, Tensor, TensorData};
 
 use super::config::{SigmaInit, TrainConfig};
-use super::data::{BatchSource, Loader, sequential_batches};
+use super::data::{BatchSource, Loader, spread_batches};
 use super::loss;
 use crate::batch::to_tensors;
 use crate::error::ZooError;
@@ -21,7 +21,7 @@ use crate::models::{DecoderNet, DropoutMode, LossKind, ModelConfig, TrajectoryNe
 type SigmaPrior = (Vec<f64>, Option<Vec<f64>>);
 
 /// The per-step σ̂ scale [`SigmaInit::FromErrors`] gives `model`: the RMS displacement error per step
-/// of the Eq. 2 model `cfg.init_from` on (the first `val_max_samples` of) `set`; `None` when it does
+/// of the Eq. 2 model `cfg.init_from` on `set` (at most `val_max_samples` of it, spread evenly); `None` when it does
 /// not apply (another init, no Eq. 2 source, or a prior already set). Deterministic, so a resumed run
 /// computes the same prior.
 ///
@@ -41,14 +41,15 @@ pub(super) fn sigma_prior(model: &ModelConfig, cfg: &TrainConfig, set: &dyn Batc
     let along_cross = model.along_cross();
     let device = cfg.device.device()?;
     let net = load_weights(source.init(&device), &dir.join(WEIGHTS_FILE))?.valid();
-    let n = cfg.val_max_samples.map_or(set.len(), |m| m.min(set.len()));
     let h = model.horizon;
     // Per step: Σ d² (isotropic), or Σ e_a² and Σ e_c² (along/cross).
     let mut sums = vec![0.0f64; h];
     let mut sums_cross = vec![0.0f64; h];
     let mut count = 0usize;
     std::thread::scope(|scope| {
-        for hb in Loader::spawn(scope, set, sequential_batches(n, cfg.batch_size), cfg.loader_threads, cfg.prefetch) {
+        for hb in
+            Loader::spawn(scope, set, spread_batches(set.len(), cfg.val_max_samples, cfg.batch_size), cfg.loader_threads, cfg.prefetch)
+        {
             let hb = hb?;
             let (image, state, target) = to_tensors(&hb, &device);
             let values = on_cpu_pool(&device, || {

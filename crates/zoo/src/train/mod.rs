@@ -3,6 +3,7 @@
 //! host batches in prefetching workers; [`StreamedDataset`] reads scenes on demand through a bounded window), data-parallel steps over several devices, the losses, and the
 //! one-pass Adam.
 
+pub(crate) mod average;
 pub(crate) mod checkpoint;
 pub mod collective;
 pub(crate) mod config;
@@ -17,6 +18,6 @@ pub(crate) mod trainer;
 
 pub use actorcast_kernels::{FusedAdam, adam_optimizer};
 pub use config::{SelectBy, SigmaInit, TrainConfig, TrainProgress, TrainReport, ValMetrics};
-pub use data::{BatchSource, Dataset, Loader, epoch_batches, sequential_batches};
+pub use data::{BatchSource, Dataset, Loader, epoch_batches, sequential_batches, spread_batches};
 pub use stream::{SceneStore, StreamConfig, StreamedDataset};
 pub use trainer::{optimizer_step, train, train_source, validate};

@@ -1,6 +1,7 @@
 //! The training loop (§4 Training): Adam, learning rate 10⁻⁴ decayed ×0.9 every 20,000 iterations,
 //! batch 64; on-the-fly rasters from a prefetching loader; atomic checkpoints with exact resume;
-//! validation, early stopping; fine-tuning an Eq. 5 model from an Eq. 2 one.
+//! validation, early stopping; fine-tuning an Eq. 5 model from an Eq. 2 one; optionally a moving
+//! average of the weights as the model validated and saved ([`super::average`]).
 
 use actorcast_kernels::adam_optimizer;
 use actorcast_kernels::on_cpu_pool;
@@ -13,10 +14,11 @@ use burn::module::Module;
 use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor};
 
-use super::checkpoint::{RunState, latest_checkpoint, resume, write_checkpoint};
+use super::average;
+use super::checkpoint::{Resumed, RunState, latest_checkpoint, resume, write_checkpoint};
 use super::collective::{Collective, all_reduce_step, rank_slice, world};
 use super::config::{TrainConfig, TrainProgress, TrainReport, ValMetrics};
-use super::data::{BatchSource, Loader, sequential_batches};
+use super::data::{BatchSource, Loader, spread_batches};
 use super::fine_tune::{fine_tune_init, sigma_prior};
 use super::loss::{self, scalar};
 use super::parallel::data_parallel_grads;
@@ -84,9 +86,9 @@ pub fn train_source(
 
     let optim: ModuleOptimizer = adam_optimizer(cfg.adam_epsilon as f32, cfg.grad_clip_norm.map(|c| c as f32));
     let latest = if cfg.resume { shared_latest(&*world, &ckpt_root)? } else { None };
-    let (net, mut st, mut optim, mut best_net, resumed_from) = match latest {
+    let (net, mut st, mut optim, mut best_net, mut average, resumed_from) = match latest {
         Some(dir) => {
-            let (net, st, optim, best) = resume(&dir, model, cfg, &ad, optim)?;
+            let Resumed { net, state: st, optim, best, average } = resume(&dir, model, cfg, &ad, optim)?;
             if st.ranks != ranks {
                 return Err(ZooError::config(
                     dir.join("state.json").display().to_string(),
@@ -95,14 +97,19 @@ pub fn train_source(
                 ));
             }
             let from = Some(st.iteration);
-            (net, st, optim, best, from)
+            (net, st, optim, best, average, from)
         }
         None => {
             let (net, st) = fresh(model, cfg, &ad, ranks)?;
-            (net, st, optim, None, None)
+            (net, st, optim, None, None, None)
         }
     };
     let local_devices = devices.len();
+    // A fine-tune's weight average starts at the trained weights it starts from (`average.rs`).
+    let fine_tune_average = average::starts_at_init(cfg);
+    if fine_tune_average && average.is_none() && st.iteration == 0 {
+        average = Some(net.valid());
+    }
 
     let mut slot = Some(net);
     let started = Instant::now();
@@ -155,6 +162,14 @@ pub fn train_source(
                     // The module moves into the step (no clone), so unshared tensors are updated in place.
                     Ok((optim_ref.step(lr, cur, grads), loss_value))
                 })?;
+                // A fresh network's weight average starts at the first step's weights (burn draws the
+                // initial ones lazily, inside that step's forward pass).
+                if let Some(d) = cfg.weight_average {
+                    average = Some(match average.take() {
+                        Some(a) => average::blend(a, &net, average::decay_at(d, iteration, fine_tune_average)),
+                        None => net.valid(),
+                    });
+                }
                 st.iteration += 1;
                 st.batch_in_epoch += 1;
                 samples_done += total;
@@ -167,14 +182,19 @@ pub fn train_source(
                 if let Some(v) = val_set
                     && (st.iteration % cfg.val_every == 0 || done)
                 {
-                    let m = validate_in(&*world, &net.valid(), v, cfg, st.iteration)?;
+                    // The network validated, selected and saved: the weight average when the run keeps one.
+                    // `valid()` snapshots the weights and batch-norm running statistics (a clone would share
+                    // the running statistics, which later steps keep updating).
+                    let candidate = match &average {
+                        Some(a) => a.valid(),
+                        None => net.valid(),
+                    };
+                    let m = validate_in(&*world, &candidate, v, cfg, st.iteration)?;
                     st.history.push(m);
                     if st.best.is_none_or(|b| cfg.select_by.key(&m) < cfg.select_by.key(&b)) {
                         st.best = Some(m);
                         st.since_best = 0;
-                        // `valid()` snapshots the weights and batch-norm running statistics (a clone would share the
-                        // running statistics, which later steps keep updating).
-                        best_net = Some(net.valid());
+                        best_net = Some(candidate);
                     } else {
                         st.since_best += 1;
                     }
@@ -185,7 +205,7 @@ pub fn train_source(
                 }
                 let mut checkpoint = None;
                 if rank == 0 && (st.iteration % cfg.checkpoint_every == 0 || done || stopped_early) {
-                    checkpoint = Some(write_checkpoint(&ckpt_root, &st, &net, &optim, best_net.as_ref())?);
+                    checkpoint = Some(write_checkpoint(&ckpt_root, &st, &net, &optim, best_net.as_ref(), average.as_ref())?);
                 }
                 let secs = started.elapsed().as_secs_f64();
                 let p = TrainProgress {
@@ -220,7 +240,9 @@ pub fn train_source(
         st.batch_in_epoch = 0;
     }
     let done = Done { resumed_from, stopped_early, samples_done, started, ranks, collective_seconds };
-    finish(out_dir, writer, best_net, slot, st, done)
+    // Without validation the saved model is the last weights, or their average when the run keeps one.
+    let last = average.or_else(|| slot.map(|n| n.valid()));
+    finish(out_dir, writer, best_net, last, st, done)
 }
 
 /// Whether `out_dir` is rank 0's output folder (rank 0's absolute path is broadcast).
@@ -289,21 +311,19 @@ struct Done {
     collective_seconds: f64,
 }
 
-/// Saves the final model (the best validated weights, else the last) and writes `train_report.json`
+/// Saves the final model (the best validated weights, else `last`) and writes `train_report.json`
 /// (when `writer`: rank 0 of a job).
 fn finish(
     out_dir: &Path,
     writer: bool,
     best_net: Option<TrajectoryNet>,
-    slot: Option<TrajectoryNet>,
+    last: Option<TrajectoryNet>,
     st: RunState,
     done: Done,
 ) -> Result<TrainReport, ZooError> {
     let Done { resumed_from, stopped_early, samples_done, started, ranks, collective_seconds } = done;
-    let final_net = match (best_net, slot) {
-        (Some(b), _) => b,
-        (None, Some(n)) => n.valid(),
-        (None, None) => return Err(ZooError::Interrupted("network lost after a failed step".into())),
+    let Some(final_net) = best_net.or(last) else {
+        return Err(ZooError::Interrupted("network lost after a failed step".into()));
     };
     let model_dir = out_dir.join("model");
     if writer {
@@ -349,7 +369,8 @@ fn check_source(name: &str, s: &dyn BatchSource, model: &ModelConfig) -> Result<
     Ok(())
 }
 
-/// Mean loss and displacement over (the first `val_max_samples` of) `set`, no dropout.
+/// Mean loss and displacement over `set` (at most `val_max_samples` of it, spread evenly:
+/// [`spread_batches`]), no dropout.
 pub fn validate(net: &TrajectoryNet, set: &dyn BatchSource, cfg: &TrainConfig, iteration: u64) -> Result<ValMetrics, ZooError> {
     validate_in(&super::collective::SingleProcess, net, set, cfg, iteration)
 }
@@ -363,10 +384,13 @@ fn validate_in(
     cfg: &TrainConfig,
     iteration: u64,
 ) -> Result<ValMetrics, ZooError> {
-    let n = cfg.val_max_samples.map_or(set.len(), |m| m.min(set.len()));
     let (rank, ranks) = (world.rank(), world.size());
-    let batches: Vec<Vec<usize>> =
-        sequential_batches(n, cfg.batch_size).into_iter().enumerate().filter(|(b, _)| b % ranks == rank).map(|(_, b)| b).collect();
+    let batches: Vec<Vec<usize>> = spread_batches(set.len(), cfg.val_max_samples, cfg.batch_size)
+        .into_iter()
+        .enumerate()
+        .filter(|(b, _)| b % ranks == rank)
+        .map(|(_, b)| b)
+        .collect();
     let device = cfg.device.device()?;
     let (mut loss_sum, mut de_sum, mut count) = (0.0, 0.0, 0usize);
     std::thread::scope(|scope| {

@@ -128,6 +128,80 @@ fn resume_after_an_interruption_continues_the_same_run() {
     assert!(e.contains("schedule"), "{e}");
 }
 
+/// A run that keeps a weight average saves the average (not the last weights), checkpoints it, and
+/// resumes to the same average; a resume with another decay, or a checkpoint without the average,
+/// is refused by name.
+#[test]
+fn a_weight_averaged_run_saves_and_resumes_its_average() {
+    let _guard = serial();
+    let cfg = tiny(Backbone::MobilenetV2, Decoder::Lstm { hidden: 8, increments: true }, LossKind::Mse, 32);
+    let cfg = actorcast_zoo::ModelConfig { dropout: 0.3, ..cfg };
+    let data = Synthetic::new(6, 32, 4, 2);
+    let plain = TrainConfig { iterations: 7, batch_size: 2, learning_rate: 1e-3, checkpoint_every: 2, seed: 9, ..TrainConfig::default() };
+    let tc = TrainConfig { weight_average: Some(0.9), ..plain.clone() };
+    let last = tempfile::tempdir().unwrap();
+    train_source(&cfg, &plain, &data, None, last.path(), &mut quiet).unwrap();
+    let full = tempfile::tempdir().unwrap();
+    train_source(&cfg, &tc, &data, None, full.path(), &mut quiet).unwrap();
+    // The same steps (the average does not touch training), but another saved network.
+    let (yl, ya) = crate::common::probe_outputs(&last.path().join("model"), &full.path().join("model"), 32);
+    let gap = yl.iter().zip(&ya).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
+    assert!(gap > 1e-4, "the averaged model equals the last weights (largest gap {gap})");
+
+    let cut = tempfile::tempdir().unwrap();
+    let err = train_source(&cfg, &tc, &data, None, cut.path(), &mut |p| {
+        if p.iteration == 5 { ControlFlow::Break(()) } else { ControlFlow::Continue(()) }
+    })
+    .unwrap_err();
+    assert!(matches!(err, ZooError::Interrupted(_)), "{err}");
+    let ckpt = cut.path().join("checkpoints").join("ckpt-0000000004");
+    assert!(ckpt.join("average.bpk").exists(), "the checkpoint holds the average");
+    // Another decay is another run.
+    let e = train_source(&cfg, &TrainConfig { resume: true, weight_average: Some(0.5), ..tc.clone() }, &data, None, cut.path(), &mut quiet)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("weight average"), "{e}");
+    let report = train_source(&cfg, &TrainConfig { resume: true, ..tc.clone() }, &data, None, cut.path(), &mut quiet).unwrap();
+    assert_eq!(report.resumed_from, Some(4));
+    let (yf, yc) = crate::common::probe_outputs(&full.path().join("model"), &cut.path().join("model"), 32);
+    for (x, y) in yf.iter().zip(&yc) {
+        assert!((x - y).abs() <= 1e-5 * x.abs().max(1.0), "resumed average {y} against uninterrupted {x}");
+    }
+
+    // A checkpoint that lost its average is named, not resumed from fresh weights.
+    let broken = tempfile::tempdir().unwrap();
+    train_source(&cfg, &TrainConfig { iterations: 4, ..tc.clone() }, &data, None, broken.path(), &mut |p| {
+        if p.iteration == 3 { ControlFlow::Break(()) } else { ControlFlow::Continue(()) }
+    })
+    .unwrap_err();
+    let ck = broken.path().join("checkpoints").join("ckpt-0000000002");
+    std::fs::remove_file(ck.join("average.bpk")).unwrap();
+    let e = train_source(&cfg, &TrainConfig { iterations: 4, resume: true, ..tc.clone() }, &data, None, broken.path(), &mut quiet)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("average.bpk") && e.contains("weight_average"), "{e}");
+    // A fine-tune's average starts at the trained weights it starts from: at a decay near 1 it stays
+    // there, while the fine-tune's last weights move away.
+    let moved = tempfile::tempdir().unwrap();
+    let anchored = tempfile::tempdir().unwrap();
+    let ft = TrainConfig { learning_rate: 1e-2, init_from: Some(last.path().join("model")), ..plain.clone() };
+    train_source(&cfg, &ft, &data, None, moved.path(), &mut quiet).unwrap();
+    train_source(&cfg, &TrainConfig { weight_average: Some(0.999_999), ..ft }, &data, None, anchored.path(), &mut quiet).unwrap();
+    let gap = |a: &std::path::Path, b: &std::path::Path| {
+        let (x, y) = crate::common::probe_outputs(a, b, 32);
+        x.iter().zip(&y).map(|(p, q)| (p - q).abs()).fold(0.0f32, f32::max)
+    };
+    let start = last.path().join("model");
+    let (kept, away) = (gap(&start, &anchored.path().join("model")), gap(&start, &moved.path().join("model")));
+    assert!(kept < 1e-3 * away.max(1e-3), "the fine-tune's average left its start by {kept} (its last weights by {away})");
+
+    // A decay outside [0, 1) is refused before training.
+    let e = train_source(&cfg, &TrainConfig { weight_average: Some(1.0), ..plain }, &data, None, broken.path(), &mut quiet)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("weight_average"), "{e}");
+}
+
 #[test]
 fn an_uncertainty_model_fine_tunes_from_a_point_model() {
     let _guard = serial();
