@@ -68,6 +68,16 @@ pub struct Args {
     /// there is. 0 always streams.
     #[arg(long)]
     pub resident_scenes: Option<usize>,
+    /// Seed of the networks' initialisation, data order and dropout masks only (default: `--seed`);
+    /// the simulated world and the split stay `--seed`'s. Two runs that differ only here show how
+    /// far a model's figures move with training noise alone, on the same test scenes.
+    #[arg(long)]
+    pub train_seed: Option<u64>,
+    /// Validate, select and save every network's moving average of its weights with this decay per
+    /// step (about the last 1 / (1 − d) steps; overrides the preset); 0 keeps the last weights, as
+    /// the paper does.
+    #[arg(long)]
+    pub weight_average: Option<f64>,
 }
 
 /// The experiment these options describe.
@@ -92,6 +102,8 @@ pub fn config(a: Args) -> anyhow::Result<ExperimentConfig> {
         calibration: a.calibration,
         prior: a.prior,
         resident_scenes: a.resident_scenes,
+        train_seed: a.train_seed,
+        weight_average: a.weight_average,
     })
 }
 

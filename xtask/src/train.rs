@@ -102,6 +102,10 @@ pub struct Args {
     /// Seed of initialisation, data order and dropout.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Validate, select and save a moving average of the weights with this decay per step (about
+    /// the last 1 / (1 − d) steps) instead of the last weights (default: the last, as the paper).
+    #[arg(long)]
+    weight_average: Option<f64>,
     /// Continue from the latest checkpoint in `--out`.
     #[arg(long)]
     resume: bool,
@@ -270,6 +274,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         val_max_samples: a.val_max,
         patience: a.patience,
         seed: a.seed,
+        weight_average: a.weight_average,
         resume: a.resume,
         init_from: a.init_from.clone(),
         device: devices[0],

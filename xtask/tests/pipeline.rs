@@ -145,8 +145,23 @@ fn smoke_preset_writes_a_complete_report() {
 fn killed_training_resumes_without_redoing_finished_steps() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("run");
+    // With a weight average and a training seed of its own: the average is checkpointed and resumed too.
     let args = |c: &mut Command| {
-        c.args(["pipeline", "--preset", "smoke", "--seed", "5", "--iterations", "400", "--out"]).arg(&out);
+        c.args([
+            "pipeline",
+            "--preset",
+            "smoke",
+            "--seed",
+            "5",
+            "--train-seed",
+            "11",
+            "--weight-average",
+            "0.9",
+            "--iterations",
+            "400",
+            "--out",
+        ])
+        .arg(&out);
     };
     let mut cmd = xtask();
     args(&mut cmd);
@@ -166,6 +181,8 @@ fn killed_training_resumes_without_redoing_finished_steps() {
     }
     child.kill().unwrap();
     child.wait().unwrap();
+    let latest: serde_json::Value = serde_json::from_slice(&std::fs::read(ckpts.join("latest.json")).unwrap()).unwrap();
+    assert!(ckpts.join(latest["dir"].as_str().unwrap()).join("average.bpk").is_file(), "the checkpoint holds the weight average");
     assert!(out.join("steps/data.json").is_file(), "the finished data step must be recorded");
     assert!(!out.join("steps/train-mnv2-lstm-eq2.json").is_file(), "training was killed, so it is not finished");
 
@@ -178,6 +195,23 @@ fn killed_training_resumes_without_redoing_finished_steps() {
     assert!(log.contains("[linear] up to date"), "{log}");
     assert!(log.contains("[train-mnv2-lstm-eq2] resumed from iteration"), "{log}");
     assert!(out.join("report.md").is_file());
+    // Every network trained with the training seed and the average; the split kept `--seed`'s.
+    let preset: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("preset.json")).unwrap()).unwrap();
+    for m in preset["models"].as_array().unwrap() {
+        assert_eq!((m["train"]["seed"].as_u64(), m["train"]["weight_average"].as_f64()), (Some(11), Some(0.9)), "{m:#}");
+    }
+    let split = std::fs::read(out.join("data/split.json")).unwrap();
+    let plain = dir.path().join("plain");
+    let o = xtask().args(["pipeline", "--preset", "smoke", "--seed", "5", "--iterations", "1", "--out"]).arg(&plain).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(std::fs::read(plain.join("data/split.json")).unwrap(), split, "--train-seed moved the split");
+
+    // A decay outside [0, 1) is refused by name before any work.
+    let bad = dir.path().join("bad");
+    let o = xtask().args(["pipeline", "--preset", "smoke", "--weight-average", "1.5", "--out"]).arg(&bad).output().unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && e.contains("weight average 1.5"), "{e}");
+    assert!(!bad.join("steps").exists(), "a refused run did no work");
 }
 
 /// `../shared/data` beside the checkout (the real-data fixtures, see its README).

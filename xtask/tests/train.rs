@@ -63,18 +63,27 @@ fn trains_a_point_model_then_fine_tunes_an_eq5_sigma_probe_from_it() {
     assert_eq!(TrainedModel::load(&point.join("model")).unwrap().config().loss, LossKind::Mse);
 
     // Eq. 5 from it, σ as a probe with gain 50: the model directory records the probe and predicts σ̂.
+    // It keeps a weight average, which its checkpoints hold.
     let eq5 = tmp.path().join("eq5");
-    let o = train(&eq5, &["--loss", "nll", "--sigma-probe", "50", "--init-from", point.join("model").to_str().unwrap()]);
+    let init = point.join("model");
+    let eq5_args = ["--loss", "nll", "--sigma-probe", "50", "--weight-average", "0.5", "--init-from", init.to_str().unwrap()];
+    let o = train(&eq5, &eq5_args);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let cfg = ModelConfig::load(&eq5.join("model").join("model.json")).unwrap();
     assert_eq!((cfg.loss, cfg.sigma_probe), (LossKind::Nll, Some(50.0)));
     let m = TrainedModel::load(&eq5.join("model")).unwrap();
     assert!(m.config().sigma_probe.is_some());
 
-    // Rerun with --resume: the run is complete, nothing is trained again.
-    let o = train(&eq5, &["--loss", "nll", "--sigma-probe", "50", "--resume", "--init-from", point.join("model").to_str().unwrap()]);
+    assert!(eq5.join("checkpoints/ckpt-0000000004/average.bpk").is_file(), "the checkpoint holds the weight average");
+
+    // Rerun with --resume: the run is complete, nothing is trained again; without the average it
+    // is another run, refused by name.
+    let o = train(&eq5, &[&eq5_args[..], &["--resume"]].concat());
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert_eq!(report(&eq5)["resumed_from"], 4, "{:#}", report(&eq5));
+    let o = train(&eq5, &["--loss", "nll", "--sigma-probe", "50", "--resume", "--init-from", init.to_str().unwrap()]);
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && e.contains("weight average"), "{e}");
 }
 
 /// More simulated scenes than fit the in-memory path (256): each is generated when training needs

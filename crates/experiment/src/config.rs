@@ -43,6 +43,13 @@ pub struct ExperimentConfig {
     /// A run of more than this many scenes streams every part from its logs (overrides the preset:
     /// [`Preset::resident_scenes`]; 0 always streams).
     pub resident_scenes: Option<usize>,
+    /// Seed of every network's initialisation, data order and dropout masks (overrides `seed` for
+    /// training only: the world and the split stay `seed`'s). Two runs that differ only here measure
+    /// how far an endpoint moves with training noise alone on the same test split.
+    pub train_seed: Option<u64>,
+    /// Every network's weight-average decay (overrides the preset: [`TrainConfig::weight_average`](actorcast_zoo::TrainConfig::weight_average));
+    /// `Some(0.0)` turns the average off (the last weights, as the paper).
+    pub weight_average: Option<f64>,
 }
 
 impl ExperimentConfig {
@@ -61,6 +68,8 @@ impl ExperimentConfig {
             calibration: None,
             prior: None,
             resident_scenes: None,
+            train_seed: None,
+            weight_average: None,
         }
     }
 
@@ -88,6 +97,15 @@ impl ExperimentConfig {
             preset.resident_scenes = n;
         }
         for m in &mut preset.models {
+            if let Some(s) = self.train_seed {
+                m.train.seed = s;
+            }
+            if let Some(d) = self.weight_average {
+                if !(d.is_finite() && (0.0..1.0).contains(&d)) {
+                    bail!("weight average {d}: a decay per step is in [0, 1) (0 turns the average off)");
+                }
+                m.train.weight_average = (d > 0.0).then_some(d);
+            }
             m.train.device = device;
             m.train.devices = if self.devices.len() > 1 { self.devices.clone() } else { Vec::new() };
         }

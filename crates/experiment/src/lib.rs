@@ -76,7 +76,8 @@ pub fn run(cfg: &ExperimentConfig) -> anyhow::Result<RunOutput> {
     let run_dir = &cfg.out;
     std::fs::create_dir_all(run_dir).with_context(|| format!("creating {}", run_dir.display()))?;
     let run_dir = run_dir.canonicalize().with_context(|| format!("resolving {}", run_dir.display()))?;
-    eprintln!("actorcast pipeline: preset {:?}, seed {}, run folder {}", cfg.preset, cfg.seed, run_dir.display());
+    let train_seed = cfg.train_seed.map(|s| format!(", training seed {s}")).unwrap_or_default();
+    eprintln!("actorcast pipeline: preset {:?}, seed {}{train_seed}, run folder {}", cfg.preset, cfg.seed, run_dir.display());
     write_atomic(&run_dir.join("preset.json"), &serde_json::to_vec_pretty(&preset)?)?;
     let steps = Steps::new(&run_dir);
     let mut r = Run { cfg, preset, device, run_dir, steps, started };

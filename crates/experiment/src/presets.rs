@@ -438,11 +438,29 @@ impl Preset {
                     // everywhere) steps. The fine-tune keeps the validated iteration with the best
                     // displacement: this short, its NLL keeps falling (σ̂ still sharpening) after its
                     // positions have started to get worse.
+                    //
+                    // Beyond the paper, for an endpoint that does not move with training noise or the
+                    // CPU's rounding (chosen on validation, `docs/bench-history.md`, 2026-12-24): every
+                    // stage validates and keeps its weight average at d = 0.998 (the fine-tunes' from the
+                    // Eq. 2 weights they start from), and the fine-tunes ramp their rate up over 60
+                    // steps. Two training seeds on one split then give Eq. 5 within 0.001 m and Eq. 2
+                    // within 0.004 m, against 0.04 m without.
                     models: two_stage(
                         "mnv2-lstm",
                         point,
-                        TrainConfig { lr_decay: 0.5, val_every: 400, ..schedule(4_400, 32, 1e-3, 1_100, seed) },
-                        TrainConfig { lr_decay: 0.5, select_by: SelectBy::Displacement, ..schedule(300, 32, 1e-4, 150, seed) },
+                        TrainConfig {
+                            lr_decay: 0.5,
+                            val_every: 400,
+                            weight_average: Some(0.998),
+                            ..schedule(4_400, 32, 1e-3, 1_100, seed)
+                        },
+                        TrainConfig {
+                            lr_decay: 0.5,
+                            select_by: SelectBy::Displacement,
+                            warmup_steps: 60,
+                            weight_average: Some(0.998),
+                            ..schedule(300, 32, 1e-4, 150, seed)
+                        },
                     ),
                     mc_passes: 100,
                     occlusion_stride: 4,
