@@ -18,7 +18,7 @@ fn xtask() -> Command {
 
 /// The committed baseline of the CPU kind the suite was first recorded on.
 fn baseline() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../benches/baselines/intel-r-xeon-r-processor-2-00ghz-2c.json")
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../benches/baselines/intel-r-xeon-r-processor-2-00ghz-avx512-2c.json")
 }
 
 fn read(path: &Path) -> Value {
@@ -131,7 +131,7 @@ fn baselines_per_cpu_kind_are_the_median_of_recorded_runs_so_half_of_a_speedup_l
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("baselines");
     std::fs::create_dir_all(&dir).unwrap();
-    std::fs::copy(baseline(), dir.join("intel-r-xeon-r-processor-2-00ghz-2c.json")).unwrap();
+    std::fs::copy(baseline(), dir.join("intel-r-xeon-r-processor-2-00ghz-avx512-2c.json")).unwrap();
     let mut run = read(&baseline());
     run["machine"]["cpu_model"] = "AMD EPYC 7B13".into();
     let at = |run: &mut Value, stamp: &str| run["recorded_at"] = stamp.into();
@@ -147,7 +147,7 @@ fn baselines_per_cpu_kind_are_the_median_of_recorded_runs_so_half_of_a_speedup_l
         write(&path, run);
         xtask().args(["bench", "--compare"]).arg(&dir).arg("--current").arg(&path).arg("--record").arg(&dir).output().unwrap()
     };
-    let own = dir.join("amd-epyc-7b13-2c.json");
+    let own = dir.join("amd-epyc-7b13-avx512-2c.json");
     let b32 = || {
         read(&own)["figures"].as_array().unwrap().iter().find(|f| f["key"] == "zoo_infer_b32").unwrap()["raw"]["median"].as_f64().unwrap()
     };

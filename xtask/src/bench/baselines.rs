@@ -1,5 +1,5 @@
 //! Baselines per CPU kind: `benches/baselines/<kind>.json`, one file for each kind of machine (CPU
-//! model and core count) that CI has run on.
+//! model, vector instructions and core count) that CI has run on.
 //!
 //! A figure normalised by the reference workload still moves by up to ~2.4× across CPU kinds
 //! (`docs/bench-history.md`), so a comparison across kinds needs a doubled threshold and lets a 2×
@@ -22,13 +22,17 @@ use anyhow::Context;
 use super::compare::Comparison;
 use super::record::{BenchRun, Machine};
 
-/// The file name of a machine's kind: the CPU model in lower-case words joined by `-`, then the
-/// core count, e.g. `intel-r-xeon-r-processor-2-00ghz-2c.json`.
+/// The file name of a machine's kind: the CPU model in lower-case words joined by `-`, the vector
+/// instructions ([`super::record::simd_level`]) and the core count, e.g.
+/// `amd-epyc-avx512-2c.json` (a run recorded before the vector instructions were kept:
+/// `amd-epyc-2c.json`). Hosts of one CPU model name with and without AVX-512 are two kinds: the
+/// same code ran inference 2× faster on an AVX-512 EPYC than on an AVX2 one.
 pub fn file_name(m: &Machine) -> String {
     let words: Vec<String> =
         m.cpu_model.split(|c: char| !c.is_ascii_alphanumeric()).filter(|w| !w.is_empty()).map(|w| w.to_ascii_lowercase()).collect();
     let model = if words.is_empty() { "unknown".to_string() } else { words.join("-") };
-    format!("{model}-{}c.json", m.cores)
+    let simd = m.simd.chars().filter(|c| c.is_ascii_alphanumeric()).collect::<String>().to_ascii_lowercase();
+    if simd.is_empty() { format!("{model}-{}c.json", m.cores) } else { format!("{model}-{simd}-{}c.json", m.cores) }
 }
 
 /// The baseline to compare `machine`'s run with, from a folder of baselines: its own kind's file
@@ -128,10 +132,35 @@ mod tests {
     }
 
     #[test]
-    fn kinds_are_named_by_cpu_model_and_cores() {
-        let r = on(run(&[]), "Intel(R) Xeon(R) Processor @ 2.00GHz", "t");
+    fn kinds_are_named_by_cpu_model_vector_instructions_and_cores() {
+        let mut r = on(run(&[]), "Intel(R) Xeon(R) Processor @ 2.00GHz", "t");
+        r.machine.simd = "avx512".into();
+        assert_eq!(file_name(&r.machine), "intel-r-xeon-r-processor-2-00ghz-avx512-2c.json");
+        assert_eq!(file_name(&on(run(&[]), " ", "t").machine), "unknown-avx2-2c.json");
+        // Recorded before the vector instructions were kept.
+        r.machine.simd.clear();
         assert_eq!(file_name(&r.machine), "intel-r-xeon-r-processor-2-00ghz-2c.json");
-        assert_eq!(file_name(&on(run(&[]), " ", "t").machine), "unknown-2c.json");
+    }
+
+    /// One CPU model name with and without AVX-512 is two kinds: an AVX-512 run finds no baseline
+    /// of its own beside the AVX2 one, is compared with a doubled threshold, and starts its own
+    /// file, so the AVX2 pool never takes it in.
+    #[test]
+    fn hosts_with_other_vector_instructions_keep_their_own_baselines() {
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = tmp.path();
+        let fig = |ms: f64| run(&[("zoo_infer_b32", Better::Lower, &[ms, ms, ms])]);
+        let avx2 = on(fig(200.0), "AMD EPYC", "2026-12-22T00:00:00Z");
+        assert!(matches!(record(dir, &avx2, None).unwrap(), Recorded::First(_)));
+        let mut wide = on(fig(100.0), "AMD EPYC", "2026-12-24T00:00:00Z");
+        wide.machine.simd = "avx512".into();
+        assert!(!wide.machine.same_kind(&avx2.machine));
+        let (p, same) = pick(dir, &wide.machine).unwrap().unwrap();
+        assert!(!same && p.ends_with("amd-epyc-avx2-2c.json"), "{}", p.display());
+        assert!(compare(&avx2, &wide, DEFAULT_THRESHOLD).unwrap().other_machine);
+        assert!(matches!(record(dir, &wide, None).unwrap(), Recorded::First(p) if p.ends_with("amd-epyc-avx512-2c.json")));
+        assert_eq!(BenchRun::load(&dir.join("amd-epyc-avx2-2c.json")).unwrap().pool.len(), 1, "the AVX2 pool is untouched");
+        assert!(pick(dir, &avx2.machine).unwrap().unwrap().1);
     }
 
     /// The gate of issue #32 with pooled baselines: one fast outlier does not move the baseline (the
@@ -146,7 +175,7 @@ mod tests {
             run(&[("zoo_infer_b32", Better::Lower, &[ms, ms * 1.01, ms * 0.99]), ("raster", Better::Higher, &[100.0, 101.0, 99.0])])
         };
         let epyc = "AMD EPYC";
-        let base_of = |dir: &Path| BenchRun::load(&dir.join("amd-epyc-2c.json")).unwrap();
+        let base_of = |dir: &Path| BenchRun::load(&dir.join("amd-epyc-avx2-2c.json")).unwrap();
         let b32 = |r: &BenchRun| r.figure("zoo_infer_b32").unwrap().normalised.median;
         let add = |r: &BenchRun| {
             let (p, same) = pick(dir, &r.machine).unwrap().unwrap();
@@ -154,10 +183,10 @@ mod tests {
             record(dir, r, c.as_ref()).unwrap()
         };
         // Another kind's older baseline; this kind has none yet.
-        on(fig(900.0), "Intel Xeon", "2026-12-15T00:00:00Z").save(&dir.join("intel-xeon-2c.json")).unwrap();
+        on(fig(900.0), "Intel Xeon", "2026-12-15T00:00:00Z").save(&dir.join("intel-xeon-avx2-2c.json")).unwrap();
         let first = on(fig(300.0), epyc, "2026-12-20T00:00:00Z");
         let (p, same) = pick(dir, &first.machine).unwrap().unwrap();
-        assert!(!same && p.ends_with("intel-xeon-2c.json"));
+        assert!(!same && p.ends_with("intel-xeon-avx2-2c.json"));
         assert!(matches!(record(dir, &first, None).unwrap(), Recorded::First(_)));
         assert_eq!(base_of(dir).pool.len(), 1);
         // One fast outlier joins the pool but the baseline stays at the slower middle.
@@ -195,11 +224,11 @@ mod tests {
     fn an_old_single_run_baseline_starts_the_pool() {
         let tmp = tempfile::tempdir().unwrap();
         let old = on(run(&[("raster", Better::Higher, &[100.0, 100.0])]), "AMD EPYC", "2026-12-20T00:00:00Z");
-        old.save(&tmp.path().join("amd-epyc-2c.json")).unwrap();
+        old.save(&tmp.path().join("amd-epyc-avx2-2c.json")).unwrap();
         let new = on(run(&[("raster", Better::Higher, &[120.0, 120.0])]), "AMD EPYC", "2026-12-21T00:00:00Z");
         let c = compare(&old, &new, DEFAULT_THRESHOLD).unwrap();
         assert!(matches!(record(tmp.path(), &new, Some(&c)).unwrap(), Recorded::Pooled(_, 2)));
-        let b = BenchRun::load(&tmp.path().join("amd-epyc-2c.json")).unwrap();
+        let b = BenchRun::load(&tmp.path().join("amd-epyc-avx2-2c.json")).unwrap();
         assert_eq!(b.figure("raster").unwrap().normalised.median, 100.0);
         assert!(pooled(&[]).is_err());
     }

@@ -59,7 +59,8 @@ pub struct Comparison {
     pub verdicts: Vec<Verdict>,
     /// Figures only one run has (not compared).
     pub unmatched: Vec<String>,
-    /// Whether the machines differ (CPU model or cores), which doubled the base threshold.
+    /// Whether the machines are of other kinds (CPU model, vector instructions or cores), which
+    /// doubled the base threshold.
     pub other_machine: bool,
 }
 
@@ -112,7 +113,7 @@ pub fn compare(old: &BenchRun, new: &BenchRun, base: f64) -> anyhow::Result<Comp
             new.quick
         );
     }
-    let other_machine = old.machine.cpu_model != new.machine.cpu_model || old.machine.cores != new.machine.cores;
+    let other_machine = !old.machine.same_kind(&new.machine);
     let base = if other_machine { (2.0 * base).min(0.9) } else { base };
     let mut verdicts = Vec::new();
     let mut unmatched = Vec::new();
@@ -165,6 +166,7 @@ pub(crate) mod tests {
                 memory_gib: 8.0,
                 os: "linux".into(),
                 load_average: None,
+                simd: "avx2".into(),
             },
             toolchain: "rustc".into(),
             reference: Reference { description: "r".into(), single_thread: one(1.0), all_cores: one(2.0) },

@@ -143,6 +143,7 @@ fn machine() -> Machine {
         memory_gib,
         os: format!("{} {}", std::env::consts::OS, std::env::consts::ARCH),
         load_average,
+        simd: record::simd_level().into(),
     }
 }
 

@@ -101,6 +101,41 @@ pub struct Machine {
     /// 1-minute load average when the run started (`/proc/loadavg`), when known.
     #[serde(default)]
     pub load_average: Option<f64>,
+    /// The widest vector instructions the CPU kernels dispatch to at run time (`avx512`, `avx2`,
+    /// `neon` or `scalar`; [`simd_level`]); empty in runs recorded before it was kept. One CPU
+    /// model name covers hosts with and without AVX-512 (an AMD EPYC read inference 2× faster with
+    /// it), so it is part of the CPU kind.
+    #[serde(default)]
+    pub simd: String,
+}
+
+impl Machine {
+    /// Whether `other` is the same CPU kind: CPU model, vector instructions and cores (the
+    /// baselines are kept per kind, [`super::baselines`]).
+    pub fn same_kind(&self, other: &Machine) -> bool {
+        self.cpu_model == other.cpu_model && self.simd == other.simd && self.cores == other.cores
+    }
+}
+
+/// The widest vector instruction set of this CPU among those the kernels (multiversioned
+/// `avx512f+avx512vl`, `avx2+fma`, `neon`) and `gemm` dispatch to.
+pub fn simd_level() -> &'static str {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("avx512vl") {
+            return "avx512";
+        }
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+            return "avx2";
+        }
+    }
+    #[cfg(target_arch = "aarch64")]
+    {
+        if std::arch::is_aarch64_feature_detected!("neon") {
+            return "neon";
+        }
+    }
+    "scalar"
 }
 
 /// The reference workload's scores (see `reference.rs`): higher = faster machine.
