@@ -96,14 +96,16 @@ impl ExperimentConfig {
         if let Some(n) = self.resident_scenes {
             preset.resident_scenes = n;
         }
+        if let Some(d) = self.weight_average
+            && !(d.is_finite() && (0.0..1.0).contains(&d))
+        {
+            bail!("weight average {d}: a decay per step is in [0, 1) (0 turns the average off)");
+        }
         for m in &mut preset.models {
             if let Some(s) = self.train_seed {
                 m.train.seed = s;
             }
             if let Some(d) = self.weight_average {
-                if !(d.is_finite() && (0.0..1.0).contains(&d)) {
-                    bail!("weight average {d}: a decay per step is in [0, 1) (0 turns the average off)");
-                }
                 m.train.weight_average = (d > 0.0).then_some(d);
             }
             m.train.device = device;
