@@ -201,9 +201,9 @@ pub fn sequential_batches(len: usize, batch_size: usize) -> Vec<Vec<usize>> {
 /// In-order batches of at most `max` samples of `0..len` spread evenly over it (sample `⌊i·len/n⌋`
 /// for i < n = min(max, len); all of them when `max` is `None` or not below `len`): validation on a
 /// budget. Samples are cut scene after scene, so the first `max` would be the first few scenes (the
-/// quick preset's 1,024 were 2 of its 49 validation scenes) and the model kept would be the one
-/// that suits those; spread, every scene counts. A streamed set reads only the scenes that hold a
-/// chosen sample.
+/// quick preset's first 1,024 of 16,406 were about 3 of its 49 validation scenes) and the model
+/// kept would be the one that suits those; spread, every scene counts. A streamed set reads only
+/// the scenes that hold a chosen sample.
 pub fn spread_batches(len: usize, max: Option<usize>, batch_size: usize) -> Vec<Vec<usize>> {
     let n = max.map_or(len, |m| m.min(len));
     if n == len {
