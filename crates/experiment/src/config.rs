@@ -4,7 +4,8 @@
 use std::path::PathBuf;
 
 use actorcast_zoo::DeviceKind;
-use anyhow::bail;
+use actorcast_zoo::TrainConfig;
+use anyhow::{Context, bail};
 
 use crate::data::DataFormat;
 use crate::presets::{CalibrationFit, Preset, PresetName, Prior};
@@ -97,9 +98,9 @@ impl ExperimentConfig {
             preset.resident_scenes = n;
         }
         if let Some(d) = self.weight_average
-            && !(d.is_finite() && (0.0..1.0).contains(&d))
+            && d != 0.0
         {
-            bail!("weight average {d}: a decay per step is in [0, 1) (0 turns the average off)");
+            TrainConfig::check_weight_average(d).with_context(|| format!("weight average {d} (0 turns the average off)"))?;
         }
         for m in &mut preset.models {
             if let Some(s) = self.train_seed {

@@ -156,10 +156,16 @@ impl TrainConfig {
         {
             return bad("grad_clip_norm", format!("{c} is not positive"));
         }
-        if let Some(d) = self.weight_average
-            && !(d.is_finite() && (0.0..1.0).contains(&d))
-        {
-            return bad("weight_average", format!("{d} is not in [0, 1)"));
+        if let Some(d) = self.weight_average {
+            Self::check_weight_average(d)?;
+        }
+        Ok(())
+    }
+
+    /// Checks a weight-average decay ([`TrainConfig::weight_average`]): in [0, 1).
+    pub fn check_weight_average(decay: f64) -> Result<(), ZooError> {
+        if !(decay.is_finite() && (0.0..1.0).contains(&decay)) {
+            return Err(ZooError::config("train config", "weight_average", format!("{decay} is not in [0, 1)")));
         }
         Ok(())
     }

@@ -68,6 +68,14 @@ impl Default for StreamConfig {
 }
 
 impl StreamConfig {
+    /// Checks the settings: at least one open scene.
+    fn check(&self) -> Result<(), ZooError> {
+        if self.open_scenes == 0 {
+            return Err(ZooError::config("stream config", "open_scenes", "must be at least 1"));
+        }
+        Ok(())
+    }
+
     /// `open_scenes`, with the cap that lets `samples` training samples (iterations × batch) cover
     /// each of `scenes` scenes once: ⌈samples / scenes⌉ a scene an epoch (at least 1).
     pub fn covering(open_scenes: usize, samples: u64, scenes: usize) -> Self {
@@ -135,15 +143,21 @@ impl std::fmt::Debug for StreamedDataset {
     }
 }
 
-/// Whether `model` can read samples cut with `sample_cfg`: the same horizon, and no more past
-/// states than they hold.
-fn check_model(name: &str, sample_cfg: &SampleConfig, model: &ModelConfig) -> Result<(), ZooError> {
+/// Whether `model` predicts the horizon of samples cut with `sample_cfg`.
+fn check_horizon(name: &str, sample_cfg: &SampleConfig, model: &ModelConfig) -> Result<(), ZooError> {
     if model.horizon != sample_cfg.horizon {
         return Err(ZooError::data(
             name,
             format!("samples are cut with H = {}, the model predicts H = {}", sample_cfg.horizon, model.horizon),
         ));
     }
+    Ok(())
+}
+
+/// Whether `model` can read samples cut with `sample_cfg`: the same horizon, and no more past
+/// states than they hold.
+fn check_model(name: &str, sample_cfg: &SampleConfig, model: &ModelConfig) -> Result<(), ZooError> {
+    check_horizon(name, sample_cfg, model)?;
     if model.min_sample_history() > sample_cfg.history {
         return Err(ZooError::data(
             name,
@@ -171,15 +185,9 @@ impl StreamedDataset {
         cfg: StreamConfig,
     ) -> Result<Self, ZooError> {
         let name = name.into();
-        if cfg.open_scenes == 0 {
-            return Err(ZooError::config("stream config", "open_scenes", "must be at least 1"));
-        }
-        if sample_cfg.horizon != model.horizon {
-            return Err(ZooError::data(
-                &name,
-                format!("samples are cut with H = {}, the model predicts H = {}", sample_cfg.horizon, model.horizon),
-            ));
-        }
+        cfg.check()?;
+        // The history is checked sample by sample below, naming the first one the model cannot read.
+        check_horizon(&name, sample_cfg, model)?;
         let rasterizer = crate::batch::cpu_rasterizer(&model.raster)?;
         let counted: Vec<Counted> = (0..store.len())
             .into_par_iter()
@@ -215,9 +223,7 @@ impl StreamedDataset {
         counts: Vec<(usize, String)>,
     ) -> Result<Self, ZooError> {
         let name = name.into();
-        if cfg.open_scenes == 0 {
-            return Err(ZooError::config("stream config", "open_scenes", "must be at least 1"));
-        }
+        cfg.check()?;
         if counts.len() != store.len() {
             return Err(ZooError::data(&name, format!("{} counts for a store of {} scenes", counts.len(), store.len())));
         }
@@ -293,9 +299,7 @@ impl StreamedDataset {
     /// The same scenes and counts read with other settings (another window or cap), without
     /// counting again.
     pub fn with_config(mut self, cfg: StreamConfig) -> Result<Self, ZooError> {
-        if cfg.open_scenes == 0 {
-            return Err(ZooError::config("stream config", "open_scenes", "must be at least 1"));
-        }
+        cfg.check()?;
         self.cfg = cfg;
         Ok(self)
     }

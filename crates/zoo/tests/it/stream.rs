@@ -240,10 +240,7 @@ fn a_streamed_run_killed_mid_epoch_resumes_to_the_same_weights() {
     let full = tempfile::tempdir().unwrap();
     train_source(&m, &tc, &set, None, full.path(), &mut |_| ControlFlow::Continue(())).unwrap();
     let cut = tempfile::tempdir().unwrap();
-    let e = train_source(&m, &tc, &set, None, cut.path(), &mut |p| {
-        if p.iteration == 5 { ControlFlow::Break(()) } else { ControlFlow::Continue(()) }
-    })
-    .unwrap_err();
+    let e = train_source(&m, &tc, &set, None, cut.path(), &mut crate::common::stop_at(5)).unwrap_err();
     assert!(matches!(e, ZooError::Interrupted(_)), "{e}");
     let report = train_source(&m, &TrainConfig { resume: true, ..tc }, &set, None, cut.path(), &mut |_| ControlFlow::Continue(())).unwrap();
     assert_eq!((report.resumed_from, report.history.len()), (Some(4), 0));

@@ -3,7 +3,7 @@
 
 use std::ops::ControlFlow;
 
-use crate::common::{Synthetic, serial, tiny};
+use crate::common::{Synthetic, serial, stop_at, tiny};
 use actorcast_zoo::burn::tensor::{Device, Distribution, Tensor};
 use actorcast_zoo::{
     Backbone, Decoder, DecoderNet, DropoutMode, LossKind, TrainConfig, TrainProgress, TrainedModel, ZooError, train_source,
@@ -93,10 +93,7 @@ fn resume_after_an_interruption_continues_the_same_run() {
     .unwrap();
 
     let cut = tempfile::tempdir().unwrap();
-    let err = train_source(&cfg, &tc, &data, None, cut.path(), &mut |p| {
-        if p.iteration == 5 { ControlFlow::Break(()) } else { ControlFlow::Continue(()) }
-    })
-    .unwrap_err();
+    let err = train_source(&cfg, &tc, &data, None, cut.path(), &mut stop_at(5)).unwrap_err();
     assert!(matches!(err, ZooError::Interrupted(_)), "{err}");
     // The checkpoint after step 4 is the latest; resuming repeats step 5 onwards.
     let mut resumed = Vec::new();
@@ -149,10 +146,7 @@ fn a_weight_averaged_run_saves_and_resumes_its_average() {
     assert!(gap > 1e-4, "the averaged model equals the last weights (largest gap {gap})");
 
     let cut = tempfile::tempdir().unwrap();
-    let err = train_source(&cfg, &tc, &data, None, cut.path(), &mut |p| {
-        if p.iteration == 5 { ControlFlow::Break(()) } else { ControlFlow::Continue(()) }
-    })
-    .unwrap_err();
+    let err = train_source(&cfg, &tc, &data, None, cut.path(), &mut stop_at(5)).unwrap_err();
     assert!(matches!(err, ZooError::Interrupted(_)), "{err}");
     let ckpt = cut.path().join("checkpoints").join("ckpt-0000000004");
     assert!(ckpt.join("average.bpk").exists(), "the checkpoint holds the average");
@@ -170,10 +164,7 @@ fn a_weight_averaged_run_saves_and_resumes_its_average() {
 
     // A checkpoint that lost its average is named, not resumed from fresh weights.
     let broken = tempfile::tempdir().unwrap();
-    train_source(&cfg, &TrainConfig { iterations: 4, ..tc.clone() }, &data, None, broken.path(), &mut |p| {
-        if p.iteration == 3 { ControlFlow::Break(()) } else { ControlFlow::Continue(()) }
-    })
-    .unwrap_err();
+    train_source(&cfg, &TrainConfig { iterations: 4, ..tc.clone() }, &data, None, broken.path(), &mut stop_at(3)).unwrap_err();
     let ck = broken.path().join("checkpoints").join("ckpt-0000000002");
     std::fs::remove_file(ck.join("average.bpk")).unwrap();
     let e = train_source(&cfg, &TrainConfig { iterations: 4, resume: true, ..tc.clone() }, &data, None, broken.path(), &mut quiet)

@@ -13,6 +13,11 @@ use rand_chacha::ChaCha8Rng;
 /// seeded runs stop being reproducible.
 static RNG: Mutex<()> = Mutex::new(());
 
+/// A progress callback that stops the run, like a kill, after step `n`.
+pub fn stop_at(n: u64) -> impl FnMut(&actorcast_zoo::TrainProgress) -> std::ops::ControlFlow<()> {
+    move |p| if p.iteration == n { std::ops::ControlFlow::Break(()) } else { std::ops::ControlFlow::Continue(()) }
+}
+
 /// Takes the binary-wide RNG lock for the rest of the test.
 pub fn serial() -> MutexGuard<'static, ()> {
     RNG.lock().unwrap_or_else(|p| p.into_inner())
