@@ -343,6 +343,17 @@ fn validation_runs_and_early_stopping_stops() {
     assert_eq!(best.samples, 3);
     assert!(best.loss.is_finite() && best.displacement_m > 0.0);
     assert!(r.history.len() >= 3);
+    // Resuming the stopped run trains nothing more: the same iteration, history and saved model.
+    let first = tempfile::tempdir().unwrap();
+    for f in ["model.json", "weights.bpk"] {
+        std::fs::copy(r.model_dir.join(f), first.path().join(f)).unwrap();
+    }
+    let again = train_source(&cfg, &TrainConfig { resume: true, ..tc }, &train_set, Some(&val_set), tmp.path(), &mut quiet).unwrap();
+    assert!(again.stopped_early);
+    assert_eq!((again.resumed_from, again.iterations), (Some(r.iterations), r.iterations));
+    assert_eq!(again.history, r.history);
+    let (a, b) = crate::common::probe_outputs(first.path(), &again.model_dir, 32);
+    assert_eq!(a, b, "the saved model is the stopped run's");
 }
 
 #[test]
