@@ -44,7 +44,7 @@ pub struct Args {
     /// figure regressed beyond its threshold.
     #[arg(long, value_name = "FILE|DIR")]
     pub compare: Option<PathBuf>,
-    /// Add this run to its CPU kind's baseline in DIR (`DIR/<cpu>-<cores>c.json`), which is the
+    /// Add this run to its CPU kind's baseline in DIR (`DIR/<cpu>-<simd>-<cores>c.json`), which is the
     /// median of the kind's newest 5 recorded runs (the first run starts it; a run with a regressed
     /// figure is not added); commit the file. Record three runs after a speedup to move it.
     #[arg(long, value_name = "DIR")]
