@@ -293,8 +293,14 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     })?;
     bar.finish();
     say(format!(
-        "done: {} iterations, {:.1} samples/s, final train loss {:.3}{}{}; model in {}",
+        "done: {} iterations{}, {:.1} samples/s, final train loss {:.3}{}{}; model in {}",
         report.iterations,
+        match (report.stopped_early, tc.patience) {
+            (true, Some(p)) => {
+                format!(" (stopped early of {}: {p} validation{} without a new best)", tc.iterations, if p == 1 { "" } else { "s" })
+            }
+            _ => String::new(),
+        },
         report.samples_per_sec,
         report.final_train_loss,
         report

@@ -128,3 +128,34 @@ fn bad_model_flags_are_named() {
         assert!(!o.status.success() && err.contains(want), "{flags:?}: {err}");
     }
 }
+
+/// `--patience N` ends the run after N validations without a new best, says so, and keeps the best
+/// validated model; `--resume` of the stopped run trains nothing more.
+#[test]
+fn patience_stops_a_run_whose_validation_stopped_improving() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("stop");
+    let run = |extra: &[&str]| {
+        let mut c = xtask();
+        c.args(["train", "--sim-scenes", "5", "--size", "32", "--width", "0.25", "--head-size", "16", "--batch", "2"]);
+        // A learning rate of ~0: after the first validation nothing improves but noise.
+        c.args(["--iterations", "50", "--lr", "1e-12", "--val-every", "2", "--val-max", "8", "--checkpoint-every", "10"]);
+        c.args(["--patience", "2", "--out"]).arg(&out).args(extra);
+        c.output().unwrap()
+    };
+    let o = run(&[]);
+    let log = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{log}");
+    let r = report(&out);
+    let n = r["iterations"].as_u64().unwrap();
+    assert!(r["stopped_early"] == true && n < 50, "{r:#}");
+    assert!(log.contains(&format!("done: {n} iterations (stopped early of 50: 2 validations without a new best)")), "{log}");
+    let best = r["best_val"]["iteration"].as_u64().unwrap();
+    let h = r["history"].as_array().unwrap();
+    assert_eq!(h.last().unwrap()["iteration"].as_u64(), Some(n));
+    assert_eq!(n, best + 4, "the second validation after the best ends it");
+    let o = run(&["--resume"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let again = report(&out);
+    assert_eq!((again["iterations"].as_u64(), again["resumed_from"].as_u64()), (Some(n), Some(n)), "{again:#}");
+}

@@ -354,6 +354,10 @@ struct RealSchedule {
     finetune_decay_every: u64,
     /// Validations per training run.
     validations: u64,
+    /// Early stopping of the Eq. 2 stages ([`TrainConfig::patience`]): stop after this many
+    /// validations in a row without a new best. The saved model is the best validated one either
+    /// way, so stopping only saves the steps after it.
+    patience: Option<usize>,
 }
 
 impl RealSchedule {
@@ -369,9 +373,15 @@ impl RealSchedule {
                 finetune_lr: 5e-4,
                 finetune_decay_every: 20_000,
                 validations: 2,
+                patience: None,
             },
-            // Two chains in the quick budget: 1,500 + 1,500 + 800 Eq. 2 steps and two 300-step Eq. 5
-            // stages (4,400 steps, as many as the simulated quick preset trains).
+            // Two chains in the quick budget: at most 1,500 + 1,500 + 800 Eq. 2 steps and two 300-step
+            // Eq. 5 stages (4,400 steps, as many as the simulated quick preset trains). On the real
+            // validation splits of `val15`, `val40` and both pooled, the real-only and the simulated
+            // Eq. 2 stages were best at their first validation (step 300; later ones overfit the
+            // ~30 training scenes), and in none of 15 Eq. 2 stages (cross-fit folds included) did a
+            // new best follow a validation without one: a patience of 1 validation stops them at
+            // step 600 and saves the same models (`docs/bench-history.md`, 2026-12-24).
             PresetName::Quick | PresetName::Ablation => Self {
                 sim_scenes: 160,
                 real: 1_500,
@@ -382,6 +392,7 @@ impl RealSchedule {
                 finetune_lr: 3e-4,
                 finetune_decay_every: 200,
                 validations: 5,
+                patience: Some(1),
             },
             PresetName::Paper => Self {
                 sim_scenes: 500,
@@ -393,6 +404,7 @@ impl RealSchedule {
                 finetune_lr: 1e-4,
                 finetune_decay_every: 20_000,
                 validations: 10,
+                patience: None,
             },
         }
     }
@@ -599,6 +611,7 @@ impl Preset {
             t.lr_decay_every = every;
             t.checkpoint_every = (iterations / 10).max(10);
             t.val_every = (iterations / s.validations).max(10);
+            t.patience = s.patience;
             t
         };
         self.sim.scenes = s.sim_scenes;
@@ -719,6 +732,27 @@ mod tests {
         let ac = smoke.models.iter().find(|m| m.model.along_cross()).unwrap();
         assert_eq!((ac.key.as_str(), ac.train.iterations), ("mnv2-lstm-eq5-ac", 20), "the smoke row stays tiny");
         assert_eq!(ac.method_name(), "MobileNet-v2 ×0.25 LSTM (Eq. 5, along/cross σ)");
+    }
+
+    #[test]
+    fn the_quick_real_chains_stop_their_eq2_stages_at_the_first_validation_without_a_new_best() {
+        let quick = Preset::new(PresetName::Quick, 0).for_real_data();
+        for m in &quick.models {
+            let want = (m.model.loss == LossKind::Mse).then_some(1);
+            assert_eq!(m.train.patience, want, "{}", m.key);
+            if want.is_some() {
+                assert_eq!(m.train.iterations / m.train.val_every, 5, "{}: five validations", m.key);
+            }
+        }
+        assert_eq!(quick.models.iter().filter(|m| m.train.patience.is_some()).count(), 3, "real, simulated and sim → real Eq. 2");
+        // The simulated preset, the paper's schedule and the smoke run keep every step.
+        for p in [
+            Preset::new(PresetName::Quick, 0),
+            Preset::new(PresetName::Paper, 0).for_real_data(),
+            Preset::new(PresetName::Smoke, 0).for_real_data(),
+        ] {
+            assert!(p.models.iter().all(|m| m.train.patience.is_none()), "{:?}", p.name);
+        }
     }
 
     #[test]

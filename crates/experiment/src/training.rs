@@ -173,8 +173,17 @@ fn train_model(spec: &ModelSpec, label: &str, init: Option<PathBuf>, dir: &Path,
     if let Some(from) = report.resumed_from {
         eprintln!("[{label}] resumed from iteration {from}");
     }
+    let stopped = match (report.stopped_early, cfg.patience, &report.best_val) {
+        (true, Some(p), Some(b)) => format!(
+            " (stopped early of {}: {p} validation{} without a new best; the saved model is iteration {}'s)",
+            cfg.iterations,
+            if p == 1 { "" } else { "s" },
+            b.iteration
+        ),
+        _ => String::new(),
+    };
     eprintln!(
-        "[{label}] {} iterations, {:.0} samples/s, final loss {:.3}",
+        "[{label}] {} iterations{stopped}, {:.0} samples/s, final loss {:.3}",
         report.iterations, report.samples_per_sec, report.final_train_loss
     );
     if let Some(choice) = choose_residual_scale(&dir.join("model"), val)? {
