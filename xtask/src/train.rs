@@ -96,7 +96,8 @@ pub struct Args {
     /// Validate on at most this many samples.
     #[arg(long)]
     val_max: Option<usize>,
-    /// Early-stopping patience, in validations.
+    /// Stop after this many validations in a row without a new best (early stopping; the saved model
+    /// is the best validated one either way). Default: train every step.
     #[arg(long)]
     patience: Option<usize>,
     /// Seed of initialisation, data order and dropout.
