@@ -296,12 +296,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     say(format!(
         "done: {} iterations{}, {:.1} samples/s, final train loss {:.3}{}{}; model in {}",
         report.iterations,
-        match (report.stopped_early, tc.patience) {
-            (true, Some(p)) => {
-                format!(" (stopped early of {}: {p} validation{} without a new best)", tc.iterations, if p == 1 { "" } else { "s" })
-            }
-            _ => String::new(),
-        },
+        tc.early_stop_note(&report).map(|note| format!(" ({note})")).unwrap_or_default(),
         report.samples_per_sec,
         report.final_train_loss,
         report

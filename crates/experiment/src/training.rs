@@ -173,13 +173,8 @@ fn train_model(spec: &ModelSpec, label: &str, init: Option<PathBuf>, dir: &Path,
     if let Some(from) = report.resumed_from {
         eprintln!("[{label}] resumed from iteration {from}");
     }
-    let stopped = match (report.stopped_early, cfg.patience, &report.best_val) {
-        (true, Some(p), Some(b)) => format!(
-            " (stopped early of {}: {p} validation{} without a new best; the saved model is iteration {}'s)",
-            cfg.iterations,
-            if p == 1 { "" } else { "s" },
-            b.iteration
-        ),
+    let stopped = match (cfg.early_stop_note(&report), &report.best_val) {
+        (Some(note), Some(b)) => format!(" ({note}; the saved model is iteration {}'s)", b.iteration),
         _ => String::new(),
     };
     eprintln!(

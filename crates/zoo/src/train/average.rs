@@ -79,16 +79,11 @@ mod tests {
     use super::*;
     use burn::tensor::Device;
 
+    /// Every float of a network, in the visiting order `blend` pairs them in.
     fn floats(net: &TrajectoryNet) -> Vec<f32> {
-        struct All(Vec<f32>);
-        impl ModuleVisitor for All {
-            fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
-                self.0.extend(p.val().into_data().try_to_vec::<f32>().unwrap());
-            }
-        }
-        let mut a = All(Vec::new());
-        net.visit(&mut a);
-        a.0
+        let mut all = Collect(Vec::new());
+        net.visit(&mut all);
+        all.0.into_iter().flat_map(|t| t.into_data().try_to_vec::<f32>().unwrap()).collect()
     }
 
     #[test]

@@ -72,8 +72,7 @@ pub struct TrainConfig {
     /// statistics) with this decay per step, instead of the last weights: `w̄ ← d_t·w̄ + (1 − d_t)·w`
     /// with `d_t = min(d, (1 + t)/(10 + t))`, so it averages about the last 1 / (1 − d) steps; a
     /// fine-tune (`init_from`) averages from the trained weights it starts from, at `d` from the
-    /// first step. `None`
-    /// (the default, and the paper: its last weights): no average. The average moves less than the
+    /// first step. `None` (the default, and the paper: its last weights): no average. The average moves less than the
     /// iterate with the data order, dropout masks and the CPU's rounding.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub weight_average: Option<f64>,
@@ -118,6 +117,17 @@ impl TrainConfig {
     pub fn learning_rate_at(&self, iteration: u64) -> f64 {
         let rate = self.learning_rate * self.lr_decay.powi((iteration / self.lr_decay_every.max(1)) as i32);
         if iteration < self.warmup_steps { rate * (iteration + 1) as f64 / self.warmup_steps as f64 } else { rate }
+    }
+
+    /// Why a run of this config ended before its last step, for a log line: `stopped early of
+    /// <iterations>: <patience> validation(s) without a new best`; `None` when `report` ran to the end.
+    pub fn early_stop_note(&self, report: &TrainReport) -> Option<String> {
+        match (report.stopped_early, self.patience) {
+            (true, Some(p)) => {
+                Some(format!("stopped early of {}: {p} validation{} without a new best", self.iterations, if p == 1 { "" } else { "s" }))
+            }
+            _ => None,
+        }
     }
 
     /// The devices a step runs on: `devices`, or `[device]` when that is empty.

@@ -117,7 +117,7 @@ pub fn train_source(
     let mut collective_seconds = 0.0;
     // A checkpoint taken when early stopping ended its run is a finished run: resuming it trains no
     // further (the loop below checks the patience only after a validation).
-    let mut stopped_early = resumed_from.is_some() && val_set.is_some() && cfg.patience.is_some_and(|p| st.since_best >= p);
+    let mut stopped_early = resumed_from.is_some() && cfg.patience.is_some_and(|p| st.since_best >= p);
     'epochs: while st.iteration < cfg.iterations && !stopped_early {
         let batches = train_set.epoch_batches(cfg.global_batch() * ranks, cfg.seed, st.epoch);
         let start = st.batch_in_epoch.min(batches.len());

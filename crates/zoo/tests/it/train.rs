@@ -140,10 +140,14 @@ fn a_weight_averaged_run_saves_and_resumes_its_average() {
     train_source(&cfg, &plain, &data, None, last.path(), &mut quiet).unwrap();
     let full = tempfile::tempdir().unwrap();
     train_source(&cfg, &tc, &data, None, full.path(), &mut quiet).unwrap();
+    // The largest gap between two saved models' outputs on one probe batch.
+    let gap = |a: &std::path::Path, b: &std::path::Path| {
+        let (x, y) = crate::common::probe_outputs(a, b, 32);
+        x.iter().zip(&y).map(|(p, q)| (p - q).abs()).fold(0.0f32, f32::max)
+    };
     // The same steps (the average does not touch training), but another saved network.
-    let (yl, ya) = crate::common::probe_outputs(&last.path().join("model"), &full.path().join("model"), 32);
-    let gap = yl.iter().zip(&ya).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
-    assert!(gap > 1e-4, "the averaged model equals the last weights (largest gap {gap})");
+    let g = gap(&last.path().join("model"), &full.path().join("model"));
+    assert!(g > 1e-4, "the averaged model equals the last weights (largest gap {g})");
 
     let cut = tempfile::tempdir().unwrap();
     let err = train_source(&cfg, &tc, &data, None, cut.path(), &mut stop_at(5)).unwrap_err();
@@ -178,10 +182,6 @@ fn a_weight_averaged_run_saves_and_resumes_its_average() {
     let ft = TrainConfig { learning_rate: 1e-2, init_from: Some(last.path().join("model")), ..plain.clone() };
     train_source(&cfg, &ft, &data, None, moved.path(), &mut quiet).unwrap();
     train_source(&cfg, &TrainConfig { weight_average: Some(0.999_999), ..ft }, &data, None, anchored.path(), &mut quiet).unwrap();
-    let gap = |a: &std::path::Path, b: &std::path::Path| {
-        let (x, y) = crate::common::probe_outputs(a, b, 32);
-        x.iter().zip(&y).map(|(p, q)| (p - q).abs()).fold(0.0f32, f32::max)
-    };
     let start = last.path().join("model");
     let (kept, away) = (gap(&start, &anchored.path().join("model")), gap(&start, &moved.path().join("model")));
     assert!(kept < 1e-3 * away.max(1e-3), "the fine-tune's average left its start by {kept} (its last weights by {away})");
