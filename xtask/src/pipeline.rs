@@ -12,8 +12,10 @@ use clap::builder::{PossibleValuesParser, TypedValueParser};
 /// Options of `cargo xtask pipeline`.
 #[derive(clap::Args, Debug, Clone)]
 pub struct Args {
-    /// Sizes and models: quick (default, ~14 min on 2 CPU cores), smoke (< 3 min), ablation (Table 1's
-    /// twelve rows, reduced size) or paper (full size, for a GPU).
+    /// Sizes and models: quick (default, ~14 min on 2 CPU cores), large (quick's networks on 2,000
+    /// simulated scenes streamed from their logs; with --data, pretrained on 10,000 simulated scenes
+    /// generated as training reads them), smoke (< 3 min), ablation (Table 1's twelve rows, reduced
+    /// size) or paper (full size, for a GPU).
     #[arg(long, default_value = "quick", value_parser = PossibleValuesParser::new(PresetName::ALL.map(PresetName::id)).try_map(|s| s.parse::<PresetName>()))]
     pub preset: PresetName,
     /// Where models train: cpu (burn flex), wgpu or cuda[:N] (needs the zoo's `wgpu` / `cuda` feature);
@@ -28,7 +30,7 @@ pub struct Args {
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Number of simulated scenes (overrides the preset); with `--data`, the simulated scenes the
-    /// sim-to-real chain pretrains on, streamed from their logs.
+    /// sim-to-real chain pretrains on, generated as training reads them (never written).
     #[arg(long)]
     pub scenes: Option<usize>,
     /// Training iterations of the point models (fine-tuning stages get a third; overrides the preset).

@@ -214,6 +214,32 @@ fn killed_training_resumes_without_redoing_finished_steps() {
     assert!(!bad.join("steps").exists(), "a refused run did no work");
 }
 
+/// `--preset large` is the quick preset's chain on a streamed world (here cut to 10 scenes and 4
+/// iterations, and streamed from 4 scenes on, as its 2,000 would be).
+#[test]
+fn large_preset_trains_the_quick_networks_on_a_streamed_world() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    let o = xtask()
+        .args(["pipeline", "--preset", "large", "--seed", "2", "--scenes", "10", "--iterations", "4", "--resident-scenes", "4", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    let log = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{log}");
+    assert!(log.contains("more than 4 scenes, so every part streams from its logs"), "{log}");
+    let preset: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("preset.json")).unwrap()).unwrap();
+    assert_eq!((preset["name"].as_str(), preset["sim"]["scenes"].as_u64()), (Some("Large"), Some(10)), "{preset:#}");
+    let models: Vec<(&str, u64)> = preset["models"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|m| (m["key"].as_str().unwrap(), m["model"]["raster"]["size"].as_u64().unwrap()))
+        .collect();
+    assert_eq!(models, [("mnv2-lstm-eq2", 64), ("mnv2-lstm-eq5", 64), ("mnv2-lstm-eq5-ac", 64)], "the quick preset's networks");
+    assert!(std::fs::read_to_string(out.join("report.md")).unwrap().contains("## Table 1"));
+}
+
 /// `../shared/data` beside the checkout (the real-data fixtures, see its README).
 fn shared_data() -> std::path::PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data")
@@ -259,8 +285,15 @@ fn smoke_pipeline_runs_on_real_logs_of_every_format_and_keeps_the_good_ones() {
     assert!(run.status.success(), "pipeline --data failed:\n{log}");
     assert!(!log.contains("panicked"), "{log}");
     assert!(log.contains("truncated.tfrecord") && log.contains("flipped.tfrecord"), "bad shards must be named:\n{log}");
-    // The simulated pretraining scenes (`--scenes`, the smoke preset's 6 otherwise) stream from their logs.
-    assert!(log.contains("from 8 simulated scenes, streamed through 64 open scenes, at most"), "{log}");
+    // The simulated pretraining scenes (`--scenes`, the smoke preset's 6 otherwise) are generated
+    // as training reads them, never written.
+    assert!(log.contains("from 8 simulated scenes, generated as training reads them, through 64 open scenes, at most"), "{log}");
+    assert!(!out.join("data/sim").exists(), "no simulated log is written");
+    // The sim-to-real model's directory still names every simulated scene it was pretrained on.
+    let prov: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("models/s2r-mnv2-lstm-eq5/model/provenance.json")).unwrap()).unwrap();
+    let pretrained = prov["seen"].as_object().unwrap().values().filter(|v| *v == "pretrain").count();
+    assert_eq!(pretrained, 8, "{:#}", prov["seen"]);
     // A run of more than `--resident-scenes` scenes reads every part from its logs when needed
     // (the cross-fit folds too).
     let samples = log.lines().find(|l| l.starts_with("[samples] train")).unwrap_or_else(|| panic!("{log}"));
@@ -282,7 +315,7 @@ fn smoke_pipeline_runs_on_real_logs_of_every_format_and_keeps_the_good_ones() {
         split["train"].as_array().unwrap().len() + split["val"].as_array().unwrap().len() + split["test"].as_array().unwrap().len(),
         17
     );
-    assert!(!split["pretrain"].as_array().unwrap().is_empty(), "the sim-to-real schedule needs simulated scenes");
+    assert!(split.get("pretrain").is_none(), "{split:#}");
 
     let report = std::fs::read_to_string(out.join("report.md")).unwrap();
     for section in [

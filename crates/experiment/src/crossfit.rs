@@ -534,7 +534,7 @@ mod tests {
 
     fn split(train: usize, val: usize) -> Split {
         let names = |p: &str, n: usize| (0..n).map(|i| format!("{p}{i}")).collect::<Vec<_>>();
-        Split { train: names("t", train), val: names("v", val), test: names("x", 2), pretrain: Vec::new() }
+        Split { train: names("t", train), val: names("v", val), test: names("x", 2) }
     }
 
     #[test]

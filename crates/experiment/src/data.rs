@@ -26,9 +26,6 @@ pub struct Split {
     pub val: Vec<String>,
     /// … of the test scenes.
     pub test: Vec<String>,
-    /// Simulated scenes for pretraining beside real data (the sim-to-real schedule); empty otherwise.
-    #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    pub pretrain: Vec<String>,
 }
 
 /// Generates the simulated scenes of `sim` and writes them as logs; returns the split.
@@ -77,7 +74,7 @@ pub fn import(run_dir: &Path, inputs: &[PathBuf], test_inputs: &[PathBuf], forma
         bail!("the cross-set split needs scenes on both sides: {} from --data, {} from --test-data", fit.len(), test.len());
     }
     let (train, val) = crate::split::split_train_val(fit, seed, |n| scene_id(n))?;
-    Ok(Split { train, val, test, pretrain: Vec::new() })
+    Ok(Split { train, val, test })
 }
 
 /// Imports real logs (as [`import`] does) and returns every log written, sorted: the data of
@@ -181,7 +178,7 @@ fn split(names: Vec<String>, seed: u64) -> anyhow::Result<Split> {
     // The test logs in name order, as `cargo xtask evaluate` reads any data: the same scenes give the
     // same samples in the same order, so the same bootstrap intervals.
     test.sort();
-    Ok(Split { train, val, test, pretrain: Vec::new() })
+    Ok(Split { train, val, test })
 }
 
 /// Writes the split.
@@ -198,7 +195,7 @@ pub fn load_split(run_dir: &Path) -> anyhow::Result<Split> {
 
 /// Whether every log of the split is present.
 pub fn split_ok(run_dir: &Path) -> bool {
-    load_split(run_dir).is_ok_and(|s| s.train.iter().chain(&s.val).chain(&s.test).chain(&s.pretrain).all(|f| run_dir.join(f).is_file()))
+    load_split(run_dir).is_ok_and(|s| s.train.iter().chain(&s.val).chain(&s.test).all(|f| run_dir.join(f).is_file()))
 }
 
 /// Logs of a run folder as a [`SceneStore`](actorcast_zoo::SceneStore): each scene read from its

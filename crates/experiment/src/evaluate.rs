@@ -232,7 +232,6 @@ pub fn evaluate(cfg: &EvaluateConfig) -> anyhow::Result<RunOutput> {
         train: first.seen.iter().filter(|(_, a)| **a == SeenAs::Train).map(|(id, _)| id.clone()).collect(),
         val: first.seen.iter().filter(|(_, a)| **a == SeenAs::Validation).map(|(id, _)| id.clone()).collect(),
         test: test_names,
-        pretrain: first.seen.iter().filter(|(_, a)| **a == SeenAs::Pretrain).map(|(id, _)| id.clone()).collect(),
     };
     let empty = Part::empty();
     let mut step_log = steps.log.clone();

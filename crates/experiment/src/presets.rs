@@ -15,11 +15,15 @@ use actorcast_sim::SimConfig;
 use actorcast_zoo::{Backbone, Decoder, LossKind, ModelConfig, SelectBy, SigmaInit, SigmaKind, TrainConfig};
 use serde::{Deserialize, Serialize};
 
-/// A preset's name (on the command line: `quick`, `smoke`, `ablation`, `paper`; see [`PresetName::id`]).
+/// A preset's name (on the command line: `quick`, `large`, `smoke`, `ablation`, `paper`; see [`PresetName::id`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum PresetName {
     /// Under 15 minutes on a 2-core CPU; shows the paper's ordering of methods.
     Quick,
+    /// The quick preset's networks and schedules on thousands of scenes, streamed: a simulated
+    /// world of [`LARGE_SIM_SCENES`] scenes, and beside real data (`--data`) a pretraining on
+    /// [`LARGE_PRETRAIN_SCENES`] simulated scenes generated as training reads them.
+    Large,
     /// Under 3 minutes; used by the test suite.
     Smoke,
     /// The twelve rows of Table 1 at reduced size.
@@ -30,12 +34,13 @@ pub enum PresetName {
 
 impl PresetName {
     /// Every preset, in the order the command line lists them.
-    pub const ALL: [PresetName; 4] = [PresetName::Quick, PresetName::Smoke, PresetName::Ablation, PresetName::Paper];
+    pub const ALL: [PresetName; 5] = [PresetName::Quick, PresetName::Large, PresetName::Smoke, PresetName::Ablation, PresetName::Paper];
 
-    /// The stable lowercase id (`quick`, `smoke`, `ablation`, `paper`).
+    /// The stable lowercase id (`quick`, `large`, `smoke`, `ablation`, `paper`).
     pub fn id(self) -> &'static str {
         match self {
             PresetName::Quick => "quick",
+            PresetName::Large => "large",
             PresetName::Smoke => "smoke",
             PresetName::Ablation => "ablation",
             PresetName::Paper => "paper",
@@ -50,7 +55,7 @@ impl std::str::FromStr for PresetName {
         Self::ALL
             .into_iter()
             .find(|p| p.id() == s)
-            .ok_or_else(|| format!("unknown preset `{s}` (expected quick, smoke, ablation or paper)"))
+            .ok_or_else(|| format!("unknown preset `{s}` (expected quick, large, smoke, ablation or paper)"))
     }
 }
 
@@ -208,6 +213,15 @@ fn default_resident_scenes() -> usize {
 fn default_open_scenes() -> usize {
     actorcast_zoo::StreamConfig::default().open_scenes
 }
+
+/// Simulated scenes of the [`PresetName::Large`] preset's world on simulated data: 2,000 of 20 s
+/// (the quick preset's 240 × 8.3), so 1,200 training scenes. More than
+/// [`DEFAULT_RESIDENT_SCENES`], so every part streams from its logs.
+pub const LARGE_SIM_SCENES: usize = 2_000;
+
+/// Simulated pretraining scenes of the [`PresetName::Large`] preset's real-data chains (the quick
+/// preset's 160 × 62.5), generated as training reads them and never written.
+pub const LARGE_PRETRAIN_SCENES: usize = 10_000;
 
 /// The number of folds of [`CalibrationFit::CrossFit`]: the 3:1:1 split's training and validation
 /// scenes are four fifths, so four folds of one fifth each, and every fold model trains on three
@@ -382,8 +396,8 @@ impl RealSchedule {
             // ~30 training scenes), and in none of 15 Eq. 2 stages (cross-fit folds included) did a
             // new best follow a validation without one: a patience of 1 validation stops them at
             // step 600 and saves the same models (`docs/bench-history.md`, 2026-12-24).
-            PresetName::Quick | PresetName::Ablation => Self {
-                sim_scenes: 160,
+            PresetName::Quick | PresetName::Ablation | PresetName::Large => Self {
+                sim_scenes: if name == PresetName::Large { LARGE_PRETRAIN_SCENES } else { 160 },
                 real: 1_500,
                 real_decay_every: 400,
                 pretrain: 1_500,
@@ -481,6 +495,10 @@ impl Preset {
                     stream_open_scenes: default_open_scenes(),
                     resident_scenes: DEFAULT_RESIDENT_SCENES,
                 }
+            }
+            PresetName::Large => {
+                let quick = Preset::new(PresetName::Quick, seed);
+                Preset { name, sim: SimConfig { scenes: LARGE_SIM_SCENES, ..quick.sim.clone() }, ..quick }
             }
             PresetName::Ablation => {
                 let fading = RasterConfig::with_size_same_view(64);
@@ -700,7 +718,7 @@ mod tests {
 
     #[test]
     fn every_training_preset_has_one_along_cross_row_fine_tuned_from_its_point_model() {
-        for name in [PresetName::Smoke, PresetName::Quick, PresetName::Ablation, PresetName::Paper] {
+        for name in PresetName::ALL {
             for real in [false, true] {
                 let p = if real { Preset::new(name, 0).for_real_data() } else { Preset::new(name, 0) };
                 let ac: Vec<&ModelSpec> = p.models.iter().filter(|m| m.model.along_cross()).collect();
@@ -732,6 +750,25 @@ mod tests {
         let ac = smoke.models.iter().find(|m| m.model.along_cross()).unwrap();
         assert_eq!((ac.key.as_str(), ac.train.iterations), ("mnv2-lstm-eq5-ac", 20), "the smoke row stays tiny");
         assert_eq!(ac.method_name(), "MobileNet-v2 ×0.25 LSTM (Eq. 5, along/cross σ)");
+    }
+
+    #[test]
+    fn the_large_preset_is_the_quick_one_on_thousands_of_streamed_scenes() {
+        for real in [false, true] {
+            let of = |name| if real { Preset::new(name, 7).for_real_data() } else { Preset::new(name, 7) };
+            let (quick, large) = (of(PresetName::Quick), of(PresetName::Large));
+            let want = if real { LARGE_PRETRAIN_SCENES } else { LARGE_SIM_SCENES };
+            assert_eq!(large.sim.scenes, want, "real {real}");
+            assert!(large.sim.scenes > 8 * quick.sim.scenes, "real {real}: thousands against {}", quick.sim.scenes);
+            // A simulated world that large streams every part; nothing else differs from quick.
+            assert!(real || large.sim.scenes > large.resident_scenes);
+            let mut same = serde_json::to_value(&large).unwrap();
+            same["name"] = serde_json::to_value(PresetName::Quick).unwrap();
+            same["sim"]["scenes"] = quick.sim.scenes.into();
+            assert_eq!(same, serde_json::to_value(&quick).unwrap(), "real {real}");
+        }
+        assert_eq!("large".parse::<PresetName>(), Ok(PresetName::Large));
+        assert!("huge".parse::<PresetName>().unwrap_err().contains("quick, large, smoke"));
     }
 
     #[test]

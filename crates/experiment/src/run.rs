@@ -47,8 +47,8 @@ pub(crate) struct Loaded {
     pub(crate) train: Part,
     pub(crate) val: Part,
     pub(crate) test: Part,
-    /// The simulated pretraining scenes, read from their logs as training needs them (bounded
-    /// memory, however many there are).
+    /// The simulated pretraining scenes, generated as training needs them (bounded memory and no
+    /// disk, however many there are).
     pub(crate) sim_train: Option<actorcast_zoo::StreamedDataset>,
 }
 

@@ -6,7 +6,7 @@ use std::time::Instant;
 
 use actorcast_scene::SampleConfig;
 use actorcast_zoo::{BatchSource, StreamConfig, StreamedDataset};
-use anyhow::bail;
+use anyhow::{Context, bail};
 use serde::Serialize;
 
 use crate::data::{self, DataFormat, Part, load_split};
@@ -43,14 +43,11 @@ impl Run<'_> {
             &data_key,
             || data::split_ok(run_dir),
             || {
-                let mut split = if cfg.data.is_empty() {
+                let split = if cfg.data.is_empty() {
                     data::simulate(run_dir, &preset.sim, cfg.seed)?
                 } else {
                     data::import(run_dir, &cfg.data, &cfg.test_data, cfg.format, cfg.seed)?
                 };
-                if pretrain {
-                    split.pretrain = data::simulate_logs(run_dir, &preset.sim, cfg.seed, "data/sim")?;
-                }
                 data::save_split(run_dir, &split)
             },
         )?;
@@ -68,7 +65,12 @@ impl Run<'_> {
         let test = Part::load(run_dir, &split.test, &eval_cfg, in_memory)?;
         let sim_train = match preset.models.iter().find(|m| m.train_on == TrainOn::Sim) {
             Some(first) if pretrain => {
-                let store = Arc::new(data::LogStore::new(run_dir, &split.pretrain));
+                // The simulated pretraining scenes are generated whenever training reads them
+                // (each from its own seeded stream, so the same scene every time), never written:
+                // any number of them costs no disk and bounded memory.
+                let world = actorcast_sim::World::new(preset.sim.clone(), cfg.seed).context("configuring the simulated world")?;
+                let scenes = preset.sim.scenes;
+                let store = Arc::new(data::SimStore::new(world, (0..scenes).collect()));
                 // Every pretraining scene once within the longest simulated run's budget: a window
                 // of open scenes alone would show a short run only its first few dozen scenes.
                 let budget = preset
@@ -78,13 +80,13 @@ impl Run<'_> {
                     .map(|m| m.train.iterations * m.train.global_batch() as u64)
                     .max()
                     .unwrap_or(0);
-                let stream = StreamConfig::covering(preset.stream_open_scenes, budget, split.pretrain.len());
+                let stream = StreamConfig::covering(preset.stream_open_scenes, budget, scenes);
                 let set = StreamedDataset::new("pretrain", store, &train_cfg, &first.model, stream)?;
                 for (name, why) in set.skipped() {
                     eprintln!("[samples] skipped {name}: {why}");
                 }
                 eprintln!(
-                    "[samples] pretraining {} (from {} simulated scenes, streamed through {} open scenes, at most {} a scene an epoch)",
+                    "[samples] pretraining {} (from {} simulated scenes, generated as training reads them, through {} open scenes, at most {} a scene an epoch)",
                     set.len(),
                     set.scene_count(),
                     stream.open_scenes,
