@@ -80,6 +80,11 @@ pub struct Args {
     /// the paper does.
     #[arg(long)]
     pub weight_average: Option<f64>,
+    /// Augment every network's training samples: each seen in its actor frame turned by an angle
+    /// drawn from ± this many degrees at every step (raster, past positions and targets together;
+    /// overrides the preset, at most 45); 0 turns none, as the paper.
+    #[arg(long, value_name = "DEG")]
+    pub rotation: Option<f64>,
 }
 
 /// The experiment these options describe.
@@ -106,6 +111,7 @@ pub fn config(a: Args) -> anyhow::Result<ExperimentConfig> {
         resident_scenes: a.resident_scenes,
         train_seed: a.train_seed,
         weight_average: a.weight_average,
+        rotation_deg: a.rotation,
     })
 }
 

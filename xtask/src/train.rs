@@ -107,6 +107,11 @@ pub struct Args {
     /// the last 1 / (1 − d) steps) instead of the last weights (default: the last, as the paper).
     #[arg(long)]
     weight_average: Option<f64>,
+    /// Augment the training samples: each seen in its actor frame turned by an angle drawn from ±
+    /// this many degrees at every step (raster, past positions and targets together; at most 45).
+    /// Default 0: none, as the paper.
+    #[arg(long, value_name = "DEG", default_value_t = 0.0)]
+    rotation: f64,
     /// Continue from the latest checkpoint in `--out`.
     #[arg(long)]
     resume: bool,
@@ -276,6 +281,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         patience: a.patience,
         seed: a.seed,
         weight_average: a.weight_average,
+        rotation_deg: a.rotation,
         resume: a.resume,
         init_from: a.init_from.clone(),
         device: devices[0],

@@ -157,6 +157,8 @@ fn killed_training_resumes_without_redoing_finished_steps() {
             "11",
             "--weight-average",
             "0.9",
+            "--rotation",
+            "5",
             "--iterations",
             "400",
             "--out",
@@ -198,7 +200,12 @@ fn killed_training_resumes_without_redoing_finished_steps() {
     // Every network trained with the training seed and the average; the split kept `--seed`'s.
     let preset: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("preset.json")).unwrap()).unwrap();
     for m in preset["models"].as_array().unwrap() {
-        assert_eq!((m["train"]["seed"].as_u64(), m["train"]["weight_average"].as_f64()), (Some(11), Some(0.9)), "{m:#}");
+        let t = &m["train"];
+        assert_eq!(
+            (t["seed"].as_u64(), t["weight_average"].as_f64(), t["rotation_deg"].as_f64()),
+            (Some(11), Some(0.9), Some(5.0)),
+            "{m:#}"
+        );
     }
     let split = std::fs::read(out.join("data/split.json")).unwrap();
     let plain = dir.path().join("plain");
@@ -211,6 +218,11 @@ fn killed_training_resumes_without_redoing_finished_steps() {
     let o = xtask().args(["pipeline", "--preset", "smoke", "--weight-average", "1.5", "--out"]).arg(&bad).output().unwrap();
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && e.contains("weight average 1.5"), "{e}");
+    assert!(!bad.join("steps").exists(), "a refused run did no work");
+    // So is a rotation beyond 45°.
+    let o = xtask().args(["pipeline", "--preset", "smoke", "--rotation", "50", "--out"]).arg(&bad).output().unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && e.contains("rotation augmentation 50°") && e.contains("rotation_deg"), "{e}");
     assert!(!bad.join("steps").exists(), "a refused run did no work");
 }
 

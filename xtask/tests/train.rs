@@ -87,21 +87,24 @@ fn trains_a_point_model_then_fine_tunes_an_eq5_sigma_probe_from_it() {
 }
 
 /// More simulated scenes than fit the in-memory path (256): each is generated when training needs
-/// it, and the run is as reproducible as one in memory.
+/// it, and the run is as reproducible as one in memory, with the rotation augmentation too.
 #[test]
 fn many_simulated_scenes_stream_and_train_reproducibly() {
     let tmp = tempfile::tempdir().unwrap();
-    let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
-    let o = train_on(300, &a, &[]);
+    let (a, b, plain) = (tmp.path().join("a"), tmp.path().join("b"), tmp.path().join("plain"));
+    let o = train_on(300, &a, &["--rotation", "10"]);
     let log = String::from_utf8_lossy(&o.stderr);
     assert!(o.status.success(), "{log}");
     assert!(log.contains("streaming 300 simulated scenes") && log.contains("streamed through 64 open scenes"), "{log}");
     assert_eq!(report(&a)["iterations"], 4);
-    assert!(train_on(300, &b, &[]).status.success());
+    assert!(train_on(300, &b, &["--rotation", "10"]).status.success());
     // The same seed trains the same network: the same losses and validation figures, to the bit.
     let (ra, rb) = (report(&a), report(&b));
     assert_eq!((&ra["final_train_loss"], &ra["history"]), (&rb["final_train_loss"], &rb["history"]));
     assert!(ra["history"].as_array().is_some_and(|h| h.len() == 2), "{ra:#}");
+    // The rotations are drawn: without them the same run trains on other inputs.
+    assert!(train_on(300, &plain, &[]).status.success());
+    assert_ne!(ra["final_train_loss"], report(&plain)["final_train_loss"]);
 }
 
 #[test]
@@ -122,6 +125,7 @@ fn bad_model_flags_are_named() {
         (&["--sigma-probe", "10"][..], "sigma_probe"),
         (&["--loss", "nll", "--sigma-probe", "0"][..], "sigma_probe"),
         (&["--backbone", "lenet"][..], "--backbone lenet"),
+        (&["--rotation", "60"][..], "rotation_deg"),
     ] {
         let o = train(&tmp.path().join("bad"), flags);
         let err = String::from_utf8_lossy(&o.stderr);

@@ -51,6 +51,10 @@ pub struct ExperimentConfig {
     /// Every network's weight-average decay (overrides the preset: [`TrainConfig::weight_average`](actorcast_zoo::TrainConfig::weight_average));
     /// `Some(0.0)` turns the average off (the last weights, as the paper).
     pub weight_average: Option<f64>,
+    /// Every network's training augmentation, degrees (overrides the preset:
+    /// [`TrainConfig::rotation_deg`](actorcast_zoo::TrainConfig::rotation_deg)): each training
+    /// sample seen in its actor frame turned by up to ± this angle; `Some(0.0)` turns none.
+    pub rotation_deg: Option<f64>,
 }
 
 impl ExperimentConfig {
@@ -71,6 +75,7 @@ impl ExperimentConfig {
             resident_scenes: None,
             train_seed: None,
             weight_average: None,
+            rotation_deg: None,
         }
     }
 
@@ -102,12 +107,20 @@ impl ExperimentConfig {
         {
             TrainConfig::check_weight_average(d).with_context(|| format!("weight average {d} (0 turns the average off)"))?;
         }
+        if let Some(r) = self.rotation_deg {
+            TrainConfig { rotation_deg: r, ..TrainConfig::default() }
+                .validate()
+                .with_context(|| format!("rotation augmentation {r}° (0 turns it off)"))?;
+        }
         for m in &mut preset.models {
             if let Some(s) = self.train_seed {
                 m.train.seed = s;
             }
             if let Some(d) = self.weight_average {
                 m.train.weight_average = (d > 0.0).then_some(d);
+            }
+            if let Some(r) = self.rotation_deg {
+                m.train.rotation_deg = r;
             }
             m.train.device = device;
             m.train.devices = if self.devices.len() > 1 { self.devices.clone() } else { Vec::new() };

@@ -124,15 +124,39 @@ impl CpuRasterizer {
             .par_chunks_mut(3 * n * n)
             .zip(targets.par_iter())
             .enumerate()
-            .map(|(i, (buf, t))| SCRATCH.with(|s| self.draw(scene, map, i, *t, buf, &mut s.borrow_mut())))
+            .map(|(i, (buf, t))| SCRATCH.with(|s| self.draw(scene, map, i, *t, 0.0, buf, &mut s.borrow_mut())))
             .try_reduce(RasterStats::default, |a, b| Ok(a + b))?;
         Ok(RasterStats { skipped_geometry: stats.skipped_geometry + map.skipped(), ..stats })
     }
 
     /// Single-threaded variant into a caller slice of 3·n·n bytes.
     pub fn render_one(&self, scene: &Scene, map: &PreparedMap, target: RasterTarget, out: &mut [u8]) -> Result<RasterStats, RasterError> {
+        self.render_one_turned(scene, map, target, 0.0, out)
+    }
+
+    /// [`render_one`](Self::render_one) in the actor frame turned by `rotation` radians
+    /// (counter-clockwise): the frame's x axis along the actor's heading + `rotation`, so the scene
+    /// appears turned by −`rotation` and the lane hues are taken against the turned axis. Training
+    /// augmentation draws small rotations ([`RasterTarget`]s stay the same); 0 is `render_one`.
+    pub fn render_one_turned(
+        &self,
+        scene: &Scene,
+        map: &PreparedMap,
+        target: RasterTarget,
+        rotation: f64,
+        out: &mut [u8],
+    ) -> Result<RasterStats, RasterError> {
         self.check_map(map)?;
-        let stats = SCRATCH.with(|s| self.draw(scene, map, 0, target, out, &mut s.borrow_mut()))?;
+        if !rotation.is_finite() {
+            return Err(RasterError::Target {
+                index: 0,
+                track_index: target.track_index,
+                step: target.step,
+                scene: scene.id.clone(),
+                reason: format!("the frame rotation {rotation} is not finite"),
+            });
+        }
+        let stats = SCRATCH.with(|s| self.draw(scene, map, 0, target, rotation, out, &mut s.borrow_mut()))?;
         Ok(RasterStats { skipped_geometry: stats.skipped_geometry + map.skipped(), ..stats })
     }
 
@@ -150,6 +174,7 @@ impl CpuRasterizer {
         map: &PreparedMap,
         index: usize,
         target: RasterTarget,
+        rotation: f64,
         out: &mut [u8],
         s: &mut Scratch,
     ) -> Result<RasterStats, RasterError> {
@@ -158,7 +183,7 @@ impl CpuRasterizer {
         let got = out.len();
         let mut canvas = Canvas::new(out, n).ok_or(RasterError::Buffer { what: "raster slice", expected: 3 * n * n, got })?;
         let actor = target_state(scene, index, target)?;
-        let frame = ActorFrame::of(actor);
+        let frame = if rotation == 0.0 { ActorFrame::of(actor) } else { ActorFrame::new(actor.position, actor.heading + rotation) };
         let tf = cfg.transform(&frame);
         let colors = &cfg.colors;
         let mut stats = RasterStats { rasters: 1, ..Default::default() };

@@ -4,7 +4,7 @@
 use std::cell::RefCell;
 
 use actorcast_raster::{CpuRasterizer, PreparedMap, RasterTarget};
-use actorcast_scene::{PredictorInput, Sample, Scene};
+use actorcast_scene::{ActorFrame, PredictorInput, Sample, Scene};
 use burn::tensor::{Device, Tensor, TensorData};
 use rayon::prelude::*;
 
@@ -113,15 +113,47 @@ pub fn render_batch(
     model: &ModelConfig,
     out: &mut HostBatch,
 ) -> Result<(), ZooError> {
-    let inputs: Vec<(&Scene, &PreparedMap, &PredictorInput)> = items.iter().map(|(sc, m, s)| (*sc, *m, &s.input)).collect();
-    render_inputs(rasterizer, &inputs, model, out)?;
+    render_batch_turned(rasterizer, items, model, &[], out)
+}
+
+/// [`render_batch`] with sample k seen in its actor frame turned by `rotations[k]` radians
+/// (counter-clockwise; an empty slice turns none): the raster
+/// ([`CpuRasterizer::render_one_turned`]), the past positions of the state and the target
+/// positions together, so that the sample is the same motion seen by an actor whose heading
+/// estimate was off by that angle. Speed, acceleration and heading change rate do not depend on
+/// the frame. Training augmentation ([`TrainConfig::rotation_deg`](crate::TrainConfig::rotation_deg)).
+pub fn render_batch_turned(
+    rasterizer: &CpuRasterizer,
+    items: &[(&Scene, &PreparedMap, &Sample)],
+    model: &ModelConfig,
+    rotations: &[f64],
+    out: &mut HostBatch,
+) -> Result<(), ZooError> {
+    if !rotations.is_empty() && rotations.len() != items.len() {
+        return Err(ZooError::Input(format!("{} frame rotations for a batch of {} samples", rotations.len(), items.len())));
+    }
+    let turn = |k: usize| rotations.get(k).copied().unwrap_or(0.0);
+    // A turned sample's input: the same states in the frame whose x axis is heading + rotation.
+    let turned: Vec<Option<PredictorInput>> = items
+        .iter()
+        .enumerate()
+        .map(|(k, (_, _, s))| {
+            let r = turn(k);
+            (r != 0.0).then(|| PredictorInput { frame: ActorFrame::new(s.frame.origin, s.frame.heading + r), ..s.input.clone() })
+        })
+        .collect();
+    let inputs: Vec<(&Scene, &PreparedMap, &PredictorInput)> =
+        items.iter().zip(&turned).map(|((sc, m, s), t)| (*sc, *m, t.as_ref().unwrap_or(&s.input))).collect();
+    render_inputs_turned(rasterizer, &inputs, model, rotations, out)?;
     let h = model.horizon;
     for (k, (_, _, s)) in items.iter().enumerate() {
         if s.future.len() == h {
+            // A point p of the actor frame is R(−rotation)·p in the turned one.
+            let (sin, cos) = (-turn(k)).sin_cos();
             let t = &mut out.targets[k * h * 2..(k + 1) * h * 2];
             for (i, p) in s.future.iter().enumerate() {
-                t[2 * i] = p.x as f32;
-                t[2 * i + 1] = p.y as f32;
+                t[2 * i] = (cos * p.x - sin * p.y) as f32;
+                t[2 * i + 1] = (sin * p.x + cos * p.y) as f32;
             }
         }
     }
@@ -136,16 +168,28 @@ pub fn render_inputs(
     model: &ModelConfig,
     out: &mut HostBatch,
 ) -> Result<(), ZooError> {
+    render_inputs_turned(rasterizer, items, model, &[], out)
+}
+
+/// [`render_inputs`] with raster k drawn in its actor frame turned by `rotations[k]` (empty: none);
+/// the inputs' own frames must be turned alike (their states are scaled from them).
+fn render_inputs_turned(
+    rasterizer: &CpuRasterizer,
+    items: &[(&Scene, &PreparedMap, &PredictorInput)],
+    model: &ModelConfig,
+    rotations: &[f64],
+    out: &mut HostBatch,
+) -> Result<(), ZooError> {
     let n = rasterizer.config().size;
     let px = 3 * n * n;
     let d = model.state_dim();
     out.reset(items.len(), n, model.horizon, d);
-    out.images.par_chunks_mut(px).zip(items.par_iter()).try_for_each(|(dst, (scene, map, s))| {
+    out.images.par_chunks_mut(px).zip(items.par_iter()).enumerate().try_for_each(|(k, (dst, (scene, map, s)))| {
         RASTER_SCRATCH.with(|buf| {
             let mut buf = buf.borrow_mut();
             buf.resize(px, 0);
             rasterizer
-                .render_one(scene, map, RasterTarget::from(*s), &mut buf)
+                .render_one_turned(scene, map, RasterTarget::from(*s), rotations.get(k).copied().unwrap_or(0.0), &mut buf)
                 .map_err(|e| ZooError::Raster { scene: scene.id.clone(), source: e })?;
             for (d, &b) in dst.iter_mut().zip(buf.iter()) {
                 *d = b as f32 * (1.0 / 255.0);

@@ -58,7 +58,7 @@ pub use train::mpi;
 pub use train::{collective, loss, parallel};
 
 pub use actorcast_kernels::{on_cpu_pool, tune_allocator_for_training};
-pub use batch::{HostBatch, render_batch, render_inputs, scaled_state};
+pub use batch::{HostBatch, render_batch, render_batch_turned, render_inputs, scaled_state};
 pub use device::DeviceKind;
 pub use error::ZooError;
 pub use infer::{

@@ -74,7 +74,7 @@ pub(super) fn resume(
         return Err(ZooError::config(
             dir.join("state.json").display().to_string(),
             "train",
-            "the checkpoint was trained with another schedule (iterations, batch, learning rate, decay, warm-up, ε, seed or weight average)",
+            "the checkpoint was trained with another schedule (iterations, batch, learning rate, decay, warm-up, ε, seed, weight average or rotation)",
         ));
     }
     let net = load_weights(model.init(device), &dir.join("model.bpk"))?;

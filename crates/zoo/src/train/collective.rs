@@ -88,7 +88,7 @@ pub fn world() -> Arc<dyn Collective> {
 
 /// Rank `rank`'s contiguous share of a batch of `indices` split over `size` ranks: the chunks
 /// [`crate::HostBatch::split`] makes (⌈n / size⌉ each, the last ones shorter or empty).
-pub fn rank_slice(indices: &[usize], rank: usize, size: usize) -> &[usize] {
+pub fn rank_slice<T>(indices: &[T], rank: usize, size: usize) -> &[T] {
     let per = indices.len().div_ceil(size.max(1)).max(1);
     let start = (rank * per).min(indices.len());
     let end = ((rank + 1) * per).min(indices.len());

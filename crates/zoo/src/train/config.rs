@@ -76,6 +76,15 @@ pub struct TrainConfig {
     /// iterate with the data order, dropout masks and the CPU's rounding.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub weight_average: Option<f64>,
+    /// Augmentation beyond the paper: each training sample is seen in its actor frame turned by an
+    /// angle drawn uniformly from ±`rotation_deg` degrees (raster, past positions and targets
+    /// together, [`render_batch_turned`](crate::render_batch_turned)), a fresh angle at every
+    /// step, drawn from (seed, iteration, position in the global batch) so a resumed run and any
+    /// number of ranks draw the same ones. It is the same motion seen by an actor whose heading
+    /// estimate is off by that angle; validation and inference never turn. 0 (the default and the
+    /// paper): no rotation. At most 45.
+    #[serde(default, skip_serializing_if = "is_zero_f64")]
+    pub rotation_deg: f64,
     /// Data-loader worker threads (each renders whole batches; rasterization inside a batch also uses rayon).
     pub loader_threads: usize,
     /// Batches each worker may render ahead.
@@ -105,6 +114,7 @@ impl Default for TrainConfig {
             devices: Vec::new(),
             sigma_init: SigmaInit::Constant,
             weight_average: None,
+            rotation_deg: 0.0,
             loader_threads: 1,
             prefetch: 2,
         }
@@ -169,6 +179,9 @@ impl TrainConfig {
         if let Some(d) = self.weight_average {
             Self::check_weight_average(d)?;
         }
+        if !(self.rotation_deg.is_finite() && (0.0..=45.0).contains(&self.rotation_deg)) {
+            return bad("rotation_deg", format!("{}° is not in [0, 45]", self.rotation_deg));
+        }
         Ok(())
     }
 
@@ -194,16 +207,32 @@ impl TrainConfig {
             self.seed,
             self.grad_clip_norm.map(f64::to_bits),
             self.weight_average.map(f64::to_bits),
+            self.rotation_deg.to_bits(),
         )
+    }
+
+    /// The frame rotation (radians) of the sample at position `position` of global batch
+    /// `iteration` ([`TrainConfig::rotation_deg`]): uniform in ±`rotation_deg`, 0 without it.
+    pub fn frame_rotation(&self, iteration: u64, position: usize) -> f64 {
+        if self.rotation_deg == 0.0 {
+            return 0.0;
+        }
+        let bits = crate::seed::mix(crate::seed::mix(self.seed ^ 0x524F_5441_5445, iteration), position as u64);
+        let u = (bits >> 11) as f64 / (1u64 << 53) as f64;
+        self.rotation_deg.to_radians() * (2.0 * u - 1.0)
     }
 }
 
 /// [`TrainConfig::schedule_key`]: warm-up, iterations, batch, devices, learning rate, decay, decay
-/// interval, ε, seed, clipping and weight average (floats as bits).
-pub(super) type ScheduleKey = (u64, u64, usize, usize, u64, u64, u64, u64, u64, Option<u64>, Option<u64>);
+/// interval, ε, seed, clipping, weight average and rotation (floats as bits).
+pub(super) type ScheduleKey = (u64, u64, usize, usize, u64, u64, u64, u64, u64, Option<u64>, Option<u64>, u64);
 
 fn is_zero(n: &u64) -> bool {
     *n == 0
+}
+
+fn is_zero_f64(x: &f64) -> bool {
+    *x == 0.0
 }
 
 /// How the σ̂ of an Eq. 5 fine-tune starts (§4: the uncertainty model "was initialized with a

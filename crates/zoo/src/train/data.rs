@@ -11,7 +11,7 @@ use rand::SeedableRng;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 
-use crate::batch::{HostBatch, render_batch};
+use crate::batch::{HostBatch, render_batch_turned};
 use crate::error::ZooError;
 use crate::models::config::ModelConfig;
 
@@ -30,6 +30,16 @@ pub trait BatchSource: Send + Sync {
     fn horizon(&self) -> usize;
     /// Fills `out` with the samples `indices` (in this order).
     fn fill(&self, indices: &[usize], out: &mut HostBatch) -> Result<(), ZooError>;
+    /// [`fill`](Self::fill) with sample k seen in its actor frame turned by `rotations[k]` radians
+    /// (raster, past positions and targets together: [`crate::render_batch_turned`]), the training
+    /// augmentation of [`TrainConfig::rotation_deg`](crate::TrainConfig::rotation_deg); an empty
+    /// slice turns none. By default a source cannot turn its samples and refuses any rotation but 0.
+    fn fill_turned(&self, indices: &[usize], rotations: &[f64], out: &mut HostBatch) -> Result<(), ZooError> {
+        if rotations.iter().all(|&r| r == 0.0) {
+            return self.fill(indices, out);
+        }
+        Err(ZooError::data("batch source", "this source cannot turn its samples' frames (TrainConfig::rotation_deg must be 0)"))
+    }
     /// The training batches of `epoch`, a function of `(seed, epoch)` alone (a resumed run skips
     /// to its batch): by default [`epoch_batches`], a seeded permutation of every sample; a
     /// [`StreamedDataset`](super::stream::StreamedDataset) draws through a window of open scenes.
@@ -160,6 +170,10 @@ impl BatchSource for Dataset {
     }
 
     fn fill(&self, indices: &[usize], out: &mut HostBatch) -> Result<(), ZooError> {
+        self.fill_turned(indices, &[], out)
+    }
+
+    fn fill_turned(&self, indices: &[usize], rotations: &[f64], out: &mut HostBatch) -> Result<(), ZooError> {
         if let Some(&bad) = indices.iter().find(|&&i| i >= self.samples.len()) {
             return Err(ZooError::data(&self.name, format!("sample index {bad} out of range ({} samples)", self.samples.len())));
         }
@@ -170,7 +184,7 @@ impl BatchSource for Dataset {
                 (&*self.scenes[*si], &*self.prepared[*si], s)
             })
             .collect();
-        render_batch(&self.rasterizer, &items, &self.model, out)
+        render_batch_turned(&self.rasterizer, &items, &self.model, rotations, out)
     }
 }
 
@@ -231,7 +245,21 @@ impl Loader {
         threads: usize,
         prefetch: usize,
     ) -> Self {
+        Self::spawn_turned(scope, source, batches, Vec::new(), threads, prefetch)
+    }
+
+    /// [`spawn`](Self::spawn) with batch b's samples in frames turned by `rotations[b]`
+    /// ([`BatchSource::fill_turned`]); batches past the end of `rotations` are not turned.
+    pub fn spawn_turned<'scope, 'env>(
+        scope: &'scope std::thread::Scope<'scope, 'env>,
+        source: &'env dyn BatchSource,
+        batches: Vec<Vec<usize>>,
+        rotations: Vec<Vec<f64>>,
+        threads: usize,
+        prefetch: usize,
+    ) -> Self {
         let threads = threads.max(1);
+        let rotations = Arc::new(rotations);
         source.plan(&batches);
         let total = batches.len();
         let batches = Arc::new(batches);
@@ -240,10 +268,12 @@ impl Loader {
             let (tx, rx) = sync_channel(prefetch.max(1));
             rxs.push(rx);
             let batches = Arc::clone(&batches);
+            let rotations = Arc::clone(&rotations);
             scope.spawn(move || {
                 for b in (w..batches.len()).step_by(threads) {
                     let mut hb = HostBatch::default();
-                    let r = source.fill(&batches[b], &mut hb).map(|_| hb);
+                    let turn = rotations.get(b).map_or(&[][..], Vec::as_slice);
+                    let r = source.fill_turned(&batches[b], turn, &mut hb).map(|_| hb);
                     let failed = r.is_err();
                     if tx.send(r).is_err() || failed {
                         return;

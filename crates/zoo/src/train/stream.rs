@@ -29,7 +29,7 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
 use super::data::{BatchSource, check_sample, cut_batches};
-use crate::batch::{HostBatch, render_batch};
+use crate::batch::{HostBatch, render_batch_turned};
 use crate::error::ZooError;
 use crate::models::config::ModelConfig;
 
@@ -444,6 +444,10 @@ impl BatchSource for StreamedDataset {
     }
 
     fn fill(&self, indices: &[usize], out: &mut HostBatch) -> Result<(), ZooError> {
+        self.fill_turned(indices, &[], out)
+    }
+
+    fn fill_turned(&self, indices: &[usize], rotations: &[f64], out: &mut HostBatch) -> Result<(), ZooError> {
         if let Some(&bad) = indices.iter().find(|&&i| i >= self.len()) {
             return Err(ZooError::data(&self.name, format!("sample index {bad} out of range ({} samples)", self.len())));
         }
@@ -493,7 +497,7 @@ impl BatchSource for StreamedDataset {
         if items.len() != located.len() {
             return Err(ZooError::data(&self.name, "a sample could not be cut from its scene"));
         }
-        let rendered = render_batch(&self.rasterizer, &items, &self.model, out);
+        let rendered = render_batch_turned(&self.rasterizer, &items, &self.model, rotations, out);
         let mut c = self.lock();
         c.opened += newly;
         for &(p, _) in &located {

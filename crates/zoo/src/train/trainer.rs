@@ -126,6 +126,17 @@ pub fn train_source(
         // Each batch's global size (the mean's denominator) and this rank's share of it.
         let totals: Vec<usize> = planned.iter().map(|b| b.len()).collect();
         let todo: Vec<Vec<usize>> = planned.iter().map(|b| rank_slice(b, rank, ranks).to_vec()).collect();
+        // The augmentation's frame rotations, by position in the global batch (this rank's share).
+        let rotations: Vec<Vec<f64>> = if cfg.rotation_deg > 0.0 {
+            (0..planned.len())
+                .map(|k| {
+                    let all: Vec<f64> = (0..totals[k]).map(|j| cfg.frame_rotation(st.iteration + k as u64, j)).collect();
+                    rank_slice(&all, rank, ranks).to_vec()
+                })
+                .collect()
+        } else {
+            Vec::new()
+        };
         if let Some(short) = totals.iter().find(|&&n| n < ranks) {
             return Err(ZooError::data(
                 "train",
@@ -134,7 +145,7 @@ pub fn train_source(
         }
         let mut interrupted = false;
         let result: Result<(), ZooError> = std::thread::scope(|scope| {
-            let loader = Loader::spawn(scope, train_set, todo, cfg.loader_threads, cfg.prefetch);
+            let loader = Loader::spawn_turned(scope, train_set, todo, rotations, cfg.loader_threads, cfg.prefetch);
             for (k, hb) in loader.enumerate() {
                 let hb = hb?;
                 let total = totals[k];

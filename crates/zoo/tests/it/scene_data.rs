@@ -181,6 +181,54 @@ fn add_epistemic_names_a_mismatch() {
     assert!(with.sigma.unwrap().iter().all(|&s| (s - 2f64.sqrt()).abs() < 1e-12), "σ_total² = 1 + 1");
 }
 
+/// A frame turned by 90° (its x axis along the actor's left): the road along the actor's heading
+/// runs across the raster instead of up it, the past positions (behind) move to the actor's left
+/// and the future (ahead) to its right, and the speed stays. An empty rotation list is the plain
+/// fill; a list of the wrong length is refused.
+#[test]
+fn a_turned_frame_turns_the_raster_the_past_positions_and_the_targets_together() {
+    let _guard = crate::common::serial();
+    let scene = Arc::new(road_scene());
+    let model = actorcast_zoo::ModelConfig { state_history: 3, ..tiny(Backbone::MobilenetV2, Decoder::Fc, LossKind::Nll, 32) };
+    let cfg = SampleConfig { horizon: model.horizon, history: model.sample_history(), ..SampleConfig::default() };
+    let set = Dataset::from_scenes("train", vec![scene.clone()], &cfg, &model).unwrap();
+    let (mut plain, mut same, mut turned) = (HostBatch::default(), HostBatch::default(), HostBatch::default());
+    set.fill(&[0], &mut plain).unwrap();
+    set.fill_turned(&[0], &[], &mut same).unwrap();
+    assert_eq!(plain, same);
+    set.fill_turned(&[0], &[std::f64::consts::FRAC_PI_2], &mut turned).unwrap();
+    let e = set.fill_turned(&[0], &[0.1, 0.2], &mut same).unwrap_err().to_string();
+    assert!(e.contains("2 frame rotations for a batch of 1"), "{e}");
+
+    let pos = model.scales.position_m;
+    assert_eq!(plain.states[..3], turned.states[..3], "speed, acceleration and turn rate do not depend on the frame");
+    for k in 1..=3 {
+        let (x, y) = (plain.states[1 + 2 * k] as f64 * pos, plain.states[2 + 2 * k] as f64 * pos);
+        let (xt, yt) = (turned.states[1 + 2 * k] as f64 * pos, turned.states[2 + 2 * k] as f64 * pos);
+        assert!(x < -0.1 && (xt - y).abs() < 1e-4 && (yt + x).abs() < 1e-4, "past position {k}: ({x}, {y}) → ({xt}, {yt})");
+    }
+    for h in 0..model.horizon {
+        let (x, y) = (plain.targets[2 * h], plain.targets[2 * h + 1]);
+        let (xt, yt) = (turned.targets[2 * h], turned.targets[2 * h + 1]);
+        assert!(x > 0.1 && (xt - y).abs() < 1e-5 && (yt + x).abs() < 1e-5, "target {h}: ({x}, {y}) → ({xt}, {yt})");
+    }
+    // Drawn pixels (any channel above black) on the actor's row and on its column.
+    let n = model.raster.size;
+    let (col, row) = (model.raster.actor_col, n - 1 - model.raster.actor_row_from_bottom);
+    let drawn = |hb: &HostBatch, px: &mut dyn Iterator<Item = (usize, usize)>| {
+        px.filter(|&(r, c)| (0..3).any(|ch| hb.images[(ch * n + r) * n + c] > 0.0)).count()
+    };
+    let along_row = |hb: &HostBatch| drawn(hb, &mut (0..n).map(|c| (row, c)));
+    let along_col = |hb: &HostBatch| drawn(hb, &mut (0..n).map(|r| (r, col)));
+    assert!(
+        along_col(&plain) == n && along_row(&plain) < n / 2,
+        "plain: road up the raster ({} / {})",
+        along_col(&plain),
+        along_row(&plain)
+    );
+    assert!(along_row(&turned) == n && along_col(&turned) < n / 2, "turned: road across ({} / {})", along_row(&turned), along_col(&turned));
+}
+
 #[test]
 fn past_positions_reach_the_state_input_and_short_histories_are_named() {
     let _guard = crate::common::serial();

@@ -221,7 +221,8 @@ fn bad_scenes_are_named_and_skipped_and_a_changed_scene_is_an_error() {
 }
 
 /// Killed after step 5 of an epoch of 21 batches, resumed from the checkpoint of step 4, trained
-/// to step 9: the same weights as a run never stopped.
+/// to step 9: the same weights as a run never stopped, with the rotation augmentation drawing the
+/// same angles (and another rotation refused on resume).
 #[test]
 fn a_streamed_run_killed_mid_epoch_resumes_to_the_same_weights() {
     let _guard = serial();
@@ -234,6 +235,7 @@ fn a_streamed_run_killed_mid_epoch_resumes_to_the_same_weights() {
         checkpoint_every: 2,
         loader_threads: 2,
         seed: 5,
+        rotation_deg: 10.0,
         ..TrainConfig::default()
     };
     assert!(set.len() / 4 > 9, "one epoch holds the whole run: {} samples", set.len());
@@ -242,9 +244,18 @@ fn a_streamed_run_killed_mid_epoch_resumes_to_the_same_weights() {
     let cut = tempfile::tempdir().unwrap();
     let e = train_source(&m, &tc, &set, None, cut.path(), &mut crate::common::stop_at(5)).unwrap_err();
     assert!(matches!(e, ZooError::Interrupted(_)), "{e}");
-    let report = train_source(&m, &TrainConfig { resume: true, ..tc }, &set, None, cut.path(), &mut |_| ControlFlow::Continue(())).unwrap();
+    let other = TrainConfig { resume: true, rotation_deg: 5.0, ..tc.clone() };
+    let e = train_source(&m, &other, &set, None, cut.path(), &mut |_| ControlFlow::Continue(())).unwrap_err().to_string();
+    assert!(e.contains("another schedule") && e.contains("rotation"), "{e}");
+    let report =
+        train_source(&m, &TrainConfig { resume: true, ..tc.clone() }, &set, None, cut.path(), &mut |_| ControlFlow::Continue(())).unwrap();
     assert_eq!((report.resumed_from, report.history.len()), (Some(4), 0));
 
     let (ya, yb) = probe_outputs(&full.path().join("model"), &cut.path().join("model"), 32);
     assert_eq!(ya, yb, "the resumed run's weights differ");
+    // The rotations are drawn: without them the same run trains other weights.
+    let plain = tempfile::tempdir().unwrap();
+    train_source(&m, &TrainConfig { rotation_deg: 0.0, ..tc }, &set, None, plain.path(), &mut |_| ControlFlow::Continue(())).unwrap();
+    let (ya, yc) = probe_outputs(&full.path().join("model"), &plain.path().join("model"), 32);
+    assert_ne!(ya, yc, "the rotation changed nothing");
 }
