@@ -21,8 +21,8 @@ pub enum PresetName {
     /// Under 15 minutes on a 2-core CPU; shows the paper's ordering of methods.
     Quick,
     /// The quick preset's networks and schedules on thousands of scenes, streamed: a simulated
-    /// world of [`LARGE_SIM_SCENES`] scenes, and beside real data (`--data`) a pretraining on
-    /// [`LARGE_PRETRAIN_SCENES`] simulated scenes generated as training reads them.
+    /// world of [`LARGE_SIM_SCENES`] scenes, and beside real data (`--data`) a pretraining on as
+    /// many simulated scenes, generated as training reads them.
     Large,
     /// Under 3 minutes; used by the test suite.
     Smoke,
@@ -214,14 +214,16 @@ fn default_open_scenes() -> usize {
     actorcast_zoo::StreamConfig::default().open_scenes
 }
 
-/// Simulated scenes of the [`PresetName::Large`] preset's world on simulated data: 2,000 of 20 s
-/// (the quick preset's 240 × 8.3), so 1,200 training scenes. More than
-/// [`DEFAULT_RESIDENT_SCENES`], so every part streams from its logs.
+/// Simulated scenes of the [`PresetName::Large`] preset: its world on simulated data, 2,000 of
+/// 20 s (the quick preset's 240 × 8.3, so 1,200 training scenes; more than
+/// [`DEFAULT_RESIDENT_SCENES`], so every part streams from its logs), and the pretraining scenes
+/// of its real-data chains (the quick preset's 160 × 12.5), generated as training reads them.
+///
+/// Chosen on validation: pretraining on 160, 2,000 and 10,000 scenes, the sim → real Eq. 5
+/// model's validation displacement (residual scale included) was 0.935 / 0.936 / 0.934 m on
+/// val15's validation split (2 scenes) and 0.992 / 0.986 / 0.991 m on val40's (12 scenes); 2,000
+/// is the lowest over both splits' samples (`docs/bench-history.md`, 2026-12-24).
 pub const LARGE_SIM_SCENES: usize = 2_000;
-
-/// Simulated pretraining scenes of the [`PresetName::Large`] preset's real-data chains (the quick
-/// preset's 160 × 62.5), generated as training reads them and never written.
-pub const LARGE_PRETRAIN_SCENES: usize = 10_000;
 
 /// The number of folds of [`CalibrationFit::CrossFit`]: the 3:1:1 split's training and validation
 /// scenes are four fifths, so four folds of one fifth each, and every fold model trains on three
@@ -397,7 +399,7 @@ impl RealSchedule {
             // new best follow a validation without one: a patience of 1 validation stops them at
             // step 600 and saves the same models (`docs/bench-history.md`, 2026-12-24).
             PresetName::Quick | PresetName::Ablation | PresetName::Large => Self {
-                sim_scenes: if name == PresetName::Large { LARGE_PRETRAIN_SCENES } else { 160 },
+                sim_scenes: if name == PresetName::Large { LARGE_SIM_SCENES } else { 160 },
                 real: 1_500,
                 real_decay_every: 400,
                 pretrain: 1_500,
@@ -757,8 +759,7 @@ mod tests {
         for real in [false, true] {
             let of = |name| if real { Preset::new(name, 7).for_real_data() } else { Preset::new(name, 7) };
             let (quick, large) = (of(PresetName::Quick), of(PresetName::Large));
-            let want = if real { LARGE_PRETRAIN_SCENES } else { LARGE_SIM_SCENES };
-            assert_eq!(large.sim.scenes, want, "real {real}");
+            assert_eq!(large.sim.scenes, LARGE_SIM_SCENES, "real {real}");
             assert!(large.sim.scenes > 8 * quick.sim.scenes, "real {real}: thousands against {}", quick.sim.scenes);
             // A simulated world that large streams every part; nothing else differs from quick.
             assert!(real || large.sim.scenes > large.resident_scenes);
