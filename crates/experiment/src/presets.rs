@@ -374,6 +374,9 @@ struct RealSchedule {
     /// validations in a row without a new best. The saved model is the best validated one either
     /// way, so stopping only saves the steps after it.
     patience: Option<usize>,
+    /// Rotation augmentation of every stage of the chains, the simulated pretraining included
+    /// ([`TrainConfig::rotation_deg`], degrees; 0: none).
+    rotation_deg: f64,
 }
 
 impl RealSchedule {
@@ -390,6 +393,7 @@ impl RealSchedule {
                 finetune_decay_every: 20_000,
                 validations: 2,
                 patience: None,
+                rotation_deg: 0.0,
             },
             // Two chains in the quick budget: at most 1,500 + 1,500 + 800 Eq. 2 steps and two 300-step
             // Eq. 5 stages (4,400 steps, as many as the simulated quick preset trains). On the real
@@ -409,6 +413,12 @@ impl RealSchedule {
                 finetune_decay_every: 200,
                 validations: 5,
                 patience: Some(1),
+                // The large preset turns every training sample by up to ±10° (quick keeps its
+                // 20-minute budget on 50 real scenes): on both cross-set directions this lowers
+                // the validation displacement of every real-split stage as trained (val40's
+                // Eq. 2 1.089 → 1.006 m, Eq. 5 1.034 → 0.994 m), and the Eq. 2 stages keep
+                // improving to the end of their budget instead of overfitting after step 300.
+                rotation_deg: if name == PresetName::Large { 10.0 } else { 0.0 },
             },
             PresetName::Paper => Self {
                 sim_scenes: 500,
@@ -421,6 +431,7 @@ impl RealSchedule {
                 finetune_decay_every: 20_000,
                 validations: 10,
                 patience: None,
+                rotation_deg: 0.0,
             },
         }
     }
@@ -659,6 +670,9 @@ impl Preset {
         self.models.truncate(n - 2);
         self.models.extend([real_point, unc, pre, ft, ft_unc]);
         self.models.extend(real_ac);
+        for m in &mut self.models {
+            m.train.rotation_deg = s.rotation_deg;
+        }
         self
     }
 
@@ -766,10 +780,29 @@ mod tests {
             let mut same = serde_json::to_value(&large).unwrap();
             same["name"] = serde_json::to_value(PresetName::Quick).unwrap();
             same["sim"]["scenes"] = quick.sim.scenes.into();
+            // Beside real data its chains turn their samples (the test below), quick's do not.
+            for m in same["models"].as_array_mut().unwrap() {
+                let turned = m["train"].as_object_mut().unwrap().remove("rotation_deg");
+                assert_eq!(turned.is_some(), real, "real {real}");
+            }
             assert_eq!(same, serde_json::to_value(&quick).unwrap(), "real {real}");
         }
         assert_eq!("large".parse::<PresetName>(), Ok(PresetName::Large));
         assert!("huge".parse::<PresetName>().unwrap_err().contains("quick, large, smoke"));
+    }
+
+    #[test]
+    fn the_large_real_chains_turn_every_training_sample_by_up_to_ten_degrees() {
+        let large = Preset::new(PresetName::Large, 0).for_real_data();
+        assert_eq!(large.models.len(), 6, "both chains and the along/cross stage");
+        assert!(large.models.iter().all(|m| m.train.rotation_deg == 10.0), "the simulated pretraining too");
+        // Every other preset and data turn nothing (quick keeps its time budget).
+        for name in PresetName::ALL {
+            assert!(Preset::new(name, 0).models.iter().all(|m| m.train.rotation_deg == 0.0), "{name:?}");
+            if name != PresetName::Large {
+                assert!(Preset::new(name, 0).for_real_data().models.iter().all(|m| m.train.rotation_deg == 0.0), "{name:?}");
+            }
+        }
     }
 
     #[test]
