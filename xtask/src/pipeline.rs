@@ -13,8 +13,8 @@ use clap::builder::{PossibleValuesParser, TypedValueParser};
 #[derive(clap::Args, Debug, Clone)]
 pub struct Args {
     /// Sizes and models: quick (default, ~14 min on 2 CPU cores), large (quick's networks on 2,000
-    /// simulated scenes streamed from their logs; with --data, pretrained on 2,000 simulated scenes
-    /// generated as training reads them, every stage on samples turned by up to ±10°), smoke (< 3 min), ablation (Table 1's twelve rows, reduced
+    /// simulated scenes streamed from their logs; with --data, quick's chains with every stage
+    /// trained on samples turned by up to ±10°, a few minutes longer), smoke (< 3 min), ablation (Table 1's twelve rows, reduced
     /// size) or paper (full size, for a GPU).
     #[arg(long, default_value = "quick", value_parser = PossibleValuesParser::new(PresetName::ALL.map(PresetName::id)).try_map(|s| s.parse::<PresetName>()))]
     pub preset: PresetName,

@@ -20,9 +20,10 @@ use serde::{Deserialize, Serialize};
 pub enum PresetName {
     /// Under 15 minutes on a 2-core CPU; shows the paper's ordering of methods.
     Quick,
-    /// The quick preset's networks and schedules on thousands of scenes, streamed: a simulated
-    /// world of [`LARGE_SIM_SCENES`] scenes, and beside real data (`--data`) a pretraining on as
-    /// many simulated scenes, generated as training reads them.
+    /// The quick preset with more data and more training: on simulated data a world of
+    /// [`LARGE_SIM_SCENES`] scenes, streamed; beside real data (`--data`) quick's chains with
+    /// every stage trained on samples turned by up to ±10°, which lets the Eq. 2 stages train
+    /// their whole budget.
     Large,
     /// Under 3 minutes; used by the test suite.
     Smoke,
@@ -214,15 +215,15 @@ fn default_open_scenes() -> usize {
     actorcast_zoo::StreamConfig::default().open_scenes
 }
 
-/// Simulated scenes of the [`PresetName::Large`] preset: its world on simulated data, 2,000 of
-/// 20 s (the quick preset's 240 × 8.3, so 1,200 training scenes; more than
-/// [`DEFAULT_RESIDENT_SCENES`], so every part streams from its logs), and the pretraining scenes
-/// of its real-data chains (the quick preset's 160 × 12.5), generated as training reads them.
+/// Simulated scenes of the [`PresetName::Large`] preset's world on simulated data: 2,000 of 20 s
+/// (the quick preset's 240 × 8.3, so 1,200 training scenes; more than
+/// [`DEFAULT_RESIDENT_SCENES`], so every part streams from its logs).
 ///
-/// Chosen on validation: pretraining on 160, 2,000 and 10,000 scenes, the sim → real Eq. 5
-/// model's validation displacement (residual scale included) was 0.935 / 0.936 / 0.934 m on
-/// val15's validation split (2 scenes) and 0.992 / 0.986 / 0.991 m on val40's (12 scenes); 2,000
-/// is the lowest over both splits' samples (`docs/bench-history.md`, 2026-12-24).
+/// Its real-data chains pretrain on quick's 160 simulated scenes, chosen on validation: with the
+/// rotation, the sim → real Eq. 5 stage's validation displacement as trained was 1.065 / 1.013 m
+/// (val15 / val40 validation splits) on 160 scenes against 1.081 / 1.072 m on 2,000, and the best
+/// model's 0.932 / 0.984 m against 0.932 / 0.985 m. Without it, 160, 2,000 and 10,000 scenes
+/// were within 0.006 m of each other (`docs/bench-history.md`, 2026-12-24).
 pub const LARGE_SIM_SCENES: usize = 2_000;
 
 /// The number of folds of [`CalibrationFit::CrossFit`]: the 3:1:1 split's training and validation
@@ -403,7 +404,7 @@ impl RealSchedule {
             // new best follow a validation without one: a patience of 1 validation stops them at
             // step 600 and saves the same models (`docs/bench-history.md`, 2026-12-24).
             PresetName::Quick | PresetName::Ablation | PresetName::Large => Self {
-                sim_scenes: if name == PresetName::Large { LARGE_SIM_SCENES } else { 160 },
+                sim_scenes: 160,
                 real: 1_500,
                 real_decay_every: 400,
                 pretrain: 1_500,
@@ -769,17 +770,17 @@ mod tests {
     }
 
     #[test]
-    fn the_large_preset_is_the_quick_one_on_thousands_of_streamed_scenes() {
+    fn the_large_preset_is_the_quick_one_on_thousands_of_streamed_scenes_or_turned_real_samples() {
         for real in [false, true] {
             let of = |name| if real { Preset::new(name, 7).for_real_data() } else { Preset::new(name, 7) };
             let (quick, large) = (of(PresetName::Quick), of(PresetName::Large));
-            assert_eq!(large.sim.scenes, LARGE_SIM_SCENES, "real {real}");
-            assert!(large.sim.scenes > 8 * quick.sim.scenes, "real {real}: thousands against {}", quick.sim.scenes);
-            // A simulated world that large streams every part; nothing else differs from quick.
-            assert!(real || large.sim.scenes > large.resident_scenes);
+            // Thousands of simulated scenes, streamed; beside real data quick's 160 pretraining scenes.
+            let want = if real { quick.sim.scenes } else { LARGE_SIM_SCENES };
+            assert_eq!(large.sim.scenes, want, "real {real}");
+            assert!(real || (large.sim.scenes > 8 * quick.sim.scenes && large.sim.scenes > large.resident_scenes));
             let mut same = serde_json::to_value(&large).unwrap();
             same["name"] = serde_json::to_value(PresetName::Quick).unwrap();
-            same["sim"]["scenes"] = quick.sim.scenes.into();
+            same["sim"]["scenes"] = quick.sim.scenes.into(); // a no-op beside real data
             // Beside real data its chains turn their samples (the test below), quick's do not.
             for m in same["models"].as_array_mut().unwrap() {
                 let turned = m["train"].as_object_mut().unwrap().remove("rotation_deg");
