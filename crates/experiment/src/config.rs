@@ -108,9 +108,7 @@ impl ExperimentConfig {
             TrainConfig::check_weight_average(d).with_context(|| format!("weight average {d} (0 turns the average off)"))?;
         }
         if let Some(r) = self.rotation_deg {
-            TrainConfig { rotation_deg: r, ..TrainConfig::default() }
-                .validate()
-                .with_context(|| format!("rotation augmentation {r}° (0 turns it off)"))?;
+            TrainConfig::check_rotation(r).with_context(|| format!("rotation augmentation {r}° (0 turns it off)"))?;
         }
         for m in &mut preset.models {
             if let Some(s) = self.train_seed {

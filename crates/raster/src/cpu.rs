@@ -183,7 +183,7 @@ impl CpuRasterizer {
         let got = out.len();
         let mut canvas = Canvas::new(out, n).ok_or(RasterError::Buffer { what: "raster slice", expected: 3 * n * n, got })?;
         let actor = target_state(scene, index, target)?;
-        let frame = if rotation == 0.0 { ActorFrame::of(actor) } else { ActorFrame::new(actor.position, actor.heading + rotation) };
+        let frame = ActorFrame::new(actor.position, actor.heading + rotation);
         let tf = cfg.transform(&frame);
         let colors = &cfg.colors;
         let mut stats = RasterStats { rasters: 1, ..Default::default() };

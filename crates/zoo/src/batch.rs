@@ -129,27 +129,13 @@ pub fn render_batch_turned(
     rotations: &[f64],
     out: &mut HostBatch,
 ) -> Result<(), ZooError> {
-    if !rotations.is_empty() && rotations.len() != items.len() {
-        return Err(ZooError::Input(format!("{} frame rotations for a batch of {} samples", rotations.len(), items.len())));
-    }
-    let turn = |k: usize| rotations.get(k).copied().unwrap_or(0.0);
-    // A turned sample's input: the same states in the frame whose x axis is heading + rotation.
-    let turned: Vec<Option<PredictorInput>> = items
-        .iter()
-        .enumerate()
-        .map(|(k, (_, _, s))| {
-            let r = turn(k);
-            (r != 0.0).then(|| PredictorInput { frame: ActorFrame::new(s.frame.origin, s.frame.heading + r), ..s.input.clone() })
-        })
-        .collect();
-    let inputs: Vec<(&Scene, &PreparedMap, &PredictorInput)> =
-        items.iter().zip(&turned).map(|((sc, m, s), t)| (*sc, *m, t.as_ref().unwrap_or(&s.input))).collect();
+    let inputs: Vec<(&Scene, &PreparedMap, &PredictorInput)> = items.iter().map(|(sc, m, s)| (*sc, *m, &s.input)).collect();
     render_inputs_turned(rasterizer, &inputs, model, rotations, out)?;
     let h = model.horizon;
     for (k, (_, _, s)) in items.iter().enumerate() {
         if s.future.len() == h {
             // A point p of the actor frame is R(−rotation)·p in the turned one.
-            let (sin, cos) = (-turn(k)).sin_cos();
+            let (sin, cos) = (-rotations.get(k).copied().unwrap_or(0.0)).sin_cos();
             let t = &mut out.targets[k * h * 2..(k + 1) * h * 2];
             for (i, p) in s.future.iter().enumerate() {
                 t[2 * i] = (cos * p.x - sin * p.y) as f32;
@@ -171,8 +157,8 @@ pub fn render_inputs(
     render_inputs_turned(rasterizer, items, model, &[], out)
 }
 
-/// [`render_inputs`] with raster k drawn in its actor frame turned by `rotations[k]` (empty: none);
-/// the inputs' own frames must be turned alike (their states are scaled from them).
+/// [`render_inputs`] with input k seen in its actor frame turned by `rotations[k]` (empty: none):
+/// its raster drawn in the turned frame, its state's past positions read in it.
 fn render_inputs_turned(
     rasterizer: &CpuRasterizer,
     items: &[(&Scene, &PreparedMap, &PredictorInput)],
@@ -180,6 +166,19 @@ fn render_inputs_turned(
     rotations: &[f64],
     out: &mut HostBatch,
 ) -> Result<(), ZooError> {
+    if !rotations.is_empty() && rotations.len() != items.len() {
+        return Err(ZooError::Input(format!("{} frame rotations for a batch of {} samples", rotations.len(), items.len())));
+    }
+    let turn = |k: usize| rotations.get(k).copied().unwrap_or(0.0);
+    // A turned input: the same states in the frame whose x axis is heading + rotation.
+    let turned: Vec<Option<PredictorInput>> = items
+        .iter()
+        .enumerate()
+        .map(|(k, (_, _, s))| {
+            let r = turn(k);
+            (r != 0.0).then(|| PredictorInput { frame: ActorFrame::new(s.frame.origin, s.frame.heading + r), ..(*s).clone() })
+        })
+        .collect();
     let n = rasterizer.config().size;
     let px = 3 * n * n;
     let d = model.state_dim();
@@ -189,7 +188,7 @@ fn render_inputs_turned(
             let mut buf = buf.borrow_mut();
             buf.resize(px, 0);
             rasterizer
-                .render_one_turned(scene, map, RasterTarget::from(*s), rotations.get(k).copied().unwrap_or(0.0), &mut buf)
+                .render_one_turned(scene, map, RasterTarget::from(*s), turn(k), &mut buf)
                 .map_err(|e| ZooError::Raster { scene: scene.id.clone(), source: e })?;
             for (d, &b) in dst.iter_mut().zip(buf.iter()) {
                 *d = b as f32 * (1.0 / 255.0);
@@ -197,7 +196,7 @@ fn render_inputs_turned(
             Ok::<(), ZooError>(())
         })
     })?;
-    write_scaled_states(items.iter().map(|(_, _, s)| *s), model, &mut out.states)?;
+    write_scaled_states(items.iter().zip(&turned).map(|((_, _, s), t)| t.as_ref().unwrap_or(s)), model, &mut out.states)?;
     out.targets.fill(0.0);
     Ok(())
 }

@@ -179,8 +179,13 @@ impl TrainConfig {
         if let Some(d) = self.weight_average {
             Self::check_weight_average(d)?;
         }
-        if !(self.rotation_deg.is_finite() && (0.0..=45.0).contains(&self.rotation_deg)) {
-            return bad("rotation_deg", format!("{}° is not in [0, 45]", self.rotation_deg));
+        Self::check_rotation(self.rotation_deg)
+    }
+
+    /// Checks a rotation augmentation ([`TrainConfig::rotation_deg`]): in [0, 45] degrees.
+    pub fn check_rotation(degrees: f64) -> Result<(), ZooError> {
+        if !(degrees.is_finite() && (0.0..=45.0).contains(&degrees)) {
+            return Err(ZooError::config("train config", "rotation_deg", format!("{degrees}° is not in [0, 45]")));
         }
         Ok(())
     }
