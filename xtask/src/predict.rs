@@ -8,7 +8,7 @@ use std::time::Duration;
 use actorcast_baselines::{LaneAssoc, LaneAssocConfig, LaneAssocMode, UkfBaseline};
 use actorcast_forecast::{Forecaster, ForecasterConfig, TrackerFrame};
 use actorcast_logs::{PredictionSet, read_scene, write_scene};
-use actorcast_scene::{OnlineSigmaConfig, Predictor, Scene, calibration_error};
+use actorcast_scene::{OnlinePooling, OnlineSigmaConfig, Predictor, Scene, calibration_error};
 use actorcast_zoo::{DeviceKind, TrainedModel};
 use anyhow::{Context, bail};
 use serde::Serialize;
@@ -22,6 +22,29 @@ pub enum BaselineKind {
     Ukf,
     /// "Lane-assoc": lane association + pure pursuit at constant speed (§4 Baselines 3).
     LaneAssoc,
+}
+
+/// Which errors set a step's online σ factor (`--online-pooling`; `scene::OnlinePooling`).
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Pooling {
+    /// Step h's own errors, shrunk toward the scene's factor from every step's (the default): the 3 s
+    /// σ adapts from the first frames on, which assumes the σ's profile over the horizon is right
+    /// (a trained model with its σ̂ map).
+    Partial,
+    /// One factor for the scene, from every step's errors.
+    Scene,
+    /// Each step's own errors alone: for a σ whose profile over the horizon may be off.
+    PerStep,
+}
+
+impl From<Pooling> for OnlinePooling {
+    fn from(p: Pooling) -> Self {
+        match p {
+            Pooling::Partial => OnlinePooling::Partial,
+            Pooling::Scene => OnlinePooling::Scene,
+            Pooling::PerStep => OnlinePooling::PerStep,
+        }
+    }
 }
 
 /// Replay logs' `/tracks` through the onboard forecaster; write each log with `/predictions`.
@@ -51,6 +74,9 @@ pub struct Args {
     /// forecasts in the same log that are known by its frame (`scene::OnlineSigma`, its defaults).
     #[arg(long)]
     pub online_sigma: bool,
+    /// With `--online-sigma`: which errors set each step's factor.
+    #[arg(long, value_enum, default_value = "partial", requires = "online_sigma")]
+    pub online_pooling: Pooling,
 }
 
 /// Latency percentiles of one set of frames, milliseconds.
@@ -120,6 +146,8 @@ pub struct PredictSummary {
     pub predictor: String,
     /// History K the forecaster kept.
     pub history: usize,
+    /// The scene-adaptive σ's settings with `--online-sigma` (`None` without).
+    pub online_sigma: Option<OnlineSigmaConfig>,
     /// Per log.
     pub logs: Vec<LogSummary>,
     /// Over every log's frames.
@@ -147,7 +175,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let cfg = ForecasterConfig {
         keep_static: args.keep_static,
-        online_sigma: args.online_sigma.then(OnlineSigmaConfig::default),
+        online_sigma: args.online_sigma.then(|| OnlineSigmaConfig { pooling: args.online_pooling.into(), ..OnlineSigmaConfig::default() }),
         ..ForecasterConfig::default()
     };
     let mut logs = Vec::new();
@@ -169,7 +197,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         all.extend(latencies);
         logs.push(summary);
     }
-    let summary = PredictSummary { predictor: predictor.name().to_string(), history, logs, latency: Latency::of(all) };
+    let summary = PredictSummary {
+        predictor: predictor.name().to_string(),
+        history,
+        online_sigma: cfg.online_sigma,
+        logs,
+        latency: Latency::of(all),
+    };
     if let Some(l) = &summary.latency {
         println!(
             "{}: {} logs, {} frames: latency p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms per frame",

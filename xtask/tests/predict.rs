@@ -114,36 +114,69 @@ fn predict_replays_a_real_log_as_the_offline_pipeline_predicts_it() {
 
 #[test]
 fn predict_with_online_sigma_adapts_sigma_to_the_log_and_keeps_the_positions() {
-    // The random-weight model's σ is far from its errors on this real log; the scene-adaptive σ
-    // learns the log's error scale from the forecasts already scored, frame by frame.
+    // The random-weight model's σ is far from its errors on this real log, in level and in its
+    // profile over the horizon; the scene-adaptive σ learns the log's error scale from the forecasts
+    // already scored, frame by frame.
     let tmp = tempfile::tempdir().unwrap();
     let log = womd_log(tmp.path());
     let (dir, _) = model_dir(tmp.path());
-    let run = |online: bool| -> (serde_json::Value, Vec<actorcast_logs::PredictionSet>) {
-        let out = tmp.path().join(if online { "online" } else { "plain" });
+    let run = |online: Option<&str>| -> (serde_json::Value, Vec<actorcast_logs::PredictionSet>) {
+        let out = tmp.path().join(online.unwrap_or("plain"));
         let mut c = xtask();
         c.arg("predict").arg(&log).arg("--model").arg(&dir).arg("--out").arg(&out);
-        if online {
-            c.arg("--online-sigma");
+        match online {
+            Some("default") => {
+                c.arg("--online-sigma");
+            }
+            Some(pooling) => {
+                c.args(["--online-sigma", "--online-pooling", pooling]);
+            }
+            None => {}
         }
         let stdout = ok(c);
         assert!(stdout.contains("σ calibration error"), "{stdout}");
         let summary = serde_json::from_slice(&std::fs::read(out.join("predict.json")).unwrap()).unwrap();
         (summary, LogReader::open(&out.join("48b0814dee9301a0.mcap")).unwrap().predictions(None).unwrap())
     };
-    let (plain, a) = run(false);
-    let (online, b) = run(true);
+    let (plain, a) = run(None);
+    let (per_step, b) = run(Some("per-step"));
+    let (partial, c) = run(Some("default"));
+    let (_, d) = run(Some("scene"));
+    assert!(plain["online_sigma"].is_null());
+    assert_eq!(per_step["online_sigma"]["pooling"], "per_step");
+    assert_eq!(partial["online_sigma"]["pooling"], "partial", "the default");
+    // Each step's own factor fixes a wrong profile too.
     let ce = |v: &serde_json::Value| v["logs"][0]["errors"]["calibration_error"].as_f64().unwrap();
-    assert!(ce(&online) < 0.8 * ce(&plain), "online {} vs plain {}", ce(&online), ce(&plain));
-    assert_eq!(a.len(), b.len());
+    assert!(ce(&per_step) < 0.8 * ce(&plain), "per step {} vs plain {}", ce(&per_step), ce(&plain));
+    assert_eq!((a.len(), b.len(), c.len()), (d.len(), d.len(), d.len()));
     let mut changed = 0;
-    for (p, q) in a.iter().zip(&b) {
-        assert_eq!((p.actor, p.step, &p.points_world), (q.actor, q.step, &q.points_world), "positions are never changed");
+    let mut early_3s = [0usize; 3];
+    let first = a[0].step;
+    for (((p, q), r), s) in a.iter().zip(&b).zip(&c).zip(&d) {
+        for x in [q, r, s] {
+            assert_eq!((p.actor, p.step, &p.points_world), (x.actor, x.step, &x.points_world), "positions are never changed");
+        }
         changed += usize::from(p.sigma != q.sigma);
+        // Within 3 s of the first forecast no 3 s error is known: only the scene's factor moves
+        // the 3 s σ, alone or for the steps short of their own errors.
+        if p.step < first + 30 {
+            let at_3s = |x: &actorcast_logs::PredictionSet| x.sigma.as_ref().unwrap()[29];
+            for (k, x) in [q, r, s].iter().enumerate() {
+                early_3s[k] += usize::from(at_3s(p) != at_3s(x));
+            }
+        }
     }
     // The first frames have no scored forecast yet: their σ is the model's.
-    assert_eq!(a[0].sigma, b[0].sigma);
+    assert_eq!((a[0].sigma == b[0].sigma, a[0].sigma == c[0].sigma), (true, true));
     assert!(changed > a.len() / 2, "{changed} of {} forecasts adapted", a.len());
+    assert_eq!(early_3s[0], 0, "per step: no 3 s error is known in the first 3 s");
+    assert!(early_3s[1] > 0 && early_3s[2] > 0, "{early_3s:?}");
+    // The pooling needs the online σ.
+    let mut c = xtask();
+    c.arg("predict").arg(&log).arg("--model").arg(&dir).arg("--out").arg(tmp.path().join("x"));
+    c.args(["--online-pooling", "scene"]);
+    let out = c.output().unwrap();
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("--online-sigma"));
 }
 
 #[test]

@@ -42,10 +42,12 @@ pub struct ForecasterConfig {
     pub scene_id: String,
     /// Scene-adaptive σ (beyond the paper; `None`, the default: σ as the predictor gives it): each
     /// frame scores the earlier forecasts whose time has come against the actors' tracked positions,
-    /// and every new σ at step h is scaled by [`OnlineSigma`]'s factor from those step-h errors
-    /// (on real WOMD test scenes this took a recalibrated model's calibration error from 0.044 to
-    /// 0.025 with a per-step map, and from 0.034 to 0.030 with a covariate map). [`Forecaster::reset`]
-    /// forgets them.
+    /// and every new σ at step h is scaled by [`OnlineSigma`]'s factor at step h (by default step h's
+    /// own errors shrunk toward the scene's, [`actorcast_scene::OnlinePooling::Partial`]). Replaying
+    /// the 40 val40 logs through a recalibrated Eq. 5 model trained on val15, the per-log σ
+    /// calibration error (weighted by forecasts) was 0.104 without it, 0.068 with it (0.072 with
+    /// per-step factors); the 15 val15 logs through one trained on val40, 0.070 and 0.051 (0.049).
+    /// [`Forecaster::reset`] forgets them.
     pub online_sigma: Option<OnlineSigmaConfig>,
 }
 

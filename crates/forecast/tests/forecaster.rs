@@ -199,10 +199,17 @@ impl Predictor for StandStill {
 
 #[test]
 fn online_sigma_scales_each_forecast_by_the_errors_known_at_its_frame() {
-    use actorcast_scene::{OnlineSigma, OnlineSigmaConfig};
+    use actorcast_scene::{OnlinePooling, OnlineSigmaConfig};
     // Three cars at 2 m/s: the stand-still forecast made at frame j misses step h by 0.2 (h + 1) m,
-    // known at frame j + h + 1. An adapter fed exactly those errors gives the expected factors.
-    let cfg = OnlineSigmaConfig::default();
+    // known at frame j + h + 1. An adapter fed exactly those errors gives the expected factors, with
+    // each pooling of the errors.
+    for pooling in [OnlinePooling::PerStep, OnlinePooling::Scene, OnlinePooling::Partial] {
+        online_sigma_case(OnlineSigmaConfig { pooling, ..OnlineSigmaConfig::default() });
+    }
+}
+
+fn online_sigma_case(cfg: actorcast_scene::OnlineSigmaConfig) {
+    use actorcast_scene::{OnlinePooling, OnlineSigma, OnlineSigmaConfig};
     let mut online =
         Forecaster::new(Arc::new(Map::empty()), StandStill, ForecasterConfig { online_sigma: Some(cfg), ..ForecasterConfig::default() })
             .unwrap();
@@ -243,8 +250,18 @@ fn online_sigma_scales_each_forecast_by_the_errors_known_at_its_frame() {
         }
     }
     assert!(adapted > 100, "{adapted}");
-    // Step 0's factor after 59 frames: the errors are 0.2 m for σ 1, so it has shrunk well below 1.
-    assert!(online.online_sigma().unwrap().count(0) == 177 && want.factor(0) < 0.3);
+    assert_eq!(online.online_sigma().unwrap().count(0), 177);
+    if cfg.pooling == OnlinePooling::PerStep {
+        // Step 0's factor after 59 frames: the errors are 0.2 m for σ 1, so it has shrunk well below 1.
+        assert!(want.factor(0) < 0.3);
+    } else if cfg.pooling == OnlinePooling::Scene {
+        // One factor for the scene, from the errors of every step (0.2 m … 6 m for σ 1).
+        assert_eq!(want.factor(0), want.factor(29));
+        assert!(want.factor(0) > 0.3 && want.factor(0) < 4.0, "{}", want.factor(0));
+    } else {
+        // Step 0's 177 errors of its own pull it below the scene's factor.
+        assert!(want.factor(0) < want.factor(29), "{} {}", want.factor(0), want.factor(29));
+    }
     // reset forgets the scene.
     online.reset();
     assert_eq!(online.online_sigma().unwrap().count(0), 0);

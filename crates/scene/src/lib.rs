@@ -44,7 +44,7 @@ pub use frame::ActorFrame;
 pub use geometry::{OrientedRect, Polygon, Polyline, normalize_angle, point_segment_distance, polyline_length};
 pub use io::{WriteError, write_atomic};
 pub use map::{Lane, LaneId, LineKind, Map, MapElement, MapLine, grid_city_lanes};
-pub use online::{OnlineSigma, OnlineSigmaConfig};
+pub use online::{OnlinePooling, OnlineSigma, OnlineSigmaConfig};
 pub use predict::{AlongCrossSigma, PredictError, Prediction, Predictor, TANGENT_MIN_STEP_M, along_cross_error, travel_directions};
 pub use sample::{PredictorInput, Sample, SampleConfig, SampleStats, extract_samples, extract_samples_with_stats, state_feature_len};
 pub use scene::{Scene, SceneMeta, TimeGrid};

@@ -11,6 +11,30 @@ use crate::error::invalid;
 use crate::predict::Prediction;
 use crate::sample::Sample;
 
+/// Which realised errors set [`OnlineSigma`]'s factor at a horizon step.
+///
+/// A scene's error scale is largely shared by its horizon steps, and the short steps' errors are
+/// known first: step 1's 0.1 s after a prediction, step 30's only 3 s after, so in a 9 s WOMD scene
+/// no 3 s error is known before its fourth second. The scene's factor, from every step's errors
+/// pooled, adapts the long horizons from the first frames on; a step's own errors correct what its
+/// σ gets wrong apart from the others (a map fitted on few scenes can miss one step more than
+/// another). [`OnlinePooling::Partial`], the default, does both, and was chosen over the other two
+/// on held-out scenes of each WOMD set, with the map fitted on all or on 2 of the other scenes
+/// (`docs/crates/scene.md`): never on a test split.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OnlinePooling {
+    /// Step h's own quantile scale q_h, trusted in proportion to its n_h errors, and the scene's
+    /// factor f for the rest: f_h = exp(w·ln q_h + (1 − w)·ln f), w = n_h / (n_h + n₁) with n₁ =
+    /// [`OnlineSigmaConfig::step_prior_weight`] (w = 0 below `min_errors`).
+    #[default]
+    Partial,
+    /// One factor for the whole scene, f = q^{n/(n + n₀)} from the ratios of every step pooled.
+    Scene,
+    /// Each step's own factor, q_h^{n_h/(n_h + n₀)} from that step's ratios alone.
+    PerStep,
+}
+
 /// Settings of [`OnlineSigma`].
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -23,29 +47,59 @@ pub struct OnlineSigmaConfig {
     pub min_errors: usize,
     /// Only the most recent this many errors per step count (default 1,000): the scene can change.
     pub window: usize,
+    /// Which errors set a step's factor (default [`OnlinePooling::Partial`]); the scene's factor
+    /// counts `min_errors` over every step together.
+    #[serde(default)]
+    pub pooling: OnlinePooling,
+    /// Prior weight n₁ of a step's own errors against the scene's factor with
+    /// [`OnlinePooling::Partial`] (default 10, chosen with it among 5, 10, 20 and 50, which differ by at most 0.003 there).
+    #[serde(default = "default_step_prior_weight")]
+    pub step_prior_weight: f64,
+}
+
+fn default_step_prior_weight() -> f64 {
+    10.0
 }
 
 impl Default for OnlineSigmaConfig {
     fn default() -> Self {
-        Self { prior_weight: 5.0, min_errors: 5, window: 1000 }
+        Self {
+            prior_weight: 5.0,
+            min_errors: 5,
+            window: 1000,
+            pooling: OnlinePooling::Partial,
+            step_prior_weight: default_step_prior_weight(),
+        }
     }
 }
 
 impl OnlineSigmaConfig {
-    /// Checks the numbers: n₀ finite and ≥ 0, at least one error before adapting, a window of at
-    /// least `min_errors`.
+    /// Checks the numbers: n₀ and n₁ finite and ≥ 0, at least one error before adapting, a window of
+    /// at least `min_errors` per step (at least 1 when the scene's factor pools the steps' windows).
     pub fn validate(&self) -> Result<(), SceneError> {
         if !(self.prior_weight.is_finite() && self.prior_weight >= 0.0) {
             return Err(invalid("online sigma config", "prior_weight", format!("{} is not a finite weight ≥ 0", self.prior_weight)));
         }
+        if !(self.step_prior_weight.is_finite() && self.step_prior_weight >= 0.0) {
+            return Err(invalid(
+                "online sigma config",
+                "step_prior_weight",
+                format!("{} is not a finite weight ≥ 0", self.step_prior_weight),
+            ));
+        }
         if self.min_errors == 0 {
             return Err(invalid("online sigma config", "min_errors", "must be at least 1"));
         }
-        if self.window < self.min_errors {
+        // Per step, the window must hold `min_errors`; pooled, the steps' windows add up.
+        let least = match self.pooling {
+            OnlinePooling::PerStep => self.min_errors,
+            OnlinePooling::Scene | OnlinePooling::Partial => 1,
+        };
+        if self.window < least {
             return Err(invalid(
                 "online sigma config",
                 "window",
-                format!("{} errors cannot hold the {} needed to adapt", self.window, self.min_errors),
+                format!("{} errors per step cannot hold the {least} needed to adapt", self.window),
             ));
         }
         Ok(())
@@ -55,6 +109,10 @@ impl OnlineSigmaConfig {
 /// The factor is kept within [1/`FACTOR_LIMIT`, `FACTOR_LIMIT`]: a scene whose errors are all zero so
 /// far (parked traffic) must not shrink σ to nothing.
 const FACTOR_LIMIT: f64 = 4.0;
+
+fn clamped(f: f64) -> f64 {
+    f.max(f64::MIN_POSITIVE).clamp(1.0 / FACTOR_LIMIT, FACTOR_LIMIT)
+}
 
 /// Scene-adaptive σ (beyond the paper). A σ̂ recalibration ([`crate::SigmaCalibration`]) is fitted
 /// once, on other scenes; on real traffic the scale of the errors changes from one scene to the next
@@ -66,7 +124,10 @@ const FACTOR_LIMIT: f64 = 4.0;
 /// f_h = q_h^{n/(n + n₀)}, where q_h is the least-squares slope of the half-normal Q–Q plot of the
 /// step's recent ratios at the calibration levels (the quantile scale of
 /// [`crate::CalibrationMethod::Quantile`]), n their count and n₀ the prior weight
-/// ([`OnlineSigmaConfig`]); f_h = 1 until `min_errors` are known, and is clamped to [¼, 4]. It uses
+/// ([`OnlineSigmaConfig`]); f_h = 1 until `min_errors` are known, and is clamped to [¼, 4]. That is
+/// [`OnlinePooling::PerStep`]; [`OnlinePooling::Scene`] pools every step's ratios into one q and n
+/// for one factor, and [`OnlinePooling::Partial`] (the default) shrinks each step's own scale toward
+/// that scene's factor instead of toward 1. It uses
 /// nothing a vehicle would not know at t_j: one `OnlineSigma` per scene (drive), fed with
 /// [`OnlineSigma::observe`] as futures arrive ([`OnlineSigma::replay`] does both over a scene's
 /// samples in time order).
@@ -77,8 +138,10 @@ const FACTOR_LIMIT: f64 = 4.0;
 pub struct OnlineSigma {
     cfg: OnlineSigmaConfig,
     ratios: Vec<VecDeque<f64>>,
-    /// Each step's factor since its last new error (`None`: to be computed).
+    /// Each step's factor since the last new error it depends on (`None`: to be computed).
     cache: Vec<Option<f64>>,
+    /// The scene's factor from every step's ratios, likewise.
+    scene: Option<f64>,
 }
 
 impl OnlineSigma {
@@ -88,7 +151,7 @@ impl OnlineSigma {
         if horizon == 0 {
             return Err(invalid("online sigma", "horizon", "must be at least 1 step"));
         }
-        Ok(Self { cfg, ratios: vec![VecDeque::new(); horizon], cache: vec![None; horizon] })
+        Ok(Self { cfg, ratios: vec![VecDeque::new(); horizon], cache: vec![None; horizon], scene: None })
     }
 
     /// Horizon H (steps).
@@ -105,6 +168,7 @@ impl OnlineSigma {
     pub fn reset(&mut self) {
         self.ratios.iter_mut().for_each(VecDeque::clear);
         self.cache.iter_mut().for_each(|c| *c = None);
+        self.scene = None;
     }
 
     /// Records a realised error: `d` metres at horizon step `step` (0-based) of a prediction whose σ
@@ -125,29 +189,63 @@ impl OnlineSigma {
             q.pop_front();
         }
         q.push_back(d / sigma);
-        self.cache[step] = None;
+        // A per-step factor depends on its own step's errors; the others on the scene's.
+        match self.cfg.pooling {
+            OnlinePooling::PerStep => self.cache[step] = None,
+            OnlinePooling::Scene | OnlinePooling::Partial => {
+                self.cache.iter_mut().for_each(|c| *c = None);
+                self.scene = None;
+            }
+        }
         Ok(())
     }
 
-    /// The factor f_h at horizon step `step` (0-based; 1 beyond the horizon or before `min_errors`),
-    /// computed once per new error.
+    /// The factor f_h at horizon step `step` (0-based; 1 beyond the horizon or before any error counts),
+    /// computed once per new error it depends on.
     pub fn factor(&mut self, step: usize) -> f64 {
-        let Some(slot) = self.cache.get(step).copied() else { return 1.0 };
-        if let Some(f) = slot {
+        if step >= self.horizon() {
+            return 1.0;
+        }
+        if let Some(f) = self.cache[step] {
             return f;
         }
-        let f = self.compute_factor(step);
+        let f = match self.cfg.pooling {
+            OnlinePooling::PerStep => self.shrunk_scale(self.ratios[step].iter().copied().collect()),
+            OnlinePooling::Scene => self.scene_factor(),
+            OnlinePooling::Partial => {
+                // The step's own quantile scale, trusted by w = n_h / (n_h + n₁), the scene's factor
+                // for the rest (in log space).
+                let own = &self.ratios[step];
+                let n = own.len();
+                let w = if n >= self.cfg.min_errors { n as f64 / (n as f64 + self.cfg.step_prior_weight) } else { 0.0 };
+                let step_ln = if w > 0.0 { clamped(qq_slope(own.iter().copied().collect())).ln() } else { 0.0 };
+                let scene_ln = self.scene_factor().ln();
+                (w * step_ln + (1.0 - w) * scene_ln).exp()
+            }
+        };
         self.cache[step] = Some(f);
         f
     }
 
-    fn compute_factor(&self, step: usize) -> f64 {
-        let Some(q) = self.ratios.get(step).filter(|q| q.len() >= self.cfg.min_errors) else { return 1.0 };
-        let slope = qq_slope(q.iter().copied().collect());
-        let n = q.len() as f64;
+    /// The scene's factor: the shrunk quantile scale of every step's ratios pooled.
+    fn scene_factor(&mut self) -> f64 {
+        if let Some(f) = self.scene {
+            return f;
+        }
+        let f = self.shrunk_scale(self.ratios.iter().flatten().copied().collect());
+        self.scene = Some(f);
+        f
+    }
+
+    /// q^{n/(n + n₀)} for the quantile scale q of `ratios` (n of them), clamped to [¼, 4]; 1 below
+    /// `min_errors`.
+    fn shrunk_scale(&self, ratios: Vec<f64>) -> f64 {
+        if ratios.len() < self.cfg.min_errors {
+            return 1.0;
+        }
+        let n = ratios.len() as f64;
         let w = n / (n + self.cfg.prior_weight);
-        let f = (w * slope.max(f64::MIN_POSITIVE).ln()).exp();
-        f.clamp(1.0 / FACTOR_LIMIT, FACTOR_LIMIT)
+        clamped((w * qq_slope(ratios).max(f64::MIN_POSITIVE).ln()).exp())
     }
 
     /// Multiplies the prediction's σ (and along/cross σ, keeping their ratio) by each step's factor.

@@ -3,7 +3,8 @@
 #![allow(clippy::unwrap_used)]
 
 use actorcast_scene::{
-    ActorFrame, DVec2, OnlineSigma, OnlineSigmaConfig, Prediction, PredictorInput, Sample, SceneError, TrackedState, calibration_error,
+    ActorFrame, DVec2, OnlinePooling, OnlineSigma, OnlineSigmaConfig, Prediction, PredictorInput, Sample, SceneError, TrackedState,
+    calibration_error,
 };
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -116,7 +117,7 @@ fn calibrated_errors_keep_the_factor_near_one() {
 fn a_prediction_uses_only_errors_known_at_its_time() {
     // Track 0 at step 0 with errors 3 σ; track 1 predicted at step 3. Step h of the first prediction is
     // known from step h + 1 on, so at step 3 steps 0, 1, 2 have one error each and the rest none.
-    let cfg = OnlineSigmaConfig { prior_weight: 0.0, min_errors: 1, window: 10 };
+    let cfg = OnlineSigmaConfig { prior_weight: 0.0, min_errors: 1, window: 10, pooling: OnlinePooling::PerStep, ..Default::default() };
     let first = sample(0, 0, (0..H).map(|_| DVec2::new(3.0, 0.0)).collect());
     let second = sample(1, 3, vec![DVec2::ZERO; H]);
     let p = Prediction { points: vec![DVec2::ZERO; H], sigma: Some(vec![1.0; H]), sigma_along_cross: None };
@@ -141,7 +142,7 @@ fn a_prediction_uses_only_errors_known_at_its_time() {
 
 #[test]
 fn the_window_forgets_and_all_zero_errors_cannot_shrink_sigma_to_nothing() {
-    let cfg = OnlineSigmaConfig { prior_weight: 0.0, min_errors: 2, window: 3 };
+    let cfg = OnlineSigmaConfig { prior_weight: 0.0, min_errors: 2, window: 3, pooling: OnlinePooling::PerStep, ..Default::default() };
     let mut a = OnlineSigma::new(1, cfg).unwrap();
     a.observe(0, 5.0, 1.0).unwrap();
     assert_eq!(a.factor(0), 1.0, "one error is below min_errors");
@@ -168,7 +169,11 @@ fn bad_input_is_named() {
     assert_eq!(bad(OnlineSigmaConfig { prior_weight: f64::NAN, ..Default::default() }), "prior_weight");
     assert_eq!(bad(OnlineSigmaConfig { prior_weight: -1.0, ..Default::default() }), "prior_weight");
     assert_eq!(bad(OnlineSigmaConfig { min_errors: 0, ..Default::default() }), "min_errors");
-    assert_eq!(bad(OnlineSigmaConfig { min_errors: 5, window: 4, ..Default::default() }), "window");
+    let per_step = OnlineSigmaConfig { pooling: OnlinePooling::PerStep, ..Default::default() };
+    assert_eq!(bad(OnlineSigmaConfig { min_errors: 5, window: 4, ..per_step }), "window");
+    assert_eq!(bad(OnlineSigmaConfig { window: 0, ..Default::default() }), "window");
+    assert_eq!(bad(OnlineSigmaConfig { step_prior_weight: -1.0, ..Default::default() }), "step_prior_weight");
+    assert_eq!(bad(OnlineSigmaConfig { step_prior_weight: f64::INFINITY, ..Default::default() }), "step_prior_weight");
     let mut long = Prediction { points: vec![DVec2::ZERO; 3], sigma: Some(vec![1.0; 3]), sigma_along_cross: None };
     assert_eq!(field_of(a.apply(&mut long).unwrap_err()), "sigma");
     let (s, p) = scene(1, 2, 1.0, 3);
@@ -181,4 +186,83 @@ fn bad_input_is_named() {
     // Predictions without σ pass through.
     let none: Vec<Prediction> = p.iter().map(|q| Prediction { sigma: None, ..q.clone() }).collect();
     assert_eq!(OnlineSigma::replay(&s, &none, OnlineSigmaConfig::default()).unwrap(), none);
+}
+
+#[test]
+fn the_scene_factor_adapts_the_three_second_sigma_before_any_three_second_error_is_known() {
+    // Errors 2 σ at every step. Step 30's first error (of the prediction made at step 0) is known at
+    // step 30, so a per-step factor leaves the 3 s σ of every earlier prediction as it was; the scene's
+    // factor has the short steps' errors from step 1 on, alone (`Scene`) or where a step has too few
+    // of its own (`Partial`, the default).
+    let (samples, preds) = scene(8, 80, 2.0, 1);
+    assert_eq!(OnlineSigmaConfig::default().pooling, OnlinePooling::Partial, "the default");
+    let with = |pooling| OnlineSigma::replay(&samples, &preds, OnlineSigmaConfig { pooling, ..Default::default() }).unwrap();
+    let (scene_wide, partial, stepwise) = (with(OnlinePooling::Scene), with(OnlinePooling::Partial), with(OnlinePooling::PerStep));
+    let early = |s: &Sample| (5..30).contains(&s.step);
+    for (i, (s, p)) in samples.iter().zip(&preds).enumerate() {
+        let sigma = |out: &[Prediction]| out[i].sigma.clone().unwrap();
+        let (orig, a, b, c) = (p.sigma.as_ref().unwrap(), sigma(&scene_wide), sigma(&partial), sigma(&stepwise));
+        if early(s) {
+            assert_eq!(c[29], orig[29], "step {}: no 3 s error is known yet", s.step);
+            assert!(a[29] > 1.5 * orig[29], "step {}: the scene's factor {}", s.step, a[29] / orig[29]);
+            assert_eq!(b[29], a[29], "step {}: no 3 s error of its own, so the scene's factor", s.step);
+        }
+        // `Scene`: one factor for every step of a prediction.
+        let f0 = a[0] / orig[0];
+        assert!(a.iter().zip(orig).all(|(x, o)| (x / o - f0).abs() < 1e-12));
+    }
+    // So the early predictions are better calibrated at 3 s.
+    let ce_3s = |out: &[Prediction]| {
+        let pairs: Vec<(f64, f64)> = samples
+            .iter()
+            .zip(out)
+            .filter(|(s, _)| early(s))
+            .map(|(s, p)| (s.future[29].distance(p.points[29]), p.sigma.as_ref().unwrap()[29]))
+            .collect();
+        calibration_error(&pairs)
+    };
+    let (a, b, c) = (ce_3s(&scene_wide), ce_3s(&partial), ce_3s(&stepwise));
+    assert!(a < 0.05 && b < 0.05 && c > 0.2, "3 s calibration error of the early predictions: scene {a}, partial {b}, per step {c}");
+}
+
+#[test]
+fn a_step_whose_errors_differ_from_the_scene_s_moves_toward_its_own_scale() {
+    // Errors 1 σ at every step but the first, whose errors are 3 σ. The scene's factor is near 1; with
+    // partial pooling step 0 follows its own errors as they come, in proportion n / (n + n₁).
+    let cfg = OnlineSigmaConfig { prior_weight: 0.0, step_prior_weight: 50.0, ..Default::default() };
+    let mut a = OnlineSigma::new(H, cfg).unwrap();
+    let mut scene_only = OnlineSigma::new(H, OnlineSigmaConfig { pooling: OnlinePooling::Scene, ..cfg }).unwrap();
+    let (samples, preds) = scene(8, 80, 1.0, 4);
+    for (s, p) in samples.iter().zip(&preds) {
+        for h in 0..H {
+            let d = s.future[h].distance(p.points[h]) * if h == 0 { 3.0 } else { 1.0 };
+            let sigma = p.sigma.as_ref().unwrap()[h];
+            a.observe(h, d, sigma).unwrap();
+            scene_only.observe(h, d, sigma).unwrap();
+        }
+    }
+    let (own, scene_f) = (a.factor(0), scene_only.factor(0));
+    assert!(scene_f < 1.3, "the scene's factor {scene_f}");
+    // 640 errors of its own: w = 640 / 690.
+    assert!(own > 2.5 && own < 3.2, "step 0 {own}");
+    assert!((a.factor(20) - 1.0).abs() < 0.15, "step 20 {}", a.factor(20));
+}
+
+#[test]
+fn the_scene_factor_counts_the_errors_of_every_step_together() {
+    let cfg = OnlineSigmaConfig { prior_weight: 0.0, min_errors: 3, window: 2, pooling: OnlinePooling::Scene, ..Default::default() };
+    let mut a = OnlineSigma::new(3, cfg).unwrap();
+    a.observe(0, 2.0, 1.0).unwrap();
+    a.observe(1, 2.0, 1.0).unwrap();
+    assert_eq!(a.factor(2), 1.0, "two errors in all are below min_errors");
+    a.observe(0, 2.0, 1.0).unwrap();
+    let f = a.factor(2);
+    assert!(f > 1.5 && f == a.factor(0) && f == a.factor(1), "three in all: one factor {f} for every step, step 2 included");
+    assert_eq!((a.count(0), a.count(1), a.count(2)), (2, 1, 0), "counts stay per step");
+    // The window is per step: step 0 keeps its last two.
+    a.observe(0, 0.0, 1.0).unwrap();
+    a.observe(0, 0.0, 1.0).unwrap();
+    assert_eq!(a.count(0), 2);
+    assert!(a.factor(1) < f, "the new zeros lower the one factor");
+    assert_eq!(a.factor(3), 1.0, "beyond the horizon");
 }

@@ -243,10 +243,6 @@ fn total_calibration(ctx: &Context) -> anyhow::Result<Option<(String, Calibratio
     Ok(Some((m.name().to_string(), stats, report)))
 }
 
-/// The calibration of every recalibrated model's σ made scene-adaptive online
-/// ([`OnlineSigma::replay`] with the default [`OnlineSigmaConfig`]) on the test samples: each test
-/// scene replayed in time order, each prediction's recalibrated σ scaled by the errors of the model's
-/// own earlier predictions in that scene that were known by then.
 /// The [`crate::CalibrationFloor`] of every model with a calibration on the test samples: the best
 /// of our σ̂ maps fitted on the model's raw test errors themselves (a bound on what any
 /// recalibration of its σ̂ could reach there, not a result).
@@ -277,6 +273,10 @@ fn calibration_floors(ctx: &Context) -> anyhow::Result<Vec<(String, crate::Calib
     Ok(out)
 }
 
+/// The calibration of every recalibrated model's σ made scene-adaptive online
+/// ([`OnlineSigma::replay`] with the default [`OnlineSigmaConfig`]: one factor per scene) on the test
+/// samples: each test scene replayed in time order, each prediction's recalibrated σ scaled by the
+/// errors of the model's own earlier predictions in that scene that were known by then.
 fn online_calibration(ctx: &Context) -> anyhow::Result<Variants> {
     // The recalibrated predictions are the evaluation's own (`ctx.preds`), replayed, not predicted again.
     per_model_calibration(ctx, "online σ", |_, m, si, samples| {
@@ -418,10 +418,11 @@ pub(super) fn calibration_section(
          and every prediction above uses it. *Raw* is the network's own σ̂ on the same test samples. *Total* (beyond the \
          paper) adds the epistemic spread of {TOTAL_PASSES} MC-dropout passes at p = {TOTAL_DROPOUT} to the recalibrated σ̂: \
          σ_total² = σ̂² + var_MC. *Online* (beyond the paper; `scene::OnlineSigma`) is what a vehicle can do on top: \
-         each test scene is replayed in time order, and each prediction's recalibrated σ at step h is scaled by the \
-         quantile scale of the model's own step-h errors in that scene known by then (a prediction made at t_j is scored \
-         at t_j + h·0.1 s), raised to the power n/(n + {n0}) for n such errors; it follows the scene-to-scene changes \
-         of the error scale that one map fitted on other scenes cannot.\n"
+         each test scene is replayed in time order, and each prediction's recalibrated σ is scaled, at every step alike, \
+         by the quantile scale of the ratios d/σ of the model's own errors in that scene known by then, every horizon \
+         step pooled (step h of a prediction made at t_j is scored at t_j + h·0.1 s, so the short steps' errors come \
+         first), raised to the power n/(n + {n0}) for n such errors; it follows the scene-to-scene changes of the error \
+         scale that one map fitted on other scenes cannot.\n"
     )?;
     fit_table(fits, md)?;
     let mut rows: Vec<(String, &CalibrationReport)> = Vec::new();
