@@ -85,6 +85,11 @@ pub struct Args {
     /// overrides the preset, at most 45); 0 turns none, as the paper.
     #[arg(long, value_name = "DEG")]
     pub rotation: Option<f64>,
+    /// Augment the training samples of every network that reads past positions (the real-data
+    /// chains): each past position of the state moves by Gaussian noise of this standard deviation
+    /// in metres at every step (at most 1); 0 adds none, as the paper.
+    #[arg(long, value_name = "M")]
+    pub state_noise: Option<f64>,
 }
 
 /// The experiment these options describe.
@@ -112,6 +117,7 @@ pub fn config(a: Args) -> anyhow::Result<ExperimentConfig> {
         train_seed: a.train_seed,
         weight_average: a.weight_average,
         rotation_deg: a.rotation,
+        state_noise_m: a.state_noise,
     })
 }
 

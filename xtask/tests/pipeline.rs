@@ -224,6 +224,15 @@ fn killed_training_resumes_without_redoing_finished_steps() {
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && e.contains("rotation augmentation 50°") && e.contains("rotation_deg"), "{e}");
     assert!(!bad.join("steps").exists(), "a refused run did no work");
+    // And a state noise above 1 m, or one for a run whose networks read no past positions (the
+    // simulated presets').
+    let o = xtask().args(["pipeline", "--preset", "smoke", "--state-noise", "2", "--out"]).arg(&bad).output().unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && e.contains("state noise 2 m") && e.contains("state_noise_m"), "{e}");
+    let o = xtask().args(["pipeline", "--preset", "smoke", "--state-noise", "0.1", "--out"]).arg(&bad).output().unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && e.contains("reads past positions") && e.contains("--data"), "{e}");
+    assert!(!bad.join("steps").exists(), "a refused run did no work");
 }
 
 /// `--preset large` is the quick preset's chain on a streamed world (here cut to 10 scenes and 4
@@ -282,7 +291,20 @@ fn smoke_pipeline_runs_on_real_logs_of_every_format_and_keeps_the_good_ones() {
     let out = dir.path().join("run");
     let pipeline = || {
         xtask()
-            .args(["pipeline", "--preset", "smoke", "--seed", "1", "--scenes", "8", "--resident-scenes", "4", "--out"])
+            .args([
+                "pipeline",
+                "--preset",
+                "smoke",
+                "--seed",
+                "1",
+                "--scenes",
+                "8",
+                "--resident-scenes",
+                "4",
+                "--state-noise",
+                "0.1",
+                "--out",
+            ])
             .arg(&out)
             .arg("--data")
             .arg(data.join("womd/val15"))
@@ -378,6 +400,14 @@ fn smoke_pipeline_runs_on_real_logs_of_every_format_and_keeps_the_good_ones() {
     }
     assert!(methods.iter().any(|n| n.contains("Eq. 5") && n.contains("sim → real")), "{methods:?}");
     assert!(methods.iter().any(|n| n.contains("Eq. 5") && !n.contains("sim")), "{methods:?}");
+
+    // `--state-noise` reached every network that reads past positions (here all of them).
+    let preset: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("preset.json")).unwrap()).unwrap();
+    for m in preset["models"].as_array().unwrap() {
+        let reads_past = m["model"]["state_history"].as_u64().unwrap_or(0) > 0;
+        assert_eq!(m["train"]["state_noise_m"].as_f64(), reads_past.then_some(0.1), "{m:#}");
+        assert!(reads_past, "the real-data chains read past positions: {m:#}");
+    }
 
     // The rerun finds the import up to date.
     let again = pipeline();

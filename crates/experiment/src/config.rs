@@ -55,6 +55,10 @@ pub struct ExperimentConfig {
     /// [`TrainConfig::rotation_deg`](actorcast_zoo::TrainConfig::rotation_deg)): each training
     /// sample seen in its actor frame turned by up to ± this angle; `Some(0.0)` turns none.
     pub rotation_deg: Option<f64>,
+    /// The training augmentation's noise on the past positions of the state, metres (overrides
+    /// the preset: [`TrainConfig::state_noise_m`](actorcast_zoo::TrainConfig::state_noise_m)) of
+    /// every network that reads past positions (the real-data chains); `Some(0.0)` adds none.
+    pub state_noise_m: Option<f64>,
 }
 
 impl ExperimentConfig {
@@ -76,6 +80,7 @@ impl ExperimentConfig {
             train_seed: None,
             weight_average: None,
             rotation_deg: None,
+            state_noise_m: None,
         }
     }
 
@@ -110,7 +115,19 @@ impl ExperimentConfig {
         if let Some(r) = self.rotation_deg {
             TrainConfig::check_rotation(r).with_context(|| format!("rotation augmentation {r}° (0 turns it off)"))?;
         }
+        if let Some(n) = self.state_noise_m {
+            TrainConfig::check_state_noise(n).with_context(|| format!("state noise {n} m (0 adds none)"))?;
+            if n > 0.0 && !preset.models.iter().any(|m| m.model.use_state && m.model.state_history > 0) {
+                bail!("state noise {n} m: no network of this run reads past positions (the real-data chains do: give --data)");
+            }
+        }
         for m in &mut preset.models {
+            if let Some(n) = self.state_noise_m
+                && m.model.use_state
+                && m.model.state_history > 0
+            {
+                m.train.state_noise_m = n;
+            }
             if let Some(s) = self.train_seed {
                 m.train.seed = s;
             }

@@ -74,7 +74,7 @@ pub(super) fn resume(
         return Err(ZooError::config(
             dir.join("state.json").display().to_string(),
             "train",
-            "the checkpoint was trained with another schedule (iterations, batch, learning rate, decay, warm-up, ε, seed, weight average or rotation)",
+            "the checkpoint was trained with another schedule (iterations, batch, learning rate, decay, warm-up, ε, seed, weight average, rotation or state noise)",
         ));
     }
     let net = load_weights(model.init(device), &dir.join("model.bpk"))?;

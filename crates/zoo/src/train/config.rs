@@ -85,6 +85,16 @@ pub struct TrainConfig {
     /// paper): no rotation. At most 45.
     #[serde(default, skip_serializing_if = "is_zero_f64")]
     pub rotation_deg: f64,
+    /// Augmentation beyond the paper: each past position of a training sample's state input
+    /// ([`ModelConfig::state_history`](crate::ModelConfig::state_history)) moves by independent
+    /// Gaussian noise of this standard deviation, metres per coordinate, a fresh draw at every step
+    /// from (seed, iteration, position in the global batch), as the rotation's: a tracker's jitter
+    /// on the box centre. The current state (speed, acceleration, turn rate; the position is the
+    /// frame's origin), the raster and the targets are not touched; validation and inference never
+    /// add noise. 0 (the default and the paper): none. At most 1; a model without past positions
+    /// refuses any other value.
+    #[serde(default, skip_serializing_if = "is_zero_f64")]
+    pub state_noise_m: f64,
     /// Data-loader worker threads (each renders whole batches; rasterization inside a batch also uses rayon).
     pub loader_threads: usize,
     /// Batches each worker may render ahead.
@@ -115,6 +125,7 @@ impl Default for TrainConfig {
             sigma_init: SigmaInit::Constant,
             weight_average: None,
             rotation_deg: 0.0,
+            state_noise_m: 0.0,
             loader_threads: 1,
             prefetch: 2,
         }
@@ -179,7 +190,16 @@ impl TrainConfig {
         if let Some(d) = self.weight_average {
             Self::check_weight_average(d)?;
         }
-        Self::check_rotation(self.rotation_deg)
+        Self::check_rotation(self.rotation_deg)?;
+        Self::check_state_noise(self.state_noise_m)
+    }
+
+    /// Checks a state-noise augmentation ([`TrainConfig::state_noise_m`]): in [0, 1] metres.
+    pub fn check_state_noise(metres: f64) -> Result<(), ZooError> {
+        if !(metres.is_finite() && (0.0..=1.0).contains(&metres)) {
+            return Err(ZooError::config("train config", "state_noise_m", format!("{metres} m is not in [0, 1]")));
+        }
+        Ok(())
     }
 
     /// Checks a rotation augmentation ([`TrainConfig::rotation_deg`]): in [0, 45] degrees.
@@ -212,7 +232,7 @@ impl TrainConfig {
             self.seed,
             self.grad_clip_norm.map(f64::to_bits),
             self.weight_average.map(f64::to_bits),
-            self.rotation_deg.to_bits(),
+            (self.rotation_deg.to_bits(), self.state_noise_m.to_bits()),
         )
     }
 
@@ -226,11 +246,25 @@ impl TrainConfig {
         let u = (bits >> 11) as f64 / (1u64 << 53) as f64;
         self.rotation_deg.to_radians() * (2.0 * u - 1.0)
     }
+
+    /// The state noise (metres, [`TrainConfig::state_noise_m`]) on coordinate `index` (x₋₁, y₋₁,
+    /// x₋₂, …) of the past positions of the sample at position `position` of global batch
+    /// `iteration`: standard normal (Box–Muller) times `state_noise_m`, 0 without it.
+    pub fn state_noise(&self, iteration: u64, position: usize, index: usize) -> f64 {
+        if self.state_noise_m == 0.0 {
+            return 0.0;
+        }
+        let base = crate::seed::mix(crate::seed::mix(self.seed ^ 0x5354_4154_454E, iteration), position as u64);
+        let bits = crate::seed::mix(base, index as u64);
+        let unit = |b: u64| ((b >> 11) as f64 + 0.5) / (1u64 << 53) as f64;
+        let (u1, u2) = (unit(bits), unit(crate::seed::mix(bits, 1)));
+        self.state_noise_m * (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+    }
 }
 
 /// [`TrainConfig::schedule_key`]: warm-up, iterations, batch, devices, learning rate, decay, decay
-/// interval, ε, seed, clipping, weight average and rotation (floats as bits).
-pub(super) type ScheduleKey = (u64, u64, usize, usize, u64, u64, u64, u64, u64, Option<u64>, Option<u64>, u64);
+/// interval, ε, seed, clipping, weight average, rotation and state noise (floats as bits).
+pub(super) type ScheduleKey = (u64, u64, usize, usize, u64, u64, u64, u64, u64, Option<u64>, Option<u64>, (u64, u64));
 
 fn is_zero(n: &u64) -> bool {
     *n == 0

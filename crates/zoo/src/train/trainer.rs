@@ -22,7 +22,7 @@ use super::data::{BatchSource, Loader, spread_batches};
 use super::fine_tune::{fine_tune_init, sigma_prior};
 use super::loss::{self, scalar};
 use super::parallel::data_parallel_grads;
-use crate::batch::to_tensors;
+use crate::batch::{HostBatch, to_tensors};
 use crate::error::ZooError;
 use crate::model_dir::save_model_dir;
 use crate::models::{DropoutMode, ModelConfig, TrajectoryNet};
@@ -59,6 +59,13 @@ pub fn train_source(
 ) -> Result<TrainReport, ZooError> {
     model.validate()?;
     cfg.validate()?;
+    if cfg.state_noise_m > 0.0 && !(model.use_state && model.state_history > 0) {
+        return Err(ZooError::config(
+            "train config",
+            "state_noise_m",
+            "the model's state input has no past positions to add noise to (use_state with state_history ≥ 1)".to_string(),
+        ));
+    }
     check_source("train", train_set, model)?;
     if let Some(v) = val_set {
         check_source("val", v, model)?;
@@ -147,9 +154,10 @@ pub fn train_source(
         let result: Result<(), ZooError> = std::thread::scope(|scope| {
             let loader = Loader::spawn_turned(scope, train_set, todo, rotations, cfg.loader_threads, cfg.prefetch);
             for (k, hb) in loader.enumerate() {
-                let hb = hb?;
+                let mut hb = hb?;
                 let total = totals[k];
                 let iteration = st.iteration;
+                add_state_noise(&mut hb, cfg, model, iteration, rank_slice(&(0..total).collect::<Vec<_>>(), rank, ranks));
                 let lr = cfg.learning_rate_at(iteration);
                 let Some(cur) = slot.take() else {
                     return Err(ZooError::Interrupted("network lost after a failed step".into()));
@@ -450,4 +458,20 @@ pub fn optimizer_step(
         let grads = GradientsParams::from_grads(l.backward(), &net);
         optim.step(lr, net, grads)
     })
+}
+
+/// Adds [`TrainConfig::state_noise_m`]'s noise to the past positions in `hb`'s scaled state rows:
+/// row i is the sample at position `positions[i]` of global batch `iteration`. Nothing without it.
+fn add_state_noise(hb: &mut HostBatch, cfg: &TrainConfig, model: &ModelConfig, iteration: u64, positions: &[usize]) {
+    if cfg.state_noise_m == 0.0 {
+        return;
+    }
+    let d = hb.state_dim;
+    let scale = model.scales.position_m;
+    for (row, &j) in hb.states.chunks_exact_mut(d).zip(positions) {
+        // [v, a, ω, x₋₁, y₋₁, …]: the past positions follow the 3-D state.
+        for (c, v) in row.iter_mut().skip(3).enumerate() {
+            *v += (cfg.state_noise(iteration, j, c) / scale) as f32;
+        }
+    }
 }

@@ -263,3 +263,55 @@ fn past_positions_reach_the_state_input_and_short_histories_are_named() {
     let e = trained.predict_samples(&scene, &[short[0].1.clone()]).unwrap_err().to_string();
     assert!(e.contains("actor 1") && e.contains("past positions"), "{e}");
 }
+
+/// The state-noise augmentation: the same run twice trains the same weights, without the noise
+/// another; a resume with another noise and a model without past positions are refused by name.
+#[test]
+fn state_noise_moves_the_past_positions_reproducibly_and_needs_them() {
+    let _guard = crate::common::serial();
+    let scene = Arc::new(road_scene());
+    let model = actorcast_zoo::ModelConfig { state_history: 3, ..tiny(Backbone::MobilenetV2, Decoder::Fc, LossKind::Mse, 32) };
+    let cfg = SampleConfig { horizon: model.horizon, history: model.sample_history(), ..SampleConfig::default() };
+    let set = Dataset::from_scenes("train", vec![scene.clone()], &cfg, &model).unwrap();
+    let tc = actorcast_zoo::TrainConfig {
+        iterations: 4,
+        batch_size: 2,
+        learning_rate: 1e-3,
+        checkpoint_every: 2,
+        seed: 3,
+        state_noise_m: 0.5,
+        ..actorcast_zoo::TrainConfig::default()
+    };
+    // The draws: zero-mean, σ = 0.5 m, a fresh one per iteration, position and coordinate.
+    let draws: Vec<f64> = (0..4000).map(|i| tc.state_noise(i / 40, (i / 4 % 10) as usize, (i % 4) as usize)).collect();
+    let mean = draws.iter().sum::<f64>() / draws.len() as f64;
+    let sd = (draws.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / draws.len() as f64).sqrt();
+    assert!(mean.abs() < 0.03 && (sd - 0.5).abs() < 0.03, "mean {mean}, sd {sd}");
+    assert_eq!(actorcast_zoo::TrainConfig { state_noise_m: 0.0, ..tc.clone() }.state_noise(1, 2, 3), 0.0);
+    let run = |tc: &actorcast_zoo::TrainConfig, dir: &std::path::Path| {
+        actorcast_zoo::train(&model, tc, &set, None, dir, &mut |_| ControlFlow::Continue(())).map(|r| r.final_train_loss)
+    };
+    let (a, b, c) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let (la, lb) = (run(&tc, a.path()).unwrap(), run(&tc, b.path()).unwrap());
+    let lc = run(&actorcast_zoo::TrainConfig { state_noise_m: 0.0, ..tc.clone() }, c.path()).unwrap();
+    assert_eq!(la, lb, "the same noise twice");
+    assert_ne!(la, lc, "the noise changed nothing");
+    let predicted = |d: &tempfile::TempDir| {
+        let m = TrainedModel::load(&d.path().join("model")).unwrap();
+        m.predict_samples(&scene, &[set.samples()[0].1.clone()]).unwrap()[0].points.clone()
+    };
+    assert!(predicted(&a) == predicted(&b) && predicted(&a) != predicted(&c), "the same weights twice, others without the noise");
+    // Resuming a noisy run with another noise is another schedule.
+    let other = actorcast_zoo::TrainConfig { resume: true, iterations: 6, state_noise_m: 0.2, ..tc.clone() };
+    let e = run(&other, a.path()).unwrap_err().to_string();
+    assert!(e.contains("another schedule") && e.contains("state noise"), "{e}");
+    // No past positions: nothing to add noise to.
+    let bare = actorcast_zoo::ModelConfig { state_history: 0, ..model.clone() };
+    let bare_set = Dataset::from_scenes("train", vec![scene.clone()], &cfg, &bare).unwrap();
+    let d = tempfile::tempdir().unwrap();
+    let e = actorcast_zoo::train(&bare, &tc, &bare_set, None, d.path(), &mut |_| ControlFlow::Continue(())).unwrap_err().to_string();
+    assert!(e.contains("state_noise_m") && e.contains("past positions"), "{e}");
+    // Out of range: refused by name.
+    let e = actorcast_zoo::TrainConfig { state_noise_m: 1.5, ..tc }.validate().unwrap_err().to_string();
+    assert!(e.contains("state_noise_m"), "{e}");
+}
