@@ -274,8 +274,8 @@ fn calibration_floors(ctx: &Context) -> anyhow::Result<Vec<(String, crate::Calib
 }
 
 /// The calibration of every recalibrated model's σ made scene-adaptive online
-/// ([`OnlineSigma::replay`] with the default [`OnlineSigmaConfig`]: one factor per scene) on the test
-/// samples: each test scene replayed in time order, each prediction's recalibrated σ scaled by the
+/// ([`OnlineSigma::replay`] with the default [`OnlineSigmaConfig`]: each step's own errors shrunk
+/// toward the scene's) on the test samples: each test scene replayed in time order, each prediction's recalibrated σ scaled by the
 /// errors of the model's own earlier predictions in that scene that were known by then.
 fn online_calibration(ctx: &Context) -> anyhow::Result<Variants> {
     // The recalibrated predictions are the evaluation's own (`ctx.preds`), replayed, not predicted again.
@@ -409,7 +409,7 @@ pub(super) fn calibration_section(
             crate::CROSS_FIT_FOLDS - 1
         ),
     };
-    let n0 = OnlineSigmaConfig::default().prior_weight;
+    let (n0, n1) = (OnlineSigmaConfig::default().prior_weight, OnlineSigmaConfig::default().step_prior_weight);
     writeln!(
         md,
         "Each Eq. 5 model's σ̂ is recalibrated per horizon step {fitted_on} (temperature scaling by \
@@ -418,11 +418,13 @@ pub(super) fn calibration_section(
          and every prediction above uses it. *Raw* is the network's own σ̂ on the same test samples. *Total* (beyond the \
          paper) adds the epistemic spread of {TOTAL_PASSES} MC-dropout passes at p = {TOTAL_DROPOUT} to the recalibrated σ̂: \
          σ_total² = σ̂² + var_MC. *Online* (beyond the paper; `scene::OnlineSigma`) is what a vehicle can do on top: \
-         each test scene is replayed in time order, and each prediction's recalibrated σ is scaled, at every step alike, \
-         by the quantile scale of the ratios d/σ of the model's own errors in that scene known by then, every horizon \
-         step pooled (step h of a prediction made at t_j is scored at t_j + h·0.1 s, so the short steps' errors come \
-         first), raised to the power n/(n + {n0}) for n such errors; it follows the scene-to-scene changes of the error \
-         scale that one map fitted on other scenes cannot.\n"
+         each test scene is replayed in time order, and each prediction's recalibrated σ at step h is scaled by the \
+         quantile scale of the ratios d/σ of the model's own step-h errors in that scene known by then, weighted \
+         n_h/(n_h + {n1}) in log space against the scene's factor for n_h such errors; the scene's factor is the quantile \
+         scale of every step's errors pooled, raised to the power n/(n + {n0}) for n of them (step h of a prediction \
+         made at t_j is scored at t_j + h·0.1 s, so the short steps' errors come first and the 3 s σ adapts before \
+         any 3 s error is known). It follows the scene-to-scene changes of the error scale that one map fitted on \
+         other scenes cannot.\n"
     )?;
     fit_table(fits, md)?;
     let mut rows: Vec<(String, &CalibrationReport)> = Vec::new();

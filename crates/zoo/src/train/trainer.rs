@@ -157,7 +157,7 @@ pub fn train_source(
                 let mut hb = hb?;
                 let total = totals[k];
                 let iteration = st.iteration;
-                add_state_noise(&mut hb, cfg, model, iteration, rank_slice(&(0..total).collect::<Vec<_>>(), rank, ranks));
+                add_state_noise(&mut hb, cfg, model, iteration, (total, rank, ranks));
                 let lr = cfg.learning_rate_at(iteration);
                 let Some(cur) = slot.take() else {
                     return Err(ZooError::Interrupted("network lost after a failed step".into()));
@@ -460,15 +460,19 @@ pub fn optimizer_step(
     })
 }
 
-/// Adds [`TrainConfig::state_noise_m`]'s noise to the past positions in `hb`'s scaled state rows:
-/// row i is the sample at position `positions[i]` of global batch `iteration`. Nothing without it.
-fn add_state_noise(hb: &mut HostBatch, cfg: &TrainConfig, model: &ModelConfig, iteration: u64, positions: &[usize]) {
+/// Adds [`TrainConfig::state_noise_m`]'s noise to the past positions in `hb`'s scaled state rows.
+/// `hb` is this rank's share of global batch `iteration` (`(total, rank, ranks)`: its size and the
+/// split, as [`rank_slice`]), so its row i is the sample at that share's i-th position. Nothing
+/// without the noise.
+fn add_state_noise(hb: &mut HostBatch, cfg: &TrainConfig, model: &ModelConfig, iteration: u64, share: (usize, usize, usize)) {
     if cfg.state_noise_m == 0.0 {
         return;
     }
+    let (total, rank, ranks) = share;
+    let positions: Vec<usize> = (0..total).collect();
     let d = hb.state_dim;
     let scale = model.scales.position_m;
-    for (row, &j) in hb.states.chunks_exact_mut(d).zip(positions) {
+    for (row, &j) in hb.states.chunks_exact_mut(d).zip(rank_slice(&positions, rank, ranks)) {
         // [v, a, ω, x₋₁, y₋₁, …]: the past positions follow the 3-D state.
         for (c, v) in row.iter_mut().skip(3).enumerate() {
             *v += (cfg.state_noise(iteration, j, c) / scale) as f32;
