@@ -117,14 +117,13 @@ impl ExperimentConfig {
         }
         if let Some(n) = self.state_noise_m {
             TrainConfig::check_state_noise(n).with_context(|| format!("state noise {n} m (0 adds none)"))?;
-            if n > 0.0 && !preset.models.iter().any(|m| m.model.use_state && m.model.state_history > 0) {
+            if n > 0.0 && !preset.models.iter().any(|m| m.model.reads_past_positions()) {
                 bail!("state noise {n} m: no network of this run reads past positions (the real-data chains do: give --data)");
             }
         }
         for m in &mut preset.models {
             if let Some(n) = self.state_noise_m
-                && m.model.use_state
-                && m.model.state_history > 0
+                && m.model.reads_past_positions()
             {
                 m.train.state_noise_m = n;
             }

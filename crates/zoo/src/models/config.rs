@@ -321,6 +321,12 @@ impl ModelConfig {
         self.kinematic_prior || self.linear_prior.is_some()
     }
 
+    /// Whether the network reads past positions: its state input is on with
+    /// [`ModelConfig::state_history`] ≥ 1.
+    pub fn reads_past_positions(&self) -> bool {
+        self.use_state && self.state_history > 0
+    }
+
     /// Width of the state input: 3 + 2k values for k = [`ModelConfig::state_history`] past positions.
     pub fn state_dim(&self) -> usize {
         actorcast_scene::state_feature_len(self.state_history)

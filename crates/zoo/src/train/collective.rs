@@ -88,11 +88,14 @@ pub fn world() -> Arc<dyn Collective> {
 
 /// Rank `rank`'s contiguous share of a batch of `indices` split over `size` ranks: the chunks
 /// [`crate::HostBatch::split`] makes (⌈n / size⌉ each, the last ones shorter or empty).
-pub fn rank_slice<T>(indices: &[T], rank: usize, size: usize) -> &[T] {
-    let per = indices.len().div_ceil(size.max(1)).max(1);
-    let start = (rank * per).min(indices.len());
-    let end = ((rank + 1) * per).min(indices.len());
-    &indices[start..end]
+pub fn rank_slice(indices: &[usize], rank: usize, size: usize) -> &[usize] {
+    &indices[rank_range(indices.len(), rank, size)]
+}
+
+/// The positions in a batch of `len` samples that [`rank_slice`] gives rank `rank` of `size`.
+pub fn rank_range(len: usize, rank: usize, size: usize) -> std::ops::Range<usize> {
+    let per = len.div_ceil(size.max(1)).max(1);
+    (rank * per).min(len)..((rank + 1) * per).min(len)
 }
 
 /// Sums one step's gradients and loss over every rank of `world`: every rank gets the same
@@ -244,6 +247,7 @@ mod tests {
         assert_eq!(rank_slice(&idx, 0, 1), &idx[..]);
         // More ranks than samples: the last ranks get none.
         assert!(rank_slice(&[1, 2], 2, 3).is_empty());
+        assert_eq!((0..3).map(|r| rank_range(7, r, 3)).collect::<Vec<_>>(), vec![0..3, 3..6, 6..7]);
         let mut hb = crate::HostBatch::default();
         hb.reset(7, 1, 1, 3);
         let lens: Vec<usize> = hb.split(3).iter().map(|b| b.len).collect();

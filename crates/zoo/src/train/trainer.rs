@@ -16,7 +16,7 @@ use burn::tensor::{Device, Tensor};
 
 use super::average;
 use super::checkpoint::{Resumed, RunState, latest_checkpoint, resume, write_checkpoint};
-use super::collective::{Collective, all_reduce_step, rank_slice, world};
+use super::collective::{Collective, all_reduce_step, rank_range, rank_slice, world};
 use super::config::{TrainConfig, TrainProgress, TrainReport, ValMetrics};
 use super::data::{BatchSource, Loader, spread_batches};
 use super::fine_tune::{fine_tune_init, sigma_prior};
@@ -59,7 +59,7 @@ pub fn train_source(
 ) -> Result<TrainReport, ZooError> {
     model.validate()?;
     cfg.validate()?;
-    if cfg.state_noise_m > 0.0 && !(model.use_state && model.state_history > 0) {
+    if cfg.state_noise_m > 0.0 && !model.reads_past_positions() {
         return Err(ZooError::config(
             "train config",
             "state_noise_m",
@@ -136,10 +136,7 @@ pub fn train_source(
         // The augmentation's frame rotations, by position in the global batch (this rank's share).
         let rotations: Vec<Vec<f64>> = if cfg.rotation_deg > 0.0 {
             (0..planned.len())
-                .map(|k| {
-                    let all: Vec<f64> = (0..totals[k]).map(|j| cfg.frame_rotation(st.iteration + k as u64, j)).collect();
-                    rank_slice(&all, rank, ranks).to_vec()
-                })
+                .map(|k| rank_range(totals[k], rank, ranks).map(|j| cfg.frame_rotation(st.iteration + k as u64, j)).collect())
                 .collect()
         } else {
             Vec::new()
@@ -157,7 +154,7 @@ pub fn train_source(
                 let mut hb = hb?;
                 let total = totals[k];
                 let iteration = st.iteration;
-                add_state_noise(&mut hb, cfg, model, iteration, (total, rank, ranks));
+                add_state_noise(&mut hb, cfg, model, iteration, rank_range(total, rank, ranks));
                 let lr = cfg.learning_rate_at(iteration);
                 let Some(cur) = slot.take() else {
                     return Err(ZooError::Interrupted("network lost after a failed step".into()));
@@ -461,18 +458,15 @@ pub fn optimizer_step(
 }
 
 /// Adds [`TrainConfig::state_noise_m`]'s noise to the past positions in `hb`'s scaled state rows.
-/// `hb` is this rank's share of global batch `iteration` (`(total, rank, ranks)`: its size and the
-/// split, as [`rank_slice`]), so its row i is the sample at that share's i-th position. Nothing
-/// without the noise.
-fn add_state_noise(hb: &mut HostBatch, cfg: &TrainConfig, model: &ModelConfig, iteration: u64, share: (usize, usize, usize)) {
+/// `hb` is this rank's share of global batch `iteration`, whose row i is the sample at position
+/// `share.start + i` ([`rank_range`]). Nothing without the noise.
+fn add_state_noise(hb: &mut HostBatch, cfg: &TrainConfig, model: &ModelConfig, iteration: u64, share: std::ops::Range<usize>) {
     if cfg.state_noise_m == 0.0 {
         return;
     }
-    let (total, rank, ranks) = share;
-    let positions: Vec<usize> = (0..total).collect();
     let d = hb.state_dim;
     let scale = model.scales.position_m;
-    for (row, &j) in hb.states.chunks_exact_mut(d).zip(rank_slice(&positions, rank, ranks)) {
+    for (row, j) in hb.states.chunks_exact_mut(d).zip(share) {
         // [v, a, ω, x₋₁, y₋₁, …]: the past positions follow the 3-D state.
         for (c, v) in row.iter_mut().skip(3).enumerate() {
             *v += (cfg.state_noise(iteration, j, c) / scale) as f32;

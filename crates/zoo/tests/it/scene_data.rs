@@ -181,6 +181,16 @@ fn add_epistemic_names_a_mismatch() {
     assert!(with.sigma.unwrap().iter().all(|&s| (s - 2f64.sqrt()).abs() < 1e-12), "σ_total² = 1 + 1");
 }
 
+/// The road scene, a tiny MobileNet-v2 with `loss` reading 3 past positions, the sample config of
+/// its history and the training set they give.
+fn with_past_positions(loss: LossKind) -> (Arc<Scene>, actorcast_zoo::ModelConfig, SampleConfig, Dataset) {
+    let scene = Arc::new(road_scene());
+    let model = actorcast_zoo::ModelConfig { state_history: 3, ..tiny(Backbone::MobilenetV2, Decoder::Fc, loss, 32) };
+    let cfg = SampleConfig { horizon: model.horizon, history: model.sample_history(), ..SampleConfig::default() };
+    let set = Dataset::from_scenes("train", vec![scene.clone()], &cfg, &model).unwrap();
+    (scene, model, cfg, set)
+}
+
 /// A frame turned by 90° (its x axis along the actor's left): the road along the actor's heading
 /// runs across the raster instead of up it, the past positions (behind) move to the actor's left
 /// and the future (ahead) to its right, and the speed stays. An empty rotation list is the plain
@@ -188,10 +198,7 @@ fn add_epistemic_names_a_mismatch() {
 #[test]
 fn a_turned_frame_turns_the_raster_the_past_positions_and_the_targets_together() {
     let _guard = crate::common::serial();
-    let scene = Arc::new(road_scene());
-    let model = actorcast_zoo::ModelConfig { state_history: 3, ..tiny(Backbone::MobilenetV2, Decoder::Fc, LossKind::Nll, 32) };
-    let cfg = SampleConfig { horizon: model.horizon, history: model.sample_history(), ..SampleConfig::default() };
-    let set = Dataset::from_scenes("train", vec![scene.clone()], &cfg, &model).unwrap();
+    let (_, model, _, set) = with_past_positions(LossKind::Nll);
     let (mut plain, mut same, mut turned) = (HostBatch::default(), HostBatch::default(), HostBatch::default());
     set.fill(&[0], &mut plain).unwrap();
     set.fill_turned(&[0], &[], &mut same).unwrap();
@@ -269,10 +276,7 @@ fn past_positions_reach_the_state_input_and_short_histories_are_named() {
 #[test]
 fn state_noise_moves_the_past_positions_reproducibly_and_needs_them() {
     let _guard = crate::common::serial();
-    let scene = Arc::new(road_scene());
-    let model = actorcast_zoo::ModelConfig { state_history: 3, ..tiny(Backbone::MobilenetV2, Decoder::Fc, LossKind::Mse, 32) };
-    let cfg = SampleConfig { horizon: model.horizon, history: model.sample_history(), ..SampleConfig::default() };
-    let set = Dataset::from_scenes("train", vec![scene.clone()], &cfg, &model).unwrap();
+    let (scene, model, cfg, set) = with_past_positions(LossKind::Mse);
     let tc = actorcast_zoo::TrainConfig {
         iterations: 4,
         batch_size: 2,
