@@ -91,18 +91,35 @@ pub fn split_by_scene<T>(scenes: Vec<T>, seed: u64, id: impl Fn(&T) -> &str) -> 
 
 /// The cross-set protocol's split: every scene of one dataset goes to training or validation (3:1,
 /// the 3:1:1 split's proportions without its test fifth): validation when its [`scene_draw`] is below
-/// 0.25, so a scene's part depends on its id and the seed only, as in [`split_by_scene`]. Needs at
-/// least 2 scenes; an empty part takes the scene whose draw lies nearest its range.
+/// 0.25, so a scene's part depends on its id and the seed only, as in [`split_by_scene`], except that
+/// validation holds at least a quarter of the scenes (rounded to the nearest, at least 1, at most all
+/// but 1): when fewer draws fall below 0.25, the lowest draws above it join validation.
+///
+/// The floor matters for a small set. Validation is what the run's σ̂ map (the per-step scale of
+/// [`actorcast_scene::SigmaCalibration`]) and its model selection are fitted on, and real scenes
+/// differ widely in their error scale. Without it, a draw can leave far fewer than a quarter: for
+/// WOMD `val15` under seed 42 the draws put 2 of 15 scenes (264 samples) in validation. On held-out
+/// scenes of each WOMD set (5 folds; the errors of the fitted linear model on the state and 10 past
+/// positions, which the networks stay close to), a per-step scale fitted on 2 other scenes and adapted
+/// online ([`actorcast_scene::OnlineSigma`]) scored a calibration error of 0.031 on `val15` against
+/// 0.023 fitted on 4 (`val40`: 0.020 against 0.022). A scene that the floor moves into validation can
+/// only move back to training when the set grows, never into a test split, so no scene a model has
+/// seen becomes one it is tested on. Needs at least 2 scenes.
 pub fn split_train_val<T>(scenes: Vec<T>, seed: u64, id: impl Fn(&T) -> &str) -> anyhow::Result<(Vec<T>, Vec<T>)> {
     if scenes.len() < 2 {
         bail!("{} scenes: a train / validation split by scene needs at least 2", scenes.len());
     }
     let mut drawn: Vec<(f64, T)> = scenes.into_iter().map(|s| (scene_draw(id(&s), seed), s)).collect();
     drawn.sort_by(|a, b| a.0.total_cmp(&b.0));
-    let cut = drawn.partition_point(|(u, _)| *u < 0.25).clamp(1, drawn.len() - 1);
+    let n = drawn.len();
+    let quarter = (n + 2) / 4;
+    let cut = drawn.partition_point(|(u, _)| *u < CROSS_SET_VAL_BELOW).max(quarter).clamp(1, n - 1);
     let train = drawn.split_off(cut);
     Ok((train.into_iter().map(|(_, s)| s).collect(), drawn.into_iter().map(|(_, s)| s).collect()))
 }
+
+/// Validation below this draw in [`split_train_val`] (3:1).
+const CROSS_SET_VAL_BELOW: f64 = 0.25;
 
 #[cfg(test)]
 #[allow(clippy::unwrap_used)]
@@ -122,7 +139,7 @@ mod tests {
     fn train_val_split_is_3_1_by_scene_and_deterministic() {
         let names = ids(400, "s");
         let (train, val) = split_train_val(names.clone(), 7, |s| s).unwrap();
-        assert!((80..=120).contains(&val.len()), "{} of 400 validate", val.len());
+        assert!((100..=120).contains(&val.len()), "{} of 400 validate", val.len());
         assert_eq!(split_train_val(names.clone(), 7, |s| s).unwrap(), (train.clone(), val.clone()));
         assert_eq!(sorted(train.into_iter().chain(val).collect()), sorted(names));
         for n in 2..8 {
@@ -130,6 +147,26 @@ mod tests {
             assert!(!t.is_empty() && !v.is_empty() && t.len() + v.len() == n, "{n}: {t:?} {v:?}");
         }
         assert!(split_train_val(vec!["a".to_string()], 0, |s| s).is_err());
+    }
+
+    #[test]
+    fn train_val_split_gives_validation_at_least_a_quarter_of_the_lowest_draws() {
+        let mut floor_bound = 0;
+        for n in 2..41 {
+            for seed in 0..50 {
+                let names = ids(n, "w");
+                let (train, val) = split_train_val(names.clone(), seed, |s| s).unwrap();
+                let quarter = ((n + 2) / 4).clamp(1, n - 1);
+                let drawn_below = names.iter().filter(|s| scene_draw(s, seed) < 0.25).count();
+                assert_eq!(val.len(), drawn_below.max(quarter).min(n - 1), "{n} scenes, seed {seed}");
+                // Validation is always the lowest draws: every validation draw lies below every training one.
+                let top_val = val.iter().map(|s| scene_draw(s, seed)).fold(f64::MIN, f64::max);
+                let low_train = train.iter().map(|s| scene_draw(s, seed)).fold(f64::MAX, f64::min);
+                assert!(top_val < low_train, "{n} scenes, seed {seed}: {top_val} ≥ {low_train}");
+                floor_bound += usize::from(drawn_below < quarter);
+            }
+        }
+        assert!(floor_bound > 100, "the floor is exercised ({floor_bound} splits)");
     }
 
     #[test]
