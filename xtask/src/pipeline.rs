@@ -87,7 +87,8 @@ pub struct Args {
     pub rotation: Option<f64>,
     /// Augment the training samples of every network that reads past positions (the real-data
     /// chains): each past position of the state moves by Gaussian noise of this standard deviation
-    /// in metres at every step (at most 1); 0 adds none, as the paper.
+    /// in metres at every step (at most 1), for the network's input alone (the fitted linear prior
+    /// acts on the clean positions); 0 adds none, as the paper.
     #[arg(long, value_name = "M")]
     pub state_noise: Option<f64>,
 }

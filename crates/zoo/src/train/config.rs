@@ -90,8 +90,11 @@ pub struct TrainConfig {
     /// Gaussian noise of this standard deviation, metres per coordinate, a fresh draw at every step
     /// from (seed, iteration, position in the global batch), as the rotation's: a tracker's jitter
     /// on the box centre. The current state (speed, acceleration, turn rate; the position is the
-    /// frame's origin), the raster and the targets are not touched; validation and inference never
-    /// add noise. 0 (the default and the paper): none. At most 1; a model without past positions
+    /// frame's origin) and the raster are not touched; validation and inference never add noise. The
+    /// noise is the network's input alone: a fitted linear prior
+    /// ([`ModelConfig::linear_prior`](crate::ModelConfig::linear_prior)) reads the same state row, so
+    /// each target moves by the prior's response to the noise and the prior acts as if on the clean
+    /// positions. 0 (the default and the paper): none. At most 1; a model without past positions
     /// refuses any other value.
     #[serde(default, skip_serializing_if = "is_zero_f64")]
     pub state_noise_m: f64,

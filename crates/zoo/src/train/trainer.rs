@@ -460,16 +460,96 @@ pub fn optimizer_step(
 /// Adds [`TrainConfig::state_noise_m`]'s noise to the past positions in `hb`'s scaled state rows.
 /// `hb` is this rank's share of global batch `iteration`, whose row i is the sample at position
 /// `share.start + i` ([`rank_range`]). Nothing without the noise.
+///
+/// The noise reaches the network's input, not its prior. A model with a fitted linear prior
+/// ([`ModelConfig::linear_prior`]) computes that prior from the same (now noisy) state row, and the
+/// prior is linear in it, so each target moves by the prior's response to the noise, c·n (`rows`
+/// of the fitted model times the noise): the loss is then that of the prior on the clean state plus
+/// the residual on the noisy one. A jitter of a few centimetres on the past positions moves the
+/// fitted prior by metres at 3 s (it extrapolates them about 30-fold), which the residual cannot
+/// learn to undo; the network still learns to read jittered positions.
 fn add_state_noise(hb: &mut HostBatch, cfg: &TrainConfig, model: &ModelConfig, iteration: u64, share: std::ops::Range<usize>) {
     if cfg.state_noise_m == 0.0 {
         return;
     }
     let d = hb.state_dim;
+    let outputs = 2 * hb.horizon;
     let scale = model.scales.position_m;
-    for (row, j) in hb.states.chunks_exact_mut(d).zip(share) {
+    let mut noise = vec![0.0f64; d.saturating_sub(3)];
+    for ((row, target), j) in hb.states.chunks_exact_mut(d).zip(hb.targets.chunks_exact_mut(outputs)).zip(share) {
         // [v, a, ω, x₋₁, y₋₁, …]: the past positions follow the 3-D state.
-        for (c, v) in row.iter_mut().skip(3).enumerate() {
-            *v += (cfg.state_noise(iteration, j, c) / scale) as f32;
+        for (c, (v, n)) in row.iter_mut().skip(3).zip(noise.iter_mut()).enumerate() {
+            *n = cfg.state_noise(iteration, j, c);
+            *v += (*n / scale) as f32;
         }
+        if let Some(rows) = &model.linear_prior {
+            // rows[o] = [bias, c_v, c_a, c_ω, c_x₋₁, c_y₋₁, …] on the raw state, o = 2h + axis.
+            for (t, r) in target.iter_mut().zip(rows) {
+                *t += r[4..].iter().zip(&noise).map(|(c, n)| c * n).sum::<f64>() as f32;
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    /// Two samples with two past positions, horizon 2, and a linear prior with weight on every input.
+    fn batch_and_model(linear_prior: bool) -> (HostBatch, ModelConfig, Vec<Vec<f64>>) {
+        let horizon = 2;
+        let model = ModelConfig {
+            horizon,
+            state_history: 2,
+            linear_prior: linear_prior
+                .then(|| (0..2 * horizon).map(|o| (0..8).map(|i| 0.1 * (o as f64 + 1.0) - 0.07 * i as f64).collect()).collect()),
+            ..ModelConfig::default()
+        };
+        let raw: Vec<Vec<f64>> = vec![vec![8.0, 0.5, 0.05, -0.8, 0.01, -1.6, 0.03], vec![3.0, -1.0, -0.2, -0.3, -0.05, -0.6, -0.1]];
+        let scales = model.state_scales();
+        let mut hb = HostBatch { len: 2, size: 1, horizon, state_dim: model.state_dim(), ..HostBatch::default() };
+        hb.states = raw.iter().flat_map(|r| r.iter().zip(&scales).map(|(v, s)| (v / s) as f32)).collect();
+        hb.targets = vec![0.8, 0.0, 1.7, 0.1, 0.3, -0.02, 0.5, -0.06];
+        (hb, model, raw)
+    }
+
+    fn raw_rows(hb: &HostBatch, model: &ModelConfig) -> Vec<Vec<f64>> {
+        let scales = model.state_scales();
+        hb.states.chunks_exact(hb.state_dim).map(|r| r.iter().zip(&scales).map(|(&v, s)| v as f64 * s).collect()).collect()
+    }
+
+    #[test]
+    fn state_noise_reaches_the_network_s_input_and_leaves_the_prior_s_loss_clean() {
+        let cfg = TrainConfig { state_noise_m: 0.3, ..TrainConfig::default() };
+        let (mut hb, model, clean) = batch_and_model(true);
+        let targets = hb.targets.clone();
+        add_state_noise(&mut hb, &cfg, &model, 7, 4..6);
+        let noisy = raw_rows(&hb, &model);
+        for (i, (n, c)) in noisy.iter().zip(&clean).enumerate() {
+            // The current state is kept and every past coordinate moved by its draw.
+            assert!(n[..3].iter().zip(&c[..3]).all(|(a, b)| (a - b).abs() < 1e-5), "sample {i}: {n:?}");
+            for k in 0..4 {
+                let want = c[3 + k] + cfg.state_noise(7, 4 + i, k);
+                assert!((n[3 + k] - want).abs() < 1e-5, "sample {i} coordinate {k}: {} against {want}", n[3 + k]);
+            }
+            // The prior on the noisy state against the moved targets errs exactly as the prior on the
+            // clean state against the true ones.
+            let (pn, pc) = (model.prior_points(n).unwrap(), model.prior_points(c).unwrap());
+            for h in 0..2 {
+                for (axis, (a, b)) in [(pn[h].x, pc[h].x), (pn[h].y, pc[h].y)].into_iter().enumerate() {
+                    let o = 4 * i + 2 * h + axis;
+                    let (moved, truth) = (hb.targets[o] as f64, targets[o] as f64);
+                    assert!(((a - moved) - (b - truth)).abs() < 1e-4, "sample {i} step {h} axis {axis}");
+                    assert!((moved - truth).abs() > 1e-3, "the target moved (sample {i} step {h} axis {axis})");
+                }
+            }
+        }
+        // Without a linear prior (none, or one that reads no past positions) the targets stay.
+        let (mut hb, model, _) = batch_and_model(false);
+        let targets = hb.targets.clone();
+        add_state_noise(&mut hb, &cfg, &model, 7, 0..2);
+        assert_eq!(hb.targets, targets);
+        assert_ne!(raw_rows(&hb, &model)[0][3], -0.8);
     }
 }
