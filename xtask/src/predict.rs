@@ -11,6 +11,7 @@ use actorcast_logs::{PredictionSet, read_scene, write_scene};
 use actorcast_scene::{OnlinePooling, OnlineSigmaConfig, Predictor, Scene, calibration_error};
 use actorcast_zoo::{DeviceKind, TrainedModel};
 use anyhow::{Context, bail};
+use clap::builder::{PossibleValuesParser, TypedValueParser};
 use serde::Serialize;
 
 use actorcast_scene::write_atomic;
@@ -22,29 +23,6 @@ pub enum BaselineKind {
     Ukf,
     /// "Lane-assoc": lane association + pure pursuit at constant speed (§4 Baselines 3).
     LaneAssoc,
-}
-
-/// Which errors set a step's online σ factor (`--online-pooling`; `scene::OnlinePooling`).
-#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Pooling {
-    /// Step h's own errors, shrunk toward the scene's factor from every step's (the default): the 3 s
-    /// σ adapts from the first frames on, which assumes the σ's profile over the horizon is right
-    /// (a trained model with its σ̂ map).
-    Partial,
-    /// One factor for the scene, from every step's errors.
-    Scene,
-    /// Each step's own errors alone: for a σ whose profile over the horizon may be off.
-    PerStep,
-}
-
-impl From<Pooling> for OnlinePooling {
-    fn from(p: Pooling) -> Self {
-        match p {
-            Pooling::Partial => OnlinePooling::Partial,
-            Pooling::Scene => OnlinePooling::Scene,
-            Pooling::PerStep => OnlinePooling::PerStep,
-        }
-    }
 }
 
 /// Replay logs' `/tracks` through the onboard forecaster; write each log with `/predictions`.
@@ -74,9 +52,19 @@ pub struct Args {
     /// forecasts in the same log that are known by its frame (`scene::OnlineSigma`, its defaults).
     #[arg(long)]
     pub online_sigma: bool,
-    /// With `--online-sigma`: which errors set each step's factor.
-    #[arg(long, value_enum, default_value = "partial", requires = "online_sigma")]
-    pub online_pooling: Pooling,
+    /// With `--online-sigma`: which errors set each step's factor (`scene::OnlinePooling`):
+    /// `partial` (the default), step h's own errors shrunk toward the scene's factor from every
+    /// step's, so the 3 s σ adapts from the first frames on, which assumes the σ's profile over the
+    /// horizon is right (a trained model with its σ̂ map); `scene`, one factor for the scene from
+    /// every step's errors; `per-step`, each step's own errors alone, for a σ whose profile over the
+    /// horizon may be off.
+    #[arg(
+        long,
+        default_value = "partial",
+        requires = "online_sigma",
+        value_parser = PossibleValuesParser::new(OnlinePooling::ALL.map(OnlinePooling::id)).try_map(|s| s.parse::<OnlinePooling>())
+    )]
+    pub online_pooling: OnlinePooling,
 }
 
 /// Latency percentiles of one set of frames, milliseconds.
@@ -175,7 +163,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let cfg = ForecasterConfig {
         keep_static: args.keep_static,
-        online_sigma: args.online_sigma.then(|| OnlineSigmaConfig { pooling: args.online_pooling.into(), ..OnlineSigmaConfig::default() }),
+        online_sigma: args.online_sigma.then(|| OnlineSigmaConfig { pooling: args.online_pooling, ..OnlineSigmaConfig::default() }),
         ..ForecasterConfig::default()
     };
     let mut logs = Vec::new();

@@ -35,6 +35,31 @@ pub enum OnlinePooling {
     PerStep,
 }
 
+impl OnlinePooling {
+    /// Every pooling, in the order a command line lists them.
+    pub const ALL: [OnlinePooling; 3] = [OnlinePooling::Partial, OnlinePooling::Scene, OnlinePooling::PerStep];
+
+    /// The command line's name (`partial`, `scene`, `per-step`).
+    pub fn id(self) -> &'static str {
+        match self {
+            OnlinePooling::Partial => "partial",
+            OnlinePooling::Scene => "scene",
+            OnlinePooling::PerStep => "per-step",
+        }
+    }
+}
+
+impl std::str::FromStr for OnlinePooling {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        Self::ALL
+            .into_iter()
+            .find(|p| p.id() == s)
+            .ok_or_else(|| format!("unknown online σ pooling `{s}` (expected partial, scene or per-step)"))
+    }
+}
+
 /// Settings of [`OnlineSigma`].
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

@@ -266,3 +266,14 @@ fn the_scene_factor_counts_the_errors_of_every_step_together() {
     assert!(a.factor(1) < f, "the new zeros lower the one factor");
     assert_eq!(a.factor(3), 1.0, "beyond the horizon");
 }
+
+#[test]
+fn each_pooling_parses_from_its_command_line_name() {
+    use actorcast_scene::OnlinePooling;
+    for p in OnlinePooling::ALL {
+        assert_eq!(p.id().parse::<OnlinePooling>(), Ok(p));
+    }
+    assert_eq!(OnlinePooling::ALL.map(OnlinePooling::id), ["partial", "scene", "per-step"]);
+    let e = "per_step".parse::<OnlinePooling>().unwrap_err();
+    assert!(e.contains("per_step") && e.contains("per-step"), "{e}");
+}

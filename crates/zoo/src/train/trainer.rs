@@ -475,17 +475,18 @@ fn add_state_noise(hb: &mut HostBatch, cfg: &TrainConfig, model: &ModelConfig, i
     let d = hb.state_dim;
     let outputs = 2 * hb.horizon;
     let scale = model.scales.position_m;
-    let mut noise = vec![0.0f64; d.saturating_sub(3)];
+    // [v, a, ω, x₋₁, y₋₁, …]: the past positions follow the state without them.
+    let current = actorcast_scene::state_feature_len(0);
+    let mut noise = vec![0.0f64; d.saturating_sub(current)];
     for ((row, target), j) in hb.states.chunks_exact_mut(d).zip(hb.targets.chunks_exact_mut(outputs)).zip(share) {
-        // [v, a, ω, x₋₁, y₋₁, …]: the past positions follow the 3-D state.
-        for (c, (v, n)) in row.iter_mut().skip(3).zip(noise.iter_mut()).enumerate() {
+        for (c, (v, n)) in row.iter_mut().skip(current).zip(noise.iter_mut()).enumerate() {
             *n = cfg.state_noise(iteration, j, c);
             *v += (*n / scale) as f32;
         }
         if let Some(rows) = &model.linear_prior {
             // rows[o] = [bias, c_v, c_a, c_ω, c_x₋₁, c_y₋₁, …] on the raw state, o = 2h + axis.
             for (t, r) in target.iter_mut().zip(rows) {
-                *t += r[4..].iter().zip(&noise).map(|(c, n)| c * n).sum::<f64>() as f32;
+                *t += r[1 + current..].iter().zip(&noise).map(|(c, n)| c * n).sum::<f64>() as f32;
             }
         }
     }
