@@ -1,13 +1,14 @@
 //! `cargo xtask predict`: replays logs frame by frame through the onboard forecaster
 //! (`actorcast-forecast`) and writes each log again with `/predictions` and the Foxglove views.
 
-use std::path::PathBuf;
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Duration;
 
 use actorcast_baselines::{LaneAssoc, LaneAssocConfig, LaneAssocMode, UkfBaseline};
 use actorcast_forecast::{Forecaster, ForecasterConfig, TrackerFrame};
-use actorcast_logs::{PredictionSet, read_scene, write_scene};
+use actorcast_logs::{Format, PredictionSet, list_sources, read_scene, write_scene};
 use actorcast_scene::{OnlinePooling, OnlineSigmaConfig, Predictor, Scene, calibration_error};
 use actorcast_zoo::{DeviceKind, TrainedModel};
 use anyhow::{Context, bail};
@@ -29,7 +30,8 @@ pub enum BaselineKind {
 #[derive(clap::Args, Debug)]
 #[command(group(clap::ArgGroup::new("predictor").required(true).args(["model", "baseline"])))]
 pub struct Args {
-    /// Logs to replay (`.mcap`: simulated, or imported WOMD / AV2 with `cargo xtask import`).
+    /// Logs to replay (`.mcap`: simulated, or imported WOMD / AV2 with `cargo xtask import`): files,
+    /// or folders searched for `*.mcap` logs as `--data` folders are (sorted).
     #[arg(required = true)]
     pub logs: Vec<PathBuf>,
     /// A model directory (`model.json` + `weights.bpk`, and `calibration.json` when fitted): σ is
@@ -159,6 +161,7 @@ fn predictor(args: &Args) -> anyhow::Result<Arc<dyn Predictor>> {
 
 /// Runs the replay.
 pub fn run(args: Args) -> anyhow::Result<()> {
+    let paths = log_paths(&args.logs)?;
     let predictor = predictor(&args)?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let cfg = ForecasterConfig {
@@ -169,9 +172,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut logs = Vec::new();
     let mut all = Vec::new();
     let mut history = predictor.history();
-    for path in &args.logs {
-        let name = path.file_name().with_context(|| format!("{} is not a file", path.display()))?;
-        let out = args.out.join(name);
+    for path in &paths {
+        let out = args.out.join(path.file_name().with_context(|| format!("{} is not a file", path.display()))?);
         if out.canonicalize().ok().is_some_and(|o| path.canonicalize().ok().is_some_and(|p| p == o)) {
             bail!("{}: --out would overwrite the input log; choose another folder", path.display());
         }
@@ -207,6 +209,55 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     write_atomic(&json_path, &serde_json::to_vec_pretty(&summary)?)?;
     println!("wrote {} logs and {}", summary.logs.len(), json_path.display());
     Ok(())
+}
+
+/// The logs to replay, in the order given: each named file as it is (read as an actorcast log), and
+/// every `*.mcap` log in each named folder ([`list_sources`]: [`actorcast_logs::source::MAX_DEPTH`]
+/// levels deep, sorted). A WOMD or AV2 input, named or in a folder, is refused with the import to run
+/// first; a path named twice is replayed once; two logs with one file name are refused, since each
+/// output log takes its input's file name.
+fn log_paths(inputs: &[PathBuf]) -> anyhow::Result<Vec<PathBuf>> {
+    /// `input` is what the user named; `path` the log found there (the same, or inside the folder).
+    fn refuse_unimported(input: &Path, path: &Path, format: Format) -> anyhow::Result<()> {
+        if format == Format::Mcap {
+            return Ok(());
+        }
+        let found = if input == path { String::new() } else { format!(" ({} among them)", path.display()) };
+        bail!(
+            "{}: {} input{found}; predict replays actorcast logs: import first (`cargo xtask import --out DIR {}`) and replay DIR",
+            input.display(),
+            format.id(),
+            input.display()
+        )
+    }
+    let mut paths: Vec<PathBuf> = Vec::new();
+    for input in inputs {
+        if input.is_dir() {
+            for source in list_sources(std::slice::from_ref(input), None)? {
+                refuse_unimported(input, &source.path, source.format)?;
+                paths.push(source.path);
+            }
+        } else {
+            if let Some(format) = Format::of_file(input) {
+                refuse_unimported(input, input, format)?;
+            }
+            paths.push(input.clone());
+        }
+    }
+    let mut seen = std::collections::HashSet::new();
+    paths.retain(|p| seen.insert(p.canonicalize().unwrap_or_else(|_| p.clone())));
+    let mut by_name: HashMap<&std::ffi::OsStr, &Path> = HashMap::new();
+    for path in &paths {
+        let name = path.file_name().with_context(|| format!("{} is not a file", path.display()))?;
+        if let Some(first) = by_name.insert(name, path) {
+            bail!(
+                "{} and {} have one file name, and each output log takes its input's: replay them into separate --out folders",
+                first.display(),
+                path.display()
+            );
+        }
+    }
+    Ok(paths)
 }
 
 fn print_log(s: &LogSummary) {

@@ -233,8 +233,8 @@ fn predict_runs_a_baseline_on_a_simulated_log_and_names_bad_inputs() {
     c.arg("predict").arg(&log).args(["--baseline", "lane-assoc", "--out"]).arg(&out);
     let stdout = ok(c);
     assert!(stdout.contains("Lane-assoc") && stdout.contains("latency p50"), "{stdout}");
-    let logged = LogReader::open(&out.join(log.file_name().unwrap())).unwrap().predictions(None).unwrap();
-    assert!(!logged.is_empty() && logged.iter().all(|p| p.points_world.len() == 30 && p.sigma.is_none()));
+    let logged_lane = LogReader::open(&out.join(log.file_name().unwrap())).unwrap().predictions(None).unwrap();
+    assert!(!logged_lane.is_empty() && logged_lane.iter().all(|p| p.points_world.len() == 30 && p.sigma.is_none()));
 
     // An imported Argoverse 2 scenario, with the UKF.
     let av2 = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/av2/0a1e6f0a-1817-4a98-b02e-db8c9327d151");
@@ -250,6 +250,40 @@ fn predict_runs_a_baseline_on_a_simulated_log_and_names_bad_inputs() {
     assert!(stdout.contains("UKF") && stdout.contains("against the log's future"), "{stdout}");
     let logged = LogReader::open(&tmp.path().join("av2-out").join(av2_log.file_name().unwrap())).unwrap().predictions(None).unwrap();
     assert!(logged.len() > 100, "{} AV2 forecasts", logged.len());
+
+    // A folder replays every log in it, as the log named alone does; its WOMD files are refused
+    // with the import to run first, and two logs with one name (one output) by name.
+    let out_dir = tmp.path().join("out-dir");
+    let mut c = xtask();
+    c.arg("predict").arg(&sim).args(["--baseline", "lane-assoc", "--out"]).arg(&out_dir);
+    let stdout = ok(c);
+    assert!(stdout.contains("wrote 1 logs"), "{stdout}");
+    assert_eq!(LogReader::open(&out_dir.join(log.file_name().unwrap())).unwrap().predictions(None).unwrap(), logged_lane);
+    let womd = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/womd/val15");
+    let mut c = xtask();
+    c.arg("predict").arg(&womd).args(["--baseline", "ukf", "--out"]).arg(tmp.path().join("womd-out"));
+    let err = failure(c);
+    assert!(
+        err.contains("val15: womd input") && err.contains("cargo xtask import --out DIR") && err.contains(".tfrecord among them"),
+        "{err}"
+    );
+    let shard = std::fs::read_dir(&womd).unwrap().map(|e| e.unwrap().path()).find(|p| p.to_string_lossy().ends_with(".tfrecord")).unwrap();
+    let mut c = xtask();
+    c.arg("predict").arg(&shard).args(["--baseline", "ukf", "--out"]).arg(tmp.path().join("womd-out"));
+    let err = failure(c);
+    assert!(err.contains(".tfrecord: womd input; predict replays actorcast logs"), "{err}");
+    let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
+    for d in [&a, &b] {
+        std::fs::create_dir_all(d).unwrap();
+        std::fs::copy(&log, d.join("x.mcap")).unwrap();
+    }
+    let mut c = xtask();
+    c.arg("predict").arg(&a).arg(&b).args(["--baseline", "ukf", "--out"]).arg(tmp.path().join("ab-out"));
+    let err = failure(c);
+    assert!(err.contains("one file name") && err.contains("a/x.mcap") && err.contains("b/x.mcap"), "{err}");
+    let mut c = xtask();
+    c.arg("predict").arg(&a).arg(a.join("x.mcap")).args(["--baseline", "ukf", "--out"]).arg(tmp.path().join("aa-out"));
+    assert!(ok(c).contains("wrote 1 logs"));
 
     // A missing log, a missing model directory, no predictor, and an output over the input.
     let mut c = xtask();
