@@ -22,6 +22,7 @@
 mod calibrated;
 mod calibration;
 mod covariates;
+mod deployment;
 mod error;
 mod frame;
 mod geometry;
@@ -39,6 +40,7 @@ pub use calibration::{
     SigmaCalibration, StepCalibration, StepMap, calibration_error, calibration_levels, half_normal_quantile, step_errors,
 };
 pub use covariates::{ActorCovariates, COVARIATE_COUNT, COVARIATE_NAMES, CovariateModel, NEIGHBOUR_RADIUS_M};
+pub use deployment::{DeploymentSigma, DeploymentSigmaConfig};
 pub use error::SceneError;
 pub use frame::ActorFrame;
 pub use geometry::{OrientedRect, Polygon, Polyline, normalize_angle, point_segment_distance, polyline_length};

@@ -3,8 +3,8 @@
 #![allow(clippy::unwrap_used)]
 
 use actorcast_scene::{
-    ActorFrame, DVec2, OnlinePooling, OnlineSigma, OnlineSigmaConfig, Prediction, PredictorInput, Sample, SceneError, TrackedState,
-    calibration_error,
+    ActorFrame, DVec2, DeploymentSigma, DeploymentSigmaConfig, OnlinePooling, OnlineSigma, OnlineSigmaConfig, Prediction, PredictorInput,
+    Sample, SceneError, TrackedState, calibration_error,
 };
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -41,6 +41,11 @@ fn sample(track: usize, step: usize, future: Vec<DVec2>) -> Sample {
 /// A scene of `tracks` actors predicted at every grid step 0 … `steps` − 1, with σ = 1 + 0.1 h and
 /// errors half-normal with `scale` × σ.
 fn scene(tracks: usize, steps: usize, scale: f64, seed: u64) -> (Vec<Sample>, Vec<Prediction>) {
+    scene_with(tracks, steps, |_| scale, seed)
+}
+
+/// [`scene`] with errors half-normal with `scale(h)` × σ at horizon step h.
+fn scene_with(tracks: usize, steps: usize, scale: impl Fn(usize) -> f64, seed: u64) -> (Vec<Sample>, Vec<Prediction>) {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let normal = Normal::new(0.0, 1.0).unwrap();
     let mut samples = Vec::new();
@@ -49,7 +54,7 @@ fn scene(tracks: usize, steps: usize, scale: f64, seed: u64) -> (Vec<Sample>, Ve
         for track in 0..tracks {
             let sigma: Vec<f64> = (0..H).map(|h| 1.0 + 0.1 * h as f64).collect();
             let points = vec![DVec2::ZERO; H];
-            let future = sigma.iter().map(|s| DVec2::new((normal.sample(&mut rng) * scale * s).abs(), 0.0)).collect();
+            let future = sigma.iter().enumerate().map(|(h, s)| DVec2::new((normal.sample(&mut rng) * scale(h) * s).abs(), 0.0)).collect();
             samples.push(sample(track, step, future));
             preds.push(Prediction { points, sigma: Some(sigma), sigma_along_cross: None });
         }
@@ -276,4 +281,118 @@ fn each_pooling_parses_from_its_command_line_name() {
     assert_eq!(OnlinePooling::ALL.map(OnlinePooling::id), ["partial", "scene", "per-step"]);
     let e = "per_step".parse::<OnlinePooling>().unwrap_err();
     assert!(e.contains("per_step") && e.contains("per-step"), "{e}");
+}
+
+/// Mean calibration error over the horizon of every prediction of `scenes` (samples, predictions).
+fn ce_of(scenes: &[(Vec<Sample>, Vec<Prediction>)]) -> f64 {
+    let (s, p): (Vec<Sample>, Vec<Prediction>) = scenes.iter().flat_map(|(s, p)| s.iter().cloned().zip(p.iter().cloned())).unzip();
+    ce_after(&s, &p, 0)
+}
+
+#[test]
+fn the_deployment_learns_a_profile_the_map_gets_wrong_from_earlier_scenes() {
+    // Every scene's errors are 1 σ at 0.1 s rising to 2 σ at 3 s: a map whose profile over the
+    // horizon is off. Within a scene the online factor takes the short steps' level to the 3 s σ
+    // until 3 s errors arrive; the deployment carries each step's own scale from the scenes before.
+    let profile = |h: usize| 1.0 + h as f64 / (H - 1) as f64;
+    let scenes: Vec<_> = (0..6).map(|k| scene_with(6, 60, profile, 10 + k)).collect();
+    let mut dep = DeploymentSigma::new(H, DeploymentSigmaConfig::default()).unwrap();
+    assert!((0..H).all(|h| dep.factor(h) == 1.0) && dep.scenes() == 0);
+    let online = OnlineSigmaConfig::default();
+    let mut carried = Vec::new();
+    let mut alone = Vec::new();
+    for (k, (s, p)) in scenes.iter().enumerate() {
+        let o = OnlineSigma::replay(s, p, online).unwrap();
+        let d = dep.replay_scene(s, p, online).unwrap();
+        if k == 0 {
+            assert_eq!(d, o, "the first scene has no deployment factor");
+        } else {
+            carried.push((s.clone(), d));
+            alone.push((s.clone(), o));
+        }
+    }
+    assert_eq!(dep.scenes(), 6);
+    // Each step's factor is its scale over the earlier scenes (6 × 6 × 60 errors a step, n_g = 20).
+    for h in [0, 14, 29] {
+        let f = dep.factor(h);
+        assert!((f / profile(h) - 1.0).abs() < 0.06, "step {h}: factor {f} for scale {}", profile(h));
+        assert_eq!(dep.count(h), 6 * 6 * 60);
+    }
+    let (with, without) = (ce_of(&carried), ce_of(&alone));
+    assert!(with < 0.8 * without, "with the deployment {with:.4}, online alone {without:.4}");
+}
+
+#[test]
+fn the_deployment_counts_a_scene_only_once_it_has_ended_and_against_sigma_as_given() {
+    let mut dep = DeploymentSigma::new(2, DeploymentSigmaConfig { prior_weight: 0.0, min_errors: 2, window: 4 }).unwrap();
+    for _ in 0..3 {
+        dep.observe(0, 3.0, 1.0).unwrap();
+    }
+    assert_eq!((dep.factor(0), dep.count(0)), (1.0, 0), "the scene has not ended");
+    dep.end_scene();
+    // Three ratios of 3 (n_g = 0): the factor is their quantile scale; the step without errors stays 1.
+    let f3 = dep.factor(0);
+    assert!(f3 > 1.0 && dep.factor(1) == 1.0 && dep.count(0) == 3, "{f3}");
+    // The same ratios again, fed against a σ twice as large with d twice as large: the same ratios,
+    // so the same factor (the factor already applied is never part of a ratio).
+    for _ in 0..3 {
+        dep.observe(0, 6.0, 2.0).unwrap();
+    }
+    dep.end_scene();
+    assert!((dep.factor(0) - f3).abs() < 1e-12, "{} vs {f3}", dep.factor(0));
+    assert_eq!(dep.count(0), 4, "the window keeps the last 4");
+    assert_eq!(dep.scenes(), 2);
+    // replay_scene observes against σ as given, not as the deployment scaled it.
+    let (s, p) = scene(2, 40, 1.0, 5);
+    let mut a = DeploymentSigma::new(H, DeploymentSigmaConfig::default()).unwrap();
+    let mut b = a.clone();
+    a.replay_scene(&s, &p, OnlineSigmaConfig::default()).unwrap();
+    a.replay_scene(&s, &p, OnlineSigmaConfig::default()).unwrap();
+    for _ in 0..2 {
+        for (si, pi) in s.iter().zip(&p) {
+            for h in 0..H {
+                b.observe(h, pi.points[h].distance(si.future[h]), pi.sigma.as_ref().unwrap()[h]).unwrap();
+            }
+        }
+        b.end_scene();
+    }
+    assert_eq!(a, b);
+}
+
+#[test]
+fn a_deployment_state_survives_a_file_and_bad_input_is_named() {
+    let (s, p) = scene(3, 50, 1.5, 7);
+    let mut dep = DeploymentSigma::new(H, DeploymentSigmaConfig::default()).unwrap();
+    dep.replay_scene(&s, &p, OnlineSigmaConfig::default()).unwrap();
+    let json = serde_json::to_string(&dep).unwrap();
+    let back: DeploymentSigma = serde_json::from_str(&json).unwrap();
+    back.validate().unwrap();
+    assert_eq!(back, dep);
+    // A state whose factors or ratios were edited out of range is refused by field.
+    let mut v: serde_json::Value = serde_json::from_str(&json).unwrap();
+    v["factors"][3] = serde_json::json!(9.0);
+    assert_eq!(field_of(serde_json::from_value::<DeploymentSigma>(v.clone()).unwrap().validate().unwrap_err()), "factors");
+    v["factors"][3] = serde_json::json!(1.0);
+    v["ratios"][0][0] = serde_json::json!(-1.0);
+    assert_eq!(field_of(serde_json::from_value::<DeploymentSigma>(v.clone()).unwrap().validate().unwrap_err()), "ratios");
+    v["ratios"][0][0] = serde_json::json!(1.0);
+    v["factors"] = serde_json::json!([1.0]);
+    assert_eq!(field_of(serde_json::from_value::<DeploymentSigma>(v).unwrap().validate().unwrap_err()), "ratios");
+
+    let mut d = DeploymentSigma::new(2, DeploymentSigmaConfig::default()).unwrap();
+    assert_eq!(field_of(d.observe(2, 1.0, 1.0).unwrap_err()), "step");
+    assert_eq!(field_of(d.observe(0, f64::NAN, 1.0).unwrap_err()), "d");
+    assert_eq!(field_of(d.observe(0, 1.0, -1.0).unwrap_err()), "sigma");
+    assert_eq!(field_of(DeploymentSigma::new(0, DeploymentSigmaConfig::default()).unwrap_err()), "horizon");
+    let bad = |cfg: DeploymentSigmaConfig| field_of(DeploymentSigma::new(3, cfg).unwrap_err());
+    assert_eq!(bad(DeploymentSigmaConfig { prior_weight: f64::NAN, ..Default::default() }), "prior_weight");
+    assert_eq!(bad(DeploymentSigmaConfig { min_errors: 0, ..Default::default() }), "min_errors");
+    assert_eq!(bad(DeploymentSigmaConfig { min_errors: 5, window: 4, ..Default::default() }), "window");
+    let mut long = Prediction { points: vec![DVec2::ZERO; 3], sigma: Some(vec![1.0; 3]), sigma_along_cross: None };
+    assert_eq!(field_of(d.apply(&mut long).unwrap_err()), "sigma");
+    assert_eq!(field_of(dep.replay_scene(&s, &p[..1], OnlineSigmaConfig::default()).unwrap_err()), "predictions");
+    let mut p0 = p.clone();
+    p0[4].sigma.as_mut().unwrap()[0] = 0.0;
+    let e = dep.clone().replay_scene(&s, &p0, OnlineSigmaConfig::default()).unwrap_err().to_string();
+    assert!(e.contains("sigma"), "{e}");
 }
