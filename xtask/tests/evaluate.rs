@@ -135,6 +135,17 @@ fn cross_set_protocol_both_directions_and_evaluate_on_unseen_scenes() {
     let (a, b) = (json(&run.join("metrics.json")), json(&ev.join("metrics.json")));
     assert!(!a["methods"].as_array().unwrap().is_empty());
     assert_eq!(a["methods"], b["methods"], "evaluate must reproduce the pipeline's metrics on the same test split");
+    // Beside each recalibrated model's online σ, the one carried over the 5 test scenes as one
+    // deployment: from the second scene on, it differs.
+    let online: Vec<&serde_json::Value> =
+        a["methods"].as_array().unwrap().iter().filter(|x| x.get("calibration_online").is_some()).collect();
+    assert!(!online.is_empty());
+    for m in online {
+        let (o, d) = (&m["calibration_online"]["per_step"], &m["calibration_deployment"]["per_step"]);
+        assert_eq!(d.as_array().map(Vec::len), Some(30), "{}", m["name"]);
+        assert_ne!(o, d, "{}", m["name"]);
+    }
+    assert!(report.contains("recalibrated + online + deployment"), "{report}");
     let ev_report = std::fs::read_to_string(ev.join("report.md")).unwrap();
     assert!(ev_report.starts_with("# actorcast evaluation:") && ev_report.contains("none of them seen by the models"), "{ev_report}");
     for section in ["## Table 1", "## Reliability", "## Lane follower", "## Run facts"] {

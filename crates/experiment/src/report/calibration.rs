@@ -5,7 +5,9 @@ use std::fmt::Write as _;
 use std::path::Path;
 
 use actorcast_metrics::{AlongCrossReport, AlongCrossStats, CalibrationReport, CalibrationStats, Evaluation, MetricsReport, SigmaSource};
-use actorcast_scene::{OnlineSigma, OnlineSigmaConfig, Prediction, Predictor, Sample, write_atomic};
+use actorcast_scene::{
+    DeploymentSigma, DeploymentSigmaConfig, OnlineSigma, OnlineSigmaConfig, Prediction, Predictor, Sample, write_atomic,
+};
 use actorcast_zoo::TrainedModel;
 use anyhow::Context as _;
 
@@ -284,6 +286,29 @@ fn online_calibration(ctx: &Context) -> anyhow::Result<Variants> {
     })
 }
 
+/// The calibration of every recalibrated model's σ made adaptive over the test split as one
+/// deployment ([`DeploymentSigma::replay_scene`], default [`DeploymentSigmaConfig`] and
+/// [`OnlineSigmaConfig`]): the test scenes replayed one after another in the split's order, each
+/// prediction's recalibrated σ scaled by the per-step factors of the scenes replayed before it, then
+/// by the online factor of its own scene; a scene's errors join the deployment's once it has ended.
+fn deployment_calibration(ctx: &Context) -> anyhow::Result<Variants> {
+    let deployments: std::cell::RefCell<Vec<Option<DeploymentSigma>>> = std::cell::RefCell::new(vec![None; ctx.models.len()]);
+    per_model_calibration(ctx, "σ over the deployment", |k, m, si, samples| {
+        let preds = ctx.preds.method(si, method_of(ctx, m)?)?;
+        let horizon = preds.iter().filter_map(|p| p.sigma.as_ref().map(Vec::len)).max().unwrap_or(0);
+        if horizon == 0 {
+            return Ok(preds);
+        }
+        let mut deployments = deployments.borrow_mut();
+        let slot = deployments.get_mut(k).with_context(|| format!("model {k} of {}", ctx.models.len()))?;
+        let deployment = match slot {
+            Some(d) => d,
+            None => slot.insert(DeploymentSigma::new(horizon, DeploymentSigmaConfig::default())?),
+        };
+        Ok(deployment.replay_scene(samples, &preds, OnlineSigmaConfig::default())?)
+    })
+}
+
 /// The calibrations beside each model's recalibrated σ, computed once for `metrics.json` and
 /// `report.md`.
 pub(super) struct CalibrationVariants {
@@ -293,6 +318,8 @@ pub(super) struct CalibrationVariants {
     pub total: Option<(String, CalibrationStats, CalibrationReport)>,
     /// Each recalibrated model's scene-adaptive σ.
     pub online: Variants,
+    /// Each recalibrated model's σ adapted over the test split as one deployment.
+    pub deployment: Variants,
     /// How each model's map was fitted, by method name.
     pub fits: Vec<(String, crate::CalibrationFitReport)>,
     /// Each recalibrated model's calibration floor on the test samples, by method name.
@@ -306,6 +333,7 @@ impl CalibrationVariants {
             raw: raw_calibration(ctx)?,
             total: total_calibration(ctx)?,
             online: online_calibration(ctx)?,
+            deployment: deployment_calibration(ctx)?,
             fits: calibration_fits(ctx)?,
             floors: calibration_floors(ctx)?,
         })
@@ -337,13 +365,14 @@ struct MapSummary<'a> {
 }
 
 /// Adds each recalibrated method's raw-σ̂ calibration to `metrics.json` as `calibration_raw`, its
-/// scene-adaptive one as `calibration_online`, the judged model's total-uncertainty calibration as
+/// scene-adaptive one as `calibration_online`, the one adapted over the test split as a deployment
+/// as `calibration_deployment`, the judged model's total-uncertainty calibration as
 /// `calibration_total`, how each map was fitted as `calibration_map`, and its calibration floor on
 /// the test samples as `calibration_floor`.
 pub(super) fn add_calibration_variants(path: &Path, v: &CalibrationVariants) -> anyhow::Result<()> {
-    let CalibrationVariants { raw, total, online, fits, floors } = v;
+    let CalibrationVariants { raw, total, online, deployment, fits, floors } = v;
     let total = total.as_ref();
-    if raw.is_empty() && total.is_none() && online.is_empty() && fits.is_empty() && floors.is_empty() {
+    if raw.is_empty() && total.is_none() && online.is_empty() && deployment.is_empty() && fits.is_empty() && floors.is_empty() {
         return Ok(());
     }
     let mut v: serde_json::Value = serde_json::from_slice(&std::fs::read(path)?).with_context(|| format!("parsing {}", path.display()))?;
@@ -359,6 +388,9 @@ pub(super) fn add_calibration_variants(path: &Path, v: &CalibrationVariants) -> 
             }
             if let Some((_, _, r)) = online.iter().find(|(n, ..)| *n == name) {
                 obj.insert("calibration_online".into(), serde_json::to_value(r)?);
+            }
+            if let Some((_, _, r)) = deployment.iter().find(|(n, ..)| *n == name) {
+                obj.insert("calibration_deployment".into(), serde_json::to_value(r)?);
             }
             if let Some((_, r)) = fits.iter().find(|(n, _)| *n == name) {
                 let map = MapSummary {
@@ -386,7 +418,7 @@ pub(super) fn calibration_section(
     variants: &CalibrationVariants,
     plots: &Path,
 ) -> anyhow::Result<()> {
-    let CalibrationVariants { raw, total, online, fits, floors } = variants;
+    let CalibrationVariants { raw, total, online, deployment, fits, floors } = variants;
     let total = total.as_ref();
     let with_sigma: Vec<&actorcast_metrics::MethodMetrics> = metrics.methods.iter().filter(|m| m.calibration.is_some()).collect();
     if with_sigma.is_empty() {
@@ -424,7 +456,13 @@ pub(super) fn calibration_section(
          scale of every step's errors pooled, raised to the power n/(n + {n0}) for n of them (step h of a prediction \
          made at t_j is scored at t_j + h·0.1 s, so the short steps' errors come first and the 3 s σ adapts before \
          any 3 s error is known). It follows the scene-to-scene changes of the error scale that one map fitted on \
-         other scenes cannot.\n"
+         other scenes cannot. *Deployment* (beyond the paper; `scene::DeploymentSigma`) replays the test scenes one \
+         after another in the split's order, as a vehicle meets them: each σ at step h is first scaled by the quantile \
+         scale of the ratios d/σ of every step-h error in the scenes replayed before it, raised to the power \
+         n_h/(n_h + {ng}) for n_h of them, then made online as above; so the first test scene has no deployment factor \
+         and the later ones correct the map's level and profile over the horizon on this data, from errors that were \
+         known before they began.\n",
+        ng = DeploymentSigmaConfig::default().prior_weight
     )?;
     fit_table(fits, md)?;
     let mut rows: Vec<(String, &CalibrationReport)> = Vec::new();
@@ -439,6 +477,9 @@ pub(super) fn calibration_section(
         }
         if let Some((_, _, o)) = online.iter().find(|(n, ..)| *n == m.name) {
             rows.push((format!("{} recalibrated + online", m.name), o));
+        }
+        if let Some((_, _, o)) = deployment.iter().find(|(n, ..)| *n == m.name) {
+            rows.push((format!("{} recalibrated + online + deployment", m.name), o));
         }
         if let Some((_, _, t)) = total.filter(|(n, ..)| *n == m.name) {
             rows.push((format!("{} total (σ̂ ⊕ MC dropout)", m.name), t));
@@ -462,6 +503,9 @@ pub(super) fn calibration_section(
     }
     if let Some((_, o, _)) = online.iter().find(|(n, ..)| *n == best) {
         stats.push((format!("{best} online"), o.diagrams(&[10, 30])));
+    }
+    if let Some((_, o, _)) = deployment.iter().find(|(n, ..)| *n == best) {
+        stats.push((format!("{best} deployment"), o.diagrams(&[10, 30])));
     }
     if let Some((_, t, _)) = total.filter(|(n, ..)| *n == best) {
         stats.push((format!("{best} total"), t.diagrams(&[10, 30])));
