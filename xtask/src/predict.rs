@@ -9,7 +9,7 @@ use std::time::Duration;
 use actorcast_baselines::{LaneAssoc, LaneAssocConfig, LaneAssocMode, UkfBaseline};
 use actorcast_forecast::{Forecaster, ForecasterConfig, TrackerFrame};
 use actorcast_logs::{Format, PredictionSet, list_sources, read_scene, write_scene};
-use actorcast_scene::{OnlinePooling, OnlineSigmaConfig, Predictor, Scene, calibration_error};
+use actorcast_scene::{DeploymentSigma, DeploymentSigmaConfig, OnlinePooling, OnlineSigmaConfig, Predictor, Scene, calibration_error};
 use actorcast_zoo::{DeviceKind, TrainedModel};
 use anyhow::{Context, bail};
 use clap::builder::{PossibleValuesParser, TypedValueParser};
@@ -67,6 +67,12 @@ pub struct Args {
         value_parser = PossibleValuesParser::new(OnlinePooling::ALL.map(OnlinePooling::id)).try_map(|s| s.parse::<OnlinePooling>())
     )]
     pub online_pooling: OnlinePooling,
+    /// Carry σ across the logs as one deployment (beyond the paper; `scene::DeploymentSigma`): each
+    /// log's σ is scaled per horizon step by the errors of the logs replayed before it (and of the
+    /// runs before, kept in FILE), before `--online-sigma`'s factor. FILE holds the deployment's
+    /// state: read when it exists, written after each log.
+    #[arg(long, value_name = "FILE")]
+    pub deployment: Option<PathBuf>,
 }
 
 /// Latency percentiles of one set of frames, milliseconds.
@@ -138,10 +144,34 @@ pub struct PredictSummary {
     pub history: usize,
     /// The scene-adaptive σ's settings with `--online-sigma` (`None` without).
     pub online_sigma: Option<OnlineSigmaConfig>,
+    /// With `--deployment`: the state's file, its settings and the scenes it has counted at the end.
+    pub deployment: Option<DeploymentSummary>,
     /// Per log.
     pub logs: Vec<LogSummary>,
     /// Over every log's frames.
     pub latency: Option<Latency>,
+}
+
+/// The deployment a `predict --deployment` run carried (`predict.json`).
+#[derive(Debug, Clone, Serialize)]
+pub struct DeploymentSummary {
+    /// The state's file.
+    pub file: String,
+    /// Its settings.
+    pub config: DeploymentSigmaConfig,
+    /// Scenes with errors it had counted before this run.
+    pub scenes_before: u64,
+    /// … and after it.
+    pub scenes_after: u64,
+}
+
+/// Reads a deployment's state written by an earlier `--deployment` run.
+fn read_deployment(path: &Path) -> anyhow::Result<DeploymentSigma> {
+    let bytes = std::fs::read(path).with_context(|| format!("--deployment {}: reading", path.display()))?;
+    let d: DeploymentSigma =
+        serde_json::from_slice(&bytes).with_context(|| format!("--deployment {}: not a deployment state (JSON)", path.display()))?;
+    d.validate().with_context(|| format!("--deployment {}", path.display()))?;
+    Ok(d)
 }
 
 fn predictor(args: &Args) -> anyhow::Result<Arc<dyn Predictor>> {
@@ -164,9 +194,18 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let paths = log_paths(&args.logs)?;
     let predictor = predictor(&args)?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    let mut deployment = match &args.deployment {
+        Some(path) if path.exists() => Some(read_deployment(path)?),
+        _ => None,
+    };
+    let scenes_before = deployment.as_ref().map_or(0, DeploymentSigma::scenes);
     let cfg = ForecasterConfig {
         keep_static: args.keep_static,
         online_sigma: args.online_sigma.then(|| OnlineSigmaConfig { pooling: args.online_pooling, ..OnlineSigmaConfig::default() }),
+        deployment_sigma: args
+            .deployment
+            .as_ref()
+            .map(|_| deployment.as_ref().map_or_else(DeploymentSigmaConfig::default, |d| *d.config())),
         ..ForecasterConfig::default()
     };
     let mut logs = Vec::new();
@@ -178,10 +217,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             bail!("{}: --out would overwrite the input log; choose another folder", path.display());
         }
         let scene = read_scene(path).with_context(|| format!("reading {}", path.display()))?;
-        let (summary, sets, latencies, k) =
-            replay(&scene, Arc::clone(&predictor), cfg.clone()).with_context(|| format!("replaying {}", path.display()))?;
+        let (summary, sets, latencies, k, carried) = replay(&scene, Arc::clone(&predictor), cfg.clone(), deployment.take())
+            .with_context(|| format!("replaying {}", path.display()))?;
         history = k;
         write_scene(&out, &scene, &sets).with_context(|| format!("writing {}", out.display()))?;
+        if let (Some(file), Some(d)) = (&args.deployment, &carried) {
+            write_atomic(file, &serde_json::to_vec(d)?).with_context(|| format!("--deployment {}: writing", file.display()))?;
+        }
+        deployment = carried;
         let summary = LogSummary { log: path.display().to_string(), out: out.display().to_string(), ..summary };
         print_log(&summary);
         all.extend(latencies);
@@ -191,6 +234,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         predictor: predictor.name().to_string(),
         history,
         online_sigma: cfg.online_sigma,
+        deployment: args.deployment.as_ref().zip(cfg.deployment_sigma).map(|(file, config)| DeploymentSummary {
+            file: file.display().to_string(),
+            config,
+            scenes_before,
+            scenes_after: deployment.as_ref().map_or(scenes_before, DeploymentSigma::scenes),
+        }),
         logs,
         latency: Latency::of(all),
     };
@@ -203,6 +252,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             l.p50_ms,
             l.p99_ms,
             l.max_ms
+        );
+    }
+    if let (Some(d), Some(file)) = (&deployment, &args.deployment) {
+        let at = |h: usize| if h <= d.horizon() { format!("{:.3}", d.factor(h - 1)) } else { "-".into() };
+        println!(
+            "deployment: {} scenes counted ({scenes_before} before this run), σ factor {} at 1 s, {} at 3 s; state in {}",
+            d.scenes(),
+            at(10),
+            at(30),
+            file.display()
         );
     }
     let json_path = args.out.join("predict.json");
@@ -278,13 +337,20 @@ fn print_log(s: &LogSummary) {
     }
 }
 
-type Replay = (LogSummary, Vec<PredictionSet>, Vec<Duration>, usize);
+type Replay = (LogSummary, Vec<PredictionSet>, Vec<Duration>, usize, Option<DeploymentSigma>);
 
-/// Replays `scene`'s frames through a new forecaster: the summary (without paths), the prediction
-/// sets for the log, every frame's latency and the history K used.
-pub fn replay(scene: &Scene, predictor: Arc<dyn Predictor>, cfg: ForecasterConfig) -> anyhow::Result<Replay> {
+/// Replays `scene`'s frames through a new forecaster, carrying `deployment` (when given): the summary
+/// (without paths), the prediction sets for the log, every frame's latency, the history K used and
+/// the deployment with this log counted.
+pub fn replay(
+    scene: &Scene,
+    predictor: Arc<dyn Predictor>,
+    cfg: ForecasterConfig,
+    deployment: Option<DeploymentSigma>,
+) -> anyhow::Result<Replay> {
     let name = predictor.name().to_string();
     let mut f = Forecaster::new(Arc::clone(&scene.map), predictor, cfg)?;
+    f.set_deployment(deployment);
     let mut sets = Vec::new();
     let mut latencies = Vec::new();
     let mut summary = LogSummary {
@@ -343,5 +409,6 @@ pub fn replay(scene: &Scene, predictor: Arc<dyn Predictor>, cfg: ForecasterConfi
         summary.errors = Some(errors);
     }
     summary.latency = Latency::of(latencies.clone());
-    Ok((summary, sets, latencies, f.history()))
+    let deployment = f.take_deployment();
+    Ok((summary, sets, latencies, f.history(), deployment))
 }

@@ -180,6 +180,78 @@ fn predict_with_online_sigma_adapts_sigma_to_the_log_and_keeps_the_positions() {
 }
 
 #[test]
+fn predict_with_a_deployment_carries_sigma_from_log_to_log_and_run_to_run() {
+    // Two real logs through the random-weight model, whose σ is far off there. With `--deployment`,
+    // the first log's σ is the model's (no scene has ended yet); the second's is the model's times
+    // the per-step factors the first log's errors gave, whether both logs are replayed in one run or
+    // the second in a later run from the saved state.
+    let tmp = tempfile::tempdir().unwrap();
+    let log1 = womd_log(tmp.path());
+    let logs = log1.parent().unwrap().to_path_buf();
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/womd/val15/641ead285b0c7516.tfrecord");
+    let mut c = xtask();
+    c.args(["import", "--format", "womd", "--out"]).arg(&logs).arg(src);
+    ok(c);
+    let log2 = logs.join("641ead285b0c7516.mcap");
+    let (dir, _) = model_dir(tmp.path());
+    let run = |name: &str, inputs: &[&Path], deployment: Option<&Path>| -> (String, serde_json::Value) {
+        let out = tmp.path().join(name);
+        let mut c = xtask();
+        c.arg("predict").args(inputs).arg("--model").arg(&dir).arg("--out").arg(&out);
+        if let Some(d) = deployment {
+            c.arg("--deployment").arg(d);
+        }
+        let stdout = ok(c);
+        (stdout, serde_json::from_slice(&std::fs::read(out.join("predict.json")).unwrap()).unwrap())
+    };
+    let sigmas = |name: &str, log: &Path| -> Vec<Vec<f64>> {
+        let sets = LogReader::open(&tmp.path().join(name).join(log.file_name().unwrap())).unwrap().predictions(None).unwrap();
+        sets.into_iter().map(|p| p.sigma.unwrap()).collect()
+    };
+    let (both, one) = (tmp.path().join("both.json"), tmp.path().join("one.json"));
+    let (_, plain) = run("plain", &[&logs], None);
+    assert!(plain["deployment"].is_null());
+    // One run over the folder (both logs), and the first log alone, then the second from its state.
+    let (stdout, carried) = run("both", &[&logs], Some(&both));
+    assert!(stdout.contains("deployment: 2 scenes counted (0 before this run)"), "{stdout}");
+    assert_eq!((carried["deployment"]["scenes_before"].as_u64(), carried["deployment"]["scenes_after"].as_u64()), (Some(0), Some(2)));
+    run("first", &[&log1], Some(&one));
+    let state: actorcast_scene::DeploymentSigma = serde_json::from_slice(&std::fs::read(&one).unwrap()).unwrap();
+    assert_eq!(state.scenes(), 1);
+    let (_, later) = run("later", &[&log2], Some(&one));
+    assert_eq!(later["deployment"]["scenes_before"].as_u64(), Some(1));
+    assert_eq!(sigmas("both", &log1), sigmas("plain", &log1), "no scene has ended before the first log");
+    let (with, without) = (sigmas("both", &log2), sigmas("plain", &log2));
+    assert_eq!(with, sigmas("later", &log2), "the saved state carries to the next run as within one");
+    let mut moved = 0;
+    for (w, p) in with.iter().zip(&without) {
+        for (h, (a, b)) in w.iter().zip(p).enumerate() {
+            assert!((a - b * state.factor(h)).abs() <= 1e-6 * b, "step {h}: {a} against {b} × {}", state.factor(h));
+            moved += usize::from(state.factor(h) != 1.0);
+        }
+    }
+    assert!(moved > 0 && !with.is_empty());
+    // The second log's σ calibration error falls with the first log's factors.
+    let ce = |v: &serde_json::Value| v["logs"][1]["errors"]["calibration_error"].as_f64().unwrap();
+    assert!(ce(&carried) < ce(&plain), "{} with, {} without", ce(&carried), ce(&plain));
+
+    // A file that is not a deployment's state, and one for a shorter horizon, are refused by name.
+    let bad = tmp.path().join("bad.json");
+    std::fs::write(&bad, "{}").unwrap();
+    let mut c = xtask();
+    c.arg("predict").arg(&log1).arg("--model").arg(&dir).arg("--out").arg(tmp.path().join("bad")).arg("--deployment").arg(&bad);
+    let err = failure(c);
+    assert!(err.contains("--deployment") && err.contains("bad.json") && err.contains("not a deployment state"), "{err}");
+    let short = tmp.path().join("short.json");
+    let state = actorcast_scene::DeploymentSigma::new(2, actorcast_scene::DeploymentSigmaConfig::default()).unwrap();
+    std::fs::write(&short, serde_json::to_vec(&state).unwrap()).unwrap();
+    let mut c = xtask();
+    c.arg("predict").arg(&log1).arg("--model").arg(&dir).arg("--out").arg(tmp.path().join("short")).arg("--deployment").arg(&short);
+    let err = failure(c);
+    assert!(err.contains("deployment of H = 2 steps"), "{err}");
+}
+
+#[test]
 fn predict_on_the_wgpu_device_equals_the_offline_predictions_there() {
     // `--device wgpu`: the model on the shared wgpu device (lavapipe in CI), its rasters rendered on
     // the device straight into the input tensor, online as offline.

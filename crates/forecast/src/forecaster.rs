@@ -4,8 +4,8 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use actorcast_scene::{
-    ActorClass, ActorFrame, ActorId, DVec2, Map, OnlineSigma, OnlineSigmaConfig, PredictError, Prediction, Predictor, PredictorInput,
-    Scene, SceneError, SceneMeta, TimeGrid, Track, TrackedState,
+    ActorClass, ActorFrame, ActorId, DVec2, DeploymentSigma, DeploymentSigmaConfig, Map, OnlineSigma, OnlineSigmaConfig, PredictError,
+    Prediction, Predictor, PredictorInput, Scene, SceneError, SceneMeta, TimeGrid, Track, TrackedState,
 };
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
@@ -49,6 +49,12 @@ pub struct ForecasterConfig {
     /// per-step factors); the 15 val15 logs through one trained on val40, 0.070 and 0.051 (0.049).
     /// [`Forecaster::reset`] forgets them.
     pub online_sigma: Option<OnlineSigmaConfig>,
+    /// σ carried over a deployment (beyond the paper; `None`, the default): a [`DeploymentSigma`]
+    /// made with these settings at the first forecast with σ, unless one was given
+    /// ([`Forecaster::set_deployment`], e.g. read back from an earlier run). Every σ is scaled by
+    /// its per-step factors, learned from the errors of the scenes before this one (they count from
+    /// [`Forecaster::reset`] on), before the online factor.
+    pub deployment_sigma: Option<DeploymentSigmaConfig>,
 }
 
 impl Default for ForecasterConfig {
@@ -63,6 +69,7 @@ impl Default for ForecasterConfig {
             keep_static: false,
             scene_id: "live".into(),
             online_sigma: None,
+            deployment_sigma: None,
         }
     }
 }
@@ -87,6 +94,9 @@ impl ForecasterConfig {
         }
         if let Some(o) = &self.online_sigma {
             o.validate().map_err(|e| ForecastError::Config { field: "online_sigma", reason: e.to_string() })?;
+        }
+        if let Some(d) = &self.deployment_sigma {
+            d.validate().map_err(|e| ForecastError::Config { field: "deployment_sigma", reason: e.to_string() })?;
         }
         Ok(())
     }
@@ -279,15 +289,19 @@ pub struct Forecaster<P: Predictor> {
     /// With [`ForecasterConfig::online_sigma`]: the adapter (made at the first forecast with σ) and
     /// the forecasts not yet fully scored, per actor.
     online: Option<OnlineSigma>,
+    /// With [`Forecaster::set_deployment`]: the per-step factors carried from earlier scenes, fed
+    /// this scene's errors.
+    deployment: Option<DeploymentSigma>,
     pending: HashMap<ActorId, Vec<Pending>>,
 }
 
-/// A forecast with σ waiting for its future: made at grid step `step`, world points and the σ before
-/// the online factor.
+/// A forecast with σ waiting for its future: made at grid step `step`, world points, the σ as the
+/// predictor gave it (what the deployment's ratios are of) and the σ before the online factor.
 #[derive(Debug, Clone)]
 struct Pending {
     step: usize,
     points_world: Vec<DVec2>,
+    sigma_given: Vec<f64>,
     sigma: Vec<f64>,
 }
 
@@ -319,6 +333,7 @@ impl<P: Predictor> Forecaster<P> {
             t0: None,
             window: VecDeque::with_capacity(history + 1),
             online: None,
+            deployment: None,
             pending: HashMap::new(),
         })
     }
@@ -348,13 +363,18 @@ impl<P: Predictor> Forecaster<P> {
         self.history
     }
 
-    /// Forgets every frame: the next frame starts a new grid (e.g. after a log restart).
+    /// Forgets every frame: the next frame starts a new grid (e.g. after a log restart), and a new
+    /// scene: the deployment's scene ends ([`DeploymentSigma::end_scene`]), so this one's errors
+    /// count from the next on.
     pub fn reset(&mut self) {
         self.t0 = None;
         self.window.clear();
         self.pending.clear();
         if let Some(o) = &mut self.online {
             o.reset();
+        }
+        if let Some(d) = &mut self.deployment {
+            d.end_scene();
         }
     }
 
@@ -364,15 +384,45 @@ impl<P: Predictor> Forecaster<P> {
         self.online.as_ref()
     }
 
+    /// Carries σ over a deployment (beyond the paper; see [`ForecasterConfig::deployment_sigma`]):
+    /// every σ is scaled by `deployment`'s per-step factors (from the scenes before this one) before
+    /// the online factor, and this scene's realised errors are fed to it, against σ as the predictor
+    /// gave it; they count once the scene ends ([`Forecaster::reset`]). A σ longer than its horizon
+    /// is an error at that frame. `None` forgets it (one is made again at the next forecast with σ
+    /// when the config asks for it).
+    pub fn set_deployment(&mut self, deployment: Option<DeploymentSigma>) {
+        self.deployment = deployment;
+    }
+
+    /// The deployment's state, with this scene's errors so far (not yet counted).
+    pub fn deployment(&self) -> Option<&DeploymentSigma> {
+        self.deployment.as_ref()
+    }
+
+    /// Ends the scene ([`Forecaster::reset`]) and hands the deployment back, with the scene's errors
+    /// counted: what the next scene (or the next run, saved) starts from.
+    pub fn take_deployment(&mut self) -> Option<DeploymentSigma> {
+        self.reset();
+        self.deployment.take()
+    }
+
     /// Scores the pending forecasts against this frame's states (step `step`): step h of a forecast
     /// made at step j is due at j + h + 1. Forecasts whose whole horizon has passed are dropped.
     fn score_pending(&mut self, step: usize, stored: &[TrackedActor]) -> Result<(), SceneError> {
-        let Some(online) = &mut self.online else { return Ok(()) };
+        if self.online.is_none() && self.deployment.is_none() {
+            return Ok(());
+        }
         for a in stored {
             let Some(list) = self.pending.get(&a.id) else { continue };
             for p in list {
                 let Some(h) = step.checked_sub(p.step + 1).filter(|&h| h < p.points_world.len()) else { continue };
-                online.observe(h, p.points_world[h].distance(a.state.position), p.sigma[h])?;
+                let d = p.points_world[h].distance(a.state.position);
+                if let Some(online) = &mut self.online {
+                    online.observe(h, d, p.sigma[h])?;
+                }
+                if let Some(deployment) = &mut self.deployment {
+                    deployment.observe(h, d, p.sigma_given[h])?;
+                }
             }
         }
         self.pending.retain(|_, list| {
@@ -454,13 +504,30 @@ impl<P: Predictor> Forecaster<P> {
                 source: PredictError::new(format!("{}: actor {}: {e}", self.predictor.name(), input.actor)),
             })?;
             let points_world: Vec<DVec2> = prediction.points.iter().map(|p| input.frame.to_world(*p)).collect();
-            if let (Some(cfg), Some(sigma)) = (self.config.online_sigma, prediction.sigma.clone()) {
-                let online = match &mut self.online {
-                    Some(o) if o.horizon() >= sigma.len() => o,
-                    slot => slot.insert(OnlineSigma::new(sigma.len(), cfg).map_err(|source| ForecastError::Scene { t: frame.t, source })?),
-                };
-                online.apply(&mut prediction).map_err(|source| ForecastError::Scene { t: frame.t, source })?;
-                self.pending.entry(input.actor).or_default().push(Pending { step, points_world: points_world.clone(), sigma });
+            if let Some(sigma_given) = prediction.sigma.clone() {
+                let scene_err = |source| ForecastError::Scene { t: frame.t, source };
+                if let (None, Some(cfg)) = (&self.deployment, self.config.deployment_sigma) {
+                    self.deployment = Some(DeploymentSigma::new(sigma_given.len(), cfg).map_err(scene_err)?);
+                }
+                if let Some(d) = &self.deployment {
+                    d.apply(&mut prediction).map_err(scene_err)?;
+                }
+                let sigma = prediction.sigma.clone().unwrap_or_default();
+                if let Some(cfg) = self.config.online_sigma {
+                    let online = match &mut self.online {
+                        Some(o) if o.horizon() >= sigma.len() => o,
+                        slot => slot.insert(OnlineSigma::new(sigma.len(), cfg).map_err(scene_err)?),
+                    };
+                    online.apply(&mut prediction).map_err(scene_err)?;
+                }
+                if self.config.online_sigma.is_some() || self.deployment.is_some() {
+                    self.pending.entry(input.actor).or_default().push(Pending {
+                        step,
+                        points_world: points_world.clone(),
+                        sigma_given,
+                        sigma,
+                    });
+                }
             }
             forecasts.push(Forecast {
                 actor: input.actor,

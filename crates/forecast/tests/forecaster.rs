@@ -269,3 +269,67 @@ fn online_sigma_case(cfg: actorcast_scene::OnlineSigmaConfig) {
     let e = Forecaster::new(Arc::new(Map::empty()), StandStill, bad).unwrap_err();
     assert!(e.to_string().contains("online_sigma") && e.to_string().contains("min_errors"), "{e}");
 }
+
+#[test]
+fn a_deployment_scales_sigma_by_the_scenes_before_and_counts_a_scene_when_it_ends() {
+    use actorcast_scene::{DeploymentSigma, DeploymentSigmaConfig};
+    // Two cars at 2 m/s forecast standing still for 40 frames (a scene): step h's errors are
+    // 0.2 (h + 1) m for σ 1. The first scene's σ is the predictor's; after `reset` (the scene ends),
+    // every σ at step h is the factor of those errors, the same a deployment fed them by hand gives.
+    let cfg = DeploymentSigmaConfig::default();
+    let mut f = Forecaster::new(
+        Arc::new(Map::empty()),
+        StandStill,
+        ForecasterConfig { deployment_sigma: Some(cfg), ..ForecasterConfig::default() },
+    )
+    .unwrap();
+    let mut want = DeploymentSigma::new(30, cfg).unwrap();
+    let scene = |f: &mut Forecaster<StandStill>, want: Option<&mut DeploymentSigma>| -> Vec<Vec<f64>> {
+        let mut sigmas = Vec::new();
+        let mut want = want;
+        for s in 0..40usize {
+            let t = s as f64 * 0.1;
+            let out = f
+                .push(&frame(t, &[(1, ActorClass::Vehicle, car(t, 2.0 * t, 2.0)), (2, ActorClass::Vehicle, car(t, 30.0 + 2.0 * t, 2.0))]))
+                .unwrap();
+            if let Some(w) = want.as_deref_mut() {
+                for h in (0..30).filter(|&h| s > h) {
+                    for _ in 0..2 {
+                        w.observe(h, 0.2 * (h + 1) as f64, 1.0).unwrap();
+                    }
+                }
+            }
+            sigmas.extend(out.forecasts.into_iter().map(|fc| fc.sigma.unwrap()));
+        }
+        sigmas
+    };
+    let first = scene(&mut f, Some(&mut want));
+    assert!(first.iter().all(|s| s == &vec![1.0; 30]), "no scene has ended yet");
+    assert_eq!(f.deployment().unwrap().scenes(), 0);
+    f.reset();
+    want.end_scene();
+    // The forecaster fed the errors a vehicle knew, against σ as given (to the rounding of the
+    // distances between world positions).
+    let got = f.deployment().unwrap();
+    assert_eq!(got.scenes(), 1);
+    for h in 0..30 {
+        assert_eq!(got.count(h), want.count(h), "step {h}");
+        assert!((got.factor(h) - want.factor(h)).abs() < 1e-9, "step {h}: {} vs {}", got.factor(h), want.factor(h));
+    }
+    let second = scene(&mut f, None);
+    for s in &second {
+        for (h, v) in s.iter().enumerate() {
+            assert!((v - want.factor(h)).abs() < 1e-9, "step {h}: σ {v} vs {}", want.factor(h));
+        }
+    }
+    assert!(want.factor(0) < 0.5 && want.factor(29) > 1.5, "{} {}", want.factor(0), want.factor(29));
+    // Handed back with the second scene counted; a forecaster given it carries it on.
+    let state = f.take_deployment().unwrap();
+    assert_eq!(state.scenes(), 2);
+    let mut g = Forecaster::new(Arc::new(Map::empty()), StandStill, ForecasterConfig::default()).unwrap();
+    g.set_deployment(Some(state.clone()));
+    let third = scene(&mut g, None);
+    assert!((third[0][29] - state.factor(29)).abs() < 1e-12);
+    let bad = ForecasterConfig { deployment_sigma: Some(DeploymentSigmaConfig { min_errors: 0, ..cfg }), ..ForecasterConfig::default() };
+    assert!(Forecaster::new(Arc::new(Map::empty()), StandStill, bad).unwrap_err().to_string().contains("deployment_sigma"));
+}
