@@ -6,9 +6,8 @@ use std::collections::VecDeque;
 
 use serde::{Deserialize, Serialize};
 
-use crate::calibration::qq_slope;
 use crate::error::{SceneError, invalid};
-use crate::online::{OnlineSigma, OnlineSigmaConfig};
+use crate::online::{FACTOR_LIMIT, OnlineSigma, OnlineSigmaConfig, at_sample, check_error, scale_sigma, shrunk_scale};
 use crate::predict::Prediction;
 use crate::sample::Sample;
 
@@ -53,9 +52,6 @@ impl DeploymentSigmaConfig {
         Ok(())
     }
 }
-
-/// The factor is kept within [1/`FACTOR_LIMIT`, `FACTOR_LIMIT`], as [`OnlineSigma`]'s.
-const FACTOR_LIMIT: f64 = 4.0;
 
 /// σ adapted over a deployment (beyond the paper).
 ///
@@ -165,17 +161,8 @@ impl DeploymentSigma {
     /// a prediction whose σ there was `sigma` before this deployment's factor (and the scene's).
     /// `d` finite ≥ 0, σ finite > 0. It counts from the next scene on.
     pub fn observe(&mut self, step: usize, d: f64, sigma: f64) -> Result<(), SceneError> {
-        let record = || format!("deployment sigma: horizon step {step}");
-        let h = self.horizon();
-        let Some(p) = self.pending.get_mut(step) else {
-            return Err(invalid(record(), "step", format!("the deployment covers H = {h} steps")));
-        };
-        if !(d.is_finite() && d >= 0.0) {
-            return Err(invalid(record(), "d", format!("{d} is not a finite distance ≥ 0")));
-        }
-        if !(sigma.is_finite() && sigma > 0.0) {
-            return Err(invalid(record(), "sigma", format!("{sigma} is not a positive finite σ")));
-        }
+        check_error("deployment sigma", self.horizon(), step, d, sigma)?;
+        let p = &mut self.pending[step];
         p.push(d / sigma);
         Ok(())
     }
@@ -192,37 +179,15 @@ impl DeploymentSigma {
                 q.pop_front();
             }
         }
-        self.factors = self.ratios.iter().map(|q| self.shrunk_scale(q)).collect();
+        let (n_g, min) = (self.cfg.prior_weight, self.cfg.min_errors);
+        self.factors = self.ratios.iter().map(|q| shrunk_scale(q.iter().copied().collect(), n_g, min)).collect();
         self.scenes += 1;
-    }
-
-    /// q^{n/(n + n_g)} for the quantile scale q of `ratios` (n of them), clamped to [¼, 4]; 1 below
-    /// `min_errors`.
-    fn shrunk_scale(&self, ratios: &VecDeque<f64>) -> f64 {
-        if ratios.len() < self.cfg.min_errors {
-            return 1.0;
-        }
-        let n = ratios.len() as f64;
-        let w = n / (n + self.cfg.prior_weight);
-        let q = qq_slope(ratios.iter().copied().collect()).max(f64::MIN_POSITIVE);
-        (w * q.ln()).exp().clamp(1.0 / FACTOR_LIMIT, FACTOR_LIMIT)
     }
 
     /// Multiplies the prediction's σ (and along/cross σ, keeping their ratio) by each step's factor.
     /// A prediction without σ is left as it is; one with σ must have at most H of them.
     pub fn apply(&self, prediction: &mut Prediction) -> Result<(), SceneError> {
-        let Some(sigma) = &mut prediction.sigma else { return Ok(()) };
-        if sigma.len() > self.horizon() {
-            return Err(invalid("prediction", "sigma", format!("{} σ for a deployment of H = {} steps", sigma.len(), self.horizon())));
-        }
-        for (h, s) in sigma.iter_mut().enumerate() {
-            let f = self.factor(h);
-            *s *= f;
-            if let Some(ac) = prediction.sigma_along_cross.as_mut().and_then(|a| a.get_mut(h)) {
-                *ac = ac.scaled(f);
-            }
-        }
-        Ok(())
+        scale_sigma(prediction, "a deployment", self.horizon(), |h| self.factor(h))
     }
 
     /// One more scene of the deployment, replayed: `predictions[i]` (with σ, e.g. recalibrated) is for
@@ -251,12 +216,7 @@ impl DeploymentSigma {
         for (s, p) in samples.iter().zip(predictions) {
             let Some(sigma) = &p.sigma else { continue };
             for (h, ((point, truth), &sg)) in p.points.iter().zip(&s.future).zip(sigma).enumerate() {
-                self.observe(h, point.distance(*truth), sg).map_err(|e| match e {
-                    SceneError::Invalid { record, field, reason } => {
-                        SceneError::Invalid { record: format!("{record} (track {} step {})", s.track_index, s.step), field, reason }
-                    }
-                    other => other,
-                })?;
+                self.observe(h, point.distance(*truth), sg).map_err(|e| at_sample(e, s))?;
             }
         }
         self.end_scene();

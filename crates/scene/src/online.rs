@@ -132,11 +132,71 @@ impl OnlineSigmaConfig {
 }
 
 /// The factor is kept within [1/`FACTOR_LIMIT`, `FACTOR_LIMIT`]: a scene whose errors are all zero so
-/// far (parked traffic) must not shrink σ to nothing.
-const FACTOR_LIMIT: f64 = 4.0;
+/// far (parked traffic) must not shrink σ to nothing. [`crate::DeploymentSigma`]'s too.
+pub(crate) const FACTOR_LIMIT: f64 = 4.0;
 
 fn clamped(f: f64) -> f64 {
     f.max(f64::MIN_POSITIVE).clamp(1.0 / FACTOR_LIMIT, FACTOR_LIMIT)
+}
+
+/// q^{n/(n + n₀)} for the quantile scale q of `ratios` (n of them, finite ≥ 0), clamped to [¼, 4]; 1
+/// below `min_errors`: the factor rule [`OnlineSigma`] and [`crate::DeploymentSigma`] share.
+pub(crate) fn shrunk_scale(ratios: Vec<f64>, prior_weight: f64, min_errors: usize) -> f64 {
+    if ratios.len() < min_errors {
+        return 1.0;
+    }
+    let n = ratios.len() as f64;
+    let w = n / (n + prior_weight);
+    clamped((w * qq_slope(ratios).max(f64::MIN_POSITIVE).ln()).exp())
+}
+
+/// Checks one realised error for an adapter of `horizon` steps (`what` names it in the record):
+/// `step` within the horizon, `d` finite ≥ 0, σ finite > 0.
+pub(crate) fn check_error(what: &str, horizon: usize, step: usize, d: f64, sigma: f64) -> Result<(), SceneError> {
+    let record = || format!("{what}: horizon step {step}");
+    if step >= horizon {
+        return Err(invalid(record(), "step", format!("the {what} covers H = {horizon} steps")));
+    }
+    if !(d.is_finite() && d >= 0.0) {
+        return Err(invalid(record(), "d", format!("{d} is not a finite distance ≥ 0")));
+    }
+    if !(sigma.is_finite() && sigma > 0.0) {
+        return Err(invalid(record(), "sigma", format!("{sigma} is not a positive finite σ")));
+    }
+    Ok(())
+}
+
+/// Multiplies the prediction's σ (and along/cross σ, keeping their ratio) at each step h by
+/// `factor(h)`, for an adapter of `horizon` steps (`what` names it). A prediction without σ is left
+/// as it is; one with σ must have at most `horizon` of them.
+pub(crate) fn scale_sigma(
+    prediction: &mut Prediction,
+    what: &str,
+    horizon: usize,
+    mut factor: impl FnMut(usize) -> f64,
+) -> Result<(), SceneError> {
+    let Some(sigma) = &mut prediction.sigma else { return Ok(()) };
+    if sigma.len() > horizon {
+        return Err(invalid("prediction", "sigma", format!("{} σ for {what} of H = {horizon} steps", sigma.len())));
+    }
+    for (h, s) in sigma.iter_mut().enumerate() {
+        let f = factor(h);
+        *s *= f;
+        if let Some(ac) = prediction.sigma_along_cross.as_mut().and_then(|a| a.get_mut(h)) {
+            *ac = ac.scaled(f);
+        }
+    }
+    Ok(())
+}
+
+/// A replay's error about `sample`'s prediction, with the track and step it came from in the record.
+pub(crate) fn at_sample(e: SceneError, sample: &Sample) -> SceneError {
+    match e {
+        SceneError::Invalid { record, field, reason } => {
+            SceneError::Invalid { record: format!("{record} (track {} step {})", sample.track_index, sample.step), field, reason }
+        }
+        other => other,
+    }
 }
 
 /// Scene-adaptive σ (beyond the paper). A σ̂ recalibration ([`crate::SigmaCalibration`]) is fitted
@@ -199,17 +259,8 @@ impl OnlineSigma {
     /// Records a realised error: `d` metres at horizon step `step` (0-based) of a prediction whose σ
     /// there was `sigma` (before this adapter's factor). `d` finite ≥ 0, σ finite > 0.
     pub fn observe(&mut self, step: usize, d: f64, sigma: f64) -> Result<(), SceneError> {
-        let record = || format!("online sigma: horizon step {step}");
-        let h = self.horizon();
-        let Some(q) = self.ratios.get_mut(step) else {
-            return Err(invalid(record(), "step", format!("the adapter covers H = {h} steps")));
-        };
-        if !(d.is_finite() && d >= 0.0) {
-            return Err(invalid(record(), "d", format!("{d} is not a finite distance ≥ 0")));
-        }
-        if !(sigma.is_finite() && sigma > 0.0) {
-            return Err(invalid(record(), "sigma", format!("{sigma} is not a positive finite σ")));
-        }
+        check_error("online sigma", self.horizon(), step, d, sigma)?;
+        let q = &mut self.ratios[step];
         if q.len() == self.cfg.window {
             q.pop_front();
         }
@@ -262,32 +313,16 @@ impl OnlineSigma {
         f
     }
 
-    /// q^{n/(n + n₀)} for the quantile scale q of `ratios` (n of them), clamped to [¼, 4]; 1 below
-    /// `min_errors`.
+    /// [`shrunk_scale`] with this adapter's n₀ and `min_errors`.
     fn shrunk_scale(&self, ratios: Vec<f64>) -> f64 {
-        if ratios.len() < self.cfg.min_errors {
-            return 1.0;
-        }
-        let n = ratios.len() as f64;
-        let w = n / (n + self.cfg.prior_weight);
-        clamped((w * qq_slope(ratios).max(f64::MIN_POSITIVE).ln()).exp())
+        shrunk_scale(ratios, self.cfg.prior_weight, self.cfg.min_errors)
     }
 
     /// Multiplies the prediction's σ (and along/cross σ, keeping their ratio) by each step's factor.
     /// A prediction without σ is left as it is; one with σ must have at most H of them.
     pub fn apply(&mut self, prediction: &mut Prediction) -> Result<(), SceneError> {
-        let Some(sigma) = &mut prediction.sigma else { return Ok(()) };
-        if sigma.len() > self.horizon() {
-            return Err(invalid("prediction", "sigma", format!("{} σ for an adapter of H = {} steps", sigma.len(), self.horizon())));
-        }
-        for (h, s) in sigma.iter_mut().enumerate() {
-            let f = self.factor(h);
-            *s *= f;
-            if let Some(ac) = prediction.sigma_along_cross.as_mut().and_then(|a| a.get_mut(h)) {
-                *ac = ac.scaled(f);
-            }
-        }
-        Ok(())
+        let horizon = self.horizon();
+        scale_sigma(prediction, "an adapter", horizon, |h| self.factor(h))
     }
 
     /// One scene's predictions made online: `predictions[i]` (with σ, e.g. recalibrated) is for
@@ -327,14 +362,7 @@ impl OnlineSigma {
                     next += 1;
                     continue;
                 };
-                adapter.observe(h, point.distance(*truth), sigma[h]).map_err(|e| match e {
-                    SceneError::Invalid { record, field, reason } => SceneError::Invalid {
-                        record: format!("{record} (track {} step {})", samples[j].track_index, samples[j].step),
-                        field,
-                        reason,
-                    },
-                    other => other,
-                })?;
+                adapter.observe(h, point.distance(*truth), sigma[h]).map_err(|e| at_sample(e, &samples[j]))?;
                 next += 1;
             }
             adapter.apply(&mut out[i])?;
