@@ -504,7 +504,9 @@ impl<P: Predictor> Forecaster<P> {
                 source: PredictError::new(format!("{}: actor {}: {e}", self.predictor.name(), input.actor)),
             })?;
             let points_world: Vec<DVec2> = prediction.points.iter().map(|p| input.frame.to_world(*p)).collect();
-            if let Some(sigma_given) = prediction.sigma.clone() {
+            // σ is copied for the pending forecast only when an adapter will score it.
+            let adapting = self.config.online_sigma.is_some() || self.config.deployment_sigma.is_some() || self.deployment.is_some();
+            if adapting && let Some(sigma_given) = prediction.sigma.clone() {
                 let scene_err = |source| ForecastError::Scene { t: frame.t, source };
                 if let (None, Some(cfg)) = (&self.deployment, self.config.deployment_sigma) {
                     self.deployment = Some(DeploymentSigma::new(sigma_given.len(), cfg).map_err(scene_err)?);
@@ -520,14 +522,7 @@ impl<P: Predictor> Forecaster<P> {
                     };
                     online.apply(&mut prediction).map_err(scene_err)?;
                 }
-                if self.config.online_sigma.is_some() || self.deployment.is_some() {
-                    self.pending.entry(input.actor).or_default().push(Pending {
-                        step,
-                        points_world: points_world.clone(),
-                        sigma_given,
-                        sigma,
-                    });
-                }
+                self.pending.entry(input.actor).or_default().push(Pending { step, points_world: points_world.clone(), sigma_given, sigma });
             }
             forecasts.push(Forecast {
                 actor: input.actor,
